@@ -1,0 +1,1 @@
+//! PLACEHOLDER: generated gRPC code and conversions (being implemented).

@@ -1,0 +1,2 @@
+//! PLACEHOLDER: per-object benchmark (being implemented).
+fn main() {}

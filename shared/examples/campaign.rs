@@ -1,0 +1,2 @@
+//! PLACEHOLDER: in-process campaign runner (being implemented).
+fn main() {}

@@ -1,0 +1,42 @@
+//! The crate-level error type. Subsystems define their own enums and convert with `#[from]`.
+
+use thiserror::Error;
+
+/// Errors of the science core. Data-dependent failures (a fit that does not converge, a PSF
+/// image that sums to zero, a non-square stamp for noise symmetrisation) are values, never panics.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum Error {
+    /// An array does not have the expected shape.
+    #[error("{what} has shape {actual:?}, expected {expected:?}")]
+    ShapeMismatch {
+        /// Which array.
+        what: &'static str,
+        /// Expected (nrow, ncol).
+        expected: (usize, usize),
+        /// Actual (nrow, ncol).
+        actual: (usize, usize),
+    },
+    /// An input value is invalid (NaN pixels, zero PSF flux, a parameter out of range).
+    #[error("invalid input: {0}")]
+    InvalidInput(String),
+    /// A configuration field is invalid; `field` names it as in the campaign file.
+    #[error("invalid configuration `{field}`: {message}")]
+    Config {
+        /// Dotted field path, e.g. `sim.psf.hlr`.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// Rendering failed.
+    #[error("render: {0}")]
+    Render(String),
+    /// Metacalibration failed.
+    #[error("metacal: {0}")]
+    Metacal(String),
+    /// A fit failed in a way that is not a flag on the result.
+    #[error("fit: {0}")]
+    Fit(String),
+}
+
+/// `Result` with the crate's [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -1,0 +1,3 @@
+//! Metacalibration (ngmix recipe, psf = 'gauss' / 'azgauss').
+//!
+//! PLACEHOLDER (interface only, being implemented).

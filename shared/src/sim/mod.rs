@@ -1,0 +1,3 @@
+//! The simple-simulation model: regions, deterministic objects, presets.
+//!
+//! PLACEHOLDER (interface only, being implemented).
