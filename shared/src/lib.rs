@@ -36,6 +36,8 @@ pub mod error;
 pub mod fit;
 pub mod image;
 pub mod jacobian;
+/// Jobs and the per-object entry point a worker calls.
+pub mod job;
 /// Measuring one object: metacal, then PSF and galaxy fits, for every type.
 pub mod measure;
 /// Metacalibration.
