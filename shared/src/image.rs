@@ -24,7 +24,11 @@ impl Image {
 
     /// An image with every pixel set to `value`.
     pub fn filled(nrow: usize, ncol: usize, value: f64) -> Self {
-        Self { nrow, ncol, data: vec![value; nrow * ncol] }
+        Self {
+            nrow,
+            ncol,
+            data: vec![value; nrow * ncol],
+        }
     }
 
     /// Wraps row-major data.
@@ -100,7 +104,12 @@ impl Image {
     /// If the index is out of bounds.
     #[inline]
     pub fn get(&self, row: usize, col: usize) -> f64 {
-        assert!(row < self.nrow && col < self.ncol, "pixel ({row}, {col}) outside {}x{}", self.nrow, self.ncol);
+        assert!(
+            row < self.nrow && col < self.ncol,
+            "pixel ({row}, {col}) outside {}x{}",
+            self.nrow,
+            self.ncol
+        );
         self.data[row * self.ncol + col]
     }
 
@@ -110,7 +119,12 @@ impl Image {
     /// If the index is out of bounds.
     #[inline]
     pub fn set(&mut self, row: usize, col: usize, value: f64) {
-        assert!(row < self.nrow && col < self.ncol, "pixel ({row}, {col}) outside {}x{}", self.nrow, self.ncol);
+        assert!(
+            row < self.nrow && col < self.ncol,
+            "pixel ({row}, {col}) outside {}x{}",
+            self.nrow,
+            self.ncol
+        );
         self.data[row * self.ncol + col] = value;
     }
 
@@ -131,7 +145,10 @@ impl Image {
 
     /// The geometric centre `((nrow-1)/2, (ncol-1)/2)` in zero-offset pixel coordinates.
     pub fn true_center(&self) -> (f64, f64) {
-        ((self.nrow as f64 - 1.0) / 2.0, (self.ncol as f64 - 1.0) / 2.0)
+        (
+            (self.nrow as f64 - 1.0) / 2.0,
+            (self.ncol as f64 - 1.0) / 2.0,
+        )
     }
 
     /// Multiplies every pixel by `s`.
@@ -144,8 +161,15 @@ impl Image {
     /// # Panics
     /// If the shapes differ.
     pub fn add_assign(&mut self, other: &Image) {
-        assert_eq!(self.shape(), other.shape(), "adding images of different shapes");
-        self.data.iter_mut().zip(&other.data).for_each(|(a, b)| *a += b);
+        assert_eq!(
+            self.shape(),
+            other.shape(),
+            "adding images of different shapes"
+        );
+        self.data
+            .iter_mut()
+            .zip(&other.data)
+            .for_each(|(a, b)| *a += b);
     }
 
     /// Rotates the pixel array by `k × 90°` counter-clockwise, exactly as `numpy.rot90(a, k)`

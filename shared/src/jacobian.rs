@@ -33,7 +33,14 @@ pub struct Jacobian {
 impl Jacobian {
     /// A general Jacobian.
     pub fn new(row0: f64, col0: f64, dvdrow: f64, dvdcol: f64, dudrow: f64, dudcol: f64) -> Self {
-        Self { row0, col0, dvdrow, dvdcol, dudrow, dudcol }
+        Self {
+            row0,
+            col0,
+            dvdrow,
+            dvdcol,
+            dudrow,
+            dudcol,
+        }
     }
 
     /// A square pixel grid of `scale` arcsec per pixel, u along columns and v along rows.
@@ -64,7 +71,10 @@ impl Jacobian {
     pub fn vu(&self, row: f64, col: f64) -> (f64, f64) {
         let dr = row - self.row0;
         let dc = col - self.col0;
-        (self.dvdrow * dr + self.dvdcol * dc, self.dudrow * dr + self.dudcol * dc)
+        (
+            self.dvdrow * dr + self.dvdcol * dc,
+            self.dudrow * dr + self.dudcol * dc,
+        )
     }
 
     /// Pixel position `(row, col)` of sky offset `(v, u)`.
@@ -78,7 +88,11 @@ impl Jacobian {
 
     /// The same linear map with a new reference pixel.
     pub fn with_center(&self, row0: f64, col0: f64) -> Self {
-        Self { row0, col0, ..*self }
+        Self {
+            row0,
+            col0,
+            ..*self
+        }
     }
 
     /// The linear part as GalSim orders it: `[[dudx, dudy], [dvdx, dvdy]]` with x = col, y = row.

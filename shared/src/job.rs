@@ -68,7 +68,11 @@ pub fn measure_object(spec: &JobSpec, variant: usize, object: u32) -> ShapeRow {
     use crate::row::{ShapeMeasurement, Truth};
     let v = &spec.variants[variant];
     let (s1, s2) = realisation_shear(spec.realisation, v.sim.shear);
-    let mut rng = SfRng::for_key(spec.campaign_seed, Purpose::Object, &[spec.region, object as u64, variant as u64]);
+    let mut rng = SfRng::for_key(
+        spec.campaign_seed,
+        Purpose::Object,
+        &[spec.region, object as u64, variant as u64],
+    );
     let e = [0.27 * rng.normal(), 0.27 * rng.normal()];
     let mut mcal = [ShapeMeasurement::default(); 5];
     for (i, m) in mcal.iter_mut().enumerate() {
@@ -86,6 +90,9 @@ pub fn measure_object(spec: &JobSpec, variant: usize, object: u32) -> ShapeRow {
         ring_twin: false,
         stamp: 64,
         mcal,
-        truth: Truth { g: e, ..Default::default() },
+        truth: Truth {
+            g: e,
+            ..Default::default()
+        },
     }
 }

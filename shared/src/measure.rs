@@ -29,6 +29,10 @@ pub struct MeasureConfig {
 
 impl Default for MeasureConfig {
     fn default() -> Self {
-        Self { method: Method::LmGauss, step: 0.01, fixnoise: true }
+        Self {
+            method: Method::LmGauss,
+            step: 0.01,
+            fixnoise: true,
+        }
     }
 }

@@ -24,7 +24,11 @@ impl PsfObs {
     /// A PSF observation with a uniform weight.
     pub fn new(image: Image, weight: f64, jacobian: Jacobian) -> Self {
         let (nr, nc) = image.shape();
-        Self { image, weight: Image::filled(nr, nc, weight), jacobian }
+        Self {
+            image,
+            weight: Image::filled(nr, nc, weight),
+            jacobian,
+        }
     }
 }
 
@@ -60,16 +64,28 @@ impl Observation {
     ) -> Result<Self> {
         let shape = image.shape();
         if weight.shape() != shape {
-            return Err(Error::ShapeMismatch { what: "weight", expected: shape, actual: weight.shape() });
+            return Err(Error::ShapeMismatch {
+                what: "weight",
+                expected: shape,
+                actual: weight.shape(),
+            });
         }
         if let Some(n) = &noise {
             if n.shape() != shape {
-                return Err(Error::ShapeMismatch { what: "noise", expected: shape, actual: n.shape() });
+                return Err(Error::ShapeMismatch {
+                    what: "noise",
+                    expected: shape,
+                    actual: n.shape(),
+                });
             }
         }
         if let Some(m) = &bmask {
             if m.len() != shape.0 * shape.1 {
-                return Err(Error::ShapeMismatch { what: "bmask", expected: shape, actual: (m.len(), 1) });
+                return Err(Error::ShapeMismatch {
+                    what: "bmask",
+                    expected: shape,
+                    actual: (m.len(), 1),
+                });
             }
         }
         if psf.weight.shape() != psf.image.shape() {
@@ -79,13 +95,27 @@ impl Observation {
                 actual: psf.weight.shape(),
             });
         }
-        Ok(Self { image, weight, noise, bmask, jacobian, psf })
+        Ok(Self {
+            image,
+            weight,
+            noise,
+            bmask,
+            jacobian,
+            psf,
+        })
     }
 
     /// An observation with a uniform weight and no noise image or mask.
     pub fn simple(image: Image, weight: f64, jacobian: Jacobian, psf: PsfObs) -> Self {
         let (nr, nc) = image.shape();
-        Self { image, weight: Image::filled(nr, nc, weight), noise: None, bmask: None, jacobian, psf }
+        Self {
+            image,
+            weight: Image::filled(nr, nc, weight),
+            noise: None,
+            bmask: None,
+            jacobian,
+            psf,
+        }
     }
 }
 
@@ -102,7 +132,9 @@ pub struct MultiBandObsList {
 impl MultiBandObsList {
     /// A single band with a single epoch.
     pub fn single(obs: Observation) -> Self {
-        Self { bands: vec![vec![obs]] }
+        Self {
+            bands: vec![vec![obs]],
+        }
     }
 
     /// Number of bands.

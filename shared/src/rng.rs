@@ -61,7 +61,10 @@ impl SfRng {
         }
         let mut inner = ChaCha8Rng::from_seed(seed_bytes);
         inner.set_stream(stream);
-        Self { inner, spare_normal: None }
+        Self {
+            inner,
+            spare_normal: None,
+        }
     }
 
     /// A stream from a single seed (tests and examples).
@@ -118,7 +121,9 @@ impl SfRng {
             return 0.0;
         }
         if lambda > 1e4 {
-            return (lambda + lambda.sqrt() * self.normal() + 0.5).floor().max(0.0);
+            return (lambda + lambda.sqrt() * self.normal() + 0.5)
+                .floor()
+                .max(0.0);
         }
         if lambda > 30.0 {
             // Split into chunks to avoid underflow of exp(-lambda).
@@ -192,7 +197,10 @@ mod tests {
         let first = r.next_u64();
         let again = SfRng::for_key(12345, Purpose::Object, &[1, 2, 3]).next_u64();
         assert_eq!(first, again);
-        assert_eq!(first, GOLDEN_FIRST, "ChaCha8 stream changed: first draw {first:#x}");
+        assert_eq!(
+            first, GOLDEN_FIRST,
+            "ChaCha8 stream changed: first draw {first:#x}"
+        );
     }
     const GOLDEN_FIRST: u64 = 0x7f09_e3eb_d016_86af;
 }

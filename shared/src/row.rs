@@ -20,8 +20,13 @@ pub enum MetacalType {
 
 impl MetacalType {
     /// All five types in array order.
-    pub const ALL: [MetacalType; 5] =
-        [MetacalType::NoShear, MetacalType::P1, MetacalType::M1, MetacalType::P2, MetacalType::M2];
+    pub const ALL: [MetacalType; 5] = [
+        MetacalType::NoShear,
+        MetacalType::P1,
+        MetacalType::M1,
+        MetacalType::P2,
+        MetacalType::M2,
+    ];
 
     /// The DES/ngmix suffix: `noshear`, `1p`, `1m`, `2p`, `2m`.
     pub fn name(self) -> &'static str {
@@ -94,7 +99,11 @@ pub mod flags {
         if flags == 0 {
             return "0".into();
         }
-        let names: Vec<&str> = NAMES.iter().filter(|(b, _)| flags & b != 0).map(|(_, n)| *n).collect();
+        let names: Vec<&str> = NAMES
+            .iter()
+            .filter(|(b, _)| flags & b != 0)
+            .map(|(_, n)| *n)
+            .collect();
         names.join("|")
     }
 }

@@ -39,7 +39,10 @@ pub fn shear_compose(g: (f64, f64), s: (f64, f64)) -> (f64, f64) {
     let a = 1.0 + g1 * s1 + g2 * s2;
     let b = g2 * s1 - g1 * s2;
     let den = a * a + b * b;
-    ((a * (g1 + s1) + b * (g2 + s2)) / den, (a * (g2 + s2) - b * (g1 + s1)) / den)
+    (
+        (a * (g1 + s1) + b * (g2 + s2)) / den,
+        (a * (g2 + s2) - b * (g1 + s1)) / den,
+    )
 }
 
 /// Shear matrix `[[a, b], [c, d]]` acting on (u, v) positions; determinant 1.
