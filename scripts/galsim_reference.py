@@ -445,6 +445,38 @@ def metacal_cases():
 # 3. Roman-independent facts
 # ------------------------------------------------------------------------------------------------
 
+def lanczos_dc_exact(n, us):
+    """Closed-form FT of the conserve_dc Lanczos kernel (roman-galsim.md section 7.2), at u in
+    cycles/pixel, with the sine integral from mpmath; None if mpmath is missing. This is an
+    independent check of GalSim's tabulated kval, and the values a Rust implementation of the
+    exact formula should reproduce."""
+    try:
+        import mpmath
+    except ImportError:
+        return None, None
+
+    def si(x):
+        return float(mpmath.si(mpmath.pi * x))
+
+    def raw(u):
+        vm, vp = n * (2 * u - 1), n * (2 * u + 1)
+        return ((vm - 1) * si(vm - 1) - (vm + 1) * si(vm + 1)
+                - (vp - 1) * si(vp - 1) + (vp + 1) * si(vp + 1)) / (2 * math.pi)
+
+    k1, k2, k3, k4, k5 = [raw(j) for j in range(1, 6)]
+    c = [1 + 2 * (k1 * (1 + 3 * k1 + k2 + k3) + k2 + k3 + k4 + k5),
+         -k1 * (1 + 4 * k1 + k2 + 2 * k3),
+         k1 * (k1 - 2 * k2 + k3) - k2,
+         k1 * (k1 - 2 * k3) - k3,
+         k1 * k3 - k4,
+         -k5]
+
+    def dc(u):
+        return c[0] * raw(u) + sum(c[j] * (raw(u + j) + raw(u - j)) for j in range(1, 6))
+
+    return [fnum(dc(u)) for u in us], [fnum(k) for k in (k1, k2, k3, k4, k5)]
+
+
 def facts_case():
     lz = galsim.Lanczos(15, conserve_dc=True)
     qu = galsim.Quintic()
@@ -458,6 +490,8 @@ def facts_case():
     expo = galsim.Exponential(half_light_radius=1.0, flux=1.0)
     moff = galsim.Moffat(beta=2.5, fwhm=0.9, flux=1.0)
     gau = galsim.Gaussian(half_light_radius=1.0, flux=1.0)
+
+    exact, kdc = lanczos_dc_exact(15, [k / (2 * math.pi) for k in ks])
 
     def kv(obj, k):
         return fnum(obj.kValue(k, 0.0).real)
@@ -484,6 +518,11 @@ def facts_case():
                                 "maxk": fnum(moff.maxk), "scale_radius": fnum(moff.scale_radius),
                                 "half_light_radius": fnum(moff.half_light_radius)},
     }
+    if exact is not None:
+        gs = payload["lanczos15_dc"]["kval"]
+        assert max(abs(a - b) for a, b in zip(exact, gs)) < 1e-8, (exact, gs)
+        payload["lanczos15_dc"]["kval_exact"] = exact
+        payload["lanczos15_dc"]["dc_K1_to_K5"] = kdc
     write_case("facts_kvalues", payload)
 
 
