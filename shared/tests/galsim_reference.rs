@@ -160,15 +160,14 @@ fn profile(spec: &Value) -> Profile {
     p
 }
 
-/// Draws `components` (convolved) with the pixel by FFT and compares with the case image.
-fn check_fft_render(case: &str, components: &[&dyn KValue]) {
-    let d = load(case);
+/// Draws `components` (convolved) with the pixel by FFT and compares with the image of `d`.
+fn check_fft_render(case: &str, components: &[&dyn KValue], d: &Value) {
     assert_eq!(
         d["method"].as_str(),
         Some("auto"),
         "{case}: drawn with the pixel"
     );
-    let want = main_image(&d);
+    let want = main_image(d);
     let jac = jacobian(&d["jacobian"]);
     let got = draw_fft(components, want.nrow(), want.ncol(), &jac, true).expect("draw_fft");
     assert_image_close(case, "image", &got, &want);
@@ -179,7 +178,7 @@ fn check_gal_psf(case: &str) {
     let d = load(case);
     let gal = profile(&d["params"]["gal"]);
     let psf = profile(&d["params"]["psf"]);
-    check_fft_render(case, &[&gal, &psf]);
+    check_fft_render(case, &[&gal, &psf], &d);
 }
 
 fn target_kind(name: &str) -> TargetPsf {
@@ -309,6 +308,50 @@ fn sampled_gaussian(nrow: usize, ncol: usize, jac: &Jacobian, cov: &M2, flux: f6
     })
 }
 
+/// The same Gaussian (centred at sky offset `centre_uv`) integrated over each pixel: the pixel
+/// is the unit square in (row, col), a parallelogram on the sky, integrated by 5×5-point
+/// Gauss–Legendre quadrature (error far below 1e-8 of the peak for these sizes).
+fn pixelised_gaussian(
+    nrow: usize,
+    ncol: usize,
+    jac: &Jacobian,
+    cov: &M2,
+    flux: f64,
+    centre_uv: (f64, f64),
+) -> Image {
+    let a = (5.0 - 2.0 * (10.0f64 / 7.0).sqrt()).sqrt() / 3.0;
+    let b = (5.0 + 2.0 * (10.0f64 / 7.0).sqrt()).sqrt() / 3.0;
+    let wa = (322.0 + 13.0 * 70.0f64.sqrt()) / 900.0;
+    let wb = (322.0 - 13.0 * 70.0f64.sqrt()) / 900.0;
+    // nodes on [−1/2, 1/2], weights summing to 1
+    let nodes = [
+        (-b / 2.0, wb / 2.0),
+        (-a / 2.0, wa / 2.0),
+        (0.0, 128.0 / 450.0),
+        (a / 2.0, wa / 2.0),
+        (b / 2.0, wb / 2.0),
+    ];
+    let det = cov[0][0] * cov[1][1] - cov[0][1] * cov[1][0];
+    let inv = [
+        [cov[1][1] / det, -cov[0][1] / det],
+        [-cov[1][0] / det, cov[0][0] / det],
+    ];
+    let norm = flux * jac.area() / (2.0 * std::f64::consts::PI * det.sqrt());
+    Image::from_fn(nrow, ncol, |r, c| {
+        let mut acc = 0.0;
+        for &(dr, wr) in &nodes {
+            for &(dc, wc) in &nodes {
+                let (v, u) = jac.vu(r as f64 + dr, c as f64 + dc);
+                let (u, v) = (u - centre_uv.0, v - centre_uv.1);
+                let chi2 =
+                    u * (inv[0][0] * u + inv[0][1] * v) + v * (inv[1][0] * u + inv[1][1] * v);
+                acc += wr * wc * (-0.5 * chi2).exp();
+            }
+        }
+        norm * acc
+    })
+}
+
 const SIGMA_PER_HLR: f64 = 1.0 / 1.177_410_022_515_474_7; // 1/sqrt(2 ln 2)
 
 #[test]
@@ -360,6 +403,49 @@ fn reference_no_pixel_gaussian_matches_closed_form() {
         rel < 1e-8,
         "{case}: the reference does not follow the stated conventions ({rel:e})"
     );
+}
+
+#[test]
+fn reference_pixelised_gaussians_match_closed_form() {
+    // Gaussian (⊗ Gaussian PSF) drawn with the pixel: the exact pixel integral of a Gaussian
+    // on the case's Jacobian, centred at its row0/col0 plus the profile shift. GalSim's FFT
+    // with default GSParams differs from its own real-space integration by ~1e-5 of the peak
+    // (measured 9.6e-6 for render_gauss_sheared_0p11), hence the 3e-5 bound here; this pins
+    // the pixel, offset and Jacobian conventions of the render files.
+    for case in [
+        "render_gauss_sheared_0p11",
+        "render_gauss_sheared_jac",
+        "render_basic_0p11",
+        "render_basic_jac",
+    ] {
+        let d = load(case);
+        let g = &d["params"]["gal"];
+        let sigma = num(g, "hlr") * SIGMA_PER_HLR;
+        let s = shear_matrix(
+            opt_num(g, "g1").unwrap_or(0.0),
+            opt_num(g, "g2").unwrap_or(0.0),
+        );
+        let mut cov = mat_mul(
+            &mat_mul(&s, &[[sigma * sigma, 0.0], [0.0, sigma * sigma]]),
+            &transpose(&s),
+        );
+        if let Some(psf) = d["params"].get("psf") {
+            assert_eq!(psf["type"].as_str(), Some("gaussian"));
+            let sp = num(psf, "hlr") * SIGMA_PER_HLR;
+            cov[0][0] += sp * sp;
+            cov[1][1] += sp * sp;
+        }
+        let centre = (
+            opt_num(g, "shift_u").unwrap_or(0.0),
+            opt_num(g, "shift_v").unwrap_or(0.0),
+        );
+        let want = main_image(&d);
+        let jac = jacobian(&d["jacobian"]);
+        let analytic =
+            pixelised_gaussian(want.nrow(), want.ncol(), &jac, &cov, num(g, "flux"), centre);
+        let rel = max_rel_diff(case, "closed form (pixel integral)", &analytic, &want);
+        assert!(rel < 3e-5, "{case}: {rel:e}");
+    }
 }
 
 #[test]
@@ -464,15 +550,57 @@ fn reference_gauss_target_matches_pixelised_gaussian() {
 #[test]
 fn galsim_render_gauss_sheared_0p11() {
     let case = "render_gauss_sheared_0p11";
-    let gal = profile(&load(case)["params"]["gal"]);
-    check_fft_render(case, &[&gal]);
+    let d = load(case);
+    let gal = profile(&d["params"]["gal"]);
+    check_fft_render(case, &[&gal], &d);
+}
+
+#[test]
+fn galsim_render_transform_chain_0p11() {
+    // The same Gaussian built through dilate, with_flux, shear and rotate: rotating a shear g
+    // counter-clockwise by θ gives g·e^{2iθ} (GalSim convention; verified with GalSim to 1e-7),
+    // so shear(g·e^{−2iθ}).rotate(θ) must reproduce render_gauss_sheared_0p11.
+    let case = "render_gauss_sheared_0p11";
+    let d = load(case);
+    let g = &d["params"]["gal"];
+    let theta: f64 = 0.3;
+    let (c, s) = ((2.0 * theta).cos(), (2.0 * theta).sin());
+    let (g1, g2) = (num(g, "g1"), num(g, "g2"));
+    let (h1, h2) = (g1 * c + g2 * s, g2 * c - g1 * s); // g·e^{−2iθ}
+    let gal = Profile::gaussian_hlr(num(g, "hlr") / 2.0, 1.0)
+        .dilate(2.0)
+        .with_flux(num(g, "flux"))
+        .shear(h1, h2)
+        .rotate(theta);
+    check_fft_render(
+        &format!("{case} (dilate/with_flux/shear/rotate)"),
+        &[&gal],
+        &d,
+    );
+}
+
+#[test]
+fn galsim_render_basic_0p11_explicit_pixel() {
+    // Square grid: convolving with Profile::pixel(0.11) and drawing without the renderer's
+    // pixel must give the same image as add_pixel = true.
+    let case = "render_basic_0p11";
+    let d = load(case);
+    let gal = profile(&d["params"]["gal"]);
+    let psf = profile(&d["params"]["psf"]);
+    let pix = Profile::pixel(num(&d["jacobian"], "dudcol"));
+    let want = main_image(&d);
+    let jac = jacobian(&d["jacobian"]);
+    let got =
+        draw_fft(&[&gal, &psf, &pix], want.nrow(), want.ncol(), &jac, false).expect("draw_fft");
+    assert_image_close(case, "image (explicit Profile::pixel)", &got, &want);
 }
 
 #[test]
 fn galsim_render_gauss_sheared_jac() {
     let case = "render_gauss_sheared_jac";
-    let gal = profile(&load(case)["params"]["gal"]);
-    check_fft_render(case, &[&gal]);
+    let d = load(case);
+    let gal = profile(&d["params"]["gal"]);
+    check_fft_render(case, &[&gal], &d);
 }
 
 #[test]
@@ -503,8 +631,9 @@ fn galsim_render_dev_gauss_0p11() {
 #[test]
 fn galsim_render_moffat_psf_0p263() {
     let case = "render_moffat_psf_0p263";
-    let psf = profile(&load(case)["params"]["psf"]);
-    check_fft_render(case, &[&psf]);
+    let d = load(case);
+    let psf = profile(&d["params"]["psf"]);
+    check_fft_render(case, &[&psf], &d);
 }
 
 #[test]
@@ -528,7 +657,7 @@ fn galsim_render_bulge_disk_knots_0p11() {
         .rotate(num(tr, "rotate_rad"));
     let gal = Profile::sum(vec![bulge, disk_knots]);
     let psf = profile(&p["psf"]);
-    check_fft_render(case, &[&gal, &psf]);
+    check_fft_render(case, &[&gal, &psf], &d);
 }
 
 #[test]
