@@ -349,7 +349,12 @@ def metacal_images(im_arr, psf_arr, w, psf_w, target_kind="gauss"):
         out[name] = obj.drawImage(nx=nx, ny=ny, wcs=wcs, method="no_pixel", dtype=np.float64).array
     pny, pnx = psf_arr.shape
     tpsf = target.drawImage(nx=pnx, ny=pny, wcs=psf_wcs, method="no_pixel", dtype=np.float64).array
+    kpts = [(0.0, 0.0), (0.5, 0.0), (0.0, 1.3), (2.1, -1.7), (-3.0, 4.0), (0.3 * psf_int.maxk, 0.1 * psf_int.maxk)]
     extra = {
+        "psf_int_kvalues": [[fnum(ku), fnum(kv), fnum(psf_int.kValue(ku, kv).real), fnum(psf_int.kValue(ku, kv).imag)]
+                            for ku, kv in kpts],
+        "gal_int_kvalues": [[fnum(ku), fnum(kv), fnum(gal_int.kValue(ku, kv).real), fnum(gal_int.kValue(ku, kv).imag)]
+                            for ku, kv in kpts],
         "psf_int_stepk": psf_int.stepk,
         "psf_int_maxk": psf_int.maxk,
         "gal_int_stepk": gal_int.stepk,
