@@ -1,0 +1,227 @@
+//! The `gauss` galaxy fit: one PSF-convolved Gaussian fitted jointly over bands and epochs by
+//! Levenberg–Marquardt (`metacal-ngmix.md` §4.4–4.7).
+
+use super::gmix::GMix;
+use super::lm::{LmConfig, LmOutcome, LmStatus, levmar, spd_inverse};
+use super::model::{Epoch, GaussModel, Pixels};
+use super::prior::Priors;
+use crate::observation::MultiBandObsList;
+use crate::rng::SfRng;
+use crate::row::flags;
+
+/// Result of [`fit_gauss`].
+///
+/// On failure (`flags ≠ 0`) the parameters are the last LM point (or the guess) and every
+/// covariance / error entry that could not be computed is NaN.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GaussFit {
+    /// `[v, u, g1, g2, T, flux_band0, …]`: centre (arcsec), reduced shear, pre-PSF T (arcsec²),
+    /// fluxes (image units).
+    pub pars: Vec<f64>,
+    /// Parameter covariance, row-major `npar × npar`: `(JᵀJ)⁻¹ · s²` (prior rows in J).
+    pub cov: Vec<f64>,
+    /// Reduced shear `(g1, g2)`.
+    pub g: [f64; 2],
+    /// Shear covariance `[var g1, cov g1g2, var g2]`.
+    pub g_cov: [f64; 3],
+    /// Pre-PSF `T` in arcsec².
+    pub t: f64,
+    /// Error on `T` (arcsec²).
+    pub t_err: f64,
+    /// Flux per band.
+    pub flux: Vec<f64>,
+    /// Flux error per band.
+    pub flux_err: Vec<f64>,
+    /// `Σ d m w / sqrt(Σ m² w)` over all pixels, m the PSF-convolved best-fit model.
+    pub s2n: f64,
+    /// `χ²` (pixel and prior rows) over `npix − npar`.
+    pub chi2per: f64,
+    /// Function evaluations of the last try.
+    pub nfev: u32,
+    /// `shearfarm::row::flags` bits; 0 on success.
+    pub flags: u32,
+}
+
+impl GaussFit {
+    fn failed(pars: Vec<f64>, nband: usize, flags: u32, nfev: u32) -> GaussFit {
+        let npar = 5 + nband;
+        let nan = f64::NAN;
+        let g = [
+            pars.get(2).copied().unwrap_or(nan),
+            pars.get(3).copied().unwrap_or(nan),
+        ];
+        let t = pars.get(4).copied().unwrap_or(nan);
+        let flux = pars.get(5..).map(|f| f.to_vec()).unwrap_or_default();
+        GaussFit {
+            pars,
+            cov: vec![nan; npar * npar],
+            g,
+            g_cov: [nan; 3],
+            t,
+            t_err: nan,
+            flux,
+            flux_err: vec![nan; nband],
+            s2n: nan,
+            chi2per: nan,
+            nfev,
+            flags,
+        }
+    }
+
+    /// The pre-PSF best-fit Gaussian (`None` if the parameters are out of range).
+    pub fn gmix(&self, band: usize) -> Option<GMix> {
+        let p = &self.pars;
+        GMix::gauss(p[0], p[1], p[2], p[3], p[4], *self.flux.get(band)?).ok()
+    }
+}
+
+/// Turns an LM outcome into a [`GaussFit`]; `fail_flag` is PSF_FAILURE or GAL_FAILURE.
+pub(crate) fn finish(model: &mut GaussModel<'_>, out: LmOutcome, fail_flag: u32) -> GaussFit {
+    let nband = model.nband;
+    let npar = 5 + nband;
+    match out.status {
+        LmStatus::BadStart => {
+            return GaussFit::failed(out.x, nband, fail_flag | flags::RANGE_ERROR, out.nfev);
+        }
+        LmStatus::MaxFev => {
+            return GaussFit::failed(out.x, nband, fail_flag | flags::MAXITER, out.nfev);
+        }
+        LmStatus::Converged => {}
+    }
+    let x = out.x;
+    let Some((pixchi2, dmw, mmw)) = model.pixel_sums(&x) else {
+        return GaussFit::failed(x, nband, fail_flag | flags::RANGE_ERROR, out.nfev);
+    };
+    let npix = model.npix();
+    let mut fl = 0;
+    // Note: ngmix sums fdiff[n_prior_pars:] for s², which (because PriorSimpleSep fills one row
+    // fewer than it reserves) skips the first pixel residual and adds a zero. We sum every pixel
+    // residual: s² = Σ_pixels r² / (npix − npar).
+    let dof = npix as f64 - npar as f64;
+    let cov = if dof <= 0.0 {
+        fl |= flags::BAD_COVARIANCE;
+        vec![f64::NAN; npar * npar]
+    } else {
+        let s2 = pixchi2 / dof;
+        match spd_inverse(&out.a, npar) {
+            Some(c) if (0..npar).all(|i| c[i * npar + i] > 0.0) => {
+                c.into_iter().map(|v| v * s2).collect()
+            }
+            _ => {
+                fl |= flags::BAD_COVARIANCE;
+                vec![f64::NAN; npar * npar]
+            }
+        }
+    };
+    if fl != 0 {
+        fl |= fail_flag;
+    }
+    let s2n = if mmw > 0.0 { dmw / mmw.sqrt() } else { 0.0 };
+    let d = |i: usize| cov[i * npar + i];
+    GaussFit {
+        g: [x[2], x[3]],
+        g_cov: [d(2), cov[2 * npar + 3], d(3)],
+        t: x[4],
+        t_err: d(4).sqrt(),
+        flux: x[5..].to_vec(),
+        flux_err: (0..nband).map(|b| d(5 + b).sqrt()).collect(),
+        s2n,
+        chi2per: if dof > 0.0 { out.chi2 / dof } else { f64::NAN },
+        nfev: out.nfev,
+        flags: fl,
+        pars: x,
+        cov,
+    }
+}
+
+/// Fits the PSF-convolved `gauss` model jointly to every band and epoch of `obs`.
+///
+/// * `psfs[b][e]` is the PSF mixture of epoch `e` of band `b` (same layout as `obs.bands`), in
+///   the sky frame of that epoch's Jacobian; it is normalised and re-centred internally.
+/// * `priors`: `None` for a maximum-likelihood fit.
+/// * Guesses as ngmix `TFluxGuesser`: centre `U(±0.01)`″, g `U(±0.02)`, `guess_t × U(0.9, 1.1)`,
+///   `guess_flux[b] × U(0.9, 1.1)`, redrawn for each of up to `ntry` tries (stopping at the first
+///   success). A missing band flux guess defaults to the band's pixel sum.
+/// * LM settings: ngmix defaults (ftol = xtol = 1e-5, maxfev 4000).
+///
+/// Failures are flags (`GAL_FAILURE` plus a reason; `ZERO_WEIGHT`, `NONFINITE_INPUT` for bad
+/// input, `PSF_FAILURE` for an unusable PSF mixture), never panics.
+pub fn fit_gauss(
+    obs: &MultiBandObsList,
+    psfs: &[Vec<GMix>],
+    priors: Option<&Priors>,
+    guess_t: f64,
+    guess_flux: &[f64],
+    rng: &mut SfRng,
+    ntry: u32,
+) -> GaussFit {
+    let nband = obs.nband();
+    let mut sums = vec![0.0; nband];
+    let mut epochs = Vec::new();
+    let mut bad = 0;
+    if nband == 0 {
+        bad |= flags::ZERO_WEIGHT;
+    }
+    for (b, band) in obs.bands.iter().enumerate() {
+        if band.is_empty() {
+            bad |= flags::ZERO_WEIGHT;
+        }
+        for (e, o) in band.iter().enumerate() {
+            let psf = psfs.get(b).and_then(|p| p.get(e));
+            let Some(psf) = psf else {
+                bad |= flags::PSF_FAILURE;
+                continue;
+            };
+            match Pixels::new(&o.image, &o.weight, &o.jacobian).and_then(|p| {
+                sums[b] += p.sum();
+                Epoch::new(p, Some(psf), b)
+            }) {
+                Ok(ep) => epochs.push(ep),
+                // an epoch with no usable pixel is dropped; the band must keep one
+                Err(f) if f == flags::ZERO_WEIGHT => {}
+                Err(f) => bad |= f,
+            }
+        }
+    }
+    for b in 0..nband {
+        if !epochs.iter().any(|e| e.band == b) {
+            bad |= flags::ZERO_WEIGHT;
+        }
+    }
+    if !(guess_t.is_finite()) || guess_flux.iter().any(|f| !f.is_finite()) {
+        bad |= flags::NONFINITE_INPUT;
+    }
+    if bad != 0 {
+        return GaussFit::failed(
+            vec![f64::NAN; 5 + nband],
+            nband,
+            bad | flags::GAL_FAILURE,
+            0,
+        );
+    }
+    let fguess: Vec<f64> = (0..nband)
+        .map(|b| guess_flux.get(b).copied().unwrap_or(sums[b]))
+        .collect();
+    let mut model = GaussModel::new(epochs, nband, priors);
+    let cfg = LmConfig::default();
+    let mut last = None;
+    for _ in 0..ntry.max(1) {
+        let mut x0 = vec![
+            rng.uniform_range(-0.01, 0.01),
+            rng.uniform_range(-0.01, 0.01),
+            rng.uniform_range(-0.02, 0.02),
+            rng.uniform_range(-0.02, 0.02),
+            guess_t * rng.uniform_range(0.9, 1.1),
+        ];
+        for f in &fguess {
+            x0.push(f * rng.uniform_range(0.9, 1.1));
+        }
+        let out = levmar(&mut model, &x0, &cfg);
+        let res = finish(&mut model, out, flags::GAL_FAILURE);
+        if res.flags == 0 {
+            return res;
+        }
+        last = Some(res);
+    }
+    last.expect("at least one try")
+}

@@ -1,0 +1,329 @@
+//! A small dense Levenberg–Marquardt solver in the MINPACK spirit, working on the normal
+//! equations.
+//!
+//! The problem supplies, at a parameter vector `x`, the sum of squared residuals `χ² = Σ r²`
+//! together with `A = JᵀJ` and `b = Jᵀr` (accumulated pixel by pixel, so the Jacobian is never
+//! stored). Each iteration solves `(A + λ·diag(D)) δ = −b` by Cholesky, where `D` holds the
+//! running maximum of `diag(A)` (MINPACK's column-norm scaling). A step is accepted when it
+//! lowers χ²; λ follows Nielsen's rule (`λ·max(1/3, 1 − (2ρ − 1)³)` on success, `λ·ν`, `ν·2` on
+//! failure), where ρ is the ratio of actual to predicted reduction. A point where the problem
+//! reports a range error (a flat prior violated, |g| ≥ 1, a singular Gaussian) is a rejected
+//! step, as ngmix's `LOWVAL` residuals are for MINPACK.
+//!
+//! Convergence (MINPACK `ftol`/`xtol` semantics): either both the actual and predicted relative
+//! reductions of χ² are ≤ `ftol`, or the scaled step `‖Dδ‖` is ≤ `xtol·‖Dx‖`, or `χ² = 0` / the
+//! gradient vanishes. The number of function evaluations is capped at `maxfev`.
+
+/// A least-squares problem evaluated through its normal equations.
+pub(crate) trait NormalProblem {
+    /// Number of parameters.
+    fn npar(&self) -> usize;
+    /// At `x`, fill `a` (row-major `npar²`, symmetric) with `JᵀJ` and `b` with `Jᵀr` and return
+    /// `Σ r²`; `None` if `x` is outside the model's domain.
+    fn eval(&mut self, x: &[f64], a: &mut [f64], b: &mut [f64]) -> Option<f64>;
+}
+
+/// LM settings.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct LmConfig {
+    /// Relative χ² reduction tolerance.
+    pub ftol: f64,
+    /// Relative step tolerance.
+    pub xtol: f64,
+    /// Maximum number of function evaluations.
+    pub maxfev: u32,
+}
+
+impl Default for LmConfig {
+    /// ngmix `DEFAULT_LM_PARS`: maxfev 4000, ftol = xtol = 1e-5.
+    fn default() -> Self {
+        Self {
+            ftol: 1e-5,
+            xtol: 1e-5,
+            maxfev: 4000,
+        }
+    }
+}
+
+/// How the LM run ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum LmStatus {
+    /// A convergence test was met.
+    Converged,
+    /// `maxfev` evaluations without convergence.
+    MaxFev,
+    /// The starting point was outside the model's domain.
+    BadStart,
+}
+
+/// Result of [`levmar`].
+#[derive(Clone, Debug)]
+pub(crate) struct LmOutcome {
+    /// Best parameters.
+    pub x: Vec<f64>,
+    /// `JᵀJ` at `x`.
+    pub a: Vec<f64>,
+    /// `Σ r²` at `x`.
+    pub chi2: f64,
+    /// Function evaluations.
+    pub nfev: u32,
+    /// Termination.
+    pub status: LmStatus,
+}
+
+/// Runs LM from `x0`.
+pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig) -> LmOutcome {
+    let n = prob.npar();
+    let mut x = x0.to_vec();
+    let mut a = vec![0.0; n * n];
+    let mut b = vec![0.0; n];
+    let mut nfev = 1u32;
+    let Some(mut chi2) = prob.eval(&x, &mut a, &mut b) else {
+        return LmOutcome {
+            x,
+            a,
+            chi2: f64::NAN,
+            nfev,
+            status: LmStatus::BadStart,
+        };
+    };
+    let mut xt = vec![0.0; n];
+    let mut at = vec![0.0; n * n];
+    let mut bt = vec![0.0; n];
+    let mut m = vec![0.0; n * n];
+    let mut delta = vec![0.0; n];
+    let mut diag: Vec<f64> = (0..n).map(|i| a[i * n + i].max(1e-300)).collect();
+    let mut lambda = 1e-3;
+    let mut nu = 2.0;
+    loop {
+        if chi2 == 0.0 || b.iter().all(|&v| v == 0.0) {
+            return LmOutcome {
+                x,
+                a,
+                chi2,
+                nfev,
+                status: LmStatus::Converged,
+            };
+        }
+        for i in 0..n {
+            diag[i] = diag[i].max(a[i * n + i]);
+        }
+        m.copy_from_slice(&a);
+        for i in 0..n {
+            m[i * n + i] += lambda * diag[i];
+            delta[i] = -b[i];
+        }
+        if !cholesky_solve(&mut m, &mut delta, n) {
+            lambda *= nu;
+            nu *= 2.0;
+            if !lambda.is_finite() {
+                return LmOutcome {
+                    x,
+                    a,
+                    chi2,
+                    nfev,
+                    status: LmStatus::Converged,
+                };
+            }
+            continue;
+        }
+        let dxnorm: f64 = (0..n)
+            .map(|i| diag[i] * delta[i] * delta[i])
+            .sum::<f64>()
+            .sqrt();
+        let xnorm: f64 = (0..n).map(|i| diag[i] * x[i] * x[i]).sum::<f64>().sqrt();
+        for i in 0..n {
+            xt[i] = x[i] + delta[i];
+        }
+        if nfev >= cfg.maxfev {
+            return LmOutcome {
+                x,
+                a,
+                chi2,
+                nfev,
+                status: LmStatus::MaxFev,
+            };
+        }
+        nfev += 1;
+        let trial = prob.eval(&xt, &mut at, &mut bt);
+        // predicted reduction of χ² for the linearised model: δᵀAδ + 2λ δᵀDδ
+        let mut pred = 0.0;
+        for i in 0..n {
+            let mut s = 0.0;
+            for j in 0..n {
+                s += a[i * n + j] * delta[j];
+            }
+            pred += delta[i] * (s + 2.0 * lambda * diag[i] * delta[i]);
+        }
+        let small_step = dxnorm <= cfg.xtol * xnorm;
+        match trial {
+            Some(c2) if c2 < chi2 => {
+                let actred = chi2 - c2;
+                let rho = if pred > 0.0 { actred / pred } else { 1.0 };
+                let fconv = actred <= cfg.ftol * chi2 && pred <= cfg.ftol * chi2;
+                std::mem::swap(&mut x, &mut xt);
+                std::mem::swap(&mut a, &mut at);
+                std::mem::swap(&mut b, &mut bt);
+                chi2 = c2;
+                lambda *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
+                nu = 2.0;
+                if fconv || small_step {
+                    return LmOutcome {
+                        x,
+                        a,
+                        chi2,
+                        nfev,
+                        status: LmStatus::Converged,
+                    };
+                }
+            }
+            _ => {
+                if small_step {
+                    return LmOutcome {
+                        x,
+                        a,
+                        chi2,
+                        nfev,
+                        status: LmStatus::Converged,
+                    };
+                }
+                lambda *= nu;
+                nu *= 2.0;
+                if !lambda.is_finite() || lambda > 1e300 {
+                    return LmOutcome {
+                        x,
+                        a,
+                        chi2,
+                        nfev,
+                        status: LmStatus::Converged,
+                    };
+                }
+            }
+        }
+    }
+}
+
+/// In-place Cholesky factorisation `m = L Lᵀ` (lower triangle) and solve `m y = rhs`, leaving
+/// `y` in `rhs`. Returns false if `m` is not positive definite.
+pub(crate) fn cholesky_solve(m: &mut [f64], rhs: &mut [f64], n: usize) -> bool {
+    if !cholesky(m, n) {
+        return false;
+    }
+    // forward L z = rhs
+    for i in 0..n {
+        let mut s = rhs[i];
+        for k in 0..i {
+            s -= m[i * n + k] * rhs[k];
+        }
+        rhs[i] = s / m[i * n + i];
+    }
+    // back Lᵀ y = z
+    for i in (0..n).rev() {
+        let mut s = rhs[i];
+        for k in i + 1..n {
+            s -= m[k * n + i] * rhs[k];
+        }
+        rhs[i] = s / m[i * n + i];
+    }
+    true
+}
+
+fn cholesky(m: &mut [f64], n: usize) -> bool {
+    for j in 0..n {
+        let mut d = m[j * n + j];
+        for k in 0..j {
+            d -= m[j * n + k] * m[j * n + k];
+        }
+        if !(d > 0.0) || !d.is_finite() {
+            return false;
+        }
+        let d = d.sqrt();
+        m[j * n + j] = d;
+        for i in j + 1..n {
+            let mut s = m[i * n + j];
+            for k in 0..j {
+                s -= m[i * n + k] * m[j * n + k];
+            }
+            m[i * n + j] = s / d;
+        }
+    }
+    true
+}
+
+/// Inverse of a symmetric positive-definite matrix (row-major), `None` if not SPD.
+pub(crate) fn spd_inverse(a: &[f64], n: usize) -> Option<Vec<f64>> {
+    let mut l = a.to_vec();
+    if !cholesky(&mut l, n) {
+        return None;
+    }
+    let mut inv = vec![0.0; n * n];
+    let mut col = vec![0.0; n];
+    for j in 0..n {
+        col.iter_mut().for_each(|c| *c = 0.0);
+        col[j] = 1.0;
+        for i in 0..n {
+            let mut s = col[i];
+            for k in 0..i {
+                s -= l[i * n + k] * col[k];
+            }
+            col[i] = s / l[i * n + i];
+        }
+        for i in (0..n).rev() {
+            let mut s = col[i];
+            for k in i + 1..n {
+                s -= l[k * n + i] * col[k];
+            }
+            col[i] = s / l[i * n + i];
+        }
+        for i in 0..n {
+            inv[i * n + j] = col[i];
+        }
+    }
+    Some(inv)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Rosenbrock as residuals r = (10(y − x²), 1 − x): known minimum (1, 1).
+    struct Rosen;
+    impl NormalProblem for Rosen {
+        fn npar(&self) -> usize {
+            2
+        }
+        fn eval(&mut self, x: &[f64], a: &mut [f64], b: &mut [f64]) -> Option<f64> {
+            let r = [10.0 * (x[1] - x[0] * x[0]), 1.0 - x[0]];
+            let j = [[-20.0 * x[0], 10.0], [-1.0, 0.0]];
+            for p in 0..2 {
+                b[p] = j[0][p] * r[0] + j[1][p] * r[1];
+                for q in 0..2 {
+                    a[p * 2 + q] = j[0][p] * j[0][q] + j[1][p] * j[1][q];
+                }
+            }
+            Some(r[0] * r[0] + r[1] * r[1])
+        }
+    }
+
+    #[test]
+    fn lm_solves_rosenbrock() {
+        let out = levmar(&mut Rosen, &[-1.2, 1.0], &LmConfig::default());
+        assert_eq!(out.status, LmStatus::Converged);
+        assert!(
+            (out.x[0] - 1.0).abs() < 1e-6 && (out.x[1] - 1.0).abs() < 1e-6,
+            "{:?}",
+            out.x
+        );
+    }
+
+    #[test]
+    fn spd_inverse_known_answer() {
+        // [[4, 2], [2, 3]]⁻¹ = [[3, −2], [−2, 4]] / 8
+        let inv = spd_inverse(&[4.0, 2.0, 2.0, 3.0], 2).unwrap();
+        let want = [0.375, -0.25, -0.25, 0.5];
+        for (a, b) in inv.iter().zip(want) {
+            assert!((a - b).abs() < 1e-15);
+        }
+        assert!(spd_inverse(&[1.0, 2.0, 2.0, 1.0], 2).is_none());
+    }
+}
