@@ -154,6 +154,7 @@ fn run(
             break;
         }
         let (ivv, ivu, iuu) = (icc / det, -irc / det, irr / det);
+        let pb = pix.box_of(std::iter::once((cv, cu, irr, irc, icc)), CHI2_MAX);
         let kern = |dv: f64, du: f64| {
             let chi2 = dv * (ivv * dv + ivu * du) + du * (ivu * dv + iuu * du);
             if chi2 < CHI2_MAX {
@@ -164,12 +165,12 @@ fn run(
         };
         // centroid pass
         let (mut sw, mut sv, mut su) = (0.0, 0.0, 0.0);
-        for i in 0..n {
+        pix.for_each_in(pb, |i| {
             let kd = kern(pix.v[i] - cv, pix.u[i] - cu) * pix.d[i];
             sw += kd;
             sv += kd * pix.v[i];
             su += kd * pix.u[i];
-        }
+        });
         if !(sw > 0.0) {
             fl |= flags::RANGE_ERROR;
             break;
@@ -183,15 +184,16 @@ fn run(
             break;
         }
         // moment pass
+        let pb = pix.box_of(std::iter::once((cv, cu, irr, irc, icc)), CHI2_MAX);
         let (mut s2, mut s3, mut s4, mut s5) = (0.0, 0.0, 0.0, 0.0);
-        for i in 0..n {
+        pix.for_each_in(pb, |i| {
             let (dv, du) = (pix.v[i] - cv, pix.u[i] - cu);
             let kd = kern(dv, du) * pix.d[i];
             s2 += kd * (du * du - dv * dv);
             s3 += kd * 2.0 * dv * du;
             s4 += kd * (du * du + dv * dv);
             s5 += kd;
-        }
+        });
         if !(s5 > 0.0 && s4 > 0.0) {
             fl |= flags::RANGE_ERROR;
             break;

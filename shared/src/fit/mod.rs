@@ -9,6 +9,9 @@
 //! relative to each Jacobian's reference pixel, `T = Irr + Icc` in arcsec², model pixels are the
 //! density at the pixel centre times the pixel area, pixels with weight ≤ 0 are dropped.
 
+// `!(x > 0.0)` is used on purpose throughout: it is true for NaN, which must fail the check.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod fastexp;
 pub mod gmix;
 pub(crate) mod lm;

@@ -17,15 +17,37 @@ use crate::row::flags;
 /// χ² beyond which a Gaussian's contribution is dropped in the fast model.
 pub(crate) const CHI2_MAX: f64 = 25.0;
 
-/// Kept pixels of one observation: sky position, value and `sqrt(weight)`.
+/// Kept pixels of one observation (row-major order): sky position, value and `sqrt(weight)`,
+/// with a row index so loops can be restricted to the box where a model is nonzero.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Pixels {
     pub v: Vec<f64>,
     pub u: Vec<f64>,
     pub d: Vec<f64>,
     pub ierr: Vec<f64>,
+    /// Column of each kept pixel.
+    pub col: Vec<u32>,
+    /// `row_start[r]..row_start[r + 1]` are the kept pixels of image row r.
+    pub row_start: Vec<usize>,
+    pub nrow: usize,
+    pub ncol: usize,
     /// Pixel area in arcsec².
     pub area: f64,
+    /// `Σ (d·sqrt(w))²`: the χ² of a zero model.
+    pub dsq: f64,
+    /// Inverse Jacobian `[[drow/dv, drow/du], [dcol/dv, dcol/du]]` and the reference pixel.
+    jinv: [[f64; 2]; 2],
+    row0: f64,
+    col0: f64,
+}
+
+/// A half-open pixel box `rows r0..r1, cols c0..c1`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct PixBox {
+    pub r0: usize,
+    pub r1: usize,
+    pub c0: usize,
+    pub c1: usize,
 }
 
 impl Pixels {
@@ -40,12 +62,28 @@ impl Pixels {
             return Err(flags::NONFINITE_INPUT);
         }
         let (nr, nc) = image.shape();
+        let idet = 1.0 / jac.det();
+        let jinv = [
+            [jac.dudcol * idet, -jac.dvdcol * idet],
+            [-jac.dudrow * idet, jac.dvdrow * idet],
+        ];
         let mut p = Pixels {
             area,
+            nrow: nr,
+            ncol: nc,
+            jinv,
+            row0: jac.row0,
+            col0: jac.col0,
             ..Default::default()
         };
+        p.row_start.reserve(nr + 1);
+        for vec in [&mut p.v, &mut p.u, &mut p.d, &mut p.ierr] {
+            vec.reserve(nr * nc);
+        }
+        p.col.reserve(nr * nc);
         let (id, wd) = (image.data(), weight.data());
         for r in 0..nr {
+            p.row_start.push(p.d.len());
             for c in 0..nc {
                 let k = r * nc + c;
                 let w = wd[k];
@@ -63,8 +101,11 @@ impl Pixels {
                 p.u.push(u);
                 p.d.push(id[k]);
                 p.ierr.push(w.sqrt());
+                p.col.push(c as u32);
+                p.dsq += id[k] * id[k] * w;
             }
         }
+        p.row_start.push(p.d.len());
         if p.d.is_empty() {
             return Err(flags::ZERO_WEIGHT);
         }
@@ -77,6 +118,77 @@ impl Pixels {
 
     pub fn sum(&self) -> f64 {
         self.d.iter().sum()
+    }
+
+    /// The pixel box containing `χ² < chi2max` of every Gaussian `(v, u, irr, irc, icc)` (sky
+    /// units), with one pixel of margin, clipped to the image.
+    pub fn box_of(
+        &self,
+        gs: impl Iterator<Item = (f64, f64, f64, f64, f64)>,
+        chi2max: f64,
+    ) -> PixBox {
+        let (mut rlo, mut rhi, mut clo, mut chi) = (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        );
+        let k = chi2max.sqrt();
+        let j = &self.jinv;
+        for (v, u, irr, irc, icc) in gs {
+            let rc = self.row0 + j[0][0] * v + j[0][1] * u;
+            let cc = self.col0 + j[1][0] * v + j[1][1] * u;
+            // pixel-space variances: (J⁻¹ Σ J⁻ᵀ) diagonal
+            let crr =
+                j[0][0] * j[0][0] * irr + 2.0 * j[0][0] * j[0][1] * irc + j[0][1] * j[0][1] * icc;
+            let ccc =
+                j[1][0] * j[1][0] * irr + 2.0 * j[1][0] * j[1][1] * irc + j[1][1] * j[1][1] * icc;
+            let (er, ec) = (k * crr.max(0.0).sqrt() + 1.0, k * ccc.max(0.0).sqrt() + 1.0);
+            rlo = rlo.min(rc - er);
+            rhi = rhi.max(rc + er);
+            clo = clo.min(cc - ec);
+            chi = chi.max(cc + ec);
+        }
+        let clip = |x: f64, n: usize| -> usize {
+            if !(x > 0.0) {
+                0
+            } else if x >= n as f64 {
+                n
+            } else {
+                x as usize
+            }
+        };
+        let (r0, c0) = (clip(rlo.floor(), self.nrow), clip(clo.floor(), self.ncol));
+        let (r1, c1) = (
+            clip(rhi.ceil() + 1.0, self.nrow),
+            clip(chi.ceil() + 1.0, self.ncol),
+        );
+        PixBox {
+            r0,
+            r1: r1.max(r0),
+            c0,
+            c1: c1.max(c0),
+        }
+    }
+
+    /// Calls `f(i)` for every kept pixel index inside `b`, in row-major order.
+    #[inline(always)]
+    pub fn for_each_in(&self, b: PixBox, mut f: impl FnMut(usize)) {
+        for r in b.r0..b.r1 {
+            let (s, e) = (self.row_start[r], self.row_start[r + 1]);
+            if e - s == self.ncol {
+                for i in s + b.c0..s + b.c1 {
+                    f(i);
+                }
+            } else {
+                for i in s..e {
+                    let c = self.col[i] as usize;
+                    if c >= b.c0 && c < b.c1 {
+                        f(i);
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -150,6 +262,7 @@ pub(crate) struct GaussModel<'a> {
     pub priors: Option<&'a Priors>,
     fe: FastExp,
     comps: Vec<Comp>,
+    pbox: PixBox,
 }
 
 /// Object covariance and its derivatives for parameters (g1, g2, T): `(Σ, [∂Σ/∂θ])` as
@@ -182,6 +295,12 @@ impl<'a> GaussModel<'a> {
             priors,
             fe: FastExp::new(),
             comps: Vec::new(),
+            pbox: PixBox {
+                r0: 0,
+                r1: 0,
+                c0: 0,
+                c1: 0,
+            },
         }
     }
 
@@ -189,7 +308,8 @@ impl<'a> GaussModel<'a> {
         self.epochs.iter().map(|e| e.pix.len()).sum()
     }
 
-    /// Prepares the convolved components of epoch `ie`; false if one is degenerate.
+    /// Prepares the convolved components of epoch `ie` and the pixel box where they are
+    /// nonzero; false if one is degenerate.
     fn prepare(&mut self, ie: usize, x: &[f64], cov: &[f64; 3], dcov: &[[f64; 3]; 3]) -> bool {
         self.comps.clear();
         let ep = &self.epochs[ie];
@@ -216,6 +336,18 @@ impl<'a> GaussModel<'a> {
                 tr,
             });
         }
+        self.pbox = ep.pix.box_of(
+            ep.psf.iter().map(|p| {
+                (
+                    x[0] + p.v,
+                    x[1] + p.u,
+                    cov[0] + p.irr,
+                    cov[1] + p.irc,
+                    cov[2] + p.icc,
+                )
+            }),
+            CHI2_MAX,
+        );
         true
     }
 
@@ -274,14 +406,17 @@ impl<'a> GaussModel<'a> {
             let ep = &self.epochs[ie];
             let flux = x[5 + ep.band];
             let pix = &ep.pix;
-            for i in 0..pix.len() {
+            // outside the box the model is 0 and the residual is −d·sqrt(w)
+            chi2 += pix.dsq;
+            pix.for_each_in(self.pbox, |i| {
                 let m = flux * self.model1(pix.v[i], pix.u[i]);
                 let w = pix.ierr[i] * pix.ierr[i];
                 let r = (m - pix.d[i]) * pix.ierr[i];
-                chi2 += r * r;
+                let r0 = pix.d[i] * pix.ierr[i];
+                chi2 += r * r - r0 * r0;
                 dmw += pix.d[i] * m * w;
                 mmw += m * m * w;
-            }
+            });
         }
         Some((chi2, dmw, mmw))
     }
@@ -312,16 +447,20 @@ impl NormalProblem for GaussModel<'_> {
             // local normal equations over columns [v, u, g1, g2, T, F_band]
             let mut la = [0.0f64; 21];
             let mut lb = [0.0f64; 6];
-            for i in 0..pix.len() {
+            // outside the box the model is 0 and the residual is −d·sqrt(w)
+            chi2 += pix.dsq;
+            let comps = &self.comps;
+            let fe = self.fe;
+            pix.for_each_in(self.pbox, |i| {
                 let (v, u) = (pix.v[i], pix.u[i]);
                 let mut jr = [0.0f64; 6];
-                for c in &self.comps {
+                for c in comps {
                     let (dv, du) = (v - c.cv, u - c.cu);
                     let av = c.ivv * dv + c.ivu * du;
                     let au = c.ivu * dv + c.iuu * du;
                     let chi2p = dv * av + du * au;
                     if chi2p < CHI2_MAX {
-                        let val = c.norm * self.fe.exp_neg(0.5 * chi2p);
+                        let val = c.norm * fe.exp_neg(0.5 * chi2p);
                         let (avv, avu, auu) = (av * av, 2.0 * av * au, au * au);
                         jr[0] += val * av;
                         jr[1] += val * au;
@@ -334,9 +473,10 @@ impl NormalProblem for GaussModel<'_> {
                 }
                 let ierr = pix.ierr[i];
                 let r = (flux * jr[5] - pix.d[i]) * ierr;
-                chi2 += r * r;
+                let r0 = pix.d[i] * ierr;
+                chi2 += r * r - r0 * r0;
                 if jr[5] == 0.0 {
-                    continue;
+                    return;
                 }
                 let fi = flux * ierr;
                 for item in jr.iter_mut().take(5) {
@@ -351,7 +491,7 @@ impl NormalProblem for GaussModel<'_> {
                         k += 1;
                     }
                 }
-            }
+            });
             let idx = [0, 1, 2, 3, 4, 5 + ep.band];
             let mut k = 0;
             for p in 0..6 {
@@ -410,5 +550,42 @@ mod tests {
                 b[p]
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod box_tests {
+    use super::*;
+
+    /// The box holds every pixel where a Gaussian has χ² < 25 and is much smaller than the stamp.
+    #[test]
+    fn box_covers_support() {
+        let jac = Jacobian::new(16.0, 15.0, 0.25 * 1.2, 0.05, -0.04, 0.25 * 0.9);
+        let im = Image::zeros(33, 31);
+        let w = Image::filled(33, 31, 1.0);
+        let pix = Pixels::new(&im, &w, &jac).unwrap();
+        let g = (0.3, -0.2, 0.05, 0.01, 0.03);
+        let b = pix.box_of(std::iter::once(g), CHI2_MAX);
+        let det = g.2 * g.4 - g.3 * g.3;
+        let mut inside = 0;
+        for r in 0..33 {
+            for c in 0..31 {
+                let (v, u) = jac.vu(r as f64, c as f64);
+                let (dv, du) = (v - g.0, u - g.1);
+                let chi2 = (g.4 * dv * dv - 2.0 * g.3 * dv * du + g.2 * du * du) / det;
+                if chi2 < CHI2_MAX {
+                    inside += 1;
+                    assert!(
+                        r >= b.r0 && r < b.r1 && c >= b.c0 && c < b.c1,
+                        "({r},{c}) outside {b:?}"
+                    );
+                }
+            }
+        }
+        assert!(inside > 10);
+        assert!((b.r1 - b.r0) * (b.c1 - b.c0) < 33 * 31 / 2, "{b:?}");
+        let mut n = 0;
+        pix.for_each_in(b, |_| n += 1);
+        assert_eq!(n, (b.r1 - b.r0) * (b.c1 - b.c0));
     }
 }

@@ -382,6 +382,19 @@ fn bad_input_flags() {
     let _ = admom(&obs_of(noise, 1.0, jac), 0.05, &mut rng);
 }
 
+/// On-CPU time of this thread in seconds (Linux `/proc/thread-self/schedstat`), so the figure
+/// is not inflated by other processes on a loaded machine; NaN elsewhere.
+fn thread_cpu_seconds() -> f64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| {
+            s.split_whitespace()
+                .next()
+                .and_then(|t| t.parse::<f64>().ok())
+        })
+        .map_or(f64::NAN, |ns| ns * 1e-9)
+}
+
 /// Timing of the galaxy and PSF fits on a 64×64 stamp with a 1-Gaussian PSF.
 /// Run: `cargo test -p shearfarm --release --lib fit::tests::timing -- --ignored --nocapture`.
 #[test]
@@ -398,7 +411,7 @@ fn timing() {
     let obs = MultiBandObsList::single(obs_of(im, 400.0, jac));
     let psfobs = PsfObs::new(psf_g.render(64, 64, &jac), 1e6, jac);
     let n = 2000;
-    let t0 = std::time::Instant::now();
+    let (t0, c0) = (std::time::Instant::now(), thread_cpu_seconds());
     let mut nfev = 0;
     for _ in 0..n {
         let f = fit_gauss(
@@ -413,32 +426,52 @@ fn timing() {
         nfev += f.nfev;
     }
     let dt = t0.elapsed().as_secs_f64() / n as f64;
+    let dc = (thread_cpu_seconds() - c0) / n as f64;
     println!(
-        "gauss fit 64x64: {:.1} us/fit, mean nfev {:.1}",
+        "gauss fit 64x64: {:.1} us/fit wall, {:.1} us cpu, mean nfev {:.1}",
         dt * 1e6,
+        dc * 1e6,
         nfev as f64 / n as f64
     );
-    let t0 = std::time::Instant::now();
+    let (t0, c0) = (std::time::Instant::now(), thread_cpu_seconds());
     let mut nfev = 0;
     for _ in 0..n {
         nfev += fit_psf(&psfobs, &mut rng, 2).nfev;
     }
     let dt = t0.elapsed().as_secs_f64() / n as f64;
+    let dc = (thread_cpu_seconds() - c0) / n as f64;
     println!(
-        "psf fit 64x64: {:.1} us/fit, mean nfev {:.1}",
+        "psf fit 64x64: {:.1} us/fit wall, {:.1} us cpu, mean nfev {:.1}",
         dt * 1e6,
+        dc * 1e6,
         nfev as f64 / n as f64
     );
     let o = &obs.bands[0][0];
-    let t0 = std::time::Instant::now();
+    let (t0, c0) = (std::time::Instant::now(), thread_cpu_seconds());
+    let mut np = 0;
+    for _ in 0..n {
+        np += super::model::Pixels::new(&o.image, &o.weight, &o.jacobian)
+            .unwrap()
+            .len();
+    }
+    let dt = t0.elapsed().as_secs_f64() / n as f64;
+    let dc = (thread_cpu_seconds() - c0) / n as f64;
+    println!(
+        "pixel setup 64x64: {:.1} us wall, {:.1} us cpu ({np} px)",
+        dt * 1e6,
+        dc * 1e6
+    );
+    let (t0, c0) = (std::time::Instant::now(), thread_cpu_seconds());
     let mut it = 0;
     for _ in 0..n {
         it += admom(o, 0.1, &mut rng).niter;
     }
     let dt = t0.elapsed().as_secs_f64() / n as f64;
+    let dc = (thread_cpu_seconds() - c0) / n as f64;
     println!(
-        "admom 64x64: {:.1} us, mean niter {:.1}",
+        "admom 64x64: {:.1} us wall, {:.1} us cpu, mean niter {:.1}",
         dt * 1e6,
+        dc * 1e6,
         it as f64 / n as f64
     );
 }
