@@ -475,3 +475,66 @@ fn timing() {
         it as f64 / n as f64
     );
 }
+
+/// Statistical check of the errors: 400 noise realisations of a PSF-convolved Gaussian at
+/// S/N ≈ 40 with the paper's priors off; the scatter of g1, T and flux must match the mean
+/// reported errors within 10% (≈ 3σ for 400 samples), and the mean g1 the truth within 3σ of
+/// the mean. Run: `cargo test -p shearfarm --lib fit::tests::error_calibration -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn error_calibration() {
+    let jac = Jacobian::from_scale(23.5, 23.5, 0.11);
+    let psf = GMix::gauss(0.0, 0.0, 0.0, 0.0, 0.0114, 1.0).unwrap();
+    let (g1, g2, t, f) = (0.1, -0.05, 0.06, 100.0);
+    let clean = GMix::gauss(0.0, 0.0, g1, g2, t, f)
+        .unwrap()
+        .convolve(&psf)
+        .render(48, 48, &jac);
+    let sigma = 0.4;
+    let mut rng = SfRng::from_seed(12);
+    let (mut s, mut s2, mut e2) = ([0.0; 3], [0.0; 3], [0.0; 3]);
+    let (mut n, mut nfail, mut s2n) = (0.0, 0, 0.0);
+    for _ in 0..400 {
+        let mut im = clean.clone();
+        im.data_mut()
+            .iter_mut()
+            .for_each(|x| *x += sigma * rng.normal());
+        let obs = MultiBandObsList::single(obs_of(im, 1.0 / (sigma * sigma), jac));
+        let fit = fit_gauss(&obs, &[vec![psf.clone()]], None, t, &[f], &mut rng, 2);
+        if fit.flags != 0 {
+            nfail += 1;
+            continue;
+        }
+        let vals = [fit.g[0], fit.t, fit.flux[0]];
+        let errs = [fit.g_cov[0].sqrt(), fit.t_err, fit.flux_err[0]];
+        for k in 0..3 {
+            s[k] += vals[k];
+            s2[k] += vals[k] * vals[k];
+            e2[k] += errs[k] * errs[k];
+        }
+        s2n += fit.s2n;
+        n += 1.0;
+    }
+    println!("failures {nfail}/400, mean s2n {:.1}", s2n / n);
+    for (k, name) in ["g1", "T", "flux"].iter().enumerate() {
+        let mean = s[k] / n;
+        let sd = (s2[k] / n - mean * mean).sqrt();
+        let rms_err = (e2[k] / n).sqrt();
+        println!(
+            "{name}: mean {mean:.5} scatter {sd:.5} mean error {rms_err:.5} ratio {:.3}",
+            sd / rms_err
+        );
+        assert!(
+            (sd / rms_err - 1.0).abs() < 0.1,
+            "{name}: scatter/error = {}",
+            sd / rms_err
+        );
+    }
+    let m1 = s[0] / n;
+    let sd1 = (s2[0] / n - m1 * m1).sqrt();
+    assert!(
+        (m1 - g1).abs() < 3.0 * sd1 / n.sqrt() + 1e-3,
+        "mean g1 {m1}"
+    );
+    assert!(nfail < 4, "{nfail} failures");
+}
