@@ -513,11 +513,20 @@ impl NormalProblem for GaussModel<'_> {
 mod tests {
     use super::*;
 
-    /// The analytic Jᵀr equals ½∇χ² by central differences (noisy data, 1-Gaussian PSF, prior).
+    /// The analytic Jᵀr equals ½∇χ² by central differences (noisy data, 2-Gaussian PSF, prior).
     #[test]
     fn analytic_gradient_matches_numeric() {
         let jac = Jacobian::new(12.0, 12.5, 0.2, 0.02, -0.01, 0.21);
-        let psf = GMix::gauss(0.01, -0.02, 0.03, -0.02, 0.12, 1.0).unwrap();
+        let mut psf = GMix::gauss(0.01, -0.02, 0.03, -0.02, 0.12, 1.0).unwrap();
+        // a second, offset and wider PSF component exercises the multi-component path
+        psf.gauss.push(Gauss2D {
+            p: 0.4,
+            v: -0.03,
+            u: 0.02,
+            irr: 0.2,
+            irc: 0.01,
+            icc: 0.25,
+        });
         let truth = GMix::gauss(0.03, -0.05, 0.15, -0.1, 0.3, 100.0)
             .unwrap()
             .convolve(&psf);

@@ -538,3 +538,33 @@ fn error_calibration() {
     );
     assert!(nfail < 4, "{nfail} failures");
 }
+
+/// A two-component, off-centre PSF mixture: its centroid is removed and fluxes normalised, so the
+/// pre-PSF parameters (centre included) are still recovered exactly.
+#[test]
+fn lm_recovers_gaussian_with_two_component_psf() {
+    let jac = sheared_jac(20.0, 20.0, 0.11, 0.05, 0.05);
+    let mut psf = GMix::gauss(0.02, 0.01, 0.0, 0.03, 0.015, 0.7).unwrap();
+    psf.gauss.push(Gauss2D {
+        p: 0.3,
+        v: 0.05,
+        u: -0.02,
+        irr: 0.05,
+        irc: 0.005,
+        icc: 0.06,
+    });
+    let (g1, g2, t, f) = (0.05, 0.2, 0.05, 200.0);
+    let truth = GMix::gauss(0.01, 0.0, g1, g2, t, f).unwrap();
+    let im = truth.convolve(&psf).render(41, 41, &jac);
+    let obs = MultiBandObsList::single(obs_of(im, 1.0, jac));
+    let mut rng = SfRng::from_seed(13);
+    let fit = fit_gauss(&obs, &[vec![psf]], None, 0.04, &[150.0], &mut rng, 2);
+    assert_eq!(fit.flags, 0);
+    assert!(
+        (fit.g[0] - g1).abs() < 1e-5 && (fit.g[1] - g2).abs() < 1e-5,
+        "{:?}",
+        fit.g
+    );
+    assert!(rel(fit.t, t) < 1e-5 && rel(fit.flux[0], f) < 1e-5);
+    assert!((fit.pars[0] - 0.01).abs() < 1e-6 && fit.pars[1].abs() < 1e-6);
+}
