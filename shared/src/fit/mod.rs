@@ -8,6 +8,22 @@
 //! Conventions are ngmix's (`metacal-ngmix.md` §0, §4, §5): sky coordinates (v, u) in arcsec
 //! relative to each Jacobian's reference pixel, `T = Irr + Icc` in arcsec², model pixels are the
 //! density at the pixel centre times the pixel area, pixels with weight ≤ 0 are dropped.
+//!
+//! ## Where this differs from ngmix, on purpose
+//! * LM is our own normal-equation Levenberg–Marquardt (private module `lm`) with MINPACK-like
+//!   `ftol`/`xtol` tests, not MINPACK's QR/trust-region `lmder`; it reaches the same minimum
+//!   (the noiseless tests recover g to 1e-5 and better), with a different path and `nfev`.
+//! * The prior rows use analytic derivatives (ngmix forward-differences them).
+//! * The fast model uses the v2.4.1 hard `χ² < 25` cut, not HEAD's apodised window, and our
+//!   own table+polynomial exp (relative error ~5e-9, below ngmix's 2e-6).
+//! * `s² = Σ_pixels r² / (npix − npar)` over every pixel residual: ngmix's `s_sq` skips the
+//!   first pixel residual and adds one empty slot (off-by-one, §4.4); we do not reproduce it.
+//!   The relative difference is `O(1/npix)`.
+//! * No flag for `T ≤ 0` at a converged galaxy solution (ngmix allows it; the PSF-convolved
+//!   model is still valid). With the default priors T is bounded below by 1e-5 anyway.
+//! * Adaptive moments also require the centroid to have converged (see [`admom`]).
+//! * Pixel loops only visit the box that contains `χ² < 25` of the model (the model is exactly
+//!   zero elsewhere, whose residuals enter through a precomputed `Σ (d·sqrt(w))²`).
 
 // `!(x > 0.0)` is used on purpose throughout: it is true for NaN, which must fail the check.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]

@@ -346,6 +346,10 @@ fn bad_input_flags() {
     w.set(3, 4, 0.0);
     let obsz = Observation::try_new(bad, w, None, None, jac, dummy_psf(&jac)).unwrap();
     assert_eq!(admom(&obsz, 0.05, &mut rng).flags, 0);
+    // an all-zero PSF image cannot be fitted: flagged, no panic
+    let pz = fit_psf(&PsfObs::new(Image::zeros(21, 21), 1.0, jac), &mut rng, 2);
+    assert_ne!(pz.flags & flags::PSF_FAILURE, 0);
+    assert!(admom_psf(&PsfObs::new(Image::zeros(21, 21), 1.0, jac), 0.05, &mut rng).flags != 0);
     // missing PSF list, empty observation list
     let f1 = fit_gauss(
         &MultiBandObsList::single(obs_of(im.clone(), 1.0, jac)),
