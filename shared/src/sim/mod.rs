@@ -1,28 +1,487 @@
-//! The simple-simulation model: regions, deterministic objects, presets.
+//! The simple-simulation model: regions, deterministic objects, presets of the paper's Table 3.
 //!
-//! PLACEHOLDER (interface only, being implemented): `SimSpec` will grow the full set of fields
-//! (galaxy and PSF models, magnitudes, sizes, ellipticity, stamp rule, ring twins).
+//! * [`SimSpec`]: plain data (serde); every field has a default (that of `basic-0.02`), so a
+//!   campaign file can give any subset, and [`SimSpec::with_overrides`] applies a TOML table on
+//!   top of a named preset.
+//! * [`regions`]: a region is a HEALPix nside = 512 nested pixel.
+//! * [`object_truth`]: object `index` of `region`, deterministic in (campaign seed, region,
+//!   index), the same in the four shear realisations.
+//! * [`stamp`]: the stamp rule (a multiple of 32 holding 99.5 % of the sheared object's flux).
+//!
+//! # How to render an object (for the render module / worker)
+//! For realisation `r` with applied shear `γ = job::realisation_shear(r, spec.shear)` and
+//! `t = object_truth(spec, seed, region, index)`:
+//! 1. build the round galaxy profile of `spec.galaxy` with flux `t.flux` (electrons) and its
+//!    half-light radius (for `BulgeDiskKnots`, the knots come from `t.knots_rng(seed)`);
+//! 2. rotate it by `t.rotation` (π/2 for a ring twin: for a round base profile this is a no-op,
+//!    for knots it turns their positions by 90°);
+//! 3. shear it by the intrinsic `t.g`, THEN by the applied `γ` (two successive reduced-shear
+//!    matrices on positions, `S(γ)·S(g)`, GalSim's `gal.shear(g).shear(γ)`; the ellipticity of
+//!    the result is `shape::shear_compose(g, γ)`);
+//! 4. convolve with the PSF of `spec.psf` and the square pixel of side `spec.pixel_scale`, and
+//!    draw on a `t.stamp × t.stamp` stamp with the simple Jacobian (`dudcol = dvdrow =
+//!    pixel_scale`, cross terms 0) with the object centre at the true centre
+//!    `((n−1)/2, (n−1)/2) + t.offset` (row, col);
+//! 5. noise, if `spec.noise`: from `t.noise_rng(seed)` (`Purpose::PixelNoise` keyed by
+//!    (region, index), so all four realisations get the same pixel noise): Gaussian sky noise
+//!    of variance `spec.sky_per_pixel()` e⁻ per pixel (the sky itself is subtracted), plus, if
+//!    `spec.poisson_object_noise`, the object's Poisson noise (variance = its expected counts
+//!    per pixel, Gaussian approximation, drawn from the same stream after the sky noise);
+//!    the weight map is `1/sky_per_pixel` (the object's variance is not in the weight, as in
+//!    the paper's simple sims). The metacal noise field uses `Purpose::MetacalNoise` with the
+//!    same key.
+//!
+//! Ring twins: with `spec.ring`, object 2k+1 is object 2k rotated by 90° on the sky (g → −g),
+//! same flux, offset and position, own pixel noise. A 180° rotation would cancel nothing
+//! (spin 2).
 
+pub mod object;
+pub mod photometry;
+pub mod regions;
+pub mod stamp;
+#[cfg(test)]
+mod tests;
+
+pub use object::{ObjectTruth, object_truth};
+pub use photometry::{Band, mag_to_electrons};
+pub use regions::regions_near;
+
+use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
+
+/// The galaxy light profile (round; sheared by the intrinsic and applied shears).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum GalaxyModel {
+    /// Gaussian of half-light radius `hlr` (arcsec).
+    Gaussian {
+        /// Half-light radius, arcsec.
+        hlr: f64,
+    },
+    /// Exponential disk (Sersic n = 1) of half-light radius `hlr` (arcsec).
+    Exponential {
+        /// Half-light radius, arcsec.
+        hlr: f64,
+    },
+    /// de Vaucouleurs (Sersic n = 4) of half-light radius `hlr` (arcsec).
+    DeVaucouleurs {
+        /// Half-light radius, arcsec.
+        hlr: f64,
+    },
+    /// de Vaucouleurs bulge + exponential disk + random knots (GalSim `RandomKnots`-like,
+    /// spread like the disk), fractions of the total flux.
+    BulgeDiskKnots {
+        /// Disk half-light radius, arcsec.
+        disk_hlr: f64,
+        /// Bulge half-light radius, arcsec.
+        bulge_hlr: f64,
+        /// Bulge flux fraction.
+        bulge_frac: f64,
+        /// Knots flux fraction (the disk gets `1 − bulge_frac − knot_frac`).
+        knot_frac: f64,
+        /// Number of knots.
+        n_knots: u32,
+    },
+}
+
+impl GalaxyModel {
+    /// The half-light radius reported in the truth (the disk's for bulge + disk + knots).
+    pub fn hlr(&self) -> f64 {
+        match *self {
+            GalaxyModel::Gaussian { hlr }
+            | GalaxyModel::Exponential { hlr }
+            | GalaxyModel::DeVaucouleurs { hlr } => hlr,
+            GalaxyModel::BulgeDiskKnots { disk_hlr, .. } => disk_hlr,
+        }
+    }
+}
+
+/// The PSF model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum PsfModel {
+    /// Gaussian of half-light radius `hlr` (arcsec); the paper's 0.089″ (FWHM 0.178″).
+    Gaussian {
+        /// Half-light radius, arcsec.
+        hlr: f64,
+    },
+    /// Moffat `(1 + (r/r_d)²)^(−β)` of full width at half maximum `fwhm` (arcsec).
+    Moffat {
+        /// Slope β (> 1 for a finite flux).
+        beta: f64,
+        /// FWHM, arcsec.
+        fwhm: f64,
+    },
+    /// NOT IMPLEMENTED YET: the Roman optical PSF (separate issue). Accepted by the parser so
+    /// a campaign can name it; [`SimSpec::validate`] rejects it with a clear message.
+    Roman {
+        /// Band (defaults to the spec's).
+        #[serde(default)]
+        band: Option<Band>,
+        /// Sensor chip assembly, 1..=18.
+        sca: u8,
+    },
+}
+
+/// The magnitude distribution (AB, in the spec's band).
+///
+/// STAND-IN: the paper draws magnitudes from a CANDELS-based catalogue we do not have. The
+/// presets use number counts `dN/dm ∝ 10^{0.3 m}` between 20 and 23.5 (mean ≈ 22.4): the slope
+/// is typical of near-IR counts at these depths; the faint limit keeps the optimal S/N of the
+/// presets' large galaxies (hlr 1″, basic sky) above ≈ 10 (the paper's catalogue was selected at
+/// S/N > 18 but had much smaller galaxies).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum MagnitudeDist {
+    /// Every object has the same magnitude.
+    Fixed {
+        /// AB magnitude.
+        mag: f64,
+    },
+    /// `dN/dm ∝ 10^{slope·m}` on [min, max).
+    PowerLaw {
+        /// Brightest magnitude.
+        min: f64,
+        /// Faintest magnitude.
+        max: f64,
+        /// Slope of log10 counts per magnitude (0 = uniform in m).
+        slope: f64,
+    },
+}
+
+/// Intrinsic ellipticity: each of g1, g2 Normal(0, sigma), redrawn while |g| ≥ max_g.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EllipticityDist {
+    /// Per-component σ before truncation (0.27 in the presets).
+    pub sigma: f64,
+    /// Truncation: |g| < max_g (0.9 in the presets).
+    pub max_g: f64,
+}
+
+impl Default for EllipticityDist {
+    fn default() -> Self {
+        Self {
+            sigma: 0.27,
+            max_g: 0.9,
+        }
+    }
+}
+
+impl EllipticityDist {
+    /// Per-component σ after truncation at |g| < max_g:
+    /// `σ_t² = σ² (1 − x e^{−x}/(1 − e^{−x}))` with `x = max_g²/(2σ²)` (0.2671 for 0.27, 0.9).
+    pub fn truncated_sigma(&self) -> f64 {
+        if self.sigma == 0.0 {
+            return 0.0;
+        }
+        let x = self.max_g * self.max_g / (2.0 * self.sigma * self.sigma);
+        let ex = (-x).exp();
+        self.sigma * (1.0 - x * ex / (1.0 - ex)).sqrt()
+    }
+}
 
 /// A simulation specification (plain data; a campaign file can override any field).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 pub struct SimSpec {
     /// Magnitude of the applied shear in each realisation.
     pub shear: f64,
+    /// Galaxy profile.
+    pub galaxy: GalaxyModel,
+    /// PSF profile.
+    pub psf: PsfModel,
+    /// Pixel scale, arcsec per pixel (Roman: 0.11).
+    pub pixel_scale: f64,
+    /// Band (H158).
+    pub band: Band,
+    /// Exposure time, seconds (Roman: 139.8).
+    pub exptime: f64,
+    /// Sky level over the exposure, e⁻ per arcsec² (basic 5714.36; doublesky 11428.72).
+    pub sky_level: f64,
+    /// Add pixel noise at all (off: noiseless images).
+    pub noise: bool,
+    /// Add the object's own Poisson noise (when `noise`).
+    pub poisson_object_noise: bool,
+    /// Magnitude distribution.
+    pub magnitudes: MagnitudeDist,
+    /// Intrinsic ellipticity distribution.
+    pub ellipticity: EllipticityDist,
+    /// Sub-pixel offsets are uniform in ±max_offset pixels in row and col (0.5).
+    pub max_offset: f64,
+    /// Ring twins: object 2k+1 is object 2k rotated by 90°.
+    pub ring: bool,
+    /// Stamps are multiples of this many pixels (32).
+    pub stamp_multiple: usize,
+    /// Fraction of the sheared object's flux a stamp must hold (0.995).
+    pub stamp_flux_fraction: f64,
+    /// Largest stamp side, pixels (a multiple of `stamp_multiple`; 512).
+    pub stamp_max: usize,
+    /// Force one stamp side for every object (timing comparisons, truncation tests).
+    pub stamp_override: Option<usize>,
+}
+
+impl Default for SimSpec {
+    /// The `basic-0.02` preset.
+    fn default() -> Self {
+        Self {
+            shear: 0.02,
+            galaxy: GalaxyModel::Gaussian { hlr: 1.0 },
+            psf: PsfModel::Gaussian { hlr: 0.089 },
+            pixel_scale: 0.11,
+            band: Band::H158,
+            exptime: 139.8,
+            sky_level: 5714.36,
+            noise: true,
+            poisson_object_noise: true,
+            magnitudes: MagnitudeDist::PowerLaw {
+                min: 20.0,
+                max: 23.5,
+                slope: 0.3,
+            },
+            ellipticity: EllipticityDist::default(),
+            max_offset: 0.5,
+            ring: false,
+            stamp_multiple: 32,
+            stamp_flux_fraction: 0.995,
+            stamp_max: 512,
+            stamp_override: None,
+        }
+    }
 }
 
 /// The named presets of the paper's Table 3.
 pub const PRESETS: &[&str] = &["basic-0.02", "basic-0.05", "basic-0.1", "doublesky-0.02"];
 
-/// A preset by name.
+/// A preset by name (`None` if unknown). All four: Gaussian galaxy hlr 1.0″, Gaussian PSF hlr
+/// 0.089″, 0.11″ pixels, H158, 139.8 s; they differ in shear and sky level.
 pub fn preset(name: &str) -> Option<SimSpec> {
-    let shear = match name {
-        "basic-0.02" | "doublesky-0.02" => 0.02,
-        "basic-0.05" => 0.05,
-        "basic-0.1" => 0.1,
+    let (shear, sky_level) = match name {
+        "basic-0.02" => (0.02, 5714.36),
+        "basic-0.05" => (0.05, 5714.36),
+        "basic-0.1" => (0.1, 5714.36),
+        "doublesky-0.02" => (0.02, 11428.72),
         _ => return None,
     };
-    Some(SimSpec { shear })
+    Some(SimSpec {
+        shear,
+        sky_level,
+        ..SimSpec::default()
+    })
+}
+
+pub(crate) fn roman_not_implemented() -> Error {
+    Error::Config {
+        field: "sim.psf".into(),
+        message:
+            "the Roman PSF is not implemented yet (separate issue); use `gaussian` or `moffat`"
+                .into(),
+    }
+}
+
+fn cfg(field: &str, message: impl Into<String>) -> Error {
+    Error::Config {
+        field: format!("sim.{field}"),
+        message: message.into(),
+    }
+}
+
+fn positive(field: &str, v: f64) -> Result<()> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(cfg(field, format!("must be finite and > 0, got {v}")))
+    }
+}
+
+impl SimSpec {
+    /// Electrons of an object of AB magnitude `mag` in this spec's band and exposure.
+    pub fn flux_of(&self, mag: f64) -> f64 {
+        mag_to_electrons(mag, self.band, self.exptime)
+    }
+
+    /// Sky electrons per pixel over the exposure, `sky_level · pixel_scale²` (the variance of
+    /// the sky noise); 69.14 e⁻ for the basic presets.
+    pub fn sky_per_pixel(&self) -> f64 {
+        self.sky_level * self.pixel_scale * self.pixel_scale
+    }
+
+    /// Checks every field; errors name the field as `sim.<path>`.
+    ///
+    /// # Errors
+    /// [`Error::Config`] for the first invalid field (the Roman PSF: "not implemented yet").
+    pub fn validate(&self) -> Result<()> {
+        if !(self.shear.is_finite() && self.shear > 0.0 && self.shear < 0.5) {
+            return Err(cfg(
+                "shear",
+                format!("must be in (0, 0.5), got {}", self.shear),
+            ));
+        }
+        match self.galaxy {
+            GalaxyModel::Gaussian { hlr }
+            | GalaxyModel::Exponential { hlr }
+            | GalaxyModel::DeVaucouleurs { hlr } => positive("galaxy.hlr", hlr)?,
+            GalaxyModel::BulgeDiskKnots {
+                disk_hlr,
+                bulge_hlr,
+                bulge_frac,
+                knot_frac,
+                n_knots,
+            } => {
+                positive("galaxy.disk_hlr", disk_hlr)?;
+                positive("galaxy.bulge_hlr", bulge_hlr)?;
+                for (f, v) in [
+                    ("galaxy.bulge_frac", bulge_frac),
+                    ("galaxy.knot_frac", knot_frac),
+                ] {
+                    if !(0.0..=1.0).contains(&v) {
+                        return Err(cfg(f, format!("must be in [0, 1], got {v}")));
+                    }
+                }
+                if bulge_frac + knot_frac > 1.0 {
+                    return Err(cfg(
+                        "galaxy.knot_frac",
+                        "bulge_frac + knot_frac must be ≤ 1",
+                    ));
+                }
+                if knot_frac > 0.0 && n_knots == 0 {
+                    return Err(cfg("galaxy.n_knots", "must be > 0 when knot_frac > 0"));
+                }
+            }
+        }
+        match self.psf {
+            PsfModel::Gaussian { hlr } => positive("psf.hlr", hlr)?,
+            PsfModel::Moffat { beta, fwhm } => {
+                if !(beta.is_finite() && beta > 1.0) {
+                    return Err(cfg("psf.beta", format!("must be > 1, got {beta}")));
+                }
+                positive("psf.fwhm", fwhm)?
+            }
+            PsfModel::Roman { .. } => return Err(roman_not_implemented()),
+        }
+        positive("pixel_scale", self.pixel_scale)?;
+        positive("exptime", self.exptime)?;
+        if !(self.sky_level.is_finite() && self.sky_level >= 0.0) {
+            return Err(cfg(
+                "sky_level",
+                format!("must be finite and ≥ 0, got {}", self.sky_level),
+            ));
+        }
+        if self.noise && self.sky_level == 0.0 {
+            return Err(cfg(
+                "sky_level",
+                "must be > 0 when noise is on (the weight is 1/sky)",
+            ));
+        }
+        match self.magnitudes {
+            MagnitudeDist::Fixed { mag } if !mag.is_finite() => {
+                return Err(cfg("magnitudes.mag", "must be finite"));
+            }
+            MagnitudeDist::PowerLaw { min, max, slope } => {
+                if !(min.is_finite() && max.is_finite() && min < max) {
+                    return Err(cfg(
+                        "magnitudes.max",
+                        format!("need finite min < max, got {min}, {max}"),
+                    ));
+                }
+                if !slope.is_finite() || slope.abs() > 2.0 {
+                    return Err(cfg(
+                        "magnitudes.slope",
+                        format!("must be in [−2, 2], got {slope}"),
+                    ));
+                }
+            }
+            _ => {}
+        }
+        let e = &self.ellipticity;
+        if !(e.sigma.is_finite() && e.sigma >= 0.0 && e.sigma <= 1.0) {
+            return Err(cfg(
+                "ellipticity.sigma",
+                format!("must be in [0, 1], got {}", e.sigma),
+            ));
+        }
+        // |g| < 1 composed with a shear |s| < 1 stays below 1, so max_g < 1 is enough.
+        if !(e.max_g > 0.0 && e.max_g < 1.0) {
+            return Err(cfg(
+                "ellipticity.max_g",
+                format!("must be in (0, 1), got {}", e.max_g),
+            ));
+        }
+        if !(self.max_offset.is_finite() && (0.0..=0.5).contains(&self.max_offset)) {
+            return Err(cfg(
+                "max_offset",
+                format!("must be in [0, 0.5] pixels, got {}", self.max_offset),
+            ));
+        }
+        if self.stamp_multiple == 0 || self.stamp_multiple > 4096 {
+            return Err(cfg("stamp_multiple", "must be in 1..=4096"));
+        }
+        if !(self.stamp_flux_fraction > 0.0 && self.stamp_flux_fraction < 1.0) {
+            return Err(cfg("stamp_flux_fraction", "must be in (0, 1)"));
+        }
+        if self.stamp_max < self.stamp_multiple
+            || !self.stamp_max.is_multiple_of(self.stamp_multiple)
+            || self.stamp_max > 8192
+        {
+            return Err(cfg(
+                "stamp_max",
+                "must be a multiple of stamp_multiple, at most 8192",
+            ));
+        }
+        if let Some(n) = self.stamp_override
+            && !(4..=8192).contains(&n)
+        {
+            return Err(cfg(
+                "stamp_override",
+                format!("must be in 4..=8192, got {n}"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Parses a full spec from TOML text (missing fields take `basic-0.02`'s values) and
+    /// validates it.
+    ///
+    /// # Errors
+    /// [`Error::Config`]: a parse error (unknown field, wrong type) or an invalid value.
+    pub fn from_toml(text: &str) -> Result<SimSpec> {
+        let spec: SimSpec = toml::from_str(text).map_err(|e| cfg("", e.message().to_string()))?;
+        spec.validate()?;
+        Ok(spec)
+    }
+
+    /// This spec with the fields of a TOML table laid over it (nested tables merge field by
+    /// field, except that a table whose `kind` changes replaces the old one), validated.
+    ///
+    /// # Errors
+    /// [`Error::Config`] naming the field for an unknown field, a wrong type or a bad value.
+    pub fn with_overrides(&self, overrides: &toml::Table) -> Result<SimSpec> {
+        let mut base = toml::Table::try_from(self).map_err(|e| cfg("", e.to_string()))?;
+        merge_tables(&mut base, overrides);
+        let spec: SimSpec = toml::Value::Table(base)
+            .try_into()
+            .map_err(|e: toml::de::Error| {
+                cfg(
+                    &overrides.keys().cloned().collect::<Vec<_>>().join(","),
+                    e.message().to_string(),
+                )
+            })?;
+        spec.validate()?;
+        Ok(spec)
+    }
+}
+
+fn merge_tables(base: &mut toml::Table, over: &toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o))
+                if b.get("kind") == o.get("kind") || o.get("kind").is_none() =>
+            {
+                merge_tables(b, o)
+            }
+            _ => {
+                base.insert(k.clone(), v.clone());
+            }
+        }
+    }
 }
