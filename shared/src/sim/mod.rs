@@ -44,7 +44,7 @@ mod tests;
 
 pub use object::{ObjectTruth, object_truth};
 pub use photometry::{Band, mag_to_electrons};
-pub use regions::regions_near;
+pub use regions::{check_region, regions_near};
 
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
@@ -280,8 +280,13 @@ pub(crate) fn roman_not_implemented() -> Error {
 }
 
 fn cfg(field: &str, message: impl Into<String>) -> Error {
+    let field = if field.is_empty() {
+        "sim".to_string()
+    } else {
+        format!("sim.{field}")
+    };
     Error::Config {
-        field: format!("sim.{field}"),
+        field,
         message: message.into(),
     }
 }

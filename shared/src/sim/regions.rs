@@ -2,6 +2,7 @@
 //!
 //! Angles at this API are in degrees (lon = RA, lat = Dec); cdshealpix works in radians.
 
+use crate::error::{Error, Result};
 use crate::rng::SfRng;
 use cdshealpix::nested;
 
@@ -33,9 +34,26 @@ pub fn pixel_of(lon_deg: f64, lat_deg: f64) -> u64 {
     )
 }
 
-/// The centre (lon, lat) of a region in degrees. `pixel` must be `< N_PIXELS` (else cdshealpix
-/// panics; [`super::SimSpec`] users get regions from [`regions_near`]).
+/// Checks that `region` is an nside-512 nested pixel index (`< N_PIXELS`); a worker should call
+/// this on a job's region before simulating it.
+///
+/// # Errors
+/// [`Error::InvalidInput`] naming the region.
+pub fn check_region(region: u64) -> Result<()> {
+    if region < N_PIXELS {
+        Ok(())
+    } else {
+        Err(Error::InvalidInput(format!(
+            "region {region} is not an nside-512 HEALPix pixel (< {N_PIXELS})"
+        )))
+    }
+}
+
+/// The centre (lon, lat) of a region in degrees; (NaN, NaN) when `pixel ≥ N_PIXELS`.
 pub fn pixel_center(pixel: u64) -> (f64, f64) {
+    if pixel >= N_PIXELS {
+        return (f64::NAN, f64::NAN);
+    }
     let (l, b) = nested::center(DEPTH, pixel);
     (l.to_degrees(), b.to_degrees())
 }
@@ -90,10 +108,14 @@ pub fn regions_near(lon_deg: f64, lat_deg: f64, count: usize) -> Vec<u64> {
 /// The HEALPix projection is equal-area and a pixel is a square in the projection plane, which
 /// cdshealpix's `sph_coo(hash, dx, dy)` maps affinely from (dx, dy) ∈ [0, 1)²; so a uniform
 /// (dx, dy) is uniform on the sphere inside the pixel, exactly, with no rejection loop (two
-/// uniforms from `rng`). `pixel` must be `< N_PIXELS`.
+/// uniforms from `rng`, drawn in any case). (NaN, NaN) when `pixel ≥ N_PIXELS`, see
+/// [`check_region`].
 pub fn position_in_pixel(rng: &mut SfRng, pixel: u64) -> (f64, f64) {
     let dx = rng.uniform();
     let dy = rng.uniform();
+    if pixel >= N_PIXELS {
+        return (f64::NAN, f64::NAN);
+    }
     let (l, b) = nested::sph_coo(DEPTH, pixel, dx, dy);
     (l.to_degrees(), b.to_degrees())
 }

@@ -111,6 +111,25 @@ fn toml_round_trip_and_override() {
         let back: SimSpec = toml::from_str(&text).unwrap();
         assert_eq!(p, back, "{name}:\n{text}");
     }
+    // Optional fields and the placeholder Roman variant survive a round trip too.
+    let odd = SimSpec {
+        stamp_override: Some(48),
+        psf: PsfModel::Roman {
+            band: Some(Band::J129),
+            sca: 7,
+        },
+        galaxy: GalaxyModel::BulgeDiskKnots {
+            disk_hlr: 0.5,
+            bulge_hlr: 0.2,
+            bulge_frac: 0.3,
+            knot_frac: 0.1,
+            n_knots: 10,
+        },
+        magnitudes: MagnitudeDist::Fixed { mag: 22.0 },
+        ..SimSpec::default()
+    };
+    let text = toml::to_string(&odd).unwrap();
+    assert_eq!(odd, toml::from_str::<SimSpec>(&text).unwrap(), "{text}");
     // A campaign overriding one field of a preset.
     let over: toml::Table = toml::from_str("stamp_override = 64\n[psf]\nhlr = 0.1\n").unwrap();
     let s = preset("doublesky-0.02")
@@ -277,29 +296,39 @@ fn regions_near_are_distinct_and_sorted_by_distance() {
     assert_eq!(regions_near(1.0, 1.0, 5), regions_near(1.0, 1.0, 5));
     assert!(regions_near(1.0, 1.0, 0).is_empty());
     assert!(regions_near(1.0, 1.0, 3).iter().all(|&h| h < N_PIXELS));
+    // A bad region is an error for the worker and NaN (not a panic) deeper down.
+    assert!(super::check_region(N_PIXELS).is_err() && super::check_region(N_PIXELS - 1).is_ok());
+    assert!(pixel_center(N_PIXELS).0.is_nan());
+    assert!(
+        object_truth(&SimSpec::default(), 1, N_PIXELS, 0)
+            .lon_deg
+            .is_nan()
+    );
 }
 
 #[test]
 fn positions_fall_inside_their_pixel_uniformly() {
     let mut rng = SfRng::from_seed(12);
-    // An equatorial, a polar-cap and a boundary pixel: all positions inside; the four depth-10
-    // children (equal areas) each get 1/4 of them (5σ: n = 8000, sd = √(n·3/16) = 39).
-    for &(lon, lat) in &[(10.0, 0.0), (200.0, 80.0), (45.0, 41.81)] {
+    // An equatorial, a polar-cap and a boundary pixel: all positions inside, and the 16 depth-11
+    // descendants (equal areas) equally populated: χ² with 15 dof below 45 (p ≈ 1e-4).
+    for &(lon, lat) in &[(10.0, 0.0), (200.0, 80.0), (45.0, 41.81), (0.0, -89.99)] {
         let pix = pixel_of(lon, lat);
-        let mut counts = [0u32; 4];
-        for _ in 0..8000 {
+        let n = 16_000;
+        let mut counts = [0u32; 16];
+        for _ in 0..n {
             let (l, b) = position_in_pixel(&mut rng, pix);
             assert_eq!(pixel_of(l, b), pix, "({l}, {b}) not in {pix}");
-            let child = cdshealpix::nested::hash(10, l.to_radians(), b.to_radians());
-            assert_eq!(child >> 2, pix);
-            counts[(child & 3) as usize] += 1;
-        }
-        for c in counts {
-            assert!(
-                (c as f64 - 2000.0).abs() < 5.0 * 39.0,
-                "{counts:?} at ({lon}, {lat})"
+            let sub = cdshealpix::nested::hash(
+                11,
+                l.to_radians().rem_euclid(std::f64::consts::TAU),
+                b.to_radians(),
             );
+            assert_eq!(sub >> 4, pix);
+            counts[(sub & 15) as usize] += 1;
         }
+        let e = n as f64 / 16.0;
+        let chi2: f64 = counts.iter().map(|&c| (c as f64 - e).powi(2) / e).sum();
+        assert!(chi2 < 45.0, "χ² {chi2} {counts:?} at ({lon}, {lat})");
     }
 }
 

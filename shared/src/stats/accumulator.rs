@@ -16,7 +16,8 @@ pub enum Resampling {
     #[default]
     Paired,
     /// Each realisation resampled on its own (the paper's `des_analysis.py` convention;
-    /// conservative, because it ignores the noise shared between realisations).
+    /// conservative, because it ignores the noise shared between realisations). Unlike that
+    /// script, the response is still recomputed in every replicate.
     Independent,
 }
 
