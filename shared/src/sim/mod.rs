@@ -311,6 +311,18 @@ impl SimSpec {
         self.sky_level * self.pixel_scale * self.pixel_scale
     }
 
+    /// Optimal (matched-filter) S/N of a round object of `flux` electrons in sky noise only,
+    /// treating the PSF-convolved object as the Gaussian of the stamp rule:
+    /// `S/N = F / sqrt(4π σ² · sky_per_pixel / pixel_scale²)` (σ² per axis in arcsec²).
+    /// About 9.8 at the presets' faint limit (mag 23.5). `None` for the Roman PSF.
+    pub fn optimal_snr(&self, flux: f64) -> Option<f64> {
+        let s2 = stamp::galaxy_sigma2(&self.galaxy)
+            + stamp::psf_sigma2(&self.psf).ok()?
+            + self.pixel_scale * self.pixel_scale / 12.0;
+        let area_pix = 4.0 * std::f64::consts::PI * s2 / (self.pixel_scale * self.pixel_scale);
+        Some(flux / (area_pix * self.sky_per_pixel()).sqrt())
+    }
+
     /// Checks every field; errors name the field as `sim.<path>`.
     ///
     /// # Errors

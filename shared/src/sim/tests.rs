@@ -26,6 +26,15 @@ fn presets_validate_and_differ_as_in_table_3() {
         2.0 * preset("basic-0.02").unwrap().sky_level
     );
     assert!(preset("basic-0.03").is_none());
+    // The faint limit of the stand-in magnitudes keeps the optimal S/N near 10 (as documented
+    // on MagnitudeDist): F(23.5) = 10^(−0.4·(23.5 − 15.074))·37570·139.8 = 2238 e⁻.
+    let b = preset("basic-0.02").unwrap();
+    let f = b.flux_of(23.5);
+    assert!((f / 2238.0 - 1.0).abs() < 1e-3, "{f}");
+    let snr = b.optimal_snr(f).unwrap();
+    assert!((9.0..11.0).contains(&snr), "{snr}");
+    let d = preset("doublesky-0.02").unwrap();
+    assert!((d.optimal_snr(f).unwrap() * 2f64.sqrt() / snr - 1.0).abs() < 1e-12);
     assert!((preset("basic-0.02").unwrap().sky_per_pixel() - 69.143_756).abs() < 1e-5);
 }
 
