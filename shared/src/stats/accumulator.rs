@@ -8,6 +8,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
+/// Count arrays per pass over the unit sums (replicates per batch when paired).
+pub const BATCH: usize = 8;
+
 /// How the bootstrap draws resampling units across the four realisations.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -268,8 +271,13 @@ impl BiasAccumulator {
     /// Replicate b draws `U` units with replacement (U = number of kept units) from
     /// `SfRng::for_key(seed, Purpose::Bootstrap, &[b])` (paired) or, per realisation s, from
     /// `&[b, s + 1]` (independent), recomputes the responses and the statistics from the
-    /// resampled sums. Replicates run in parallel with rayon; the result does not depend on the
-    /// thread count. Cost: O(n·U) time, O(U) memory per running replicate.
+    /// resampled sums. Replicates run in batches of [`BATCH`] (`BATCH/4` when independent;
+    /// one pass over the unit sums serves a whole batch, which keeps the memory traffic down)
+    /// in parallel with rayon; each replicate sums its units in order, so the result does not
+    /// depend on the thread count or the batching. Cost: O(n·U) time; memory 128 bytes per
+    /// unit plus `4·BATCH` bytes per unit for each running batch. Measured with
+    /// `timing_bootstrap_1e6`: 10⁶ units, 200 paired replicates, 3.6–7.7 s on 2 shared cores
+    /// (independent: 4× the draws, ≈ 18 s).
     pub fn bootstrap_with(
         &self,
         n: usize,
@@ -280,46 +288,63 @@ impl BiasAccumulator {
         let units = self.unit_sums();
         let nu = units.len();
         let (shear, step) = (self.shear, self.step);
-        let reps: Vec<Option<Stat>> = (0..n)
+        let ns = match resampling {
+            Resampling::Paired => 1,
+            Resampling::Independent => 4,
+        };
+        // BATCH count arrays per batch: BATCH replicates paired, BATCH/4 independent.
+        let per = (BATCH / ns).max(1);
+        let batches: Vec<std::ops::Range<usize>> = (0..n)
+            .step_by(per)
+            .map(|b0| b0..(b0 + per).min(n))
+            .collect();
+        let reps: Vec<Option<Stat>> = batches
             .into_par_iter()
-            .map(|b| {
-                let mut tot = [0.0; NSUM];
-                let mut counts = vec![0u32; nu];
-                match resampling {
-                    Resampling::Paired => {
-                        let mut rng = SfRng::for_key(seed, Purpose::Bootstrap, &[b as u64]);
+            .flat_map_iter(|range| {
+                let nb = range.len();
+                // counts[j·ns + s][u]: draws of unit u in replicate range.start + j (realisation
+                // s when independent). Each array is filled on its own so its random increments
+                // stay in cache; the pass below then streams the units once for the batch.
+                let mut counts = vec![vec![0u32; nu]; nb * ns];
+                for (j, b) in range.clone().enumerate() {
+                    for s in 0..ns {
+                        let key: &[u64] = match resampling {
+                            Resampling::Paired => &[b as u64],
+                            Resampling::Independent => &[b as u64, s as u64 + 1],
+                        };
+                        let mut rng = SfRng::for_key(seed, Purpose::Bootstrap, key);
+                        let c = &mut counts[j * ns + s];
                         for _ in 0..nu {
-                            counts[rng.below(nu as u64) as usize] += 1;
+                            c[rng.below(nu as u64) as usize] += 1;
                         }
-                        for (u, &c) in units.iter().zip(&counts) {
+                    }
+                }
+                let mut tots = vec![[0.0; NSUM]; nb];
+                for (u, vals) in units.iter().enumerate() {
+                    for (j, tot) in tots.iter_mut().enumerate() {
+                        if ns == 1 {
+                            let c = counts[j][u];
                             if c != 0 {
                                 let w = c as f64;
                                 for k in 0..NSUM {
-                                    tot[k] += w * u[k];
+                                    tot[k] += w * vals[k];
                                 }
                             }
-                        }
-                    }
-                    Resampling::Independent => {
-                        for s in 0..4 {
-                            counts.iter_mut().for_each(|c| *c = 0);
-                            let mut rng =
-                                SfRng::for_key(seed, Purpose::Bootstrap, &[b as u64, s as u64 + 1]);
-                            for _ in 0..nu {
-                                counts[rng.below(nu as u64) as usize] += 1;
-                            }
-                            for (u, &c) in units.iter().zip(&counts) {
+                        } else {
+                            for s in 0..4 {
+                                let c = counts[j * 4 + s][u];
                                 if c != 0 {
                                     let w = c as f64;
                                     for k in 4 * s..4 * s + 4 {
-                                        tot[k] += w * u[k];
+                                        tot[k] += w * vals[k];
                                     }
                                 }
                             }
                         }
                     }
                 }
-                stat_from_sums(&tot, shear, step)
+                tots.into_iter()
+                    .map(move |t| stat_from_sums(&t, shear, step))
             })
             .collect();
         let err = replicate_std(&reps)?;

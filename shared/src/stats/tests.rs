@@ -358,27 +358,47 @@ fn poisson_add_object_applies_the_all_four_rule() {
 #[test]
 #[ignore]
 fn timing_bootstrap_1e6() {
+    use std::time::Instant;
     let g = 0.02;
-    let t0 = std::time::Instant::now();
-    let acc = acc_of(&gaussian_rows(1_000_000, g, 0.7, 0.26, 0.1, false, 61), g);
-    let t1 = std::time::Instant::now();
-    let e = acc.estimate().unwrap();
-    let t2 = std::time::Instant::now();
-    let b = acc.bootstrap(DEFAULT_REPLICATES, 1).unwrap();
-    let t3 = std::time::Instant::now();
+    let mut acc = BiasAccumulator::new(g);
     let mut pb = PoissonBootstrap::new(g, DEFAULT_REPLICATES, 1);
-    let rows = gaussian_rows(100_000, g, 0.7, 0.26, 0.1, false, 62);
-    let t4 = std::time::Instant::now();
-    rows.iter().for_each(|r| pb.add_row(r));
-    let t5 = std::time::Instant::now();
+    let (mut t_add, mut t_pois, mut n_pois) = (0.0, 0.0, 0usize);
+    for chunk in 0..100u32 {
+        let mut rows = gaussian_rows(10_000, g, 0.7, 0.26, 0.1, false, 61 + chunk as u64);
+        rows.iter_mut().for_each(|r| r.object += 10_000 * chunk);
+        let t = Instant::now();
+        rows.iter().for_each(|r| acc.add(r));
+        t_add += t.elapsed().as_secs_f64();
+        if chunk < 5 {
+            let t = Instant::now();
+            rows.iter().for_each(|r| pb.add_row(r));
+            t_pois += t.elapsed().as_secs_f64();
+            n_pois += rows.len();
+        }
+    }
+    let t = Instant::now();
+    let e = acc.estimate().unwrap();
+    let t_est = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let b = acc.bootstrap(DEFAULT_REPLICATES, 1).unwrap();
+    let t_boot = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let bi = acc
+        .bootstrap_with(DEFAULT_REPLICATES, 1, Resampling::Independent)
+        .unwrap();
+    let t_ind = t.elapsed().as_secs_f64();
     println!(
-        "1e6 objects: build+add {:.2} s, estimate {:.3} s, bootstrap(200) {:.2} s (m1 {:.2e} ± {:.2e}); \
-         Poisson add_row {:.2} µs/row",
-        (t1 - t0).as_secs_f64(),
-        (t2 - t1).as_secs_f64(),
-        (t3 - t2).as_secs_f64(),
+        "{} objects on {} threads: add {:.3} µs/row, estimate {:.3} s, paired bootstrap(200) {:.2} s \
+         (m1 {:.2e} ± {:.2e}), independent {:.2} s (± {:.2e}); Poisson add_row {:.2} µs/row",
+        e.n_objects,
+        rayon::current_num_threads(),
+        t_add * 1e6 / (4.0 * e.n_objects as f64),
+        t_est,
+        t_boot,
         e.m1,
         b.m1_err,
-        (t5 - t4).as_secs_f64() * 1e6 / rows.len() as f64
+        t_ind,
+        bi.m1_err,
+        t_pois * 1e6 / n_pois as f64
     );
 }
