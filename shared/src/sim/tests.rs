@@ -137,6 +137,12 @@ fn toml_round_trip_and_override() {
         magnitudes: MagnitudeDist::Fixed { mag: 22.0 },
         ..SimSpec::default()
     };
+    let json = serde_json::to_string(&odd).unwrap(); // jobs may travel as JSON
+    assert_eq!(
+        odd,
+        serde_json::from_str::<SimSpec>(&json).unwrap(),
+        "{json}"
+    );
     let text = toml::to_string(&odd).unwrap();
     assert_eq!(odd, toml::from_str::<SimSpec>(&text).unwrap(), "{text}");
     // A campaign overriding one field of a preset.

@@ -176,6 +176,13 @@ fn incremental_in_any_order_equals_batch_and_merge() {
 }
 
 #[test]
+fn summary_json_tolerates_missing_fields() {
+    // An older summary.json without the cross terms still parses (fields default to 0).
+    let s: BiasSummary = serde_json::from_str(r#"{"n_objects": 3, "m1": 0.001}"#).unwrap();
+    assert_eq!((s.n_objects, s.m1, s.m12), (3, 0.001, 0.0));
+}
+
+#[test]
 fn empty_or_zero_response_gives_none() {
     assert!(BiasAccumulator::new(0.02).estimate().is_none());
     let mut acc = BiasAccumulator::new(0.02);
