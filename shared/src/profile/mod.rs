@@ -1,9 +1,24 @@
 //! Surface-brightness profiles with analytic Fourier transforms.
 //!
-//! PLACEHOLDER (interface only, being implemented): the signatures below are the contract the
-//! rest of the crate codes against.
+//! [`Profile`] holds the analytic profiles (Gaussian, exponential, Sérsic/de Vaucouleurs,
+//! Moffat, point-source knots, pixel box), their sums and transformations (shear, shift, flux,
+//! dilation, rotation, general linear maps); [`Convolution`] multiplies the k-values of any
+//! [`KValue`] components. Conventions: positions (u, v) in arcsec, k in rad/arcsec,
+//! `f̃(k) = ∫ f(x) e^{−i k·x} d²x`, surface brightness in flux per arcsec². maxk and stepk follow
+//! GalSim's default GSParams (`maxk_threshold` 1e-3, `folding_threshold` 5e-3,
+//! `stepk_minimum_hlr` 5).
 
 use num_complex::Complex64;
+
+mod analytic;
+mod convolution;
+mod moffat;
+mod sersic;
+pub mod special;
+
+pub use analytic::{EXP_HLR_PER_R0, FOLDING_THRESHOLD, MAXK_THRESHOLD, Profile, STEPK_MINIMUM_HLR};
+pub(crate) use analytic::{sinc_half, singular_values};
+pub use convolution::Convolution;
 
 /// Anything that can be evaluated in Fourier space: galaxies, PSFs (analytic or image-based,
 /// e.g. the Roman optical PSF), pixels. `ku`, `kv` are in radians per arcsec, conjugate to the
@@ -22,3 +37,6 @@ pub trait KValue: Send + Sync {
 
 /// A PSF model. It is a [`KValue`]; the Roman optical PSF implements it too.
 pub trait Psf: KValue {}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,159 @@
+//! Untruncated Moffat profiles `I(r) = (β−1)/(π r0²) (1 + r²/r0²)^{−β}`.
+//!
+//! The Fourier transform of the unit-flux, unit-r0 profile is
+//! `f̃(k) = 2^{1−ν} k^ν K_ν(k) / Γ(ν)` with ν = β − 1 (Hankel transform of `(1 + r²)^{−β}`).
+//! `k^ν K_ν(k)` comes from its integral representation ([`x_pow_nu_bessel_k`]); it is tabulated
+//! once per β on 0 ≤ k ≤ 60 (step 0.005, natural cubic spline) and evaluated directly below
+//! k = 0.05, where `k^{2ν}` terms make a spline inaccurate, and above the table (f̃ < 1e-20 there).
+
+use super::analytic::{FOLDING_THRESHOLD, MAXK_THRESHOLD, STEPK_MINIMUM_HLR};
+use super::special::{UniformSpline, ln_gamma, x_pow_nu_bessel_k};
+use std::cell::RefCell;
+use std::f64::consts::PI;
+use std::sync::RwLock;
+
+const K_STEP: f64 = 0.005;
+const K_TABLE_MAX: f64 = 60.0;
+const K_DIRECT: f64 = 0.05;
+
+#[derive(Debug)]
+pub(crate) struct MoffatInfo {
+    beta: f64,
+    /// 2^{1−ν}/Γ(ν).
+    pref: f64,
+    spline: UniformSpline,
+    maxk: f64,
+    stepk: f64,
+}
+
+impl MoffatInfo {
+    fn build(beta: f64) -> MoffatInfo {
+        let nu = beta - 1.0;
+        let pref = ((1.0 - nu) * 2f64.ln() - ln_gamma(nu)).exp();
+        let direct = |k: f64| {
+            if k == 0.0 {
+                1.0
+            } else {
+                pref * x_pow_nu_bessel_k(nu, k)
+            }
+        };
+        let nk = (K_TABLE_MAX / K_STEP).round() as usize + 1;
+        let vals: Vec<f64> = (0..nk).map(|i| direct(i as f64 * K_STEP)).collect();
+        let spline = UniformSpline::new(0.0, K_STEP, vals.clone());
+        // f̃ decreases monotonically: bisect for the threshold.
+        let i = vals
+            .iter()
+            .position(|&v| v < MAXK_THRESHOLD)
+            .unwrap_or(nk - 1)
+            .max(1);
+        let (mut lo, mut hi) = ((i - 1) as f64 * K_STEP, i as f64 * K_STEP);
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if direct(mid) > MAXK_THRESHOLD {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        let maxk = hi;
+        let r = (FOLDING_THRESHOLD.powf(1.0 / (1.0 - beta)) - 1.0).sqrt();
+        let hlr = (2f64.powf(1.0 / (beta - 1.0)) - 1.0).sqrt();
+        let stepk = PI / r.max(STEPK_MINIMUM_HLR * hlr);
+        MoffatInfo {
+            beta,
+            pref,
+            spline,
+            maxk,
+            stepk,
+        }
+    }
+
+    #[inline]
+    fn kvalue(&self, k: f64) -> f64 {
+        if (K_DIRECT..K_TABLE_MAX).contains(&k) {
+            self.spline.eval(k)
+        } else if k == 0.0 {
+            1.0
+        } else {
+            self.pref * x_pow_nu_bessel_k(self.beta - 1.0, k)
+        }
+    }
+}
+
+static CACHE: RwLock<Vec<(u64, &'static MoffatInfo)>> = RwLock::new(Vec::new());
+thread_local! {
+    static LOCAL: RefCell<Vec<(u64, &'static MoffatInfo)>> = const { RefCell::new(Vec::new()) };
+}
+
+fn info(beta: f64) -> &'static MoffatInfo {
+    let key = beta.to_bits();
+    if let Some(i) = LOCAL.with(|l| l.borrow().iter().find(|(k, _)| *k == key).map(|(_, i)| *i)) {
+        return i;
+    }
+    let found = CACHE
+        .read()
+        .ok()
+        .and_then(|v| v.iter().find(|(k, _)| *k == key).map(|(_, i)| *i));
+    let i = match found {
+        Some(i) => i,
+        None => {
+            let built: &'static MoffatInfo = Box::leak(Box::new(MoffatInfo::build(beta)));
+            match CACHE.write() {
+                Ok(mut v) => {
+                    if let Some((_, i)) = v.iter().find(|(k, _)| *k == key) {
+                        *i
+                    } else {
+                        v.push((key, built));
+                        built
+                    }
+                }
+                Err(_) => built,
+            }
+        }
+    };
+    LOCAL.with(|l| l.borrow_mut().push((key, i)));
+    i
+}
+
+/// Unit-flux, unit-r0 Fourier transform at |k|·r0 = `k`.
+#[inline]
+pub(crate) fn unit_kvalue(beta: f64, k: f64) -> f64 {
+    info(beta).kvalue(k)
+}
+
+/// maxk·r0.
+pub(crate) fn unit_maxk(beta: f64) -> f64 {
+    info(beta).maxk
+}
+
+/// stepk·r0.
+pub(crate) fn unit_stepk(beta: f64) -> f64 {
+    info(beta).stepk
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn beta_three_halves_is_exponential_in_k() {
+        // For β = 3/2 the transform is exactly e^{−k r0}.
+        for &k in &[0.0, 0.01, 0.2, 1.0, 3.3, 10.0, 30.0, 70.0] {
+            let got = unit_kvalue(1.5, k);
+            assert!((got - (-k as f64).exp()).abs() < 1e-10, "k={k}: {got}");
+        }
+    }
+
+    #[test]
+    fn beta_five_halves_closed_form() {
+        // ν = 3/2: K_{3/2}(k) = sqrt(π/2k) e^{−k}(1 + 1/k), so f̃ = (1 + k) e^{−k}.
+        for &k in &[0.0, 0.03, 0.5, 2.0, 7.7, 25.0] {
+            let got = unit_kvalue(2.5, k);
+            let exact = (1.0 + k) * (-k as f64).exp();
+            assert!((got - exact).abs() < 1e-10, "k={k}: {got} vs {exact}");
+        }
+        // maxk solves (1 + k) e^{−k} = 1e-3.
+        let mk = unit_maxk(2.5);
+        assert!(((1.0 + mk) * (-mk).exp() - 1e-3).abs() < 1e-9);
+    }
+}
