@@ -7,8 +7,8 @@
 //! f̃(k) = 2π ∫ I(r) J0(kr) r dr = (1/Γ(2n)) ∫₀^∞ e^{−u} u^{2n−1} J0(k (u/b)^n) du,
 //! ```
 //!
-//! a smooth integrand, integrated with 8-point Gauss–Legendre panels that each span at most π
-//! of the Bessel phase, out to where the remaining flux `Q(2n, U)` is below 1e-13. The table is
+//! a smooth integrand, integrated with 12-point Gauss–Legendre panels that each span at most 2π
+//! of the Bessel phase, out to where the remaining flux `Q(2n, U)` is below 1e-11. The table is
 //! a natural cubic spline in ln k on 1e-3 ≤ k·hlr ≤ 1e4 (step 0.02 in ln k). Below it the
 //! moment series `1 − k²⟨r²⟩/4 + k⁴⟨r⁴⟩/64 − k⁶⟨r⁶⟩/2304` is used; above `K_NUMERIC` the
 //! large-k series obtained by transforming the small-r expansion of I term by term,
@@ -30,8 +30,9 @@ use std::sync::{OnceLock, RwLock};
 const LN_K_MIN: f64 = -6.907_755_278_982_137; // ln 1e-3
 const LN_K_MAX: f64 = 9.210_340_371_976_184; // ln 1e4
 const LN_K_STEP: f64 = 0.02;
-/// Above this k·hlr the large-k series replaces the numerical integral.
-const K_NUMERIC: f64 = 40.0;
+/// Above this k·hlr the large-k series replaces the numerical integral (they agree to ~1e-10
+/// from k·hlr ≈ 3 for n ≤ 4 and to ~1e-9 at 12 for n = 6).
+const K_NUMERIC: f64 = 12.0;
 
 /// Everything about a unit-flux, unit-hlr Sérsic profile of one index.
 #[derive(Debug)]
@@ -89,10 +90,10 @@ impl SersicInfo {
 
         // Upper limit of the u integral.
         let mut umax = two_n + 10.0;
-        while gamma_q(two_n, umax) > 1e-13 {
+        while gamma_q(two_n, umax) > 1e-11 {
             umax *= 1.2;
         }
-        let (gx, gw) = gauss_legendre(8);
+        let (gx, gw) = gauss_legendre(12);
         let numeric = |k: f64| -> f64 {
             let bn = b.powf(-n);
             let phase = |u: f64| k * bn * u.powf(n);
@@ -100,7 +101,7 @@ impl SersicInfo {
             let mut u0 = 0.0;
             while u0 < umax {
                 let mut du = (umax - u0).min(0.5);
-                while phase(u0 + du) - phase(u0) > PI && du > 1e-12 {
+                while phase(u0 + du) - phase(u0) > 2.0 * PI && du > 1e-12 {
                     du *= 0.5;
                 }
                 let (mid, half) = (u0 + 0.5 * du, 0.5 * du);
@@ -303,7 +304,7 @@ mod tests {
         // The tabulated values just below K_NUMERIC come from the integral, those above from the
         // series; both sides of the switch must agree with the series evaluated directly.
         let i = info(4.0);
-        for &k in &[20.0, 30.0, 39.0] {
+        for &k in &[5.0, 11.0, 13.0, 30.0] {
             let s = asym_eval(&i.asym, k);
             let t = i.kvalue(k);
             assert!((s - t).abs() < 1e-8, "k={k}: series {s} table {t}");

@@ -103,11 +103,11 @@ fn gamma_q_cf(a: f64, x: f64, lnpre: f64) -> f64 {
 }
 
 /// Bessel function of the first kind J0(x) (power series below |x| = 8, the trapezoid rule on
-/// `J0(x) = (1/π)∫₀^π cos(x sin θ) dθ` up to 30, the Hankel asymptotic expansion above;
+/// `J0(x) = (1/π)∫₀^π cos(x sin θ) dθ` up to 20, the Hankel asymptotic expansion above;
 /// absolute error below ~1e-13).
 pub fn bessel_j0(x: f64) -> f64 {
     let x = x.abs();
-    if (8.0..30.0).contains(&x) {
+    if (8.0..20.0).contains(&x) {
         // Periodic analytic integrand: the trapezoid error is 2 Σ_m J_{2mN}(x), negligible for
         // 2N = 96 ≫ x.
         const N: usize = 48;
@@ -319,7 +319,7 @@ mod tests {
         assert!((bessel_j0(10.0) + 0.245_935_764_451_348_3).abs() < 1e-13);
         assert!((bessel_j0(8.0) - 0.171_650_807_137_553_9).abs() < 1e-13);
         // Continuity across the switches at 8 and 30.
-        for x0 in [8.0, 30.0] {
+        for x0 in [8.0, 20.0] {
             let a = bessel_j0(x0 - 1e-9);
             let b = bessel_j0(x0 + 1e-9);
             // |J0'| = |J1| < 0.3 there, so the change over 2e-9 is below 6e-10.
