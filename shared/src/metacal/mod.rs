@@ -1,3 +1,357 @@
-//! Metacalibration (ngmix recipe, psf = 'gauss' / 'azgauss').
+//! Metacalibration, the ngmix recipe for `psf = 'gauss'` and `'azgauss'`
+//! (`metacal-ngmix.md` §1–2, `roman-galsim.md` §7).
 //!
-//! PLACEHOLDER (interface only, being implemented).
+//! For one [`Observation`]: deconvolve the image by the Lanczos-15 interpolant of its PSF image
+//! (GalSim's deconvolution rule), shear by `±step` in g1 and g2 (GalSim's area-preserving
+//! reduced-shear matrix, about the stamp's true centre), reconvolve with a round Gaussian target
+//! derived once from the PSF (`'gauss'` or `'azgauss'`) and dilated by `1 + 2|step|`, and
+//! point-sample on the original grid and WCS with no extra pixel. `noshear` uses the same
+//! target. All five types share one deconvolved k-grid and one target derivation.
+//!
+//! **Noise symmetrisation** (`fixnoise`): a noise field (drawn from `1/weight`, or `obs.noise`)
+//! is rotated by +90°, put through the same operator, rotated back and added; the weight is
+//! halved. Image and rotated noise are processed together as one complex field
+//! `image + i·noise`: the operator is real-linear and maps real images to real images.
+//!
+//! **Masked pixels.** ngmix interpolates through bad pixels; here a pixel with weight ≤ 0 or a
+//! nonzero bit mask is replaced, before the operator, by its 180°-symmetric partner about the
+//! stamp centre when that one is good, else by 0. The noise field is not filled (simulated
+//! noise there uses the median error, as ngmix does). Weights and masks are copied unchanged.
+//!
+//! **Output PSF.** The dilated target point-sampled on a PSF-sized stamp with the PSF Jacobian,
+//! flux = sum of the input PSF image, Jacobian centre reset to the stamp centre; PSF weight
+//! `(5e4/max)²` as in ngmix. ngmix also adds one `N(0, max/5e4)` field to the PSF images when
+//! given an rng; that is [`MetacalConfig::psf_noise`], off by default (the fits then see the
+//! exact Gaussian).
+//!
+//! **Accuracy and sizes.** The output FFT grid is `n_out = good(max(2·max(stamp, PSF size), 64))`
+//! (128 for 64² stamps, 96 for 48²); the k-grid of the deconvolved stamp is tabulated on a
+//! `2·n_out` padded grid (4× the stamp) and read with the Quintic kernel at the sheared
+//! frequencies. See the tests for the measured agreement with analytic Gaussians and with a
+//! doubled output grid.
+//!
+//! **Known differences from GalSim/ngmix.** GalSim Quintic-interpolates `Z` and `P` separately
+//! and divides; here `Z/P` is tabulated on the grid and interpolated (the `maxk` cut is applied
+//! exactly at the sheared point); PSF maxk is measured on the shared padded grid; the Lanczos FT
+//! is tabulated differently. These change output pixels at the ~1e-5 level of the peak.
+
+pub mod lanczos;
+
+mod kgrid;
+mod operator;
+mod target;
+
+#[cfg(test)]
+mod tests;
+#[cfg(test)]
+mod tests_target;
+
+use crate::error::{Error, Result};
+use crate::image::Image;
+use crate::observation::{MultiBandObsList, Observation, PsfObs};
+use crate::rng::SfRng;
+use crate::row::MetacalType;
+use num_complex::Complex64 as C64;
+use serde::{Deserialize, Serialize};
+
+pub use kgrid::good_fft_size;
+
+/// The round Gaussian reconvolution PSF recipe.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TargetPsf {
+    /// ngmix `'gauss'`: the smallest |k| where the PSF k-image drops below 1e-2 of its flux;
+    /// the target is 3e-3 there.
+    Gauss,
+    /// ngmix `'azgauss'`: the annular average crosses 3e-2 of the flux; the target is 9e-3 there.
+    AzGauss,
+}
+
+/// Metacal settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct MetacalConfig {
+    /// Shear step (dimensionless reduced shear), default 0.01.
+    pub step: f64,
+    /// Target PSF recipe, default `Gauss`.
+    pub target: TargetPsf,
+    /// Noise symmetrisation (ngmix `fixnoise`), default true. Needs square stamps.
+    pub fixnoise: bool,
+    /// Use `obs.noise` as the noise field when present (ngmix `use_noise_image`), default true;
+    /// otherwise draw `N(0,1)·sqrt(1/weight)` from the rng.
+    pub use_noise_image: bool,
+    /// Add one `N(0, max(psf)/5e4)` field to every output PSF image, as ngmix does when given an
+    /// rng. Default false: the output PSF is the exact target Gaussian.
+    pub psf_noise: bool,
+}
+
+impl Default for MetacalConfig {
+    fn default() -> Self {
+        Self { step: 0.01, target: TargetPsf::Gauss, fixnoise: true, use_noise_image: true, psf_noise: false }
+    }
+}
+
+/// The five metacal observations of one input observation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MetacalResult {
+    /// Indexed by `MetacalType as usize`: noshear, 1p, 1m, 2p, 2m.
+    pub obs: [Observation; 5],
+    /// σ of the reconvolution Gaussian in arcsec, after the `1 + 2|step|` dilation.
+    pub target_sigma: f64,
+}
+
+/// Internal knobs used by the tests (output grid factor, ngmix's −dk/2 grid offset).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Knobs {
+    pub out_factor: f64,
+    pub offset_grid: bool,
+}
+
+impl Default for Knobs {
+    fn default() -> Self {
+        Self { out_factor: 2.0, offset_grid: true }
+    }
+}
+
+/// σ (arcsec) of the target Gaussian for a PSF observation, **before** the metacal dilation.
+///
+/// # Errors
+/// [`Error::InvalidInput`] for non-finite pixels or a singular Jacobian, [`Error::Metacal`] if
+/// the PSF sums to ≤ 0 or its k-image never crosses the threshold.
+pub fn target_sigma(psf: &PsfObs, kind: TargetPsf) -> Result<f64> {
+    check_psf(psf)?;
+    let (pr, pc) = psf.image.shape();
+    let n_pad = good_fft_size(4 * pr.max(pc));
+    let m = operator::build_psf(psf.image.data(), pr, pc, &psf.jacobian, &psf.jacobian, n_pad, kind, true)?;
+    Ok(m.sigma_t)
+}
+
+/// Metacalibrates one observation: the five types with the same target PSF.
+///
+/// Draws from `rng` only when a noise field must be simulated (`fixnoise` without a usable
+/// `obs.noise`: one normal deviate per pixel, row-major) and then, if `psf_noise`, one field for
+/// the PSF images.
+///
+/// # Errors
+/// Typed errors naming the problem: non-finite pixels, a PSF that sums to ≤ 0, all weights
+/// ≤ 0, a non-square stamp with `fixnoise`, inconsistent shapes, a singular Jacobian.
+pub fn metacal(obs: &Observation, cfg: &MetacalConfig, rng: &mut SfRng) -> Result<MetacalResult> {
+    metacal_with(obs, cfg, rng, Knobs::default())
+}
+
+/// Metacalibrates every epoch of every band independently (each with its own target), and
+/// returns one [`MultiBandObsList`] per type, indexed by `MetacalType as usize`.
+///
+/// # Errors
+/// The first error of any epoch.
+pub fn metacal_multiband(
+    obs: &MultiBandObsList,
+    cfg: &MetacalConfig,
+    rng: &mut SfRng,
+) -> Result<[MultiBandObsList; 5]> {
+    let mut out: [MultiBandObsList; 5] = Default::default();
+    for band in &obs.bands {
+        let mut lists: [Vec<Observation>; 5] = Default::default();
+        for o in band {
+            let r = metacal(o, cfg, rng)?;
+            for (l, ob) in lists.iter_mut().zip(r.obs) {
+                l.push(ob);
+            }
+        }
+        for (o, l) in out.iter_mut().zip(lists) {
+            o.bands.push(l);
+        }
+    }
+    Ok(out)
+}
+
+fn check_psf(psf: &PsfObs) -> Result<()> {
+    if !psf.image.all_finite() {
+        return Err(Error::InvalidInput("PSF image has non-finite pixels".into()));
+    }
+    if psf.image.nrow() == 0 || psf.image.ncol() == 0 {
+        return Err(Error::InvalidInput("PSF image is empty".into()));
+    }
+    check_jac(&psf.jacobian, "PSF jacobian")?;
+    Ok(())
+}
+
+fn check_jac(j: &crate::jacobian::Jacobian, what: &str) -> Result<()> {
+    let d = j.det();
+    if !d.is_finite() || d == 0.0 || ![j.row0, j.col0].iter().all(|v| v.is_finite()) {
+        return Err(Error::InvalidInput(format!("{what} is singular or not finite (det {d})")));
+    }
+    Ok(())
+}
+
+fn check_obs(obs: &Observation, cfg: &MetacalConfig) -> Result<()> {
+    let shape = obs.image.shape();
+    if shape.0 == 0 || shape.1 == 0 {
+        return Err(Error::InvalidInput("image is empty".into()));
+    }
+    if obs.weight.shape() != shape {
+        return Err(Error::ShapeMismatch { what: "weight", expected: shape, actual: obs.weight.shape() });
+    }
+    if let Some(n) = &obs.noise {
+        if n.shape() != shape {
+            return Err(Error::ShapeMismatch { what: "noise", expected: shape, actual: n.shape() });
+        }
+    }
+    if let Some(m) = &obs.bmask {
+        if m.len() != shape.0 * shape.1 {
+            return Err(Error::ShapeMismatch { what: "bmask", expected: shape, actual: (m.len(), 1) });
+        }
+    }
+    if !obs.image.all_finite() {
+        return Err(Error::InvalidInput("image has non-finite (NaN or inf) pixels".into()));
+    }
+    if !obs.weight.all_finite() {
+        return Err(Error::InvalidInput("weight has non-finite pixels".into()));
+    }
+    if !obs.weight.data().iter().any(|&w| w > 0.0) {
+        return Err(Error::InvalidInput("all weights are ≤ 0 (no usable pixel)".into()));
+    }
+    if cfg.fixnoise && !obs.image.is_square() {
+        return Err(Error::InvalidInput(format!(
+            "noise symmetrisation (fixnoise) needs a square stamp, got {}×{}",
+            shape.0, shape.1
+        )));
+    }
+    if !(cfg.step.is_finite() && cfg.step.abs() < 0.5) {
+        return Err(Error::Config { field: "metacal.step".into(), message: format!("{} not in (-0.5, 0.5)", cfg.step) });
+    }
+    check_jac(&obs.jacobian, "jacobian")?;
+    check_psf(&obs.psf)
+}
+
+/// Image with bad pixels (weight ≤ 0 or bmask ≠ 0) replaced by their 180°-symmetric partner
+/// when good, else 0.
+pub(crate) fn fill_bad(obs: &Observation) -> Vec<f64> {
+    let (nr, nc) = obs.image.shape();
+    let w = obs.weight.data();
+    let bad = |i: usize| w[i] <= 0.0 || obs.bmask.as_ref().is_some_and(|m| m[i] != 0);
+    let src = obs.image.data();
+    let mut out = src.to_vec();
+    for i in 0..nr * nc {
+        if bad(i) {
+            let (r, c) = (i / nc, i % nc);
+            let j = (nr - 1 - r) * nc + (nc - 1 - c);
+            out[i] = if bad(j) { 0.0 } else { src[j] };
+        }
+    }
+    out
+}
+
+/// ngmix's simulated noise: `N(0,1)·sqrt(1/w)`, the median error of the positive-weight pixels
+/// where `w ≤ 0`. Draws one deviate per pixel in row-major order.
+pub(crate) fn simulate_noise(weight: &Image, rng: &mut SfRng) -> Image {
+    let mut errs: Vec<f64> = weight.data().iter().filter(|&&w| w > 0.0).map(|&w| (1.0 / w).sqrt()).collect();
+    errs.sort_by(|a, b| a.total_cmp(b));
+    let med = if errs.is_empty() {
+        1e15
+    } else if errs.len() % 2 == 1 {
+        errs[errs.len() / 2]
+    } else {
+        0.5 * (errs[errs.len() / 2 - 1] + errs[errs.len() / 2])
+    };
+    let (nr, nc) = weight.shape();
+    let mut out = Image::zeros(nr, nc);
+    for (o, &w) in out.data_mut().iter_mut().zip(weight.data()) {
+        let e = if w > 0.0 { (1.0 / w).sqrt() } else { med };
+        *o = rng.normal() * e;
+    }
+    out
+}
+
+pub(crate) fn metacal_with(obs: &Observation, cfg: &MetacalConfig, rng: &mut SfRng, knobs: Knobs) -> Result<MetacalResult> {
+    check_obs(obs, cfg)?;
+    let (nr, nc) = obs.image.shape();
+    let (pr, pc) = obs.psf.image.shape();
+
+    // The complex field: filled image + i·(noise rotated by +90°).
+    let img = fill_bad(obs);
+    let z: Vec<C64> = if cfg.fixnoise {
+        let noise = match (&obs.noise, cfg.use_noise_image) {
+            (Some(n), true) => {
+                if !n.all_finite() {
+                    return Err(Error::InvalidInput("noise image has non-finite pixels".into()));
+                }
+                n.clone()
+            }
+            _ => simulate_noise(&obs.weight, rng),
+        };
+        let rot = noise.rot90(1);
+        img.iter().zip(rot.data()).map(|(&a, &b)| C64::new(a, b)).collect()
+    } else {
+        img.iter().map(|&a| C64::new(a, 0.0)).collect()
+    };
+
+    let (n_out, n_pad) = operator::sizes(nr, nc, (pr, pc), knobs.out_factor);
+    let psf = operator::build_psf(
+        obs.psf.image.data(),
+        pr,
+        pc,
+        &obs.psf.jacobian,
+        &obs.jacobian,
+        n_pad,
+        cfg.target,
+        knobs.offset_grid,
+    )?;
+    let sigma = psf.sigma_t * (1.0 + 2.0 * cfg.step.abs());
+    let dec = operator::deconvolve(&z, nr, nc, &obs.jacobian, &psf, n_out);
+
+    // Output PSF.
+    let psf_max = obs.psf.image.max();
+    let psf_err = psf_max / 5e4;
+    let mut psf_img = gaussian_stamp(pr, pc, &obs.psf.jacobian, sigma, psf.flux);
+    if cfg.psf_noise {
+        for v in psf_img.data_mut() {
+            *v += psf_err * rng.normal();
+        }
+    }
+    let psf_w = if psf_err > 0.0 { 1.0 / (psf_err * psf_err) } else { 1.0 };
+    let (pcr, pcc) = obs.psf.image.true_center();
+    let psf_out = PsfObs::new(psf_img, psf_w, obs.psf.jacobian.with_center(pcr, pcc));
+
+    let mut weight = obs.weight.clone();
+    if cfg.fixnoise {
+        for w in weight.data_mut() {
+            if *w > 0.0 {
+                *w = 1.0 / (1.0 / *w + 1.0 / *w);
+            }
+        }
+    }
+
+    let mut outs: Vec<Observation> = Vec::with_capacity(5);
+    for t in MetacalType::ALL {
+        let (g1, g2) = t.shear(cfg.step);
+        let out = dec.draw(g1, g2, sigma)?;
+        let mut image = Image::from_vec(nr, nc, out.iter().map(|v| v.re).collect())?;
+        if cfg.fixnoise {
+            let im = Image::from_vec(nr, nc, out.iter().map(|v| v.im).collect())?;
+            image.add_assign(&im.rot90(3));
+        }
+        outs.push(Observation {
+            image,
+            weight: weight.clone(),
+            noise: obs.noise.clone(),
+            bmask: obs.bmask.clone(),
+            jacobian: obs.jacobian,
+            psf: psf_out.clone(),
+        });
+    }
+    let obs: [Observation; 5] = outs.try_into().map_err(|_| Error::Metacal("internal: type count".into()))?;
+    Ok(MetacalResult { obs, target_sigma: sigma })
+}
+
+/// A round Gaussian of σ `sigma` (arcsec) and total flux `flux`, point-sampled (density × pixel
+/// area) on an `nr × nc` stamp centred on its true centre, with the Jacobian's linear part.
+pub(crate) fn gaussian_stamp(nr: usize, nc: usize, jac: &crate::jacobian::Jacobian, sigma: f64, flux: f64) -> Image {
+    let (cr, cc) = ((nr as f64 - 1.0) / 2.0, (nc as f64 - 1.0) / 2.0);
+    let j = jac.with_center(cr, cc);
+    let norm = flux * j.area() / (2.0 * std::f64::consts::PI * sigma * sigma);
+    Image::from_fn(nr, nc, |r, c| {
+        let (v, u) = j.vu(r as f64, c as f64);
+        norm * (-(u * u + v * v) / (2.0 * sigma * sigma)).exp()
+    })
+}
