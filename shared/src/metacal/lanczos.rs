@@ -37,7 +37,7 @@ pub fn sine_integral(x: f64) -> f64 {
     } else {
         // Continued fraction for E1(i t) (modified Lentz), Si = π/2 + Im[h·e^{-it}].
         let tiny = 1e-300;
-        let (mut br, mut bi) = (1.0, t);
+        let (mut br, bi) = (1.0, t);
         let (mut cr, mut ci) = (1.0 / tiny, 0.0);
         let (mut dr, mut di) = cinv(br, bi);
         let (mut hr, mut hi) = (dr, di);

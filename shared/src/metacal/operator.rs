@@ -47,6 +47,9 @@ pub(crate) struct PsfModel {
     pub maxk: f64,
     /// Target σ before dilation (arcsec).
     pub sigma_t: f64,
+    /// Spacing (rad/arcsec) and even size `N` of the target-derivation k-image.
+    #[allow(dead_code)]
+    pub kimage: (f64, usize),
 }
 
 /// Grid sizes for a stamp: `n_out = good(max(f·max(stamp and PSF dims), 64))` with `f = out_factor`
@@ -93,10 +96,8 @@ pub(crate) fn build_psf(
     // index map: k = dk·(i, j) → q = Jpᵀ k → a = q / hp
     let jp = jt(pjac);
     let a = [[jp[0][0] * dk / hp, jp[0][1] * dk / hp], [jp[1][0] * dk / hp, jp[1][1] * dk / hp]];
-    let mut filled = 0usize;
     eval_mapped(&own, a, (-half, half), (-half, half), |_, _| true, |i, j, v| {
         re[((j + half) as usize) * side + (i + half) as usize] = v.re;
-        filled += 1;
     });
     let kim = KImage { re, n: nk, dk };
     let sigma_t = match kind {
@@ -138,7 +139,7 @@ pub(crate) fn build_psf(
         });
         ExtGrid { n: n_pad, e, len, data }
     };
-    Ok(PsfModel { grid, flux, maxk, sigma_t })
+    Ok(PsfModel { grid, flux, maxk, sigma_t, kimage: (dk, nk) })
 }
 
 /// The deconvolved k-grid of one complex stamp, ready to be sheared.
