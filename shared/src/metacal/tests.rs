@@ -104,3 +104,196 @@ fn gaussian_known_answer_all_types() {
         assert!(err < 1e-5, "{}: max |Δ| = {err:.3e} of the peak", t.name());
     }
 }
+
+fn noisy(s: &Setup, sigma_n: f64, seed: u64) -> (Observation, Image) {
+    let mut rng = SfRng::from_seed(seed);
+    let (n, _) = s.obs.image.shape();
+    let mut obs = s.obs.clone();
+    for v in obs.image.data_mut() {
+        *v += sigma_n * rng.normal();
+    }
+    obs.weight = Image::filled(n, n, 1.0 / (sigma_n * sigma_n));
+    let noise = Image::from_fn(n, n, |_, _| sigma_n * rng.normal());
+    (obs, noise)
+}
+
+/// ngmix `test_metacal_noise_image`: with a supplied noise image,
+/// `metacal(obs, fixnoise) == metacal(obs, no fixnoise) + rot90(metacal(rot90(noise, 1)), 3)`
+/// for every type (here to 1e-12 of the peak: the complex-field trick is the same operator).
+#[test]
+fn fixnoise_identity_with_noise_image() {
+    let s = setup(32, 0.263, 0.3, 0.382, (0.0, 0.0), (0.0, 0.0));
+    let (mut obs, noise) = noisy(&s, 0.5, 3);
+    obs.noise = Some(noise.clone());
+    let mut rng = SfRng::from_seed(9);
+    let cfg = MetacalConfig { use_noise_image: true, ..Default::default() };
+    let r = metacal(&obs, &cfg, &mut rng).unwrap();
+    let a = metacal(&obs, &nofix(), &mut rng).unwrap();
+    let mut nobs = obs.clone();
+    nobs.image = noise.rot90(1);
+    let b = metacal(&nobs, &nofix(), &mut rng).unwrap();
+    let peak = a.obs[0].image.max();
+    for t in 0..5 {
+        let mut expect = a.obs[t].image.clone();
+        expect.add_assign(&b.obs[t].image.rot90(3));
+        let err = max_abs_diff(&r.obs[t].image, &expect) / peak;
+        assert!(err < 1e-12, "type {t}: {err:e}");
+        // The output image differs from the input and from the no-fixnoise result.
+        assert!(max_abs_diff(&r.obs[t].image, &a.obs[t].image) > 1e-3 * peak);
+        // Weight exactly halved; noise image carried over unprocessed.
+        assert!(r.obs[t].weight.data().iter().zip(obs.weight.data()).all(|(x, y)| *x == y / 2.0));
+        assert_eq!(r.obs[t].noise.as_ref(), Some(&noise));
+    }
+    assert_eq!(a.obs[0].weight, obs.weight);
+}
+
+/// The simulated noise field (no noise image) is `N(0,1)·sqrt(1/w)` drawn row-major from the
+/// rng, so the identity holds with the same draws; fixed seeds give identical results.
+#[test]
+fn fixnoise_identity_simulated_and_deterministic() {
+    let s = setup(32, 0.263, 0.3, 0.382, (0.05, 0.0), (0.0, 0.0));
+    let (obs, _) = noisy(&s, 0.5, 4);
+    let r = metacal(&obs, &MetacalConfig::default(), &mut SfRng::from_seed(77)).unwrap();
+    let r2 = metacal(&obs, &MetacalConfig::default(), &mut SfRng::from_seed(77)).unwrap();
+    assert_eq!(r, r2);
+    let r3 = metacal(&obs, &MetacalConfig::default(), &mut SfRng::from_seed(78)).unwrap();
+    assert_ne!(r.obs[1].image, r3.obs[1].image);
+    let noise = simulate_noise(&obs.weight, &mut SfRng::from_seed(77));
+    let mut rng = SfRng::from_seed(1);
+    let a = metacal(&obs, &nofix(), &mut rng).unwrap();
+    let mut nobs = obs.clone();
+    nobs.image = noise.rot90(1);
+    let b = metacal(&nobs, &nofix(), &mut rng).unwrap();
+    let peak = a.obs[0].image.max();
+    for t in 0..5 {
+        let mut expect = a.obs[t].image.clone();
+        expect.add_assign(&b.obs[t].image.rot90(3));
+        assert!(max_abs_diff(&r.obs[t].image, &expect) / peak < 1e-12);
+    }
+    // use_noise_image = false ignores obs.noise and draws from the rng.
+    let mut with_noise = obs.clone();
+    with_noise.noise = Some(Image::filled(32, 32, 123.0));
+    let cfg = MetacalConfig { use_noise_image: false, ..Default::default() };
+    let r4 = metacal(&with_noise, &cfg, &mut SfRng::from_seed(77)).unwrap();
+    assert_eq!(r4.obs[2].image, r.obs[2].image);
+}
+
+/// Masked / zero-weight pixels are replaced by their 180°-symmetric partner (or 0 when that
+/// is bad too) before the operator: for a centred round galaxy a masked hot pixel leaves the
+/// result unchanged; a masked symmetric pair equals the result for an image with both zeroed.
+#[test]
+fn masked_pixels_are_filled_symmetrically() {
+    let s = setup(32, 0.263, 0.3, 0.382, (0.0, 0.0), (0.0, 0.0));
+    let clean = metacal(&s.obs, &nofix(), &mut SfRng::from_seed(1)).unwrap();
+    let mut bad = s.obs.clone();
+    bad.image.set(14, 17, 1e6);
+    bad.weight.set(14, 17, 0.0);
+    let mut m = vec![0u32; 32 * 32];
+    bad.image.set(3, 5, f64::MAX / 1e10);
+    m[3 * 32 + 5] = 1;
+    bad.bmask = Some(m);
+    let r = metacal(&bad, &nofix(), &mut SfRng::from_seed(1)).unwrap();
+    let peak = clean.obs[0].image.max();
+    for t in 0..5 {
+        assert!(max_abs_diff(&r.obs[t].image, &clean.obs[t].image) / peak < 1e-13);
+    }
+    // Both pixels of a symmetric pair bad: filled with 0.
+    let mut pair = s.obs.clone();
+    pair.weight.set(10, 12, 0.0);
+    pair.weight.set(21, 19, 0.0);
+    pair.image.set(10, 12, 5.0);
+    let mut zeroed = s.obs.clone();
+    zeroed.image.set(10, 12, 0.0);
+    zeroed.image.set(21, 19, 0.0);
+    let a = metacal(&pair, &nofix(), &mut SfRng::from_seed(1)).unwrap();
+    let b = metacal(&zeroed, &nofix(), &mut SfRng::from_seed(1)).unwrap();
+    assert!(max_abs_diff(&a.obs[1].image, &b.obs[1].image) / peak < 1e-13);
+}
+
+/// Bad input gives typed errors naming the problem, never a panic.
+#[test]
+fn bad_input_errors() {
+    let s = setup(32, 0.263, 0.3, 0.382, (0.0, 0.0), (0.0, 0.0));
+    let cfg = MetacalConfig::default();
+    let mut rng = SfRng::from_seed(1);
+    let err = |o: &Observation, c: &MetacalConfig| metacal(o, c, &mut SfRng::from_seed(1)).unwrap_err().to_string();
+
+    let mut o = s.obs.clone();
+    o.image.set(3, 3, f64::NAN);
+    assert!(err(&o, &cfg).contains("non-finite"), "{}", err(&o, &cfg));
+
+    let mut o = s.obs.clone();
+    o.psf.image.scale(-1.0);
+    assert!(err(&o, &cfg).contains("PSF image sums to"), "{}", err(&o, &cfg));
+    let mut o = s.obs.clone();
+    o.psf.image = Image::zeros(32, 32);
+    assert!(err(&o, &cfg).contains("PSF image sums to"));
+
+    let mut o = s.obs.clone();
+    o.weight = Image::zeros(32, 32);
+    assert!(err(&o, &cfg).contains("all weights"));
+
+    let jac = s.obs.jacobian;
+    let rect = Observation::simple(Image::filled(32, 30, 1.0), 1.0, jac, s.obs.psf.clone());
+    assert!(err(&rect, &cfg).contains("square"), "{}", err(&rect, &cfg));
+    // A rectangular stamp works without fixnoise.
+    assert!(metacal(&rect, &nofix(), &mut rng).is_ok());
+
+    let mut o = s.obs.clone();
+    o.weight = Image::filled(31, 32, 1.0);
+    assert!(matches!(metacal(&o, &cfg, &mut rng), Err(Error::ShapeMismatch { what: "weight", .. })));
+
+    let mut o = s.obs.clone();
+    o.psf.image.set(0, 0, f64::INFINITY);
+    assert!(err(&o, &cfg).contains("PSF image has non-finite"));
+
+    let mut o = s.obs.clone();
+    o.jacobian.dudcol = 0.0;
+    o.jacobian.dvdrow = 0.0;
+    assert!(err(&o, &cfg).contains("singular"));
+}
+
+/// Output PSF: the dilated target point-sampled on the PSF stamp, flux = sum(psf), Jacobian
+/// centre at the stamp centre, weight (5e4/max)²; the target σ is 1.02 × the undilated one.
+#[test]
+fn output_psf_is_the_dilated_target() {
+    let s = setup(32, 0.263, 0.3, 0.382, (0.0, 0.0), (0.0, 0.0));
+    let mut o = s.obs.clone();
+    o.psf.image.scale(3.0);
+    o.psf.jacobian.row0 = 3.0;
+    let r = metacal(&o, &nofix(), &mut SfRng::from_seed(1)).unwrap();
+    let st = target_sigma(&o.psf, TargetPsf::Gauss).unwrap();
+    assert!((r.target_sigma / (st * 1.02) - 1.0).abs() < 1e-14);
+    let p = &r.obs[3].psf;
+    let c = 15.5;
+    assert_eq!((p.jacobian.row0, p.jacobian.col0), (c, c));
+    let sig = r.target_sigma;
+    let expect = gauss_cov_image(32, 32, &o.psf.jacobian, [sig * sig, 0.0, sig * sig], 3.0, c, c);
+    assert!(max_abs_diff(&p.image, &expect) < 1e-14);
+    let w = (5e4 / o.psf.image.max()).powi(2);
+    assert!(p.weight.data().iter().all(|&x| (x / w - 1.0).abs() < 1e-12));
+    // psf_noise adds one field, shared by all types.
+    let cfg = MetacalConfig { fixnoise: false, psf_noise: true, ..Default::default() };
+    let rn = metacal(&o, &cfg, &mut SfRng::from_seed(1)).unwrap();
+    assert_ne!(rn.obs[0].psf.image, p.image);
+    assert_eq!(rn.obs[0].psf.image, rn.obs[4].psf.image);
+}
+
+/// Multi-band, multi-epoch: each epoch is processed independently with its own target.
+#[test]
+fn multiband_each_epoch_own_target() {
+    let a = setup(32, 0.263, 0.3, 0.382, (0.0, 0.0), (0.0, 0.0));
+    let b = setup(32, 0.263, 0.3, 0.5, (0.0, 0.0), (0.0, 0.0));
+    let mb = MultiBandObsList { bands: vec![vec![a.obs.clone(), b.obs.clone()], vec![b.obs.clone()]] };
+    let cfg = nofix();
+    let out = metacal_multiband(&mb, &cfg, &mut SfRng::from_seed(1)).unwrap();
+    let ra = metacal(&a.obs, &cfg, &mut SfRng::from_seed(1)).unwrap();
+    let rb = metacal(&b.obs, &cfg, &mut SfRng::from_seed(1)).unwrap();
+    for t in 0..5 {
+        assert_eq!(out[t].bands.len(), 2);
+        assert_eq!(out[t].bands[0][0], ra.obs[t]);
+        assert_eq!(out[t].bands[0][1], rb.obs[t]);
+        assert_eq!(out[t].bands[1][0], rb.obs[t]);
+    }
+    assert_ne!(out[0].bands[0][0].psf.image, out[0].bands[0][1].psf.image);
+}
