@@ -62,9 +62,36 @@ pub fn matinv(a: [[f64; 2]; 2]) -> [[f64; 2]; 2] {
     [[a[1][1] / d, -a[0][1] / d], [-a[1][0] / d, a[0][0] / d]]
 }
 
+/// A pair of k-values read with the same interpolation weights (stamp `z`, PSF `p`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub(crate) struct Pair {
+    pub z: C64,
+    pub p: C64,
+}
+
+impl std::ops::Add for Pair {
+    type Output = Pair;
+    #[inline]
+    fn add(self, o: Pair) -> Pair {
+        Pair { z: self.z + o.z, p: self.p + o.p }
+    }
+}
+
+impl std::ops::Mul<f64> for Pair {
+    type Output = Pair;
+    #[inline]
+    fn mul(self, w: f64) -> Pair {
+        Pair { z: self.z * w, p: self.p * w }
+    }
+}
+
+/// Element types a grid can hold and interpolate.
+pub(crate) trait KVal: Copy + Default + std::ops::Add<Output = Self> + std::ops::Mul<f64, Output = Self> {}
+impl<T: Copy + Default + std::ops::Add<Output = T> + std::ops::Mul<f64, Output = T>> KVal for T {}
+
 /// Values on an extended square frequency grid, column-major.
 #[derive(Clone, Debug)]
-pub(crate) struct ExtGrid {
+pub(crate) struct ExtGrid<T = C64> {
     /// Padded FFT size.
     pub n: usize,
     /// Margin on each side.
@@ -72,10 +99,10 @@ pub(crate) struct ExtGrid {
     /// Side length `n + 2e`.
     pub len: usize,
     /// `data[(a_col + off) * len + (a_row + off)]`, `off = n/2 + e`.
-    pub data: Vec<C64>,
+    pub data: Vec<T>,
 }
 
-impl ExtGrid {
+impl<T: KVal> ExtGrid<T> {
     #[inline]
     pub fn off(&self) -> i64 {
         (self.n / 2 + self.e) as i64
@@ -92,7 +119,7 @@ impl ExtGrid {
     }
 
     #[inline]
-    pub fn get(&self, acol: i64, arow: i64) -> C64 {
+    pub fn get(&self, acol: i64, arow: i64) -> T {
         let o = self.off();
         self.data[((acol + o) as usize) * self.len + (arow + o) as usize]
     }
@@ -187,13 +214,13 @@ pub(crate) fn ext_grid(
 /// restricted to the line and costs `~6·(columns + points)` per line instead of 36 per point.
 /// Points whose stencil leaves the grid are returned as zero. Calls `sink(m_col, m_row, v)`.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn eval_mapped(
-    grid: &ExtGrid,
+pub(crate) fn eval_mapped<T: KVal>(
+    grid: &ExtGrid<T>,
     a: [[f64; 2]; 2],
     (mc0, mc1): (i64, i64),
     (mr0, mr1): (i64, i64),
     inside: impl Fn(f64, f64) -> bool,
-    mut sink: impl FnMut(i64, i64, C64),
+    mut sink: impl FnMut(i64, i64, T),
 ) {
     // Choose the inner (varying) output axis so that A[0][inner] is the larger entry.
     let inner_is_col = a[0][0].abs() >= a[0][1].abs();
@@ -203,7 +230,7 @@ pub(crate) fn eval_mapped(
     let (glo, ghi) = (grid.lo() + 2, grid.hi() - 3);
     let len = grid.len;
     let off = grid.off();
-    let mut line: Vec<C64> = Vec::with_capacity(len);
+    let mut line: Vec<T> = Vec::with_capacity(len);
     let mut pts: Vec<(i64, f64)> = Vec::with_capacity((ir.1 - ir.0 + 1) as usize);
     for mo in or.0..=or.1 {
         let t = (a[1][ao] - s * a[0][ao]) * mo as f64;
@@ -234,14 +261,14 @@ pub(crate) fn eval_mapped(
             let y = s * ac as f64 + t;
             let (j0, w) = quintic_weights(y);
             if j0 < grid.lo() || j0 + 5 > grid.hi() {
-                line.push(C64::new(0.0, 0.0));
+                line.push(T::default());
                 continue;
             }
             let base = ((ac + off) as usize) * len + (j0 + off) as usize;
             let col = &grid.data[base..base + 6];
-            let mut acc = C64::new(0.0, 0.0);
+            let mut acc = T::default();
             for k in 0..6 {
-                acc += col[k] * w[k];
+                acc = acc + col[k] * w[k];
             }
             line.push(acc);
         }
@@ -250,9 +277,9 @@ pub(crate) fn eval_mapped(
             let (i0, w) = quintic_weights(x);
             let b = (i0 - c0) as usize;
             let seg = &line[b..b + 6];
-            let mut acc = C64::new(0.0, 0.0);
+            let mut acc = T::default();
             for k in 0..6 {
-                acc += seg[k] * w[k];
+                acc = acc + seg[k] * w[k];
             }
             if inner_is_col { sink(mi, mo, acc) } else { sink(mo, mi, acc) }
         }

@@ -44,6 +44,8 @@ mod target;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
+mod tests_grid;
+#[cfg(test)]
 mod tests_target;
 
 use crate::error::{Error, Result};

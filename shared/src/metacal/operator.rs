@@ -16,7 +16,7 @@
 //! applied exactly at each sheared frequency, not on the grid.
 
 use super::kgrid::{
-    ExtGrid, eval_mapped, ext_grid, good_fft_size, interpolated_maxk, interpolated_stepk, matinv, matmul,
+    ExtGrid, Pair, eval_mapped, ext_grid, good_fft_size, interpolated_maxk, interpolated_stepk, matinv, matmul,
     padded_dft, singular_values, with_fft,
 };
 use super::target::{KImage, azgauss_sigma, gauss_sigma};
@@ -52,11 +52,12 @@ pub(crate) struct PsfModel {
     pub kimage: (f64, usize),
 }
 
-/// Grid sizes for a stamp: `n_out = good(max(f·max(stamp and PSF dims), 64))` with `f = out_factor`
-/// (2 by default), `n_pad = 2·n_out`.
+/// Grid sizes for a stamp: `n_out = good(f·max(stamp and PSF dims, 64))` with `f = out_factor`
+/// (2 by default: at least 128, GalSim's minimum_fft_size, which is what GalSim uses for
+/// 44–64-pixel stamps), `n_pad = 2·n_out`.
 pub(crate) fn sizes(nrow: usize, ncol: usize, psf_dims: (usize, usize), out_factor: f64) -> (usize, usize) {
     let m = nrow.max(ncol).max(psf_dims.0).max(psf_dims.1);
-    let n_out = good_fft_size(((out_factor * m as f64).ceil() as usize).max(64));
+    let n_out = good_fft_size(((out_factor * m as f64).ceil() as usize).max((64.0 * out_factor) as usize));
     (n_out, 2 * n_out)
 }
 
@@ -142,9 +143,9 @@ pub(crate) fn build_psf(
     Ok(PsfModel { grid, flux, maxk, sigma_t, kimage: (dk, nk) })
 }
 
-/// The deconvolved k-grid of one complex stamp, ready to be sheared.
+/// The tabulated k-grids of one complex stamp and of its PSF, ready to be sheared.
 pub(crate) struct Deconvolved {
-    d: ExtGrid,
+    d: ExtGrid<Pair>,
     nrow: usize,
     ncol: usize,
     n_out: usize,
@@ -154,7 +155,10 @@ pub(crate) struct Deconvolved {
     psf_flux: f64,
 }
 
-/// Builds `D = Z/P` on the padded grid of the (complex) stamp `z`.
+/// Tabulates `Z` (the complex stamp's interpolant) next to `P` on the shared padded grid. Both
+/// are read with the same Quintic weights at each sheared frequency and divided there, as
+/// GalSim does (`Z/P` itself is singular where `P` vanishes, e.g. on the Nyquist lines of an
+/// even-sized PSF stamp centred between pixels, so it must not be interpolated).
 pub(crate) fn deconvolve(
     z: &[C64],
     nrow: usize,
@@ -164,16 +168,16 @@ pub(crate) fn deconvolve(
     n_out: usize,
 ) -> Deconvolved {
     let n_pad = psf.grid.n;
-    let dft = padded_dft(z, nrow, ncol, n_pad, true);
+    let dft = padded_dft(z, nrow, ncol, n_pad, false);
     let cent = ((ncol as f64 - 1.0) / 2.0, (nrow as f64 - 1.0) / 2.0);
-    let thr = KVALUE_ACCURACY * psf.flux;
-    let cap = 1.0 / thr;
     let pg = &psf.grid;
-    let d = ext_grid(&dft, n_pad, pg.e, cent, |ac, ar, v| {
-        let p = pg.get(ac, ar);
-        let an = p.norm();
-        if an >= thr { v / p } else { v * cap }
-    });
+    let zg = ext_grid(&dft, n_pad, pg.e, cent, |_, _, v| v);
+    let d = ExtGrid {
+        n: zg.n,
+        e: zg.e,
+        len: zg.len,
+        data: zg.data.iter().zip(&pg.data).map(|(&z, &p)| Pair { z, p }).collect(),
+    };
     let t = jt(jac);
     Deconvolved { d, nrow, ncol, n_out, jt: t, jt_inv: matinv(t), maxk: psf.maxk, psf_flux: psf.flux }
 }
@@ -196,7 +200,11 @@ impl Deconvolved {
         let h_out = 2.0 * PI / n as f64;
         // world k of an input index: k = J⁻ᵀ (h_pad a)
         let ji = self.jt_inv;
-        let maxk2 = self.maxk * self.maxk;
+        // Strictly inside the cut (relative margin 1e-9): frequencies exactly on the maxk circle
+        // (e.g. (π/scale, 0) when maxk is capped at Nyquist) are dropped deterministically. For an
+        // even PSF stamp centred between pixels P vanishes on the Nyquist lines, so that single
+        // mode would be amplified by the 1e5 cap; GalSim keeps or drops it by float rounding.
+        let maxk2 = self.maxk * self.maxk * (1.0 - 1e-9);
         let inside = |x: f64, y: f64| {
             let (qc, qr) = (h_pad * x, h_pad * y);
             let ku = ji[0][0] * qc + ji[0][1] * qr;
@@ -213,9 +221,13 @@ impl Deconvolved {
         let ph_c: Vec<C64> = (-mext..=mext).map(|mm| phase(mm, cc)).collect();
         let ph_r: Vec<C64> = (-mext..=mext).map(|mm| phase(mm, cr)).collect();
         let two_s2 = 0.5 * sigma * sigma;
+        let thr = KVALUE_ACCURACY * self.psf_flux;
+        let cap = 1.0 / thr;
         let gflux = self.psf_flux;
         let mut acc = vec![C64::new(0.0, 0.0); n * n]; // row-major [m_row][m_col], wrapped
-        eval_mapped(&self.d, a, (-mext, mext), (-mext, mext), inside, |mc, mr, v| {
+        eval_mapped(&self.d, a, (-mext, mext), (-mext, mext), inside, |mc, mr, zp: Pair| {
+            // GalSim's deconvolution rule.
+            let v = if zp.p.norm() >= thr { zp.z / zp.p } else { zp.z * cap };
             let (qc, qr) = (h_out * mc as f64, h_out * mr as f64);
             let ku = ji[0][0] * qc + ji[0][1] * qr;
             let kv = ji[1][0] * qc + ji[1][1] * qr;

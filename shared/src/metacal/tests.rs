@@ -54,7 +54,19 @@ pub(crate) struct Setup {
 /// point-sampled, noiseless, on an n×n stamp of `scale` arcsec pixels; the galaxy is centred at
 /// the stamp centre plus `(dr, dc)` pixels.
 pub(crate) fn setup(n: usize, scale: f64, sigma_g: f64, sigma_p: f64, gal_g: (f64, f64), off: (f64, f64)) -> Setup {
-    let jac = Jacobian::from_scale((n as f64 - 1.0) / 2.0, (n as f64 - 1.0) / 2.0, scale);
+    let c = (n as f64 - 1.0) / 2.0;
+    setup_jac(n, Jacobian::from_scale(c, c, scale), sigma_g, sigma_p, gal_g, off)
+}
+
+/// As [`setup`] with a general Jacobian (shared by image and PSF).
+pub(crate) fn setup_jac(
+    n: usize,
+    jac: Jacobian,
+    sigma_g: f64,
+    sigma_p: f64,
+    gal_g: (f64, f64),
+    off: (f64, f64),
+) -> Setup {
     let gal_cov = shear_cov([sigma_g * sigma_g, 0.0, sigma_g * sigma_g], gal_g.0, gal_g.1);
     let sp2 = sigma_p * sigma_p;
     let obs_cov = [gal_cov[0] + sp2, gal_cov[1], gal_cov[2] + sp2];
@@ -62,11 +74,35 @@ pub(crate) fn setup(n: usize, scale: f64, sigma_g: f64, sigma_p: f64, gal_g: (f6
     let c = (n as f64 - 1.0) / 2.0;
     let image = gauss_cov_image(n, n, &jac, obs_cov, flux, c + off.0, c + off.1);
     let np = n;
-    let pjac = Jacobian::from_scale((np as f64 - 1.0) / 2.0, (np as f64 - 1.0) / 2.0, scale);
+    let pjac = jac.with_center((np as f64 - 1.0) / 2.0, (np as f64 - 1.0) / 2.0);
     let pc = (np as f64 - 1.0) / 2.0;
     let psf_img = gauss_cov_image(np, np, &pjac, [sp2, 0.0, sp2], 1.0, pc, pc);
     let psf = PsfObs::new(psf_img, 1e6, pjac);
     Setup { obs: Observation::simple(image, 1e4, jac, psf), gal_cov, flux }
+}
+
+/// Known answer with a general (rotated, sheared, flipped-handedness) WCS: the metacal shear
+/// acts in world (u, v) coordinates, so each type must equal the analytic world-sheared galaxy
+/// ⊗ target drawn through the same Jacobian, to 5e-6 of the peak (measured ~8e-7).
+#[test]
+fn gaussian_known_answer_general_wcs() {
+    for jac in [
+        Jacobian::new(23.5, 23.5, 0.19, -0.03, 0.02, 0.21),
+        Jacobian::new(23.5, 23.5, 0.0, 0.2, 0.2, 0.0), // u along rows: a transposed grid
+    ] {
+        let s = setup_jac(48, jac, 0.297, 0.382, (0.08, 0.03), (0.0, 0.0));
+        let res = metacal(&s.obs, &nofix(), &mut SfRng::from_seed(1)).unwrap();
+        let sig = res.target_sigma;
+        for t in MetacalType::ALL {
+            let (g1, g2) = t.shear(0.01);
+            let gc = shear_cov(s.gal_cov, g1, g2);
+            let cov = [gc[0] + sig * sig, gc[1], gc[2] + sig * sig];
+            let expect = gauss_cov_image(48, 48, &jac, cov, s.flux, 23.5, 23.5);
+            let err = max_abs_diff(&res.obs[t as usize].image, &expect) / expect.max();
+            eprintln!("general wcs {}: {err:.2e}", t.name());
+            assert!(err < 5e-6, "{} jac {:?}: {err:.3e}", t.name(), jac);
+        }
+    }
 }
 
 fn max_abs_diff(a: &Image, b: &Image) -> f64 {
@@ -80,7 +116,7 @@ fn nofix() -> MetacalConfig {
 /// Main accuracy test: noiseless Gaussian galaxy ⊗ Gaussian PSF. The metacal noshear image must
 /// equal the analytic galaxy ⊗ dilated target (point-sampled), and every sheared type the
 /// analytic sheared galaxy (covariance sheared about the stamp centre, including the centroid
-/// shift of an off-centre object) ⊗ target, to 1e-5 of the peak.
+/// shift of an off-centre object) ⊗ target, to 5e-6 of the peak (measured ~1.1e-6).
 #[test]
 fn gaussian_known_answer_all_types() {
     let s = setup(48, 0.2, 0.297, 0.382, (0.1, -0.05), (0.3, -0.6));
@@ -101,7 +137,8 @@ fn gaussian_known_answer_all_types() {
         let got = &res.obs[t as usize].image;
         let peak = expect.max();
         let err = max_abs_diff(got, &expect) / peak;
-        assert!(err < 1e-5, "{}: max |Δ| = {err:.3e} of the peak", t.name());
+        eprintln!("known answer {}: max |Δ|/peak = {err:.2e}", t.name());
+        assert!(err < 5e-6, "{}: max |Δ| = {err:.3e} of the peak", t.name());
     }
 }
 

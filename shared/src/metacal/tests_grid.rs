@@ -1,0 +1,165 @@
+//! Output-grid size (wrap-around) check and an `#[ignore]`d timing test.
+//!
+//! Timing: `cargo test -p shearfarm --release --lib metacal::tests_grid::timing -- --ignored --nocapture`.
+
+use super::*;
+use crate::jacobian::Jacobian;
+
+/// Pixel-integrated round Gaussian (exact, via erf differences of a separable profile).
+fn pixel_gauss(n: usize, scale: f64, sigma: f64, flux: f64, r0: f64, c0: f64) -> Image {
+    let e = |a: f64| libm_erf(a / (std::f64::consts::SQRT_2 * sigma));
+    let f1 = |x: f64| 0.5 * (e((x + 0.5) * scale) - e((x - 0.5) * scale));
+    Image::from_fn(n, n, |r, c| flux * f1(r as f64 - r0) * f1(c as f64 - c0))
+}
+
+/// erf by Abramowitz–Stegun 7.1.26 is too crude; use the complementary series/continued
+/// fraction to ~1e-15 (enough for test images).
+fn libm_erf(x: f64) -> f64 {
+    let t = x.abs();
+    let v = if t < 2.5 {
+        // Taylor series erf(t) = 2/√π Σ (-1)^n t^(2n+1) / (n! (2n+1))
+        let mut sum = 0.0;
+        let mut term = t;
+        let mut n = 0.0;
+        loop {
+            let c = term / (2.0 * n + 1.0);
+            sum += c;
+            if c.abs() < 1e-17 {
+                break;
+            }
+            n += 1.0;
+            term *= -t * t / n;
+        }
+        sum * 2.0 / std::f64::consts::PI.sqrt()
+    } else {
+        // Continued fraction for erfc.
+        let mut f = 0.0;
+        for k in (1..60).rev() {
+            f = (k as f64 / 2.0) / (t + f);
+        }
+        1.0 - (-t * t).exp() / std::f64::consts::PI.sqrt() / (t + f)
+    };
+    if x < 0.0 { -v } else { v }
+}
+
+/// A `basic-0.02`-like stamp: Gaussian galaxy hlr 1.0″ ⊗ Gaussian PSF hlr 0.089″ with the pixel
+/// (0.11″ pixels, 64×64, strongly undersampled PSF), optionally with noise.
+pub(crate) fn basic_obs(noise_sigma: f64, seed: u64) -> Observation {
+    let n = 64;
+    let scale = 0.11;
+    let c = 31.5;
+    let sg: f64 = 1.0 / 1.177_410_022_515_474_7;
+    let sp: f64 = 0.089 / 1.177_410_022_515_474_7;
+    let jac = Jacobian::from_scale(c, c, scale);
+    // Galaxy ⊗ PSF is a Gaussian of σ² = sg² + sp², then pixel-integrated.
+    let mut image = pixel_gauss(n, scale, (sg * sg + sp * sp).sqrt(), 1e4, c, c);
+    let mut rng = SfRng::from_seed(seed);
+    for v in image.data_mut() {
+        *v += noise_sigma * rng.normal();
+    }
+    let psf = PsfObs::new(pixel_gauss(n, scale, sp, 1.0, c, c), 1e6, jac);
+    let w = if noise_sigma > 0.0 { 1.0 / (noise_sigma * noise_sigma) } else { 1.0 };
+    Observation::simple(image, w, jac, psf)
+}
+
+fn maxdiff(a: &Image, b: &Image) -> f64 {
+    a.data().iter().zip(b.data()).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+}
+
+fn rmsdiff(a: &Image, b: &Image) -> f64 {
+    (a.data().iter().zip(b.data()).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / a.data().len() as f64).sqrt()
+}
+
+fn with_unit_noise(o: &Observation, seed: u64) -> Observation {
+    let mut o = o.clone();
+    let mut rng = SfRng::from_seed(seed);
+    for v in o.image.data_mut() {
+        *v = rng.normal();
+    }
+    o
+}
+
+/// Output-grid choice. The default grid (`n_out = 2·max(stamp, 64)`: 128 for 64² stamps, the
+/// size GalSim uses) against a doubled one (256), every type:
+/// * noiseless `basic-0.02` galaxy (undersampled PSF): agree to 1e-5 of the peak (measured
+///   8e-8 for noshear, ~2e-6 for the sheared types, whose k-interpolation grid also changes),
+///   i.e. no wrap-around of the signal at the 1e-4 target;
+/// * unit white noise: GalSim's recipe cuts the deconvolution sharply at the PSF's maxk, where
+///   G/P is still 0.03–0.1, so the operator has long real-space tails and a noise field's
+///   pixels depend on the k-sampling at the 1e-3–1e-2 σ level (bounds below: rms 1e-2 σ
+///   for a well-sampled PSF and for the undersampled PSF on an odd, pixel-centred stamp).
+///   GalSim uses the same 128 grid, so we keep it;
+/// * **even-sized PSF stamps centred between pixels** (run with `SHEARFARM_EVEN_PSF=1` to see
+///   it): the PSF interpolant's FT vanishes exactly on the Nyquist lines, so for an
+///   undersampled PSF the deconvolution hits the 1e5 cap at sheared frequencies near (π, 0),
+///   where the target is still ~2e-3: the noise output then depends on which k-points are
+///   sampled at the 0.1 σ rms level (measured: 2p, 128 vs 256 grid). This is intrinsic to the
+///   recipe; use odd PSF stamps for undersampled PSFs;
+/// * a 64-point grid (no padding) is off by ~0.3 σ: real wrap-around (the test can fail).
+#[test]
+fn output_grid_has_no_wraparound() {
+    let cfg = MetacalConfig { fixnoise: false, ..Default::default() };
+    let k1 = Knobs { out_factor: 1.0, offset_grid: true };
+    let k2 = Knobs { out_factor: 2.0, offset_grid: true };
+    let k4 = Knobs { out_factor: 4.0, offset_grid: true };
+    let run = |o: &Observation, k: Knobs| metacal_with(o, &cfg, &mut SfRng::from_seed(1), k).unwrap();
+    let gal = basic_obs(0.0, 1);
+    let (a, b) = (run(&gal, k2), run(&gal, k4));
+    let peak = b.obs[0].image.max();
+    assert!((b.obs[0].image.sum() / 1e4 - 1.0).abs() < 1e-3, "flux {}", b.obs[0].image.sum());
+
+    let s = super::tests::setup(64, 0.2, 0.5, 0.4, (0.0, 0.0), (0.0, 0.0));
+    let well = with_unit_noise(&s.obs, 5);
+    let (wa, wb, wc) = (run(&well, k2), run(&well, k4), run(&well, k1));
+    let mut under = with_unit_noise(&gal, 6);
+    if std::env::var("SHEARFARM_EVEN_PSF").is_err() {
+        // Odd PSF stamp centred on a pixel: its interpolant does not vanish on the Nyquist lines.
+        let sp: f64 = 0.089 / 1.177_410_022_515_474_7;
+        under.psf = PsfObs::new(pixel_gauss(65, 0.11, sp, 1.0, 32.0, 32.0), 1e6, Jacobian::from_scale(32.0, 32.0, 0.11));
+    }
+    let (ua, ub) = (run(&under, k2), run(&under, k4));
+    let mut worst_small = 0.0f64;
+    for t in 0..5 {
+        let d = maxdiff(&a.obs[t].image, &b.obs[t].image) / peak;
+        let dw = maxdiff(&wa.obs[t].image, &wb.obs[t].image);
+        let rw = rmsdiff(&wa.obs[t].image, &wb.obs[t].image);
+        let du = maxdiff(&ua.obs[t].image, &ub.obs[t].image);
+        let ru = rmsdiff(&ua.obs[t].image, &ub.obs[t].image);
+        let ds = maxdiff(&wc.obs[t].image, &wb.obs[t].image);
+        eprintln!(
+            "type {t}: galaxy {d:.2e} of peak; noise, well-sampled PSF: max {dw:.2e} rms {rw:.2e} σ; \
+             undersampled: max {du:.2e} rms {ru:.2e} σ; 64-grid {ds:.2e} σ"
+        );
+        assert!(d < 1e-5, "type {t}: galaxy {d:.3e}");
+        assert!(dw < 2e-2 && rw < 1e-2, "type {t}: noise {dw:.3e} / {rw:.3e}");
+        assert!(du < 2e-2 && ru < 1e-2, "type {t}: undersampled noise {du:.3e} / {ru:.3e}");
+        worst_small = worst_small.max(ds);
+    }
+    assert!(worst_small > 0.1, "the unpadded grid should show wrap-around ({worst_small:.2e})");
+}
+
+/// Per-object cost of the full operator (5 types, fixnoise) on a 64×64 `basic-0.02` stamp.
+/// Run in release: see the module docs.
+#[test]
+#[ignore]
+fn timing() {
+    let obs = basic_obs(1.0, 2);
+    let cfg = MetacalConfig::default();
+    let mut rng = SfRng::from_seed(3);
+    for _ in 0..20 {
+        metacal(&obs, &cfg, &mut rng).unwrap();
+    }
+    let n = 300;
+    let t0 = std::time::Instant::now();
+    for _ in 0..n {
+        std::hint::black_box(metacal(&obs, &cfg, &mut rng).unwrap());
+    }
+    let dt = t0.elapsed().as_secs_f64() / n as f64;
+    eprintln!("metacal 64x64, 5 types, fixnoise: {:.3} ms/object", dt * 1e3);
+    let cfg2 = MetacalConfig { target: TargetPsf::AzGauss, ..cfg };
+    let t0 = std::time::Instant::now();
+    for _ in 0..n {
+        std::hint::black_box(metacal(&obs, &cfg2, &mut rng).unwrap());
+    }
+    eprintln!("azgauss: {:.3} ms/object", t0.elapsed().as_secs_f64() / n as f64 * 1e3);
+}
