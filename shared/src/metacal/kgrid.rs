@@ -62,29 +62,6 @@ pub fn matinv(a: [[f64; 2]; 2]) -> [[f64; 2]; 2] {
     [[a[1][1] / d, -a[0][1] / d], [-a[1][0] / d, a[0][0] / d]]
 }
 
-/// A pair of k-values read with the same interpolation weights (stamp `z`, PSF `p`).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub(crate) struct Pair {
-    pub z: C64,
-    pub p: C64,
-}
-
-impl std::ops::Add for Pair {
-    type Output = Pair;
-    #[inline]
-    fn add(self, o: Pair) -> Pair {
-        Pair { z: self.z + o.z, p: self.p + o.p }
-    }
-}
-
-impl std::ops::Mul<f64> for Pair {
-    type Output = Pair;
-    #[inline]
-    fn mul(self, w: f64) -> Pair {
-        Pair { z: self.z * w, p: self.p * w }
-    }
-}
-
 /// Element types a grid can hold and interpolate.
 pub(crate) trait KVal: Copy + Default + std::ops::Add<Output = Self> + std::ops::Mul<f64, Output = Self> {}
 impl<T: Copy + Default + std::ops::Add<Output = T> + std::ops::Mul<f64, Output = T>> KVal for T {}
@@ -119,6 +96,7 @@ impl<T: KVal> ExtGrid<T> {
     }
 
     #[inline]
+    #[allow(dead_code)]
     pub fn get(&self, acol: i64, arow: i64) -> T {
         let o = self.off();
         self.data[((acol + o) as usize) * self.len + (arow + o) as usize]
@@ -257,9 +235,13 @@ pub(crate) fn eval_mapped<T: KVal>(
         let c1 = (xmax.floor() as i64 + 3).min(grid.hi());
         // Pass 1: value on the line at every grid column c0..=c1.
         line.clear();
+        // Axis-aligned lines (s = 0) share one set of weights.
+        let flat = if s == 0.0 { Some(quintic_weights(t)) } else { None };
         for ac in c0..=c1 {
-            let y = s * ac as f64 + t;
-            let (j0, w) = quintic_weights(y);
+            let (j0, w) = match flat {
+                Some(jw) => jw,
+                None => quintic_weights(s * ac as f64 + t),
+            };
             if j0 < grid.lo() || j0 + 5 > grid.hi() {
                 line.push(T::default());
                 continue;

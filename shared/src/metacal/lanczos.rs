@@ -188,22 +188,28 @@ pub fn quintic_uval(u: f64) -> f64 {
     s.powi(5) * (s * (55.0 - 19.0 * p2) + 2.0 * c * (p2 - 27.0))
 }
 
+#[inline(always)]
+fn q_p1(a: f64) -> f64 {
+    1.0 + a * a * a * (-95.0 / 12.0 + a * (23.0 / 2.0 - 55.0 / 12.0 * a))
+}
+#[inline(always)]
+fn q_p2(a: f64) -> f64 {
+    (a - 1.0) * (a - 2.0) * (-23.0 / 4.0 + a * (29.0 / 2.0 + a * (-83.0 / 8.0 + 55.0 / 24.0 * a)))
+}
+#[inline(always)]
+fn q_p3(a: f64) -> f64 {
+    (a - 2.0) * (a - 3.0) * (a - 3.0) * (-9.0 / 4.0 + a * (25.0 / 12.0 - 11.0 / 24.0 * a))
+}
+
 /// The six Quintic weights for interpolating at position `x` (grid units): returns the first
-/// tap index `i0 = floor(x) − 2` and weights for taps `i0..i0+6`.
+/// tap index `i0 = floor(x) − 2` and weights for taps `i0..i0+6`. Branch-free: for a
+/// fractional part `f ∈ [0, 1)` each tap's distance lies in a known piece of the kernel.
 #[inline]
 pub fn quintic_weights(x: f64) -> (i64, [f64; 6]) {
     let fl = x.floor();
     let f = x - fl;
     let i0 = fl as i64 - 2;
-    // distances: x − (fl − 2 + j) = f + 2 − j
-    let w = [
-        quintic(f + 2.0),
-        quintic(f + 1.0),
-        quintic(f),
-        quintic(f - 1.0),
-        quintic(f - 2.0),
-        quintic(f - 3.0),
-    ];
+    let w = [q_p3(f + 2.0), q_p2(f + 1.0), q_p1(f), q_p1(1.0 - f), q_p2(2.0 - f), q_p3(3.0 - f)];
     (i0, w)
 }
 
@@ -298,6 +304,13 @@ mod tests {
             let (_, w) = quintic_weights(x);
             let s: f64 = w.iter().sum();
             assert!((s - 1.0).abs() < 1e-12);
+        }
+        for &x in &[0.0, 0.25, 0.999, -2.3, 7.5] {
+            let (i0, w) = quintic_weights(x);
+            for (j, wj) in w.iter().enumerate() {
+                let d = x - (i0 + j as i64) as f64;
+                assert!((wj - quintic(d)).abs() < 1e-13, "x={x} tap {j}");
+            }
         }
         // exact for quadratics
         let x: f64 = 3.37;

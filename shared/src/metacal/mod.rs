@@ -52,7 +52,6 @@ use crate::error::{Error, Result};
 use crate::image::Image;
 use crate::observation::{MultiBandObsList, Observation, PsfObs};
 use crate::rng::SfRng;
-use crate::row::MetacalType;
 use num_complex::Complex64 as C64;
 use serde::{Deserialize, Serialize};
 
@@ -288,24 +287,26 @@ pub(crate) fn metacal_with(obs: &Observation, cfg: &MetacalConfig, rng: &mut SfR
         img.iter().map(|&a| C64::new(a, 0.0)).collect()
     };
 
-    let (n_out, n_pad) = operator::sizes(nr, nc, (pr, pc), knobs.out_factor);
-    let psf = operator::build_psf(
+    let rec = operator::reconvolver(
+        nr,
+        nc,
+        &obs.jacobian,
         obs.psf.image.data(),
         pr,
         pc,
         &obs.psf.jacobian,
-        &obs.jacobian,
-        n_pad,
+        cfg.step,
         cfg.target,
+        knobs.out_factor,
         knobs.offset_grid,
     )?;
-    let sigma = psf.sigma_t * (1.0 + 2.0 * cfg.step.abs());
-    let dec = operator::deconvolve(&z, nr, nc, &obs.jacobian, &psf, n_out);
+    let sigma = rec.sigma;
+    let outs_c = rec.apply(&z);
 
     // Output PSF.
     let psf_max = obs.psf.image.max();
     let psf_err = psf_max / 5e4;
-    let mut psf_img = gaussian_stamp(pr, pc, &obs.psf.jacobian, sigma, psf.flux);
+    let mut psf_img = gaussian_stamp(pr, pc, &obs.psf.jacobian, sigma, rec.psf_flux);
     if cfg.psf_noise {
         for v in psf_img.data_mut() {
             *v += psf_err * rng.normal();
@@ -325,9 +326,7 @@ pub(crate) fn metacal_with(obs: &Observation, cfg: &MetacalConfig, rng: &mut SfR
     }
 
     let mut outs: Vec<Observation> = Vec::with_capacity(5);
-    for t in MetacalType::ALL {
-        let (g1, g2) = t.shear(cfg.step);
-        let out = dec.draw(g1, g2, sigma)?;
+    for out in outs_c {
         let mut image = Image::from_vec(nr, nc, out.iter().map(|v| v.re).collect())?;
         if cfg.fixnoise {
             let im = Image::from_vec(nr, nc, out.iter().map(|v| v.im).collect())?;

@@ -16,11 +16,12 @@
 //! applied exactly at each sheared frequency, not on the grid.
 
 use super::kgrid::{
-    ExtGrid, Pair, eval_mapped, ext_grid, good_fft_size, interpolated_maxk, interpolated_stepk, matinv, matmul,
+    ExtGrid, eval_mapped, ext_grid, good_fft_size, interpolated_maxk, interpolated_stepk, matinv, matmul,
     padded_dft, singular_values, with_fft,
 };
 use super::target::{KImage, azgauss_sigma, gauss_sigma};
 use super::TargetPsf;
+use crate::row::MetacalType;
 use crate::error::{Error, Result};
 use crate::jacobian::Jacobian;
 use num_complex::Complex64 as C64;
@@ -143,101 +144,241 @@ pub(crate) fn build_psf(
     Ok(PsfModel { grid, flux, maxk, sigma_t, kimage: (dk, nk) })
 }
 
-/// The tabulated k-grids of one complex stamp and of its PSF, ready to be sheared.
-pub(crate) struct Deconvolved {
-    d: ExtGrid<Pair>,
+/// Everything that depends on the PSF, the stamp geometry and the configuration but not on
+/// the stamp's pixels: the target, and for each shear the reconvolution-over-deconvolution
+/// factor on the output frequency grid,
+/// `H_t(m) = G(k_m)·e^{−i q_m·c} / P(Jᵀ S_t k_m)` (GalSim's deconvolution rule, 0 outside the
+/// maxk cut). Built once per distinct PSF (see [`reconvolver`]'s cache) and shared by all objects
+/// and all types, so a stamp costs one forward FFT, one Quintic interpolation of its own k-grid
+/// per sheared type and one inverse FFT per type.
+pub(crate) struct Reconvolver {
+    pub n_out: usize,
+    pub n_pad: usize,
     nrow: usize,
     ncol: usize,
-    n_out: usize,
-    jt: [[f64; 2]; 2],
+    /// Target σ after dilation (arcsec).
+    pub sigma: f64,
+    /// Target σ before dilation (arcsec).
+    #[allow(dead_code)]
+    pub sigma_t: f64,
+    /// Sum of the PSF image.
+    pub psf_flux: f64,
+    mext: i64,
+    /// Index maps `a = A_t m` (output index → padded-grid index) per type.
+    maps: [[[f64; 2]; 2]; 5],
+    /// Shears per type.
+    shears: [(f64, f64); 5],
+    /// `H_t` on `[−mext, mext]²`, row-major `[m_row][m_col]`.
+    h: [Vec<C64>; 5],
+    /// Inside-the-cut predicate parameters: `k = J⁻ᵀ (h_pad a)`, `|k|² ≤ maxk2`.
     jt_inv: [[f64; 2]; 2],
-    maxk: f64,
-    psf_flux: f64,
+    maxk2: f64,
 }
 
-/// Tabulates `Z` (the complex stamp's interpolant) next to `P` on the shared padded grid. Both
-/// are read with the same Quintic weights at each sheared frequency and divided there, as
-/// GalSim does (`Z/P` itself is singular where `P` vanishes, e.g. on the Nyquist lines of an
-/// even-sized PSF stamp centred between pixels, so it must not be interpolated).
-pub(crate) fn deconvolve(
-    z: &[C64],
+/// Cache key: exact bits of everything a [`Reconvolver`] depends on.
+#[derive(PartialEq)]
+struct Key {
+    psf: Vec<u64>,
+    dims: [usize; 4],
+    jacs: [u64; 12],
+    params: [u64; 4],
+}
+
+const CACHE_SIZE: usize = 4;
+
+thread_local! {
+    static CACHE: std::cell::RefCell<Vec<(Key, std::rc::Rc<Reconvolver>)>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// The [`Reconvolver`] for a stamp of `nrow × ncol` with Jacobian `ijac` and PSF `(psf, pjac)`,
+/// from a small per-thread cache (4 entries, most recent first) keyed on the exact PSF pixels,
+/// both Jacobians' linear parts, the sizes and the configuration. Simulations with one PSF
+/// therefore derive the target and the PSF tables once per thread.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn reconvolver(
+    nrow: usize,
+    ncol: usize,
+    ijac: &Jacobian,
+    psf: &[f64],
+    prow: usize,
+    pcol: usize,
+    pjac: &Jacobian,
+    step: f64,
+    kind: TargetPsf,
+    out_factor: f64,
+    offset_grid: bool,
+) -> Result<std::rc::Rc<Reconvolver>> {
+    let b = |v: f64| v.to_bits();
+    let key = Key {
+        psf: psf.iter().map(|&v| v.to_bits()).collect(),
+        dims: [nrow, ncol, prow, pcol],
+        jacs: [
+            b(ijac.dudcol),
+            b(ijac.dudrow),
+            b(ijac.dvdcol),
+            b(ijac.dvdrow),
+            b(pjac.dudcol),
+            b(pjac.dudrow),
+            b(pjac.dvdcol),
+            b(pjac.dvdrow),
+            0,
+            0,
+            0,
+            0,
+        ],
+        params: [b(step), kind as u64, b(out_factor), offset_grid as u64],
+    };
+    if let Some(r) = CACHE.with(|c| {
+        let mut c = c.borrow_mut();
+        let pos = c.iter().position(|(k, _)| *k == key)?;
+        let e = c.remove(pos);
+        let r = e.1.clone();
+        c.insert(0, e);
+        Some(r)
+    }) {
+        return Ok(r);
+    }
+    let (n_out, n_pad) = sizes(nrow, ncol, (prow, pcol), out_factor);
+    let model = build_psf(psf, prow, pcol, pjac, ijac, n_pad, kind, offset_grid)?;
+    let r = std::rc::Rc::new(build_reconvolver(&model, nrow, ncol, ijac, n_out, n_pad, step));
+    CACHE.with(|c| {
+        let mut c = c.borrow_mut();
+        c.insert(0, (key, r.clone()));
+        c.truncate(CACHE_SIZE);
+    });
+    Ok(r)
+}
+
+fn build_reconvolver(
+    psf: &PsfModel,
     nrow: usize,
     ncol: usize,
     jac: &Jacobian,
-    psf: &PsfModel,
     n_out: usize,
-) -> Deconvolved {
-    let n_pad = psf.grid.n;
-    let dft = padded_dft(z, nrow, ncol, n_pad, false);
-    let cent = ((ncol as f64 - 1.0) / 2.0, (nrow as f64 - 1.0) / 2.0);
-    let pg = &psf.grid;
-    let zg = ext_grid(&dft, n_pad, pg.e, cent, |_, _, v| v);
-    let d = ExtGrid {
-        n: zg.n,
-        e: zg.e,
-        len: zg.len,
-        data: zg.data.iter().zip(&pg.data).map(|(&z, &p)| Pair { z, p }).collect(),
-    };
+    n_pad: usize,
+    step: f64,
+) -> Reconvolver {
+    let sigma = psf.sigma_t * (1.0 + 2.0 * step.abs());
     let t = jt(jac);
-    Deconvolved { d, nrow, ncol, n_out, jt: t, jt_inv: matinv(t), maxk: psf.maxk, psf_flux: psf.flux }
-}
-
-impl Deconvolved {
-    /// The stamp for world shear `(g1, g2)` reconvolved with the round Gaussian of σ `sigma`
-    /// (arcsec), point-sampled on the input grid. Returns a complex row-major stamp.
-    pub fn draw(&self, g1: f64, g2: f64, sigma: f64) -> Result<Vec<C64>> {
-        let gsq = g1 * g1 + g2 * g2;
-        if gsq >= 1.0 {
-            return Err(Error::Metacal(format!("shear |g| = {} ≥ 1", gsq.sqrt())));
-        }
-        let f = 1.0 / (1.0 - gsq).sqrt();
-        let s = [[f * (1.0 + g1), f * g2], [f * g2, f * (1.0 - g1)]];
-        // q_in = Jᵀ S J⁻ᵀ q_out; index space: a_in = (h_out/h_pad) · M · m = 2 M m.
-        let m = matmul(matmul(self.jt, s), self.jt_inv);
-        let a = [[2.0 * m[0][0], 2.0 * m[0][1]], [2.0 * m[1][0], 2.0 * m[1][1]]];
-        let n = self.n_out;
-        let h_pad = 2.0 * PI / self.d.n as f64;
-        let h_out = 2.0 * PI / n as f64;
-        // world k of an input index: k = J⁻ᵀ (h_pad a)
-        let ji = self.jt_inv;
-        // Strictly inside the cut (relative margin 1e-9): frequencies exactly on the maxk circle
-        // (e.g. (π/scale, 0) when maxk is capped at Nyquist) are dropped deterministically. For an
-        // even PSF stamp centred between pixels P vanishes on the Nyquist lines, so that single
-        // mode would be amplified by the 1e5 cap; GalSim keeps or drops it by float rounding.
-        let maxk2 = self.maxk * self.maxk * (1.0 - 1e-9);
-        let inside = |x: f64, y: f64| {
-            let (qc, qr) = (h_pad * x, h_pad * y);
-            let ku = ji[0][0] * qc + ji[0][1] * qr;
-            let kv = ji[1][0] * qc + ji[1][1] * qr;
-            ku * ku + kv * kv <= maxk2
-        };
-        // Output index range: the disc |S k| ≤ maxk maps to |q_out| ≤ ‖Jᵀ‖‖S⁻¹‖ maxk.
-        let (jmaj, _) = singular_values(self.jt);
-        let smax = ((1.0 + gsq.sqrt()) / (1.0 - gsq).sqrt()).max(1.0);
-        let mext = ((jmaj * smax * self.maxk / h_out).ceil() as i64) + 2;
-        let cc = (self.ncol as f64 - 1.0) / 2.0;
-        let cr = (self.nrow as f64 - 1.0) / 2.0;
-        let phase = |mm: i64, c: f64| C64::from_polar(1.0, -h_out * mm as f64 * c);
-        let ph_c: Vec<C64> = (-mext..=mext).map(|mm| phase(mm, cc)).collect();
-        let ph_r: Vec<C64> = (-mext..=mext).map(|mm| phase(mm, cr)).collect();
-        let two_s2 = 0.5 * sigma * sigma;
-        let thr = KVALUE_ACCURACY * self.psf_flux;
-        let cap = 1.0 / thr;
-        let gflux = self.psf_flux;
-        let mut acc = vec![C64::new(0.0, 0.0); n * n]; // row-major [m_row][m_col], wrapped
-        eval_mapped(&self.d, a, (-mext, mext), (-mext, mext), inside, |mc, mr, zp: Pair| {
-            // GalSim's deconvolution rule.
-            let v = if zp.p.norm() >= thr { zp.z / zp.p } else { zp.z * cap };
+    let ji = matinv(t);
+    let h_out = 2.0 * PI / n_out as f64;
+    let h_pad = 2.0 * PI / n_pad as f64;
+    // The disc |S k| ≤ maxk maps to |q_out| ≤ ‖Jᵀ‖‖S⁻¹‖ maxk.
+    let (jmaj, _) = singular_values(t);
+    let g = step.abs();
+    let smax = ((1.0 + g) / (1.0 - g * g).sqrt()).max(1.0);
+    let mext = ((jmaj * smax * psf.maxk / h_out).ceil() as i64) + 2;
+    let side = (2 * mext + 1) as usize;
+    // Target × centring phase on the output grid.
+    let (cc, cr) = ((ncol as f64 - 1.0) / 2.0, (nrow as f64 - 1.0) / 2.0);
+    let phase = |mm: i64, c: f64| C64::from_polar(1.0, -h_out * mm as f64 * c);
+    let ph_c: Vec<C64> = (-mext..=mext).map(|mm| phase(mm, cc)).collect();
+    let ph_r: Vec<C64> = (-mext..=mext).map(|mm| phase(mm, cr)).collect();
+    let two_s2 = 0.5 * sigma * sigma;
+    let mut w = Vec::with_capacity(side * side);
+    for mr in -mext..=mext {
+        for mc in -mext..=mext {
             let (qc, qr) = (h_out * mc as f64, h_out * mr as f64);
             let ku = ji[0][0] * qc + ji[0][1] * qr;
             let kv = ji[1][0] * qc + ji[1][1] * qr;
-            let g = gflux * (-(ku * ku + kv * kv) * two_s2).exp();
-            let ph = ph_c[(mc + mext) as usize] * ph_r[(mr + mext) as usize];
-            let ic = mc.rem_euclid(n as i64) as usize;
-            let ir = mr.rem_euclid(n as i64) as usize;
-            acc[ir * n + ic] += v * (g * ph);
+            let gv = psf.flux * (-(ku * ku + kv * kv) * two_s2).exp();
+            w.push(ph_c[(mc + mext) as usize] * ph_r[(mr + mext) as usize] * gv);
+        }
+    }
+    // Strictly inside the cut (relative margin 1e-9): frequencies exactly on the maxk circle
+    // (e.g. (π/scale, 0) when maxk is capped at Nyquist) are dropped deterministically. For an
+    // even PSF stamp centred between pixels P vanishes on the Nyquist lines, so that single
+    // mode would be amplified by the 1e5 cap; GalSim keeps or drops it by float rounding.
+    let maxk2 = psf.maxk * psf.maxk * (1.0 - 1e-9);
+    let thr = KVALUE_ACCURACY * psf.flux;
+    let (thr2, cap) = (thr * thr, 1.0 / thr);
+    let shears: [(f64, f64); 5] = std::array::from_fn(|i| MetacalType::ALL[i].shear(step));
+    let mut maps = [[[0.0; 2]; 2]; 5];
+    let h: [Vec<C64>; 5] = std::array::from_fn(|i| {
+        let (g1, g2) = shears[i];
+        let f = 1.0 / (1.0 - g1 * g1 - g2 * g2).sqrt();
+        let s = [[f * (1.0 + g1), f * g2], [f * g2, f * (1.0 - g1)]];
+        // q_in = Jᵀ S J⁻ᵀ q_out; index space: a_in = (h_out/h_pad) · M · m.
+        let m = matmul(matmul(t, s), ji);
+        let r = h_out / h_pad;
+        let a = [[r * m[0][0], r * m[0][1]], [r * m[1][0], r * m[1][1]]];
+        maps[i] = a;
+        let inside = |x: f64, y: f64| inside_cut(ji, h_pad, maxk2, x, y);
+        let mut hv = vec![C64::new(0.0, 0.0); side * side];
+        eval_mapped(&psf.grid, a, (-mext, mext), (-mext, mext), inside, |mc, mr, p: C64| {
+            let idx = (mr + mext) as usize * side + (mc + mext) as usize;
+            // GalSim's deconvolution rule.
+            let pinv = if p.norm_sqr() >= thr2 { p.inv() } else { C64::new(cap, 0.0) };
+            hv[idx] = w[idx] * pinv;
         });
-        Ok(inverse_to_stamp(acc, n, self.nrow, self.ncol))
+        hv
+    });
+    Reconvolver {
+        n_out,
+        n_pad,
+        nrow,
+        ncol,
+        sigma,
+        sigma_t: psf.sigma_t,
+        psf_flux: psf.flux,
+        mext,
+        maps,
+        shears,
+        h,
+        jt_inv: ji,
+        maxk2,
+    }
+}
+
+#[inline]
+fn inside_cut(ji: [[f64; 2]; 2], h_pad: f64, maxk2: f64, x: f64, y: f64) -> bool {
+    let (qc, qr) = (h_pad * x, h_pad * y);
+    let ku = ji[0][0] * qc + ji[0][1] * qr;
+    let kv = ji[1][0] * qc + ji[1][1] * qr;
+    ku * ku + kv * kv <= maxk2
+}
+
+impl Reconvolver {
+    /// Applies the five metacal operators to the complex stamp `z` (row-major `nrow × ncol`),
+    /// returning the five complex output stamps in `MetacalType` order.
+    pub fn apply(&self, z: &[C64]) -> [Vec<C64>; 5] {
+        let dft = padded_dft(z, self.nrow, self.ncol, self.n_pad, false);
+        let cent = ((self.ncol as f64 - 1.0) / 2.0, (self.nrow as f64 - 1.0) / 2.0);
+        let zg = ext_grid(&dft, self.n_pad, MARGIN, cent, |_, _, v| v);
+        let h_pad = 2.0 * PI / self.n_pad as f64;
+        let (ji, maxk2) = (self.jt_inv, self.maxk2);
+        let inside = |x: f64, y: f64| inside_cut(ji, h_pad, maxk2, x, y);
+        let mext = self.mext;
+        let side = (2 * mext + 1) as usize;
+        let n = self.n_out;
+        let nn = n as i64;
+        std::array::from_fn(|t| {
+            let h = &self.h[t];
+            let mut acc = vec![C64::new(0.0, 0.0); n * n]; // row-major [m_row][m_col], wrapped
+            let mut sink = |mc: i64, mr: i64, v: C64| {
+                let hv = h[(mr + mext) as usize * side + (mc + mext) as usize];
+                let ic = mc.rem_euclid(nn) as usize;
+                let ir = mr.rem_euclid(nn) as usize;
+                acc[ir * n + ic] += v * hv;
+            };
+            let (g1, g2) = self.shears[t];
+            if g1 == 0.0 && g2 == 0.0 {
+                // No shear: the output frequencies are every other tabulated point; read them.
+                let lim = zg.n as i64 / 2 + zg.e as i64 - 1;
+                let r = (self.n_pad / self.n_out) as i64;
+                for mr in -mext..=mext {
+                    for mc in -mext..=mext {
+                        let (x, y) = (r * mc, r * mr);
+                        if x.abs() <= lim && y.abs() <= lim && inside(x as f64, y as f64) {
+                            sink(mc, mr, zg.get(x, y));
+                        }
+                    }
+                }
+            } else {
+                eval_mapped(&zg, self.maps[t], (-mext, mext), (-mext, mext), inside, sink);
+            }
+            inverse_to_stamp(acc, n, self.nrow, self.ncol)
+        })
     }
 }
 

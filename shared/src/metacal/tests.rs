@@ -3,6 +3,7 @@
 
 use super::*;
 use crate::jacobian::Jacobian;
+use crate::row::MetacalType;
 
 /// Point-sampled 2-D Gaussian (density × pixel area) with world covariance
 /// `[[cuu, cuv], [cuv, cvv]]` (arcsec²), centred at pixel `(r0, c0)`.

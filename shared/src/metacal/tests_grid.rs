@@ -163,3 +163,46 @@ fn timing() {
     }
     eprintln!("azgauss: {:.3} ms/object", t0.elapsed().as_secs_f64() / n as f64 * 1e3);
 }
+
+/// Stage timings (diagnostic): `cargo test -p shearfarm --lib metacal::tests_grid::stages -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn stages() {
+    use super::operator::{build_psf, reconvolver, sizes};
+    use num_complex::Complex64 as C64;
+    let obs = basic_obs(1.0, 2);
+    let (nr, nc) = obs.image.shape();
+    let (_, n_pad) = sizes(nr, nc, obs.psf.image.shape(), 2.0);
+    let z: Vec<C64> = obs.image.data().iter().map(|&v| C64::new(v, 0.5 * v)).collect();
+    let n = 50;
+    let t0 = std::time::Instant::now();
+    for _ in 0..n {
+        std::hint::black_box(
+            build_psf(obs.psf.image.data(), nr, nc, &obs.psf.jacobian, &obs.jacobian, n_pad, TargetPsf::Gauss, true)
+                .unwrap(),
+        );
+    }
+    let t1 = t0.elapsed().as_secs_f64() / n as f64;
+    let rec = |f: f64| {
+        reconvolver(nr, nc, &obs.jacobian, obs.psf.image.data(), nr, nc, &obs.psf.jacobian, 0.01, TargetPsf::Gauss, f, true)
+            .unwrap()
+    };
+    let t0 = std::time::Instant::now();
+    for i in 0..n {
+        // distinct out_factor bits defeat the cache
+        std::hint::black_box(rec(2.0 + 1e-12 * i as f64));
+    }
+    let t2 = t0.elapsed().as_secs_f64() / n as f64;
+    let r = rec(2.0);
+    let t0 = std::time::Instant::now();
+    for _ in 0..n {
+        std::hint::black_box(r.apply(&z));
+    }
+    let t3 = t0.elapsed().as_secs_f64() / n as f64;
+    eprintln!(
+        "psf model+target {:.3} ms, full reconvolver (uncached) {:.3} ms, apply 5 types {:.3} ms",
+        t1 * 1e3,
+        t2 * 1e3,
+        t3 * 1e3
+    );
+}
