@@ -3,9 +3,14 @@
 //! The coordinator and the worker exchange [`JobSpec`]s; a worker calls [`measure_object`]
 //! for each (variant, object) — in parallel, in any order — and streams the rows back.
 
+use crate::jacobian::Jacobian;
 use crate::measure::MeasureConfig;
-use crate::row::ShapeRow;
-use crate::sim::SimSpec;
+use crate::observation::{MultiBandObsList, Observation, PsfObs};
+use crate::profile::Profile;
+use crate::render::{add_gaussian_noise, draw_fft};
+use crate::rng::{Purpose, SfRng};
+use crate::row::{ShapeMeasurement, ShapeRow, Truth};
+use crate::sim::{GalaxyModel, ObjectTruth, PsfModel, SimSpec, object_truth};
 use serde::{Deserialize, Serialize};
 
 /// The four shear realisations: (+g, 0), (−g, 0), (0, +g), (0, −g).
@@ -58,41 +63,119 @@ impl JobSpec {
     }
 }
 
-/// Measures one object of one variant. Pure: the same inputs give the same row, bit for bit.
-///
-/// PLACEHOLDER: until the science core is integrated this returns a deterministic synthetic
-/// row (shapes from the object's random stream plus the applied shear), so the farm can be
-/// built and tested; it is NOT a measurement.
-pub fn measure_object(spec: &JobSpec, variant: usize, object: u32) -> ShapeRow {
-    use crate::rng::{Purpose, SfRng};
-    use crate::row::{ShapeMeasurement, Truth};
-    let v = &spec.variants[variant];
-    let (s1, s2) = realisation_shear(spec.realisation, v.sim.shear);
-    let mut rng = SfRng::for_key(
-        spec.campaign_seed,
-        Purpose::Object,
-        &[spec.region, object as u64, variant as u64],
-    );
-    let e = [0.27 * rng.normal(), 0.27 * rng.normal()];
-    let mut mcal = [ShapeMeasurement::default(); 5];
-    for (i, m) in mcal.iter_mut().enumerate() {
-        let (d1, d2) = crate::row::MetacalType::ALL[i].shear(v.measure.step);
-        m.g = [e[0] * 0.3 + s1 + d1, e[1] * 0.3 + s2 + d2];
-        m.t = 1.0;
-        m.flux = 1000.0;
-        m.s2n = 50.0;
+/// PSF stamp side (pixels) for a PSF of second-moment σ² (arcsec²) on `pixel_scale` pixels:
+/// the smallest multiple of 16 (≥ 32) holding ±8σ, as the metacal interpolant needs the wings.
+fn psf_stamp_size(psf_sigma2: f64, pixel_scale: f64) -> usize {
+    let half = 8.0 * psf_sigma2.sqrt() / pixel_scale;
+    let n = (2.0 * half).ceil() as usize;
+    n.div_ceil(16).max(2) * 16
+}
+
+fn galaxy_profile(spec: &SimSpec, t: &ObjectTruth, seed: u64) -> Profile {
+    let flux = t.flux;
+    match spec.galaxy {
+        GalaxyModel::Gaussian { hlr } => Profile::gaussian_hlr(hlr, flux),
+        GalaxyModel::Exponential { hlr } => Profile::exponential_hlr(hlr, flux),
+        GalaxyModel::DeVaucouleurs { hlr } => Profile::devaucouleurs_hlr(hlr, flux),
+        GalaxyModel::BulgeDiskKnots { disk_hlr, bulge_hlr, bulge_frac, knot_frac, n_knots } => {
+            let mut rng = t.knots_rng(seed);
+            let disk_frac = 1.0 - bulge_frac - knot_frac;
+            let mut parts = vec![
+                Profile::devaucouleurs_hlr(bulge_hlr, flux * bulge_frac),
+                Profile::exponential_hlr(disk_hlr, flux * disk_frac),
+            ];
+            if n_knots > 0 && knot_frac > 0.0 {
+                parts.push(Profile::knots(n_knots as usize, disk_hlr, flux * knot_frac, &mut rng));
+            }
+            Profile::sum(parts)
+        }
     }
+}
+
+fn psf_profile(spec: &SimSpec) -> crate::Result<Profile> {
+    match &spec.psf {
+        PsfModel::Gaussian { hlr } => Ok(Profile::gaussian_hlr(*hlr, 1.0)),
+        PsfModel::Moffat { beta, fwhm } => Ok(Profile::moffat_fwhm(*beta, *fwhm, 1.0)),
+        PsfModel::Roman { .. } => Err(crate::sim::roman_not_implemented()),
+    }
+}
+
+/// Renders object `index` of `region` in realisation `realisation` as the sim model says
+/// (see [`crate::sim`], "How to render an object"): galaxy ⊗ PSF ⊗ pixel by FFT on its stamp,
+/// sky (and object Poisson) noise from the object's own stream, the PSF image drawn with the
+/// pixel on a PSF stamp centred on its true centre.
+///
+/// # Errors
+/// An invalid spec (e.g. the Roman PSF, not implemented yet) or a rendering failure.
+pub fn render_object(
+    spec: &SimSpec,
+    seed: u64,
+    region: u64,
+    realisation: u8,
+    index: u32,
+) -> crate::Result<(Observation, ObjectTruth)> {
+    let t = object_truth(spec, seed, region, index);
+    let gamma = realisation_shear(realisation, spec.shear);
+    let gal = galaxy_profile(spec, &t, seed)
+        .rotate(t.rotation)
+        .shear(t.g[0], t.g[1])
+        .shear(gamma.0, gamma.1);
+    let psf = psf_profile(spec)?;
+    let n = t.stamp;
+    let c = (n as f64 - 1.0) / 2.0;
+    let jac = Jacobian::from_scale(c + t.offset[0], c + t.offset[1], spec.pixel_scale);
+    let mut image = draw_fft(&[&gal, &psf], n, n, &jac, true)?;
+    let sky_var = spec.sky_per_pixel();
+    if spec.noise {
+        let model = spec.poisson_object_noise.then(|| image.clone());
+        let mut rng = t.noise_rng(seed);
+        add_gaussian_noise(&mut image, sky_var.sqrt(), &mut rng);
+        if let Some(model) = model {
+            // Gaussian approximation of the object's Poisson noise, drawn after the sky noise.
+            for (p, m) in image.data_mut().iter_mut().zip(model.data()) {
+                *p += m.max(0.0).sqrt() * rng.normal();
+            }
+        }
+    }
+    let weight = if spec.noise { 1.0 / sky_var } else { 1.0 / (sky_var * 1e-6) };
+    let np = psf_stamp_size(crate::sim::stamp::psf_sigma2(&spec.psf)?, spec.pixel_scale);
+    let pc = (np as f64 - 1.0) / 2.0;
+    let pjac = Jacobian::from_scale(pc, pc, spec.pixel_scale);
+    let psf_image = draw_fft(&[&psf], np, np, &pjac, true)?;
+    let psf_obs = PsfObs::new(psf_image, 1.0, pjac);
+    let obs = Observation::simple(image, weight, jac, psf_obs);
+    Ok((obs, t))
+}
+
+/// Measures one object of one variant. Pure: the same inputs give the same row, bit for bit.
+/// Rendering or measurement failures are flags on the row (`RENDER_FAILURE`, ...), never panics.
+pub fn measure_object(spec: &JobSpec, variant: usize, object: u32) -> ShapeRow {
+    let v = &spec.variants[variant];
+    let rendered = render_object(&v.sim, spec.campaign_seed, spec.region, spec.realisation, object);
+    let (mcal, truth, stamp, ring_twin) = match rendered {
+        Ok((obs, t)) => {
+            let mut rng = SfRng::for_key(
+                spec.campaign_seed,
+                Purpose::MetacalNoise,
+                &[spec.region, object as u64, variant as u64],
+            );
+            let mb = MultiBandObsList::single(obs);
+            (crate::measure::measure_object(&mb, &v.measure, &mut rng), t.to_truth(), t.stamp, t.ring_twin)
+        }
+        Err(_) => {
+            let mut m = [ShapeMeasurement::default(); 5];
+            m.iter_mut().for_each(|x| x.flags = crate::row::flags::RENDER_FAILURE);
+            (m, Truth::default(), 0, false)
+        }
+    };
     ShapeRow {
         region: spec.region,
         realisation: spec.realisation,
         object,
         variant: variant as u16,
-        ring_twin: false,
-        stamp: 64,
+        ring_twin,
+        stamp: stamp as u16,
         mcal,
-        truth: Truth {
-            g: e,
-            ..Default::default()
-        },
+        truth,
     }
 }

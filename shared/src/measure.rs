@@ -1,38 +1,418 @@
-//! Measuring one object: metacal, then PSF and galaxy fits, for every type.
+//! Measuring one object: metacal, then PSF and galaxy fits, for every metacal type.
 //!
-//! PLACEHOLDER (interface only, integrated once metacal and fit land).
+//! The default is the paper's measurement (Yamamoto et al., Sec. 4.2 and Table 4): ngmix-style
+//! metacal with step 0.01, the round Gaussian `gauss` target, noise symmetrisation, a
+//! one-Gaussian PSF model and a `gauss` galaxy model fitted by Levenberg–Marquardt with the
+//! paper's priors. Adaptive moments is the fast alternative.
+//!
+//! ## The PSF model of the metacal images
+//! For the round-Gaussian targets the metacal PSF image *is* a point-sampled Gaussian with
+//! σ = `target_sigma` and flux = Σ(PSF image) (see `metacal-ngmix.md` §1.5), so a one-Gaussian
+//! fit recovers it exactly. By default ([`PsfModel::Target`]) the model is taken from the
+//! target directly instead of being fitted; [`PsfModel::Fit`] runs the LM fit as ngmix does.
+//! The test `psf_target_equals_fit` shows the two agree to 1e-6 in the measured shapes.
+//! With `metacal.psf_noise` on, the PSF images carry noise and only `Fit` is meaningful.
 
+use crate::fit::{self, GMix, Priors};
+use crate::image::Image;
+use crate::jacobian::Jacobian;
+use crate::metacal::{self, MetacalConfig};
+use crate::observation::{MultiBandObsList, Observation};
+use crate::rng::SfRng;
+use crate::row::{ShapeMeasurement, flags};
 use serde::{Deserialize, Serialize};
 
 /// Which shape measurement runs on each metacal image.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Method {
-    /// One-Gaussian PSF fit and `gauss` galaxy LM fit with the paper's priors (default).
+    /// One-Gaussian PSF and `gauss` galaxy LM fit with the paper's priors (default).
     #[default]
     LmGauss,
-    /// Adaptive moments (faster).
+    /// Adaptive moments (faster; g from the adaptive-moment e, T post-PSF).
     Admom,
 }
 
-/// Measurement configuration.
+/// Where the PSF model of each metacal image comes from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PsfModel {
+    /// The metacal target Gaussian itself (exact for `gauss`/`azgauss`; no fit).
+    #[default]
+    Target,
+    /// A one-Gaussian LM fit to the metacal PSF image (ngmix's PSF runner).
+    Fit,
+}
+
+/// Measurement configuration (one per campaign variant).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MeasureConfig {
     /// Shape method.
     pub method: Method,
-    /// Metacal shear step.
-    pub step: f64,
-    /// Noise symmetrisation (90°-rotated noise field).
-    pub fixnoise: bool,
+    /// Metacal settings (step, target recipe, noise symmetrisation).
+    pub metacal: MetacalConfig,
+    /// PSF model of the metacal images.
+    pub psf_model: PsfModel,
+    /// Priors of the galaxy fit (`None` in TOML is not expressible: use `use_priors = false`).
+    pub priors: Priors,
+    /// Whether the galaxy fit uses `priors`.
+    pub use_priors: bool,
+    /// Fit attempts with fresh guesses.
+    pub ntry: u32,
 }
 
 impl Default for MeasureConfig {
     fn default() -> Self {
         Self {
             method: Method::LmGauss,
-            step: 0.01,
-            fixnoise: true,
+            metacal: MetacalConfig::default(),
+            psf_model: PsfModel::Target,
+            priors: Priors::default(),
+            use_priors: true,
+            ntry: 2,
         }
+    }
+}
+
+impl MeasureConfig {
+    /// The metacal shear step.
+    pub fn step(&self) -> f64 {
+        self.metacal.step
+    }
+
+    /// Checks the configuration; errors name the field.
+    pub fn validate(&self) -> crate::Result<()> {
+        let bad = |field: &str, message: &str| {
+            Err(crate::Error::Config { field: field.into(), message: message.into() })
+        };
+        if !(self.metacal.step > 0.0 && self.metacal.step < 0.2) {
+            return bad("measure.metacal.step", "must be in (0, 0.2); ngmix uses 0.01");
+        }
+        if self.ntry == 0 {
+            return bad("measure.ntry", "must be at least 1");
+        }
+        if self.metacal.psf_noise && self.psf_model == PsfModel::Target {
+            return bad(
+                "measure.psf_model",
+                "'target' needs metacal.psf_noise = false (noisy PSF images must be fitted)",
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Measures all five metacal types of one object. Failures are flags on the measurements,
+/// never panics: a metacal failure flags every type with `METACAL_FAILURE`.
+pub fn measure_object(obs: &MultiBandObsList, cfg: &MeasureConfig, rng: &mut SfRng) -> [ShapeMeasurement; 5] {
+    let flagged = |f: u32| {
+        let mut m = [ShapeMeasurement::default(); 5];
+        for x in &mut m {
+            x.flags = f;
+            x.g = [f64::NAN; 2];
+        }
+        m
+    };
+    if obs.nband() == 0 || obs.iter().next().is_none() {
+        return flagged(flags::BAD_INPUT);
+    }
+    let mc = match metacal_with_sigmas(obs, &cfg.metacal, rng) {
+        Ok(x) => x,
+        Err(e) => return flagged(metacal_error_flag(&e)),
+    };
+    let (types, sigmas) = mc;
+    // Guesses from the noshear images, shared by every type.
+    let guess = initial_guess(&types[0]);
+    let mut out = [ShapeMeasurement::default(); 5];
+    for (t, mb) in types.iter().enumerate() {
+        out[t] = match cfg.method {
+            Method::LmGauss => measure_lm(mb, &sigmas, cfg, &guess, rng),
+            Method::Admom => measure_admom(mb, &guess, rng),
+        };
+    }
+    out
+}
+
+fn metacal_error_flag(e: &crate::Error) -> u32 {
+    let msg = e.to_string();
+    let mut f = flags::METACAL_FAILURE;
+    if msg.contains("square") {
+        f |= flags::NOT_SQUARE;
+    }
+    if msg.contains("finite") || msg.contains("NaN") {
+        f |= flags::NONFINITE_INPUT;
+    }
+    if msg.contains("weight") {
+        f |= flags::ZERO_WEIGHT;
+    }
+    f
+}
+
+/// Runs metacal epoch by epoch, keeping each epoch's target σ (band × epoch).
+#[allow(clippy::type_complexity)]
+fn metacal_with_sigmas(
+    obs: &MultiBandObsList,
+    cfg: &MetacalConfig,
+    rng: &mut SfRng,
+) -> crate::Result<([MultiBandObsList; 5], Vec<Vec<f64>>)> {
+    let mut out: [MultiBandObsList; 5] = Default::default();
+    let mut sigmas = Vec::with_capacity(obs.nband());
+    for band in &obs.bands {
+        let mut lists: [Vec<Observation>; 5] = Default::default();
+        let mut s = Vec::with_capacity(band.len());
+        for o in band {
+            let r = metacal::metacal(o, cfg, rng)?;
+            s.push(r.target_sigma);
+            for (l, ob) in lists.iter_mut().zip(r.obs) {
+                l.push(ob);
+            }
+        }
+        for (mbl, l) in out.iter_mut().zip(lists) {
+            mbl.bands.push(l);
+        }
+        sigmas.push(s);
+    }
+    Ok((out, sigmas))
+}
+
+/// Starting values for the galaxy fit, from the noshear images.
+#[derive(Clone, Debug)]
+struct Guess {
+    /// Pre-PSF T guess (arcsec²).
+    t: f64,
+    /// Flux guess per band.
+    flux: Vec<f64>,
+}
+
+/// One pass of Gaussian-weighted moments, de-weighted assuming a Gaussian profile
+/// (ngmix's `guess_from_moms`): `T_obs = 1/(1/T_meas − 1/T_w)`.
+fn weighted_t(image: &Image, jac: &Jacobian, t_w: f64) -> Option<f64> {
+    let (nr, nc) = image.shape();
+    let (mut s, mut srr) = (0.0, 0.0);
+    let d = image.data();
+    for r in 0..nr {
+        for c in 0..nc {
+            let (v, u) = jac.vu(r as f64, c as f64);
+            let r2 = u * u + v * v;
+            let w = (-0.5 * r2 * 2.0 / t_w).exp() * d[r * nc + c];
+            s += w;
+            srr += w * r2;
+        }
+    }
+    if s <= 0.0 {
+        return None;
+    }
+    let t_meas = srr / s;
+    let inv = 1.0 / t_meas - 1.0 / t_w;
+    (inv > 0.0 && t_meas.is_finite()).then(|| 1.0 / inv)
+}
+
+fn initial_guess(noshear: &MultiBandObsList) -> Guess {
+    let first = noshear.iter().next().expect("checked non-empty");
+    let psf_t = psf_t_of(first);
+    let t_w = 4.0 * psf_t.max(first.jacobian.area()) + 0.5;
+    let t_obs = weighted_t(&first.image, &first.jacobian, t_w).unwrap_or(2.0 * psf_t);
+    let t = (t_obs - psf_t).max(0.5 * psf_t).max(1e-3);
+    let flux = noshear
+        .bands
+        .iter()
+        .map(|b| b.first().map(|o| o.image.sum()).unwrap_or(1.0).max(1.0))
+        .collect();
+    Guess { t, flux }
+}
+
+/// Rough T of an observation's PSF image from unweighted moments about its Jacobian centre.
+fn psf_t_of(obs: &Observation) -> f64 {
+    let im = &obs.psf.image;
+    let (nr, nc) = im.shape();
+    let (mut s, mut srr) = (0.0, 0.0);
+    for r in 0..nr {
+        for c in 0..nc {
+            let (v, u) = obs.psf.jacobian.vu(r as f64, c as f64);
+            let w = im.get(r, c);
+            s += w;
+            srr += w * (u * u + v * v);
+        }
+    }
+    if s > 0.0 && srr > 0.0 { srr / s } else { obs.psf.jacobian.area() }
+}
+
+fn measure_lm(
+    mb: &MultiBandObsList,
+    sigmas: &[Vec<f64>],
+    cfg: &MeasureConfig,
+    guess: &Guess,
+    rng: &mut SfRng,
+) -> ShapeMeasurement {
+    let mut m = ShapeMeasurement::default();
+    // PSF models, band × epoch.
+    let mut psfs: Vec<Vec<GMix>> = Vec::with_capacity(mb.nband());
+    let (mut pg1, mut pg2, mut pt, mut npsf) = (0.0, 0.0, 0.0, 0.0);
+    for (band, bs) in mb.bands.iter().zip(sigmas) {
+        let mut v = Vec::with_capacity(band.len());
+        for (o, &sigma) in band.iter().zip(bs) {
+            let (gm, g, t) = match cfg.psf_model {
+                PsfModel::Target => {
+                    let t = 2.0 * sigma * sigma;
+                    match GMix::gauss(0.0, 0.0, 0.0, 0.0, t, o.psf.image.sum()) {
+                        Ok(gm) => (gm, [0.0, 0.0], t),
+                        Err(_) => {
+                            m.flags |= flags::PSF_FAILURE;
+                            return nan_measure(m.flags);
+                        }
+                    }
+                }
+                PsfModel::Fit => {
+                    let pf = fit::fit_psf(&o.psf, rng, cfg.ntry);
+                    if pf.flags != 0 {
+                        return nan_measure(pf.flags | flags::PSF_FAILURE);
+                    }
+                    (pf.gmix, pf.g, pf.t)
+                }
+            };
+            pg1 += g[0];
+            pg2 += g[1];
+            pt += t;
+            npsf += 1.0;
+            v.push(gm);
+        }
+        psfs.push(v);
+    }
+    m.psf_g = [pg1 / npsf, pg2 / npsf];
+    m.psf_t = pt / npsf;
+    let priors = cfg.use_priors.then_some(&cfg.priors);
+    let fit = fit::fit_gauss(mb, &psfs, priors, guess.t, &guess.flux, rng, cfg.ntry);
+    m.g = fit.g;
+    m.g_cov = fit.g_cov;
+    m.t = fit.t;
+    m.t_err = fit.t_err;
+    m.flux = fit.flux.iter().sum();
+    m.flux_err = fit.flux_err.iter().map(|e| e * e).sum::<f64>().sqrt();
+    m.s2n = fit.s2n;
+    m.n_iter = fit.nfev;
+    m.flags |= fit.flags;
+    m
+}
+
+fn nan_measure(f: u32) -> ShapeMeasurement {
+    ShapeMeasurement { g: [f64::NAN; 2], flags: f, ..Default::default() }
+}
+
+fn measure_admom(mb: &MultiBandObsList, guess: &Guess, rng: &mut SfRng) -> ShapeMeasurement {
+    let obs = mb.iter().next().expect("checked non-empty");
+    let p = fit::admom_psf(&obs.psf, psf_t_of(obs), rng);
+    let a = fit::admom(obs, guess.t + p.t.max(0.0), rng);
+    ShapeMeasurement {
+        g: a.g,
+        g_cov: [a.e_err[0] * a.e_err[0] / 4.0, 0.0, a.e_err[1] * a.e_err[1] / 4.0],
+        t: a.t,
+        t_err: a.t_err,
+        flux: a.flux,
+        flux_err: if a.s2n > 0.0 { a.flux / a.s2n } else { f64::NAN },
+        s2n: a.s2n,
+        psf_g: p.g,
+        psf_t: p.t,
+        n_iter: a.niter,
+        flags: a.flags | if p.flags != 0 { flags::PSF_FAILURE } else { 0 },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::observation::PsfObs;
+    use crate::profile::Profile;
+    use crate::render::draw_fft;
+    use crate::row::MetacalType;
+
+    /// The oracle of `metacal-ngmix.md` §7: Gaussian galaxy FWHM 0.7″ sheared by (0.02, 0),
+    /// round Gaussian PSF FWHM 0.9″, 0.263″ pixels, 48×48, noiseless, no noise
+    /// symmetrisation, LM `gauss` fits without priors. ngmix 2.4.2 (HEAD) + GalSim 2.8.5 gave
+    /// g_noshear = (0.020003, −0.000036), R11 = 0.99958, R22 = 1.00038, g1/R11 = 0.020011.
+    fn oracle_obs(shear: (f64, f64)) -> MultiBandObsList {
+        let scale = 0.263;
+        let n = 48;
+        let c = (n as f64 - 1.0) / 2.0;
+        let jac = Jacobian::from_scale(c, c, scale);
+        let gal = Profile::gaussian_fwhm(0.7, 1000.0).shear(shear.0, shear.1);
+        let psf = Profile::gaussian_fwhm(0.9, 1.0);
+        let image = draw_fft(&[&gal, &psf], n, n, &jac, true).unwrap();
+        let psf_image = draw_fft(&[&psf], n, n, &jac, true).unwrap();
+        let psf_obs = PsfObs::new(psf_image, 1e12, jac);
+        MultiBandObsList::single(Observation::simple(image, 1e12, jac, psf_obs))
+    }
+
+    fn oracle_config(psf_model: PsfModel) -> MeasureConfig {
+        let mut cfg = MeasureConfig { psf_model, use_priors: false, ..MeasureConfig::default() };
+        cfg.metacal.fixnoise = false;
+        cfg
+    }
+
+    #[test]
+    fn ngmix_oracle_gaussian_response() {
+        let mb = oracle_obs((0.02, 0.0));
+        let mut rng = SfRng::from_seed(31415);
+        let m = measure_object(&mb, &oracle_config(PsfModel::Target), &mut rng);
+        for x in &m {
+            assert_eq!(x.flags, 0, "{}", flags::describe(x.flags));
+        }
+        let r11 = (m[MetacalType::P1 as usize].g[0] - m[MetacalType::M1 as usize].g[0]) / 0.02;
+        let r22 = (m[MetacalType::P2 as usize].g[1] - m[MetacalType::M2 as usize].g[1]) / 0.02;
+        let g = m[0].g;
+        // Tolerances: issue 2 acceptance (g1/R11 within 1e-4 of 0.02; R11 within 1e-3 of ngmix).
+        assert!((g[0] / r11 - 0.02).abs() < 1e-4, "g1/R11 = {}", g[0] / r11);
+        assert!((r11 - 0.99958).abs() < 1e-3, "R11 = {r11}");
+        assert!((r22 - 1.00038).abs() < 1e-3, "R22 = {r22}");
+        assert!(g[1].abs() < 1e-4, "g2 = {}", g[1]);
+        eprintln!("oracle: g = {g:?}, R11 = {r11:.6}, R22 = {r22:.6}, g1/R11 = {:.6}", g[0] / r11);
+    }
+
+    #[test]
+    fn psf_target_equals_fit() {
+        let mb = oracle_obs((0.02, -0.01));
+        let a = measure_object(&mb, &oracle_config(PsfModel::Target), &mut SfRng::from_seed(1));
+        let b = measure_object(&mb, &oracle_config(PsfModel::Fit), &mut SfRng::from_seed(1));
+        for t in 0..5 {
+            assert_eq!(b[t].flags, 0);
+            for i in 0..2 {
+                assert!((a[t].g[i] - b[t].g[i]).abs() < 1e-6, "type {t} g{i}: {} vs {}", a[t].g[i], b[t].g[i]);
+            }
+            assert!((a[t].psf_t / b[t].psf_t - 1.0).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn zero_shear_gives_zero_shape() {
+        let mb = oracle_obs((0.0, 0.0));
+        let m = measure_object(&mb, &oracle_config(PsfModel::Target), &mut SfRng::from_seed(2));
+        assert!(m[0].g[0].abs() < 1e-5 && m[0].g[1].abs() < 1e-5, "{:?}", m[0].g);
+    }
+
+    #[test]
+    fn admom_method_measures_the_shear_sign() {
+        let mb = oracle_obs((0.05, 0.0));
+        let cfg = MeasureConfig { method: Method::Admom, ..oracle_config(PsfModel::Target) };
+        let m = measure_object(&mb, &cfg, &mut SfRng::from_seed(3));
+        assert_eq!(m[0].flags, 0, "{}", flags::describe(m[0].flags));
+        let r11 = (m[1].g[0] - m[2].g[0]) / 0.02;
+        // Post-PSF weighted moments: the response is well below 1 but positive, and the
+        // calibrated shear recovers the input to the admom accuracy (a few 1e-3 here).
+        assert!(r11 > 0.1 && r11 < 1.0, "R11 = {r11}");
+        assert!((m[0].g[0] / r11 - 0.05).abs() < 5e-3, "g1/R11 = {}", m[0].g[0] / r11);
+    }
+
+    #[test]
+    fn bad_input_is_flagged_not_panicking() {
+        let mut mb = oracle_obs((0.0, 0.0));
+        mb.bands[0][0].image.set(3, 3, f64::NAN);
+        let m = measure_object(&mb, &MeasureConfig::default(), &mut SfRng::from_seed(4));
+        assert!(m.iter().all(|x| x.flags & flags::METACAL_FAILURE != 0));
+        let mut mb = oracle_obs((0.0, 0.0));
+        mb.bands[0][0].psf.image.scale(0.0);
+        let m = measure_object(&mb, &MeasureConfig::default(), &mut SfRng::from_seed(4));
+        assert!(m.iter().all(|x| x.flags != 0));
+        let empty = MultiBandObsList::default();
+        let m = measure_object(&empty, &MeasureConfig::default(), &mut SfRng::from_seed(4));
+        assert!(m.iter().all(|x| x.flags & flags::BAD_INPUT != 0));
     }
 }
