@@ -1,0 +1,119 @@
+//! Statistical validation of the whole science core (issue 2 acceptance). These runs take
+//! minutes, so they are `#[ignore]`d; run them with
+//!
+//! ```text
+//! cargo test --release -p shearfarm --test validation -- --ignored --nocapture --test-threads 1
+//! ```
+//! (one at a time: each uses every core through rayon). Each prints the figures it checks.
+
+use rayon::prelude::*;
+use shearfarm::job::{JobSpec, VariantSpec, measure_object};
+use shearfarm::measure::MeasureConfig;
+use shearfarm::sim::{self, SimSpec};
+use shearfarm::stats::{BiasAccumulator, BiasSummary};
+
+/// Runs `objects` objects (in one region) through the four realisations and returns the
+/// paired-bootstrap summary (200 replicates).
+fn run(spec: &SimSpec, measure: &MeasureConfig, objects: u32, seed: u64) -> BiasSummary {
+    let region = sim::regions_near(0.0, -30.0, 1)[0];
+    let variant = VariantSpec { name: "v".into(), sim: spec.clone(), measure: measure.clone() };
+    let jobs: Vec<JobSpec> = (0..4u8)
+        .map(|realisation| JobSpec {
+            campaign_seed: seed,
+            region,
+            realisation,
+            n_objects: objects,
+            variants: vec![variant.clone()],
+        })
+        .collect();
+    let pairs: Vec<(usize, u32)> = (0..4).flat_map(|j| (0..objects).map(move |i| (j, i))).collect();
+    let rows: Vec<_> = pairs.par_iter().map(|&(j, i)| measure_object(&jobs[j], 0, i)).collect();
+    let mut acc = BiasAccumulator::with_step(spec.shear, measure.step());
+    rows.iter().for_each(|r| acc.add(r));
+    acc.bootstrap(200, seed).expect("objects kept")
+}
+
+fn noiseless(preset: &str, stamp: Option<usize>) -> (SimSpec, MeasureConfig) {
+    let mut spec = sim::preset(preset).unwrap();
+    spec.noise = false;
+    spec.ring = true;
+    spec.stamp_override = stamp;
+    let mut m = MeasureConfig::default();
+    m.metacal.fixnoise = false;
+    (spec, m)
+}
+
+/// Issue 2: with `--noiseless --ring`, m ≈ g². GalSim + ngmix on the same setup (128×128
+/// stamps, 40 ring-paired objects) give m1, m2 = 0.038 %, 0.042 % at g = 0.02; 0.245 %, 0.255 %
+/// at 0.05; 0.991 %, 1.021 % at 0.1. Required: (0.040 ± 0.006) %, (0.25 ± 0.02) %,
+/// (1.00 ± 0.06) % for both components. We use 400 ring objects so that the sample variance
+/// of the intrinsic shapes (which moves m1 and m2 apart at 40 objects) stays inside the band.
+#[test]
+#[ignore]
+fn nonlinear_response_is_g_squared() {
+    for (preset, want, tol) in [("basic-0.02", 0.040e-2, 0.006e-2), ("basic-0.05", 0.25e-2, 0.02e-2), ("basic-0.1", 1.00e-2, 0.06e-2)] {
+        let (spec, m) = noiseless(preset, Some(128));
+        let s = run(&spec, &m, 400, 11);
+        println!(
+            "{preset}: m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}% (want {:.3}% ± {:.3}%), R11 {:.5} R22 {:.5}",
+            s.m1 * 100.0, s.m1_err * 100.0, s.m2 * 100.0, s.m2_err * 100.0, want * 100.0, tol * 100.0, s.r11, s.r22
+        );
+        assert!((s.m1 - want).abs() < tol && (s.m2 - want).abs() < tol, "{preset}: {s:?}");
+    }
+}
+
+/// Issue 2: 64×64 stamps truncate galaxies stretched along a pixel axis and bias m1 (ngmix:
+/// −0.16 % at g = 0.02, m2 clean); the preset's 99.5 %-flux rule for the sheared object
+/// removes it.
+#[test]
+#[ignore]
+fn stamp_truncation_and_the_stamp_rule() {
+    let (spec64, m) = noiseless("basic-0.02", Some(64));
+    let s64 = run(&spec64, &m, 400, 12);
+    let (spec_rule, m) = noiseless("basic-0.02", None);
+    let srule = run(&spec_rule, &m, 400, 12);
+    println!("64x64: m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}%", s64.m1 * 100.0, s64.m1_err * 100.0, s64.m2 * 100.0, s64.m2_err * 100.0);
+    println!("rule:  m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}%", srule.m1 * 100.0, srule.m1_err * 100.0, srule.m2 * 100.0, srule.m2_err * 100.0);
+    // Truncation: m1 clearly below the g² value and below m2.
+    assert!(s64.m1 < 0.04e-2 - 0.05e-2, "64x64 m1 = {}", s64.m1);
+    assert!(s64.m1 < s64.m2 - 0.05e-2);
+    // The rule: both components back at g² (0.040 ± 0.006 %).
+    assert!((srule.m1 - 0.04e-2).abs() < 0.006e-2 && (srule.m2 - 0.04e-2).abs() < 0.006e-2);
+}
+
+/// Issue 2: with the paper's noise, m1 and m2 are consistent with zero within 3σ on at least
+/// 20,000 objects, with and without ring twins; prints both σ_m.
+#[test]
+#[ignore]
+fn basic_with_noise_is_unbiased() {
+    for ring in [false, true] {
+        let mut spec = sim::preset("basic-0.02").unwrap();
+        spec.ring = ring;
+        let s = run(&spec, &MeasureConfig::default(), 20_000, 21);
+        println!(
+            "basic-0.02 ring={ring}: n={} m1 = {:.5} ± {:.5}, m2 = {:.5} ± {:.5}, c1 = {:.2e} ± {:.2e}, c2 = {:.2e} ± {:.2e}, R11 {:.4} R22 {:.4}",
+            s.n_objects, s.m1, s.m1_err, s.m2, s.m2_err, s.c1, s.c1_err, s.c2, s.c2_err, s.r11, s.r22
+        );
+        assert!(s.m1.abs() < 3.0 * s.m1_err && s.m2.abs() < 3.0 * s.m2_err, "{s:?}");
+    }
+}
+
+/// Issue 2: the error bars are honest: over 10 independent seeds of a small run, the scatter
+/// of m agrees with the bootstrap σ_m within 30 %.
+#[test]
+#[ignore]
+fn bootstrap_errors_are_honest() {
+    let spec = sim::preset("basic-0.02").unwrap();
+    let runs: Vec<BiasSummary> = (0..10).map(|s| run(&spec, &MeasureConfig::default(), 1500, 100 + s)).collect();
+    let pick: [(&str, fn(&BiasSummary) -> (f64, f64)); 2] =
+        [("m1", |s| (s.m1, s.m1_err)), ("m2", |s| (s.m2, s.m2_err))];
+    for (name, f) in pick {
+        let v: Vec<(f64, f64)> = runs.iter().map(f).collect();
+        let mean = v.iter().map(|x| x.0).sum::<f64>() / v.len() as f64;
+        let sd = (v.iter().map(|x| (x.0 - mean).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt();
+        let boot = v.iter().map(|x| x.1).sum::<f64>() / v.len() as f64;
+        println!("{name}: scatter over 10 seeds {sd:.5}, mean bootstrap sigma {boot:.5}, ratio {:.3}", sd / boot);
+        // With 10 runs the sample sd itself scatters by ~24 %, so this check is loose by nature.
+        assert!((sd / boot - 1.0).abs() < 0.3, "{name}: ratio {}", sd / boot);
+    }
+}
