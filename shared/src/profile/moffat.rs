@@ -140,7 +140,7 @@ mod tests {
         // For β = 3/2 the transform is exactly e^{−k r0}.
         for &k in &[0.0, 0.01, 0.2, 1.0, 3.3, 10.0, 30.0, 70.0] {
             let got = unit_kvalue(1.5, k);
-            assert!((got - (-k as f64).exp()).abs() < 1e-10, "k={k}: {got}");
+            assert!((got - (-k).exp()).abs() < 1e-10, "k={k}: {got}");
         }
     }
 
@@ -149,7 +149,7 @@ mod tests {
         // ν = 3/2: K_{3/2}(k) = sqrt(π/2k) e^{−k}(1 + 1/k), so f̃ = (1 + k) e^{−k}.
         for &k in &[0.0, 0.03, 0.5, 2.0, 7.7, 25.0] {
             let got = unit_kvalue(2.5, k);
-            let exact = (1.0 + k) * (-k as f64).exp();
+            let exact = (1.0 + k) * (-k).exp();
             assert!((got - exact).abs() < 1e-10, "k={k}: {got} vs {exact}");
         }
         // maxk solves (1 + k) e^{−k} = 1e-3.

@@ -128,22 +128,22 @@ impl SersicInfo {
 
         // maxk: the last tabulated k with |f̃| above threshold, refined by bisection.
         let mut maxk = LN_K_MAX.exp();
-        if let Some(i) = vals.iter().rposition(|v| v.abs() > MAXK_THRESHOLD) {
-            if i + 1 < nk {
-                let (mut lo, mut hi) = (
-                    LN_K_MIN + i as f64 * LN_K_STEP,
-                    LN_K_MIN + (i + 1) as f64 * LN_K_STEP,
-                );
-                for _ in 0..60 {
-                    let mid = 0.5 * (lo + hi);
-                    if spline.eval(mid).abs() > MAXK_THRESHOLD {
-                        lo = mid;
-                    } else {
-                        hi = mid;
-                    }
+        if let Some(i) = vals.iter().rposition(|v| v.abs() > MAXK_THRESHOLD)
+            && i + 1 < nk
+        {
+            let (mut lo, mut hi) = (
+                LN_K_MIN + i as f64 * LN_K_STEP,
+                LN_K_MIN + (i + 1) as f64 * LN_K_STEP,
+            );
+            for _ in 0..60 {
+                let mid = 0.5 * (lo + hi);
+                if spline.eval(mid).abs() > MAXK_THRESHOLD {
+                    lo = mid;
+                } else {
+                    hi = mid;
                 }
-                maxk = hi.exp();
             }
+            maxk = hi.exp();
         }
         // stepk: radius enclosing 1 − folding_threshold of the flux.
         let (mut lo, mut hi) = (0.0f64, 1e3f64);

@@ -301,8 +301,8 @@ mod tests {
     fn incomplete_gamma_known_values() {
         // P(1, x) = 1 − e^{−x}; P(2, x) = 1 − (1 + x) e^{−x}.
         for &x in &[0.1, 1.0, 3.0, 10.0, 30.0] {
-            assert!((gamma_p(1.0, x) - (1.0 - (-x as f64).exp())).abs() < 1e-14);
-            assert!((gamma_q(2.0, x) - (1.0 + x) * (-x as f64).exp()).abs() < 1e-14 * (1.0 + x));
+            assert!((gamma_p(1.0, x) - (1.0 - (-x).exp())).abs() < 1e-14);
+            assert!((gamma_q(2.0, x) - (1.0 + x) * (-x).exp()).abs() < 1e-14 * (1.0 + x));
         }
         // The exponential's half-light radius: P(2, 1.678346990016661) = 1/2.
         assert!((gamma_p(2.0, 1.678_346_990_016_661) - 0.5).abs() < 1e-14);

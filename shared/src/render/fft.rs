@@ -17,7 +17,7 @@
 use crate::error::{Error, Result};
 use crate::image::Image;
 use crate::jacobian::Jacobian;
-use crate::profile::{KValue, sinc_half, singular_values};
+use crate::profile::{KValue, Profile, sinc_half, singular_values};
 use num_complex::Complex64;
 use realfft::{ComplexToReal, RealFftPlanner};
 use rustfft::{Fft, FftPlanner};
@@ -54,6 +54,7 @@ struct FftCache {
     row_out: Vec<f64>,
     sx: Vec<Complex64>,
     sy: Vec<Complex64>,
+    active: Vec<bool>,
 }
 
 impl FftCache {
@@ -78,26 +79,31 @@ thread_local! {
     static CACHE: RefCell<FftCache> = RefCell::new(FftCache::default());
 }
 
-/// Draws the convolution of `components` (plus the pixel box of the Jacobian when
-/// `add_pixel`) onto an `nrow × ncol` stamp by FFT with analytic k-values.
-///
-/// The profile origin (u, v) = (0, 0) lands at the Jacobian's `(row0, col0)`, so a sub-pixel
-/// offset is chosen through the Jacobian centre or a shift of a component. Pixel values are flux
-/// per pixel (their sum is the flux when the stamp holds the profile). General (sheared, rotated,
-/// flipped) Jacobians are handled; the pixel is the Jacobian-distorted unit box, as GalSim's
-/// `wcs.toWorld(Pixel(1))`.
-///
-/// # Errors
-/// [`Error::InvalidInput`] for an empty stamp, a singular or non-finite Jacobian, or components
-/// with non-finite or non-positive stepk/maxk; [`Error::Render`] if the folded k-grid would
-/// exceed 16384² (components with an unbounded spectrum, e.g. bare point sources, need a PSF).
-pub fn draw_fft(
-    components: &[&dyn KValue],
+/// The FFT grid chosen for one drawing.
+struct Grid {
+    n: usize,
+    /// Half-width of the (possibly folded) k-grid in grid steps.
+    jk: i64,
+    dq: f64,
+    /// Integer origin pixel (row, col).
+    ri: i64,
+    ci: i64,
+    /// Sub-pixel phase offsets (Δcol, Δrow) = integer − true origin.
+    dx: f64,
+    dy: f64,
+    /// M^{−1}: sky (u, v) → pixel (Δcol, Δrow).
+    minv: [[f64; 2]; 2],
+}
+
+/// Chooses N, the folding extent and the origin from the world maxk/stepk of the components.
+fn plan_grid(
+    maxk_w: f64,
+    inv_stepk2_w: f64,
     nrow: usize,
     ncol: usize,
     jac: &Jacobian,
     add_pixel: bool,
-) -> Result<Image> {
+) -> Result<Grid> {
     if nrow == 0 || ncol == 0 {
         return Err(Error::InvalidInput(format!("empty stamp {nrow}x{ncol}")));
     }
@@ -108,40 +114,26 @@ pub fn draw_fft(
             "singular or non-finite Jacobian".into(),
         ));
     }
-    // World-frame maxk/stepk of the convolution.
-    let mut maxk_w = f64::INFINITY;
-    let mut inv_stepk2 = 0.0;
-    for c in components {
-        maxk_w = maxk_w.min(c.maxk());
-        let s = c.stepk();
-        if !(s > 0.0) || s.is_nan() {
-            return Err(Error::InvalidInput(format!("component stepk {s}")));
-        }
-        if s.is_finite() {
-            inv_stepk2 += 1.0 / (s * s);
-        }
-    }
     let (major, minor) = singular_values(m);
     // Image frame: positions p = M⁻¹ w, so maxk·major(M) and stepk·minor(M).
     let mut maxk = maxk_w * major;
-    let mut inv_stepk2_img = inv_stepk2 / (minor * minor);
+    let mut inv_stepk2 = inv_stepk2_w / (minor * minor);
     if add_pixel {
         maxk = maxk.min(2.0 / crate::profile::MAXK_THRESHOLD);
-        inv_stepk2_img += 1.0 / (PI * PI);
+        inv_stepk2 += 1.0 / (PI * PI);
     }
-    if !(maxk > 0.0) {
-        return Err(Error::InvalidInput(format!("maxk {maxk}")));
+    if maxk.is_nan() || maxk <= 0.0 || inv_stepk2.is_nan() {
+        return Err(Error::InvalidInput(format!(
+            "maxk {maxk}, 1/stepk² {inv_stepk2}"
+        )));
     }
-    let stepk = if inv_stepk2_img > 0.0 {
-        inv_stepk2_img.powf(-0.5)
+    let stepk = if inv_stepk2 > 0.0 {
+        inv_stepk2.powf(-0.5)
     } else {
         PI
     };
-
-    // Integer origin pixel and sub-pixel phase offset δ = (integer − true) origin.
     let ri = jac.row0.round();
     let ci = jac.col0.round();
-    let (dy, dx) = (ri - jac.row0, ci - jac.col0);
     let max_n = [
         ri.abs(),
         (nrow as f64 - 1.0 - ri).abs(),
@@ -150,14 +142,12 @@ pub fn draw_fft(
     ]
     .into_iter()
     .fold(0.0, f64::max);
-    let good = (2.0 * PI / stepk).ceil();
-    let want = good.max(2.0 * max_n + 2.0);
-    if !(want.is_finite()) || want > MAX_KGRID as f64 {
+    let want = (2.0 * PI / stepk).ceil().max(2.0 * max_n + 2.0);
+    if !want.is_finite() || want > MAX_KGRID as f64 {
         return Err(Error::Render(format!("FFT size {want} too large")));
     }
     let n = good_fft_size(want as usize);
     let dq = 2.0 * PI / n as f64;
-    let half = n / 2;
     let jmax = if maxk.is_finite() {
         (maxk / dq).ceil()
     } else {
@@ -169,23 +159,51 @@ pub fn draw_fft(
             2.0 * jmax
         )));
     }
-    let jk = (jmax as usize).max(half) as i64;
-
-    // k_world = M^{−T} q.
+    let jk = (jmax as usize).max(n / 2) as i64;
     let minv = [
         [m[1][1] / det, -m[0][1] / det],
         [-m[1][0] / det, m[0][0] / det],
     ];
-    let nc = half + 1;
+    Ok(Grid {
+        n,
+        jk,
+        dq,
+        ri: ri as i64,
+        ci: ci as i64,
+        dx: ci - jac.col0,
+        dy: ri - jac.row0,
+        minv,
+    })
+}
 
+/// Fills the folded half-plane k-grid with `sx[jx]·sy[jy]·kfun(jx, jy, qx, qy)` (sx, sy: the
+/// separable phase e^{iqδ} and pixel factors, indexed by j + jk), transforms it and copies the
+/// stamp out. `extra` is an additional pixel-frame shift (Δcol, Δrow) folded into the phase.
+///
+/// `zero_col(ix)` may report that the whole k-column jx = ix − jk vanishes (it is then skipped,
+/// and so is the inverse FFT of a bin that receives only vanishing columns).
+fn render_grid<F, Z>(
+    g: &Grid,
+    nrow: usize,
+    ncol: usize,
+    add_pixel: bool,
+    extra: [f64; 2],
+    zero_col: Z,
+    mut kfun: F,
+) -> Result<Image>
+where
+    F: FnMut(usize, usize, f64, f64) -> Complex64,
+    Z: Fn(usize) -> bool,
+{
+    let (n, jk, dq) = (g.n, g.jk, g.dq);
+    let half = n / 2;
+    let nc = half + 1;
     CACHE.with(|cache| {
         let mut cache = cache.borrow_mut();
         let (col_fft, row_fft) = cache.plans(n);
         let cache = &mut *cache;
         cache.kgrid.clear();
         cache.kgrid.resize(nc * n, Complex64::new(0.0, 0.0));
-        // Separable factors: phase e^{iqδ} and pixel box, indexed by j + jk.
-        let len = (2 * jk + 1) as usize;
         let fill = |v: &mut Vec<Complex64>, d: f64| {
             v.clear();
             v.extend((-jk..=jk).map(|j| {
@@ -195,49 +213,53 @@ pub fn draw_fft(
                 Complex64::new(c * p, s * p)
             }));
         };
-        fill(&mut cache.sx, dx);
-        fill(&mut cache.sy, dy);
-        debug_assert_eq!(cache.sx.len(), len);
+        fill(&mut cache.sx, g.dx - extra[0]);
+        fill(&mut cache.sy, g.dy - extra[1]);
         let nn = n as i64;
+        cache.active.clear();
+        cache.active.resize(nc, false);
         for jx in -jk..=jk {
             let bx = jx.rem_euclid(nn) as usize;
             if bx > half {
                 continue;
             }
+            let ix = (jx + jk) as usize;
+            if zero_col(ix) {
+                continue;
+            }
+            cache.active[bx] = true;
             let qx = jx as f64 * dq;
-            let fx = cache.sx[(jx + jk) as usize];
-            let colbase = bx * n;
+            let fx = cache.sx[ix];
+            let col = &mut cache.kgrid[bx * n..(bx + 1) * n];
             for jy in -jk..=jk {
-                let qy = jy as f64 * dq;
-                let ku = minv[0][0] * qx + minv[1][0] * qy;
-                let kv = minv[0][1] * qx + minv[1][1] * qy;
-                let mut z = fx * cache.sy[(jy + jk) as usize];
-                for c in components {
-                    z *= c.kvalue(ku, kv);
-                }
+                let iy = (jy + jk) as usize;
+                let z = kfun(ix, iy, qx, jy as f64 * dq);
                 let by = jy.rem_euclid(nn) as usize;
-                cache.kgrid[colbase + by] += z;
+                col[by] += fx * cache.sy[iy] * z;
             }
         }
-        // Inverse complex FFT along rows (q_y) of every kept column, in one batch.
+        // Inverse complex FFT along q_y of every kept column, in one batch.
         let need = col_fft
             .get_inplace_scratch_len()
             .max(row_fft.get_scratch_len());
         if cache.scratch.len() < need {
             cache.scratch.resize(need, Complex64::new(0.0, 0.0));
         }
-        col_fft.process_with_scratch(
-            &mut cache.kgrid,
-            &mut cache.scratch[..col_fft.get_inplace_scratch_len()],
-        );
+        let sl = col_fft.get_inplace_scratch_len();
+        for bx in 0..nc {
+            if cache.active[bx] {
+                col_fft.process_with_scratch(
+                    &mut cache.kgrid[bx * n..(bx + 1) * n],
+                    &mut cache.scratch[..sl],
+                );
+            }
+        }
         cache.row_in.resize(nc, Complex64::new(0.0, 0.0));
         cache.row_out.resize(n, 0.0);
         let norm = 1.0 / (n as f64 * n as f64);
         let mut out = Vec::with_capacity(nrow * ncol);
-        let ri = ri as i64;
-        let ci = ci as i64;
         for r in 0..nrow as i64 {
-            let y = (r - ri).rem_euclid(nn) as usize;
+            let y = (r - g.ri).rem_euclid(nn) as usize;
             for bx in 0..nc {
                 cache.row_in[bx] = cache.kgrid[bx * n + y];
             }
@@ -252,10 +274,194 @@ pub fn draw_fft(
                 )
                 .map_err(|e| Error::Render(format!("inverse real FFT: {e}")))?;
             for c in 0..ncol as i64 {
-                let x = (c - ci).rem_euclid(nn) as usize;
+                let x = (c - g.ci).rem_euclid(nn) as usize;
                 out.push(cache.row_out[x] * norm);
             }
         }
         Image::from_vec(nrow, ncol, out)
     })
+}
+
+fn world_limits<'a>(maxk_stepk: impl Iterator<Item = (f64, f64)> + 'a) -> Result<(f64, f64)> {
+    let mut maxk = f64::INFINITY;
+    let mut inv_stepk2 = 0.0;
+    for (mk, s) in maxk_stepk {
+        maxk = maxk.min(mk);
+        if s.is_nan() || s <= 0.0 {
+            return Err(Error::InvalidInput(format!("component stepk {s}")));
+        }
+        if s.is_finite() {
+            inv_stepk2 += 1.0 / (s * s);
+        }
+    }
+    Ok((maxk, inv_stepk2))
+}
+
+/// Draws the convolution of `components` (plus the pixel box of the Jacobian when
+/// `add_pixel`) onto an `nrow × ncol` stamp by FFT with analytic k-values.
+///
+/// The profile origin (u, v) = (0, 0) lands at the Jacobian's `(row0, col0)`, so a sub-pixel
+/// offset is chosen through the Jacobian centre or a shift of a component. Pixel values are flux
+/// per pixel (their sum is the flux when the stamp holds the profile). General (sheared, rotated,
+/// flipped) Jacobians are handled; the pixel is the Jacobian-distorted unit box, as GalSim's
+/// `wcs.toWorld(Pixel(1))`.
+///
+/// # Errors
+/// [`Error::InvalidInput`] for an empty stamp, a singular or non-finite Jacobian, or components
+/// with NaN or non-positive stepk/maxk; [`Error::Render`] if the folded k-grid would exceed
+/// 16384² (components with an unbounded spectrum, e.g. bare point sources, need a PSF).
+pub fn draw_fft(
+    components: &[&dyn KValue],
+    nrow: usize,
+    ncol: usize,
+    jac: &Jacobian,
+    add_pixel: bool,
+) -> Result<Image> {
+    let (maxk_w, inv_stepk2_w) = world_limits(components.iter().map(|c| (c.maxk(), c.stepk())))?;
+    let g = plan_grid(maxk_w, inv_stepk2_w, nrow, ncol, jac, add_pixel)?;
+    let minv = g.minv;
+    render_grid(
+        &g,
+        nrow,
+        ncol,
+        add_pixel,
+        [0.0, 0.0],
+        |_| false,
+        |_, _, qx, qy| {
+            // k_world = M^{−T} q.
+            let ku = minv[0][0] * qx + minv[1][0] * qy;
+            let kv = minv[0][1] * qx + minv[1][1] * qy;
+            let mut z = Complex64::new(1.0, 0.0);
+            for c in components {
+                z *= c.kvalue(ku, kv);
+            }
+            z
+        },
+    )
+}
+
+/// A profile that is a (transformed) Gaussian: flux, world covariance, world offset.
+fn as_gaussian(p: &Profile) -> Option<(f64, [[f64; 2]; 2], [f64; 2])> {
+    match p {
+        Profile::Gaussian { sigma, flux } => Some((
+            *flux,
+            [[sigma * sigma, 0.0], [0.0, sigma * sigma]],
+            [0.0, 0.0],
+        )),
+        Profile::Transformed {
+            inner,
+            jac: j,
+            offset,
+            flux_scale,
+        } => {
+            let (f, c, o) = as_gaussian(inner)?;
+            // C' = J C Jᵀ, offset' = J o + offset.
+            let jc = [
+                [
+                    j[0][0] * c[0][0] + j[0][1] * c[1][0],
+                    j[0][0] * c[0][1] + j[0][1] * c[1][1],
+                ],
+                [
+                    j[1][0] * c[0][0] + j[1][1] * c[1][0],
+                    j[1][0] * c[0][1] + j[1][1] * c[1][1],
+                ],
+            ];
+            let c2 = [
+                [
+                    jc[0][0] * j[0][0] + jc[0][1] * j[0][1],
+                    jc[0][0] * j[1][0] + jc[0][1] * j[1][1],
+                ],
+                [
+                    jc[1][0] * j[0][0] + jc[1][1] * j[0][1],
+                    jc[1][0] * j[1][0] + jc[1][1] * j[1][1],
+                ],
+            ];
+            let o2 = [
+                j[0][0] * o[0] + j[0][1] * o[1] + offset[0],
+                j[1][0] * o[0] + j[1][1] * o[1] + offset[1],
+            ];
+            Some((f * flux_scale, c2, o2))
+        }
+        _ => None,
+    }
+}
+
+/// [`draw_fft`] for [`Profile`] components, with a fast path when every component is a
+/// (sheared, shifted, rotated, dilated) Gaussian: their convolution is one anisotropic
+/// Gaussian, whose k-values factor into per-axis tables and one cross-term exponential (none
+/// for a diagonal pixel-frame covariance). Other profiles go through [`draw_fft`]; both paths
+/// choose the same grid and agree to rounding.
+///
+/// # Errors
+/// As [`draw_fft`].
+pub fn draw_fft_profiles(
+    components: &[&Profile],
+    nrow: usize,
+    ncol: usize,
+    jac: &Jacobian,
+    add_pixel: bool,
+) -> Result<Image> {
+    let gauss: Option<Vec<_>> = components.iter().map(|p| as_gaussian(p)).collect();
+    let Some(gauss) = gauss else {
+        let dyns: Vec<&dyn KValue> = components.iter().map(|p| *p as &dyn KValue).collect();
+        return draw_fft(&dyns, nrow, ncol, jac, add_pixel);
+    };
+    let (maxk_w, inv_stepk2_w) = world_limits(components.iter().map(|c| (c.maxk(), c.stepk())))?;
+    let g = plan_grid(maxk_w, inv_stepk2_w, nrow, ncol, jac, add_pixel)?;
+    let mut flux = 1.0;
+    let mut cw = [[0.0; 2]; 2];
+    let mut ow = [0.0; 2];
+    for (f, c, o) in &gauss {
+        flux *= f;
+        for a in 0..2 {
+            ow[a] += o[a];
+            for b in 0..2 {
+                cw[a][b] += c[a][b];
+            }
+        }
+    }
+    // Pixel frame: p = M⁻¹ w, so C_img = M⁻¹ C M⁻ᵀ and p0 = M⁻¹ o.
+    let mi = g.minv;
+    let t = [
+        [
+            mi[0][0] * cw[0][0] + mi[0][1] * cw[1][0],
+            mi[0][0] * cw[0][1] + mi[0][1] * cw[1][1],
+        ],
+        [
+            mi[1][0] * cw[0][0] + mi[1][1] * cw[1][0],
+            mi[1][0] * cw[0][1] + mi[1][1] * cw[1][1],
+        ],
+    ];
+    let cxx = t[0][0] * mi[0][0] + t[0][1] * mi[0][1];
+    let cxy = t[0][0] * mi[1][0] + t[0][1] * mi[1][1];
+    let cyy = t[1][0] * mi[1][0] + t[1][1] * mi[1][1];
+    let p0 = [
+        mi[0][0] * ow[0] + mi[0][1] * ow[1],
+        mi[1][0] * ow[0] + mi[1][1] * ow[1],
+    ];
+    let (jk, dq) = (g.jk, g.dq);
+    let ex: Vec<f64> = (-jk..=jk)
+        .map(|j| flux * (-0.5 * cxx * (j as f64 * dq).powi(2)).exp())
+        .collect();
+    let ey: Vec<f64> = (-jk..=jk)
+        .map(|j| (-0.5 * cyy * (j as f64 * dq).powi(2)).exp())
+        .collect();
+    let diag = cxy.abs() <= 1e-15 * (cxx + cyy);
+    render_grid(
+        &g,
+        nrow,
+        ncol,
+        add_pixel,
+        p0,
+        |ix| ex[ix] == 0.0,
+        |ix, iy, qx, qy| {
+            let v = ex[ix] * ey[iy];
+            let v = if diag || v == 0.0 {
+                v
+            } else {
+                v * (-cxy * qx * qy).exp()
+            };
+            Complex64::new(v, 0.0)
+        },
+    )
 }

@@ -232,6 +232,33 @@ fn knots_are_shifted_copies_of_the_psf() {
 }
 
 #[test]
+fn gaussian_fast_path_equals_generic_path() {
+    let psf = Profile::gaussian_hlr(0.089, 1.0).shear(0.01, -0.02);
+    let gal = Profile::gaussian_hlr(0.6, 300.0)
+        .shear(0.2, -0.1)
+        .rotate(0.4)
+        .shift(0.05, -0.12)
+        .dilate(1.1);
+    for jac in [
+        Jacobian::from_scale(31.7, 32.2, 0.11),
+        Jacobian::new(30.2, 33.9, 0.105, 0.012, -0.018, 0.113),
+    ] {
+        for add_pixel in [false, true] {
+            let a = draw_fft_profiles(&[&gal, &psf], 64, 64, &jac, add_pixel).unwrap();
+            let b = draw_fft(&[&gal, &psf], 64, 64, &jac, add_pixel).unwrap();
+            let d = max_abs_diff(&a, &b);
+            assert!(d < 1e-12 * b.max(), "{d:e}");
+        }
+    }
+    // A non-Gaussian component falls back to the generic path.
+    let e = Profile::exponential_hlr(0.3, 1.0);
+    let jac = Jacobian::from_scale(15.5, 15.5, 0.11);
+    let a = draw_fft_profiles(&[&e, &psf], 32, 32, &jac, true).unwrap();
+    let b = draw_fft(&[&e, &psf], 32, 32, &jac, true).unwrap();
+    assert_eq!(a, b);
+}
+
+#[test]
 fn bad_inputs_are_errors() {
     let g = Profile::gaussian_sigma(0.3, 1.0);
     let singular = Jacobian::new(5.0, 5.0, 0.1, 0.1, 0.1, 0.1);
@@ -269,4 +296,56 @@ fn noise_levels() {
     let mut img = Image::filled(3, 3, -1.0);
     add_poisson_object_noise(&mut img, &mut rng);
     assert!(img.data().iter().all(|&v| v == -1.0));
+}
+
+/// Timing of the common cases (not a test of speed; prints only). Run with
+/// `cargo test --release -p shearfarm --lib -- --ignored render_timing --nocapture`.
+#[test]
+#[ignore]
+fn render_timing() {
+    use std::time::Instant;
+    let gal = Profile::gaussian_hlr(1.0, 1000.0)
+        .shear(0.02, 0.0)
+        .shear(0.2, -0.1);
+    let psf = Profile::gaussian_hlr(0.089, 1.0);
+    let dev = Profile::devaucouleurs_hlr(0.4, 1000.0).shear(0.1, 0.2);
+    let mof = Profile::moffat_fwhm(3.5, 0.18, 1.0);
+    for &n in &[64usize, 128] {
+        let jac =
+            Jacobian::from_scale(n as f64 / 2.0 - 0.5 + 0.3, n as f64 / 2.0 - 0.5 - 0.2, 0.11);
+        let cases: [(&str, Vec<&dyn KValue>); 3] = [
+            ("gauss x gauss", vec![&gal, &psf]),
+            ("deV x moffat", vec![&dev, &mof]),
+            ("gauss psf alone", vec![&psf]),
+        ];
+        for (name, comps) in cases.iter() {
+            let _ = draw_fft(comps, n, n, &jac, true).unwrap();
+            let reps = 50;
+            let t = Instant::now();
+            for _ in 0..reps {
+                std::hint::black_box(draw_fft(comps, n, n, &jac, true).unwrap());
+            }
+            println!(
+                "{n}x{n} {name}: {:.3} ms",
+                t.elapsed().as_secs_f64() * 1e3 / reps as f64
+            );
+        }
+        let reps = 200;
+        let t = Instant::now();
+        for _ in 0..reps {
+            std::hint::black_box(draw_fft_profiles(&[&gal, &psf], n, n, &jac, true).unwrap());
+        }
+        println!(
+            "{n}x{n} gauss x gauss fast path: {:.3} ms",
+            t.elapsed().as_secs_f64() * 1e3 / reps as f64
+        );
+        let t = Instant::now();
+        for _ in 0..reps {
+            std::hint::black_box(draw_fft_profiles(&[&psf], n, n, &jac, true).unwrap());
+        }
+        println!(
+            "{n}x{n} gauss psf fast path: {:.3} ms",
+            t.elapsed().as_secs_f64() * 1e3 / reps as f64
+        );
+    }
 }
