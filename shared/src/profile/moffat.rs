@@ -56,7 +56,9 @@ impl MoffatInfo {
             }
         }
         let maxk = hi;
-        let r = (FOLDING_THRESHOLD.powf(1.0 / (1.0 - beta)) - 1.0).sqrt();
+        // GalSim SBMoffat: R = folding_threshold^{1/(2(1−β))}, the flux-fraction radius with
+        // the 1 in (1 + R²) neglected; at least 5 hlr.
+        let r = FOLDING_THRESHOLD.powf(0.5 / (1.0 - beta));
         let hlr = (2f64.powf(1.0 / (beta - 1.0)) - 1.0).sqrt();
         let stepk = PI / r.max(STEPK_MINIMUM_HLR * hlr);
         MoffatInfo {

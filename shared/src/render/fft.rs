@@ -7,9 +7,10 @@
 //! spacing `dq = 2π/N` and inverse transformed, giving values at integer pixel offsets; the
 //! sub-pixel part of the Jacobian centre enters as a phase `e^{i q·δ}`.
 //!
-//! Grid size: `N = good_fft_size(max(2π/stepk_img, 2·max|n| + 2))`, where `n` are the integer
-//! offsets of the stamp pixels from the origin pixel, so a periodic copy of the profile lies at
-//! least `π/stepk_img` (the profile's folding radius) beyond every stamp pixel: no wrap-around.
+//! Grid size: `N = good_fft_size(max(2π/stepk_img, 2·max|n| + 2, 128))`, where `n` are the
+//! integer offsets of the stamp pixels from the origin pixel, so a periodic copy of the profile
+//! lies at least `π/stepk_img` (the profile's folding radius) beyond every stamp pixel: no
+//! wrap-around; 128 is GalSim's `minimum_fft_size`.
 //! If `maxk_img` exceeds the Nyquist frequency π, the k-grid is extended to
 //! `[−J, J]², J = ceil(maxk_img/dq)`, and folded onto the N-grid (exact aliasing of the point
 //! sampled, pixel-convolved profile), as GalSim does.
@@ -29,6 +30,10 @@ use std::sync::Arc;
 /// Largest folded k-grid side allowed (GalSim's `maximum_fft_size` is 8192; we refuse beyond
 /// twice that instead of allocating without bound).
 const MAX_KGRID: usize = 16384;
+/// GalSim `minimum_fft_size`. The 99.5 % flux radius behind stepk leaves the wings of
+/// heavy-tailed profiles (Moffat β = 2.5 falls as r⁻⁵) wrapping at ~5e-5 of the peak on small
+/// grids; this floor makes the wrap negligible and keeps the result equal to GalSim's.
+const MIN_FFT: usize = 128;
 
 /// Smallest FFT size ≥ n of the form 2^k or 3·2^k (GalSim `good_fft_size`).
 pub fn good_fft_size(n: usize) -> usize {
@@ -142,7 +147,10 @@ fn plan_grid(
     ]
     .into_iter()
     .fold(0.0, f64::max);
-    let want = (2.0 * PI / stepk).ceil().max(2.0 * max_n + 2.0);
+    let want = (2.0 * PI / stepk)
+        .ceil()
+        .max(2.0 * max_n + 2.0)
+        .max(MIN_FFT as f64);
     if !want.is_finite() || want > MAX_KGRID as f64 {
         return Err(Error::Render(format!("FFT size {want} too large")));
     }
