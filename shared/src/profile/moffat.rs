@@ -3,8 +3,10 @@
 //! The Fourier transform of the unit-flux, unit-r0 profile is
 //! `f̃(k) = 2^{1−ν} k^ν K_ν(k) / Γ(ν)` with ν = β − 1 (Hankel transform of `(1 + r²)^{−β}`).
 //! `k^ν K_ν(k)` comes from its integral representation ([`x_pow_nu_bessel_k`]); it is tabulated
-//! once per β on 0 ≤ k ≤ 60 (step 0.005, natural cubic spline) and evaluated directly below
-//! k = 0.05, where `k^{2ν}` terms make a spline inaccurate, and above the table (f̃ < 1e-20 there).
+//! once per β on |k| ≤ 40 (step 0.01, cubic spline through the even extension, so k = 0 is an
+//! interior point), evaluated directly below k = 0.05 when β < 2 (the `k^{2ν}` term is then a
+//! cusp a spline cannot follow), and from the large-k expansion of K_ν above the table
+//! (f̃ < 1e-14 there).
 
 use super::analytic::{FOLDING_THRESHOLD, MAXK_THRESHOLD, STEPK_MINIMUM_HLR};
 use super::special::{UniformSpline, ln_gamma, x_pow_nu_bessel_k};
@@ -12,9 +14,11 @@ use std::cell::RefCell;
 use std::f64::consts::PI;
 use std::sync::RwLock;
 
-const K_STEP: f64 = 0.005;
-const K_TABLE_MAX: f64 = 60.0;
+const K_STEP: f64 = 0.01;
+const K_TABLE_MAX: f64 = 40.0;
 const K_DIRECT: f64 = 0.05;
+/// Mirrored nodes below k = 0.
+const K_MIRROR: usize = 8;
 
 #[derive(Debug)]
 pub(crate) struct MoffatInfo {
@@ -39,7 +43,9 @@ impl MoffatInfo {
         };
         let nk = (K_TABLE_MAX / K_STEP).round() as usize + 1;
         let vals: Vec<f64> = (0..nk).map(|i| direct(i as f64 * K_STEP)).collect();
-        let spline = UniformSpline::new(0.0, K_STEP, vals.clone());
+        let mut ext: Vec<f64> = (1..=K_MIRROR).rev().map(|i| vals[i]).collect();
+        ext.extend_from_slice(&vals);
+        let spline = UniformSpline::new(-(K_MIRROR as f64) * K_STEP, K_STEP, ext);
         // f̃ decreases monotonically: bisect for the threshold.
         let i = vals
             .iter()
@@ -72,12 +78,21 @@ impl MoffatInfo {
 
     #[inline]
     fn kvalue(&self, k: f64) -> f64 {
-        if (K_DIRECT..K_TABLE_MAX).contains(&k) {
+        if k < K_TABLE_MAX {
+            if k < K_DIRECT && self.beta < 2.0 {
+                if k == 0.0 {
+                    return 1.0;
+                }
+                return self.pref * x_pow_nu_bessel_k(self.beta - 1.0, k);
+            }
             self.spline.eval(k)
-        } else if k == 0.0 {
-            1.0
         } else {
-            self.pref * x_pow_nu_bessel_k(self.beta - 1.0, k)
+            // K_ν(k) ≈ sqrt(π/2k) e^{−k} [1 + (4ν²−1)/(8k) + (4ν²−1)(4ν²−9)/(2(8k)²)].
+            let nu = self.beta - 1.0;
+            let mu = 4.0 * nu * nu;
+            let z = 8.0 * k;
+            let series = 1.0 + (mu - 1.0) / z + (mu - 1.0) * (mu - 9.0) / (2.0 * z * z);
+            self.pref * k.powf(nu) * (PI / (2.0 * k)).sqrt() * (-k).exp() * series
         }
     }
 }
@@ -143,6 +158,22 @@ mod tests {
         for &k in &[0.0, 0.01, 0.2, 1.0, 3.3, 10.0, 30.0, 70.0] {
             let got = unit_kvalue(1.5, k);
             assert!((got - (-k).exp()).abs() < 1e-10, "k={k}: {got}");
+        }
+    }
+
+    #[test]
+    fn integer_beta_and_table_edges() {
+        // β = 3 (ν = 2, integer): compare the table with the direct integral near k = 0,
+        // mid-range and across the switch to the large-k expansion at 40.
+        let b = 3.0;
+        let pref = ((1.0 - 2.0) * 2f64.ln() - ln_gamma(2.0)).exp();
+        for &k in &[0.001, 0.013, 0.049, 0.051, 1.234, 9.0, 39.99, 40.01, 55.0] {
+            let want = pref * x_pow_nu_bessel_k(2.0, k);
+            let got = unit_kvalue(b, k);
+            assert!(
+                (got - want).abs() < 1e-10 * want.max(1e-6),
+                "k={k}: {got} vs {want}"
+            );
         }
     }
 

@@ -259,6 +259,33 @@ fn gaussian_fast_path_equals_generic_path() {
 }
 
 #[test]
+fn rendered_flux_sums_to_the_input() {
+    // Stamps that hold ≥ 1 − 1e-5 of each profile: the pixel sum equals the flux to 1e-4.
+    let psf = Profile::gaussian_fwhm(0.18, 1.0);
+    let cases = [
+        (Profile::exponential_hlr(0.3, 500.0).shear(0.2, 0.1), 128),
+        (Profile::devaucouleurs_hlr(0.08, 500.0), 128),
+        (Profile::moffat_fwhm(4.5, 0.5, 500.0), 128),
+        (
+            Profile::gaussian_hlr(0.5, 500.0)
+                .rotate(1.0)
+                .shift(0.1, 0.2),
+            64,
+        ),
+    ];
+    for (gal, n) in &cases {
+        let c = (*n as f64 - 1.0) / 2.0;
+        let jac = Jacobian::new(c + 0.21, c - 0.33, 0.11, 0.004, -0.003, 0.11);
+        let img = draw_fft(&[gal, &psf], *n, *n, &jac, true).unwrap();
+        assert!(
+            (img.sum() / 500.0 - 1.0).abs() < 1e-4,
+            "{gal:?}: sum {}",
+            img.sum()
+        );
+    }
+}
+
+#[test]
 fn bad_inputs_are_errors() {
     let g = Profile::gaussian_sigma(0.3, 1.0);
     let singular = Jacobian::new(5.0, 5.0, 0.1, 0.1, 0.1, 0.1);
@@ -346,6 +373,35 @@ fn render_timing() {
         println!(
             "{n}x{n} gauss psf fast path: {:.3} ms",
             t.elapsed().as_secs_f64() * 1e3 / reps as f64
+        );
+    }
+}
+
+/// Cost of one k-value after the tables are built (prints only). Run with
+/// `cargo test --release -p shearfarm --lib -- --ignored kvalue_timing --nocapture`.
+#[test]
+#[ignore]
+fn kvalue_timing() {
+    use std::time::Instant;
+    let dev = Profile::devaucouleurs_hlr(0.4, 1000.0).shear(0.1, 0.2);
+    let mof = Profile::moffat_fwhm(3.5, 0.18, 1.0);
+    let g = Profile::gaussian_sigma(0.3, 1.0).shear(0.1, 0.2);
+    for (name, p) in [("dev", &dev), ("moffat", &mof), ("gauss", &g)] {
+        let t = Instant::now();
+        let _ = p.kvalue(1.0, 0.0);
+        println!(
+            "{name} first call {:.1} ms",
+            t.elapsed().as_secs_f64() * 1e3
+        );
+        let t = Instant::now();
+        let mut s = num_complex::Complex64::new(0.0, 0.0);
+        for i in 0..100_000 {
+            let k = i as f64 * 1e-4 * 30.0;
+            s += p.kvalue(k, 0.5 * k);
+        }
+        println!(
+            "{name}: {:.1} ns {s}",
+            t.elapsed().as_secs_f64() * 1e9 / 1e5
         );
     }
 }
