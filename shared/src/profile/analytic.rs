@@ -1,6 +1,7 @@
 //! The [`Profile`] enum: analytic galaxy and PSF profiles and their transformations.
 
 use super::{KValue, Psf, moffat, sersic};
+use crate::error::{Error, Result};
 use crate::rng::SfRng;
 use crate::shape::{FWHM_PER_SIGMA, HLR_PER_SIGMA, shear_matrix};
 use num_complex::Complex64;
@@ -176,6 +177,116 @@ impl Profile {
     /// Sum of profiles.
     pub fn sum(parts: Vec<Profile>) -> Profile {
         Profile::Sum(parts)
+    }
+
+    /// A point source (delta function) of flux `flux` at the origin (one knot).
+    pub fn point_source(flux: f64) -> Profile {
+        Profile::Knots {
+            positions: vec![[0.0, 0.0]],
+            flux,
+        }
+    }
+
+    /// Like [`Profile::shear`], but returns an error instead of panicking for |g| ≥ 1 or a
+    /// non-finite shear.
+    ///
+    /// # Errors
+    /// [`Error::InvalidInput`] naming the shear.
+    pub fn try_shear(self, g1: f64, g2: f64) -> Result<Profile> {
+        if !(g1.is_finite() && g2.is_finite()) || g1 * g1 + g2 * g2 >= 1.0 {
+            return Err(Error::InvalidInput(format!(
+                "shear ({g1}, {g2}) needs |g| < 1"
+            )));
+        }
+        Ok(self.shear(g1, g2))
+    }
+
+    /// Checks every parameter: finite, positive sizes, Moffat β > 1, Sérsic 0.5 ≤ n ≤ 6,
+    /// non-singular finite transformations, finite fluxes and positions.
+    ///
+    /// # Errors
+    /// [`Error::InvalidInput`] naming the first bad parameter.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |what: &str, v: f64| Err(Error::InvalidInput(format!("profile {what} = {v}")));
+        let size = |what: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                bad(what, v)
+            }
+        };
+        let fl = |v: f64| {
+            if v.is_finite() {
+                Ok(())
+            } else {
+                bad("flux", v)
+            }
+        };
+        match self {
+            Profile::Gaussian { sigma, flux } => size("sigma", *sigma).and(fl(*flux)),
+            Profile::Exponential { scale_radius, flux } => {
+                size("scale_radius", *scale_radius).and(fl(*flux))
+            }
+            Profile::Sersic { n, hlr, flux } => {
+                if !(0.5..=6.0).contains(n) {
+                    return bad("Sersic n (supported 0.5..=6)", *n);
+                }
+                size("hlr", *hlr).and(fl(*flux))
+            }
+            Profile::Moffat {
+                beta,
+                scale_radius,
+                flux,
+            } => {
+                if !(beta.is_finite() && *beta > 1.0) {
+                    return bad("Moffat beta (must be > 1)", *beta);
+                }
+                size("scale_radius", *scale_radius).and(fl(*flux))
+            }
+            Profile::Knots { positions, flux } => {
+                if let Some(p) = positions
+                    .iter()
+                    .find(|p| !(p[0].is_finite() && p[1].is_finite()))
+                {
+                    return bad("knot position u", p[0]).and(bad("knot position v", p[1]));
+                }
+                fl(*flux)
+            }
+            Profile::Pixel { width, flux } => size("pixel width", *width).and(fl(*flux)),
+            Profile::Sum(parts) => parts.iter().try_for_each(|p| p.validate()),
+            Profile::Transformed {
+                inner,
+                jac,
+                offset,
+                flux_scale,
+            } => {
+                let det = jac[0][0] * jac[1][1] - jac[0][1] * jac[1][0];
+                if !(det.is_finite() && det != 0.0) {
+                    return bad("transformation determinant", det);
+                }
+                if !(offset[0].is_finite() && offset[1].is_finite()) {
+                    return bad("shift", offset[0] + offset[1]);
+                }
+                fl(*flux_scale)?;
+                inner.validate()
+            }
+        }
+    }
+
+    /// Builds any lazily tabulated transform this profile needs (Sérsic, Moffat), so that the
+    /// first drawing does not pay for it (0.1–0.5 s per Sérsic index, ~20 ms per Moffat β).
+    pub fn prepare_tables(&self) {
+        match self {
+            Profile::Sersic { n, .. } if (0.5..=6.0).contains(n) => {
+                let _ = sersic::unit_maxk(*n);
+            }
+            Profile::Moffat { beta, .. } if *beta > 1.0 => {
+                let _ = moffat::unit_maxk(*beta);
+            }
+            Profile::Sum(parts) => parts.iter().for_each(|p| p.prepare_tables()),
+            Profile::Transformed { inner, .. } => inner.prepare_tables(),
+            _ => {}
+        }
     }
 
     /// Applies the linear map `m` and then adds `add_offset` (the whole profile, including any

@@ -135,16 +135,25 @@ fn info(beta: f64) -> &'static MoffatInfo {
 /// Unit-flux, unit-r0 Fourier transform at |k|·r0 = `k`.
 #[inline]
 pub(crate) fn unit_kvalue(beta: f64, k: f64) -> f64 {
+    if !(beta.is_finite() && beta > 1.0) {
+        return f64::NAN;
+    }
     info(beta).kvalue(k)
 }
 
 /// maxk·r0.
 pub(crate) fn unit_maxk(beta: f64) -> f64 {
+    if !(beta.is_finite() && beta > 1.0) {
+        return f64::NAN;
+    }
     info(beta).maxk
 }
 
 /// stepk·r0.
 pub(crate) fn unit_stepk(beta: f64) -> f64 {
+    if !(beta.is_finite() && beta > 1.0) {
+        return f64::NAN;
+    }
     info(beta).stepk
 }
 

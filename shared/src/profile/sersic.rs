@@ -204,6 +204,12 @@ thread_local! {
     static LOCAL: RefCell<Vec<(u64, &'static SersicInfo)>> = const { RefCell::new(Vec::new()) };
 }
 
+/// Whether index `n` is supported (0.5 ≤ n ≤ 6); other indices evaluate to NaN, so a drawing
+/// fails with an error instead of building a bad table.
+pub(crate) fn supported(n: f64) -> bool {
+    (0.5..=6.0).contains(&n)
+}
+
 /// The (cached) table for index `n`.
 pub(crate) fn info(n: f64) -> &'static SersicInfo {
     if n == 4.0 {
@@ -241,22 +247,34 @@ pub(crate) fn info(n: f64) -> &'static SersicInfo {
 /// Unit-flux, unit-hlr Fourier transform at |k|·hlr = `k`.
 #[inline]
 pub(crate) fn unit_kvalue(n: f64, k: f64) -> f64 {
+    if !supported(n) {
+        return f64::NAN;
+    }
     info(n).kvalue(k)
 }
 
 /// Unit-flux, unit-hlr surface brightness at r/hlr = `r`.
 pub(crate) fn unit_xvalue(n: f64, r: f64) -> f64 {
+    if !supported(n) {
+        return f64::NAN;
+    }
     let i = info(n);
     i.norm * (-i.b * r.powf(1.0 / i.n)).exp()
 }
 
 /// maxk·hlr.
 pub(crate) fn unit_maxk(n: f64) -> f64 {
+    if !supported(n) {
+        return f64::NAN;
+    }
     info(n).maxk
 }
 
 /// stepk·hlr.
 pub(crate) fn unit_stepk(n: f64) -> f64 {
+    if !supported(n) {
+        return f64::NAN;
+    }
     info(n).stepk
 }
 

@@ -278,3 +278,45 @@ fn pixel_and_knots_transforms() {
         assert!((back.kvalue(ku, kv) - sum.kvalue(ku, kv)).norm() < 1e-12);
     }
 }
+
+#[test]
+fn validation_and_point_sources() {
+    assert!(
+        Profile::gaussian_sigma(0.3, 1.0)
+            .shear(0.1, 0.0)
+            .validate()
+            .is_ok()
+    );
+    assert!(Profile::gaussian_sigma(-0.3, 1.0).validate().is_err());
+    assert!(Profile::sersic_hlr(9.0, 1.0, 1.0).validate().is_err());
+    assert!(Profile::moffat_fwhm(0.9, 1.0, 1.0).validate().is_err());
+    assert!(
+        Profile::sum(vec![Profile::exponential_hlr(f64::NAN, 1.0)])
+            .validate()
+            .is_err()
+    );
+    assert!(
+        Profile::gaussian_sigma(0.3, 1.0)
+            .dilate(0.0)
+            .validate()
+            .is_err()
+    );
+    assert!(
+        Profile::gaussian_sigma(0.3, 1.0)
+            .try_shear(0.8, 0.7)
+            .is_err()
+    );
+    assert!(
+        Profile::gaussian_sigma(0.3, 1.0)
+            .try_shear(0.3, 0.2)
+            .is_ok()
+    );
+    // A shifted point source convolved with a PSF is the shifted PSF.
+    let p = Profile::point_source(2.0).shift(0.3, -0.1);
+    let g = Profile::gaussian_sigma(0.2, 1.0);
+    let c = Convolution::new(vec![&p, &g]);
+    let want = Profile::gaussian_sigma(0.2, 2.0).shift(0.3, -0.1);
+    for &(ku, kv) in &[(0.0, 0.0), (3.0, -1.0), (7.5, 2.0)] {
+        assert!((c.kvalue(ku, kv) - want.kvalue(ku, kv)).norm() < 1e-14);
+    }
+}

@@ -296,6 +296,10 @@ fn bad_inputs_are_errors() {
     let k = Profile::knots(3, 0.3, 1.0, &mut rng);
     assert!(draw_fft(&[&k], 16, 16, &Jacobian::from_scale(8.0, 8.0, 0.1), false).is_err());
     assert!(draw_no_pixel(&k, 16, 16, &Jacobian::from_scale(8.0, 8.0, 0.1)).is_err());
+    // Unsupported parameters give NaN sizes and an error, not a panic or a bad table.
+    let j = Jacobian::from_scale(8.0, 8.0, 0.1);
+    assert!(draw_fft(&[&Profile::sersic_hlr(12.0, 0.3, 1.0)], 16, 16, &j, true).is_err());
+    assert!(draw_fft(&[&Profile::moffat_fwhm(0.8, 0.3, 1.0)], 16, 16, &j, true).is_err());
 }
 
 #[test]
