@@ -1,6 +1,6 @@
 //! The [`Profile`] enum: analytic galaxy and PSF profiles and their transformations.
 
-use super::{KValue, Psf, moffat, sersic};
+use super::{KValue, Psf, moffat, moffat_trunc, sersic};
 use crate::error::{Error, Result};
 use crate::rng::SfRng;
 use crate::shape::{FWHM_PER_SIGMA, HLR_PER_SIGMA, shear_matrix};
@@ -55,6 +55,18 @@ pub enum Profile {
         /// Scale radius r0 in arcsec (FWHM = 2 r0 sqrt(2^{1/β} − 1)).
         scale_radius: f64,
         /// Total flux.
+        flux: f64,
+    },
+    /// Moffat truncated at radius `trunc` (GalSim `Moffat(trunc=...)` with the default
+    /// `flux_untruncated=False`: `flux` is the flux inside `trunc`).
+    MoffatTruncated {
+        /// Moffat β (> 1).
+        beta: f64,
+        /// Scale radius r0 in arcsec (FWHM = 2 r0 sqrt(2^{1/β} − 1) of the untruncated shape).
+        scale_radius: f64,
+        /// Truncation radius in arcsec.
+        trunc: f64,
+        /// Flux inside the truncation radius.
         flux: f64,
     },
     /// Point sources (GalSim `RandomKnots`), each carrying `flux / positions.len()`.
@@ -156,6 +168,25 @@ impl Profile {
         }
     }
 
+    /// Moffat of index `beta` and FWHM `fwhm` arcsec truncated at `trunc` arcsec (GalSim
+    /// `Moffat(beta, fwhm=..., trunc=...)`; `trunc = 0` means untruncated, as in GalSim).
+    pub fn moffat_fwhm_truncated(beta: f64, fwhm: f64, trunc: f64, flux: f64) -> Profile {
+        let r0 = fwhm / (2.0 * (2f64.powf(1.0 / beta) - 1.0).sqrt());
+        if trunc == 0.0 {
+            return Profile::Moffat {
+                beta,
+                scale_radius: r0,
+                flux,
+            };
+        }
+        Profile::MoffatTruncated {
+            beta,
+            scale_radius: r0,
+            trunc,
+            flux,
+        }
+    }
+
     /// GalSim `RandomKnots`: `npoints` point sources drawn from a round Gaussian of half-light
     /// radius `hlr` arcsec, each with flux `flux / npoints`.
     pub fn knots(npoints: usize, hlr: f64, flux: f64, rng: &mut SfRng) -> Profile {
@@ -243,6 +274,18 @@ impl Profile {
                 }
                 size("scale_radius", *scale_radius).and(fl(*flux))
             }
+            Profile::MoffatTruncated {
+                beta,
+                scale_radius,
+                trunc,
+                flux,
+            } => {
+                if !(beta.is_finite() && *beta > 1.0) {
+                    return bad("Moffat beta (must be > 1)", *beta);
+                }
+                size("trunc", *trunc)?;
+                size("scale_radius", *scale_radius).and(fl(*flux))
+            }
             Profile::Knots { positions, flux } => {
                 if let Some(p) = positions
                     .iter()
@@ -282,6 +325,14 @@ impl Profile {
             }
             Profile::Moffat { beta, .. } if *beta > 1.0 => {
                 let _ = moffat::unit_maxk(*beta);
+            }
+            Profile::MoffatTruncated {
+                beta,
+                scale_radius,
+                trunc,
+                ..
+            } => {
+                let _ = moffat_trunc::unit_sizes(*beta, trunc / scale_radius);
             }
             Profile::Sum(parts) => parts.iter().for_each(|p| p.prepare_tables()),
             Profile::Transformed { inner, .. } => inner.prepare_tables(),
@@ -366,6 +417,17 @@ impl Profile {
                 scale_radius,
                 flux: flux * s,
             },
+            Profile::MoffatTruncated {
+                beta,
+                scale_radius,
+                trunc,
+                flux,
+            } => Profile::MoffatTruncated {
+                beta,
+                scale_radius,
+                trunc,
+                flux: flux * s,
+            },
             Profile::Knots { positions, flux } => Profile::Knots {
                 positions,
                 flux: flux * s,
@@ -415,6 +477,7 @@ impl Profile {
             | Profile::Exponential { flux, .. }
             | Profile::Sersic { flux, .. }
             | Profile::Moffat { flux, .. }
+            | Profile::MoffatTruncated { flux, .. }
             | Profile::Knots { flux, .. }
             | Profile::Pixel { flux, .. } => *flux,
             Profile::Sum(parts) => parts.iter().map(|p| p.total_flux()).sum(),
@@ -450,6 +513,15 @@ impl Profile {
             } => {
                 let r2 = (u * u + v * v) / (r0 * r0);
                 Some(flux * (beta - 1.0) / (PI * r0 * r0) * (1.0 + r2).powf(-beta))
+            }
+            Profile::MoffatTruncated {
+                beta,
+                scale_radius: r0,
+                trunc,
+                flux,
+            } => {
+                let r = u.hypot(v) / r0;
+                Some(flux / (r0 * r0) * moffat_trunc::unit_xvalue(*beta, trunc / r0, r))
             }
             Profile::Knots { .. } => None,
             Profile::Pixel { width, flux } => {
@@ -492,6 +564,12 @@ impl Profile {
             Profile::Moffat {
                 beta, scale_radius, ..
             } => Some(scale_radius * (2f64.powf(1.0 / (beta - 1.0)) - 1.0).sqrt()),
+            Profile::MoffatTruncated {
+                beta,
+                scale_radius,
+                trunc,
+                ..
+            } => Some(scale_radius * moffat_trunc::trunc_hlr(*beta, trunc / scale_radius)),
             Profile::Transformed { inner, jac, .. } => {
                 let (major, minor) = singular_values(*jac);
                 if (major - minor).abs() <= 1e-12 * major {
@@ -528,6 +606,15 @@ impl Profile {
             } => {
                 let k = r0 * ku.hypot(kv);
                 Complex64::new(flux * moffat::unit_kvalue(*beta, k), 0.0)
+            }
+            Profile::MoffatTruncated {
+                beta,
+                scale_radius: r0,
+                trunc,
+                flux,
+            } => {
+                let k = r0 * ku.hypot(kv);
+                Complex64::new(flux * moffat_trunc::unit_kvalue(*beta, trunc / r0, k), 0.0)
             }
             Profile::Knots { positions, flux } => {
                 if positions.is_empty() {
@@ -576,6 +663,12 @@ impl Profile {
             Profile::Moffat {
                 beta, scale_radius, ..
             } => moffat::unit_maxk(*beta) / scale_radius,
+            Profile::MoffatTruncated {
+                beta,
+                scale_radius,
+                trunc,
+                ..
+            } => moffat_trunc::unit_sizes(*beta, trunc / scale_radius).0 / scale_radius,
             Profile::Knots { .. } => f64::INFINITY,
             Profile::Pixel { width, .. } => 2.0 / (MAXK_THRESHOLD * width),
             Profile::Sum(parts) => parts.iter().map(|p| p.maxk_impl()).fold(0.0, f64::max),
@@ -606,6 +699,12 @@ impl Profile {
             Profile::Moffat {
                 beta, scale_radius, ..
             } => moffat::unit_stepk(*beta) / scale_radius,
+            Profile::MoffatTruncated {
+                beta,
+                scale_radius,
+                trunc,
+                ..
+            } => moffat_trunc::unit_sizes(*beta, trunc / scale_radius).1 / scale_radius,
             Profile::Knots { positions, .. } => {
                 let r = positions
                     .iter()

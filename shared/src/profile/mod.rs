@@ -13,6 +13,7 @@ use num_complex::Complex64;
 mod analytic;
 mod convolution;
 mod moffat;
+mod moffat_trunc;
 mod sersic;
 pub mod special;
 

@@ -48,6 +48,7 @@ fn flux_at_k_zero_and_half_light_radii() {
         Profile::devaucouleurs_hlr(0.8, 3.0),
         Profile::moffat_fwhm(3.5, 0.8, 3.0),
         Profile::moffat_fwhm(2.5, 0.8, 3.0),
+        Profile::moffat_fwhm_truncated(3.0, 0.8, 1.5, 3.0),
     ];
     for p in &profiles {
         assert!((p.kvalue(0.0, 0.0).re - 3.0).abs() < 1e-12, "{p:?}");
@@ -83,6 +84,23 @@ fn xvalue_is_the_inverse_transform() {
         let inv = inverse_hankel(&e, r, 4000.0, |_| 1.0);
         let x = e.xvalue(r, 0.0).unwrap();
         assert!((inv - x).abs() < 1e-5 * peak, "exp r={r}: {inv} vs {x}");
+    }
+    // Truncated Moffat: the hard edge rings in k; the table ends where the ringing envelope is
+    // 1e-6 (100/r0 at most), which limits the inverse transform to ~1e-4 of the peak.
+    let t = Profile::MoffatTruncated {
+        beta: 3.0,
+        scale_radius: 1.0,
+        trunc: 3.0,
+        flux: 1.0,
+    };
+    let peak = t.xvalue(0.0, 0.0).unwrap();
+    for &r in &[0.0, 0.7, 1.5, 2.5] {
+        let inv = inverse_hankel(&t, r, 100.0, |_| 1.0);
+        let x = t.xvalue(r, 0.0).unwrap();
+        assert!(
+            (inv - x).abs() < 1e-4 * peak,
+            "truncated moffat r={r}: {inv} vs {x}"
+        );
     }
     // Moffat β = 3.5 (tabulated K_ν transform); the spectrum falls exponentially.
     let m = Profile::Moffat {

@@ -266,6 +266,7 @@ fn rendered_flux_sums_to_the_input() {
         (Profile::exponential_hlr(0.3, 500.0).shear(0.2, 0.1), 128),
         (Profile::devaucouleurs_hlr(0.08, 500.0), 128),
         (Profile::moffat_fwhm(4.5, 0.5, 500.0), 128),
+        (Profile::moffat_fwhm_truncated(3.0, 0.5, 1.5, 500.0), 64),
         (
             Profile::gaussian_hlr(0.5, 500.0)
                 .rotate(1.0)
