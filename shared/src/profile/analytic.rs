@@ -499,11 +499,11 @@ impl Profile {
                 scale_radius: r0,
                 flux,
             } => {
-                let r = u.hypot(v);
+                let r = (u * u + v * v).sqrt();
                 Some(flux / (2.0 * PI * r0 * r0) * (-r / r0).exp())
             }
             Profile::Sersic { n, hlr, flux } => {
-                let r = u.hypot(v) / hlr;
+                let r = (u * u + v * v).sqrt() / hlr;
                 Some(flux / (hlr * hlr) * sersic::unit_xvalue(*n, r))
             }
             Profile::Moffat {
@@ -520,7 +520,7 @@ impl Profile {
                 trunc,
                 flux,
             } => {
-                let r = u.hypot(v) / r0;
+                let r = (u * u + v * v).sqrt() / r0;
                 Some(flux / (r0 * r0) * moffat_trunc::unit_xvalue(*beta, trunc / r0, r))
             }
             Profile::Knots { .. } => None,
@@ -596,7 +596,7 @@ impl Profile {
                 Complex64::new(flux / (t * t.sqrt()), 0.0)
             }
             Profile::Sersic { n, hlr, flux } => {
-                let k = hlr * ku.hypot(kv);
+                let k = hlr * (ku * ku + kv * kv).sqrt();
                 Complex64::new(flux * sersic::unit_kvalue(*n, k), 0.0)
             }
             Profile::Moffat {
@@ -604,7 +604,7 @@ impl Profile {
                 scale_radius: r0,
                 flux,
             } => {
-                let k = r0 * ku.hypot(kv);
+                let k = r0 * (ku * ku + kv * kv).sqrt();
                 Complex64::new(flux * moffat::unit_kvalue(*beta, k), 0.0)
             }
             Profile::MoffatTruncated {
@@ -613,7 +613,7 @@ impl Profile {
                 trunc,
                 flux,
             } => {
-                let k = r0 * ku.hypot(kv);
+                let k = r0 * (ku * ku + kv * kv).sqrt();
                 Complex64::new(flux * moffat_trunc::unit_kvalue(*beta, trunc / r0, k), 0.0)
             }
             Profile::Knots { positions, flux } => {
