@@ -287,6 +287,27 @@ fn rendered_flux_sums_to_the_input() {
 }
 
 #[test]
+fn knot_fast_path_equals_generic_path() {
+    let mut rng = SfRng::from_seed(99);
+    let gal = Profile::sum(vec![
+        Profile::devaucouleurs_hlr(0.3, 30.0).shear(0.05, 0.02),
+        Profile::sum(vec![
+            Profile::exponential_hlr(0.3, 60.0),
+            Profile::knots(25, 0.3, 10.0, &mut rng),
+        ])
+        .shear(0.2, -0.1)
+        .rotate(0.4)
+        .shift(0.02, -0.03),
+    ]);
+    let psf = Profile::gaussian_fwhm(0.3, 1.0);
+    let jac = Jacobian::new(24.3, 23.6, 0.108, 0.0125, -0.021, 0.1135);
+    let a = draw_fft_profiles(&[&gal, &psf], 48, 48, &jac, true).unwrap();
+    let b = draw_fft(&[&gal, &psf], 48, 48, &jac, true).unwrap();
+    let d = max_abs_diff(&a, &b);
+    assert!(d < 1e-12 * b.max(), "{d:e}");
+}
+
+#[test]
 fn bad_inputs_are_errors() {
     let g = Profile::gaussian_sigma(0.3, 1.0);
     let singular = Jacobian::new(5.0, 5.0, 0.1, 0.1, 0.1, 0.1);
@@ -345,11 +366,31 @@ fn render_timing() {
     for &n in &[64usize, 128] {
         let jac =
             Jacobian::from_scale(n as f64 / 2.0 - 0.5 + 0.3, n as f64 / 2.0 - 0.5 - 0.2, 0.11);
-        let cases: [(&str, Vec<&dyn KValue>); 3] = [
+        let mut rng = SfRng::from_seed(31415);
+        let bdk = Profile::sum(vec![
+            Profile::devaucouleurs_hlr(0.6, 30.0).shear(0.05, 0.02),
+            Profile::sum(vec![
+                Profile::exponential_hlr(0.6, 60.0),
+                Profile::knots(25, 0.6, 10.0, &mut rng),
+            ])
+            .shear(0.2, -0.1)
+            .rotate(0.4),
+        ]);
+        let psf3 = Profile::gaussian_fwhm(0.3, 1.0);
+        let cases: [(&str, Vec<&dyn KValue>); 4] = [
+            ("bulge+disk+25 knots x gauss fwhm 0.3", vec![&bdk, &psf3]),
             ("gauss x gauss", vec![&gal, &psf]),
             ("deV x moffat", vec![&dev, &mof]),
             ("gauss psf alone", vec![&psf]),
         ];
+        let t = Instant::now();
+        for _ in 0..5 {
+            std::hint::black_box(draw_fft_profiles(&[&bdk, &psf3], n, n, &jac, true).unwrap());
+        }
+        println!(
+            "{n}x{n} bulge+disk+knots fast path: {:.3} ms",
+            t.elapsed().as_secs_f64() * 1e3 / 5.0
+        );
         for (name, comps) in cases.iter() {
             let _ = draw_fft(comps, n, n, &jac, true).unwrap();
             let reps = 50;
