@@ -323,6 +323,9 @@ fn world_limits<'a>(maxk_stepk: impl Iterator<Item = (f64, f64)> + 'a) -> Result
 /// GalSim zeroes k-values below `kvalue_accuracy` (1e-5) and this function does not (it agrees
 /// with the exact pixel integral to 1e-10 there).
 ///
+/// For [`Profile`] components prefer [`draw_fft_profiles`]: same result, with fast paths for
+/// Gaussians and point sources.
+///
 /// The k-grid: values beyond maxk are dropped only through the grid extent (the full
 /// `N × N` Nyquist box, or the folded `[−maxk, maxk]²` box), exactly as GalSim's drawFFT.
 ///

@@ -383,6 +383,8 @@ fn render_timing() {
             ("deV x moffat", vec![&dev, &mof]),
             ("gauss psf alone", vec![&psf]),
         ];
+        bdk.prepare_tables();
+        let _ = draw_fft_profiles(&[&bdk, &psf3], n, n, &jac, true).unwrap();
         let t = Instant::now();
         for _ in 0..5 {
             std::hint::black_box(draw_fft_profiles(&[&bdk, &psf3], n, n, &jac, true).unwrap());
