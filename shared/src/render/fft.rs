@@ -552,6 +552,9 @@ pub fn draw_fft_profiles(
     )
 }
 
+/// Amplitudes and per-axis phase tables `[point][j + jk]` of one component's point sources.
+type PointTables = (Vec<f64>, Vec<Vec<Complex64>>, Vec<Vec<Complex64>>);
+
 /// Generic drawing where point sources use separable phase tables.
 fn draw_with_points(
     components: &[&Profile],
@@ -566,7 +569,7 @@ fn draw_with_points(
     let (jk, dq, mi) = (g.jk, g.dq, g.minv);
     let len = (2 * jk + 1) as usize;
     // Per component: phase tables [point][j] for both axes (pixel-frame positions).
-    let tables: Vec<(Vec<f64>, Vec<Vec<Complex64>>, Vec<Vec<Complex64>>)> = split
+    let tables: Vec<PointTables> = split
         .iter()
         .map(|(_, pts)| {
             let mut amps = Vec::with_capacity(pts.len());
