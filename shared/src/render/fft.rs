@@ -206,10 +206,21 @@ where
     let (n, jk, dq) = (g.n, g.jk, g.dq);
     let half = n / 2;
     let nc = half + 1;
-    CACHE.with(|cache| {
-        let mut cache = cache.borrow_mut();
+    CACHE.with(|cell| {
+        // A k-value that itself draws (re-entrant use on this thread) gets a private cache.
+        let mut private;
+        let mut guard;
+        let cache: &mut FftCache = match cell.try_borrow_mut() {
+            Ok(g) => {
+                guard = g;
+                &mut guard
+            }
+            Err(_) => {
+                private = FftCache::default();
+                &mut private
+            }
+        };
         let (col_fft, row_fft) = cache.plans(n);
-        let cache = &mut *cache;
         cache.kgrid.clear();
         cache.kgrid.resize(nc * n, Complex64::new(0.0, 0.0));
         let fill = |v: &mut Vec<Complex64>, d: f64| {

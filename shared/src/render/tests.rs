@@ -308,6 +308,38 @@ fn knot_fast_path_equals_generic_path() {
 }
 
 #[test]
+fn reentrant_drawing_does_not_panic() {
+    // A component whose k-value draws an image itself (e.g. a lazily built image PSF).
+    struct Lazy(Profile, std::sync::OnceLock<f64>);
+    impl KValue for Lazy {
+        fn kvalue(&self, ku: f64, kv: f64) -> num_complex::Complex64 {
+            let s = *self.1.get_or_init(|| {
+                let j = Jacobian::from_scale(7.5, 7.5, 0.1);
+                draw_fft(&[&self.0], 16, 16, &j, true).unwrap().sum()
+            });
+            self.0.kvalue(ku, kv) * (s / s)
+        }
+        fn flux(&self) -> f64 {
+            self.0.flux()
+        }
+        fn maxk(&self) -> f64 {
+            self.0.maxk()
+        }
+        fn stepk(&self) -> f64 {
+            self.0.stepk()
+        }
+    }
+    let lazy = Lazy(
+        Profile::gaussian_sigma(0.3, 1.0),
+        std::sync::OnceLock::new(),
+    );
+    let jac = Jacobian::from_scale(15.5, 15.5, 0.1);
+    let a = draw_fft(&[&lazy], 32, 32, &jac, true).unwrap();
+    let b = draw_fft(&[&lazy.0], 32, 32, &jac, true).unwrap();
+    assert!(max_abs_diff(&a, &b) < 1e-14 * b.max());
+}
+
+#[test]
 fn bad_inputs_are_errors() {
     let g = Profile::gaussian_sigma(0.3, 1.0);
     let singular = Jacobian::new(5.0, 5.0, 0.1, 0.1, 0.1, 0.1);
