@@ -1,6 +1,7 @@
 //! The [`Profile`] enum: analytic galaxy and PSF profiles and their transformations.
 
-use super::{KValue, Psf, moffat, sersic};
+use super::{KValue, Psf, moffat, moffat_trunc, sersic};
+use crate::error::{Error, Result};
 use crate::rng::SfRng;
 use crate::shape::{FWHM_PER_SIGMA, HLR_PER_SIGMA, shear_matrix};
 use num_complex::Complex64;
@@ -54,6 +55,18 @@ pub enum Profile {
         /// Scale radius r0 in arcsec (FWHM = 2 r0 sqrt(2^{1/β} − 1)).
         scale_radius: f64,
         /// Total flux.
+        flux: f64,
+    },
+    /// Moffat truncated at radius `trunc` (GalSim `Moffat(trunc=...)` with the default
+    /// `flux_untruncated=False`: `flux` is the flux inside `trunc`).
+    MoffatTruncated {
+        /// Moffat β (> 1).
+        beta: f64,
+        /// Scale radius r0 in arcsec (FWHM = 2 r0 sqrt(2^{1/β} − 1) of the untruncated shape).
+        scale_radius: f64,
+        /// Truncation radius in arcsec.
+        trunc: f64,
+        /// Flux inside the truncation radius.
         flux: f64,
     },
     /// Point sources (GalSim `RandomKnots`), each carrying `flux / positions.len()`.
@@ -155,6 +168,25 @@ impl Profile {
         }
     }
 
+    /// Moffat of index `beta` and FWHM `fwhm` arcsec truncated at `trunc` arcsec (GalSim
+    /// `Moffat(beta, fwhm=..., trunc=...)`; `trunc = 0` means untruncated, as in GalSim).
+    pub fn moffat_fwhm_truncated(beta: f64, fwhm: f64, trunc: f64, flux: f64) -> Profile {
+        let r0 = fwhm / (2.0 * (2f64.powf(1.0 / beta) - 1.0).sqrt());
+        if trunc == 0.0 {
+            return Profile::Moffat {
+                beta,
+                scale_radius: r0,
+                flux,
+            };
+        }
+        Profile::MoffatTruncated {
+            beta,
+            scale_radius: r0,
+            trunc,
+            flux,
+        }
+    }
+
     /// GalSim `RandomKnots`: `npoints` point sources drawn from a round Gaussian of half-light
     /// radius `hlr` arcsec, each with flux `flux / npoints`.
     pub fn knots(npoints: usize, hlr: f64, flux: f64, rng: &mut SfRng) -> Profile {
@@ -176,6 +208,136 @@ impl Profile {
     /// Sum of profiles.
     pub fn sum(parts: Vec<Profile>) -> Profile {
         Profile::Sum(parts)
+    }
+
+    /// A point source (delta function) of flux `flux` at the origin (one knot).
+    pub fn point_source(flux: f64) -> Profile {
+        Profile::Knots {
+            positions: vec![[0.0, 0.0]],
+            flux,
+        }
+    }
+
+    /// Like [`Profile::shear`], but returns an error instead of panicking for |g| ≥ 1 or a
+    /// non-finite shear.
+    ///
+    /// # Errors
+    /// [`Error::InvalidInput`] naming the shear.
+    pub fn try_shear(self, g1: f64, g2: f64) -> Result<Profile> {
+        if !(g1.is_finite() && g2.is_finite()) || g1 * g1 + g2 * g2 >= 1.0 {
+            return Err(Error::InvalidInput(format!(
+                "shear ({g1}, {g2}) needs |g| < 1"
+            )));
+        }
+        Ok(self.shear(g1, g2))
+    }
+
+    /// Checks every parameter: finite, positive sizes, Moffat β > 1, Sérsic 0.5 ≤ n ≤ 6,
+    /// non-singular finite transformations, finite fluxes and positions.
+    ///
+    /// # Errors
+    /// [`Error::InvalidInput`] naming the first bad parameter.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |what: &str, v: f64| Err(Error::InvalidInput(format!("profile {what} = {v}")));
+        let size = |what: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                bad(what, v)
+            }
+        };
+        let fl = |v: f64| {
+            if v.is_finite() {
+                Ok(())
+            } else {
+                bad("flux", v)
+            }
+        };
+        match self {
+            Profile::Gaussian { sigma, flux } => size("sigma", *sigma).and(fl(*flux)),
+            Profile::Exponential { scale_radius, flux } => {
+                size("scale_radius", *scale_radius).and(fl(*flux))
+            }
+            Profile::Sersic { n, hlr, flux } => {
+                if !(0.5..=6.0).contains(n) {
+                    return bad("Sersic n (supported 0.5..=6)", *n);
+                }
+                size("hlr", *hlr).and(fl(*flux))
+            }
+            Profile::Moffat {
+                beta,
+                scale_radius,
+                flux,
+            } => {
+                if !(beta.is_finite() && *beta > 1.0) {
+                    return bad("Moffat beta (must be > 1)", *beta);
+                }
+                size("scale_radius", *scale_radius).and(fl(*flux))
+            }
+            Profile::MoffatTruncated {
+                beta,
+                scale_radius,
+                trunc,
+                flux,
+            } => {
+                if !(beta.is_finite() && *beta > 1.0) {
+                    return bad("Moffat beta (must be > 1)", *beta);
+                }
+                size("trunc", *trunc)?;
+                size("scale_radius", *scale_radius).and(fl(*flux))
+            }
+            Profile::Knots { positions, flux } => {
+                if let Some(p) = positions
+                    .iter()
+                    .find(|p| !(p[0].is_finite() && p[1].is_finite()))
+                {
+                    return bad("knot position u", p[0]).and(bad("knot position v", p[1]));
+                }
+                fl(*flux)
+            }
+            Profile::Pixel { width, flux } => size("pixel width", *width).and(fl(*flux)),
+            Profile::Sum(parts) => parts.iter().try_for_each(|p| p.validate()),
+            Profile::Transformed {
+                inner,
+                jac,
+                offset,
+                flux_scale,
+            } => {
+                let det = jac[0][0] * jac[1][1] - jac[0][1] * jac[1][0];
+                if !(det.is_finite() && det != 0.0) {
+                    return bad("transformation determinant", det);
+                }
+                if !(offset[0].is_finite() && offset[1].is_finite()) {
+                    return bad("shift", offset[0] + offset[1]);
+                }
+                fl(*flux_scale)?;
+                inner.validate()
+            }
+        }
+    }
+
+    /// Builds any lazily tabulated transform this profile needs (Sérsic, Moffat), so that the
+    /// first drawing does not pay for it (0.1–0.5 s per Sérsic index, ~20 ms per Moffat β).
+    pub fn prepare_tables(&self) {
+        match self {
+            Profile::Sersic { n, .. } if (0.5..=6.0).contains(n) => {
+                let _ = sersic::unit_maxk(*n);
+            }
+            Profile::Moffat { beta, .. } if *beta > 1.0 => {
+                let _ = moffat::unit_maxk(*beta);
+            }
+            Profile::MoffatTruncated {
+                beta,
+                scale_radius,
+                trunc,
+                ..
+            } => {
+                let _ = moffat_trunc::unit_sizes(*beta, trunc / scale_radius);
+            }
+            Profile::Sum(parts) => parts.iter().for_each(|p| p.prepare_tables()),
+            Profile::Transformed { inner, .. } => inner.prepare_tables(),
+            _ => {}
+        }
     }
 
     /// Applies the linear map `m` and then adds `add_offset` (the whole profile, including any
@@ -255,6 +417,17 @@ impl Profile {
                 scale_radius,
                 flux: flux * s,
             },
+            Profile::MoffatTruncated {
+                beta,
+                scale_radius,
+                trunc,
+                flux,
+            } => Profile::MoffatTruncated {
+                beta,
+                scale_radius,
+                trunc,
+                flux: flux * s,
+            },
             Profile::Knots { positions, flux } => Profile::Knots {
                 positions,
                 flux: flux * s,
@@ -304,6 +477,7 @@ impl Profile {
             | Profile::Exponential { flux, .. }
             | Profile::Sersic { flux, .. }
             | Profile::Moffat { flux, .. }
+            | Profile::MoffatTruncated { flux, .. }
             | Profile::Knots { flux, .. }
             | Profile::Pixel { flux, .. } => *flux,
             Profile::Sum(parts) => parts.iter().map(|p| p.total_flux()).sum(),
@@ -325,11 +499,11 @@ impl Profile {
                 scale_radius: r0,
                 flux,
             } => {
-                let r = u.hypot(v);
+                let r = (u * u + v * v).sqrt();
                 Some(flux / (2.0 * PI * r0 * r0) * (-r / r0).exp())
             }
             Profile::Sersic { n, hlr, flux } => {
-                let r = u.hypot(v) / hlr;
+                let r = (u * u + v * v).sqrt() / hlr;
                 Some(flux / (hlr * hlr) * sersic::unit_xvalue(*n, r))
             }
             Profile::Moffat {
@@ -339,6 +513,15 @@ impl Profile {
             } => {
                 let r2 = (u * u + v * v) / (r0 * r0);
                 Some(flux * (beta - 1.0) / (PI * r0 * r0) * (1.0 + r2).powf(-beta))
+            }
+            Profile::MoffatTruncated {
+                beta,
+                scale_radius: r0,
+                trunc,
+                flux,
+            } => {
+                let r = (u * u + v * v).sqrt() / r0;
+                Some(flux / (r0 * r0) * moffat_trunc::unit_xvalue(*beta, trunc / r0, r))
             }
             Profile::Knots { .. } => None,
             Profile::Pixel { width, flux } => {
@@ -381,6 +564,12 @@ impl Profile {
             Profile::Moffat {
                 beta, scale_radius, ..
             } => Some(scale_radius * (2f64.powf(1.0 / (beta - 1.0)) - 1.0).sqrt()),
+            Profile::MoffatTruncated {
+                beta,
+                scale_radius,
+                trunc,
+                ..
+            } => Some(scale_radius * moffat_trunc::trunc_hlr(*beta, trunc / scale_radius)),
             Profile::Transformed { inner, jac, .. } => {
                 let (major, minor) = singular_values(*jac);
                 if (major - minor).abs() <= 1e-12 * major {
@@ -407,7 +596,7 @@ impl Profile {
                 Complex64::new(flux / (t * t.sqrt()), 0.0)
             }
             Profile::Sersic { n, hlr, flux } => {
-                let k = hlr * ku.hypot(kv);
+                let k = hlr * (ku * ku + kv * kv).sqrt();
                 Complex64::new(flux * sersic::unit_kvalue(*n, k), 0.0)
             }
             Profile::Moffat {
@@ -415,8 +604,17 @@ impl Profile {
                 scale_radius: r0,
                 flux,
             } => {
-                let k = r0 * ku.hypot(kv);
+                let k = r0 * (ku * ku + kv * kv).sqrt();
                 Complex64::new(flux * moffat::unit_kvalue(*beta, k), 0.0)
+            }
+            Profile::MoffatTruncated {
+                beta,
+                scale_radius: r0,
+                trunc,
+                flux,
+            } => {
+                let k = r0 * (ku * ku + kv * kv).sqrt();
+                Complex64::new(flux * moffat_trunc::unit_kvalue(*beta, trunc / r0, k), 0.0)
             }
             Profile::Knots { positions, flux } => {
                 if positions.is_empty() {
@@ -465,6 +663,12 @@ impl Profile {
             Profile::Moffat {
                 beta, scale_radius, ..
             } => moffat::unit_maxk(*beta) / scale_radius,
+            Profile::MoffatTruncated {
+                beta,
+                scale_radius,
+                trunc,
+                ..
+            } => moffat_trunc::unit_sizes(*beta, trunc / scale_radius).0 / scale_radius,
             Profile::Knots { .. } => f64::INFINITY,
             Profile::Pixel { width, .. } => 2.0 / (MAXK_THRESHOLD * width),
             Profile::Sum(parts) => parts.iter().map(|p| p.maxk_impl()).fold(0.0, f64::max),
@@ -495,6 +699,12 @@ impl Profile {
             Profile::Moffat {
                 beta, scale_radius, ..
             } => moffat::unit_stepk(*beta) / scale_radius,
+            Profile::MoffatTruncated {
+                beta,
+                scale_radius,
+                trunc,
+                ..
+            } => moffat_trunc::unit_sizes(*beta, trunc / scale_radius).1 / scale_radius,
             Profile::Knots { positions, .. } => {
                 let r = positions
                     .iter()

@@ -128,22 +128,22 @@ impl SersicInfo {
 
         // maxk: the last tabulated k with |f̃| above threshold, refined by bisection.
         let mut maxk = LN_K_MAX.exp();
-        if let Some(i) = vals.iter().rposition(|v| v.abs() > MAXK_THRESHOLD) {
-            if i + 1 < nk {
-                let (mut lo, mut hi) = (
-                    LN_K_MIN + i as f64 * LN_K_STEP,
-                    LN_K_MIN + (i + 1) as f64 * LN_K_STEP,
-                );
-                for _ in 0..60 {
-                    let mid = 0.5 * (lo + hi);
-                    if spline.eval(mid).abs() > MAXK_THRESHOLD {
-                        lo = mid;
-                    } else {
-                        hi = mid;
-                    }
+        if let Some(i) = vals.iter().rposition(|v| v.abs() > MAXK_THRESHOLD)
+            && i + 1 < nk
+        {
+            let (mut lo, mut hi) = (
+                LN_K_MIN + i as f64 * LN_K_STEP,
+                LN_K_MIN + (i + 1) as f64 * LN_K_STEP,
+            );
+            for _ in 0..60 {
+                let mid = 0.5 * (lo + hi);
+                if spline.eval(mid).abs() > MAXK_THRESHOLD {
+                    lo = mid;
+                } else {
+                    hi = mid;
                 }
-                maxk = hi.exp();
             }
+            maxk = hi.exp();
         }
         // stepk: radius enclosing 1 − folding_threshold of the flux.
         let (mut lo, mut hi) = (0.0f64, 1e3f64);
@@ -204,6 +204,12 @@ thread_local! {
     static LOCAL: RefCell<Vec<(u64, &'static SersicInfo)>> = const { RefCell::new(Vec::new()) };
 }
 
+/// Whether index `n` is supported (0.5 ≤ n ≤ 6); other indices evaluate to NaN, so a drawing
+/// fails with an error instead of building a bad table.
+pub(crate) fn supported(n: f64) -> bool {
+    (0.5..=6.0).contains(&n)
+}
+
 /// The (cached) table for index `n`.
 pub(crate) fn info(n: f64) -> &'static SersicInfo {
     if n == 4.0 {
@@ -241,22 +247,34 @@ pub(crate) fn info(n: f64) -> &'static SersicInfo {
 /// Unit-flux, unit-hlr Fourier transform at |k|·hlr = `k`.
 #[inline]
 pub(crate) fn unit_kvalue(n: f64, k: f64) -> f64 {
+    if !supported(n) {
+        return f64::NAN;
+    }
     info(n).kvalue(k)
 }
 
 /// Unit-flux, unit-hlr surface brightness at r/hlr = `r`.
 pub(crate) fn unit_xvalue(n: f64, r: f64) -> f64 {
+    if !supported(n) {
+        return f64::NAN;
+    }
     let i = info(n);
     i.norm * (-i.b * r.powf(1.0 / i.n)).exp()
 }
 
 /// maxk·hlr.
 pub(crate) fn unit_maxk(n: f64) -> f64 {
+    if !supported(n) {
+        return f64::NAN;
+    }
     info(n).maxk
 }
 
 /// stepk·hlr.
 pub(crate) fn unit_stepk(n: f64) -> f64 {
+    if !supported(n) {
+        return f64::NAN;
+    }
     info(n).stepk
 }
 

@@ -48,6 +48,7 @@ fn flux_at_k_zero_and_half_light_radii() {
         Profile::devaucouleurs_hlr(0.8, 3.0),
         Profile::moffat_fwhm(3.5, 0.8, 3.0),
         Profile::moffat_fwhm(2.5, 0.8, 3.0),
+        Profile::moffat_fwhm_truncated(3.0, 0.8, 1.5, 3.0),
     ];
     for p in &profiles {
         assert!((p.kvalue(0.0, 0.0).re - 3.0).abs() < 1e-12, "{p:?}");
@@ -83,6 +84,23 @@ fn xvalue_is_the_inverse_transform() {
         let inv = inverse_hankel(&e, r, 4000.0, |_| 1.0);
         let x = e.xvalue(r, 0.0).unwrap();
         assert!((inv - x).abs() < 1e-5 * peak, "exp r={r}: {inv} vs {x}");
+    }
+    // Truncated Moffat: the hard edge rings in k; the table ends where the ringing envelope is
+    // 1e-6 (100/r0 at most), which limits the inverse transform to ~1e-4 of the peak.
+    let t = Profile::MoffatTruncated {
+        beta: 3.0,
+        scale_radius: 1.0,
+        trunc: 3.0,
+        flux: 1.0,
+    };
+    let peak = t.xvalue(0.0, 0.0).unwrap();
+    for &r in &[0.0, 0.7, 1.5, 2.5] {
+        let inv = inverse_hankel(&t, r, 100.0, |_| 1.0);
+        let x = t.xvalue(r, 0.0).unwrap();
+        assert!(
+            (inv - x).abs() < 1e-4 * peak,
+            "truncated moffat r={r}: {inv} vs {x}"
+        );
     }
     // Moffat β = 3.5 (tabulated K_ν transform); the spectrum falls exponentially.
     let m = Profile::Moffat {
@@ -276,5 +294,47 @@ fn pixel_and_knots_transforms() {
     assert_eq!(std::mem::discriminant(&back), std::mem::discriminant(&sum));
     for &(ku, kv) in &[(0.0, 0.0), (1.0, 2.0), (-3.0, 0.5)] {
         assert!((back.kvalue(ku, kv) - sum.kvalue(ku, kv)).norm() < 1e-12);
+    }
+}
+
+#[test]
+fn validation_and_point_sources() {
+    assert!(
+        Profile::gaussian_sigma(0.3, 1.0)
+            .shear(0.1, 0.0)
+            .validate()
+            .is_ok()
+    );
+    assert!(Profile::gaussian_sigma(-0.3, 1.0).validate().is_err());
+    assert!(Profile::sersic_hlr(9.0, 1.0, 1.0).validate().is_err());
+    assert!(Profile::moffat_fwhm(0.9, 1.0, 1.0).validate().is_err());
+    assert!(
+        Profile::sum(vec![Profile::exponential_hlr(f64::NAN, 1.0)])
+            .validate()
+            .is_err()
+    );
+    assert!(
+        Profile::gaussian_sigma(0.3, 1.0)
+            .dilate(0.0)
+            .validate()
+            .is_err()
+    );
+    assert!(
+        Profile::gaussian_sigma(0.3, 1.0)
+            .try_shear(0.8, 0.7)
+            .is_err()
+    );
+    assert!(
+        Profile::gaussian_sigma(0.3, 1.0)
+            .try_shear(0.3, 0.2)
+            .is_ok()
+    );
+    // A shifted point source convolved with a PSF is the shifted PSF.
+    let p = Profile::point_source(2.0).shift(0.3, -0.1);
+    let g = Profile::gaussian_sigma(0.2, 1.0);
+    let c = Convolution::new(vec![&p, &g]);
+    let want = Profile::gaussian_sigma(0.2, 2.0).shift(0.3, -0.1);
+    for &(ku, kv) in &[(0.0, 0.0), (3.0, -1.0), (7.5, 2.0)] {
+        assert!((c.kvalue(ku, kv) - want.kvalue(ku, kv)).norm() < 1e-14);
     }
 }

@@ -232,6 +232,114 @@ fn knots_are_shifted_copies_of_the_psf() {
 }
 
 #[test]
+fn gaussian_fast_path_equals_generic_path() {
+    let psf = Profile::gaussian_hlr(0.089, 1.0).shear(0.01, -0.02);
+    let gal = Profile::gaussian_hlr(0.6, 300.0)
+        .shear(0.2, -0.1)
+        .rotate(0.4)
+        .shift(0.05, -0.12)
+        .dilate(1.1);
+    for jac in [
+        Jacobian::from_scale(31.7, 32.2, 0.11),
+        Jacobian::new(30.2, 33.9, 0.105, 0.012, -0.018, 0.113),
+    ] {
+        for add_pixel in [false, true] {
+            let a = draw_fft_profiles(&[&gal, &psf], 64, 64, &jac, add_pixel).unwrap();
+            let b = draw_fft(&[&gal, &psf], 64, 64, &jac, add_pixel).unwrap();
+            let d = max_abs_diff(&a, &b);
+            assert!(d < 1e-12 * b.max(), "{d:e}");
+        }
+    }
+    // A non-Gaussian component falls back to the generic path.
+    let e = Profile::exponential_hlr(0.3, 1.0);
+    let jac = Jacobian::from_scale(15.5, 15.5, 0.11);
+    let a = draw_fft_profiles(&[&e, &psf], 32, 32, &jac, true).unwrap();
+    let b = draw_fft(&[&e, &psf], 32, 32, &jac, true).unwrap();
+    assert_eq!(a, b);
+}
+
+#[test]
+fn rendered_flux_sums_to_the_input() {
+    // Stamps that hold ≥ 1 − 1e-5 of each profile: the pixel sum equals the flux to 1e-4.
+    let psf = Profile::gaussian_fwhm(0.18, 1.0);
+    let cases = [
+        (Profile::exponential_hlr(0.3, 500.0).shear(0.2, 0.1), 128),
+        (Profile::devaucouleurs_hlr(0.08, 500.0), 128),
+        (Profile::moffat_fwhm(4.5, 0.5, 500.0), 128),
+        (Profile::moffat_fwhm_truncated(3.0, 0.5, 1.5, 500.0), 64),
+        (
+            Profile::gaussian_hlr(0.5, 500.0)
+                .rotate(1.0)
+                .shift(0.1, 0.2),
+            64,
+        ),
+    ];
+    for (gal, n) in &cases {
+        let c = (*n as f64 - 1.0) / 2.0;
+        let jac = Jacobian::new(c + 0.21, c - 0.33, 0.11, 0.004, -0.003, 0.11);
+        let img = draw_fft(&[gal, &psf], *n, *n, &jac, true).unwrap();
+        assert!(
+            (img.sum() / 500.0 - 1.0).abs() < 1e-4,
+            "{gal:?}: sum {}",
+            img.sum()
+        );
+    }
+}
+
+#[test]
+fn knot_fast_path_equals_generic_path() {
+    let mut rng = SfRng::from_seed(99);
+    let gal = Profile::sum(vec![
+        Profile::devaucouleurs_hlr(0.3, 30.0).shear(0.05, 0.02),
+        Profile::sum(vec![
+            Profile::exponential_hlr(0.3, 60.0),
+            Profile::knots(25, 0.3, 10.0, &mut rng),
+        ])
+        .shear(0.2, -0.1)
+        .rotate(0.4)
+        .shift(0.02, -0.03),
+    ]);
+    let psf = Profile::gaussian_fwhm(0.3, 1.0);
+    let jac = Jacobian::new(24.3, 23.6, 0.108, 0.0125, -0.021, 0.1135);
+    let a = draw_fft_profiles(&[&gal, &psf], 48, 48, &jac, true).unwrap();
+    let b = draw_fft(&[&gal, &psf], 48, 48, &jac, true).unwrap();
+    let d = max_abs_diff(&a, &b);
+    assert!(d < 1e-12 * b.max(), "{d:e}");
+}
+
+#[test]
+fn reentrant_drawing_does_not_panic() {
+    // A component whose k-value draws an image itself (e.g. a lazily built image PSF).
+    struct Lazy(Profile, std::sync::OnceLock<f64>);
+    impl KValue for Lazy {
+        fn kvalue(&self, ku: f64, kv: f64) -> num_complex::Complex64 {
+            let s = *self.1.get_or_init(|| {
+                let j = Jacobian::from_scale(7.5, 7.5, 0.1);
+                draw_fft(&[&self.0], 16, 16, &j, true).unwrap().sum()
+            });
+            self.0.kvalue(ku, kv) * (s / s)
+        }
+        fn flux(&self) -> f64 {
+            self.0.flux()
+        }
+        fn maxk(&self) -> f64 {
+            self.0.maxk()
+        }
+        fn stepk(&self) -> f64 {
+            self.0.stepk()
+        }
+    }
+    let lazy = Lazy(
+        Profile::gaussian_sigma(0.3, 1.0),
+        std::sync::OnceLock::new(),
+    );
+    let jac = Jacobian::from_scale(15.5, 15.5, 0.1);
+    let a = draw_fft(&[&lazy], 32, 32, &jac, true).unwrap();
+    let b = draw_fft(&[&lazy.0], 32, 32, &jac, true).unwrap();
+    assert!(max_abs_diff(&a, &b) < 1e-14 * b.max());
+}
+
+#[test]
 fn bad_inputs_are_errors() {
     let g = Profile::gaussian_sigma(0.3, 1.0);
     let singular = Jacobian::new(5.0, 5.0, 0.1, 0.1, 0.1, 0.1);
@@ -242,6 +350,10 @@ fn bad_inputs_are_errors() {
     let k = Profile::knots(3, 0.3, 1.0, &mut rng);
     assert!(draw_fft(&[&k], 16, 16, &Jacobian::from_scale(8.0, 8.0, 0.1), false).is_err());
     assert!(draw_no_pixel(&k, 16, 16, &Jacobian::from_scale(8.0, 8.0, 0.1)).is_err());
+    // Unsupported parameters give NaN sizes and an error, not a panic or a bad table.
+    let j = Jacobian::from_scale(8.0, 8.0, 0.1);
+    assert!(draw_fft(&[&Profile::sersic_hlr(12.0, 0.3, 1.0)], 16, 16, &j, true).is_err());
+    assert!(draw_fft(&[&Profile::moffat_fwhm(0.8, 0.3, 1.0)], 16, 16, &j, true).is_err());
 }
 
 #[test]
@@ -269,4 +381,107 @@ fn noise_levels() {
     let mut img = Image::filled(3, 3, -1.0);
     add_poisson_object_noise(&mut img, &mut rng);
     assert!(img.data().iter().all(|&v| v == -1.0));
+}
+
+/// Timing of the common cases (not a test of speed; prints only). Run with
+/// `cargo test --release -p shearfarm --lib -- --ignored render_timing --nocapture`.
+#[test]
+#[ignore]
+fn render_timing() {
+    use std::time::Instant;
+    let gal = Profile::gaussian_hlr(1.0, 1000.0)
+        .shear(0.02, 0.0)
+        .shear(0.2, -0.1);
+    let psf = Profile::gaussian_hlr(0.089, 1.0);
+    let dev = Profile::devaucouleurs_hlr(0.4, 1000.0).shear(0.1, 0.2);
+    let mof = Profile::moffat_fwhm(3.5, 0.18, 1.0);
+    for &n in &[64usize, 128] {
+        let jac =
+            Jacobian::from_scale(n as f64 / 2.0 - 0.5 + 0.3, n as f64 / 2.0 - 0.5 - 0.2, 0.11);
+        let mut rng = SfRng::from_seed(31415);
+        let bdk = Profile::sum(vec![
+            Profile::devaucouleurs_hlr(0.6, 30.0).shear(0.05, 0.02),
+            Profile::sum(vec![
+                Profile::exponential_hlr(0.6, 60.0),
+                Profile::knots(25, 0.6, 10.0, &mut rng),
+            ])
+            .shear(0.2, -0.1)
+            .rotate(0.4),
+        ]);
+        let psf3 = Profile::gaussian_fwhm(0.3, 1.0);
+        let cases: [(&str, Vec<&dyn KValue>); 4] = [
+            ("bulge+disk+25 knots x gauss fwhm 0.3", vec![&bdk, &psf3]),
+            ("gauss x gauss", vec![&gal, &psf]),
+            ("deV x moffat", vec![&dev, &mof]),
+            ("gauss psf alone", vec![&psf]),
+        ];
+        bdk.prepare_tables();
+        let _ = draw_fft_profiles(&[&bdk, &psf3], n, n, &jac, true).unwrap();
+        let t = Instant::now();
+        for _ in 0..5 {
+            std::hint::black_box(draw_fft_profiles(&[&bdk, &psf3], n, n, &jac, true).unwrap());
+        }
+        println!(
+            "{n}x{n} bulge+disk+knots fast path: {:.3} ms",
+            t.elapsed().as_secs_f64() * 1e3 / 5.0
+        );
+        for (name, comps) in cases.iter() {
+            let _ = draw_fft(comps, n, n, &jac, true).unwrap();
+            let reps = 50;
+            let t = Instant::now();
+            for _ in 0..reps {
+                std::hint::black_box(draw_fft(comps, n, n, &jac, true).unwrap());
+            }
+            println!(
+                "{n}x{n} {name}: {:.3} ms",
+                t.elapsed().as_secs_f64() * 1e3 / reps as f64
+            );
+        }
+        let reps = 200;
+        let t = Instant::now();
+        for _ in 0..reps {
+            std::hint::black_box(draw_fft_profiles(&[&gal, &psf], n, n, &jac, true).unwrap());
+        }
+        println!(
+            "{n}x{n} gauss x gauss fast path: {:.3} ms",
+            t.elapsed().as_secs_f64() * 1e3 / reps as f64
+        );
+        let t = Instant::now();
+        for _ in 0..reps {
+            std::hint::black_box(draw_fft_profiles(&[&psf], n, n, &jac, true).unwrap());
+        }
+        println!(
+            "{n}x{n} gauss psf fast path: {:.3} ms",
+            t.elapsed().as_secs_f64() * 1e3 / reps as f64
+        );
+    }
+}
+
+/// Cost of one k-value after the tables are built (prints only). Run with
+/// `cargo test --release -p shearfarm --lib -- --ignored kvalue_timing --nocapture`.
+#[test]
+#[ignore]
+fn kvalue_timing() {
+    use std::time::Instant;
+    let dev = Profile::devaucouleurs_hlr(0.4, 1000.0).shear(0.1, 0.2);
+    let mof = Profile::moffat_fwhm(3.5, 0.18, 1.0);
+    let g = Profile::gaussian_sigma(0.3, 1.0).shear(0.1, 0.2);
+    for (name, p) in [("dev", &dev), ("moffat", &mof), ("gauss", &g)] {
+        let t = Instant::now();
+        let _ = p.kvalue(1.0, 0.0);
+        println!(
+            "{name} first call {:.1} ms",
+            t.elapsed().as_secs_f64() * 1e3
+        );
+        let t = Instant::now();
+        let mut s = num_complex::Complex64::new(0.0, 0.0);
+        for i in 0..100_000 {
+            let k = i as f64 * 1e-4 * 30.0;
+            s += p.kvalue(k, 0.5 * k);
+        }
+        println!(
+            "{name}: {:.1} ns {s}",
+            t.elapsed().as_secs_f64() * 1e9 / 1e5
+        );
+    }
 }
