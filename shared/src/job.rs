@@ -7,7 +7,7 @@ use crate::jacobian::Jacobian;
 use crate::measure::MeasureConfig;
 use crate::observation::{MultiBandObsList, Observation, PsfObs};
 use crate::profile::Profile;
-use crate::render::{add_gaussian_noise, draw_fft};
+use crate::render::{add_gaussian_noise, draw_fft_profiles};
 use crate::rng::{Purpose, SfRng};
 use crate::row::{ShapeMeasurement, ShapeRow, Truth};
 use crate::sim::{GalaxyModel, ObjectTruth, PsfModel, SimSpec, object_truth};
@@ -124,7 +124,7 @@ pub fn render_object(
     let n = t.stamp;
     let c = (n as f64 - 1.0) / 2.0;
     let jac = Jacobian::from_scale(c + t.offset[0], c + t.offset[1], spec.pixel_scale);
-    let mut image = draw_fft(&[&gal, &psf], n, n, &jac, true)?;
+    let mut image = draw_fft_profiles(&[&gal, &psf], n, n, &jac, true)?;
     let sky_var = spec.sky_per_pixel();
     if spec.noise {
         let model = spec.poisson_object_noise.then(|| image.clone());
@@ -141,7 +141,7 @@ pub fn render_object(
     let np = psf_stamp_size(crate::sim::stamp::psf_sigma2(&spec.psf)?, spec.pixel_scale);
     let pc = (np as f64 - 1.0) / 2.0;
     let pjac = Jacobian::from_scale(pc, pc, spec.pixel_scale);
-    let psf_image = draw_fft(&[&psf], np, np, &pjac, true)?;
+    let psf_image = draw_fft_profiles(&[&psf], np, np, &pjac, true)?;
     let psf_obs = PsfObs::new(psf_image, 1.0, pjac);
     let obs = Observation::simple(image, weight, jac, psf_obs);
     Ok((obs, t))

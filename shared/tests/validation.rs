@@ -117,3 +117,17 @@ fn bootstrap_errors_are_honest() {
         assert!((sd / boot - 1.0).abs() < 0.3, "{name}: ratio {}", sd / boot);
     }
 }
+
+#[test]
+#[ignore]
+fn tmp_flux_fraction_scan() {
+    for frac in [0.995, 0.999, 0.9999] {
+        let (mut spec, m) = noiseless("basic-0.02", None);
+        spec.stamp_flux_fraction = frac;
+        let s = run(&spec, &m, 400, 12);
+        println!("frac {frac}: m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}%", s.m1 * 100.0, s.m1_err * 100.0, s.m2 * 100.0, s.m2_err * 100.0);
+    }
+    let (spec, m) = noiseless("basic-0.02", Some(128));
+    let s = run(&spec, &m, 400, 12);
+    println!("128: m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}%", s.m1 * 100.0, s.m1_err * 100.0, s.m2 * 100.0, s.m2_err * 100.0);
+}
