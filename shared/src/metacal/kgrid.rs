@@ -62,6 +62,13 @@ pub fn matinv(a: [[f64; 2]; 2]) -> [[f64; 2]; 2] {
     [[a[1][1] / d, -a[0][1] / d], [-a[1][0] / d, a[0][0] / d]]
 }
 
+/// `Σ_k v[k]·w[k]` over six taps, written out so that it compiles to straight-line code.
+#[inline(always)]
+fn dot6<T: KVal>(v: &[T], w: &[f64; 6]) -> T {
+    let v: &[T; 6] = v.try_into().expect("six taps");
+    (v[0] * w[0] + v[1] * w[1]) + (v[2] * w[2] + v[3] * w[3]) + (v[4] * w[4] + v[5] * w[5])
+}
+
 /// Element types a grid can hold and interpolate.
 pub(crate) trait KVal: Copy + Default + std::ops::Add<Output = Self> + std::ops::Mul<f64, Output = Self> {}
 impl<T: Copy + Default + std::ops::Add<Output = T> + std::ops::Mul<f64, Output = T>> KVal for T {}
@@ -205,11 +212,14 @@ pub(crate) fn eval_mapped<T: KVal>(
     let (ai, ao) = if inner_is_col { (0, 1) } else { (1, 0) };
     let (ir, or) = if inner_is_col { ((mc0, mc1), (mr0, mr1)) } else { ((mr0, mr1), (mc0, mc1)) };
     let s = a[1][ai] / a[0][ai];
-    let (glo, ghi) = (grid.lo() + 2, grid.hi() - 3);
+    let (glo, ghi) = ((grid.lo() + 2) as f64, (grid.hi() - 3) as f64);
     let len = grid.len;
     let off = grid.off();
     let mut line: Vec<T> = Vec::with_capacity(len);
     let mut pts: Vec<(i64, f64)> = Vec::with_capacity((ir.1 - ir.0 + 1) as usize);
+    // When X does not depend on the outer index, the pass-2 weights are the same on every line.
+    let x_fixed: Option<Vec<(i64, [f64; 6])>> = (a[0][ao] == 0.0)
+        .then(|| (ir.0..=ir.1).map(|mi| quintic_weights(a[0][ai] * mi as f64)).collect());
     for mo in or.0..=or.1 {
         let t = (a[1][ao] - s * a[0][ao]) * mo as f64;
         pts.clear();
@@ -220,8 +230,8 @@ pub(crate) fn eval_mapped<T: KVal>(
             if !inside(x, y) {
                 continue;
             }
-            let (xf, yf) = (x.floor() as i64, y.floor() as i64);
-            if xf < glo || xf > ghi || yf < glo || yf > ghi {
+            // floor(x) ∈ [glo, ghi]  ⇔  glo ≤ x < ghi + 1
+            if x < glo || x >= ghi + 1.0 || y < glo || y >= ghi + 1.0 {
                 continue;
             }
             xmin = xmin.min(x);
@@ -233,6 +243,7 @@ pub(crate) fn eval_mapped<T: KVal>(
         }
         let c0 = (xmin.floor() as i64 - 2).max(grid.lo());
         let c1 = (xmax.floor() as i64 + 3).min(grid.hi());
+        debug_assert!(c1 >= c0);
         // Pass 1: value on the line at every grid column c0..=c1.
         line.clear();
         // Axis-aligned lines (s = 0) share one set of weights.
@@ -247,22 +258,16 @@ pub(crate) fn eval_mapped<T: KVal>(
                 continue;
             }
             let base = ((ac + off) as usize) * len + (j0 + off) as usize;
-            let col = &grid.data[base..base + 6];
-            let mut acc = T::default();
-            for k in 0..6 {
-                acc = acc + col[k] * w[k];
-            }
-            line.push(acc);
+            line.push(dot6(&grid.data[base..base + 6], &w));
         }
         // Pass 2: along the line.
         for &(mi, x) in &pts {
-            let (i0, w) = quintic_weights(x);
+            let (i0, w) = match &x_fixed {
+                Some(v) => v[(mi - ir.0) as usize],
+                None => quintic_weights(x),
+            };
             let b = (i0 - c0) as usize;
-            let seg = &line[b..b + 6];
-            let mut acc = T::default();
-            for k in 0..6 {
-                acc = acc + seg[k] * w[k];
-            }
+            let acc = dot6(&line[b..b + 6], &w);
             if inner_is_col { sink(mi, mo, acc) } else { sink(mo, mi, acc) }
         }
     }

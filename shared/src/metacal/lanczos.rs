@@ -206,9 +206,11 @@ fn q_p3(a: f64) -> f64 {
 /// fractional part `f ∈ [0, 1)` each tap's distance lies in a known piece of the kernel.
 #[inline]
 pub fn quintic_weights(x: f64) -> (i64, [f64; 6]) {
-    let fl = x.floor();
-    let f = x - fl;
-    let i0 = fl as i64 - 2;
+    // floor without a libm call (the baseline x86-64 target has no roundsd)
+    let t = x as i64;
+    let fl = if (t as f64) > x { t - 1 } else { t };
+    let f = x - fl as f64;
+    let i0 = fl - 2;
     let w = [q_p3(f + 2.0), q_p2(f + 1.0), q_p1(f), q_p1(1.0 - f), q_p2(2.0 - f), q_p3(3.0 - f)];
     (i0, w)
 }

@@ -138,6 +138,15 @@ fn output_grid_has_no_wraparound() {
     assert!(worst_small > 0.1, "the unpadded grid should show wrap-around ({worst_small:.2e})");
 }
 
+/// CPU time of this thread in seconds (`/proc/thread-self/schedstat`, Linux), so timings are
+/// not inflated by other processes on a loaded machine; falls back to 0.
+fn cpu_s() -> f64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().and_then(|v| v.parse::<f64>().ok()))
+        .map_or(0.0, |ns| ns * 1e-9)
+}
+
 /// Per-object cost of the full operator (5 types, fixnoise) on a 64×64 `basic-0.02` stamp.
 /// Run in release: see the module docs.
 #[test]
@@ -150,18 +159,29 @@ fn timing() {
         metacal(&obs, &cfg, &mut rng).unwrap();
     }
     let n = 300;
-    let t0 = std::time::Instant::now();
+    let (t0, c0) = (std::time::Instant::now(), cpu_s());
     for _ in 0..n {
         std::hint::black_box(metacal(&obs, &cfg, &mut rng).unwrap());
     }
-    let dt = t0.elapsed().as_secs_f64() / n as f64;
-    eprintln!("metacal 64x64, 5 types, fixnoise: {:.3} ms/object", dt * 1e3);
-    let cfg2 = MetacalConfig { target: TargetPsf::AzGauss, ..cfg };
-    let t0 = std::time::Instant::now();
+    let (dt, dc) = (t0.elapsed().as_secs_f64() / n as f64, (cpu_s() - c0) / n as f64);
+    eprintln!("metacal 64x64, 5 types, fixnoise (PSF cached): wall {:.3} ms, cpu {:.3} ms per object", dt * 1e3, dc * 1e3);
+    let cfg2 = MetacalConfig { target: TargetPsf::AzGauss, ..cfg.clone() };
+    let (t0, c0) = (std::time::Instant::now(), cpu_s());
     for _ in 0..n {
         std::hint::black_box(metacal(&obs, &cfg2, &mut rng).unwrap());
     }
-    eprintln!("azgauss: {:.3} ms/object", t0.elapsed().as_secs_f64() / n as f64 * 1e3);
+    let (dt, dc) = (t0.elapsed().as_secs_f64() / n as f64, (cpu_s() - c0) / n as f64);
+    eprintln!("azgauss: wall {:.3} ms, cpu {:.3} ms per object", dt * 1e3, dc * 1e3);
+    // A new PSF for every object (no cache hit): perturb one PSF pixel.
+    let mut o2 = obs.clone();
+    let m = 30;
+    let (t0, c0) = (std::time::Instant::now(), cpu_s());
+    for i in 0..m {
+        o2.psf.image.set(0, 0, 1e-12 * (i + 1) as f64);
+        std::hint::black_box(metacal(&o2, &cfg, &mut rng).unwrap());
+    }
+    let (dt, dc) = (t0.elapsed().as_secs_f64() / m as f64, (cpu_s() - c0) / m as f64);
+    eprintln!("uncached PSF: wall {:.3} ms, cpu {:.3} ms per object", dt * 1e3, dc * 1e3);
 }
 
 /// Stage timings (diagnostic): `cargo test -p shearfarm --lib metacal::tests_grid::stages -- --ignored --nocapture`.
@@ -175,32 +195,32 @@ fn stages() {
     let (_, n_pad) = sizes(nr, nc, obs.psf.image.shape(), 2.0);
     let z: Vec<C64> = obs.image.data().iter().map(|&v| C64::new(v, 0.5 * v)).collect();
     let n = 50;
-    let t0 = std::time::Instant::now();
+    let t0 = cpu_s();
     for _ in 0..n {
         std::hint::black_box(
             build_psf(obs.psf.image.data(), nr, nc, &obs.psf.jacobian, &obs.jacobian, n_pad, TargetPsf::Gauss, true)
                 .unwrap(),
         );
     }
-    let t1 = t0.elapsed().as_secs_f64() / n as f64;
+    let t1 = (cpu_s() - t0) / n as f64;
     let rec = |f: f64| {
         reconvolver(nr, nc, &obs.jacobian, obs.psf.image.data(), nr, nc, &obs.psf.jacobian, 0.01, TargetPsf::Gauss, f, true)
             .unwrap()
     };
-    let t0 = std::time::Instant::now();
+    let t0 = cpu_s();
     for i in 0..n {
         // distinct out_factor bits defeat the cache
         std::hint::black_box(rec(2.0 + 1e-12 * i as f64));
     }
-    let t2 = t0.elapsed().as_secs_f64() / n as f64;
+    let t2 = (cpu_s() - t0) / n as f64;
     let r = rec(2.0);
-    let t0 = std::time::Instant::now();
+    let t0 = cpu_s();
     for _ in 0..n {
         std::hint::black_box(r.apply(&z));
     }
-    let t3 = t0.elapsed().as_secs_f64() / n as f64;
+    let t3 = (cpu_s() - t0) / n as f64;
     eprintln!(
-        "psf model+target {:.3} ms, full reconvolver (uncached) {:.3} ms, apply 5 types {:.3} ms",
+        "cpu: psf model+target {:.3} ms, full reconvolver (uncached) {:.3} ms, apply 5 types {:.3} ms",
         t1 * 1e3,
         t2 * 1e3,
         t3 * 1e3
