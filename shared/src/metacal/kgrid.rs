@@ -25,7 +25,11 @@ thread_local! {
 }
 
 /// Runs `f` with the thread's FFT planner (plans are cached inside it).
-pub(crate) fn with_fft<R>(n: usize, dir: FftDirection, f: impl FnOnce(&dyn rustfft::Fft<f64>) -> R) -> R {
+pub(crate) fn with_fft<R>(
+    n: usize,
+    dir: FftDirection,
+    f: impl FnOnce(&dyn rustfft::Fft<f64>) -> R,
+) -> R {
     let plan = PLANNER.with(|p| p.borrow_mut().plan_fft(n, dir));
     f(plan.as_ref())
 }
@@ -51,8 +55,14 @@ pub fn singular_values(m: [[f64; 2]; 2]) -> (f64, f64) {
 /// 2×2 product.
 pub fn matmul(a: [[f64; 2]; 2], b: [[f64; 2]; 2]) -> [[f64; 2]; 2] {
     [
-        [a[0][0] * b[0][0] + a[0][1] * b[1][0], a[0][0] * b[0][1] + a[0][1] * b[1][1]],
-        [a[1][0] * b[0][0] + a[1][1] * b[1][0], a[1][0] * b[0][1] + a[1][1] * b[1][1]],
+        [
+            a[0][0] * b[0][0] + a[0][1] * b[1][0],
+            a[0][0] * b[0][1] + a[0][1] * b[1][1],
+        ],
+        [
+            a[1][0] * b[0][0] + a[1][1] * b[1][0],
+            a[1][0] * b[0][1] + a[1][1] * b[1][1],
+        ],
     ]
 }
 
@@ -70,7 +80,10 @@ fn dot6<T: KVal>(v: &[T], w: &[f64; 6]) -> T {
 }
 
 /// Element types a grid can hold and interpolate.
-pub(crate) trait KVal: Copy + Default + std::ops::Add<Output = Self> + std::ops::Mul<f64, Output = Self> {}
+pub(crate) trait KVal:
+    Copy + Default + std::ops::Add<Output = Self> + std::ops::Mul<f64, Output = Self>
+{
+}
 impl<T: Copy + Default + std::ops::Add<Output = T> + std::ops::Mul<f64, Output = T>> KVal for T {}
 
 /// Values on an extended square frequency grid, column-major.
@@ -119,7 +132,13 @@ impl<T: KVal> ExtGrid<T> {
 /// the real-space image by exactly that factor (1 − 4e-4 at the edge of a 4×-padded stamp), so
 /// the interpolated k-values then correspond to the undistorted image (standard NUFFT gridding
 /// correction; GalSim does not do this).
-pub(crate) fn padded_dft(img: &[C64], nrow: usize, ncol: usize, n: usize, deapodize: bool) -> Vec<C64> {
+pub(crate) fn padded_dft(
+    img: &[C64],
+    nrow: usize,
+    ncol: usize,
+    n: usize,
+    deapodize: bool,
+) -> Vec<C64> {
     assert!(nrow <= n && ncol <= n);
     // Row transforms of the nonzero rows only.
     let mut rows = vec![C64::new(0.0, 0.0); nrow * n];
@@ -127,10 +146,12 @@ pub(crate) fn padded_dft(img: &[C64], nrow: usize, ncol: usize, n: usize, deapod
         rows[r * n..r * n + ncol].copy_from_slice(&img[r * ncol..(r + 1) * ncol]);
     }
     if deapodize {
-        let fr: Vec<f64> =
-            (0..nrow).map(|r| 1.0 / quintic_uval((r as f64 - (nrow as f64 - 1.0) / 2.0) / n as f64)).collect();
-        let fc: Vec<f64> =
-            (0..ncol).map(|c| 1.0 / quintic_uval((c as f64 - (ncol as f64 - 1.0) / 2.0) / n as f64)).collect();
+        let fr: Vec<f64> = (0..nrow)
+            .map(|r| 1.0 / quintic_uval((r as f64 - (nrow as f64 - 1.0) / 2.0) / n as f64))
+            .collect();
+        let fc: Vec<f64> = (0..ncol)
+            .map(|c| 1.0 / quintic_uval((c as f64 - (ncol as f64 - 1.0) / 2.0) / n as f64))
+            .collect();
         for r in 0..nrow {
             for c in 0..ncol {
                 rows[r * n + c] *= fr[r] * fc[c];
@@ -210,7 +231,11 @@ pub(crate) fn eval_mapped<T: KVal>(
     // Choose the inner (varying) output axis so that A[0][inner] is the larger entry.
     let inner_is_col = a[0][0].abs() >= a[0][1].abs();
     let (ai, ao) = if inner_is_col { (0, 1) } else { (1, 0) };
-    let (ir, or) = if inner_is_col { ((mc0, mc1), (mr0, mr1)) } else { ((mr0, mr1), (mc0, mc1)) };
+    let (ir, or) = if inner_is_col {
+        ((mc0, mc1), (mr0, mr1))
+    } else {
+        ((mr0, mr1), (mc0, mc1))
+    };
     let s = a[1][ai] / a[0][ai];
     let (glo, ghi) = ((grid.lo() + 2) as f64, (grid.hi() - 3) as f64);
     let len = grid.len;
@@ -218,8 +243,11 @@ pub(crate) fn eval_mapped<T: KVal>(
     let mut line: Vec<T> = Vec::with_capacity(len);
     let mut pts: Vec<(i64, f64)> = Vec::with_capacity((ir.1 - ir.0 + 1) as usize);
     // When X does not depend on the outer index, the pass-2 weights are the same on every line.
-    let x_fixed: Option<Vec<(i64, [f64; 6])>> = (a[0][ao] == 0.0)
-        .then(|| (ir.0..=ir.1).map(|mi| quintic_weights(a[0][ai] * mi as f64)).collect());
+    let x_fixed: Option<Vec<(i64, [f64; 6])>> = (a[0][ao] == 0.0).then(|| {
+        (ir.0..=ir.1)
+            .map(|mi| quintic_weights(a[0][ai] * mi as f64))
+            .collect()
+    });
     for mo in or.0..=or.1 {
         let t = (a[1][ao] - s * a[0][ao]) * mo as f64;
         pts.clear();
@@ -247,7 +275,11 @@ pub(crate) fn eval_mapped<T: KVal>(
         // Pass 1: value on the line at every grid column c0..=c1.
         line.clear();
         // Axis-aligned lines (s = 0) share one set of weights.
-        let flat = if s == 0.0 { Some(quintic_weights(t)) } else { None };
+        let flat = if s == 0.0 {
+            Some(quintic_weights(t))
+        } else {
+            None
+        };
         for ac in c0..=c1 {
             let (j0, w) = match flat {
                 Some(jw) => jw,
@@ -268,7 +300,11 @@ pub(crate) fn eval_mapped<T: KVal>(
             };
             let b = (i0 - c0) as usize;
             let acc = dot6(&line[b..b + 6], &w);
-            if inner_is_col { sink(mi, mo, acc) } else { sink(mo, mi, acc) }
+            if inner_is_col {
+                sink(mi, mo, acc)
+            } else {
+                sink(mo, mi, acc)
+            }
         }
     }
 }
@@ -283,7 +319,11 @@ pub(crate) fn interpolated_stepk(img: &[f64], nrow: usize, ncol: usize, min_scal
     // Chebyshev distance of each pixel from the centre; rings are d0, d0+1, ...
     let mut best_r = (nrow.max(ncol) as f64) / 2.0;
     let dmax = cr.max(cc);
-    let d0 = if nrow.max(ncol) % 2 == 0 { 0.5 } else { 0.0 };
+    let d0 = if nrow.max(ncol).is_multiple_of(2) {
+        0.5
+    } else {
+        0.0
+    };
     let mut d = d0;
     while d <= dmax + 1e-9 {
         let mut s = 0.0;
@@ -360,7 +400,10 @@ mod tests {
     #[test]
     fn svd_of_scaled_rotation() {
         let th: f64 = 0.3;
-        let m = [[0.2 * th.cos(), -0.2 * th.sin()], [0.2 * th.sin(), 0.2 * th.cos()]];
+        let m = [
+            [0.2 * th.cos(), -0.2 * th.sin()],
+            [0.2 * th.sin(), 0.2 * th.cos()],
+        ];
         let (a, b) = singular_values(m);
         assert!((a - 0.2).abs() < 1e-14 && (b - 0.2).abs() < 1e-14);
         let (a, b) = singular_values([[0.3, 0.0], [0.0, 0.1]]);
@@ -375,7 +418,10 @@ mod tests {
         let img: Vec<C64> = (0..nr * nc)
             .map(|i| {
                 let (r, c) = ((i / nc) as f64 - 7.5, (i % nc) as f64 - 7.3);
-                C64::new((-(r * r + c * c + 0.3 * r * c) / (2.0 * 1.8 * 1.8)).exp(), 0.0)
+                C64::new(
+                    (-(r * r + c * c + 0.3 * r * c) / (2.0 * 1.8 * 1.8)).exp(),
+                    0.0,
+                )
             })
             .collect();
         let n = 64;
@@ -385,20 +431,27 @@ mod tests {
         let a = [[2.0 * 1.01, 2.0 * 0.02], [2.0 * 0.02, 2.0 * 0.99]];
         let mut maxerr: f64 = 0.0;
         let mut count = 0;
-        eval_mapped(&g, a, (-12, 12), (-12, 12), |_, _| true, |mc, mr, v| {
-            let qc = 2.0 * PI / n as f64 * (a[0][0] * mc as f64 + a[0][1] * mr as f64);
-            let qr = 2.0 * PI / n as f64 * (a[1][0] * mc as f64 + a[1][1] * mr as f64);
-            let mut s = C64::new(0.0, 0.0);
-            for r in 0..nr {
-                for c in 0..nc {
-                    let ph = -(qc * (c as f64 - 7.5) + qr * (r as f64 - 7.5));
-                    s += img[r * nc + c] * C64::from_polar(1.0, ph);
+        eval_mapped(
+            &g,
+            a,
+            (-12, 12),
+            (-12, 12),
+            |_, _| true,
+            |mc, mr, v| {
+                let qc = 2.0 * PI / n as f64 * (a[0][0] * mc as f64 + a[0][1] * mr as f64);
+                let qr = 2.0 * PI / n as f64 * (a[1][0] * mc as f64 + a[1][1] * mr as f64);
+                let mut s = C64::new(0.0, 0.0);
+                for r in 0..nr {
+                    for c in 0..nc {
+                        let ph = -(qc * (c as f64 - 7.5) + qr * (r as f64 - 7.5));
+                        s += img[r * nc + c] * C64::from_polar(1.0, ph);
+                    }
                 }
-            }
-            s *= lanczos15_uval(qc / (2.0 * PI)) * lanczos15_uval(qr / (2.0 * PI));
-            maxerr = maxerr.max((s - v).norm() / f0);
-            count += 1;
-        });
+                s *= lanczos15_uval(qc / (2.0 * PI)) * lanczos15_uval(qr / (2.0 * PI));
+                maxerr = maxerr.max((s - v).norm() / f0);
+                count += 1;
+            },
+        );
         assert_eq!(count, 25 * 25);
         // Measured 6.5e-6 (Quintic k-interpolation at 4× padding; GalSim quotes ~1e-5).
         assert!(maxerr < 1e-5, "max error {maxerr}");

@@ -121,8 +121,9 @@ fn table() -> &'static Table {
     T.get_or_init(|| {
         let n = (TABLE_UMAX / TABLE_STEP).round() as usize + 3;
         // index i ↔ u = (i − 1)·step, so that i = 0 is u = −step (even function).
-        let vals: Vec<f64> =
-            (0..n).map(|i| lanczos_dc_uval_direct(LANCZOS_N, (i as f64 - 1.0) * TABLE_STEP)).collect();
+        let vals: Vec<f64> = (0..n)
+            .map(|i| lanczos_dc_uval_direct(LANCZOS_N, (i as f64 - 1.0) * TABLE_STEP))
+            .collect();
         let mut urange = 0.5;
         for (i, v) in vals.iter().enumerate() {
             let u = (i as f64 - 1.0) * TABLE_STEP;
@@ -167,7 +168,9 @@ pub fn quintic(x: f64) -> f64 {
     if a <= 1.0 {
         1.0 + a * a * a * (-95.0 / 12.0 + a * (23.0 / 2.0 - 55.0 / 12.0 * a))
     } else if a <= 2.0 {
-        (a - 1.0) * (a - 2.0) * (-23.0 / 4.0 + a * (29.0 / 2.0 + a * (-83.0 / 8.0 + 55.0 / 24.0 * a)))
+        (a - 1.0)
+            * (a - 2.0)
+            * (-23.0 / 4.0 + a * (29.0 / 2.0 + a * (-83.0 / 8.0 + 55.0 / 24.0 * a)))
     } else if a <= 3.0 {
         (a - 2.0) * (a - 3.0) * (a - 3.0) * (-9.0 / 4.0 + a * (25.0 / 12.0 - 11.0 / 24.0 * a))
     } else {
@@ -211,7 +214,14 @@ pub fn quintic_weights(x: f64) -> (i64, [f64; 6]) {
     let fl = if (t as f64) > x { t - 1 } else { t };
     let f = x - fl as f64;
     let i0 = fl - 2;
-    let w = [q_p3(f + 2.0), q_p2(f + 1.0), q_p1(f), q_p1(1.0 - f), q_p2(2.0 - f), q_p3(3.0 - f)];
+    let w = [
+        q_p3(f + 2.0),
+        q_p2(f + 1.0),
+        q_p1(f),
+        q_p1(1.0 - f),
+        q_p2(2.0 - f),
+        q_p3(3.0 - f),
+    ];
     (i0, w)
 }
 
@@ -223,15 +233,19 @@ mod tests {
     #[test]
     fn sine_integral_known_values() {
         let cases = [
-            (0.5, 0.493_107_418_043_066_7),
-            (1.0, 0.946_083_070_367_183_0),
-            (2.0, 1.605_412_976_802_694_8),
-            (5.0, 1.549_931_244_944_674_1),
-            (10.0, 1.658_347_594_218_874_0),
-            (100.0, 1.562_225_466_889_056_4),
+            (0.5, 0.493_107_418_043_067),
+            (1.0, 0.946_083_070_367_183),
+            (2.0, 1.605_412_976_802_695),
+            (5.0, 1.549_931_244_944_674),
+            (10.0, 1.658_347_594_218_874),
+            (100.0, 1.562_225_466_889_056),
         ];
         for (x, v) in cases {
-            assert!((sine_integral(x) - v).abs() < 1e-9, "Si({x}) = {} vs {v}", sine_integral(x));
+            assert!(
+                (sine_integral(x) - v).abs() < 1e-9,
+                "Si({x}) = {} vs {v}",
+                sine_integral(x)
+            );
             assert!((sine_integral(-x) + v).abs() < 1e-9);
         }
     }
@@ -240,7 +254,13 @@ mod tests {
     #[test]
     fn raw_ft_matches_numeric_integral() {
         let n = LANCZOS_N;
-        let sinc = |x: f64| if x == 0.0 { 1.0 } else { (PI * x).sin() / (PI * x) };
+        let sinc = |x: f64| {
+            if x == 0.0 {
+                1.0
+            } else {
+                (PI * x).sin() / (PI * x)
+            }
+        };
         for &u in &[0.0, 0.2, 0.45, 0.5, 0.55, 0.8] {
             // Simpson on [-n, n], 60000 intervals.
             let m = 60_000;
@@ -248,7 +268,13 @@ mod tests {
             let mut s = 0.0;
             for i in 0..=m {
                 let x = -n + i as f64 * h;
-                let w = if i == 0 || i == m { 1.0 } else if i % 2 == 1 { 4.0 } else { 2.0 };
+                let w = if i == 0 || i == m {
+                    1.0
+                } else if i % 2 == 1 {
+                    4.0
+                } else {
+                    2.0
+                };
                 s += w * sinc(x) * sinc(x / n) * (2.0 * PI * u * x).cos();
             }
             s *= h / 3.0;
@@ -288,11 +314,21 @@ mod tests {
             let mut s = 0.0;
             for i in 0..=m {
                 let x = -3.0 + i as f64 * h;
-                let w = if i == 0 || i == m { 1.0 } else if i % 2 == 1 { 4.0 } else { 2.0 };
+                let w = if i == 0 || i == m {
+                    1.0
+                } else if i % 2 == 1 {
+                    4.0
+                } else {
+                    2.0
+                };
                 s += w * quintic(x) * (2.0 * PI * u * x).cos();
             }
             s *= h / 3.0;
-            assert!((quintic_uval(u) - s).abs() < 1e-10, "u={u}: {} vs {s}", quintic_uval(u));
+            assert!(
+                (quintic_uval(u) - s).abs() < 1e-10,
+                "u={u}: {} vs {s}",
+                quintic_uval(u)
+            );
         }
     }
 
@@ -317,7 +353,9 @@ mod tests {
         // exact for quadratics
         let x: f64 = 3.37;
         let (i0, w) = quintic_weights(x);
-        let v: f64 = (0..6).map(|j| w[j] * ((i0 + j as i64) as f64).powi(2)).sum();
+        let v: f64 = (0..6)
+            .map(|j| w[j] * ((i0 + j as i64) as f64).powi(2))
+            .sum();
         assert!((v - x * x).abs() < 1e-10);
     }
 }

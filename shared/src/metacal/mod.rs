@@ -88,7 +88,13 @@ pub struct MetacalConfig {
 
 impl Default for MetacalConfig {
     fn default() -> Self {
-        Self { step: 0.01, target: TargetPsf::Gauss, fixnoise: true, use_noise_image: true, psf_noise: false }
+        Self {
+            step: 0.01,
+            target: TargetPsf::Gauss,
+            fixnoise: true,
+            use_noise_image: true,
+            psf_noise: false,
+        }
     }
 }
 
@@ -110,7 +116,10 @@ pub(crate) struct Knobs {
 
 impl Default for Knobs {
     fn default() -> Self {
-        Self { out_factor: 2.0, offset_grid: true }
+        Self {
+            out_factor: 2.0,
+            offset_grid: true,
+        }
     }
 }
 
@@ -123,7 +132,16 @@ pub fn target_sigma(psf: &PsfObs, kind: TargetPsf) -> Result<f64> {
     check_psf(psf)?;
     let (pr, pc) = psf.image.shape();
     let n_pad = good_fft_size(4 * pr.max(pc));
-    let m = operator::build_psf(psf.image.data(), pr, pc, &psf.jacobian, &psf.jacobian, n_pad, kind, true)?;
+    let m = operator::build_psf(
+        psf.image.data(),
+        pr,
+        pc,
+        &psf.jacobian,
+        &psf.jacobian,
+        n_pad,
+        kind,
+        true,
+    )?;
     Ok(m.sigma_t)
 }
 
@@ -168,7 +186,9 @@ pub fn metacal_multiband(
 
 fn check_psf(psf: &PsfObs) -> Result<()> {
     if !psf.image.all_finite() {
-        return Err(Error::InvalidInput("PSF image has non-finite pixels".into()));
+        return Err(Error::InvalidInput(
+            "PSF image has non-finite pixels".into(),
+        ));
     }
     if psf.image.nrow() == 0 || psf.image.ncol() == 0 {
         return Err(Error::InvalidInput("PSF image is empty".into()));
@@ -180,7 +200,9 @@ fn check_psf(psf: &PsfObs) -> Result<()> {
 fn check_jac(j: &crate::jacobian::Jacobian, what: &str) -> Result<()> {
     let d = j.det();
     if !d.is_finite() || d == 0.0 || ![j.row0, j.col0].iter().all(|v| v.is_finite()) {
-        return Err(Error::InvalidInput(format!("{what} is singular or not finite (det {d})")));
+        return Err(Error::InvalidInput(format!(
+            "{what} is singular or not finite (det {d})"
+        )));
     }
     Ok(())
 }
@@ -191,26 +213,42 @@ fn check_obs(obs: &Observation, cfg: &MetacalConfig) -> Result<()> {
         return Err(Error::InvalidInput("image is empty".into()));
     }
     if obs.weight.shape() != shape {
-        return Err(Error::ShapeMismatch { what: "weight", expected: shape, actual: obs.weight.shape() });
+        return Err(Error::ShapeMismatch {
+            what: "weight",
+            expected: shape,
+            actual: obs.weight.shape(),
+        });
     }
-    if let Some(n) = &obs.noise {
-        if n.shape() != shape {
-            return Err(Error::ShapeMismatch { what: "noise", expected: shape, actual: n.shape() });
-        }
+    if let Some(n) = &obs.noise
+        && n.shape() != shape
+    {
+        return Err(Error::ShapeMismatch {
+            what: "noise",
+            expected: shape,
+            actual: n.shape(),
+        });
     }
-    if let Some(m) = &obs.bmask {
-        if m.len() != shape.0 * shape.1 {
-            return Err(Error::ShapeMismatch { what: "bmask", expected: shape, actual: (m.len(), 1) });
-        }
+    if let Some(m) = &obs.bmask
+        && m.len() != shape.0 * shape.1
+    {
+        return Err(Error::ShapeMismatch {
+            what: "bmask",
+            expected: shape,
+            actual: (m.len(), 1),
+        });
     }
     if !obs.image.all_finite() {
-        return Err(Error::InvalidInput("image has non-finite (NaN or inf) pixels".into()));
+        return Err(Error::InvalidInput(
+            "image has non-finite (NaN or inf) pixels".into(),
+        ));
     }
     if !obs.weight.all_finite() {
         return Err(Error::InvalidInput("weight has non-finite pixels".into()));
     }
     if !obs.weight.data().iter().any(|&w| w > 0.0) {
-        return Err(Error::InvalidInput("all weights are ≤ 0 (no usable pixel)".into()));
+        return Err(Error::InvalidInput(
+            "all weights are ≤ 0 (no usable pixel)".into(),
+        ));
     }
     if cfg.fixnoise && !obs.image.is_square() {
         return Err(Error::InvalidInput(format!(
@@ -219,7 +257,10 @@ fn check_obs(obs: &Observation, cfg: &MetacalConfig) -> Result<()> {
         )));
     }
     if !(cfg.step.is_finite() && cfg.step.abs() < 0.5) {
-        return Err(Error::Config { field: "metacal.step".into(), message: format!("{} not in (-0.5, 0.5)", cfg.step) });
+        return Err(Error::Config {
+            field: "metacal.step".into(),
+            message: format!("{} not in (-0.5, 0.5)", cfg.step),
+        });
     }
     check_jac(&obs.jacobian, "jacobian")?;
     check_psf(&obs.psf)
@@ -233,11 +274,11 @@ pub(crate) fn fill_bad(obs: &Observation) -> Vec<f64> {
     let bad = |i: usize| w[i] <= 0.0 || obs.bmask.as_ref().is_some_and(|m| m[i] != 0);
     let src = obs.image.data();
     let mut out = src.to_vec();
-    for i in 0..nr * nc {
+    for (i, o) in out.iter_mut().enumerate() {
         if bad(i) {
             let (r, c) = (i / nc, i % nc);
             let j = (nr - 1 - r) * nc + (nc - 1 - c);
-            out[i] = if bad(j) { 0.0 } else { src[j] };
+            *o = if bad(j) { 0.0 } else { src[j] };
         }
     }
     out
@@ -246,7 +287,12 @@ pub(crate) fn fill_bad(obs: &Observation) -> Vec<f64> {
 /// ngmix's simulated noise: `N(0,1)·sqrt(1/w)`, the median error of the positive-weight pixels
 /// where `w ≤ 0`. Draws one deviate per pixel in row-major order.
 pub(crate) fn simulate_noise(weight: &Image, rng: &mut SfRng) -> Image {
-    let mut errs: Vec<f64> = weight.data().iter().filter(|&&w| w > 0.0).map(|&w| (1.0 / w).sqrt()).collect();
+    let mut errs: Vec<f64> = weight
+        .data()
+        .iter()
+        .filter(|&&w| w > 0.0)
+        .map(|&w| (1.0 / w).sqrt())
+        .collect();
     errs.sort_by(|a, b| a.total_cmp(b));
     let med = if errs.is_empty() {
         1e15
@@ -264,7 +310,12 @@ pub(crate) fn simulate_noise(weight: &Image, rng: &mut SfRng) -> Image {
     out
 }
 
-pub(crate) fn metacal_with(obs: &Observation, cfg: &MetacalConfig, rng: &mut SfRng, knobs: Knobs) -> Result<MetacalResult> {
+pub(crate) fn metacal_with(
+    obs: &Observation,
+    cfg: &MetacalConfig,
+    rng: &mut SfRng,
+    knobs: Knobs,
+) -> Result<MetacalResult> {
     check_obs(obs, cfg)?;
     let (nr, nc) = obs.image.shape();
     let (pr, pc) = obs.psf.image.shape();
@@ -275,14 +326,19 @@ pub(crate) fn metacal_with(obs: &Observation, cfg: &MetacalConfig, rng: &mut SfR
         let noise = match (&obs.noise, cfg.use_noise_image) {
             (Some(n), true) => {
                 if !n.all_finite() {
-                    return Err(Error::InvalidInput("noise image has non-finite pixels".into()));
+                    return Err(Error::InvalidInput(
+                        "noise image has non-finite pixels".into(),
+                    ));
                 }
                 n.clone()
             }
             _ => simulate_noise(&obs.weight, rng),
         };
         let rot = noise.rot90(1);
-        img.iter().zip(rot.data()).map(|(&a, &b)| C64::new(a, b)).collect()
+        img.iter()
+            .zip(rot.data())
+            .map(|(&a, &b)| C64::new(a, b))
+            .collect()
     } else {
         img.iter().map(|&a| C64::new(a, 0.0)).collect()
     };
@@ -312,7 +368,11 @@ pub(crate) fn metacal_with(obs: &Observation, cfg: &MetacalConfig, rng: &mut SfR
             *v += psf_err * rng.normal();
         }
     }
-    let psf_w = if psf_err > 0.0 { 1.0 / (psf_err * psf_err) } else { 1.0 };
+    let psf_w = if psf_err > 0.0 {
+        1.0 / (psf_err * psf_err)
+    } else {
+        1.0
+    };
     let (pcr, pcc) = obs.psf.image.true_center();
     let psf_out = PsfObs::new(psf_img, psf_w, obs.psf.jacobian.with_center(pcr, pcc));
 
@@ -341,13 +401,24 @@ pub(crate) fn metacal_with(obs: &Observation, cfg: &MetacalConfig, rng: &mut SfR
             psf: psf_out.clone(),
         });
     }
-    let obs: [Observation; 5] = outs.try_into().map_err(|_| Error::Metacal("internal: type count".into()))?;
-    Ok(MetacalResult { obs, target_sigma: sigma })
+    let obs: [Observation; 5] = outs
+        .try_into()
+        .map_err(|_| Error::Metacal("internal: type count".into()))?;
+    Ok(MetacalResult {
+        obs,
+        target_sigma: sigma,
+    })
 }
 
 /// A round Gaussian of σ `sigma` (arcsec) and total flux `flux`, point-sampled (density × pixel
 /// area) on an `nr × nc` stamp centred on its true centre, with the Jacobian's linear part.
-pub(crate) fn gaussian_stamp(nr: usize, nc: usize, jac: &crate::jacobian::Jacobian, sigma: f64, flux: f64) -> Image {
+pub(crate) fn gaussian_stamp(
+    nr: usize,
+    nc: usize,
+    jac: &crate::jacobian::Jacobian,
+    sigma: f64,
+    flux: f64,
+) -> Image {
     let (cr, cc) = ((nr as f64 - 1.0) / 2.0, (nc as f64 - 1.0) / 2.0);
     let j = jac.with_center(cr, cc);
     let norm = flux * j.area() / (2.0 * std::f64::consts::PI * sigma * sigma);

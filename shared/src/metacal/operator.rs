@@ -15,15 +15,15 @@
 //! like GalSim) and read at the sheared frequencies with the Quintic kernel; the `maxk` cut is
 //! applied exactly at each sheared frequency, not on the grid.
 
+use super::TargetPsf;
 use super::kgrid::{
-    ExtGrid, eval_mapped, ext_grid, good_fft_size, interpolated_maxk, interpolated_stepk, matinv, matmul,
-    padded_dft, singular_values, with_fft,
+    ExtGrid, eval_mapped, ext_grid, good_fft_size, interpolated_maxk, interpolated_stepk, matinv,
+    matmul, padded_dft, singular_values, with_fft,
 };
 use super::target::{KImage, azgauss_sigma, gauss_sigma};
-use super::TargetPsf;
-use crate::row::MetacalType;
 use crate::error::{Error, Result};
 use crate::jacobian::Jacobian;
+use crate::row::MetacalType;
 use num_complex::Complex64 as C64;
 use rustfft::FftDirection;
 use std::f64::consts::PI;
@@ -56,13 +56,20 @@ pub(crate) struct PsfModel {
 /// Grid sizes for a stamp: `n_out = good(f·max(stamp and PSF dims, 64))` with `f = out_factor`
 /// (2 by default: at least 128, GalSim's minimum_fft_size, which is what GalSim uses for
 /// 44–64-pixel stamps), `n_pad = 2·n_out`.
-pub(crate) fn sizes(nrow: usize, ncol: usize, psf_dims: (usize, usize), out_factor: f64) -> (usize, usize) {
+pub(crate) fn sizes(
+    nrow: usize,
+    ncol: usize,
+    psf_dims: (usize, usize),
+    out_factor: f64,
+) -> (usize, usize) {
     let m = nrow.max(ncol).max(psf_dims.0).max(psf_dims.1);
-    let n_out = good_fft_size(((out_factor * m as f64).ceil() as usize).max((64.0 * out_factor) as usize));
+    let n_out =
+        good_fft_size(((out_factor * m as f64).ceil() as usize).max((64.0 * out_factor) as usize));
     (n_out, 2 * n_out)
 }
 
 /// Tabulates the PSF interpolant, computes its stepk/maxk and derives the target.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn build_psf(
     psf_img: &[f64],
     prow: usize,
@@ -74,8 +81,10 @@ pub(crate) fn build_psf(
     offset_grid: bool,
 ) -> Result<PsfModel> {
     let flux: f64 = psf_img.iter().sum();
-    if !(flux > 0.0) {
-        return Err(Error::Metacal(format!("PSF image sums to {flux}, must be > 0")));
+    if flux.is_nan() || flux <= 0.0 {
+        return Err(Error::Metacal(format!(
+            "PSF image sums to {flux}, must be > 0"
+        )));
     }
     let pz: Vec<C64> = psf_img.iter().map(|&v| C64::new(v, 0.0)).collect();
     // Pad the PSF at least 4× its own size for its own tabulation.
@@ -97,10 +106,20 @@ pub(crate) fn build_psf(
     let hp = 2.0 * PI / n_p as f64;
     // index map: k = dk·(i, j) → q = Jpᵀ k → a = q / hp
     let jp = jt(pjac);
-    let a = [[jp[0][0] * dk / hp, jp[0][1] * dk / hp], [jp[1][0] * dk / hp, jp[1][1] * dk / hp]];
-    eval_mapped(&own, a, (-half, half), (-half, half), |_, _| true, |i, j, v| {
-        re[((j + half) as usize) * side + (i + half) as usize] = v.re;
-    });
+    let a = [
+        [jp[0][0] * dk / hp, jp[0][1] * dk / hp],
+        [jp[1][0] * dk / hp, jp[1][1] * dk / hp],
+    ];
+    eval_mapped(
+        &own,
+        a,
+        (-half, half),
+        (-half, half),
+        |_, _| true,
+        |i, j, v| {
+            re[((j + half) as usize) * side + (i + half) as usize] = v.re;
+        },
+    );
     let kim = KImage { re, n: nk, dk };
     let sigma_t = match kind {
         TargetPsf::Gauss => gauss_sigma(&kim, flux, offset_grid)?,
@@ -110,7 +129,11 @@ pub(crate) fn build_psf(
     // P on the image's padded grid.
     let same = n_p == n_pad && {
         let (x, y) = (jt(pjac), jt(ijac));
-        (0..2).all(|r| (0..2).all(|c| (x[r][c] - y[r][c]).abs() <= 1e-12 * (x[r][c].abs() + y[r][c].abs() + 1e-300)))
+        (0..2).all(|r| {
+            (0..2).all(|c| {
+                (x[r][c] - y[r][c]).abs() <= 1e-12 * (x[r][c].abs() + y[r][c].abs() + 1e-300)
+            })
+        })
     };
     let grid = if same {
         let mut g = own;
@@ -136,12 +159,30 @@ pub(crate) fn build_psf(
         let len = n_pad + 2 * e;
         let off = (n_pad / 2 + e) as i64;
         let mut data = vec![C64::new(0.0, 0.0); len * len];
-        eval_mapped(&own, am, (-off, off - 1), (-off, off - 1), |_, _| true, |c, rr, v| {
-            data[((c + off) as usize) * len + (rr + off) as usize] = v;
-        });
-        ExtGrid { n: n_pad, e, len, data }
+        eval_mapped(
+            &own,
+            am,
+            (-off, off - 1),
+            (-off, off - 1),
+            |_, _| true,
+            |c, rr, v| {
+                data[((c + off) as usize) * len + (rr + off) as usize] = v;
+            },
+        );
+        ExtGrid {
+            n: n_pad,
+            e,
+            len,
+            data,
+        }
     };
-    Ok(PsfModel { grid, flux, maxk, sigma_t, kimage: (dk, nk) })
+    Ok(PsfModel {
+        grid,
+        flux,
+        maxk,
+        sigma_t,
+        kimage: (dk, nk),
+    })
 }
 
 /// Everything that depends on the PSF, the stamp geometry and the configuration but not on
@@ -240,7 +281,9 @@ pub(crate) fn reconvolver(
     }
     let (n_out, n_pad) = sizes(nrow, ncol, (prow, pcol), out_factor);
     let model = build_psf(psf, prow, pcol, pjac, ijac, n_pad, kind, offset_grid)?;
-    let r = std::rc::Rc::new(build_reconvolver(&model, nrow, ncol, ijac, n_out, n_pad, step));
+    let r = std::rc::Rc::new(build_reconvolver(
+        &model, nrow, ncol, ijac, n_out, n_pad, step,
+    ));
     CACHE.with(|c| {
         let mut c = c.borrow_mut();
         c.insert(0, (key, r.clone()));
@@ -305,12 +348,23 @@ fn build_reconvolver(
         maps[i] = a;
         let inside = |x: f64, y: f64| inside_cut(ji, h_pad, maxk2, x, y);
         let mut hv = vec![C64::new(0.0, 0.0); side * side];
-        eval_mapped(&psf.grid, a, (-mext, mext), (-mext, mext), inside, |mc, mr, p: C64| {
-            let idx = (mr + mext) as usize * side + (mc + mext) as usize;
-            // GalSim's deconvolution rule.
-            let pinv = if p.norm_sqr() >= thr2 { p.inv() } else { C64::new(cap, 0.0) };
-            hv[idx] = w[idx] * pinv;
-        });
+        eval_mapped(
+            &psf.grid,
+            a,
+            (-mext, mext),
+            (-mext, mext),
+            inside,
+            |mc, mr, p: C64| {
+                let idx = (mr + mext) as usize * side + (mc + mext) as usize;
+                // GalSim's deconvolution rule.
+                let pinv = if p.norm_sqr() >= thr2 {
+                    p.inv()
+                } else {
+                    C64::new(cap, 0.0)
+                };
+                hv[idx] = w[idx] * pinv;
+            },
+        );
         hv
     });
     Reconvolver {
@@ -343,7 +397,10 @@ impl Reconvolver {
     /// returning the five complex output stamps in `MetacalType` order.
     pub fn apply(&self, z: &[C64]) -> [Vec<C64>; 5] {
         let dft = padded_dft(z, self.nrow, self.ncol, self.n_pad, false);
-        let cent = ((self.ncol as f64 - 1.0) / 2.0, (self.nrow as f64 - 1.0) / 2.0);
+        let cent = (
+            (self.ncol as f64 - 1.0) / 2.0,
+            (self.nrow as f64 - 1.0) / 2.0,
+        );
         let zg = ext_grid(&dft, self.n_pad, MARGIN, cent, |_, _, v| v);
         let h_pad = 2.0 * PI / self.n_pad as f64;
         let (ji, maxk2) = (self.jt_inv, self.maxk2);
@@ -375,7 +432,14 @@ impl Reconvolver {
                     }
                 }
             } else {
-                eval_mapped(&zg, self.maps[t], (-mext, mext), (-mext, mext), inside, sink);
+                eval_mapped(
+                    &zg,
+                    self.maps[t],
+                    (-mext, mext),
+                    (-mext, mext),
+                    inside,
+                    sink,
+                );
             }
             inverse_to_stamp(acc, n, self.nrow, self.ncol)
         })

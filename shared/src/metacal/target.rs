@@ -87,8 +87,11 @@ pub(crate) fn azgauss_sigma(k: &KImage, flux: f64, offset_grid: bool) -> Result<
             }
         }
     }
-    let prof: Vec<f64> =
-        sum.iter().zip(&cnt).map(|(s, &n)| if n > 0 { s / n as f64 } else { f64::INFINITY }).collect();
+    let prof: Vec<f64> = sum
+        .iter()
+        .zip(&cnt)
+        .map(|(s, &n)| if n > 0 { s / n as f64 } else { f64::INFINITY })
+        .collect();
     let thr = AZ_SMALL_KVAL * flux;
     let Some(i) = prof.iter().position(|&p| p < thr) else {
         return Err(Error::Metacal(
@@ -107,8 +110,10 @@ pub(crate) fn azgauss_sigma(k: &KImage, flux: f64, offset_grid: bool) -> Result<
         (thr - p0) / (p1 - p0)
     };
     let kc = ((i - 1) as f64 + frac) * k.dk;
-    if !(kc > 0.0) {
-        return Err(Error::Metacal("azgauss target: non-positive crossing frequency".into()));
+    if kc.is_nan() || kc <= 0.0 {
+        return Err(Error::Metacal(
+            "azgauss target: non-positive crossing frequency".into(),
+        ));
     }
     Ok((-2.0 * AZ_SMALLER_KVAL.ln() / (kc * kc)).sqrt())
 }

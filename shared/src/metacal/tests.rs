@@ -54,9 +54,23 @@ pub(crate) struct Setup {
 /// Gaussian galaxy (σ_g, ellipticity via covariance) ⊗ round Gaussian PSF (σ_p), both
 /// point-sampled, noiseless, on an n×n stamp of `scale` arcsec pixels; the galaxy is centred at
 /// the stamp centre plus `(dr, dc)` pixels.
-pub(crate) fn setup(n: usize, scale: f64, sigma_g: f64, sigma_p: f64, gal_g: (f64, f64), off: (f64, f64)) -> Setup {
+pub(crate) fn setup(
+    n: usize,
+    scale: f64,
+    sigma_g: f64,
+    sigma_p: f64,
+    gal_g: (f64, f64),
+    off: (f64, f64),
+) -> Setup {
     let c = (n as f64 - 1.0) / 2.0;
-    setup_jac(n, Jacobian::from_scale(c, c, scale), sigma_g, sigma_p, gal_g, off)
+    setup_jac(
+        n,
+        Jacobian::from_scale(c, c, scale),
+        sigma_g,
+        sigma_p,
+        gal_g,
+        off,
+    )
 }
 
 /// As [`setup`] with a general Jacobian (shared by image and PSF).
@@ -68,7 +82,11 @@ pub(crate) fn setup_jac(
     gal_g: (f64, f64),
     off: (f64, f64),
 ) -> Setup {
-    let gal_cov = shear_cov([sigma_g * sigma_g, 0.0, sigma_g * sigma_g], gal_g.0, gal_g.1);
+    let gal_cov = shear_cov(
+        [sigma_g * sigma_g, 0.0, sigma_g * sigma_g],
+        gal_g.0,
+        gal_g.1,
+    );
     let sp2 = sigma_p * sigma_p;
     let obs_cov = [gal_cov[0] + sp2, gal_cov[1], gal_cov[2] + sp2];
     let flux = 1000.0;
@@ -79,7 +97,11 @@ pub(crate) fn setup_jac(
     let pc = (np as f64 - 1.0) / 2.0;
     let psf_img = gauss_cov_image(np, np, &pjac, [sp2, 0.0, sp2], 1.0, pc, pc);
     let psf = PsfObs::new(psf_img, 1e6, pjac);
-    Setup { obs: Observation::simple(image, 1e4, jac, psf), gal_cov, flux }
+    Setup {
+        obs: Observation::simple(image, 1e4, jac, psf),
+        gal_cov,
+        flux,
+    }
 }
 
 /// Known answer with a general (rotated, sheared, flipped-handedness) WCS: the metacal shear
@@ -107,11 +129,18 @@ fn gaussian_known_answer_general_wcs() {
 }
 
 fn max_abs_diff(a: &Image, b: &Image) -> f64 {
-    a.data().iter().zip(b.data()).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+    a.data()
+        .iter()
+        .zip(b.data())
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
 }
 
 fn nofix() -> MetacalConfig {
-    MetacalConfig { fixnoise: false, ..Default::default() }
+    MetacalConfig {
+        fixnoise: false,
+        ..Default::default()
+    }
 }
 
 /// Main accuracy test: noiseless Gaussian galaxy ⊗ Gaussian PSF. The metacal noshear image must
@@ -133,8 +162,19 @@ fn gaussian_known_answer_all_types() {
         // The centroid offset (u, v) moves to S·(u, v).
         let (du, dv) = (-0.6 * 0.2, 0.3 * 0.2);
         let f = 1.0 / (1.0 - g1 * g1 - g2 * g2).sqrt();
-        let (su, sv) = (f * ((1.0 + g1) * du + g2 * dv), f * (g2 * du + (1.0 - g1) * dv));
-        let expect = gauss_cov_image(n, n, &s.obs.jacobian, cov, s.flux, c + sv / 0.2, c + su / 0.2);
+        let (su, sv) = (
+            f * ((1.0 + g1) * du + g2 * dv),
+            f * (g2 * du + (1.0 - g1) * dv),
+        );
+        let expect = gauss_cov_image(
+            n,
+            n,
+            &s.obs.jacobian,
+            cov,
+            s.flux,
+            c + sv / 0.2,
+            c + su / 0.2,
+        );
         let got = &res.obs[t as usize].image;
         let peak = expect.max();
         let err = max_abs_diff(got, &expect) / peak;
@@ -164,7 +204,10 @@ fn fixnoise_identity_with_noise_image() {
     let (mut obs, noise) = noisy(&s, 0.5, 3);
     obs.noise = Some(noise.clone());
     let mut rng = SfRng::from_seed(9);
-    let cfg = MetacalConfig { use_noise_image: true, ..Default::default() };
+    let cfg = MetacalConfig {
+        use_noise_image: true,
+        ..Default::default()
+    };
     let r = metacal(&obs, &cfg, &mut rng).unwrap();
     let a = metacal(&obs, &nofix(), &mut rng).unwrap();
     let mut nobs = obs.clone();
@@ -179,7 +222,14 @@ fn fixnoise_identity_with_noise_image() {
         // The output image differs from the input and from the no-fixnoise result.
         assert!(max_abs_diff(&r.obs[t].image, &a.obs[t].image) > 1e-3 * peak);
         // Weight exactly halved; noise image carried over unprocessed.
-        assert!(r.obs[t].weight.data().iter().zip(obs.weight.data()).all(|(x, y)| *x == y / 2.0));
+        assert!(
+            r.obs[t]
+                .weight
+                .data()
+                .iter()
+                .zip(obs.weight.data())
+                .all(|(x, y)| *x == y / 2.0)
+        );
         assert_eq!(r.obs[t].noise.as_ref(), Some(&noise));
     }
     assert_eq!(a.obs[0].weight, obs.weight);
@@ -211,7 +261,10 @@ fn fixnoise_identity_simulated_and_deterministic() {
     // use_noise_image = false ignores obs.noise and draws from the rng.
     let mut with_noise = obs.clone();
     with_noise.noise = Some(Image::filled(32, 32, 123.0));
-    let cfg = MetacalConfig { use_noise_image: false, ..Default::default() };
+    let cfg = MetacalConfig {
+        use_noise_image: false,
+        ..Default::default()
+    };
     let r4 = metacal(&with_noise, &cfg, &mut SfRng::from_seed(77)).unwrap();
     assert_eq!(r4.obs[2].image, r.obs[2].image);
 }
@@ -254,7 +307,11 @@ fn bad_input_errors() {
     let s = setup(32, 0.263, 0.3, 0.382, (0.0, 0.0), (0.0, 0.0));
     let cfg = MetacalConfig::default();
     let mut rng = SfRng::from_seed(1);
-    let err = |o: &Observation, c: &MetacalConfig| metacal(o, c, &mut SfRng::from_seed(1)).unwrap_err().to_string();
+    let err = |o: &Observation, c: &MetacalConfig| {
+        metacal(o, c, &mut SfRng::from_seed(1))
+            .unwrap_err()
+            .to_string()
+    };
 
     let mut o = s.obs.clone();
     o.image.set(3, 3, f64::NAN);
@@ -262,7 +319,11 @@ fn bad_input_errors() {
 
     let mut o = s.obs.clone();
     o.psf.image.scale(-1.0);
-    assert!(err(&o, &cfg).contains("PSF image sums to"), "{}", err(&o, &cfg));
+    assert!(
+        err(&o, &cfg).contains("PSF image sums to"),
+        "{}",
+        err(&o, &cfg)
+    );
     let mut o = s.obs.clone();
     o.psf.image = Image::zeros(32, 32);
     assert!(err(&o, &cfg).contains("PSF image sums to"));
@@ -279,7 +340,10 @@ fn bad_input_errors() {
 
     let mut o = s.obs.clone();
     o.weight = Image::filled(31, 32, 1.0);
-    assert!(matches!(metacal(&o, &cfg, &mut rng), Err(Error::ShapeMismatch { what: "weight", .. })));
+    assert!(matches!(
+        metacal(&o, &cfg, &mut rng),
+        Err(Error::ShapeMismatch { what: "weight", .. })
+    ));
 
     let mut o = s.obs.clone();
     o.psf.image.set(0, 0, f64::INFINITY);
@@ -306,12 +370,24 @@ fn output_psf_is_the_dilated_target() {
     let c = 15.5;
     assert_eq!((p.jacobian.row0, p.jacobian.col0), (c, c));
     let sig = r.target_sigma;
-    let expect = gauss_cov_image(32, 32, &o.psf.jacobian, [sig * sig, 0.0, sig * sig], 3.0, c, c);
+    let expect = gauss_cov_image(
+        32,
+        32,
+        &o.psf.jacobian,
+        [sig * sig, 0.0, sig * sig],
+        3.0,
+        c,
+        c,
+    );
     assert!(max_abs_diff(&p.image, &expect) < 1e-14);
     let w = (5e4 / o.psf.image.max()).powi(2);
     assert!(p.weight.data().iter().all(|&x| (x / w - 1.0).abs() < 1e-12));
     // psf_noise adds one field, shared by all types.
-    let cfg = MetacalConfig { fixnoise: false, psf_noise: true, ..Default::default() };
+    let cfg = MetacalConfig {
+        fixnoise: false,
+        psf_noise: true,
+        ..Default::default()
+    };
     let rn = metacal(&o, &cfg, &mut SfRng::from_seed(1)).unwrap();
     assert_ne!(rn.obs[0].psf.image, p.image);
     assert_eq!(rn.obs[0].psf.image, rn.obs[4].psf.image);
@@ -322,16 +398,18 @@ fn output_psf_is_the_dilated_target() {
 fn multiband_each_epoch_own_target() {
     let a = setup(32, 0.263, 0.3, 0.382, (0.0, 0.0), (0.0, 0.0));
     let b = setup(32, 0.263, 0.3, 0.5, (0.0, 0.0), (0.0, 0.0));
-    let mb = MultiBandObsList { bands: vec![vec![a.obs.clone(), b.obs.clone()], vec![b.obs.clone()]] };
+    let mb = MultiBandObsList {
+        bands: vec![vec![a.obs.clone(), b.obs.clone()], vec![b.obs.clone()]],
+    };
     let cfg = nofix();
     let out = metacal_multiband(&mb, &cfg, &mut SfRng::from_seed(1)).unwrap();
     let ra = metacal(&a.obs, &cfg, &mut SfRng::from_seed(1)).unwrap();
     let rb = metacal(&b.obs, &cfg, &mut SfRng::from_seed(1)).unwrap();
-    for t in 0..5 {
-        assert_eq!(out[t].bands.len(), 2);
-        assert_eq!(out[t].bands[0][0], ra.obs[t]);
-        assert_eq!(out[t].bands[0][1], rb.obs[t]);
-        assert_eq!(out[t].bands[1][0], rb.obs[t]);
+    for (t, o) in out.iter().enumerate() {
+        assert_eq!(o.bands.len(), 2);
+        assert_eq!(o.bands[0][0], ra.obs[t]);
+        assert_eq!(o.bands[0][1], rb.obs[t]);
+        assert_eq!(o.bands[1][0], rb.obs[t]);
     }
     assert_ne!(out[0].bands[0][0].psf.image, out[0].bands[0][1].psf.image);
 }

@@ -58,16 +58,30 @@ pub(crate) fn basic_obs(noise_sigma: f64, seed: u64) -> Observation {
         *v += noise_sigma * rng.normal();
     }
     let psf = PsfObs::new(pixel_gauss(n, scale, sp, 1.0, c, c), 1e6, jac);
-    let w = if noise_sigma > 0.0 { 1.0 / (noise_sigma * noise_sigma) } else { 1.0 };
+    let w = if noise_sigma > 0.0 {
+        1.0 / (noise_sigma * noise_sigma)
+    } else {
+        1.0
+    };
     Observation::simple(image, w, jac, psf)
 }
 
 fn maxdiff(a: &Image, b: &Image) -> f64 {
-    a.data().iter().zip(b.data()).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+    a.data()
+        .iter()
+        .zip(b.data())
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
 }
 
 fn rmsdiff(a: &Image, b: &Image) -> f64 {
-    (a.data().iter().zip(b.data()).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / a.data().len() as f64).sqrt()
+    (a.data()
+        .iter()
+        .zip(b.data())
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        / a.data().len() as f64)
+        .sqrt()
 }
 
 fn with_unit_noise(o: &Observation, seed: u64) -> Observation {
@@ -98,15 +112,32 @@ fn with_unit_noise(o: &Observation, seed: u64) -> Observation {
 /// * a 64-point grid (no padding) is off by ~0.3 σ: real wrap-around (the test can fail).
 #[test]
 fn output_grid_has_no_wraparound() {
-    let cfg = MetacalConfig { fixnoise: false, ..Default::default() };
-    let k1 = Knobs { out_factor: 1.0, offset_grid: true };
-    let k2 = Knobs { out_factor: 2.0, offset_grid: true };
-    let k4 = Knobs { out_factor: 4.0, offset_grid: true };
-    let run = |o: &Observation, k: Knobs| metacal_with(o, &cfg, &mut SfRng::from_seed(1), k).unwrap();
+    let cfg = MetacalConfig {
+        fixnoise: false,
+        ..Default::default()
+    };
+    let k1 = Knobs {
+        out_factor: 1.0,
+        offset_grid: true,
+    };
+    let k2 = Knobs {
+        out_factor: 2.0,
+        offset_grid: true,
+    };
+    let k4 = Knobs {
+        out_factor: 4.0,
+        offset_grid: true,
+    };
+    let run =
+        |o: &Observation, k: Knobs| metacal_with(o, &cfg, &mut SfRng::from_seed(1), k).unwrap();
     let gal = basic_obs(0.0, 1);
     let (a, b) = (run(&gal, k2), run(&gal, k4));
     let peak = b.obs[0].image.max();
-    assert!((b.obs[0].image.sum() / 1e4 - 1.0).abs() < 1e-3, "flux {}", b.obs[0].image.sum());
+    assert!(
+        (b.obs[0].image.sum() / 1e4 - 1.0).abs() < 1e-3,
+        "flux {}",
+        b.obs[0].image.sum()
+    );
 
     let s = super::tests::setup(64, 0.2, 0.5, 0.4, (0.0, 0.0), (0.0, 0.0));
     let well = with_unit_noise(&s.obs, 5);
@@ -115,7 +146,11 @@ fn output_grid_has_no_wraparound() {
     if std::env::var("SHEARFARM_EVEN_PSF").is_err() {
         // Odd PSF stamp centred on a pixel: its interpolant does not vanish on the Nyquist lines.
         let sp: f64 = 0.089 / 1.177_410_022_515_474_7;
-        under.psf = PsfObs::new(pixel_gauss(65, 0.11, sp, 1.0, 32.0, 32.0), 1e6, Jacobian::from_scale(32.0, 32.0, 0.11));
+        under.psf = PsfObs::new(
+            pixel_gauss(65, 0.11, sp, 1.0, 32.0, 32.0),
+            1e6,
+            Jacobian::from_scale(32.0, 32.0, 0.11),
+        );
     }
     let (ua, ub) = (run(&under, k2), run(&under, k4));
     let mut worst_small = 0.0f64;
@@ -131,11 +166,20 @@ fn output_grid_has_no_wraparound() {
              undersampled: max {du:.2e} rms {ru:.2e} σ; 64-grid {ds:.2e} σ"
         );
         assert!(d < 1e-5, "type {t}: galaxy {d:.3e}");
-        assert!(dw < 2e-2 && rw < 1e-2, "type {t}: noise {dw:.3e} / {rw:.3e}");
-        assert!(du < 2e-2 && ru < 1e-2, "type {t}: undersampled noise {du:.3e} / {ru:.3e}");
+        assert!(
+            dw < 2e-2 && rw < 1e-2,
+            "type {t}: noise {dw:.3e} / {rw:.3e}"
+        );
+        assert!(
+            du < 2e-2 && ru < 1e-2,
+            "type {t}: undersampled noise {du:.3e} / {ru:.3e}"
+        );
         worst_small = worst_small.max(ds);
     }
-    assert!(worst_small > 0.1, "the unpadded grid should show wrap-around ({worst_small:.2e})");
+    assert!(
+        worst_small > 0.1,
+        "the unpadded grid should show wrap-around ({worst_small:.2e})"
+    );
 }
 
 /// CPU time of this thread in seconds (`/proc/thread-self/schedstat`, Linux), so timings are
@@ -143,7 +187,11 @@ fn output_grid_has_no_wraparound() {
 fn cpu_s() -> f64 {
     std::fs::read_to_string("/proc/thread-self/schedstat")
         .ok()
-        .and_then(|s| s.split_whitespace().next().and_then(|v| v.parse::<f64>().ok()))
+        .and_then(|s| {
+            s.split_whitespace()
+                .next()
+                .and_then(|v| v.parse::<f64>().ok())
+        })
         .map_or(0.0, |ns| ns * 1e-9)
 }
 
@@ -163,15 +211,32 @@ fn timing() {
     for _ in 0..n {
         std::hint::black_box(metacal(&obs, &cfg, &mut rng).unwrap());
     }
-    let (dt, dc) = (t0.elapsed().as_secs_f64() / n as f64, (cpu_s() - c0) / n as f64);
-    eprintln!("metacal 64x64, 5 types, fixnoise (PSF cached): wall {:.3} ms, cpu {:.3} ms per object", dt * 1e3, dc * 1e3);
-    let cfg2 = MetacalConfig { target: TargetPsf::AzGauss, ..cfg.clone() };
+    let (dt, dc) = (
+        t0.elapsed().as_secs_f64() / n as f64,
+        (cpu_s() - c0) / n as f64,
+    );
+    eprintln!(
+        "metacal 64x64, 5 types, fixnoise (PSF cached): wall {:.3} ms, cpu {:.3} ms per object",
+        dt * 1e3,
+        dc * 1e3
+    );
+    let cfg2 = MetacalConfig {
+        target: TargetPsf::AzGauss,
+        ..cfg.clone()
+    };
     let (t0, c0) = (std::time::Instant::now(), cpu_s());
     for _ in 0..n {
         std::hint::black_box(metacal(&obs, &cfg2, &mut rng).unwrap());
     }
-    let (dt, dc) = (t0.elapsed().as_secs_f64() / n as f64, (cpu_s() - c0) / n as f64);
-    eprintln!("azgauss: wall {:.3} ms, cpu {:.3} ms per object", dt * 1e3, dc * 1e3);
+    let (dt, dc) = (
+        t0.elapsed().as_secs_f64() / n as f64,
+        (cpu_s() - c0) / n as f64,
+    );
+    eprintln!(
+        "azgauss: wall {:.3} ms, cpu {:.3} ms per object",
+        dt * 1e3,
+        dc * 1e3
+    );
     // A new PSF for every object (no cache hit): perturb one PSF pixel.
     let mut o2 = obs.clone();
     let m = 30;
@@ -180,8 +245,15 @@ fn timing() {
         o2.psf.image.set(0, 0, 1e-12 * (i + 1) as f64);
         std::hint::black_box(metacal(&o2, &cfg, &mut rng).unwrap());
     }
-    let (dt, dc) = (t0.elapsed().as_secs_f64() / m as f64, (cpu_s() - c0) / m as f64);
-    eprintln!("uncached PSF: wall {:.3} ms, cpu {:.3} ms per object", dt * 1e3, dc * 1e3);
+    let (dt, dc) = (
+        t0.elapsed().as_secs_f64() / m as f64,
+        (cpu_s() - c0) / m as f64,
+    );
+    eprintln!(
+        "uncached PSF: wall {:.3} ms, cpu {:.3} ms per object",
+        dt * 1e3,
+        dc * 1e3
+    );
 }
 
 /// Stage timings (diagnostic): `cargo test -p shearfarm --lib metacal::tests_grid::stages -- --ignored --nocapture`.
@@ -193,19 +265,45 @@ fn stages() {
     let obs = basic_obs(1.0, 2);
     let (nr, nc) = obs.image.shape();
     let (_, n_pad) = sizes(nr, nc, obs.psf.image.shape(), 2.0);
-    let z: Vec<C64> = obs.image.data().iter().map(|&v| C64::new(v, 0.5 * v)).collect();
+    let z: Vec<C64> = obs
+        .image
+        .data()
+        .iter()
+        .map(|&v| C64::new(v, 0.5 * v))
+        .collect();
     let n = 50;
     let t0 = cpu_s();
     for _ in 0..n {
         std::hint::black_box(
-            build_psf(obs.psf.image.data(), nr, nc, &obs.psf.jacobian, &obs.jacobian, n_pad, TargetPsf::Gauss, true)
-                .unwrap(),
+            build_psf(
+                obs.psf.image.data(),
+                nr,
+                nc,
+                &obs.psf.jacobian,
+                &obs.jacobian,
+                n_pad,
+                TargetPsf::Gauss,
+                true,
+            )
+            .unwrap(),
         );
     }
     let t1 = (cpu_s() - t0) / n as f64;
     let rec = |f: f64| {
-        reconvolver(nr, nc, &obs.jacobian, obs.psf.image.data(), nr, nc, &obs.psf.jacobian, 0.01, TargetPsf::Gauss, f, true)
-            .unwrap()
+        reconvolver(
+            nr,
+            nc,
+            &obs.jacobian,
+            obs.psf.image.data(),
+            nr,
+            nc,
+            &obs.psf.jacobian,
+            0.01,
+            TargetPsf::Gauss,
+            f,
+            true,
+        )
+        .unwrap()
     };
     let t0 = cpu_s();
     for i in 0..n {

@@ -12,13 +12,27 @@ fn gauss_psf(n: usize, scale: f64, fwhm: f64) -> PsfObs {
     let c = (n as f64 - 1.0) / 2.0;
     let jac = Jacobian::from_scale(c, c, scale);
     let s = fwhm * FWHM_TO_SIGMA;
-    PsfObs::new(gauss_cov_image(n, n, &jac, [s * s, 0.0, s * s], 1.0, c, c), 1.0, jac)
+    PsfObs::new(
+        gauss_cov_image(n, n, &jac, [s * s, 0.0, s * s], 1.0, c, c),
+        1.0,
+        jac,
+    )
 }
 
 fn model(psf: &PsfObs, kind: TargetPsf, offset: bool) -> operator::PsfModel {
     let (pr, pc) = psf.image.shape();
     let n_pad = good_fft_size(4 * pr.max(pc));
-    build_psf(psf.image.data(), pr, pc, &psf.jacobian, &psf.jacobian, n_pad, kind, offset).unwrap()
+    build_psf(
+        psf.image.data(),
+        pr,
+        pc,
+        &psf.jacobian,
+        &psf.jacobian,
+        n_pad,
+        kind,
+        offset,
+    )
+    .unwrap()
 }
 
 /// 'gauss' on a Gaussian PSF (FWHM 0.9″, 48×48, 0.2″, no pixel): without ngmix's −dk/2 grid
@@ -31,7 +45,10 @@ fn gauss_target_ratio_unbiased_grid() {
     let m = model(&psf, TargetPsf::Gauss, false);
     let ratio = (m.sigma_t / s).powi(2);
     let expect = 3e-3f64.ln() / 1e-2f64.ln();
-    assert!((ratio / expect - 1.0).abs() < 5e-3, "ratio {ratio} vs {expect}");
+    assert!(
+        (ratio / expect - 1.0).abs() < 5e-3,
+        "ratio {ratio} vs {expect}"
+    );
 }
 
 /// 'gauss' with ngmix's offset grid: equals the brute-force prediction from the analytic
@@ -55,7 +72,11 @@ fn gauss_target_offset_grid_matches_brute_force() {
         }
     }
     let expect = (-2.0 * 3e-3f64.ln() / best).sqrt();
-    assert!((m.sigma_t / expect - 1.0).abs() < 2e-3, "σ_t {} vs brute force {expect}", m.sigma_t);
+    assert!(
+        (m.sigma_t / expect - 1.0).abs() < 2e-3,
+        "σ_t {} vs brute force {expect}",
+        m.sigma_t
+    );
     let unbiased = model(&psf, TargetPsf::Gauss, false).sigma_t;
     assert!(m.sigma_t > unbiased);
 }
@@ -72,7 +93,11 @@ fn azgauss_target_ratio() {
     let expect2 = 9e-3f64.ln() / 3e-2f64.ln();
     assert!((expect2 - 1.3433).abs() < 1e-4);
     let sig_exp = s * expect2.sqrt();
-    assert!((sig / sig_exp - 1.0).abs() < 5e-3, "σ_t²/σ² = {} vs {expect2}", (sig / s).powi(2));
+    assert!(
+        (sig / sig_exp - 1.0).abs() < 5e-3,
+        "σ_t²/σ² = {} vs {expect2}",
+        (sig / s).powi(2)
+    );
 }
 
 /// Pixel-integrated, sheared Moffat (β, FWHM) by dense 10×10 sub-pixel sampling; unit flux.
@@ -92,7 +117,10 @@ pub(crate) fn moffat_psf(n: usize, scale: f64, beta: f64, fwhm: f64, g: (f64, f6
                 let rr = r as f64 - 0.5 + (a as f64 + 0.5) / sub as f64;
                 let c2 = cc as f64 - 0.5 + (b as f64 + 0.5) / sub as f64;
                 let (v, u) = jac.vu(rr, c2);
-                let (x, y) = (f * ((1.0 - g1) * u - g2 * v), f * (-g2 * u + (1.0 + g1) * v));
+                let (x, y) = (
+                    f * ((1.0 - g1) * u - g2 * v),
+                    f * (-g2 * u + (1.0 + g1) * v),
+                );
                 s += i0 * (1.0 + (x * x + y * y) / (r0 * r0)).powf(-beta);
             }
         }
