@@ -317,6 +317,19 @@ fn stages() {
         std::hint::black_box(r.apply(&z));
     }
     let t3 = (cpu_s() - t0) / n as f64;
+    // Reference workload to judge how loaded the machine is: 1000 complex FFTs of length 256.
+    let mut buf = vec![C64::new(1.0, 0.5); 256 * 1000];
+    let t0 = cpu_s();
+    let (w0, reps) = (std::time::Instant::now(), 100);
+    for _ in 0..reps {
+        super::kgrid::with_fft(256, rustfft::FftDirection::Forward, |f| f.process(&mut buf));
+    }
+    let per = 1e6 / (1000.0 * reps as f64);
+    eprintln!(
+        "reference 256-point complex FFT: cpu {:.3} µs, wall {:.3} µs",
+        (cpu_s() - t0) * per,
+        w0.elapsed().as_secs_f64() * per
+    );
     eprintln!(
         "cpu: psf model+target {:.3} ms, full reconvolver (uncached) {:.3} ms, apply 5 types {:.3} ms",
         t1 * 1e3,
