@@ -428,7 +428,17 @@ mod tests {
         let dft = padded_dft(&img, nr, nc, n, true);
         let g = ext_grid(&dft, n, 6, (7.5, 7.5), |_, _, v| v);
         let f0: f64 = img.iter().map(|v| v.re).sum();
-        let a = [[2.0 * 1.01, 2.0 * 0.02], [2.0 * 0.02, 2.0 * 0.99]];
+        let th: f64 = 0.0;
+        let a = [
+            [
+                2.0 * (1.01 * th.cos() - 0.02 * th.sin()),
+                2.0 * (0.02 * th.cos() - 0.99 * th.sin()),
+            ],
+            [
+                2.0 * (1.01 * th.sin() + 0.02 * th.cos()),
+                2.0 * (0.02 * th.sin() + 0.99 * th.cos()),
+            ],
+        ];
         let mut maxerr: f64 = 0.0;
         let mut count = 0;
         eval_mapped(

@@ -132,16 +132,7 @@ pub fn target_sigma(psf: &PsfObs, kind: TargetPsf) -> Result<f64> {
     check_psf(psf)?;
     let (pr, pc) = psf.image.shape();
     let n_pad = good_fft_size(4 * pr.max(pc));
-    let m = operator::build_psf(
-        psf.image.data(),
-        pr,
-        pc,
-        &psf.jacobian,
-        &psf.jacobian,
-        n_pad,
-        kind,
-        true,
-    )?;
+    let m = operator::build_psf(psf.image.data(), pr, pc, &psf.jacobian, n_pad, kind, true)?;
     Ok(m.sigma_t)
 }
 

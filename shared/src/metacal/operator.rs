@@ -40,8 +40,10 @@ pub(crate) fn jt(j: &Jacobian) -> [[f64; 2]; 2] {
 
 /// The PSF side: its tabulated interpolant, maxk and the derived target.
 pub(crate) struct PsfModel {
-    /// `P(q)` on the image's padded grid (image pixel frequencies).
+    /// `P(q)` on the PSF's own padded grid (PSF pixel frequencies, size `grid.n`).
     pub grid: ExtGrid,
+    /// `Jpᵀ` of the PSF Jacobian.
+    pub jt: [[f64; 2]; 2],
     /// Sum of the PSF image.
     pub flux: f64,
     /// maxk of the PSF interpolant (rad/arcsec).
@@ -75,7 +77,6 @@ pub(crate) fn build_psf(
     prow: usize,
     pcol: usize,
     pjac: &Jacobian,
-    ijac: &Jacobian,
     n_pad: usize,
     kind: TargetPsf,
     offset_grid: bool,
@@ -126,58 +127,9 @@ pub(crate) fn build_psf(
         TargetPsf::AzGauss => azgauss_sigma(&kim, flux, offset_grid)?,
     };
 
-    // P on the image's padded grid.
-    let same = n_p == n_pad && {
-        let (x, y) = (jt(pjac), jt(ijac));
-        (0..2).all(|r| {
-            (0..2).all(|c| {
-                (x[r][c] - y[r][c]).abs() <= 1e-12 * (x[r][c].abs() + y[r][c].abs() + 1e-300)
-            })
-        })
-    };
-    let grid = if same {
-        let mut g = own;
-        // Re-use with the smaller margin the image grid has.
-        let e = MARGIN;
-        let len = n_pad + 2 * e;
-        let mut data = Vec::with_capacity(len * len);
-        let shift = g.e - e;
-        for ic in 0..len {
-            let src = (ic + shift) * g.len + shift;
-            data.extend_from_slice(&g.data[src..src + len]);
-        }
-        g.data = data;
-        g.e = e;
-        g.len = len;
-        g
-    } else {
-        // q_psf = Jpᵀ J⁻ᵀ q_img; indices a_psf = (h_img/hp) · that map · a_img.
-        let m = matmul(jt(pjac), matinv(jt(ijac)));
-        let r = (2.0 * PI / n_pad as f64) / hp;
-        let am = [[m[0][0] * r, m[0][1] * r], [m[1][0] * r, m[1][1] * r]];
-        let e = MARGIN;
-        let len = n_pad + 2 * e;
-        let off = (n_pad / 2 + e) as i64;
-        let mut data = vec![C64::new(0.0, 0.0); len * len];
-        eval_mapped(
-            &own,
-            am,
-            (-off, off - 1),
-            (-off, off - 1),
-            |_, _| true,
-            |c, rr, v| {
-                data[((c + off) as usize) * len + (rr + off) as usize] = v;
-            },
-        );
-        ExtGrid {
-            n: n_pad,
-            e,
-            len,
-            data,
-        }
-    };
     Ok(PsfModel {
-        grid,
+        grid: own,
+        jt: jt(pjac),
         flux,
         maxk,
         sigma_t,
@@ -280,7 +232,7 @@ pub(crate) fn reconvolver(
         return Ok(r);
     }
     let (n_out, n_pad) = sizes(nrow, ncol, (prow, pcol), out_factor);
-    let model = build_psf(psf, prow, pcol, pjac, ijac, n_pad, kind, offset_grid)?;
+    let model = build_psf(psf, prow, pcol, pjac, n_pad, kind, offset_grid)?;
     let r = std::rc::Rc::new(build_reconvolver(
         &model, nrow, ncol, ijac, n_out, n_pad, step,
     ));
@@ -346,11 +298,21 @@ fn build_reconvolver(
         let r = h_out / h_pad;
         let a = [[r * m[0][0], r * m[0][1]], [r * m[1][0], r * m[1][1]]];
         maps[i] = a;
-        let inside = |x: f64, y: f64| inside_cut(ji, h_pad, maxk2, x, y);
+        // The PSF is read on its own grid: q_psf = Jpᵀ S J⁻ᵀ q_out (one interpolation), and the
+        // cut is tested in world units from the PSF-grid index, k = Jp⁻ᵀ (h_psf a_psf).
+        let mp = matmul(matmul(psf.jt, s), ji);
+        let h_psf = 2.0 * PI / psf.grid.n as f64;
+        let rp = h_out / h_psf;
+        let ap = [
+            [rp * mp[0][0], rp * mp[0][1]],
+            [rp * mp[1][0], rp * mp[1][1]],
+        ];
+        let jpi = matinv(psf.jt);
+        let inside = |x: f64, y: f64| inside_cut(jpi, h_psf, maxk2, x, y);
         let mut hv = vec![C64::new(0.0, 0.0); side * side];
         eval_mapped(
             &psf.grid,
-            a,
+            ap,
             (-mext, mext),
             (-mext, mext),
             inside,

@@ -413,3 +413,49 @@ fn multiband_each_epoch_own_target() {
     }
     assert_ne!(out[0].bands[0][0].psf.image, out[0].bands[0][1].psf.image);
 }
+
+/// A PSF image with its own Jacobian (rotated by 30°, at the image's 0.2″ scale and at a
+/// coarser 0.25″ scale): its k-grid is read through its own Jacobian. A round Gaussian PSF is
+/// the same world profile whatever the PSF grid, so all types still match the analytic answer,
+/// to 5e-5 of the peak: here even noshear reads the PSF between its grid points, so the
+/// Quintic k-interpolation error (GalSim's own, ~1e-5 of F(0)) shows; measured 3e-5 at 30°,
+/// 8e-6 at 5°, 9e-7 at 0° and 90° (exact grid points). (A PSF sampled *finer* than the image has maxk beyond the image's
+/// Nyquist frequency; GalSim's recipe then lets the image interpolant's Lanczos transition band
+/// through, which costs ~3e-5 of the peak in this setup: we measured it, it is not tested.)
+#[test]
+fn psf_with_its_own_jacobian() {
+    let s = setup(48, 0.2, 0.297, 0.382, (0.1, -0.05), (0.0, 0.0));
+    let th: f64 = 30f64.to_radians();
+    for (sc, np) in [(0.2, 48usize), (0.25, 40)] {
+        let pc = (np as f64 - 1.0) / 2.0;
+        // u = sc(cos·col − sin·row), v = sc(sin·col + cos·row)
+        let pjac = Jacobian::new(
+            pc,
+            pc,
+            sc * th.cos(),
+            sc * th.sin(),
+            -sc * th.sin(),
+            sc * th.cos(),
+        );
+        let sp2 = 0.382f64 * 0.382;
+        let mut obs = s.obs.clone();
+        obs.psf = PsfObs::new(
+            gauss_cov_image(np, np, &pjac, [sp2, 0.0, sp2], 1.0, pc, pc),
+            1e6,
+            pjac,
+        );
+        let res = metacal(&obs, &nofix(), &mut SfRng::from_seed(1)).unwrap();
+        let sig = res.target_sigma;
+        for t in MetacalType::ALL {
+            let (g1, g2) = t.shear(0.01);
+            let gc = shear_cov(s.gal_cov, g1, g2);
+            let cov = [gc[0] + sig * sig, gc[1], gc[2] + sig * sig];
+            let expect = gauss_cov_image(48, 48, &obs.jacobian, cov, s.flux, 23.5, 23.5);
+            let err = max_abs_diff(&res.obs[t as usize].image, &expect) / expect.max();
+            eprintln!("own PSF jacobian (scale {sc}) {}: {err:.2e}", t.name());
+            assert!(err < 5e-5, "{}: {err:.3e}", t.name());
+        }
+        // The output PSF uses the PSF's own Jacobian.
+        assert_eq!(res.obs[0].psf.jacobian.dudcol, pjac.dudcol);
+    }
+}

@@ -280,7 +280,6 @@ fn stages() {
                 nr,
                 nc,
                 &obs.psf.jacobian,
-                &obs.jacobian,
                 n_pad,
                 TargetPsf::Gauss,
                 true,
