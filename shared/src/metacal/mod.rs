@@ -21,19 +21,48 @@
 //! **Output PSF.** The dilated target point-sampled on a PSF-sized stamp with the PSF Jacobian,
 //! flux = sum of the input PSF image, Jacobian centre reset to the stamp centre; PSF weight
 //! `(5e4/max)²` as in ngmix. ngmix also adds one `N(0, max/5e4)` field to the PSF images when
-//! given an rng; that is [`MetacalConfig::psf_noise`], off by default (the fits then see the
+//! given an rng; that is `MetacalConfig::psf_noise`, off by default (the fits then see the
 //! exact Gaussian).
 //!
-//! **Accuracy and sizes.** The output FFT grid is `n_out = good(max(2·max(stamp, PSF size), 64))`
-//! (128 for 64² stamps, 96 for 48²); the k-grid of the deconvolved stamp is tabulated on a
-//! `2·n_out` padded grid (4× the stamp) and read with the Quintic kernel at the sheared
-//! frequencies. See the tests for the measured agreement with analytic Gaussians and with a
-//! doubled output grid.
+//! **How it is computed.** Per PSF (and stamp geometry and config) an `operator`-level
+//! "reconvolver" is built once: the PSF image's Lanczos-15 interpolant tabulated on its own
+//! zero-padded DFT grid (≥ 4× its size), its GalSim stepk/maxk, the target σ from GalSim's
+//! `drawKImage(scale = stepk/4)` grid (ngmix's −dk/2 offset reproduced), and for each of the five
+//! shears the factor `H(q) = G(k)·e^{−iq·c}/P(Jᵀ S k)` on the output frequency grid (GalSim's
+//! deconvolution rule: `1/P` when `|P| ≥ 1e-5·flux`, else `1/(1e-5·flux)`; zero for
+//! `|S k| ≥ maxk_psf`). A small per-thread cache (4 entries, keyed on the exact PSF pixels,
+//! Jacobians, sizes and config) reuses it, so simulations with one PSF pay for it once per
+//! thread. Per stamp: one forward FFT of `image + i·noise` zero-padded to `n_pad`, then per
+//! sheared type one Quintic interpolation of that grid at `Jᵀ S J⁻ᵀ q` (two 1-D passes along
+//! straight lines, ~18 taps per output frequency), multiplication by `H`, folding beyond
+//! Nyquist and one inverse FFT; noshear reads the grid directly.
 //!
-//! **Known differences from GalSim/ngmix.** GalSim Quintic-interpolates `Z` and `P` separately
-//! and divides; here `Z/P` is tabulated on the grid and interpolated (the `maxk` cut is applied
-//! exactly at the sheared point); PSF maxk is measured on the shared padded grid; the Lanczos FT
-//! is tabulated differently. These change output pixels at the ~1e-5 level of the peak.
+//! **Sizes and accuracy.** `n_out = good(2·max(stamp, PSF stamp, 64))` (128 for 44–64-pixel
+//! stamps, as GalSim's minimum_fft_size gives), `n_pad = 2·n_out` (4× a 64-pixel stamp, as
+//! GalSim). Measured (tests): a noiseless Gaussian galaxy ⊗ Gaussian PSF matches the analytic
+//! galaxy ⊗ dilated target to ~1e-6 of the peak for all five types (general WCS included),
+//! ~3e-5 when the PSF has its own rotated Jacobian; a doubled output grid changes galaxy
+//! images by < 3e-6 of the peak. Pure noise fields change by ~1e-3 σ rms with the grid, because
+//! the recipe's sharp maxk cut gives the operator long real-space tails (GalSim has the same).
+//!
+//! **Even PSF stamps and undersampled PSFs.** The interpolant of an even-sized PSF stamp
+//! centred between pixels has an FT that vanishes on the Nyquist lines, so for an
+//! undersampled PSF the deconvolution hits the cap near `(π/scale, 0)` while the target is
+//! still ~2e-3 there: the metacal noise then depends strongly on which k-points are sampled
+//! (0.1 σ rms between grids; see `tests_grid.rs`). This is intrinsic to the recipe (GalSim
+//! samples the same 128 grid). Frequencies exactly on the maxk circle are dropped (a 1e-9
+//! relative margin) so that this mode is not amplified by 1e5 at random. Prefer odd PSF
+//! stamps centred on a pixel for undersampled PSFs.
+//!
+//! **Known differences from GalSim/ngmix.** The Lanczos FT is tabulated differently; the
+//! PSF maxk is measured on the PSF grid we pad (GalSim's own 4× padding when the PSF stamp is
+//! the largest stamp, otherwise finer); the target derivation interpolates the PSF grid by two
+//! 1-D Quintic passes instead of GalSim's 2-D Quintic. Expected effect on output pixels:
+//! ~1e-5 of the peak. The target FWHMs of the ngmix Moffat example agree to 0.1%.
+//!
+//! **Speed** (`cargo test -p shearfarm --lib metacal::tests_grid::timing -- --ignored
+//! --nocapture`, opt-level 2, on a loaded shared 2-core VM, thread CPU time): 64×64 stamp,
+//! five types, fixnoise, cached PSF ≈ 4 ms/object; a new PSF per object ≈ 9 ms.
 
 pub mod lanczos;
 
