@@ -169,12 +169,26 @@ pub(crate) struct Reconvolver {
 }
 
 /// Cache key: exact bits of everything a [`Reconvolver`] depends on.
-#[derive(PartialEq)]
 struct Key {
-    psf: Vec<u64>,
+    psf: Vec<f64>,
     dims: [usize; 4],
-    jacs: [u64; 12],
+    jacs: [u64; 8],
     params: [u64; 4],
+}
+
+impl Key {
+    /// Bitwise equality (no allocation): the small fields first, then the PSF pixels.
+    fn matches(&self, psf: &[f64], dims: &[usize; 4], jacs: &[u64; 8], params: &[u64; 4]) -> bool {
+        self.dims == *dims
+            && self.jacs == *jacs
+            && self.params == *params
+            && self.psf.len() == psf.len()
+            && self
+                .psf
+                .iter()
+                .zip(psf)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+    }
 }
 
 const CACHE_SIZE: usize = 4;
@@ -202,28 +216,23 @@ pub(crate) fn reconvolver(
     offset_grid: bool,
 ) -> Result<std::rc::Rc<Reconvolver>> {
     let b = |v: f64| v.to_bits();
-    let key = Key {
-        psf: psf.iter().map(|&v| v.to_bits()).collect(),
-        dims: [nrow, ncol, prow, pcol],
-        jacs: [
-            b(ijac.dudcol),
-            b(ijac.dudrow),
-            b(ijac.dvdcol),
-            b(ijac.dvdrow),
-            b(pjac.dudcol),
-            b(pjac.dudrow),
-            b(pjac.dvdcol),
-            b(pjac.dvdrow),
-            0,
-            0,
-            0,
-            0,
-        ],
-        params: [b(step), kind as u64, b(out_factor), offset_grid as u64],
-    };
+    let dims = [nrow, ncol, prow, pcol];
+    let jacs = [
+        b(ijac.dudcol),
+        b(ijac.dudrow),
+        b(ijac.dvdcol),
+        b(ijac.dvdrow),
+        b(pjac.dudcol),
+        b(pjac.dudrow),
+        b(pjac.dvdcol),
+        b(pjac.dvdrow),
+    ];
+    let params = [b(step), kind as u64, b(out_factor), offset_grid as u64];
     if let Some(r) = CACHE.with(|c| {
         let mut c = c.borrow_mut();
-        let pos = c.iter().position(|(k, _)| *k == key)?;
+        let pos = c
+            .iter()
+            .position(|(k, _)| k.matches(psf, &dims, &jacs, &params))?;
         let e = c.remove(pos);
         let r = e.1.clone();
         c.insert(0, e);
@@ -231,6 +240,12 @@ pub(crate) fn reconvolver(
     }) {
         return Ok(r);
     }
+    let key = Key {
+        psf: psf.to_vec(),
+        dims,
+        jacs,
+        params,
+    };
     let (n_out, n_pad) = sizes(nrow, ncol, (prow, pcol), out_factor);
     let model = build_psf(psf, prow, pcol, pjac, n_pad, kind, offset_grid)?;
     let r = std::rc::Rc::new(build_reconvolver(
