@@ -60,9 +60,12 @@
 //! 1-D Quintic passes instead of GalSim's 2-D Quintic. Expected effect on output pixels:
 //! ~1e-5 of the peak. The target FWHMs of the ngmix Moffat example agree to 0.1%.
 //!
-//! **Speed** (`cargo test -p shearfarm --lib metacal::tests_grid::timing -- --ignored
-//! --nocapture`, opt-level 2, on a loaded shared 2-core VM, thread CPU time): 64×64 stamp,
-//! five types, fixnoise, cached PSF ≈ 4 ms/object; a new PSF per object ≈ 9 ms.
+//! **Speed** (`cargo test -p shearfarm --release --lib metacal::tests_grid:: -- --ignored
+//! --nocapture --test-threads 1`; thread CPU time on the shared 2-core VM under load ~7, where a
+//! 256-point complex FFT took 0.42 µs): 64×64 stamp, five types, fixnoise, cached PSF
+//! ≈ 3.6–4.1 ms/object (apply alone 2.9 ms); a new PSF per object ≈ 9–10 ms (PSF model and
+//! target 1.6 ms, PSF tables 3.1 ms). Most of the time is the scalar two-pass Quintic
+//! interpolation; FFTs are < 10%.
 
 pub mod lanczos;
 

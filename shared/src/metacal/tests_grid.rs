@@ -288,29 +288,31 @@ fn stages() {
         );
     }
     let t1 = (cpu_s() - t0) / n as f64;
-    let rec = |f: f64| {
+    let rec = |psf: &[f64]| {
         reconvolver(
             nr,
             nc,
             &obs.jacobian,
-            obs.psf.image.data(),
+            psf,
             nr,
             nc,
             &obs.psf.jacobian,
             0.01,
             TargetPsf::Gauss,
-            f,
+            2.0,
             true,
         )
         .unwrap()
     };
+    let mut psf = obs.psf.image.data().to_vec();
     let t0 = cpu_s();
     for i in 0..n {
-        // distinct out_factor bits defeat the cache
-        std::hint::black_box(rec(2.0 + 1e-12 * i as f64));
+        // a different PSF each time defeats the cache
+        psf[0] = 1e-15 * (i + 1) as f64;
+        std::hint::black_box(rec(&psf));
     }
     let t2 = (cpu_s() - t0) / n as f64;
-    let r = rec(2.0);
+    let r = rec(obs.psf.image.data());
     let t0 = cpu_s();
     for _ in 0..n {
         std::hint::black_box(r.apply(&z));
