@@ -202,9 +202,16 @@ pub(crate) fn ext_grid(
         let wc = ac.rem_euclid(n as i64) as usize;
         let col = &dft[wc * n..(wc + 1) * n];
         let dst = &mut data[ic * len..(ic + 1) * len];
+        // (ir − off) mod n, kept incrementally
+        let mut wr = (-off).rem_euclid(n as i64) as usize;
         for (ir, d) in dst.iter_mut().enumerate() {
             let ar = ir as i64 - off;
-            let wr = ar.rem_euclid(n as i64) as usize;
+            let wrc = wr;
+            wr += 1;
+            if wr == n {
+                wr = 0;
+            }
+            let wr = wrc;
             let v = col[wr] * fc[ic] * fr[ir];
             *d = post(ac, ar, v);
         }

@@ -361,6 +361,24 @@ fn build_reconvolver(
     }
 }
 
+/// `m mod n` for `|m| < 2n` without an integer division.
+#[inline(always)]
+fn wrap(m: i64, n: i64) -> usize {
+    let mut v = m;
+    if v < 0 {
+        v += n;
+        if v < 0 {
+            v += n;
+        }
+    } else if v >= n {
+        v -= n;
+        if v >= n {
+            v -= n;
+        }
+    }
+    v as usize
+}
+
 #[inline]
 fn inside_cut(ji: [[f64; 2]; 2], h_pad: f64, maxk2: f64, x: f64, y: f64) -> bool {
     let (qc, qr) = (h_pad * x, h_pad * y);
@@ -391,8 +409,7 @@ impl Reconvolver {
             let mut acc = vec![C64::new(0.0, 0.0); n * n]; // row-major [m_row][m_col], wrapped
             let mut sink = |mc: i64, mr: i64, v: C64| {
                 let hv = h[(mr + mext) as usize * side + (mc + mext) as usize];
-                let ic = mc.rem_euclid(nn) as usize;
-                let ir = mr.rem_euclid(nn) as usize;
+                let (ic, ir) = (wrap(mc, nn), wrap(mr, nn));
                 acc[ir * n + ic] += v * hv;
             };
             let (g1, g2) = self.shears[t];
