@@ -11,8 +11,8 @@
 //!
 //! An [`ExtGrid`] stores such values for integer `a ∈ [−n_pad/2 − e, n_pad/2 + e)` in both axes
 //! (the margin `e` holds the periodic continuation of the DFT times the non-periodic phase and
-//! interpolant factors). Storage is column-major (`[a_col][a_row]`), so a 1-D interpolation
-//! along rows is contiguous.
+//! interpolant factors). Storage is row-major (`[a_row][a_col]`): the first interpolation pass
+//! runs along rows of constant tap index, which is contiguous and vectorises.
 
 use super::lanczos::{lanczos15_uval, quintic_uval, quintic_weights};
 use num_complex::Complex64 as C64;
@@ -95,7 +95,7 @@ pub(crate) struct ExtGrid<T = C64> {
     pub e: usize,
     /// Side length `n + 2e`.
     pub len: usize,
-    /// `data[(a_col + off) * len + (a_row + off)]`, `off = n/2 + e`.
+    /// `data[(a_row + off) * len + (a_col + off)]`, `off = n/2 + e`.
     pub data: Vec<T>,
 }
 
@@ -119,7 +119,7 @@ impl<T: KVal> ExtGrid<T> {
     #[allow(dead_code)]
     pub fn get(&self, acol: i64, arow: i64) -> T {
         let o = self.off();
-        self.data[((acol + o) as usize) * self.len + (arow + o) as usize]
+        self.data[((arow + o) as usize) * self.len + (acol + o) as usize]
     }
 }
 
@@ -201,19 +201,16 @@ pub(crate) fn ext_grid(
         let ac = ic as i64 - off;
         let wc = ac.rem_euclid(n as i64) as usize;
         let col = &dft[wc * n..(wc + 1) * n];
-        let dst = &mut data[ic * len..(ic + 1) * len];
         // (ir − off) mod n, kept incrementally
         let mut wr = (-off).rem_euclid(n as i64) as usize;
-        for (ir, d) in dst.iter_mut().enumerate() {
+        for ir in 0..len {
             let ar = ir as i64 - off;
-            let wrc = wr;
+            let v = col[wr] * fc[ic] * fr[ir];
+            data[ir * len + ic] = post(ac, ar, v);
             wr += 1;
             if wr == n {
                 wr = 0;
             }
-            let wr = wrc;
-            let v = col[wr] * fc[ic] * fr[ir];
-            *d = post(ac, ar, v);
         }
     }
     ExtGrid { n, e, len, data }
@@ -248,6 +245,7 @@ pub(crate) fn eval_mapped<T: KVal>(
     let len = grid.len;
     let off = grid.off();
     let mut line: Vec<T> = Vec::with_capacity(len);
+    let mut wbuf: Vec<(i64, [f64; 6])> = Vec::with_capacity(len);
     let mut pts: Vec<(i64, f64)> = Vec::with_capacity((ir.1 - ir.0 + 1) as usize);
     // When X does not depend on the outer index, the pass-2 weights are the same on every line.
     let x_fixed: Option<Vec<(i64, [f64; 6])>> = (a[0][ao] == 0.0).then(|| {
@@ -279,25 +277,46 @@ pub(crate) fn eval_mapped<T: KVal>(
         let c0 = (xmin.floor() as i64 - 2).max(grid.lo());
         let c1 = (xmax.floor() as i64 + 3).min(grid.hi());
         debug_assert!(c1 >= c0);
-        // Pass 1: value on the line at every grid column c0..=c1.
+        // Pass 1: value on the line at every grid column c0..=c1. Tap rows j0..j0+6 are
+        // constant over runs of columns (the line's slope is small), so each run is six
+        // contiguous multiply-adds over a row segment.
+        let ncols = (c1 - c0 + 1) as usize;
         line.clear();
-        // Axis-aligned lines (s = 0) share one set of weights.
-        let flat = if s == 0.0 {
-            Some(quintic_weights(t))
+        line.resize(ncols, T::default());
+        wbuf.clear();
+        if s == 0.0 {
+            let jw = quintic_weights(t);
+            wbuf.resize(ncols, jw);
         } else {
-            None
-        };
-        for ac in c0..=c1 {
-            let (j0, w) = match flat {
-                Some(jw) => jw,
-                None => quintic_weights(s * ac as f64 + t),
-            };
-            if j0 < grid.lo() || j0 + 5 > grid.hi() {
-                line.push(T::default());
-                continue;
+            wbuf.extend((c0..=c1).map(|ac| quintic_weights(s * ac as f64 + t)));
+        }
+        let mut c = 0usize;
+        while c < ncols {
+            let j0 = wbuf[c].0;
+            let mut e = c + 1;
+            while e < ncols && wbuf[e].0 == j0 {
+                e += 1;
             }
-            let base = ((ac + off) as usize) * len + (j0 + off) as usize;
-            line.push(dot6(&grid.data[base..base + 6], &w));
+            if j0 >= grid.lo() && j0 + 5 <= grid.hi() {
+                let start = (c0 + c as i64 + off) as usize;
+                let seg = &mut line[c..e];
+                let ws = &wbuf[c..e];
+                for k in 0..6 {
+                    let base = ((j0 + k as i64 + off) as usize) * len + start;
+                    let row = &grid.data[base..base + (e - c)];
+                    if s == 0.0 {
+                        let wk = ws[0].1[k];
+                        for (l, g) in seg.iter_mut().zip(row) {
+                            *l = *l + *g * wk;
+                        }
+                    } else {
+                        for ((l, g), w) in seg.iter_mut().zip(row).zip(ws) {
+                            *l = *l + *g * w.1[k];
+                        }
+                    }
+                }
+            }
+            c = e;
         }
         // Pass 2: along the line.
         for &(mi, x) in &pts {
