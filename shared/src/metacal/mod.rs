@@ -62,10 +62,10 @@
 //!
 //! **Speed** (`cargo test -p shearfarm --release --lib metacal::tests_grid:: -- --ignored
 //! --nocapture --test-threads 1`; thread CPU time on the shared 2-core VM under load ~7, where a
-//! 256-point complex FFT took 0.38–0.42 µs): 64×64 stamp, five types, fixnoise, cached PSF
-//! ≈ 3.1–3.3 ms/object (apply alone ~3 ms); a new PSF per object ≈ 6.8 ms (PSF model and
-//! target 1.3 ms, PSF tables ~3 ms). Most of the time is the scalar two-pass Quintic
-//! interpolation; FFTs are < 10%.
+//! 256-point complex FFT took ~0.4 µs): 64×64 stamp, five types, fixnoise, cached PSF
+//! ≈ 2.9–3.0 ms/object (the stamp part alone ≈ 2.5 ms); a new PSF per object adds ≈ 3.7–3.9 ms
+//! (PSF model and target ≈ 1.2 ms, the five PSF tables the rest). Most of the time is the
+//! scalar two-pass Quintic interpolation; FFTs are < 10%.
 
 pub mod lanczos;
 
