@@ -338,3 +338,63 @@ fn stages() {
         t3 * 1e3
     );
 }
+
+/// Statistical check of noise symmetrisation (heavy; run with
+/// `cargo test -p shearfarm --release --lib metacal::tests_grid::fixnoise_cancels -- --ignored --nocapture`):
+/// metacal makes white noise anisotropically correlated by the applied shear (for 1p the
+/// deconvolution-boosted high-k noise is pushed to higher k along u = columns, so the lag-1
+/// correlation along columns drops below that along rows; measured −1.5e-2 ± 8e-4 of the
+/// variance). With fixnoise the
+/// 90°-rotated noise term cancels that anisotropy. Over 400 independent noise-only stamps we
+/// require the no-fixnoise anisotropy to be > 5σ and the fixnoise one within 3σ of zero (σ from
+/// the scatter between stamps). Measured with fixnoise: −1.0e-3 ± 7.8e-4.
+#[test]
+#[ignore]
+fn fixnoise_cancels_noise_anisotropy() {
+    let s = super::tests::setup(64, 0.2, 0.5, 0.4, (0.0, 0.0), (0.0, 0.0));
+    let n = 64;
+    let aniso = |im: &Image| {
+        let d = im.data();
+        let (mut cc, mut cr, mut v) = (0.0, 0.0, 0.0);
+        for r in 8..n - 9 {
+            for c in 8..n - 9 {
+                let x = d[r * n + c];
+                v += x * x;
+                cc += x * d[r * n + c + 1];
+                cr += x * d[(r + 1) * n + c];
+            }
+        }
+        (cc - cr) / v
+    };
+    let stats = |xs: &[f64]| {
+        let m = xs.iter().sum::<f64>() / xs.len() as f64;
+        let var = xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (xs.len() - 1) as f64;
+        (m, (var / xs.len() as f64).sqrt())
+    };
+    let (mut a_no, mut a_fix) = (Vec::new(), Vec::new());
+    for i in 0..400u64 {
+        let mut o = s.obs.clone();
+        let mut rng = SfRng::for_key(11, crate::rng::Purpose::Other, &[i]);
+        for v in o.image.data_mut() {
+            *v = rng.normal();
+        }
+        o.weight = Image::filled(n, n, 1.0);
+        let no = metacal(
+            &o,
+            &MetacalConfig {
+                fixnoise: false,
+                ..Default::default()
+            },
+            &mut rng,
+        )
+        .unwrap();
+        let fx = metacal(&o, &MetacalConfig::default(), &mut rng).unwrap();
+        a_no.push(aniso(&no.obs[1].image));
+        a_fix.push(aniso(&fx.obs[1].image));
+    }
+    let (mn, sn) = stats(&a_no);
+    let (mf, sf) = stats(&a_fix);
+    eprintln!("1p lag-1 anisotropy: no fixnoise {mn:.2e} ± {sn:.1e}, fixnoise {mf:.2e} ± {sf:.1e}");
+    assert!(mn.abs() > 5.0 * sn, "no-fixnoise anisotropy not detected");
+    assert!(mf.abs() < 3.0 * sf, "fixnoise anisotropy {mf} ± {sf}");
+}
