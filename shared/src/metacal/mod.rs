@@ -63,8 +63,9 @@
 //! **Speed** (`cargo test -p shearfarm --release --lib metacal::tests_grid:: -- --ignored
 //! --nocapture --test-threads 1`; thread CPU time on the shared 2-core VM under load ~7, where a
 //! 256-point complex FFT took ~0.4 µs): 64×64 stamp, five types, fixnoise, cached PSF
-//! ≈ 2.9–3.0 ms/object (the stamp part alone ≈ 2.5 ms); a new PSF per object adds ≈ 3.7–3.9 ms
-//! (PSF model and target ≈ 1.2 ms, the five PSF tables the rest). Most of the time is the
+//! ≈ 2.9–3.0 ms/object (the stamp part alone ≈ 2.5 ms); a new PSF per object adds ≈ 3.2 ms
+//! (PSF model and target ≈ 0.7–1.2 ms, the PSF tables of the four sheared types the rest), i.e.
+//! ≈ 6 ms/object without cache hits. Most of the time is the
 //! scalar two-pass Quintic interpolation; FFTs are < 10%.
 
 pub mod lanczos;

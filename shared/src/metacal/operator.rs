@@ -325,23 +325,33 @@ fn build_reconvolver(
         let jpi = matinv(psf.jt);
         let inside = |x: f64, y: f64| inside_cut(jpi, h_psf, maxk2, x, y);
         let mut hv = vec![C64::new(0.0, 0.0); side * side];
-        eval_mapped(
-            &psf.grid,
-            ap,
-            (-mext, mext),
-            (-mext, mext),
-            inside,
-            |mc, mr, p: C64| {
-                let idx = (mr + mext) as usize * side + (mc + mext) as usize;
-                // GalSim's deconvolution rule.
-                let pinv = if p.norm_sqr() >= thr2 {
-                    p.inv()
-                } else {
-                    C64::new(cap, 0.0)
-                };
-                hv[idx] = w[idx] * pinv;
-            },
-        );
+        let mut sink = |mc: i64, mr: i64, p: C64| {
+            let idx = (mr + mext) as usize * side + (mc + mext) as usize;
+            // GalSim's deconvolution rule.
+            let pinv = if p.norm_sqr() >= thr2 {
+                p.inv()
+            } else {
+                C64::new(cap, 0.0)
+            };
+            hv[idx] = w[idx] * pinv;
+        };
+        // An integer diagonal map (noshear with the PSF on the image's pixel grid) reads grid
+        // points directly; Quintic weights there are exactly (0, 0, 1, 0, 0, 0).
+        let k = ap[0][0].round();
+        if ap[0][1] == 0.0 && ap[1][0] == 0.0 && ap[0][0] == k && ap[1][1] == k && k >= 1.0 {
+            let k = k as i64;
+            let lim = psf.grid.hi().min(-psf.grid.lo()) - 1;
+            for mr in -mext..=mext {
+                for mc in -mext..=mext {
+                    let (x, y) = (k * mc, k * mr);
+                    if x.abs() <= lim && y.abs() <= lim && inside(x as f64, y as f64) {
+                        sink(mc, mr, psf.grid.get(x, y));
+                    }
+                }
+            }
+        } else {
+            eval_mapped(&psf.grid, ap, (-mext, mext), (-mext, mext), inside, sink);
+        }
         hv
     });
     Reconvolver {
