@@ -11,8 +11,8 @@
 //!
 //! An [`ExtGrid`] stores such values for integer `a ∈ [−n_pad/2 − e, n_pad/2 + e)` in both axes
 //! (the margin `e` holds the periodic continuation of the DFT times the non-periodic phase and
-//! interpolant factors). Storage is column-major (`[a_col][a_row]`), so a 1-D interpolation
-//! along rows is contiguous.
+//! interpolant factors). Storage is row-major (`[a_row][a_col]`): the first interpolation pass
+//! runs along rows of constant tap index, which is contiguous and vectorises.
 
 use super::lanczos::{lanczos15_uval, quintic_uval, quintic_weights};
 use num_complex::Complex64 as C64;
@@ -25,7 +25,11 @@ thread_local! {
 }
 
 /// Runs `f` with the thread's FFT planner (plans are cached inside it).
-pub(crate) fn with_fft<R>(n: usize, dir: FftDirection, f: impl FnOnce(&dyn rustfft::Fft<f64>) -> R) -> R {
+pub(crate) fn with_fft<R>(
+    n: usize,
+    dir: FftDirection,
+    f: impl FnOnce(&dyn rustfft::Fft<f64>) -> R,
+) -> R {
     let plan = PLANNER.with(|p| p.borrow_mut().plan_fft(n, dir));
     f(plan.as_ref())
 }
@@ -51,8 +55,14 @@ pub fn singular_values(m: [[f64; 2]; 2]) -> (f64, f64) {
 /// 2×2 product.
 pub fn matmul(a: [[f64; 2]; 2], b: [[f64; 2]; 2]) -> [[f64; 2]; 2] {
     [
-        [a[0][0] * b[0][0] + a[0][1] * b[1][0], a[0][0] * b[0][1] + a[0][1] * b[1][1]],
-        [a[1][0] * b[0][0] + a[1][1] * b[1][0], a[1][0] * b[0][1] + a[1][1] * b[1][1]],
+        [
+            a[0][0] * b[0][0] + a[0][1] * b[1][0],
+            a[0][0] * b[0][1] + a[0][1] * b[1][1],
+        ],
+        [
+            a[1][0] * b[0][0] + a[1][1] * b[1][0],
+            a[1][0] * b[0][1] + a[1][1] * b[1][1],
+        ],
     ]
 }
 
@@ -62,8 +72,18 @@ pub fn matinv(a: [[f64; 2]; 2]) -> [[f64; 2]; 2] {
     [[a[1][1] / d, -a[0][1] / d], [-a[1][0] / d, a[0][0] / d]]
 }
 
+/// `Σ_k v[k]·w[k]` over six taps, written out so that it compiles to straight-line code.
+#[inline(always)]
+fn dot6<T: KVal>(v: &[T], w: &[f64; 6]) -> T {
+    let v: &[T; 6] = v.try_into().expect("six taps");
+    (v[0] * w[0] + v[1] * w[1]) + (v[2] * w[2] + v[3] * w[3]) + (v[4] * w[4] + v[5] * w[5])
+}
+
 /// Element types a grid can hold and interpolate.
-pub(crate) trait KVal: Copy + Default + std::ops::Add<Output = Self> + std::ops::Mul<f64, Output = Self> {}
+pub(crate) trait KVal:
+    Copy + Default + std::ops::Add<Output = Self> + std::ops::Mul<f64, Output = Self>
+{
+}
 impl<T: Copy + Default + std::ops::Add<Output = T> + std::ops::Mul<f64, Output = T>> KVal for T {}
 
 /// Values on an extended square frequency grid, column-major.
@@ -75,7 +95,7 @@ pub(crate) struct ExtGrid<T = C64> {
     pub e: usize,
     /// Side length `n + 2e`.
     pub len: usize,
-    /// `data[(a_col + off) * len + (a_row + off)]`, `off = n/2 + e`.
+    /// `data[(a_row + off) * len + (a_col + off)]`, `off = n/2 + e`.
     pub data: Vec<T>,
 }
 
@@ -99,7 +119,7 @@ impl<T: KVal> ExtGrid<T> {
     #[allow(dead_code)]
     pub fn get(&self, acol: i64, arow: i64) -> T {
         let o = self.off();
-        self.data[((acol + o) as usize) * self.len + (arow + o) as usize]
+        self.data[((arow + o) as usize) * self.len + (acol + o) as usize]
     }
 }
 
@@ -112,7 +132,13 @@ impl<T: KVal> ExtGrid<T> {
 /// the real-space image by exactly that factor (1 − 4e-4 at the edge of a 4×-padded stamp), so
 /// the interpolated k-values then correspond to the undistorted image (standard NUFFT gridding
 /// correction; GalSim does not do this).
-pub(crate) fn padded_dft(img: &[C64], nrow: usize, ncol: usize, n: usize, deapodize: bool) -> Vec<C64> {
+pub(crate) fn padded_dft(
+    img: &[C64],
+    nrow: usize,
+    ncol: usize,
+    n: usize,
+    deapodize: bool,
+) -> Vec<C64> {
     assert!(nrow <= n && ncol <= n);
     // Row transforms of the nonzero rows only.
     let mut rows = vec![C64::new(0.0, 0.0); nrow * n];
@@ -120,10 +146,12 @@ pub(crate) fn padded_dft(img: &[C64], nrow: usize, ncol: usize, n: usize, deapod
         rows[r * n..r * n + ncol].copy_from_slice(&img[r * ncol..(r + 1) * ncol]);
     }
     if deapodize {
-        let fr: Vec<f64> =
-            (0..nrow).map(|r| 1.0 / quintic_uval((r as f64 - (nrow as f64 - 1.0) / 2.0) / n as f64)).collect();
-        let fc: Vec<f64> =
-            (0..ncol).map(|c| 1.0 / quintic_uval((c as f64 - (ncol as f64 - 1.0) / 2.0) / n as f64)).collect();
+        let fr: Vec<f64> = (0..nrow)
+            .map(|r| 1.0 / quintic_uval((r as f64 - (nrow as f64 - 1.0) / 2.0) / n as f64))
+            .collect();
+        let fc: Vec<f64> = (0..ncol)
+            .map(|c| 1.0 / quintic_uval((c as f64 - (ncol as f64 - 1.0) / 2.0) / n as f64))
+            .collect();
         for r in 0..nrow {
             for c in 0..ncol {
                 rows[r * n + c] *= fr[r] * fc[c];
@@ -173,12 +201,16 @@ pub(crate) fn ext_grid(
         let ac = ic as i64 - off;
         let wc = ac.rem_euclid(n as i64) as usize;
         let col = &dft[wc * n..(wc + 1) * n];
-        let dst = &mut data[ic * len..(ic + 1) * len];
-        for (ir, d) in dst.iter_mut().enumerate() {
+        // (ir − off) mod n, kept incrementally
+        let mut wr = (-off).rem_euclid(n as i64) as usize;
+        for ir in 0..len {
             let ar = ir as i64 - off;
-            let wr = ar.rem_euclid(n as i64) as usize;
             let v = col[wr] * fc[ic] * fr[ir];
-            *d = post(ac, ar, v);
+            data[ir * len + ic] = post(ac, ar, v);
+            wr += 1;
+            if wr == n {
+                wr = 0;
+            }
         }
     }
     ExtGrid { n, e, len, data }
@@ -203,13 +235,24 @@ pub(crate) fn eval_mapped<T: KVal>(
     // Choose the inner (varying) output axis so that A[0][inner] is the larger entry.
     let inner_is_col = a[0][0].abs() >= a[0][1].abs();
     let (ai, ao) = if inner_is_col { (0, 1) } else { (1, 0) };
-    let (ir, or) = if inner_is_col { ((mc0, mc1), (mr0, mr1)) } else { ((mr0, mr1), (mc0, mc1)) };
+    let (ir, or) = if inner_is_col {
+        ((mc0, mc1), (mr0, mr1))
+    } else {
+        ((mr0, mr1), (mc0, mc1))
+    };
     let s = a[1][ai] / a[0][ai];
-    let (glo, ghi) = (grid.lo() + 2, grid.hi() - 3);
+    let (glo, ghi) = ((grid.lo() + 2) as f64, (grid.hi() - 3) as f64);
     let len = grid.len;
     let off = grid.off();
     let mut line: Vec<T> = Vec::with_capacity(len);
+    let mut wbuf: Vec<(i64, [f64; 6])> = Vec::with_capacity(len);
     let mut pts: Vec<(i64, f64)> = Vec::with_capacity((ir.1 - ir.0 + 1) as usize);
+    // When X does not depend on the outer index, the pass-2 weights are the same on every line.
+    let x_fixed: Option<Vec<(i64, [f64; 6])>> = (a[0][ao] == 0.0).then(|| {
+        (ir.0..=ir.1)
+            .map(|mi| quintic_weights(a[0][ai] * mi as f64))
+            .collect()
+    });
     for mo in or.0..=or.1 {
         let t = (a[1][ao] - s * a[0][ao]) * mo as f64;
         pts.clear();
@@ -220,8 +263,8 @@ pub(crate) fn eval_mapped<T: KVal>(
             if !inside(x, y) {
                 continue;
             }
-            let (xf, yf) = (x.floor() as i64, y.floor() as i64);
-            if xf < glo || xf > ghi || yf < glo || yf > ghi {
+            // floor(x) ∈ [glo, ghi]  ⇔  glo ≤ x < ghi + 1
+            if x < glo || x >= ghi + 1.0 || y < glo || y >= ghi + 1.0 {
                 continue;
             }
             xmin = xmin.min(x);
@@ -233,37 +276,61 @@ pub(crate) fn eval_mapped<T: KVal>(
         }
         let c0 = (xmin.floor() as i64 - 2).max(grid.lo());
         let c1 = (xmax.floor() as i64 + 3).min(grid.hi());
-        // Pass 1: value on the line at every grid column c0..=c1.
+        debug_assert!(c1 >= c0);
+        // Pass 1: value on the line at every grid column c0..=c1. Tap rows j0..j0+6 are
+        // constant over runs of columns (the line's slope is small), so each run is six
+        // contiguous multiply-adds over a row segment.
+        let ncols = (c1 - c0 + 1) as usize;
         line.clear();
-        // Axis-aligned lines (s = 0) share one set of weights.
-        let flat = if s == 0.0 { Some(quintic_weights(t)) } else { None };
-        for ac in c0..=c1 {
-            let (j0, w) = match flat {
-                Some(jw) => jw,
-                None => quintic_weights(s * ac as f64 + t),
-            };
-            if j0 < grid.lo() || j0 + 5 > grid.hi() {
-                line.push(T::default());
-                continue;
+        line.resize(ncols, T::default());
+        wbuf.clear();
+        if s == 0.0 {
+            let jw = quintic_weights(t);
+            wbuf.resize(ncols, jw);
+        } else {
+            wbuf.extend((c0..=c1).map(|ac| quintic_weights(s * ac as f64 + t)));
+        }
+        let mut c = 0usize;
+        while c < ncols {
+            let j0 = wbuf[c].0;
+            let mut e = c + 1;
+            while e < ncols && wbuf[e].0 == j0 {
+                e += 1;
             }
-            let base = ((ac + off) as usize) * len + (j0 + off) as usize;
-            let col = &grid.data[base..base + 6];
-            let mut acc = T::default();
-            for k in 0..6 {
-                acc = acc + col[k] * w[k];
+            if j0 >= grid.lo() && j0 + 5 <= grid.hi() {
+                let start = (c0 + c as i64 + off) as usize;
+                let seg = &mut line[c..e];
+                let ws = &wbuf[c..e];
+                for k in 0..6 {
+                    let base = ((j0 + k as i64 + off) as usize) * len + start;
+                    let row = &grid.data[base..base + (e - c)];
+                    if s == 0.0 {
+                        let wk = ws[0].1[k];
+                        for (l, g) in seg.iter_mut().zip(row) {
+                            *l = *l + *g * wk;
+                        }
+                    } else {
+                        for ((l, g), w) in seg.iter_mut().zip(row).zip(ws) {
+                            *l = *l + *g * w.1[k];
+                        }
+                    }
+                }
             }
-            line.push(acc);
+            c = e;
         }
         // Pass 2: along the line.
         for &(mi, x) in &pts {
-            let (i0, w) = quintic_weights(x);
+            let (i0, w) = match &x_fixed {
+                Some(v) => v[(mi - ir.0) as usize],
+                None => quintic_weights(x),
+            };
             let b = (i0 - c0) as usize;
-            let seg = &line[b..b + 6];
-            let mut acc = T::default();
-            for k in 0..6 {
-                acc = acc + seg[k] * w[k];
+            let acc = dot6(&line[b..b + 6], &w);
+            if inner_is_col {
+                sink(mi, mo, acc)
+            } else {
+                sink(mo, mi, acc)
             }
-            if inner_is_col { sink(mi, mo, acc) } else { sink(mo, mi, acc) }
         }
     }
 }
@@ -278,7 +345,11 @@ pub(crate) fn interpolated_stepk(img: &[f64], nrow: usize, ncol: usize, min_scal
     // Chebyshev distance of each pixel from the centre; rings are d0, d0+1, ...
     let mut best_r = (nrow.max(ncol) as f64) / 2.0;
     let dmax = cr.max(cc);
-    let d0 = if nrow.max(ncol) % 2 == 0 { 0.5 } else { 0.0 };
+    let d0 = if nrow.max(ncol).is_multiple_of(2) {
+        0.5
+    } else {
+        0.0
+    };
     let mut d = d0;
     while d <= dmax + 1e-9 {
         let mut s = 0.0;
@@ -355,7 +426,10 @@ mod tests {
     #[test]
     fn svd_of_scaled_rotation() {
         let th: f64 = 0.3;
-        let m = [[0.2 * th.cos(), -0.2 * th.sin()], [0.2 * th.sin(), 0.2 * th.cos()]];
+        let m = [
+            [0.2 * th.cos(), -0.2 * th.sin()],
+            [0.2 * th.sin(), 0.2 * th.cos()],
+        ];
         let (a, b) = singular_values(m);
         assert!((a - 0.2).abs() < 1e-14 && (b - 0.2).abs() < 1e-14);
         let (a, b) = singular_values([[0.3, 0.0], [0.0, 0.1]]);
@@ -370,30 +444,50 @@ mod tests {
         let img: Vec<C64> = (0..nr * nc)
             .map(|i| {
                 let (r, c) = ((i / nc) as f64 - 7.5, (i % nc) as f64 - 7.3);
-                C64::new((-(r * r + c * c + 0.3 * r * c) / (2.0 * 1.8 * 1.8)).exp(), 0.0)
+                C64::new(
+                    (-(r * r + c * c + 0.3 * r * c) / (2.0 * 1.8 * 1.8)).exp(),
+                    0.0,
+                )
             })
             .collect();
         let n = 64;
         let dft = padded_dft(&img, nr, nc, n, true);
         let g = ext_grid(&dft, n, 6, (7.5, 7.5), |_, _, v| v);
         let f0: f64 = img.iter().map(|v| v.re).sum();
-        let a = [[2.0 * 1.01, 2.0 * 0.02], [2.0 * 0.02, 2.0 * 0.99]];
+        let th: f64 = 0.0;
+        let a = [
+            [
+                2.0 * (1.01 * th.cos() - 0.02 * th.sin()),
+                2.0 * (0.02 * th.cos() - 0.99 * th.sin()),
+            ],
+            [
+                2.0 * (1.01 * th.sin() + 0.02 * th.cos()),
+                2.0 * (0.02 * th.sin() + 0.99 * th.cos()),
+            ],
+        ];
         let mut maxerr: f64 = 0.0;
         let mut count = 0;
-        eval_mapped(&g, a, (-12, 12), (-12, 12), |_, _| true, |mc, mr, v| {
-            let qc = 2.0 * PI / n as f64 * (a[0][0] * mc as f64 + a[0][1] * mr as f64);
-            let qr = 2.0 * PI / n as f64 * (a[1][0] * mc as f64 + a[1][1] * mr as f64);
-            let mut s = C64::new(0.0, 0.0);
-            for r in 0..nr {
-                for c in 0..nc {
-                    let ph = -(qc * (c as f64 - 7.5) + qr * (r as f64 - 7.5));
-                    s += img[r * nc + c] * C64::from_polar(1.0, ph);
+        eval_mapped(
+            &g,
+            a,
+            (-12, 12),
+            (-12, 12),
+            |_, _| true,
+            |mc, mr, v| {
+                let qc = 2.0 * PI / n as f64 * (a[0][0] * mc as f64 + a[0][1] * mr as f64);
+                let qr = 2.0 * PI / n as f64 * (a[1][0] * mc as f64 + a[1][1] * mr as f64);
+                let mut s = C64::new(0.0, 0.0);
+                for r in 0..nr {
+                    for c in 0..nc {
+                        let ph = -(qc * (c as f64 - 7.5) + qr * (r as f64 - 7.5));
+                        s += img[r * nc + c] * C64::from_polar(1.0, ph);
+                    }
                 }
-            }
-            s *= lanczos15_uval(qc / (2.0 * PI)) * lanczos15_uval(qr / (2.0 * PI));
-            maxerr = maxerr.max((s - v).norm() / f0);
-            count += 1;
-        });
+                s *= lanczos15_uval(qc / (2.0 * PI)) * lanczos15_uval(qr / (2.0 * PI));
+                maxerr = maxerr.max((s - v).norm() / f0);
+                count += 1;
+            },
+        );
         assert_eq!(count, 25 * 25);
         // Measured 6.5e-6 (Quintic k-interpolation at 4× padding; GalSim quotes ~1e-5).
         assert!(maxerr < 1e-5, "max error {maxerr}");

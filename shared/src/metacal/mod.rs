@@ -21,19 +21,52 @@
 //! **Output PSF.** The dilated target point-sampled on a PSF-sized stamp with the PSF Jacobian,
 //! flux = sum of the input PSF image, Jacobian centre reset to the stamp centre; PSF weight
 //! `(5e4/max)²` as in ngmix. ngmix also adds one `N(0, max/5e4)` field to the PSF images when
-//! given an rng; that is [`MetacalConfig::psf_noise`], off by default (the fits then see the
+//! given an rng; that is `MetacalConfig::psf_noise`, off by default (the fits then see the
 //! exact Gaussian).
 //!
-//! **Accuracy and sizes.** The output FFT grid is `n_out = good(max(2·max(stamp, PSF size), 64))`
-//! (128 for 64² stamps, 96 for 48²); the k-grid of the deconvolved stamp is tabulated on a
-//! `2·n_out` padded grid (4× the stamp) and read with the Quintic kernel at the sheared
-//! frequencies. See the tests for the measured agreement with analytic Gaussians and with a
-//! doubled output grid.
+//! **How it is computed.** Per PSF (and stamp geometry and config) an `operator`-level
+//! "reconvolver" is built once: the PSF image's Lanczos-15 interpolant tabulated on its own
+//! zero-padded DFT grid (≥ 4× its size), its GalSim stepk/maxk, the target σ from GalSim's
+//! `drawKImage(scale = stepk/4)` grid (ngmix's −dk/2 offset reproduced), and for each of the five
+//! shears the factor `H(q) = G(k)·e^{−iq·c}/P(Jᵀ S k)` on the output frequency grid (GalSim's
+//! deconvolution rule: `1/P` when `|P| ≥ 1e-5·flux`, else `1/(1e-5·flux)`; zero for
+//! `|S k| ≥ maxk_psf`). A small per-thread cache (4 entries, keyed on the exact PSF pixels,
+//! Jacobians, sizes and config) reuses it, so simulations with one PSF pay for it once per
+//! thread. Per stamp: one forward FFT of `image + i·noise` zero-padded to `n_pad`, then per
+//! sheared type one Quintic interpolation of that grid at `Jᵀ S J⁻ᵀ q` (two 1-D passes along
+//! straight lines, ~18 taps per output frequency), multiplication by `H`, folding beyond
+//! Nyquist and one inverse FFT; noshear reads the grid directly.
 //!
-//! **Known differences from GalSim/ngmix.** GalSim Quintic-interpolates `Z` and `P` separately
-//! and divides; here `Z/P` is tabulated on the grid and interpolated (the `maxk` cut is applied
-//! exactly at the sheared point); PSF maxk is measured on the shared padded grid; the Lanczos FT
-//! is tabulated differently. These change output pixels at the ~1e-5 level of the peak.
+//! **Sizes and accuracy.** `n_out = good(2·max(stamp, PSF stamp, 64))` (128 for 44–64-pixel
+//! stamps, as GalSim's minimum_fft_size gives), `n_pad = 2·n_out` (4× a 64-pixel stamp, as
+//! GalSim). Measured (tests): a noiseless Gaussian galaxy ⊗ Gaussian PSF matches the analytic
+//! galaxy ⊗ dilated target to ~1e-6 of the peak for all five types (general WCS included),
+//! ~3e-5 when the PSF has its own rotated Jacobian; a doubled output grid changes galaxy
+//! images by < 3e-6 of the peak. Pure noise fields change by ~1e-3 σ rms with the grid, because
+//! the recipe's sharp maxk cut gives the operator long real-space tails (GalSim has the same).
+//!
+//! **Even PSF stamps and undersampled PSFs.** The interpolant of an even-sized PSF stamp
+//! centred between pixels has an FT that vanishes on the Nyquist lines, so for an
+//! undersampled PSF the deconvolution hits the cap near `(π/scale, 0)` while the target is
+//! still ~2e-3 there: the metacal noise then depends strongly on which k-points are sampled
+//! (0.1 σ rms between grids; see `tests_grid.rs`). This is intrinsic to the recipe (GalSim
+//! samples the same 128 grid). Frequencies exactly on the maxk circle are dropped (a 1e-9
+//! relative margin) so that this mode is not amplified by 1e5 at random. Prefer odd PSF
+//! stamps centred on a pixel for undersampled PSFs.
+//!
+//! **Known differences from GalSim/ngmix.** The Lanczos FT is tabulated differently; the
+//! PSF maxk is measured on the PSF grid we pad (GalSim's own 4× padding when the PSF stamp is
+//! the largest stamp, otherwise finer); the target derivation interpolates the PSF grid by two
+//! 1-D Quintic passes instead of GalSim's 2-D Quintic. Expected effect on output pixels:
+//! ~1e-5 of the peak. The target FWHMs of the ngmix Moffat example agree to 0.1%.
+//!
+//! **Speed** (`cargo test -p shearfarm --release --lib metacal::tests_grid:: -- --ignored
+//! --nocapture --test-threads 1`; thread CPU time on the shared 2-core VM under load ~7, where a
+//! 256-point complex FFT took ~0.4 µs): 64×64 stamp, five types, fixnoise, cached PSF
+//! ≈ 2.9–3.0 ms/object (the stamp part alone ≈ 2.5 ms); a new PSF per object adds ≈ 3.2 ms
+//! (PSF model and target ≈ 0.7–1.2 ms, the PSF tables of the four sheared types the rest), i.e.
+//! ≈ 6 ms/object without cache hits. Most of the time is the
+//! scalar two-pass Quintic interpolation; FFTs are < 10%.
 
 pub mod lanczos;
 
@@ -88,7 +121,13 @@ pub struct MetacalConfig {
 
 impl Default for MetacalConfig {
     fn default() -> Self {
-        Self { step: 0.01, target: TargetPsf::Gauss, fixnoise: true, use_noise_image: true, psf_noise: false }
+        Self {
+            step: 0.01,
+            target: TargetPsf::Gauss,
+            fixnoise: true,
+            use_noise_image: true,
+            psf_noise: false,
+        }
     }
 }
 
@@ -110,7 +149,10 @@ pub(crate) struct Knobs {
 
 impl Default for Knobs {
     fn default() -> Self {
-        Self { out_factor: 2.0, offset_grid: true }
+        Self {
+            out_factor: 2.0,
+            offset_grid: true,
+        }
     }
 }
 
@@ -123,7 +165,7 @@ pub fn target_sigma(psf: &PsfObs, kind: TargetPsf) -> Result<f64> {
     check_psf(psf)?;
     let (pr, pc) = psf.image.shape();
     let n_pad = good_fft_size(4 * pr.max(pc));
-    let m = operator::build_psf(psf.image.data(), pr, pc, &psf.jacobian, &psf.jacobian, n_pad, kind, true)?;
+    let m = operator::build_psf(psf.image.data(), pr, pc, &psf.jacobian, n_pad, kind, true)?;
     Ok(m.sigma_t)
 }
 
@@ -168,7 +210,9 @@ pub fn metacal_multiband(
 
 fn check_psf(psf: &PsfObs) -> Result<()> {
     if !psf.image.all_finite() {
-        return Err(Error::InvalidInput("PSF image has non-finite pixels".into()));
+        return Err(Error::InvalidInput(
+            "PSF image has non-finite pixels".into(),
+        ));
     }
     if psf.image.nrow() == 0 || psf.image.ncol() == 0 {
         return Err(Error::InvalidInput("PSF image is empty".into()));
@@ -180,7 +224,9 @@ fn check_psf(psf: &PsfObs) -> Result<()> {
 fn check_jac(j: &crate::jacobian::Jacobian, what: &str) -> Result<()> {
     let d = j.det();
     if !d.is_finite() || d == 0.0 || ![j.row0, j.col0].iter().all(|v| v.is_finite()) {
-        return Err(Error::InvalidInput(format!("{what} is singular or not finite (det {d})")));
+        return Err(Error::InvalidInput(format!(
+            "{what} is singular or not finite (det {d})"
+        )));
     }
     Ok(())
 }
@@ -191,26 +237,42 @@ fn check_obs(obs: &Observation, cfg: &MetacalConfig) -> Result<()> {
         return Err(Error::InvalidInput("image is empty".into()));
     }
     if obs.weight.shape() != shape {
-        return Err(Error::ShapeMismatch { what: "weight", expected: shape, actual: obs.weight.shape() });
+        return Err(Error::ShapeMismatch {
+            what: "weight",
+            expected: shape,
+            actual: obs.weight.shape(),
+        });
     }
-    if let Some(n) = &obs.noise {
-        if n.shape() != shape {
-            return Err(Error::ShapeMismatch { what: "noise", expected: shape, actual: n.shape() });
-        }
+    if let Some(n) = &obs.noise
+        && n.shape() != shape
+    {
+        return Err(Error::ShapeMismatch {
+            what: "noise",
+            expected: shape,
+            actual: n.shape(),
+        });
     }
-    if let Some(m) = &obs.bmask {
-        if m.len() != shape.0 * shape.1 {
-            return Err(Error::ShapeMismatch { what: "bmask", expected: shape, actual: (m.len(), 1) });
-        }
+    if let Some(m) = &obs.bmask
+        && m.len() != shape.0 * shape.1
+    {
+        return Err(Error::ShapeMismatch {
+            what: "bmask",
+            expected: shape,
+            actual: (m.len(), 1),
+        });
     }
     if !obs.image.all_finite() {
-        return Err(Error::InvalidInput("image has non-finite (NaN or inf) pixels".into()));
+        return Err(Error::InvalidInput(
+            "image has non-finite (NaN or inf) pixels".into(),
+        ));
     }
     if !obs.weight.all_finite() {
         return Err(Error::InvalidInput("weight has non-finite pixels".into()));
     }
     if !obs.weight.data().iter().any(|&w| w > 0.0) {
-        return Err(Error::InvalidInput("all weights are ≤ 0 (no usable pixel)".into()));
+        return Err(Error::InvalidInput(
+            "all weights are ≤ 0 (no usable pixel)".into(),
+        ));
     }
     if cfg.fixnoise && !obs.image.is_square() {
         return Err(Error::InvalidInput(format!(
@@ -219,7 +281,10 @@ fn check_obs(obs: &Observation, cfg: &MetacalConfig) -> Result<()> {
         )));
     }
     if !(cfg.step.is_finite() && cfg.step.abs() < 0.5) {
-        return Err(Error::Config { field: "metacal.step".into(), message: format!("{} not in (-0.5, 0.5)", cfg.step) });
+        return Err(Error::Config {
+            field: "metacal.step".into(),
+            message: format!("{} not in (-0.5, 0.5)", cfg.step),
+        });
     }
     check_jac(&obs.jacobian, "jacobian")?;
     check_psf(&obs.psf)
@@ -233,11 +298,11 @@ pub(crate) fn fill_bad(obs: &Observation) -> Vec<f64> {
     let bad = |i: usize| w[i] <= 0.0 || obs.bmask.as_ref().is_some_and(|m| m[i] != 0);
     let src = obs.image.data();
     let mut out = src.to_vec();
-    for i in 0..nr * nc {
+    for (i, o) in out.iter_mut().enumerate() {
         if bad(i) {
             let (r, c) = (i / nc, i % nc);
             let j = (nr - 1 - r) * nc + (nc - 1 - c);
-            out[i] = if bad(j) { 0.0 } else { src[j] };
+            *o = if bad(j) { 0.0 } else { src[j] };
         }
     }
     out
@@ -246,7 +311,12 @@ pub(crate) fn fill_bad(obs: &Observation) -> Vec<f64> {
 /// ngmix's simulated noise: `N(0,1)·sqrt(1/w)`, the median error of the positive-weight pixels
 /// where `w ≤ 0`. Draws one deviate per pixel in row-major order.
 pub(crate) fn simulate_noise(weight: &Image, rng: &mut SfRng) -> Image {
-    let mut errs: Vec<f64> = weight.data().iter().filter(|&&w| w > 0.0).map(|&w| (1.0 / w).sqrt()).collect();
+    let mut errs: Vec<f64> = weight
+        .data()
+        .iter()
+        .filter(|&&w| w > 0.0)
+        .map(|&w| (1.0 / w).sqrt())
+        .collect();
     errs.sort_by(|a, b| a.total_cmp(b));
     let med = if errs.is_empty() {
         1e15
@@ -264,7 +334,12 @@ pub(crate) fn simulate_noise(weight: &Image, rng: &mut SfRng) -> Image {
     out
 }
 
-pub(crate) fn metacal_with(obs: &Observation, cfg: &MetacalConfig, rng: &mut SfRng, knobs: Knobs) -> Result<MetacalResult> {
+pub(crate) fn metacal_with(
+    obs: &Observation,
+    cfg: &MetacalConfig,
+    rng: &mut SfRng,
+    knobs: Knobs,
+) -> Result<MetacalResult> {
     check_obs(obs, cfg)?;
     let (nr, nc) = obs.image.shape();
     let (pr, pc) = obs.psf.image.shape();
@@ -275,14 +350,19 @@ pub(crate) fn metacal_with(obs: &Observation, cfg: &MetacalConfig, rng: &mut SfR
         let noise = match (&obs.noise, cfg.use_noise_image) {
             (Some(n), true) => {
                 if !n.all_finite() {
-                    return Err(Error::InvalidInput("noise image has non-finite pixels".into()));
+                    return Err(Error::InvalidInput(
+                        "noise image has non-finite pixels".into(),
+                    ));
                 }
                 n.clone()
             }
             _ => simulate_noise(&obs.weight, rng),
         };
         let rot = noise.rot90(1);
-        img.iter().zip(rot.data()).map(|(&a, &b)| C64::new(a, b)).collect()
+        img.iter()
+            .zip(rot.data())
+            .map(|(&a, &b)| C64::new(a, b))
+            .collect()
     } else {
         img.iter().map(|&a| C64::new(a, 0.0)).collect()
     };
@@ -312,7 +392,11 @@ pub(crate) fn metacal_with(obs: &Observation, cfg: &MetacalConfig, rng: &mut SfR
             *v += psf_err * rng.normal();
         }
     }
-    let psf_w = if psf_err > 0.0 { 1.0 / (psf_err * psf_err) } else { 1.0 };
+    let psf_w = if psf_err > 0.0 {
+        1.0 / (psf_err * psf_err)
+    } else {
+        1.0
+    };
     let (pcr, pcc) = obs.psf.image.true_center();
     let psf_out = PsfObs::new(psf_img, psf_w, obs.psf.jacobian.with_center(pcr, pcc));
 
@@ -341,13 +425,24 @@ pub(crate) fn metacal_with(obs: &Observation, cfg: &MetacalConfig, rng: &mut SfR
             psf: psf_out.clone(),
         });
     }
-    let obs: [Observation; 5] = outs.try_into().map_err(|_| Error::Metacal("internal: type count".into()))?;
-    Ok(MetacalResult { obs, target_sigma: sigma })
+    let obs: [Observation; 5] = outs
+        .try_into()
+        .map_err(|_| Error::Metacal("internal: type count".into()))?;
+    Ok(MetacalResult {
+        obs,
+        target_sigma: sigma,
+    })
 }
 
 /// A round Gaussian of σ `sigma` (arcsec) and total flux `flux`, point-sampled (density × pixel
 /// area) on an `nr × nc` stamp centred on its true centre, with the Jacobian's linear part.
-pub(crate) fn gaussian_stamp(nr: usize, nc: usize, jac: &crate::jacobian::Jacobian, sigma: f64, flux: f64) -> Image {
+pub(crate) fn gaussian_stamp(
+    nr: usize,
+    nc: usize,
+    jac: &crate::jacobian::Jacobian,
+    sigma: f64,
+    flux: f64,
+) -> Image {
     let (cr, cc) = ((nr as f64 - 1.0) / 2.0, (nc as f64 - 1.0) / 2.0);
     let j = jac.with_center(cr, cc);
     let norm = flux * j.area() / (2.0 * std::f64::consts::PI * sigma * sigma);

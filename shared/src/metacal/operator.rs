@@ -15,15 +15,15 @@
 //! like GalSim) and read at the sheared frequencies with the Quintic kernel; the `maxk` cut is
 //! applied exactly at each sheared frequency, not on the grid.
 
+use super::TargetPsf;
 use super::kgrid::{
-    ExtGrid, eval_mapped, ext_grid, good_fft_size, interpolated_maxk, interpolated_stepk, matinv, matmul,
-    padded_dft, singular_values, with_fft,
+    ExtGrid, eval_mapped, ext_grid, good_fft_size, interpolated_maxk, interpolated_stepk, matinv,
+    matmul, padded_dft, singular_values, with_fft,
 };
 use super::target::{KImage, azgauss_sigma, gauss_sigma};
-use super::TargetPsf;
-use crate::row::MetacalType;
 use crate::error::{Error, Result};
 use crate::jacobian::Jacobian;
+use crate::row::MetacalType;
 use num_complex::Complex64 as C64;
 use rustfft::FftDirection;
 use std::f64::consts::PI;
@@ -40,8 +40,10 @@ pub(crate) fn jt(j: &Jacobian) -> [[f64; 2]; 2] {
 
 /// The PSF side: its tabulated interpolant, maxk and the derived target.
 pub(crate) struct PsfModel {
-    /// `P(q)` on the image's padded grid (image pixel frequencies).
+    /// `P(q)` on the PSF's own padded grid (PSF pixel frequencies, size `grid.n`).
     pub grid: ExtGrid,
+    /// `Jpᵀ` of the PSF Jacobian.
+    pub jt: [[f64; 2]; 2],
     /// Sum of the PSF image.
     pub flux: f64,
     /// maxk of the PSF interpolant (rad/arcsec).
@@ -56,26 +58,34 @@ pub(crate) struct PsfModel {
 /// Grid sizes for a stamp: `n_out = good(f·max(stamp and PSF dims, 64))` with `f = out_factor`
 /// (2 by default: at least 128, GalSim's minimum_fft_size, which is what GalSim uses for
 /// 44–64-pixel stamps), `n_pad = 2·n_out`.
-pub(crate) fn sizes(nrow: usize, ncol: usize, psf_dims: (usize, usize), out_factor: f64) -> (usize, usize) {
+pub(crate) fn sizes(
+    nrow: usize,
+    ncol: usize,
+    psf_dims: (usize, usize),
+    out_factor: f64,
+) -> (usize, usize) {
     let m = nrow.max(ncol).max(psf_dims.0).max(psf_dims.1);
-    let n_out = good_fft_size(((out_factor * m as f64).ceil() as usize).max((64.0 * out_factor) as usize));
+    let n_out =
+        good_fft_size(((out_factor * m as f64).ceil() as usize).max((64.0 * out_factor) as usize));
     (n_out, 2 * n_out)
 }
 
 /// Tabulates the PSF interpolant, computes its stepk/maxk and derives the target.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn build_psf(
     psf_img: &[f64],
     prow: usize,
     pcol: usize,
     pjac: &Jacobian,
-    ijac: &Jacobian,
     n_pad: usize,
     kind: TargetPsf,
     offset_grid: bool,
 ) -> Result<PsfModel> {
     let flux: f64 = psf_img.iter().sum();
-    if !(flux > 0.0) {
-        return Err(Error::Metacal(format!("PSF image sums to {flux}, must be > 0")));
+    if flux.is_nan() || flux <= 0.0 {
+        return Err(Error::Metacal(format!(
+            "PSF image sums to {flux}, must be > 0"
+        )));
     }
     let pz: Vec<C64> = psf_img.iter().map(|&v| C64::new(v, 0.0)).collect();
     // Pad the PSF at least 4× its own size for its own tabulation.
@@ -97,51 +107,34 @@ pub(crate) fn build_psf(
     let hp = 2.0 * PI / n_p as f64;
     // index map: k = dk·(i, j) → q = Jpᵀ k → a = q / hp
     let jp = jt(pjac);
-    let a = [[jp[0][0] * dk / hp, jp[0][1] * dk / hp], [jp[1][0] * dk / hp, jp[1][1] * dk / hp]];
-    eval_mapped(&own, a, (-half, half), (-half, half), |_, _| true, |i, j, v| {
-        re[((j + half) as usize) * side + (i + half) as usize] = v.re;
-    });
+    let a = [
+        [jp[0][0] * dk / hp, jp[0][1] * dk / hp],
+        [jp[1][0] * dk / hp, jp[1][1] * dk / hp],
+    ];
+    eval_mapped(
+        &own,
+        a,
+        (-half, half),
+        (-half, half),
+        |_, _| true,
+        |i, j, v| {
+            re[((j + half) as usize) * side + (i + half) as usize] = v.re;
+        },
+    );
     let kim = KImage { re, n: nk, dk };
     let sigma_t = match kind {
         TargetPsf::Gauss => gauss_sigma(&kim, flux, offset_grid)?,
         TargetPsf::AzGauss => azgauss_sigma(&kim, flux, offset_grid)?,
     };
 
-    // P on the image's padded grid.
-    let same = n_p == n_pad && {
-        let (x, y) = (jt(pjac), jt(ijac));
-        (0..2).all(|r| (0..2).all(|c| (x[r][c] - y[r][c]).abs() <= 1e-12 * (x[r][c].abs() + y[r][c].abs() + 1e-300)))
-    };
-    let grid = if same {
-        let mut g = own;
-        // Re-use with the smaller margin the image grid has.
-        let e = MARGIN;
-        let len = n_pad + 2 * e;
-        let mut data = Vec::with_capacity(len * len);
-        let shift = g.e - e;
-        for ic in 0..len {
-            let src = (ic + shift) * g.len + shift;
-            data.extend_from_slice(&g.data[src..src + len]);
-        }
-        g.data = data;
-        g.e = e;
-        g.len = len;
-        g
-    } else {
-        // q_psf = Jpᵀ J⁻ᵀ q_img; indices a_psf = (h_img/hp) · that map · a_img.
-        let m = matmul(jt(pjac), matinv(jt(ijac)));
-        let r = (2.0 * PI / n_pad as f64) / hp;
-        let am = [[m[0][0] * r, m[0][1] * r], [m[1][0] * r, m[1][1] * r]];
-        let e = MARGIN;
-        let len = n_pad + 2 * e;
-        let off = (n_pad / 2 + e) as i64;
-        let mut data = vec![C64::new(0.0, 0.0); len * len];
-        eval_mapped(&own, am, (-off, off - 1), (-off, off - 1), |_, _| true, |c, rr, v| {
-            data[((c + off) as usize) * len + (rr + off) as usize] = v;
-        });
-        ExtGrid { n: n_pad, e, len, data }
-    };
-    Ok(PsfModel { grid, flux, maxk, sigma_t, kimage: (dk, nk) })
+    Ok(PsfModel {
+        grid: own,
+        jt: jt(pjac),
+        flux,
+        maxk,
+        sigma_t,
+        kimage: (dk, nk),
+    })
 }
 
 /// Everything that depends on the PSF, the stamp geometry and the configuration but not on
@@ -176,12 +169,26 @@ pub(crate) struct Reconvolver {
 }
 
 /// Cache key: exact bits of everything a [`Reconvolver`] depends on.
-#[derive(PartialEq)]
 struct Key {
-    psf: Vec<u64>,
+    psf: Vec<f64>,
     dims: [usize; 4],
-    jacs: [u64; 12],
+    jacs: [u64; 8],
     params: [u64; 4],
+}
+
+impl Key {
+    /// Bitwise equality (no allocation): the small fields first, then the PSF pixels.
+    fn matches(&self, psf: &[f64], dims: &[usize; 4], jacs: &[u64; 8], params: &[u64; 4]) -> bool {
+        self.dims == *dims
+            && self.jacs == *jacs
+            && self.params == *params
+            && self.psf.len() == psf.len()
+            && self
+                .psf
+                .iter()
+                .zip(psf)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+    }
 }
 
 const CACHE_SIZE: usize = 4;
@@ -209,28 +216,23 @@ pub(crate) fn reconvolver(
     offset_grid: bool,
 ) -> Result<std::rc::Rc<Reconvolver>> {
     let b = |v: f64| v.to_bits();
-    let key = Key {
-        psf: psf.iter().map(|&v| v.to_bits()).collect(),
-        dims: [nrow, ncol, prow, pcol],
-        jacs: [
-            b(ijac.dudcol),
-            b(ijac.dudrow),
-            b(ijac.dvdcol),
-            b(ijac.dvdrow),
-            b(pjac.dudcol),
-            b(pjac.dudrow),
-            b(pjac.dvdcol),
-            b(pjac.dvdrow),
-            0,
-            0,
-            0,
-            0,
-        ],
-        params: [b(step), kind as u64, b(out_factor), offset_grid as u64],
-    };
+    let dims = [nrow, ncol, prow, pcol];
+    let jacs = [
+        b(ijac.dudcol),
+        b(ijac.dudrow),
+        b(ijac.dvdcol),
+        b(ijac.dvdrow),
+        b(pjac.dudcol),
+        b(pjac.dudrow),
+        b(pjac.dvdcol),
+        b(pjac.dvdrow),
+    ];
+    let params = [b(step), kind as u64, b(out_factor), offset_grid as u64];
     if let Some(r) = CACHE.with(|c| {
         let mut c = c.borrow_mut();
-        let pos = c.iter().position(|(k, _)| *k == key)?;
+        let pos = c
+            .iter()
+            .position(|(k, _)| k.matches(psf, &dims, &jacs, &params))?;
         let e = c.remove(pos);
         let r = e.1.clone();
         c.insert(0, e);
@@ -238,9 +240,17 @@ pub(crate) fn reconvolver(
     }) {
         return Ok(r);
     }
+    let key = Key {
+        psf: psf.to_vec(),
+        dims,
+        jacs,
+        params,
+    };
     let (n_out, n_pad) = sizes(nrow, ncol, (prow, pcol), out_factor);
-    let model = build_psf(psf, prow, pcol, pjac, ijac, n_pad, kind, offset_grid)?;
-    let r = std::rc::Rc::new(build_reconvolver(&model, nrow, ncol, ijac, n_out, n_pad, step));
+    let model = build_psf(psf, prow, pcol, pjac, n_pad, kind, offset_grid)?;
+    let r = std::rc::Rc::new(build_reconvolver(
+        &model, nrow, ncol, ijac, n_out, n_pad, step,
+    ));
     CACHE.with(|c| {
         let mut c = c.borrow_mut();
         c.insert(0, (key, r.clone()));
@@ -303,14 +313,45 @@ fn build_reconvolver(
         let r = h_out / h_pad;
         let a = [[r * m[0][0], r * m[0][1]], [r * m[1][0], r * m[1][1]]];
         maps[i] = a;
-        let inside = |x: f64, y: f64| inside_cut(ji, h_pad, maxk2, x, y);
+        // The PSF is read on its own grid: q_psf = Jpᵀ S J⁻ᵀ q_out (one interpolation), and the
+        // cut is tested in world units from the PSF-grid index, k = Jp⁻ᵀ (h_psf a_psf).
+        let mp = matmul(matmul(psf.jt, s), ji);
+        let h_psf = 2.0 * PI / psf.grid.n as f64;
+        let rp = h_out / h_psf;
+        let ap = [
+            [rp * mp[0][0], rp * mp[0][1]],
+            [rp * mp[1][0], rp * mp[1][1]],
+        ];
+        let jpi = matinv(psf.jt);
+        let inside = |x: f64, y: f64| inside_cut(jpi, h_psf, maxk2, x, y);
         let mut hv = vec![C64::new(0.0, 0.0); side * side];
-        eval_mapped(&psf.grid, a, (-mext, mext), (-mext, mext), inside, |mc, mr, p: C64| {
+        let mut sink = |mc: i64, mr: i64, p: C64| {
             let idx = (mr + mext) as usize * side + (mc + mext) as usize;
             // GalSim's deconvolution rule.
-            let pinv = if p.norm_sqr() >= thr2 { p.inv() } else { C64::new(cap, 0.0) };
+            let pinv = if p.norm_sqr() >= thr2 {
+                p.inv()
+            } else {
+                C64::new(cap, 0.0)
+            };
             hv[idx] = w[idx] * pinv;
-        });
+        };
+        // An integer diagonal map (noshear with the PSF on the image's pixel grid) reads grid
+        // points directly; Quintic weights there are exactly (0, 0, 1, 0, 0, 0).
+        let k = ap[0][0].round();
+        if ap[0][1] == 0.0 && ap[1][0] == 0.0 && ap[0][0] == k && ap[1][1] == k && k >= 1.0 {
+            let k = k as i64;
+            let lim = psf.grid.hi().min(-psf.grid.lo()) - 1;
+            for mr in -mext..=mext {
+                for mc in -mext..=mext {
+                    let (x, y) = (k * mc, k * mr);
+                    if x.abs() <= lim && y.abs() <= lim && inside(x as f64, y as f64) {
+                        sink(mc, mr, psf.grid.get(x, y));
+                    }
+                }
+            }
+        } else {
+            eval_mapped(&psf.grid, ap, (-mext, mext), (-mext, mext), inside, sink);
+        }
         hv
     });
     Reconvolver {
@@ -330,6 +371,24 @@ fn build_reconvolver(
     }
 }
 
+/// `m mod n` for `|m| < 2n` without an integer division.
+#[inline(always)]
+fn wrap(m: i64, n: i64) -> usize {
+    let mut v = m;
+    if v < 0 {
+        v += n;
+        if v < 0 {
+            v += n;
+        }
+    } else if v >= n {
+        v -= n;
+        if v >= n {
+            v -= n;
+        }
+    }
+    v as usize
+}
+
 #[inline]
 fn inside_cut(ji: [[f64; 2]; 2], h_pad: f64, maxk2: f64, x: f64, y: f64) -> bool {
     let (qc, qr) = (h_pad * x, h_pad * y);
@@ -343,7 +402,10 @@ impl Reconvolver {
     /// returning the five complex output stamps in `MetacalType` order.
     pub fn apply(&self, z: &[C64]) -> [Vec<C64>; 5] {
         let dft = padded_dft(z, self.nrow, self.ncol, self.n_pad, false);
-        let cent = ((self.ncol as f64 - 1.0) / 2.0, (self.nrow as f64 - 1.0) / 2.0);
+        let cent = (
+            (self.ncol as f64 - 1.0) / 2.0,
+            (self.nrow as f64 - 1.0) / 2.0,
+        );
         let zg = ext_grid(&dft, self.n_pad, MARGIN, cent, |_, _, v| v);
         let h_pad = 2.0 * PI / self.n_pad as f64;
         let (ji, maxk2) = (self.jt_inv, self.maxk2);
@@ -357,8 +419,7 @@ impl Reconvolver {
             let mut acc = vec![C64::new(0.0, 0.0); n * n]; // row-major [m_row][m_col], wrapped
             let mut sink = |mc: i64, mr: i64, v: C64| {
                 let hv = h[(mr + mext) as usize * side + (mc + mext) as usize];
-                let ic = mc.rem_euclid(nn) as usize;
-                let ir = mr.rem_euclid(nn) as usize;
+                let (ic, ir) = (wrap(mc, nn), wrap(mr, nn));
                 acc[ir * n + ic] += v * hv;
             };
             let (g1, g2) = self.shears[t];
@@ -375,7 +436,14 @@ impl Reconvolver {
                     }
                 }
             } else {
-                eval_mapped(&zg, self.maps[t], (-mext, mext), (-mext, mext), inside, sink);
+                eval_mapped(
+                    &zg,
+                    self.maps[t],
+                    (-mext, mext),
+                    (-mext, mext),
+                    inside,
+                    sink,
+                );
             }
             inverse_to_stamp(acc, n, self.nrow, self.ncol)
         })
