@@ -64,11 +64,12 @@ impl JobSpec {
 }
 
 /// PSF stamp side (pixels) for a PSF of second-moment σ² (arcsec²) on `pixel_scale` pixels:
-/// the smallest multiple of 16 (≥ 32) holding ±8σ, as the metacal interpolant needs the wings.
+/// the smallest odd size `16k + 1` (≥ 33) holding ±8σ. Odd, so the PSF centre is a pixel
+/// centre: an even stamp centred between pixels makes the transform of an undersampled PSF
+/// vanish on the Nyquist lines, where metacal's deconvolution then amplifies the noise.
 fn psf_stamp_size(psf_sigma2: f64, pixel_scale: f64) -> usize {
-    let half = 8.0 * psf_sigma2.sqrt() / pixel_scale;
-    let n = (2.0 * half).ceil() as usize;
-    n.div_ceil(16).max(2) * 16
+    let n = (16.0 * psf_sigma2.sqrt() / pixel_scale).ceil() as usize;
+    n.div_ceil(16).max(2) * 16 + 1
 }
 
 fn galaxy_profile(spec: &SimSpec, t: &ObjectTruth, seed: u64) -> Profile {

@@ -63,22 +63,34 @@ fn nonlinear_response_is_g_squared() {
 }
 
 /// Issue 2: 64×64 stamps truncate galaxies stretched along a pixel axis and bias m1 (ngmix:
-/// −0.16 % at g = 0.02, m2 clean); the preset's 99.5 %-flux rule for the sheared object
-/// removes it.
+/// −0.16 % at g = 0.02, m2 clean). The paper's rule (a multiple of 32 holding 99.5 % of the
+/// sheared object's flux) removes most of it; our default 99.99 % rule brings both components
+/// back to the g² value (0.040 ± 0.006 %) measured on 128×128 stamps.
 #[test]
 #[ignore]
 fn stamp_truncation_and_the_stamp_rule() {
+    let show = |name: &str, s: &BiasSummary| {
+        println!(
+            "{name:>12}: m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}%",
+            s.m1 * 100.0, s.m1_err * 100.0, s.m2 * 100.0, s.m2_err * 100.0
+        )
+    };
     let (spec64, m) = noiseless("basic-0.02", Some(64));
     let s64 = run(&spec64, &m, 400, 12);
-    let (spec_rule, m) = noiseless("basic-0.02", None);
-    let srule = run(&spec_rule, &m, 400, 12);
-    println!("64x64: m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}%", s64.m1 * 100.0, s64.m1_err * 100.0, s64.m2 * 100.0, s64.m2_err * 100.0);
-    println!("rule:  m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}%", srule.m1 * 100.0, srule.m1_err * 100.0, srule.m2 * 100.0, srule.m2_err * 100.0);
+    show("64x64", &s64);
+    let (mut paper, m) = noiseless("basic-0.02", None);
+    paper.stamp_flux_fraction = 0.995;
+    let spaper = run(&paper, &m, 400, 12);
+    show("99.5% rule", &spaper);
+    let (strict, m) = noiseless("basic-0.02", None);
+    let sstrict = run(&strict, &m, 400, 12);
+    show("99.99% rule", &sstrict);
     // Truncation: m1 clearly below the g² value and below m2.
-    assert!(s64.m1 < 0.04e-2 - 0.05e-2, "64x64 m1 = {}", s64.m1);
-    assert!(s64.m1 < s64.m2 - 0.05e-2);
-    // The rule: both components back at g² (0.040 ± 0.006 %).
-    assert!((srule.m1 - 0.04e-2).abs() < 0.006e-2 && (srule.m2 - 0.04e-2).abs() < 0.006e-2);
+    assert!(s64.m1 < 0.04e-2 - 0.1e-2 && s64.m1 < s64.m2 - 0.1e-2, "64x64: {s64:?}");
+    // The paper's rule removes most of it (m1 within 0.1 % of g²).
+    assert!((spaper.m1 - 0.04e-2).abs() < 0.1e-2, "99.5%: {spaper:?}");
+    // The default rule: both components at g² (0.040 ± 0.006 %).
+    assert!((sstrict.m1 - 0.04e-2).abs() < 0.006e-2 && (sstrict.m2 - 0.04e-2).abs() < 0.006e-2, "{sstrict:?}");
 }
 
 /// Issue 2: with the paper's noise, m1 and m2 are consistent with zero within 3σ on at least
@@ -118,16 +130,3 @@ fn bootstrap_errors_are_honest() {
     }
 }
 
-#[test]
-#[ignore]
-fn tmp_flux_fraction_scan() {
-    for frac in [0.995, 0.999, 0.9999] {
-        let (mut spec, m) = noiseless("basic-0.02", None);
-        spec.stamp_flux_fraction = frac;
-        let s = run(&spec, &m, 400, 12);
-        println!("frac {frac}: m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}%", s.m1 * 100.0, s.m1_err * 100.0, s.m2 * 100.0, s.m2_err * 100.0);
-    }
-    let (spec, m) = noiseless("basic-0.02", Some(128));
-    let s = run(&spec, &m, 400, 12);
-    println!("128: m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}%", s.m1 * 100.0, s.m1_err * 100.0, s.m2 * 100.0, s.m2_err * 100.0);
-}

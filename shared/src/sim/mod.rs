@@ -213,7 +213,11 @@ pub struct SimSpec {
     pub ring: bool,
     /// Stamps are multiples of this many pixels (32).
     pub stamp_multiple: usize,
-    /// Fraction of the sheared object's flux a stamp must hold (0.995).
+    /// Fraction of the sheared object's flux a stamp must hold. Default 0.9999, stricter than
+    /// the paper's 99.5 %: with 99.5 % the truncated wings still bias m at the 5e-4 level
+    /// (noiseless ring test, 400 objects at g = 0.02: m1 = −0.011 %, m2 = 0.063 % against
+    /// 0.0385 %, 0.0435 % on 128×128 stamps; 99.99 % gives 0.036 %, 0.047 %), which exceeds
+    /// the Roman requirement. Set 0.995 to reproduce the paper's rule.
     pub stamp_flux_fraction: f64,
     /// Largest stamp side, pixels (a multiple of `stamp_multiple`; 512).
     pub stamp_max: usize,
@@ -243,7 +247,7 @@ impl Default for SimSpec {
             max_offset: 0.5,
             ring: false,
             stamp_multiple: 32,
-            stamp_flux_fraction: 0.995,
+            stamp_flux_fraction: 0.9999,
             stamp_max: 512,
             stamp_override: None,
         }

@@ -404,7 +404,11 @@ fn box_fraction_matches_analytic_and_direct_integral() {
 
 #[test]
 fn stamp_rule_holds_the_sheared_flux_and_grows_with_elongation() {
-    let spec = SimSpec::default();
+    // The paper's 99.5 % rule (the default is the stricter 99.99 %, checked at the end).
+    let spec = SimSpec {
+        stamp_flux_fraction: 0.995,
+        ..SimSpec::default()
+    };
     let applied: Vec<(f64, f64)> = (0..4)
         .map(|r| crate::job::realisation_shear(r, spec.shear))
         .collect();
@@ -429,6 +433,10 @@ fn stamp_rule_holds_the_sheared_flux_and_grows_with_elongation() {
         assert!(gaussian_box_fraction(cov, 0.5 * (n - 32) as f64 * p, c) < 0.995 || n == 32);
     }
     assert!(worst >= 0.995, "stamp {n}: worst fraction {worst}");
+    // The default 99.99 % rule never gives a smaller stamp, and a larger one when elongated.
+    let strict = SimSpec::default();
+    let n_strict = stamp_size(&strict, [0.5, 0.0], offset, &applied).unwrap();
+    assert!(n_strict > n, "strict {n_strict} vs paper {n}");
     // The override wins; the cap holds.
     let forced = SimSpec {
         stamp_override: Some(48),
