@@ -20,15 +20,28 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-fn time<F: FnMut(u32)>(iters: u32, mut f: F) -> (f64, f64) {
+/// Nanoseconds this thread has spent on a CPU (Linux `/proc/thread-self/schedstat`), so the
+/// figures do not count time the shared machine gave to other processes. `None` elsewhere.
+fn thread_cpu_ns() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    s.split_whitespace().next()?.parse().ok()
+}
+
+/// (median wall ms, mean wall ms, mean thread-CPU ms) per call.
+fn time<F: FnMut(u32)>(iters: u32, mut f: F) -> (f64, f64, f64) {
     let mut t = Vec::with_capacity(iters as usize);
+    let c0 = thread_cpu_ns();
     for i in 0..iters {
         let t0 = Instant::now();
         f(i);
         t.push(t0.elapsed().as_secs_f64() * 1e3);
     }
+    let cpu = match (c0, thread_cpu_ns()) {
+        (Some(a), Some(b)) => (b - a) as f64 * 1e-6 / iters as f64,
+        _ => f64::NAN,
+    };
     let mean = t.iter().sum::<f64>() / t.len() as f64;
-    (median(t), mean)
+    (median(t), mean, cpu)
 }
 
 fn main() {
@@ -52,31 +65,32 @@ fn main() {
         let mut rng = SfRng::for_key(seed, Purpose::MetacalNoise, &[i as u64]);
         black_box(measure_object(&MultiBandObsList::single(obs), &cfg, &mut rng));
     }
-    let (r_med, r_mean) = time(iters, |i| {
+    let (r_med, r_mean, r_cpu) = time(iters, |i| {
         black_box(render_object(&spec, seed, 1000, 0, i).unwrap());
     });
     let objs: Vec<_> = (0..iters).map(|i| render_object(&spec, seed, 1000, 0, i).unwrap().0).collect();
-    let (m_med, m_mean) = time(iters, |i| {
+    let (m_med, m_mean, m_cpu) = time(iters, |i| {
         let mut rng = SfRng::for_key(seed, Purpose::MetacalNoise, &[i as u64]);
         black_box(metacal(&objs[i as usize], &cfg.metacal, &mut rng).unwrap());
     });
     let mbs: Vec<_> = objs.into_iter().map(MultiBandObsList::single).collect();
-    let (a_med, a_mean) = time(iters, |i| {
+    let (a_med, a_mean, a_cpu) = time(iters, |i| {
         let mut rng = SfRng::for_key(seed, Purpose::MetacalNoise, &[i as u64]);
         black_box(measure_object(&mbs[i as usize], &cfg, &mut rng));
     });
     println!("basic-0.02 object-realisation, {stamp}x{stamp} stamp, 5 types, fixnoise, one thread, {iters} objects");
-    println!("{:<10} {:>10} {:>10}", "part", "median ms", "mean ms");
-    println!("{:<10} {:>10.3} {:>10.3}", "render", r_med, r_mean);
-    println!("{:<10} {:>10.3} {:>10.3}", "metacal", m_med, m_mean);
-    println!("{:<10} {:>10.3} {:>10.3}", "fits", a_med - m_med, a_mean - m_mean);
-    println!("{:<10} {:>10.3} {:>10.3}", "total", r_med + a_med, r_mean + a_mean);
-    let galsim_ngmix_ms = if stamp <= 64 { (110.0, 135.0) } else { (175.0, 215.0) };
+    println!("{:<10} {:>10} {:>10} {:>10}", "part", "median ms", "mean ms", "cpu ms");
+    println!("{:<10} {:>10.3} {:>10.3} {:>10.3}", "render", r_med, r_mean, r_cpu);
+    println!("{:<10} {:>10.3} {:>10.3} {:>10.3}", "metacal", m_med, m_mean, m_cpu);
+    println!("{:<10} {:>10.3} {:>10.3} {:>10.3}", "fits", a_med - m_med, a_mean - m_mean, a_cpu - m_cpu);
+    let total_cpu = r_cpu + a_cpu;
+    println!("{:<10} {:>10.3} {:>10.3} {:>10.3}", "total", r_med + a_med, r_mean + a_mean, total_cpu);
+    // The GalSim + ngmix figures are quoted from issue 2 (measured on these 2-core machines:
+    // MetacalBootstrapper with fixnoise, admom PSF + LM gauss galaxy), not re-measured here.
+    let (lo, hi) = if stamp <= 64 { (110.0, 135.0) } else { (175.0, 215.0) };
     println!(
-        "speed-up vs GalSim+ngmix ({:.0}-{:.0} ms per object-realisation, metacal-ngmix.md / issue 2): {:.0}x-{:.0}x",
-        galsim_ngmix_ms.0,
-        galsim_ngmix_ms.1,
-        galsim_ngmix_ms.0 / (r_mean + a_mean),
-        galsim_ngmix_ms.1 / (r_mean + a_mean)
+        "ratio to GalSim+ngmix ({lo:.0}-{hi:.0} ms quoted in issue 2) on thread-CPU time: {:.0}x-{:.0}x",
+        lo / total_cpu,
+        hi / total_cpu
     );
 }
