@@ -63,12 +63,18 @@ fn main() {
     for i in 0..5 {
         let (obs, _) = render_object(&spec, seed, 1000, 0, i).unwrap();
         let mut rng = SfRng::for_key(seed, Purpose::MetacalNoise, &[i as u64]);
-        black_box(measure_object(&MultiBandObsList::single(obs), &cfg, &mut rng));
+        black_box(measure_object(
+            &MultiBandObsList::single(obs),
+            &cfg,
+            &mut rng,
+        ));
     }
     let (r_med, r_mean, r_cpu) = time(iters, |i| {
         black_box(render_object(&spec, seed, 1000, 0, i).unwrap());
     });
-    let objs: Vec<_> = (0..iters).map(|i| render_object(&spec, seed, 1000, 0, i).unwrap().0).collect();
+    let objs: Vec<_> = (0..iters)
+        .map(|i| render_object(&spec, seed, 1000, 0, i).unwrap().0)
+        .collect();
     let (m_med, m_mean, m_cpu) = time(iters, |i| {
         let mut rng = SfRng::for_key(seed, Purpose::MetacalNoise, &[i as u64]);
         black_box(metacal(&objs[i as usize], &cfg.metacal, &mut rng).unwrap());
@@ -78,16 +84,43 @@ fn main() {
         let mut rng = SfRng::for_key(seed, Purpose::MetacalNoise, &[i as u64]);
         black_box(measure_object(&mbs[i as usize], &cfg, &mut rng));
     });
-    println!("basic-0.02 object-realisation, {stamp}x{stamp} stamp, 5 types, fixnoise, one thread, {iters} objects");
-    println!("{:<10} {:>10} {:>10} {:>10}", "part", "median ms", "mean ms", "cpu ms");
-    println!("{:<10} {:>10.3} {:>10.3} {:>10.3}", "render", r_med, r_mean, r_cpu);
-    println!("{:<10} {:>10.3} {:>10.3} {:>10.3}", "metacal", m_med, m_mean, m_cpu);
-    println!("{:<10} {:>10.3} {:>10.3} {:>10.3}", "fits", a_med - m_med, a_mean - m_mean, a_cpu - m_cpu);
+    println!(
+        "basic-0.02 object-realisation, {stamp}x{stamp} stamp, 5 types, fixnoise, one thread, {iters} objects"
+    );
+    println!(
+        "{:<10} {:>10} {:>10} {:>10}",
+        "part", "median ms", "mean ms", "cpu ms"
+    );
+    println!(
+        "{:<10} {:>10.3} {:>10.3} {:>10.3}",
+        "render", r_med, r_mean, r_cpu
+    );
+    println!(
+        "{:<10} {:>10.3} {:>10.3} {:>10.3}",
+        "metacal", m_med, m_mean, m_cpu
+    );
+    println!(
+        "{:<10} {:>10.3} {:>10.3} {:>10.3}",
+        "fits",
+        a_med - m_med,
+        a_mean - m_mean,
+        a_cpu - m_cpu
+    );
     let total_cpu = r_cpu + a_cpu;
-    println!("{:<10} {:>10.3} {:>10.3} {:>10.3}", "total", r_med + a_med, r_mean + a_mean, total_cpu);
+    println!(
+        "{:<10} {:>10.3} {:>10.3} {:>10.3}",
+        "total",
+        r_med + a_med,
+        r_mean + a_mean,
+        total_cpu
+    );
     // The GalSim + ngmix figures are quoted from issue 2 (measured on these 2-core machines:
     // MetacalBootstrapper with fixnoise, admom PSF + LM gauss galaxy), not re-measured here.
-    let (lo, hi) = if stamp <= 64 { (110.0, 135.0) } else { (175.0, 215.0) };
+    let (lo, hi) = if stamp <= 64 {
+        (110.0, 135.0)
+    } else {
+        (175.0, 215.0)
+    };
     println!(
         "ratio to GalSim+ngmix ({lo:.0}-{hi:.0} ms quoted in issue 2) on thread-CPU time: {:.0}x-{:.0}x",
         lo / total_cpu,

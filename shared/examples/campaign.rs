@@ -28,7 +28,8 @@ struct Args {
     json: bool,
 }
 
-const USAGE: &str = "usage: campaign [--preset NAME] [--objects N] [--noiseless] [--ring] [--threads N] \
+const USAGE: &str =
+    "usage: campaign [--preset NAME] [--objects N] [--noiseless] [--ring] [--threads N] \
 [--stamp N] [--seed S] [--regions N] [--method lm-gauss|admom] [--json]
   --preset     one of basic-0.02, basic-0.05, basic-0.1, doublesky-0.02 (default basic-0.02)
   --objects    objects per realisation, split over --regions regions (default 2000)
@@ -47,7 +48,9 @@ fn parse() -> Result<Args, String> {
         objects: 2000,
         noiseless: false,
         ring: false,
-        threads: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+        threads: std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1),
         stamp: None,
         seed: 1,
         regions: 1,
@@ -56,7 +59,10 @@ fn parse() -> Result<Args, String> {
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
-        let mut val = || it.next().ok_or_else(|| format!("{flag} needs a value\n{USAGE}"));
+        let mut val = || {
+            it.next()
+                .ok_or_else(|| format!("{flag} needs a value\n{USAGE}"))
+        };
         match flag.as_str() {
             "--preset" => a.preset = val()?,
             "--objects" => a.objects = val()?.parse().map_err(|e| format!("--objects: {e}"))?,
@@ -90,10 +96,17 @@ fn main() {
         }
     };
     let Some(mut spec) = sim::preset(&args.preset) else {
-        eprintln!("unknown preset {:?}; known: {}", args.preset, sim::PRESETS.join(", "));
+        eprintln!(
+            "unknown preset {:?}; known: {}",
+            args.preset,
+            sim::PRESETS.join(", ")
+        );
         std::process::exit(2);
     };
-    let mut measure = MeasureConfig { method: args.method, ..MeasureConfig::default() };
+    let mut measure = MeasureConfig {
+        method: args.method,
+        ..MeasureConfig::default()
+    };
     if args.noiseless {
         spec.noise = false;
         measure.metacal.fixnoise = false;
@@ -106,7 +119,11 @@ fn main() {
     }
     let regions = sim::regions_near(0.0, -30.0, args.regions.max(1));
     let per_region = args.objects.div_ceil(regions.len() as u32);
-    let variant = VariantSpec { name: args.preset.clone(), sim: spec.clone(), measure };
+    let variant = VariantSpec {
+        name: args.preset.clone(),
+        sim: spec.clone(),
+        measure,
+    };
     let jobs: Vec<JobSpec> = regions
         .iter()
         .flat_map(|&region| {
@@ -120,7 +137,10 @@ fn main() {
             })
         })
         .collect();
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(args.threads).build().expect("thread pool");
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads)
+        .build()
+        .expect("thread pool");
     let t0 = Instant::now();
     let rows: Vec<_> = pool.install(|| {
         jobs.par_iter()
@@ -157,10 +177,22 @@ fn main() {
     if args.json {
         println!("{out}");
     } else {
-        println!("preset {}  objects {}  kept {}  flagged rows {}", args.preset, out["objects"], s.n_objects, flagged);
-        println!("m1 = {:+.5} ± {:.5}   m2 = {:+.5} ± {:.5}", s.m1, s.m1_err, s.m2, s.m2_err);
-        println!("c1 = {:+.6} ± {:.6}   c2 = {:+.6} ± {:.6}", s.c1, s.c1_err, s.c2, s.c2_err);
+        println!(
+            "preset {}  objects {}  kept {}  flagged rows {}",
+            args.preset, out["objects"], s.n_objects, flagged
+        );
+        println!(
+            "m1 = {:+.5} ± {:.5}   m2 = {:+.5} ± {:.5}",
+            s.m1, s.m1_err, s.m2, s.m2_err
+        );
+        println!(
+            "c1 = {:+.6} ± {:.6}   c2 = {:+.6} ± {:.6}",
+            s.c1, s.c1_err, s.c2, s.c2_err
+        );
         println!("R11 = {:.5}   R22 = {:.5}", s.r11, s.r22);
-        println!("wall {wall:.2} s on {} threads: {ms:.3} ms per object-realisation per thread", args.threads);
+        println!(
+            "wall {wall:.2} s on {} threads: {ms:.3} ms per object-realisation per thread",
+            args.threads
+        );
     }
 }

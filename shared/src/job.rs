@@ -78,7 +78,13 @@ fn galaxy_profile(spec: &SimSpec, t: &ObjectTruth, seed: u64) -> Profile {
         GalaxyModel::Gaussian { hlr } => Profile::gaussian_hlr(hlr, flux),
         GalaxyModel::Exponential { hlr } => Profile::exponential_hlr(hlr, flux),
         GalaxyModel::DeVaucouleurs { hlr } => Profile::devaucouleurs_hlr(hlr, flux),
-        GalaxyModel::BulgeDiskKnots { disk_hlr, bulge_hlr, bulge_frac, knot_frac, n_knots } => {
+        GalaxyModel::BulgeDiskKnots {
+            disk_hlr,
+            bulge_hlr,
+            bulge_frac,
+            knot_frac,
+            n_knots,
+        } => {
             let mut rng = t.knots_rng(seed);
             let disk_frac = 1.0 - bulge_frac - knot_frac;
             let mut parts = vec![
@@ -86,7 +92,12 @@ fn galaxy_profile(spec: &SimSpec, t: &ObjectTruth, seed: u64) -> Profile {
                 Profile::exponential_hlr(disk_hlr, flux * disk_frac),
             ];
             if n_knots > 0 && knot_frac > 0.0 {
-                parts.push(Profile::knots(n_knots as usize, disk_hlr, flux * knot_frac, &mut rng));
+                parts.push(Profile::knots(
+                    n_knots as usize,
+                    disk_hlr,
+                    flux * knot_frac,
+                    &mut rng,
+                ));
             }
             Profile::sum(parts)
         }
@@ -138,7 +149,11 @@ pub fn render_object(
             }
         }
     }
-    let weight = if spec.noise { 1.0 / sky_var } else { 1.0 / (sky_var * 1e-6) };
+    let weight = if spec.noise {
+        1.0 / sky_var
+    } else {
+        1.0 / (sky_var * 1e-6)
+    };
     let np = psf_stamp_size(crate::sim::stamp::psf_sigma2(&spec.psf)?, spec.pixel_scale);
     let pc = (np as f64 - 1.0) / 2.0;
     let pjac = Jacobian::from_scale(pc, pc, spec.pixel_scale);
@@ -152,7 +167,13 @@ pub fn render_object(
 /// Rendering or measurement failures are flags on the row (`RENDER_FAILURE`, ...), never panics.
 pub fn measure_object(spec: &JobSpec, variant: usize, object: u32) -> ShapeRow {
     let v = &spec.variants[variant];
-    let rendered = render_object(&v.sim, spec.campaign_seed, spec.region, spec.realisation, object);
+    let rendered = render_object(
+        &v.sim,
+        spec.campaign_seed,
+        spec.region,
+        spec.realisation,
+        object,
+    );
     let (mcal, truth, stamp, ring_twin) = match rendered {
         Ok((obs, t)) => {
             let mut rng = SfRng::for_key(
@@ -161,11 +182,17 @@ pub fn measure_object(spec: &JobSpec, variant: usize, object: u32) -> ShapeRow {
                 &[spec.region, object as u64, variant as u64],
             );
             let mb = MultiBandObsList::single(obs);
-            (crate::measure::measure_object(&mb, &v.measure, &mut rng), t.to_truth(), t.stamp, t.ring_twin)
+            (
+                crate::measure::measure_object(&mb, &v.measure, &mut rng),
+                t.to_truth(),
+                t.stamp,
+                t.ring_twin,
+            )
         }
         Err(_) => {
             let mut m = [ShapeMeasurement::default(); 5];
-            m.iter_mut().for_each(|x| x.flags = crate::row::flags::RENDER_FAILURE);
+            m.iter_mut()
+                .for_each(|x| x.flags = crate::row::flags::RENDER_FAILURE);
             (m, Truth::default(), 0, false)
         }
     };

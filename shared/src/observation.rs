@@ -70,23 +70,23 @@ impl Observation {
                 actual: weight.shape(),
             });
         }
-        if let Some(n) = &noise {
-            if n.shape() != shape {
-                return Err(Error::ShapeMismatch {
-                    what: "noise",
-                    expected: shape,
-                    actual: n.shape(),
-                });
-            }
+        if let Some(n) = &noise
+            && n.shape() != shape
+        {
+            return Err(Error::ShapeMismatch {
+                what: "noise",
+                expected: shape,
+                actual: n.shape(),
+            });
         }
-        if let Some(m) = &bmask {
-            if m.len() != shape.0 * shape.1 {
-                return Err(Error::ShapeMismatch {
-                    what: "bmask",
-                    expected: shape,
-                    actual: (m.len(), 1),
-                });
-            }
+        if let Some(m) = &bmask
+            && m.len() != shape.0 * shape.1
+        {
+            return Err(Error::ShapeMismatch {
+                what: "bmask",
+                expected: shape,
+                actual: (m.len(), 1),
+            });
         }
         if psf.weight.shape() != psf.image.shape() {
             return Err(Error::ShapeMismatch {

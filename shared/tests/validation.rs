@@ -16,7 +16,11 @@ use shearfarm::stats::{BiasAccumulator, BiasSummary};
 /// paired-bootstrap summary (200 replicates).
 fn run(spec: &SimSpec, measure: &MeasureConfig, objects: u32, seed: u64) -> BiasSummary {
     let region = sim::regions_near(0.0, -30.0, 1)[0];
-    let variant = VariantSpec { name: "v".into(), sim: spec.clone(), measure: measure.clone() };
+    let variant = VariantSpec {
+        name: "v".into(),
+        sim: spec.clone(),
+        measure: measure.clone(),
+    };
     let jobs: Vec<JobSpec> = (0..4u8)
         .map(|realisation| JobSpec {
             campaign_seed: seed,
@@ -26,8 +30,13 @@ fn run(spec: &SimSpec, measure: &MeasureConfig, objects: u32, seed: u64) -> Bias
             variants: vec![variant.clone()],
         })
         .collect();
-    let pairs: Vec<(usize, u32)> = (0..4).flat_map(|j| (0..objects).map(move |i| (j, i))).collect();
-    let rows: Vec<_> = pairs.par_iter().map(|&(j, i)| measure_object(&jobs[j], 0, i)).collect();
+    let pairs: Vec<(usize, u32)> = (0..4)
+        .flat_map(|j| (0..objects).map(move |i| (j, i)))
+        .collect();
+    let rows: Vec<_> = pairs
+        .par_iter()
+        .map(|&(j, i)| measure_object(&jobs[j], 0, i))
+        .collect();
     let mut acc = BiasAccumulator::with_step(spec.shear, measure.step());
     rows.iter().for_each(|r| acc.add(r));
     acc.bootstrap(200, seed).expect("objects kept")
@@ -51,14 +60,28 @@ fn noiseless(preset: &str, stamp: Option<usize>) -> (SimSpec, MeasureConfig) {
 #[test]
 #[ignore]
 fn nonlinear_response_is_g_squared() {
-    for (preset, want, tol) in [("basic-0.02", 0.040e-2, 0.006e-2), ("basic-0.05", 0.25e-2, 0.02e-2), ("basic-0.1", 1.00e-2, 0.06e-2)] {
+    for (preset, want, tol) in [
+        ("basic-0.02", 0.040e-2, 0.006e-2),
+        ("basic-0.05", 0.25e-2, 0.02e-2),
+        ("basic-0.1", 1.00e-2, 0.06e-2),
+    ] {
         let (spec, m) = noiseless(preset, Some(128));
         let s = run(&spec, &m, 400, 11);
         println!(
             "{preset}: m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}% (want {:.3}% ± {:.3}%), R11 {:.5} R22 {:.5}",
-            s.m1 * 100.0, s.m1_err * 100.0, s.m2 * 100.0, s.m2_err * 100.0, want * 100.0, tol * 100.0, s.r11, s.r22
+            s.m1 * 100.0,
+            s.m1_err * 100.0,
+            s.m2 * 100.0,
+            s.m2_err * 100.0,
+            want * 100.0,
+            tol * 100.0,
+            s.r11,
+            s.r22
         );
-        assert!((s.m1 - want).abs() < tol && (s.m2 - want).abs() < tol, "{preset}: {s:?}");
+        assert!(
+            (s.m1 - want).abs() < tol && (s.m2 - want).abs() < tol,
+            "{preset}: {s:?}"
+        );
     }
 }
 
@@ -72,7 +95,10 @@ fn stamp_truncation_and_the_stamp_rule() {
     let show = |name: &str, s: &BiasSummary| {
         println!(
             "{name:>12}: m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}%",
-            s.m1 * 100.0, s.m1_err * 100.0, s.m2 * 100.0, s.m2_err * 100.0
+            s.m1 * 100.0,
+            s.m1_err * 100.0,
+            s.m2 * 100.0,
+            s.m2_err * 100.0
         )
     };
     let (spec64, m) = noiseless("basic-0.02", Some(64));
@@ -86,11 +112,17 @@ fn stamp_truncation_and_the_stamp_rule() {
     let sstrict = run(&strict, &m, 400, 12);
     show("99.99% rule", &sstrict);
     // Truncation: m1 clearly below the g² value and below m2.
-    assert!(s64.m1 < 0.04e-2 - 0.1e-2 && s64.m1 < s64.m2 - 0.1e-2, "64x64: {s64:?}");
+    assert!(
+        s64.m1 < 0.04e-2 - 0.1e-2 && s64.m1 < s64.m2 - 0.1e-2,
+        "64x64: {s64:?}"
+    );
     // The paper's rule removes most of it (m1 within 0.1 % of g²).
     assert!((spaper.m1 - 0.04e-2).abs() < 0.1e-2, "99.5%: {spaper:?}");
     // The default rule: both components at g² (0.040 ± 0.006 %).
-    assert!((sstrict.m1 - 0.04e-2).abs() < 0.006e-2 && (sstrict.m2 - 0.04e-2).abs() < 0.006e-2, "{sstrict:?}");
+    assert!(
+        (sstrict.m1 - 0.04e-2).abs() < 0.006e-2 && (sstrict.m2 - 0.04e-2).abs() < 0.006e-2,
+        "{sstrict:?}"
+    );
 }
 
 /// Issue 2: with the paper's noise, m1 and m2 are consistent with zero within 3σ on at least
@@ -104,9 +136,22 @@ fn basic_with_noise_is_unbiased() {
         let s = run(&spec, &MeasureConfig::default(), 20_000, 21);
         println!(
             "basic-0.02 ring={ring}: n={} m1 = {:.5} ± {:.5}, m2 = {:.5} ± {:.5}, c1 = {:.2e} ± {:.2e}, c2 = {:.2e} ± {:.2e}, R11 {:.4} R22 {:.4}",
-            s.n_objects, s.m1, s.m1_err, s.m2, s.m2_err, s.c1, s.c1_err, s.c2, s.c2_err, s.r11, s.r22
+            s.n_objects,
+            s.m1,
+            s.m1_err,
+            s.m2,
+            s.m2_err,
+            s.c1,
+            s.c1_err,
+            s.c2,
+            s.c2_err,
+            s.r11,
+            s.r22
         );
-        assert!(s.m1.abs() < 3.0 * s.m1_err && s.m2.abs() < 3.0 * s.m2_err, "{s:?}");
+        assert!(
+            s.m1.abs() < 3.0 * s.m1_err && s.m2.abs() < 3.0 * s.m2_err,
+            "{s:?}"
+        );
     }
 }
 
@@ -116,17 +161,22 @@ fn basic_with_noise_is_unbiased() {
 #[ignore]
 fn bootstrap_errors_are_honest() {
     let spec = sim::preset("basic-0.02").unwrap();
-    let runs: Vec<BiasSummary> = (0..10).map(|s| run(&spec, &MeasureConfig::default(), 1500, 100 + s)).collect();
-    let pick: [(&str, fn(&BiasSummary) -> (f64, f64)); 2] =
-        [("m1", |s| (s.m1, s.m1_err)), ("m2", |s| (s.m2, s.m2_err))];
+    let runs: Vec<BiasSummary> = (0..10)
+        .map(|s| run(&spec, &MeasureConfig::default(), 1500, 100 + s))
+        .collect();
+    type Pick = fn(&BiasSummary) -> (f64, f64);
+    let pick: [(&str, Pick); 2] = [("m1", |s| (s.m1, s.m1_err)), ("m2", |s| (s.m2, s.m2_err))];
     for (name, f) in pick {
         let v: Vec<(f64, f64)> = runs.iter().map(f).collect();
         let mean = v.iter().map(|x| x.0).sum::<f64>() / v.len() as f64;
-        let sd = (v.iter().map(|x| (x.0 - mean).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt();
+        let sd =
+            (v.iter().map(|x| (x.0 - mean).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt();
         let boot = v.iter().map(|x| x.1).sum::<f64>() / v.len() as f64;
-        println!("{name}: scatter over 10 seeds {sd:.5}, mean bootstrap sigma {boot:.5}, ratio {:.3}", sd / boot);
+        println!(
+            "{name}: scatter over 10 seeds {sd:.5}, mean bootstrap sigma {boot:.5}, ratio {:.3}",
+            sd / boot
+        );
         // With 10 runs the sample sd itself scatters by ~24 %, so this check is loose by nature.
         assert!((sd / boot - 1.0).abs() < 0.3, "{name}: ratio {}", sd / boot);
     }
 }
-
