@@ -32,27 +32,19 @@
 #![warn(missing_docs)]
 
 pub mod error;
-/// Gaussian mixtures, LM fits with priors, adaptive moments.
 pub mod fit;
 pub mod image;
 pub mod jacobian;
-/// Jobs and the per-object entry point a worker calls.
 pub mod job;
-/// Measuring one object: metacal, then PSF and galaxy fits, for every type.
 pub mod measure;
-/// Metacalibration.
 pub mod metacal;
 pub mod observation;
-/// Analytic profiles and PSFs.
 pub mod profile;
-/// Rendering.
 pub mod render;
 pub mod rng;
 pub mod row;
 pub mod shape;
-/// Simulation model.
 pub mod sim;
-/// Bias estimators and bootstrap.
 pub mod stats;
 
 pub use error::{Error, Result};

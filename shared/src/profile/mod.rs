@@ -1,10 +1,10 @@
 //! Surface-brightness profiles with analytic Fourier transforms.
 //!
-//! [`Profile`](crate::profile::Profile) holds the analytic profiles (Gaussian, exponential,
+//! [`Profile`] holds the analytic profiles (Gaussian, exponential,
 //! Sérsic/de Vaucouleurs, Moffat with or without truncation, point-source knots, pixel box),
 //! their sums and transformations (shear, shift, flux, dilation, rotation, general linear maps);
-//! [`Convolution`](crate::profile::Convolution) multiplies the k-values of any
-//! [`KValue`](crate::profile::KValue) components. Conventions: positions (u, v) in arcsec, k in
+//! [`Convolution`] multiplies the k-values of any
+//! [`KValue`] components. Conventions: positions (u, v) in arcsec, k in
 //! rad/arcsec, `f̃(k) = ∫ f(x) e^{−i k·x} d²x`, surface brightness in flux per arcsec². maxk and
 //! stepk follow GalSim's default GSParams (`maxk_threshold` 1e-3, `folding_threshold` 5e-3,
 //! `stepk_minimum_hlr` 5).

@@ -1,15 +1,15 @@
 //! Drawing profiles onto stamps: FFT with analytic k-values, point sampling, noise, photometry.
 //!
-//! * [`draw_fft`](crate::render::draw_fft): any convolution of
+//! * [`draw_fft`]: any convolution of
 //!   [`KValue`](crate::profile::KValue) components, optionally with the pixel box (GalSim
-//!   `method='fft'`/`'auto'`); [`draw_fft_profiles`](crate::render::draw_fft_profiles): the same
+//!   `method='fft'`/`'auto'`); [`draw_fft_profiles`]: the same
 //!   for [`Profile`](crate::profile::Profile)s, with a fast path for Gaussians.
-//! * [`draw_no_pixel`](crate::render::draw_no_pixel): point sampling of a real-space-analytic
+//! * [`draw_no_pixel`]: point sampling of a real-space-analytic
 //!   profile (GalSim `method='no_pixel'`);
-//!   [`draw_pixel_integrated`](crate::render::draw_pixel_integrated): the same integrated over
+//!   [`draw_pixel_integrated`]: the same integrated over
 //!   pixels.
-//! * [`noise`](crate::render::noise): sky and object noise;
-//!   [`photometry`](crate::render::photometry): magnitudes to electrons.
+//! * [`noise`]: sky and object noise;
+//!   [`photometry`]: magnitudes to electrons.
 //!
 //! Pixel values are flux per pixel; the profile origin lands at the Jacobian's `(row0, col0)`.
 

@@ -271,7 +271,7 @@ impl BiasAccumulator {
     /// Replicate b draws `U` units with replacement (U = number of kept units) from
     /// `SfRng::for_key(seed, Purpose::Bootstrap, &[b])` (paired) or, per realisation s, from
     /// `&[b, s + 1]` (independent), recomputes the responses and the statistics from the
-    /// resampled sums. Replicates run in batches of [`BATCH`] (`BATCH/4` when independent;
+    /// resampled sums. Replicates run in batches of `BATCH` (`BATCH/4` when independent;
     /// one pass over the unit sums serves a whole batch, which keeps the memory traffic down)
     /// in parallel with rayon; each replicate sums its units in order, so the result does not
     /// depend on the thread count or the batching. Cost: O(n·U) time; memory 128 bytes per

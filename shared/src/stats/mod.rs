@@ -68,9 +68,9 @@ pub struct BiasSummary {
     pub r11: f64,
     /// Mean response R22 over realisations.
     pub r22: f64,
-    /// Mean off-diagonal response R12 = ⟨(g1[2p] − g1[2m])/(2·step)⟩ over realisations.
+    /// Mean off-diagonal response R12 = ⟨(g1(2p) − g1(2m))/(2·step)⟩ over realisations.
     pub r12: f64,
-    /// Mean off-diagonal response R21 = ⟨(g2[1p] − g2[1m])/(2·step)⟩ over realisations.
+    /// Mean off-diagonal response R21 = ⟨(g2(1p) − g2(1m))/(2·step)⟩ over realisations.
     pub r21: f64,
     /// Multiplicative bias, component 1.
     pub m1: f64,
