@@ -70,6 +70,7 @@
 
 pub mod lanczos;
 
+mod interp_sizes;
 mod kgrid;
 mod operator;
 mod target;
@@ -78,6 +79,8 @@ mod target;
 mod tests;
 #[cfg(test)]
 mod tests_grid;
+#[cfg(test)]
+mod tests_parity;
 #[cfg(test)]
 mod tests_target;
 
@@ -164,8 +167,7 @@ impl Default for Knobs {
 pub fn target_sigma(psf: &PsfObs, kind: TargetPsf) -> Result<f64> {
     check_psf(psf)?;
     let (pr, pc) = psf.image.shape();
-    let n_pad = good_fft_size(4 * pr.max(pc));
-    let m = operator::build_psf(psf.image.data(), pr, pc, &psf.jacobian, n_pad, kind, true)?;
+    let m = operator::build_psf(psf.image.data(), pr, pc, &psf.jacobian, kind, true)?;
     Ok(m.sigma_t)
 }
 

@@ -16,9 +16,10 @@
 //! applied exactly at each sheared frequency, not on the grid.
 
 use super::TargetPsf;
+use super::interp_sizes::{galsim_pad_size, interpolated_maxk_pixel, interpolated_stepk};
 use super::kgrid::{
-    ExtGrid, eval_mapped, ext_grid, good_fft_size, interpolated_maxk, interpolated_stepk, matinv,
-    matmul, padded_dft, singular_values, with_fft,
+    ExtGrid, eval_mapped, ext_grid, good_fft_size, matinv, matmul, padded_dft, singular_values,
+    with_fft,
 };
 use super::target::{KImage, azgauss_sigma, gauss_sigma};
 use crate::error::{Error, Result};
@@ -77,7 +78,6 @@ pub(crate) fn build_psf(
     prow: usize,
     pcol: usize,
     pjac: &Jacobian,
-    n_pad: usize,
     kind: TargetPsf,
     offset_grid: bool,
 ) -> Result<PsfModel> {
@@ -88,11 +88,11 @@ pub(crate) fn build_psf(
         )));
     }
     let pz: Vec<C64> = psf_img.iter().map(|&v| C64::new(v, 0.0)).collect();
-    // Pad the PSF at least 4× its own size for its own tabulation.
-    let n_p = good_fft_size(4 * prow.max(pcol)).max(n_pad);
+    // The PSF is tabulated on GalSim's own padded grid (pad factor 4), whose DFT also sets maxk.
+    let n_p = galsim_pad_size(prow, pcol);
     let dft = padded_dft(&pz, prow, pcol, n_p, false);
     let (pmaj, pmin) = singular_values(jt(pjac));
-    let maxk = interpolated_maxk(&dft, n_p, flux, pmaj);
+    let maxk = interpolated_maxk_pixel(&dft, n_p, flux) / pmaj;
     let stepk = interpolated_stepk(psf_img, prow, pcol, pmin);
     let pcent = ((pcol as f64 - 1.0) / 2.0, (prow as f64 - 1.0) / 2.0);
     let e_big = ((0.13 * n_p as f64).ceil() as usize) + MARGIN;
@@ -247,7 +247,7 @@ pub(crate) fn reconvolver(
         params,
     };
     let (n_out, n_pad) = sizes(nrow, ncol, (prow, pcol), out_factor);
-    let model = build_psf(psf, prow, pcol, pjac, n_pad, kind, offset_grid)?;
+    let model = build_psf(psf, prow, pcol, pjac, kind, offset_grid)?;
     let r = std::rc::Rc::new(build_reconvolver(
         &model, nrow, ncol, ijac, n_out, n_pad, step,
     ));

@@ -260,11 +260,10 @@ fn timing() {
 #[test]
 #[ignore]
 fn stages() {
-    use super::operator::{build_psf, reconvolver, sizes};
+    use super::operator::{build_psf, reconvolver};
     use num_complex::Complex64 as C64;
     let obs = basic_obs(1.0, 2);
     let (nr, nc) = obs.image.shape();
-    let (_, n_pad) = sizes(nr, nc, obs.psf.image.shape(), 2.0);
     let z: Vec<C64> = obs
         .image
         .data()
@@ -280,7 +279,6 @@ fn stages() {
                 nr,
                 nc,
                 &obs.psf.jacobian,
-                n_pad,
                 TargetPsf::Gauss,
                 true,
             )

@@ -21,8 +21,7 @@ fn gauss_psf(n: usize, scale: f64, fwhm: f64) -> PsfObs {
 
 fn model(psf: &PsfObs, kind: TargetPsf, offset: bool) -> operator::PsfModel {
     let (pr, pc) = psf.image.shape();
-    let n_pad = good_fft_size(4 * pr.max(pc));
-    build_psf(psf.image.data(), pr, pc, &psf.jacobian, n_pad, kind, offset).unwrap()
+    build_psf(psf.image.data(), pr, pc, &psf.jacobian, kind, offset).unwrap()
 }
 
 /// 'gauss' on a Gaussian PSF (FWHM 0.9″, 48×48, 0.2″, no pixel): without ngmix's −dk/2 grid
