@@ -25,8 +25,8 @@
 //! exact Gaussian).
 //!
 //! **How it is computed.** Per PSF (and stamp geometry and config) an `operator`-level
-//! "reconvolver" is built once: the PSF image's Lanczos-15 interpolant tabulated on its own
-//! zero-padded DFT grid (≥ 4× its size), its GalSim stepk/maxk, the target σ from GalSim's
+//! "reconvolver" is built once: the PSF image's Lanczos-15 interpolant tabulated on GalSim's
+//! zero-padded DFT grid (4× its size, rounded up to a good FFT size), its GalSim stepk/maxk, the target σ from GalSim's
 //! `drawKImage(scale = stepk/4)` grid (ngmix's −dk/2 offset reproduced), and for each of the five
 //! shears the factor `H(q) = G(k)·e^{−iq·c}/P(Jᵀ S k)` on the output frequency grid (GalSim's
 //! deconvolution rule: `1/P` when `|P| ≥ 1e-5·flux`, else `1/(1e-5·flux)`; zero for
@@ -54,11 +54,16 @@
 //! relative margin) so that this mode is not amplified by 1e5 at random. Prefer odd PSF
 //! stamps centred on a pixel for undersampled PSFs.
 //!
-//! **Known differences from GalSim/ngmix.** The Lanczos FT is tabulated differently; the
-//! PSF maxk is measured on the PSF grid we pad (GalSim's own 4× padding when the PSF stamp is
-//! the largest stamp, otherwise finer); the target derivation interpolates the PSF grid by two
-//! 1-D Quintic passes instead of GalSim's 2-D Quintic. Expected effect on output pixels:
-//! ~1e-5 of the peak. The target FWHMs of the ngmix Moffat example agree to 0.1%.
+//! **Parity with GalSim/ngmix.** The PSF is tabulated on GalSim's own padded grid
+//! (`goodFFTSize(4·max side)`), and its stepk, maxk and the target grid follow GalSim's rules
+//! exactly (`interp_sizes`: the flux box about pixel `(nrow/2, ncol/2)`, the maxk ring scan
+//! with its stopping counter), so the target σ is GalSim's own: measured against GalSim 2.8.5
+//! (`shared/tests/galsim_reference.rs`) to ≤ 3e-8 relative ('azgauss'; 'gauss' to 1e-10), and
+//! the five images to ≤ 5e-7 of the peak. What remains different: the Lanczos FT is tabulated
+//! differently, the Lanczos factor and the stamp-centre phase are applied on the grid before
+//! Quintic interpolation (GalSim applies them after), sheared frequencies are read by two 1-D
+//! Quintic passes instead of GalSim's 2-D Quintic, and the galaxy grid is `2·n_out` (GalSim
+//! pads the galaxy stamp 4×, e.g. 192 instead of 256 for 48-pixel stamps).
 //!
 //! **Speed** (`cargo test -p shearfarm --release --lib metacal::tests_grid:: -- --ignored
 //! --nocapture --test-threads 1`; thread CPU time on the shared 2-core VM under load ~7, where a

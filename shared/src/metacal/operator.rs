@@ -11,9 +11,10 @@
 //! Nyquist are folded back (GalSim's `wrap`). The operator is real-linear and maps real
 //! images to real images, so real and imaginary parts of `z` go through independently.
 //!
-//! `D` is tabulated once on the `n_pad = 2·n_out` grid (for a 64-pixel stamp: 4× padding,
-//! like GalSim) and read at the sheared frequencies with the Quintic kernel; the `maxk` cut is
-//! applied exactly at each sheared frequency, not on the grid.
+//! `Z` is tabulated on the `n_pad = 2·n_out` grid (for a 64-pixel stamp: 4× padding, like
+//! GalSim), `P` on GalSim's own padded PSF grid (`goodFFTSize(4·max side)`), and both are read
+//! at the sheared frequencies with the Quintic kernel; the `maxk` cut is applied exactly at
+//! each sheared frequency, not on the grid.
 
 use super::TargetPsf;
 use super::interp_sizes::{galsim_pad_size, interpolated_maxk_pixel, interpolated_stepk};
