@@ -176,3 +176,75 @@ fn numpy_sum_basic() {
     let w = [0.1, 0.2, 0.3];
     assert_eq!(numpy_sum(&w), 0.1 + 0.2 + 0.3);
 }
+
+/// Odd PSF stamps (centred on a pixel), which the reference files do not cover: a
+/// point-sampled round Gaussian `exp(−(Δr² + Δc²)/(2s²))/(2πs²)` about pixel `(n/2, n/2)`.
+/// Reference values from GalSim 2.8.5 on the same pixels (`InterpolatedImage(image,
+/// x_interpolant='lanczos15')`, its `.stepk` and `.maxk`, and the target σ of
+/// `scripts/galsim_reference.py`'s `gauss_target_sigma` / `azgauss_target_sigma`):
+/// `(n, s px, WCS, stepk, maxk, σ gauss, σ azgauss)`. The first is undersampled so much
+/// (σ = 0.077″ at 0.11″) that maxk exceeds Nyquist (GalSim's ring n/2 is above threshold) and
+/// the 'gauss' crossing lies in the corners of the k-image.
+#[test]
+fn odd_stamps_match_galsim() {
+    type Case = (usize, f64, [f64; 4], f64, f64, f64, f64);
+    // WCS as (dudcol, dudrow, dvdcol, dvdrow) = GalSim (dudx, dudy, dvdx, dvdy).
+    let cases: [Case; 3] = [
+        (
+            33,
+            0.7,
+            [0.11, 0.0, 0.0, 0.11],
+            1.8780896391858621,
+            28.857432518769876,
+            0.08622585983517987,
+            0.08485348870989592,
+        ),
+        (
+            25,
+            1.6,
+            [0.2580, 0.0300, -0.0450, 0.2700],
+            0.7649925748097793,
+            8.529064543532808,
+            0.4996258580960503,
+            0.4920863018789666,
+        ),
+        (
+            31,
+            2.2,
+            [0.263, 0.0, 0.0, 0.263],
+            0.7122752579002004,
+            6.532541758296266,
+            0.663423792640164,
+            0.6675452114964062,
+        ),
+    ];
+    for (n, s, w, stepk, maxk, sg, sa) in cases {
+        let h = (n / 2) as f64;
+        let px: Vec<f64> = (0..n * n)
+            .map(|i| {
+                let (r, c) = ((i / n) as f64 - h, (i % n) as f64 - h);
+                (-0.5 * (r * r + c * c) / (s * s)).exp() / (2.0 * std::f64::consts::PI * s * s)
+            })
+            .collect();
+        let j = Jacobian::new(h, h, w[3], w[2], w[1], w[0]);
+        let (smaj, smin) = singular_values(jt(&j));
+        let got_stepk = interpolated_stepk(&px, n, n, smin);
+        let np = galsim_pad_size(n, n);
+        let z: Vec<_> = px.iter().map(|&v| C64::new(v, 0.0)).collect();
+        let got_maxk =
+            interpolated_maxk_pixel(&padded_dft(&z, n, n, np, false), np, numpy_sum(&px)) / smaj;
+        let g = build_psf(&px, n, n, &j, TargetPsf::Gauss, true).unwrap();
+        let a = build_psf(&px, n, n, &j, TargetPsf::AzGauss, true).unwrap();
+        println!(
+            "odd {n}: stepk {got_stepk} vs {stepk}, maxk {got_maxk} vs {maxk}, gauss {} vs {sg} ({:.2e}), azgauss {} vs {sa} ({:.2e})",
+            g.sigma_t,
+            rel(g.sigma_t, sg),
+            a.sigma_t,
+            rel(a.sigma_t, sa)
+        );
+        assert!(rel(got_stepk, stepk) < 1e-12, "{n} stepk");
+        assert!(rel(got_maxk, maxk) < 1e-12, "{n} maxk");
+        assert!(rel(g.sigma_t, sg) < 1e-6, "{n} gauss sigma");
+        assert!(rel(a.sigma_t, sa) < 1e-6, "{n} azgauss sigma");
+    }
+}
