@@ -84,10 +84,16 @@ impl MeasureConfig {
     /// Checks the configuration; errors name the field.
     pub fn validate(&self) -> crate::Result<()> {
         let bad = |field: &str, message: &str| {
-            Err(crate::Error::Config { field: field.into(), message: message.into() })
+            Err(crate::Error::Config {
+                field: field.into(),
+                message: message.into(),
+            })
         };
         if !(self.metacal.step > 0.0 && self.metacal.step < 0.2) {
-            return bad("measure.metacal.step", "must be in (0, 0.2); ngmix uses 0.01");
+            return bad(
+                "measure.metacal.step",
+                "must be in (0, 0.2); ngmix uses 0.01",
+            );
         }
         if self.ntry == 0 {
             return bad("measure.ntry", "must be at least 1");
@@ -104,7 +110,11 @@ impl MeasureConfig {
 
 /// Measures all five metacal types of one object. Failures are flags on the measurements,
 /// never panics: a metacal failure flags every type with `METACAL_FAILURE`.
-pub fn measure_object(obs: &MultiBandObsList, cfg: &MeasureConfig, rng: &mut SfRng) -> [ShapeMeasurement; 5] {
+pub fn measure_object(
+    obs: &MultiBandObsList,
+    cfg: &MeasureConfig,
+    rng: &mut SfRng,
+) -> [ShapeMeasurement; 5] {
     let flagged = |f: u32| {
         let mut m = [ShapeMeasurement::default(); 5];
         for x in &mut m {
@@ -234,7 +244,11 @@ fn psf_t_of(obs: &Observation) -> f64 {
             srr += w * (u * u + v * v);
         }
     }
-    if s > 0.0 && srr > 0.0 { srr / s } else { obs.psf.jacobian.area() }
+    if s > 0.0 && srr > 0.0 {
+        srr / s
+    } else {
+        obs.psf.jacobian.area()
+    }
 }
 
 fn measure_lm(
@@ -295,7 +309,11 @@ fn measure_lm(
 }
 
 fn nan_measure(f: u32) -> ShapeMeasurement {
-    ShapeMeasurement { g: [f64::NAN; 2], flags: f, ..Default::default() }
+    ShapeMeasurement {
+        g: [f64::NAN; 2],
+        flags: f,
+        ..Default::default()
+    }
 }
 
 fn measure_admom(mb: &MultiBandObsList, guess: &Guess, rng: &mut SfRng) -> ShapeMeasurement {
@@ -304,11 +322,19 @@ fn measure_admom(mb: &MultiBandObsList, guess: &Guess, rng: &mut SfRng) -> Shape
     let a = fit::admom(obs, guess.t + p.t.max(0.0), rng);
     ShapeMeasurement {
         g: a.g,
-        g_cov: [a.e_err[0] * a.e_err[0] / 4.0, 0.0, a.e_err[1] * a.e_err[1] / 4.0],
+        g_cov: [
+            a.e_err[0] * a.e_err[0] / 4.0,
+            0.0,
+            a.e_err[1] * a.e_err[1] / 4.0,
+        ],
         t: a.t,
         t_err: a.t_err,
         flux: a.flux,
-        flux_err: if a.s2n > 0.0 { a.flux / a.s2n } else { f64::NAN },
+        flux_err: if a.s2n > 0.0 {
+            a.flux / a.s2n
+        } else {
+            f64::NAN
+        },
         s2n: a.s2n,
         psf_g: p.g,
         psf_t: p.t,
@@ -343,7 +369,11 @@ mod tests {
     }
 
     fn oracle_config(psf_model: PsfModel) -> MeasureConfig {
-        let mut cfg = MeasureConfig { psf_model, use_priors: false, ..MeasureConfig::default() };
+        let mut cfg = MeasureConfig {
+            psf_model,
+            use_priors: false,
+            ..MeasureConfig::default()
+        };
         cfg.metacal.fixnoise = false;
         cfg
     }
@@ -364,18 +394,30 @@ mod tests {
         assert!((r11 - 0.99958).abs() < 1e-3, "R11 = {r11}");
         assert!((r22 - 1.00038).abs() < 1e-3, "R22 = {r22}");
         assert!(g[1].abs() < 1e-4, "g2 = {}", g[1]);
-        eprintln!("oracle: g = {g:?}, R11 = {r11:.6}, R22 = {r22:.6}, g1/R11 = {:.6}", g[0] / r11);
+        eprintln!(
+            "oracle: g = {g:?}, R11 = {r11:.6}, R22 = {r22:.6}, g1/R11 = {:.6}",
+            g[0] / r11
+        );
     }
 
     #[test]
     fn psf_target_equals_fit() {
         let mb = oracle_obs((0.02, -0.01));
-        let a = measure_object(&mb, &oracle_config(PsfModel::Target), &mut SfRng::from_seed(1));
+        let a = measure_object(
+            &mb,
+            &oracle_config(PsfModel::Target),
+            &mut SfRng::from_seed(1),
+        );
         let b = measure_object(&mb, &oracle_config(PsfModel::Fit), &mut SfRng::from_seed(1));
         for t in 0..5 {
             assert_eq!(b[t].flags, 0);
             for i in 0..2 {
-                assert!((a[t].g[i] - b[t].g[i]).abs() < 1e-6, "type {t} g{i}: {} vs {}", a[t].g[i], b[t].g[i]);
+                assert!(
+                    (a[t].g[i] - b[t].g[i]).abs() < 1e-6,
+                    "type {t} g{i}: {} vs {}",
+                    a[t].g[i],
+                    b[t].g[i]
+                );
             }
             assert!((a[t].psf_t / b[t].psf_t - 1.0).abs() < 1e-5);
         }
@@ -384,21 +426,36 @@ mod tests {
     #[test]
     fn zero_shear_gives_zero_shape() {
         let mb = oracle_obs((0.0, 0.0));
-        let m = measure_object(&mb, &oracle_config(PsfModel::Target), &mut SfRng::from_seed(2));
-        assert!(m[0].g[0].abs() < 1e-5 && m[0].g[1].abs() < 1e-5, "{:?}", m[0].g);
+        let m = measure_object(
+            &mb,
+            &oracle_config(PsfModel::Target),
+            &mut SfRng::from_seed(2),
+        );
+        assert!(
+            m[0].g[0].abs() < 1e-5 && m[0].g[1].abs() < 1e-5,
+            "{:?}",
+            m[0].g
+        );
     }
 
     #[test]
     fn admom_method_measures_the_shear_sign() {
         let mb = oracle_obs((0.05, 0.0));
-        let cfg = MeasureConfig { method: Method::Admom, ..oracle_config(PsfModel::Target) };
+        let cfg = MeasureConfig {
+            method: Method::Admom,
+            ..oracle_config(PsfModel::Target)
+        };
         let m = measure_object(&mb, &cfg, &mut SfRng::from_seed(3));
         assert_eq!(m[0].flags, 0, "{}", flags::describe(m[0].flags));
         let r11 = (m[1].g[0] - m[2].g[0]) / 0.02;
         // Post-PSF weighted moments: the response is well below 1 but positive, and the
         // calibrated shear recovers the input to the admom accuracy (a few 1e-3 here).
         assert!(r11 > 0.1 && r11 < 1.0, "R11 = {r11}");
-        assert!((m[0].g[0] / r11 - 0.05).abs() < 5e-3, "g1/R11 = {}", m[0].g[0] / r11);
+        assert!(
+            (m[0].g[0] / r11 - 0.05).abs() < 5e-3,
+            "g1/R11 = {}",
+            m[0].g[0] / r11
+        );
     }
 
     #[test]
@@ -414,5 +471,130 @@ mod tests {
         let empty = MultiBandObsList::default();
         let m = measure_object(&empty, &MeasureConfig::default(), &mut SfRng::from_seed(4));
         assert!(m.iter().all(|x| x.flags & flags::BAD_INPUT != 0));
+    }
+}
+
+/// Before/after equivalence check for speed work (not part of the default suite).
+///
+/// `SHEARFARM_PERF_DUMP=/tmp/x.txt cargo test -p shearfarm --lib measure::perf_check -- --ignored`
+/// writes, for 12 `basic-0.02` objects (64×64), every metacal pixel (5 types) and the measured
+/// (g, g_cov, T, flux, nfev, flags); with `SHEARFARM_PERF_REF=/tmp/x.txt` it compares against
+/// such a file and fails if a metacal image moves by more than 1e-12 of its peak or a g by more
+/// than 1e-8.
+#[cfg(test)]
+mod perf_check {
+    use super::*;
+    use crate::job::render_object;
+    use crate::rng::Purpose;
+
+    fn run() -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+        let mut spec = crate::sim::preset("basic-0.02").expect("preset");
+        spec.stamp_override = Some(64);
+        let cfg = MeasureConfig::default();
+        let (mut imgs, mut meas) = (Vec::new(), Vec::new());
+        for i in 0..12u32 {
+            let Ok((obs, _)) = render_object(&spec, 7, 1000, 0, i) else {
+                continue;
+            };
+            let mut rng = SfRng::for_key(7, Purpose::MetacalNoise, &[i as u64]);
+            let Ok(r) = metacal::metacal(&obs, &cfg.metacal, &mut rng) else {
+                continue;
+            };
+            for o in &r.obs {
+                imgs.push(o.image.data().to_vec());
+            }
+            let mut rng = SfRng::for_key(7, Purpose::MetacalNoise, &[i as u64]);
+            let m = measure_object(&MultiBandObsList::single(obs), &cfg, &mut rng);
+            for x in &m {
+                meas.push(vec![
+                    x.g[0],
+                    x.g[1],
+                    x.g_cov[0],
+                    x.g_cov[1],
+                    x.g_cov[2],
+                    x.t,
+                    x.flux,
+                    x.n_iter as f64,
+                    x.flags as f64,
+                ]);
+            }
+        }
+        (imgs, meas)
+    }
+
+    fn write(path: &str, imgs: &[Vec<f64>], meas: &[Vec<f64>]) {
+        use std::fmt::Write;
+        let mut s = String::new();
+        for v in imgs {
+            s.push('I');
+            for x in v {
+                write!(s, " {x:e}").unwrap();
+            }
+            s.push('\n');
+        }
+        for v in meas {
+            s.push('M');
+            for x in v {
+                write!(s, " {x:e}").unwrap();
+            }
+            s.push('\n');
+        }
+        std::fs::write(path, s).unwrap();
+    }
+
+    #[test]
+    #[ignore]
+    fn perf_check() {
+        let (imgs, meas) = run();
+        if let Ok(p) = std::env::var("SHEARFARM_PERF_DUMP") {
+            write(&p, &imgs, &meas);
+        }
+        let Ok(p) = std::env::var("SHEARFARM_PERF_REF") else {
+            return;
+        };
+        let text = std::fs::read_to_string(p).unwrap();
+        let parse = |l: &str| -> Vec<f64> {
+            l[1..]
+                .split_whitespace()
+                .map(|t| t.parse().unwrap())
+                .collect()
+        };
+        let ri: Vec<Vec<f64>> = text
+            .lines()
+            .filter(|l| l.starts_with('I'))
+            .map(parse)
+            .collect();
+        let rm: Vec<Vec<f64>> = text
+            .lines()
+            .filter(|l| l.starts_with('M'))
+            .map(parse)
+            .collect();
+        assert_eq!(ri.len(), imgs.len());
+        assert_eq!(rm.len(), meas.len());
+        let mut worst_img = 0.0f64;
+        let mut bitwise = 0usize;
+        for (a, b) in imgs.iter().zip(&ri) {
+            let peak = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            for (x, y) in a.iter().zip(b) {
+                worst_img = worst_img.max((x - y).abs() / peak);
+                bitwise += (x.to_bits() != y.to_bits()) as usize;
+            }
+        }
+        let (mut worst_g, mut worst_t, mut dnfev) = (0.0f64, 0.0f64, 0i64);
+        for (a, b) in meas.iter().zip(&rm) {
+            assert_eq!(a[8], b[8], "flags");
+            worst_g = worst_g.max((a[0] - b[0]).abs()).max((a[1] - b[1]).abs());
+            worst_t = worst_t.max((a[5] / b[5] - 1.0).abs());
+            dnfev += a[7] as i64 - b[7] as i64;
+        }
+        eprintln!(
+            "images: worst |Δ|/peak {worst_img:e}, {bitwise} pixels not bit-identical; \
+             g: worst |Δg| {worst_g:e}; T: worst rel {worst_t:e}; Σ Δnfev {dnfev}"
+        );
+        assert!(
+            worst_img <= 1e-12,
+            "metacal images moved by {worst_img:e} of the peak"
+        );
+        assert!(worst_g <= 1e-8, "g moved by {worst_g:e}");
     }
 }

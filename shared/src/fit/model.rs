@@ -445,53 +445,21 @@ impl NormalProblem for GaussModel<'_> {
             let pix = &ep.pix;
             let dc = &dcov;
             // local normal equations over columns [v, u, g1, g2, T, F_band]
-            let mut la = [0.0f64; 21];
-            let mut lb = [0.0f64; 6];
             // outside the box the model is 0 and the residual is −d·sqrt(w)
             chi2 += pix.dsq;
-            let comps = &self.comps;
             let fe = self.fe;
-            pix.for_each_in(self.pbox, |i| {
-                let (v, u) = (pix.v[i], pix.u[i]);
-                let mut jr = [0.0f64; 6];
-                for c in comps {
-                    let (dv, du) = (v - c.cv, u - c.cu);
-                    let av = c.ivv * dv + c.ivu * du;
-                    let au = c.ivu * dv + c.iuu * du;
-                    let chi2p = dv * av + du * au;
-                    if chi2p < CHI2_MAX {
-                        let val = c.norm * fe.exp_neg(0.5 * chi2p);
-                        let (avv, avu, auu) = (av * av, 2.0 * av * au, au * au);
-                        jr[0] += val * av;
-                        jr[1] += val * au;
-                        for k in 0..3 {
-                            let q = avv * dc[k][0] + avu * dc[k][1] + auu * dc[k][2];
-                            jr[2 + k] += 0.5 * val * (q - c.tr[k]);
-                        }
-                        jr[5] += val;
-                    }
-                }
-                let ierr = pix.ierr[i];
-                let r = (flux * jr[5] - pix.d[i]) * ierr;
-                let r0 = pix.d[i] * ierr;
-                chi2 += r * r - r0 * r0;
-                if jr[5] == 0.0 {
-                    return;
-                }
-                let fi = flux * ierr;
-                for item in jr.iter_mut().take(5) {
-                    *item *= fi;
-                }
-                jr[5] *= ierr;
-                let mut k = 0;
-                for p in 0..6 {
-                    lb[p] += jr[p] * r;
-                    for q in p..6 {
-                        la[k] += jr[p] * jr[q];
-                        k += 1;
-                    }
-                }
-            });
+            let mut acc = NormalAcc {
+                la: [0.0; 21],
+                lb: [0.0; 6],
+                chi2,
+            };
+            if let [c] = self.comps[..] {
+                acc.pixels(pix, self.pbox, &[c], dc, fe, flux);
+            } else {
+                acc.pixels(pix, self.pbox, &self.comps[..], dc, fe, flux);
+            }
+            chi2 = acc.chi2;
+            let (la, lb) = (acc.la, acc.lb);
             let idx = [0, 1, 2, 3, 4, 5 + ep.band];
             let mut k = 0;
             for p in 0..6 {
@@ -506,6 +474,130 @@ impl NormalProblem for GaussModel<'_> {
             }
         }
         if chi2.is_finite() { Some(chi2) } else { None }
+    }
+}
+
+/// Running sums of one epoch's pixel loop in [`GaussModel`]'s `eval`: the local normal
+/// equations over columns `[v, u, g1, g2, T, F_band]` (upper triangle of `JᵀJ`, `Jᵀr`) and χ².
+struct NormalAcc {
+    la: [f64; 21],
+    lb: [f64; 6],
+    chi2: f64,
+}
+
+/// The component list of the pixel kernel: a fixed-size array (the common one-Gaussian PSF,
+/// so the component loop is unrolled) or a slice.
+trait Comps {
+    fn comps(&self) -> &[Comp];
+}
+impl<const N: usize> Comps for [Comp; N] {
+    #[inline(always)]
+    fn comps(&self) -> &[Comp] {
+        self
+    }
+}
+impl Comps for [Comp] {
+    #[inline(always)]
+    fn comps(&self) -> &[Comp] {
+        self
+    }
+}
+
+impl NormalAcc {
+    /// Adds every kept pixel of `pix` inside `b`, in row-major order (full rows as contiguous
+    /// slices, so the loop carries no bounds checks). The arithmetic per pixel and the order
+    /// of the sums are those of the plain per-index loop.
+    #[inline(always)]
+    fn pixels<C: Comps + ?Sized>(
+        &mut self,
+        pix: &Pixels,
+        b: PixBox,
+        comps: &C,
+        dc: &[[f64; 3]; 3],
+        fe: FastExp,
+        flux: f64,
+    ) {
+        for r in b.r0..b.r1 {
+            let (s, e) = (pix.row_start[r], pix.row_start[r + 1]);
+            if e - s == pix.ncol {
+                let (i0, i1) = (s + b.c0, s + b.c1);
+                let v = &pix.v[i0..i1];
+                let u = &pix.u[i0..i1];
+                let d = &pix.d[i0..i1];
+                let ie = &pix.ierr[i0..i1];
+                for (((&v, &u), &d), &ie) in v.iter().zip(u).zip(d).zip(ie) {
+                    self.pixel(v, u, d, ie, comps.comps(), dc, fe, flux);
+                }
+            } else {
+                for i in s..e {
+                    let c = pix.col[i] as usize;
+                    if c >= b.c0 && c < b.c1 {
+                        self.pixel(
+                            pix.v[i],
+                            pix.u[i],
+                            pix.d[i],
+                            pix.ierr[i],
+                            comps.comps(),
+                            dc,
+                            fe,
+                            flux,
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn pixel(
+        &mut self,
+        v: f64,
+        u: f64,
+        d: f64,
+        ierr: f64,
+        comps: &[Comp],
+        dc: &[[f64; 3]; 3],
+        fe: FastExp,
+        flux: f64,
+    ) {
+        let mut jr = [0.0f64; 6];
+        for c in comps {
+            let (dv, du) = (v - c.cv, u - c.cu);
+            let av = c.ivv * dv + c.ivu * du;
+            let au = c.ivu * dv + c.iuu * du;
+            let chi2p = dv * av + du * au;
+            if chi2p < CHI2_MAX {
+                let val = c.norm * fe.exp_neg(0.5 * chi2p);
+                let (avv, avu, auu) = (av * av, 2.0 * av * au, au * au);
+                jr[0] += val * av;
+                jr[1] += val * au;
+                for k in 0..3 {
+                    let q = avv * dc[k][0] + avu * dc[k][1] + auu * dc[k][2];
+                    jr[2 + k] += 0.5 * val * (q - c.tr[k]);
+                }
+                jr[5] += val;
+            }
+        }
+        let r = (flux * jr[5] - d) * ierr;
+        let r0 = d * ierr;
+        self.chi2 += r * r - r0 * r0;
+        if jr[5] == 0.0 {
+            return;
+        }
+        let fi = flux * ierr;
+        for item in jr.iter_mut().take(5) {
+            *item *= fi;
+        }
+        jr[5] *= ierr;
+        let mut k = 0;
+        for p in 0..6 {
+            self.lb[p] += jr[p] * r;
+            for q in p..6 {
+                self.la[k] += jr[p] * jr[q];
+                k += 1;
+            }
+        }
     }
 }
 

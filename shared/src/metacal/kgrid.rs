@@ -223,113 +223,245 @@ pub(crate) fn ext_grid(
 /// grid column, then along the line. This equals a 1-D interpolation of the grid function
 /// restricted to the line and costs `~6·(columns + points)` per line instead of 36 per point.
 /// Points whose stencil leaves the grid are returned as zero. Calls `sink(m_col, m_row, v)`.
+///
+/// Equivalent to [`MappedPlan::new`] followed by [`MappedPlan::eval`]; callers that evaluate
+/// many grids of one geometry at the same points should keep the plan.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn eval_mapped<T: KVal>(
     grid: &ExtGrid<T>,
     a: [[f64; 2]; 2],
-    (mc0, mc1): (i64, i64),
-    (mr0, mr1): (i64, i64),
+    mc: (i64, i64),
+    mr: (i64, i64),
     inside: impl Fn(f64, f64) -> bool,
-    mut sink: impl FnMut(i64, i64, T),
+    sink: impl FnMut(i64, i64, T),
 ) {
-    // Choose the inner (varying) output axis so that A[0][inner] is the larger entry.
-    let inner_is_col = a[0][0].abs() >= a[0][1].abs();
-    let (ai, ao) = if inner_is_col { (0, 1) } else { (1, 0) };
-    let (ir, or) = if inner_is_col {
-        ((mc0, mc1), (mr0, mr1))
-    } else {
-        ((mr0, mr1), (mc0, mc1))
-    };
-    let s = a[1][ai] / a[0][ai];
-    let (glo, ghi) = ((grid.lo() + 2) as f64, (grid.hi() - 3) as f64);
-    let len = grid.len;
-    let off = grid.off();
-    let mut line: Vec<T> = Vec::with_capacity(len);
-    let mut wbuf: Vec<(i64, [f64; 6])> = Vec::with_capacity(len);
-    let mut pts: Vec<(i64, f64)> = Vec::with_capacity((ir.1 - ir.0 + 1) as usize);
-    // When X does not depend on the outer index, the pass-2 weights are the same on every line.
-    let x_fixed: Option<Vec<(i64, [f64; 6])>> = (a[0][ao] == 0.0).then(|| {
-        (ir.0..=ir.1)
-            .map(|mi| quintic_weights(a[0][ai] * mi as f64))
-            .collect()
-    });
-    for mo in or.0..=or.1 {
-        let t = (a[1][ao] - s * a[0][ao]) * mo as f64;
-        pts.clear();
-        let (mut xmin, mut xmax) = (f64::INFINITY, f64::NEG_INFINITY);
-        for mi in ir.0..=ir.1 {
-            let x = a[0][ai] * mi as f64 + a[0][ao] * mo as f64;
-            let y = a[1][ai] * mi as f64 + a[1][ao] * mo as f64;
-            if !inside(x, y) {
-                continue;
-            }
-            // floor(x) ∈ [glo, ghi]  ⇔  glo ≤ x < ghi + 1
-            if x < glo || x >= ghi + 1.0 || y < glo || y >= ghi + 1.0 {
-                continue;
-            }
-            xmin = xmin.min(x);
-            xmax = xmax.max(x);
-            pts.push((mi, x));
-        }
-        if pts.is_empty() {
-            continue;
-        }
-        let c0 = (xmin.floor() as i64 - 2).max(grid.lo());
-        let c1 = (xmax.floor() as i64 + 3).min(grid.hi());
-        debug_assert!(c1 >= c0);
-        // Pass 1: value on the line at every grid column c0..=c1. Tap rows j0..j0+6 are
-        // constant over runs of columns (the line's slope is small), so each run is six
-        // contiguous multiply-adds over a row segment.
-        let ncols = (c1 - c0 + 1) as usize;
-        line.clear();
-        line.resize(ncols, T::default());
-        wbuf.clear();
-        if s == 0.0 {
-            let jw = quintic_weights(t);
-            wbuf.resize(ncols, jw);
+    MappedPlan::new(grid.n, grid.e, a, mc, mr, inside).eval(grid, sink)
+}
+
+/// One output line of a [`MappedPlan`].
+#[derive(Clone, Debug)]
+struct PlanLine {
+    /// Outer output index.
+    mo: i64,
+    /// Number of grid columns `c0..=c1` the first pass fills.
+    ncols: usize,
+    /// Range of this line's runs in `MappedPlan::runs`.
+    runs: (usize, usize),
+    /// Range of this line's points in `MappedPlan::pts`.
+    pts: (usize, usize),
+}
+
+/// A run of first-pass columns sharing the tap rows `j0..j0+6`.
+#[derive(Clone, Copy, Debug)]
+struct PlanRun {
+    /// `data` index of (row `j0`, first column of the run).
+    base: usize,
+    /// Line offsets `c..e` of the run.
+    c: usize,
+    e: usize,
+    /// First weight in `MappedPlan::w1`; `wstep` 0 (one weight set for the run) or 1.
+    w: usize,
+    wstep: usize,
+}
+
+/// A second-pass point: output inner index, first tap offset in the line, weights.
+#[derive(Clone, Copy, Debug)]
+struct PlanPt {
+    mi: i64,
+    b: usize,
+    w: [f64; 6],
+}
+
+/// The data-independent part of [`eval_mapped`] for one grid geometry `(n, e)`, map `A`,
+/// output ranges and predicate: which points are kept, the first-pass column ranges, runs and
+/// Quintic weights, and the second-pass weights. [`MappedPlan::eval`] then does only the
+/// multiply-adds, in exactly the order of the direct evaluation (bit-identical results).
+#[derive(Clone, Debug)]
+pub(crate) struct MappedPlan {
+    n: usize,
+    e: usize,
+    len: usize,
+    inner_is_col: bool,
+    max_cols: usize,
+    lines: Vec<PlanLine>,
+    runs: Vec<PlanRun>,
+    w1: Vec<[f64; 6]>,
+    pts: Vec<PlanPt>,
+}
+
+impl MappedPlan {
+    /// Plans the evaluation at `a = A·m` on a grid of padded size `n` and margin `e` (see
+    /// [`eval_mapped`] for the meaning of the arguments).
+    pub(crate) fn new(
+        n: usize,
+        e: usize,
+        a: [[f64; 2]; 2],
+        (mc0, mc1): (i64, i64),
+        (mr0, mr1): (i64, i64),
+        inside: impl Fn(f64, f64) -> bool,
+    ) -> MappedPlan {
+        let len = n + 2 * e;
+        let off = (n / 2 + e) as i64;
+        let (lo, hi) = (-off, len as i64 - 1 - off);
+        // Choose the inner (varying) output axis so that A[0][inner] is the larger entry.
+        let inner_is_col = a[0][0].abs() >= a[0][1].abs();
+        let (ai, ao) = if inner_is_col { (0, 1) } else { (1, 0) };
+        let (ir, or) = if inner_is_col {
+            ((mc0, mc1), (mr0, mr1))
         } else {
-            wbuf.extend((c0..=c1).map(|ac| quintic_weights(s * ac as f64 + t)));
-        }
-        let mut c = 0usize;
-        while c < ncols {
-            let j0 = wbuf[c].0;
-            let mut e = c + 1;
-            while e < ncols && wbuf[e].0 == j0 {
-                e += 1;
+            ((mr0, mr1), (mc0, mc1))
+        };
+        let s = a[1][ai] / a[0][ai];
+        let (glo, ghi) = ((lo + 2) as f64, (hi - 3) as f64);
+        let mut plan = MappedPlan {
+            n,
+            e,
+            len,
+            inner_is_col,
+            max_cols: 0,
+            lines: Vec::new(),
+            runs: Vec::new(),
+            w1: Vec::new(),
+            pts: Vec::new(),
+        };
+        let mut wbuf: Vec<(i64, [f64; 6])> = Vec::with_capacity(len);
+        let mut pts: Vec<(i64, f64)> = Vec::with_capacity((ir.1 - ir.0 + 1).max(0) as usize);
+        // When X does not depend on the outer index, the pass-2 weights are the same on every line.
+        let x_fixed: Option<Vec<(i64, [f64; 6])>> = (a[0][ao] == 0.0).then(|| {
+            (ir.0..=ir.1)
+                .map(|mi| quintic_weights(a[0][ai] * mi as f64))
+                .collect()
+        });
+        for mo in or.0..=or.1 {
+            let t = (a[1][ao] - s * a[0][ao]) * mo as f64;
+            pts.clear();
+            let (mut xmin, mut xmax) = (f64::INFINITY, f64::NEG_INFINITY);
+            for mi in ir.0..=ir.1 {
+                let x = a[0][ai] * mi as f64 + a[0][ao] * mo as f64;
+                let y = a[1][ai] * mi as f64 + a[1][ao] * mo as f64;
+                if !inside(x, y) {
+                    continue;
+                }
+                // floor(x) ∈ [glo, ghi]  ⇔  glo ≤ x < ghi + 1
+                if x < glo || x >= ghi + 1.0 || y < glo || y >= ghi + 1.0 {
+                    continue;
+                }
+                xmin = xmin.min(x);
+                xmax = xmax.max(x);
+                pts.push((mi, x));
             }
-            if j0 >= grid.lo() && j0 + 5 <= grid.hi() {
-                let start = (c0 + c as i64 + off) as usize;
-                let seg = &mut line[c..e];
-                let ws = &wbuf[c..e];
-                for k in 0..6 {
-                    let base = ((j0 + k as i64 + off) as usize) * len + start;
-                    let row = &grid.data[base..base + (e - c)];
-                    if s == 0.0 {
-                        let wk = ws[0].1[k];
-                        for (l, g) in seg.iter_mut().zip(row) {
-                            *l = *l + *g * wk;
-                        }
+            if pts.is_empty() {
+                continue;
+            }
+            let c0 = (xmin.floor() as i64 - 2).max(lo);
+            let c1 = (xmax.floor() as i64 + 3).min(hi);
+            debug_assert!(c1 >= c0);
+            // Pass 1 plan: tap rows j0..j0+6 are constant over runs of columns (the line's
+            // slope is small), so each run is six contiguous row segments.
+            let ncols = (c1 - c0 + 1) as usize;
+            wbuf.clear();
+            if s == 0.0 {
+                let jw = quintic_weights(t);
+                wbuf.resize(ncols, jw);
+            } else {
+                wbuf.extend((c0..=c1).map(|ac| quintic_weights(s * ac as f64 + t)));
+            }
+            let r0 = plan.runs.len();
+            let mut c = 0usize;
+            while c < ncols {
+                let j0 = wbuf[c].0;
+                let mut e = c + 1;
+                while e < ncols && wbuf[e].0 == j0 {
+                    e += 1;
+                }
+                if j0 >= lo && j0 + 5 <= hi {
+                    let start = (c0 + c as i64 + off) as usize;
+                    let w = plan.w1.len();
+                    let wstep = if s == 0.0 {
+                        plan.w1.push(wbuf[c].1);
+                        0
                     } else {
-                        for ((l, g), w) in seg.iter_mut().zip(row).zip(ws) {
-                            *l = *l + *g * w.1[k];
+                        plan.w1.extend(wbuf[c..e].iter().map(|x| x.1));
+                        1
+                    };
+                    plan.runs.push(PlanRun {
+                        base: ((j0 + off) as usize) * len + start,
+                        c,
+                        e,
+                        w,
+                        wstep,
+                    });
+                }
+                c = e;
+            }
+            // Pass 2 plan: along the line.
+            let p0 = plan.pts.len();
+            for &(mi, x) in &pts {
+                let (i0, w) = match &x_fixed {
+                    Some(v) => v[(mi - ir.0) as usize],
+                    None => quintic_weights(x),
+                };
+                let b = (i0 - c0) as usize;
+                assert!(b + 6 <= ncols, "stencil inside the line");
+                plan.pts.push(PlanPt { mi, b, w });
+            }
+            plan.max_cols = plan.max_cols.max(ncols);
+            plan.lines.push(PlanLine {
+                mo,
+                ncols,
+                runs: (r0, plan.runs.len()),
+                pts: (p0, plan.pts.len()),
+            });
+        }
+        plan
+    }
+
+    /// Evaluates `grid` (which must have the planned geometry) at the planned points, calling
+    /// `sink(m_col, m_row, v)` in the order of [`eval_mapped`].
+    pub(crate) fn eval<T: KVal>(&self, grid: &ExtGrid<T>, mut sink: impl FnMut(i64, i64, T)) {
+        assert!(
+            grid.n == self.n && grid.e == self.e && grid.len == self.len,
+            "grid geometry differs from the plan"
+        );
+        let len = self.len;
+        let data = &grid.data[..];
+        let mut line: Vec<T> = vec![T::default(); self.max_cols];
+        for ln in &self.lines {
+            let line = &mut line[..ln.ncols];
+            line.fill(T::default());
+            for run in &self.runs[ln.runs.0..ln.runs.1] {
+                let m = run.e - run.c;
+                let seg = &mut line[run.c..run.e];
+                // six row segments of length m starting at base + k·len
+                let rows = &data[run.base..run.base + 5 * len + m];
+                if run.wstep == 0 {
+                    let w = &self.w1[run.w];
+                    for (j, l) in seg.iter_mut().enumerate() {
+                        let mut acc = T::default();
+                        for (k, wk) in w.iter().enumerate() {
+                            acc = acc + rows[k * len + j] * *wk;
                         }
+                        *l = acc;
+                    }
+                } else {
+                    let ws = &self.w1[run.w..run.w + m];
+                    for (j, (l, w)) in seg.iter_mut().zip(ws).enumerate() {
+                        let mut acc = T::default();
+                        for (k, wk) in w.iter().enumerate() {
+                            acc = acc + rows[k * len + j] * *wk;
+                        }
+                        *l = acc;
                     }
                 }
             }
-            c = e;
-        }
-        // Pass 2: along the line.
-        for &(mi, x) in &pts {
-            let (i0, w) = match &x_fixed {
-                Some(v) => v[(mi - ir.0) as usize],
-                None => quintic_weights(x),
-            };
-            let b = (i0 - c0) as usize;
-            let acc = dot6(&line[b..b + 6], &w);
-            if inner_is_col {
-                sink(mi, mo, acc)
-            } else {
-                sink(mo, mi, acc)
+            let mo = ln.mo;
+            for p in &self.pts[ln.pts.0..ln.pts.1] {
+                let acc = dot6(&line[p.b..p.b + 6], &p.w);
+                if self.inner_is_col {
+                    sink(p.mi, mo, acc)
+                } else {
+                    sink(mo, p.mi, acc)
+                }
             }
         }
     }

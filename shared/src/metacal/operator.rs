@@ -17,8 +17,8 @@
 
 use super::TargetPsf;
 use super::kgrid::{
-    ExtGrid, eval_mapped, ext_grid, good_fft_size, interpolated_maxk, interpolated_stepk, matinv,
-    matmul, padded_dft, singular_values, with_fft,
+    ExtGrid, MappedPlan, eval_mapped, ext_grid, good_fft_size, interpolated_maxk,
+    interpolated_stepk, matinv, matmul, padded_dft, singular_values, with_fft,
 };
 use super::target::{KImage, azgauss_sigma, gauss_sigma};
 use crate::error::{Error, Result};
@@ -158,14 +158,19 @@ pub(crate) struct Reconvolver {
     pub psf_flux: f64,
     mext: i64,
     /// Index maps `a = A_t m` (output index → padded-grid index) per type.
+    #[allow(dead_code)]
     maps: [[[f64; 2]; 2]; 5],
     /// Shears per type.
+    #[allow(dead_code)]
     shears: [(f64, f64); 5],
     /// `H_t` on `[−mext, mext]²`, row-major `[m_row][m_col]`.
     h: [Vec<C64>; 5],
     /// Inside-the-cut predicate parameters: `k = J⁻ᵀ (h_pad a)`, `|k|² ≤ maxk2`.
     jt_inv: [[f64; 2]; 2],
     maxk2: f64,
+    /// Interpolation plans (points, weights) of the stamp grid per sheared type (`None` for
+    /// noshear, which reads grid points directly).
+    plans: [Option<MappedPlan>; 5],
 }
 
 /// Cache key: exact bits of everything a [`Reconvolver`] depends on.
@@ -354,7 +359,14 @@ fn build_reconvolver(
         }
         hv
     });
+    let inside = |x: f64, y: f64| inside_cut(ji, h_pad, maxk2, x, y);
+    let plans: [Option<MappedPlan>; 5] = std::array::from_fn(|t| {
+        let (g1, g2) = shears[t];
+        (g1 != 0.0 || g2 != 0.0)
+            .then(|| MappedPlan::new(n_pad, MARGIN, maps[t], (-mext, mext), (-mext, mext), inside))
+    });
     Reconvolver {
+        plans,
         n_out,
         n_pad,
         nrow,
@@ -422,8 +434,9 @@ impl Reconvolver {
                 let (ic, ir) = (wrap(mc, nn), wrap(mr, nn));
                 acc[ir * n + ic] += v * hv;
             };
-            let (g1, g2) = self.shears[t];
-            if g1 == 0.0 && g2 == 0.0 {
+            if let Some(plan) = &self.plans[t] {
+                plan.eval(&zg, &mut sink);
+            } else {
                 // No shear: the output frequencies are every other tabulated point; read them.
                 let lim = zg.n as i64 / 2 + zg.e as i64 - 1;
                 let r = (self.n_pad / self.n_out) as i64;
@@ -435,15 +448,6 @@ impl Reconvolver {
                         }
                     }
                 }
-            } else {
-                eval_mapped(
-                    &zg,
-                    self.maps[t],
-                    (-mext, mext),
-                    (-mext, mext),
-                    inside,
-                    sink,
-                );
             }
             inverse_to_stamp(acc, n, self.nrow, self.ncol)
         })
