@@ -196,21 +196,23 @@ pub(crate) fn ext_grid(
     };
     let fc = fac(c_col);
     let fr = fac(c_row);
-    let mut data = vec![C64::new(0.0, 0.0); len * len];
-    for ic in 0..len {
-        let ac = ic as i64 - off;
-        let wc = ac.rem_euclid(n as i64) as usize;
-        let col = &dft[wc * n..(wc + 1) * n];
-        // (ir − off) mod n, kept incrementally
-        let mut wr = (-off).rem_euclid(n as i64) as usize;
-        for ir in 0..len {
-            let ar = ir as i64 - off;
-            let v = col[wr] * fc[ic] * fr[ir];
-            data[ir * len + ic] = post(ac, ar, v);
-            wr += 1;
-            if wr == n {
-                wr = 0;
-            }
+    // Row-major fill in storage order (no zero-initialisation; the column-major DFT is read
+    // with stride n, and consecutive rows reuse the same cache lines).
+    let wcol: Vec<usize> = (0..len as i64)
+        .map(|ic| (ic - off).rem_euclid(n as i64) as usize * n)
+        .collect();
+    let mut data = Vec::with_capacity(len * len);
+    // (ir − off) mod n, kept incrementally
+    let mut wr = (-off).rem_euclid(n as i64) as usize;
+    for (ir, &frr) in fr.iter().enumerate() {
+        let ar = ir as i64 - off;
+        for (ic, (&wc, &fcc)) in wcol.iter().zip(&fc).enumerate() {
+            let v = dft[wc + wr] * fcc * frr;
+            data.push(post(ic as i64 - off, ar, v));
+        }
+        wr += 1;
+        if wr == n {
+            wr = 0;
         }
     }
     ExtGrid { n, e, len, data }
