@@ -452,12 +452,15 @@ impl NormalProblem for GaussModel<'_> {
                 la: [0.0; 21],
                 lb: [0.0; 6],
                 chi2,
+                rows: [[0.0; 7]; BLOCK],
+                nrows: 0,
             };
             if let [c] = self.comps[..] {
                 acc.pixels(pix, self.pbox, &[c], dc, fe, flux);
             } else {
                 acc.pixels(pix, self.pbox, &self.comps[..], dc, fe, flux);
             }
+            acc.flush();
             chi2 = acc.chi2;
             let (la, lb) = (acc.la, acc.lb);
             let idx = [0, 1, 2, 3, 4, 5 + ep.band];
@@ -483,6 +486,9 @@ struct NormalAcc {
     la: [f64; 21],
     lb: [f64; 6],
     chi2: f64,
+    /// Buffered scaled Jacobian rows `[J_v, J_u, J_g1, J_g2, J_T, J_F, r]` not yet in `la`, `lb`.
+    rows: [[f64; 7]; BLOCK],
+    nrows: usize,
 }
 
 /// The component list of the pixel kernel: a fixed-size array (the common one-Gaussian PSF,
@@ -590,16 +596,42 @@ impl NormalAcc {
             *item *= fi;
         }
         jr[5] *= ierr;
-        let mut k = 0;
-        for p in 0..6 {
-            self.lb[p] += jr[p] * r;
-            for q in p..6 {
-                self.la[k] += jr[p] * jr[q];
-                k += 1;
-            }
+        self.rows[self.nrows] = [jr[0], jr[1], jr[2], jr[3], jr[4], jr[5], r];
+        self.nrows += 1;
+        if self.nrows == BLOCK {
+            self.flush();
         }
     }
+
+    /// Adds the buffered Jacobian rows into `la`, `lb`. Every accumulator still receives its
+    /// terms in pixel order (the loops only interleave different accumulators), so the sums
+    /// are bit-identical to a per-pixel update.
+    #[inline(always)]
+    fn flush(&mut self) {
+        let rows = &self.rows[..self.nrows];
+        let mut k = 0;
+        for p in 0..6 {
+            let m = 6 - p;
+            let mut acc = [0.0f64; 7];
+            acc[..m].copy_from_slice(&self.la[k..k + m]);
+            acc[6] = self.lb[p];
+            for row in rows {
+                let jp = row[p];
+                for (q, a) in acc[..m].iter_mut().enumerate() {
+                    *a += jp * row[p + q];
+                }
+                acc[6] += jp * row[6];
+            }
+            self.la[k..k + m].copy_from_slice(&acc[..m]);
+            self.lb[p] = acc[6];
+            k += m;
+        }
+        self.nrows = 0;
+    }
 }
+
+/// Jacobian rows buffered by [`NormalAcc`] before they are summed.
+const BLOCK: usize = 64;
 
 #[cfg(test)]
 mod tests {
