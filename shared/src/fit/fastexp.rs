@@ -52,8 +52,11 @@ impl FastExp {
         if t >= NTAB as f64 {
             return 0.0;
         }
-        let k = t as usize;
+        // 0 < t < NTAB here: a signed conversion is one instruction (unsigned ones are not on
+        // x86-64), and the mask only tells the compiler that the index is in range.
+        let k = t as i64;
         let f = (t - k as f64) * (1.0 / STEP_INV);
+        let k = (k as usize) & (NTAB - 1);
         // exp(−f) ≈ Σ_{n≤5} (−f)ⁿ/n!, Horner form.
         let p =
             1.0 - f * (1.0 - f * (0.5 - f * (1.0 / 6.0 - f * (1.0 / 24.0 - f * (1.0 / 120.0)))));
