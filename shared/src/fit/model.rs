@@ -171,6 +171,32 @@ impl Pixels {
         }
     }
 
+    /// Calls `f(v, u, d, ierr)` for every kept pixel inside `b`, in row-major order (full rows
+    /// as contiguous slices, without per-pixel bounds checks).
+    #[inline(always)]
+    pub fn for_each_value_in(&self, b: PixBox, mut f: impl FnMut(f64, f64, f64, f64)) {
+        for r in b.r0..b.r1 {
+            let (s, e) = (self.row_start[r], self.row_start[r + 1]);
+            if e - s == self.ncol {
+                let (i0, i1) = (s + b.c0, s + b.c1);
+                let v = &self.v[i0..i1];
+                let u = &self.u[i0..i1];
+                let d = &self.d[i0..i1];
+                let ie = &self.ierr[i0..i1];
+                for (((&v, &u), &d), &ie) in v.iter().zip(u).zip(d).zip(ie) {
+                    f(v, u, d, ie);
+                }
+            } else {
+                for i in s..e {
+                    let c = self.col[i] as usize;
+                    if c >= b.c0 && c < b.c1 {
+                        f(self.v[i], self.u[i], self.d[i], self.ierr[i]);
+                    }
+                }
+            }
+        }
+    }
+
     /// Calls `f(i)` for every kept pixel index inside `b`, in row-major order.
     #[inline(always)]
     pub fn for_each_in(&self, b: PixBox, mut f: impl FnMut(usize)) {
@@ -355,7 +381,7 @@ impl<'a> GaussModel<'a> {
     #[inline(always)]
     fn model1(&self, v: f64, u: f64) -> f64 {
         let mut m = 0.0;
-        for c in &self.comps {
+        for c in &self.comps[..] {
             let (dv, du) = (v - c.cv, u - c.cu);
             let chi2 = dv * (c.ivv * dv + c.ivu * du) + du * (c.ivu * dv + c.iuu * du);
             if chi2 < CHI2_MAX {
@@ -408,13 +434,13 @@ impl<'a> GaussModel<'a> {
             let pix = &ep.pix;
             // outside the box the model is 0 and the residual is −d·sqrt(w)
             chi2 += pix.dsq;
-            pix.for_each_in(self.pbox, |i| {
-                let m = flux * self.model1(pix.v[i], pix.u[i]);
-                let w = pix.ierr[i] * pix.ierr[i];
-                let r = (m - pix.d[i]) * pix.ierr[i];
-                let r0 = pix.d[i] * pix.ierr[i];
+            pix.for_each_value_in(self.pbox, |v, u, d, ierr| {
+                let m = flux * self.model1(v, u);
+                let w = ierr * ierr;
+                let r = (m - d) * ierr;
+                let r0 = d * ierr;
                 chi2 += r * r - r0 * r0;
-                dmw += pix.d[i] * m * w;
+                dmw += d * m * w;
                 mmw += m * m * w;
             });
         }
