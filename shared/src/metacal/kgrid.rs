@@ -418,6 +418,29 @@ impl MappedPlan {
         plan
     }
 
+    /// The planned output points `(m_col, m_row)`, in evaluation order.
+    pub(crate) fn points(&self) -> impl Iterator<Item = (i64, i64)> + '_ {
+        self.lines.iter().flat_map(move |ln| {
+            self.pts[ln.pts.0..ln.pts.1].iter().map(move |p| {
+                if self.inner_is_col {
+                    (p.mi, ln.mo)
+                } else {
+                    (ln.mo, p.mi)
+                }
+            })
+        })
+    }
+
+    /// Like [`MappedPlan::eval`], but calls `sink(k, v)` with the ordinal `k` of the point in
+    /// [`MappedPlan::points`] order.
+    pub(crate) fn eval_indexed<T: KVal>(&self, grid: &ExtGrid<T>, mut sink: impl FnMut(usize, T)) {
+        let mut k = 0usize;
+        self.eval(grid, |_, _, v| {
+            sink(k, v);
+            k += 1;
+        });
+    }
+
     /// Evaluates `grid` (which must have the planned geometry) at the planned points, calling
     /// `sink(m_col, m_row, v)` in the order of [`eval_mapped`].
     pub(crate) fn eval<T: KVal>(&self, grid: &ExtGrid<T>, mut sink: impl FnMut(i64, i64, T)) {

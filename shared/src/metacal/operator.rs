@@ -171,6 +171,9 @@ pub(crate) struct Reconvolver {
     /// Interpolation plans (points, weights) of the stamp grid per sheared type (`None` for
     /// noshear, which reads grid points directly).
     plans: [Option<MappedPlan>; 5],
+    /// Per planned point (in plan order): `H_t` there and the wrapped output index
+    /// `ir·n_out + ic`.
+    slots: [Vec<(C64, usize)>; 5],
 }
 
 /// Cache key: exact bits of everything a [`Reconvolver`] depends on.
@@ -365,8 +368,20 @@ fn build_reconvolver(
         (g1 != 0.0 || g2 != 0.0)
             .then(|| MappedPlan::new(n_pad, MARGIN, maps[t], (-mext, mext), (-mext, mext), inside))
     });
+    let nn = n_out as i64;
+    let slots: [Vec<(C64, usize)>; 5] = std::array::from_fn(|t| match &plans[t] {
+        None => Vec::new(),
+        Some(plan) => plan
+            .points()
+            .map(|(mc, mr)| {
+                let hv = h[t][(mr + mext) as usize * side + (mc + mext) as usize];
+                (hv, wrap(mr, nn) * n_out + wrap(mc, nn))
+            })
+            .collect(),
+    });
     Reconvolver {
         plans,
+        slots,
         n_out,
         n_pad,
         nrow,
@@ -435,7 +450,11 @@ impl Reconvolver {
                 acc[ir * n + ic] += v * hv;
             };
             if let Some(plan) = &self.plans[t] {
-                plan.eval(&zg, &mut sink);
+                let slots = &self.slots[t];
+                plan.eval_indexed(&zg, |k, v| {
+                    let (hv, i) = slots[k];
+                    acc[i] += v * hv;
+                });
             } else {
                 // No shear: the output frequencies are every other tabulated point; read them.
                 let lim = zg.n as i64 / 2 + zg.e as i64 - 1;
