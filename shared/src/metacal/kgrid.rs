@@ -649,4 +649,38 @@ mod tests {
         // Measured 6.5e-6 (Quintic k-interpolation at 4× padding; GalSim quotes ~1e-5).
         assert!(maxerr < 1e-5, "max error {maxerr}");
     }
+    /// A kept plan evaluates any grid of its geometry exactly as the one-shot path does:
+    /// same points, same order, bit-identical values; `points()` lists them in `eval` order.
+    #[test]
+    fn plan_reuse_is_bit_identical() {
+        let n = 32;
+        let mk = |seed: u64| -> ExtGrid {
+            let mut rng = crate::SfRng::from_seed(seed);
+            let img: Vec<C64> = (0..64)
+                .map(|_| C64::new(rng.normal(), rng.normal()))
+                .collect();
+            let dft = padded_dft(&img, 8, 8, n, false);
+            ext_grid(&dft, n, 6, (3.5, 3.5), |_, _, v| v)
+        };
+        let a = [[2.02, 0.03], [0.01, 1.97]];
+        let inside = |x: f64, y: f64| x * x + y * y < 15.0 * 15.0;
+        let plan = MappedPlan::new(n, 6, a, (-8, 8), (-8, 8), inside);
+        let pts: Vec<(i64, i64)> = plan.points().collect();
+        assert!(pts.len() > 100);
+        for seed in [1, 2] {
+            let g = mk(seed);
+            let mut direct = Vec::new();
+            eval_mapped(&g, a, (-8, 8), (-8, 8), inside, |c, r, v| {
+                direct.push((c, r, v))
+            });
+            let mut planned = Vec::new();
+            plan.eval_indexed(&g, |k, v| planned.push((pts[k].0, pts[k].1, v)));
+            assert_eq!(direct.len(), planned.len());
+            for (d, p) in direct.iter().zip(&planned) {
+                assert_eq!((d.0, d.1), (p.0, p.1));
+                assert_eq!(d.2.re.to_bits(), p.2.re.to_bits());
+                assert_eq!(d.2.im.to_bits(), p.2.im.to_bits());
+            }
+        }
+    }
 }

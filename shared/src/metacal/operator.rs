@@ -156,24 +156,15 @@ pub(crate) struct Reconvolver {
     pub sigma_t: f64,
     /// Sum of the PSF image.
     pub psf_flux: f64,
-    mext: i64,
-    /// Index maps `a = A_t m` (output index → padded-grid index) per type.
-    #[allow(dead_code)]
-    maps: [[[f64; 2]; 2]; 5],
-    /// Shears per type.
-    #[allow(dead_code)]
-    shears: [(f64, f64); 5],
-    /// `H_t` on `[−mext, mext]²`, row-major `[m_row][m_col]`.
-    h: [Vec<C64>; 5],
-    /// Inside-the-cut predicate parameters: `k = J⁻ᵀ (h_pad a)`, `|k|² ≤ maxk2`.
-    jt_inv: [[f64; 2]; 2],
-    maxk2: f64,
     /// Interpolation plans (points, weights) of the stamp grid per sheared type (`None` for
     /// noshear, which reads grid points directly).
     plans: [Option<MappedPlan>; 5],
     /// Per planned point (in plan order): `H_t` there and the wrapped output index
     /// `ir·n_out + ic`.
     slots: [Vec<(C64, usize)>; 5],
+    /// For the unplanned (noshear) type: the grid points read directly, as
+    /// (stamp-grid data index, `H_t`, wrapped output index), in output order.
+    direct: [Vec<(usize, C64, usize)>; 5],
 }
 
 /// Cache key: exact bits of everything a [`Reconvolver`] depends on.
@@ -379,9 +370,30 @@ fn build_reconvolver(
             })
             .collect(),
     });
+    // Noshear: the output frequencies are every other tabulated point of the stamp grid.
+    let (zoff, zlen) = ((n_pad / 2 + MARGIN) as i64, n_pad + 2 * MARGIN);
+    let lim = zoff - 1;
+    let rr = (n_pad / n_out) as i64;
+    let direct: [Vec<(usize, C64, usize)>; 5] = std::array::from_fn(|t| {
+        let mut v = Vec::new();
+        if plans[t].is_none() {
+            for mr in -mext..=mext {
+                for mc in -mext..=mext {
+                    let (x, y) = (rr * mc, rr * mr);
+                    if x.abs() <= lim && y.abs() <= lim && inside(x as f64, y as f64) {
+                        let gi = ((y + zoff) as usize) * zlen + (x + zoff) as usize;
+                        let hv = h[t][(mr + mext) as usize * side + (mc + mext) as usize];
+                        v.push((gi, hv, wrap(mr, nn) * n_out + wrap(mc, nn)));
+                    }
+                }
+            }
+        }
+        v
+    });
     Reconvolver {
         plans,
         slots,
+        direct,
         n_out,
         n_pad,
         nrow,
@@ -389,12 +401,6 @@ fn build_reconvolver(
         sigma,
         sigma_t: psf.sigma_t,
         psf_flux: psf.flux,
-        mext,
-        maps,
-        shears,
-        h,
-        jt_inv: ji,
-        maxk2,
     }
 }
 
@@ -434,21 +440,9 @@ impl Reconvolver {
             (self.nrow as f64 - 1.0) / 2.0,
         );
         let zg = ext_grid(&dft, self.n_pad, MARGIN, cent, |_, _, v| v);
-        let h_pad = 2.0 * PI / self.n_pad as f64;
-        let (ji, maxk2) = (self.jt_inv, self.maxk2);
-        let inside = |x: f64, y: f64| inside_cut(ji, h_pad, maxk2, x, y);
-        let mext = self.mext;
-        let side = (2 * mext + 1) as usize;
         let n = self.n_out;
-        let nn = n as i64;
         std::array::from_fn(|t| {
-            let h = &self.h[t];
             let mut acc = vec![C64::new(0.0, 0.0); n * n]; // row-major [m_row][m_col], wrapped
-            let mut sink = |mc: i64, mr: i64, v: C64| {
-                let hv = h[(mr + mext) as usize * side + (mc + mext) as usize];
-                let (ic, ir) = (wrap(mc, nn), wrap(mr, nn));
-                acc[ir * n + ic] += v * hv;
-            };
             if let Some(plan) = &self.plans[t] {
                 let slots = &self.slots[t];
                 plan.eval_indexed(&zg, |k, v| {
@@ -456,16 +450,8 @@ impl Reconvolver {
                     acc[i] += v * hv;
                 });
             } else {
-                // No shear: the output frequencies are every other tabulated point; read them.
-                let lim = zg.n as i64 / 2 + zg.e as i64 - 1;
-                let r = (self.n_pad / self.n_out) as i64;
-                for mr in -mext..=mext {
-                    for mc in -mext..=mext {
-                        let (x, y) = (r * mc, r * mr);
-                        if x.abs() <= lim && y.abs() <= lim && inside(x as f64, y as f64) {
-                            sink(mc, mr, zg.get(x, y));
-                        }
-                    }
+                for &(gi, hv, i) in &self.direct[t] {
+                    acc[i] += zg.data[gi] * hv;
                 }
             }
             inverse_to_stamp(acc, n, self.nrow, self.ncol)
