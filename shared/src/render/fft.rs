@@ -537,26 +537,36 @@ pub fn draw_fft_profiles(
         mi[1][0] * ow[0] + mi[1][1] * ow[1],
     ];
     let (jk, dq) = (g.jk, g.dq);
-    let ex: Vec<f64> = (-jk..=jk)
-        .map(|j| flux * (-0.5 * cxx * (j as f64 * dq).powi(2)).exp())
-        .collect();
-    let ey: Vec<f64> = (-jk..=jk)
-        .map(|j| (-0.5 * cyy * (j as f64 * dq).powi(2)).exp())
-        .collect();
     let diag = cxy.abs() <= 1e-15 * (cxx + cyy);
+    // Per-axis exponents. The diagonal case multiplies per-axis tables; with a cross term the
+    // factors e^{−cxx qx²/2}·e^{−cxy qx qy} can underflow and overflow (0·∞ = NaN for very
+    // elongated, diagonal objects), so the whole exponent is evaluated at once there.
+    let ax: Vec<f64> = (-jk..=jk)
+        .map(|j| -0.5 * cxx * (j as f64 * dq).powi(2))
+        .collect();
+    let ay: Vec<f64> = (-jk..=jk)
+        .map(|j| -0.5 * cyy * (j as f64 * dq).powi(2))
+        .collect();
+    let ex: Vec<f64> = ax.iter().map(|a| flux * a.exp()).collect();
+    let ey: Vec<f64> = ay.iter().map(|a| a.exp()).collect();
+    // A column can be skipped when even its largest value (over qy) underflows: for the
+    // correlated form that maximum is e^{−qx² (cxx − cxy²/cyy)/2}, not e^{−cxx qx²/2}.
+    let cond = if diag { cxx } else { cxx - cxy * cxy / cyy };
+    let col_max: Vec<f64> = (-jk..=jk)
+        .map(|j| flux * (-0.5 * cond * (j as f64 * dq).powi(2)).exp())
+        .collect();
     render_grid(
         &g,
         nrow,
         ncol,
         add_pixel,
         p0,
-        |ix| ex[ix] == 0.0,
+        |ix| col_max[ix] == 0.0,
         |ix, iy, qx, qy| {
-            let v = ex[ix] * ey[iy];
-            let v = if diag || v == 0.0 {
-                v
+            let v = if diag {
+                ex[ix] * ey[iy]
             } else {
-                v * (-cxy * qx * qy).exp()
+                flux * (ax[ix] + ay[iy] - cxy * qx * qy).exp()
             };
             Complex64::new(v, 0.0)
         },

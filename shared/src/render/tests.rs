@@ -485,3 +485,29 @@ fn kvalue_timing() {
         );
     }
 }
+
+/// Regression: a very elongated Gaussian along a diagonal (|g| = 0.75, g2-dominated) drawn by
+/// the Gaussian fast path gave NaN everywhere (e^{−cxx q²/2} underflowing to 0 times
+/// e^{−cxy qx qy} overflowing to ∞). It must agree with the generic k-space path.
+#[test]
+fn gaussian_fast_path_handles_strongly_correlated_shapes() {
+    let jac = Jacobian::from_scale(31.5 + 0.408, 31.5 - 0.092, 0.11);
+    let gal = Profile::gaussian_hlr(1.0, 5358.0)
+        .shear(-0.0977, 0.7426)
+        .shear(0.02, 0.0);
+    let psf = Profile::gaussian_hlr(0.089, 1.0);
+    let a = draw_fft(&[&gal, &psf], 64, 64, &jac, true).unwrap();
+    let b = draw_fft_profiles(&[&gal, &psf], 64, 64, &jac, true).unwrap();
+    assert!(b.all_finite());
+    let peak = a.max();
+    let worst = a
+        .data()
+        .iter()
+        .zip(b.data())
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        worst < 1e-9 * peak,
+        "fast path differs by {worst} (peak {peak})"
+    );
+}
