@@ -1,1 +1,157 @@
-fn main() {}
+//! `shearfarm-worker`: command-line arguments and logging; everything else is in the library.
+
+use anyhow::Context;
+use clap::Parser;
+use shearfarm_worker::compute::FaultInjection;
+use shearfarm_worker::conn::TlsSettings;
+use shearfarm_worker::{WorkerConfig, signals};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+/// The stateless shearfarm worker: leases jobs from a coordinator, measures their objects in
+/// parallel and streams the shape rows back.
+///
+/// SIGTERM or SIGINT: stop leasing, finish the current job within --drain-grace or give it back,
+/// exit 0. A second signal exits at once.
+#[derive(Parser, Debug)]
+#[command(name = "shearfarm-worker", version)]
+struct Args {
+    /// Coordinator URL, e.g. http://127.0.0.1:50051 (https:// needs --tls-ca).
+    #[arg(long, env = "SHEARFARM_COORDINATOR")]
+    coordinator: String,
+    /// Compute threads [default: the CPUs available to this process].
+    #[arg(long)]
+    threads: Option<usize>,
+    /// File holding the bearer token (else $SHEARFARM_TOKEN, else no token).
+    #[arg(long, env = "SHEARFARM_TOKEN_FILE")]
+    token_file: Option<PathBuf>,
+    /// Stop after this many jobs.
+    #[arg(long)]
+    max_jobs: Option<u64>,
+    /// Exit 0 when the coordinator reports the campaign finished.
+    #[arg(long)]
+    exit_when_idle: bool,
+    /// Seconds the current job may still run after SIGTERM before it is given back.
+    #[arg(long, default_value_t = 30.0)]
+    drain_grace: f64,
+    /// Exit with an error when the coordinator has been unreachable this many seconds.
+    #[arg(long)]
+    give_up_after: Option<f64>,
+    /// Rows per upload batch.
+    #[arg(long, default_value_t = 1000)]
+    batch_rows: usize,
+    /// PEM file of the CA of the coordinator's TLS certificate.
+    #[arg(long)]
+    tls_ca: Option<PathBuf>,
+    /// Server name to verify in the coordinator's certificate [default: the URL's host].
+    #[arg(long)]
+    tls_domain: Option<String>,
+    /// Log as JSON lines (filter with RUST_LOG, default info).
+    #[arg(long)]
+    log_json: bool,
+    /// Testing: sleep this many milliseconds after each object.
+    #[arg(long, hide = true, default_value_t = 0)]
+    fault_delay_ms: u64,
+    /// Testing: panic when measuring VARIANT:OBJECT.
+    #[arg(long, hide = true)]
+    fault_panic_at: Option<String>,
+}
+
+fn init_logging(json: bool) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    if json {
+        builder.json().init();
+    } else {
+        builder.init();
+    }
+}
+
+fn config(args: &Args) -> anyhow::Result<WorkerConfig> {
+    let mut cfg = WorkerConfig::new(args.coordinator.clone());
+    cfg.threads = args.threads;
+    cfg.token = match &args.token_file {
+        Some(f) => Some(
+            std::fs::read_to_string(f)
+                .with_context(|| format!("reading the token file {}", f.display()))?
+                .trim()
+                .to_string(),
+        ),
+        None => std::env::var("SHEARFARM_TOKEN")
+            .ok()
+            .filter(|t| !t.is_empty()),
+    };
+    if let Some(ca) = &args.tls_ca {
+        let ca_pem =
+            std::fs::read(ca).with_context(|| format!("reading the CA file {}", ca.display()))?;
+        cfg.tls = Some(TlsSettings {
+            ca_pem,
+            domain: args.tls_domain.clone(),
+        });
+    }
+    cfg.max_jobs = args.max_jobs;
+    cfg.exit_when_idle = args.exit_when_idle;
+    anyhow::ensure!(
+        args.drain_grace >= 0.0,
+        "--drain-grace must be non-negative"
+    );
+    cfg.drain_grace = Duration::from_secs_f64(args.drain_grace);
+    cfg.give_up_after = args.give_up_after.map(Duration::from_secs_f64);
+    anyhow::ensure!(args.batch_rows > 0, "--batch-rows must be at least 1");
+    cfg.batch_rows = args.batch_rows;
+    let panic_at = match &args.fault_panic_at {
+        None => None,
+        Some(s) => {
+            let (v, o) = s
+                .split_once(':')
+                .context("--fault-panic-at takes VARIANT:OBJECT")?;
+            Some((v.parse()?, o.parse()?))
+        }
+    };
+    cfg.faults = FaultInjection {
+        delay_per_row: Duration::from_millis(args.fault_delay_ms),
+        panic_at,
+    };
+    Ok(cfg)
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    init_logging(args.log_json);
+    let cfg = match config(&args) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("shearfarm-worker: {e:#}");
+            return ExitCode::from(2);
+        }
+    };
+    let rt = match tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("shearfarm-worker: cannot start the runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let result = rt.block_on(async {
+        let shutdown = signals::from_signals().context("installing signal handlers")?;
+        shearfarm_worker::run(cfg, shutdown)
+            .await
+            .map_err(anyhow::Error::from)
+    });
+    match result {
+        Ok(_) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e:#}");
+            eprintln!("shearfarm-worker: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,310 @@
+//! Measuring a job's objects: the only file of the worker that calls the science core.
+//!
+//! A job is the list of `(variant, object)` pairs of its [`JobSpec`], enumerated by a row index
+//! `i` in `0..spec.n_rows()` (object-major: every variant of object 0, then object 1, ...), so the
+//! list itself is never materialised. The pairs are measured in parallel on a dedicated rayon
+//! pool — never on the tokio runtime's threads — and every row is pushed into a bounded channel
+//! with `blocking_send`: when the uploader falls behind, the compute threads block, so the rows
+//! in memory are bounded by the pool size plus the channel capacity, not by the region size.
+
+use shearfarm::ShapeRow;
+use shearfarm::job::JobSpec;
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+use tokio::sync::{mpsc, oneshot};
+
+/// Shared, lock-free state of one running job: rows produced so far and a cancel flag.
+#[derive(Debug, Default)]
+pub struct JobProgress {
+    rows_done: AtomicU64,
+    cancelled: AtomicBool,
+}
+
+impl JobProgress {
+    /// Rows measured so far (not necessarily uploaded yet).
+    pub fn rows_done(&self) -> u64 {
+        self.rows_done.load(Ordering::Relaxed)
+    }
+
+    /// Asks the compute threads to stop at the next object.
+    pub fn cancel(&self) {
+        self.cancelled.store(true, Ordering::Relaxed);
+    }
+
+    /// Whether [`cancel`](Self::cancel) was called.
+    pub fn is_cancelled(&self) -> bool {
+        self.cancelled.load(Ordering::Relaxed)
+    }
+}
+
+/// Why a job's computation did not produce all its rows.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ComputeError {
+    /// The measurement of one object panicked or failed: a job error, reported with `Fail`.
+    #[error("measuring variant {variant} object {object} failed: {message}")]
+    Measurement {
+        /// Variant index within the campaign.
+        variant: usize,
+        /// Object index within the region.
+        object: u32,
+        /// The panic or error message.
+        message: String,
+    },
+    /// The job was cancelled (lease lost, shutdown) or the row receiver went away.
+    #[error("cancelled")]
+    Cancelled,
+}
+
+/// Test and demo knobs. Not for production use.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FaultInjection {
+    /// Sleep this long after measuring each object (makes jobs slow enough to kill mid-way).
+    pub delay_per_row: Duration,
+    /// Panic instead of measuring this `(variant, object)` in every job.
+    pub panic_at: Option<(usize, u32)>,
+}
+
+/// The `(variant, object)` pair of row index `i` of a job with `n_objects` objects and
+/// `n_variants` variants (object-major order).
+///
+/// # Panics
+/// If `n_variants` is zero.
+pub fn row_item(i: u64, n_variants: usize) -> (usize, u32) {
+    let nv = n_variants as u64;
+    ((i % nv) as usize, (i / nv) as u32)
+}
+
+/// Measures one object, turning a panic in the science code into a [`ComputeError`].
+pub fn measure_one(
+    spec: &JobSpec,
+    variant: usize,
+    object: u32,
+    faults: &FaultInjection,
+) -> Result<ShapeRow, ComputeError> {
+    let result = catch_unwind(AssertUnwindSafe(|| {
+        if faults.panic_at == Some((variant, object)) {
+            panic!("injected fault at variant {variant} object {object}");
+        }
+        shearfarm::job::measure_object(spec, variant, object)
+    }));
+    if !faults.delay_per_row.is_zero() {
+        std::thread::sleep(faults.delay_per_row);
+    }
+    result.map_err(|payload| ComputeError::Measurement {
+        variant,
+        object,
+        message: panic_message(&*payload),
+    })
+}
+
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    if let Some(s) = payload.downcast_ref::<&str>() {
+        format!("panic: {s}")
+    } else if let Some(s) = payload.downcast_ref::<String>() {
+        format!("panic: {s}")
+    } else {
+        "panic with a non-string payload".to_string()
+    }
+}
+
+/// Measures every row of `spec` on `pool`, sending each row into `rows` as soon as it is
+/// ready (in completion order). Returns at once; the receiver gets `Ok(())` once every row
+/// was sent, or the first error (after which no more rows are sent and `rows` is dropped).
+///
+/// The rows sender is dropped when the computation ends, so the consumer sees the channel
+/// close; it must then read the result to tell success from failure.
+pub fn spawn_job(
+    pool: &rayon::ThreadPool,
+    spec: Arc<JobSpec>,
+    rows: mpsc::Sender<ShapeRow>,
+    progress: Arc<JobProgress>,
+    faults: FaultInjection,
+) -> oneshot::Receiver<Result<(), ComputeError>> {
+    let (done_tx, done_rx) = oneshot::channel();
+    let span = tracing::Span::current();
+    pool.spawn(move || {
+        let _entered = span.enter();
+        let result = measure_all(&spec, &rows, &progress, &faults);
+        drop(rows);
+        let _ = done_tx.send(result);
+    });
+    done_rx
+}
+
+/// Measures every row of `spec` in parallel on the current rayon pool, sending rows into
+/// `rows`. Blocks the calling thread; call it from a rayon pool thread, never from the tokio
+/// runtime.
+pub fn measure_all(
+    spec: &JobSpec,
+    rows: &mpsc::Sender<ShapeRow>,
+    progress: &JobProgress,
+    faults: &FaultInjection,
+) -> Result<(), ComputeError> {
+    use rayon::prelude::*;
+    let nv = spec.variants.len();
+    if nv == 0 || spec.n_objects == 0 {
+        return Ok(());
+    }
+    (0..spec.n_rows()).into_par_iter().try_for_each(|i| {
+        if progress.is_cancelled() {
+            return Err(ComputeError::Cancelled);
+        }
+        let (variant, object) = row_item(i, nv);
+        let row = match measure_one(spec, variant, object, faults) {
+            Ok(row) => row,
+            Err(e) => {
+                // Stop the other threads quickly: the job has failed.
+                progress.cancel();
+                return Err(e);
+            }
+        };
+        rows.blocking_send(row)
+            .map_err(|_| ComputeError::Cancelled)?;
+        progress.rows_done.fetch_add(1, Ordering::Relaxed);
+        Ok(())
+    })
+}
+
+/// Measures every row of `spec` sequentially into a vector, in row-index order (reference
+/// runner for tests and benchmarks).
+pub fn measure_all_vec(spec: &JobSpec) -> Vec<ShapeRow> {
+    let nv = spec.variants.len();
+    if nv == 0 {
+        return Vec::new();
+    }
+    (0..spec.n_rows())
+        .map(|i| {
+            let (v, o) = row_item(i, nv);
+            shearfarm::job::measure_object(spec, v, o)
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shearfarm::job::VariantSpec;
+    use shearfarm::measure::MeasureConfig;
+
+    fn spec(n_objects: u32, n_variants: usize) -> JobSpec {
+        let variant = |i: usize| VariantSpec {
+            name: format!("v{i}"),
+            sim: shearfarm::sim::preset("basic-0.02").unwrap(),
+            measure: MeasureConfig::default(),
+        };
+        JobSpec {
+            campaign_seed: 7,
+            region: 42,
+            realisation: 1,
+            n_objects,
+            variants: (0..n_variants).map(variant).collect(),
+        }
+    }
+
+    fn pool(n: usize) -> rayon::ThreadPool {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap()
+    }
+
+    #[test]
+    fn row_items_cover_every_pair_once() {
+        let mut seen = std::collections::HashSet::new();
+        for i in 0..(7 * 3) {
+            assert!(seen.insert(row_item(i, 3)));
+        }
+        assert_eq!(seen.len(), 21);
+        assert!(seen.iter().all(|&(v, o)| v < 3 && o < 7));
+        assert_eq!(row_item(4, 3), (1, 1));
+    }
+
+    #[test]
+    fn parallel_rows_equal_sequential_rows() {
+        let spec = Arc::new(spec(50, 2));
+        let (tx, mut rx) = mpsc::channel(4);
+        let progress = Arc::new(JobProgress::default());
+        let done = spawn_job(
+            &pool(3),
+            spec.clone(),
+            tx,
+            progress.clone(),
+            FaultInjection::default(),
+        );
+        let mut got = Vec::new();
+        while let Some(r) = rx.blocking_recv() {
+            got.push(r);
+        }
+        assert_eq!(done.blocking_recv().unwrap(), Ok(()));
+        assert_eq!(progress.rows_done(), 100);
+        got.sort_by_key(|r| (r.object, r.variant));
+        assert_eq!(got, measure_all_vec(&spec));
+    }
+
+    #[test]
+    fn bounded_channel_blocks_the_producers() {
+        // With nobody reading, at most capacity rows are produced (+ one blocked send per thread).
+        let spec = Arc::new(spec(1000, 1));
+        let (tx, rx) = mpsc::channel(5);
+        let progress = Arc::new(JobProgress::default());
+        let done = spawn_job(
+            &pool(2),
+            spec,
+            tx,
+            progress.clone(),
+            FaultInjection::default(),
+        );
+        std::thread::sleep(Duration::from_millis(200));
+        assert!(
+            progress.rows_done() <= 5,
+            "rows_done = {}",
+            progress.rows_done()
+        );
+        drop(rx);
+        assert_eq!(done.blocking_recv().unwrap(), Err(ComputeError::Cancelled));
+    }
+
+    #[test]
+    fn a_panic_becomes_a_measurement_error() {
+        let spec = Arc::new(spec(200, 2));
+        let (tx, mut rx) = mpsc::channel(1000);
+        let faults = FaultInjection {
+            panic_at: Some((1, 17)),
+            ..Default::default()
+        };
+        let done = spawn_job(&pool(2), spec, tx, Arc::new(JobProgress::default()), faults);
+        while rx.blocking_recv().is_some() {}
+        match done.blocking_recv().unwrap() {
+            Err(ComputeError::Measurement {
+                variant,
+                object,
+                message,
+            }) => {
+                assert_eq!((variant, object), (1, 17));
+                assert!(message.contains("injected fault"), "{message}");
+            }
+            other => panic!("expected a measurement error, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn cancel_stops_the_job() {
+        let spec = Arc::new(spec(100_000, 1));
+        let (tx, mut rx) = mpsc::channel(16);
+        let progress = Arc::new(JobProgress::default());
+        let faults = FaultInjection {
+            delay_per_row: Duration::from_micros(100),
+            ..Default::default()
+        };
+        let done = spawn_job(&pool(2), spec, tx, progress.clone(), faults);
+        for _ in 0..10 {
+            rx.blocking_recv().unwrap();
+        }
+        progress.cancel();
+        while rx.blocking_recv().is_some() {}
+        assert_eq!(done.blocking_recv().unwrap(), Err(ComputeError::Cancelled));
+        assert!(progress.rows_done() < 1000);
+    }
+}

@@ -1,0 +1,683 @@
+//! The worker's main loop: register → lease → compute and upload (with heartbeats) → repeat.
+//!
+//! Everything here is async and light; the measurements run on the compute pool
+//! ([`crate::compute`]). Calls that fail because the coordinator is away are retried with
+//! jittered exponential backoff ([`crate::backoff`]); definite answers (rejected, lost lease)
+//! are logged and the loop moves on. Shutdown ([`crate::signals`]): at `Drain` the loop stops
+//! leasing, lets the current job finish within `drain_grace` or abandons it; at `Immediate` it
+//! cancels the job, abandons it if the coordinator answers within a second, and returns.
+
+use crate::backoff::{Backoff, BackoffConfig};
+use crate::compute::{self, ComputeError, FaultInjection, JobProgress};
+use crate::conn::{self, Client, TlsSettings, is_transient};
+use crate::signals::{Shutdown, ShutdownLevel};
+use crate::upload::{self, Committed, UploadError, UploadPlan};
+use shearfarm::job::JobSpec;
+use shearfarm_proto::JobKey;
+use shearfarm_proto::convert::job::key_from_opt;
+use shearfarm_proto::pb;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::sync::watch;
+use tracing::{Instrument, debug, info, info_span, warn};
+
+/// Worker settings (the command-line flags).
+#[derive(Clone, Debug)]
+pub struct WorkerConfig {
+    /// Coordinator URL, `http://host:port` (or `https://` with [`tls`](Self::tls)).
+    pub coordinator: String,
+    /// Compute threads; `None`: the CPUs available to the process.
+    pub threads: Option<usize>,
+    /// Bearer token sent with every call.
+    pub token: Option<String>,
+    /// TLS settings for an `https://` URL.
+    pub tls: Option<TlsSettings>,
+    /// Stop after this many jobs (committed, duplicate, failed or lost).
+    pub max_jobs: Option<u64>,
+    /// Exit when the coordinator says the campaign is finished (no job will ever come).
+    pub exit_when_idle: bool,
+    /// After a shutdown request, how long the current job may still run before it is
+    /// abandoned.
+    pub drain_grace: Duration,
+    /// Give up (return an error) when no call has reached the coordinator for this long.
+    pub give_up_after: Option<Duration>,
+    /// Rows per upload batch (capped by the coordinator's `max_batch_rows`).
+    pub batch_rows: usize,
+    /// Long-poll wait of one lease call.
+    pub lease_wait: Duration,
+    /// Reconnection backoff.
+    pub backoff: BackoffConfig,
+    /// Tries of one job's upload when the connection fails (each recomputes the job).
+    pub max_upload_tries: u32,
+    /// Host name reported at registration.
+    pub hostname: String,
+    /// Test knobs (slow objects, injected panics). Default: none.
+    pub faults: FaultInjection,
+}
+
+impl WorkerConfig {
+    /// The defaults for a coordinator at `url`.
+    pub fn new(url: impl Into<String>) -> Self {
+        Self {
+            coordinator: url.into(),
+            threads: None,
+            token: None,
+            tls: None,
+            max_jobs: None,
+            exit_when_idle: false,
+            drain_grace: Duration::from_secs(30),
+            give_up_after: None,
+            batch_rows: 1000,
+            lease_wait: Duration::from_secs(10),
+            backoff: BackoffConfig::default(),
+            max_upload_tries: 5,
+            hostname: hostname(),
+            faults: FaultInjection::default(),
+        }
+    }
+}
+
+fn hostname() -> String {
+    std::env::var("HOSTNAME")
+        .ok()
+        .filter(|h| !h.is_empty())
+        .or_else(|| {
+            std::fs::read_to_string("/etc/hostname")
+                .ok()
+                .map(|s| s.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// The number of CPUs available to this process (affinity and cgroup quotas respected).
+pub fn available_threads() -> usize {
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+}
+
+/// What a worker did, returned by [`run`].
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct WorkerStats {
+    /// Jobs leased.
+    pub jobs_leased: u64,
+    /// Jobs whose upload this worker committed.
+    pub jobs_committed: u64,
+    /// Jobs already committed by another attempt (acknowledged as duplicates).
+    pub jobs_duplicate: u64,
+    /// Jobs reported with `Fail` (measurement error).
+    pub jobs_failed: u64,
+    /// Jobs given back with `Abandon` (shutdown, repeated connection failures).
+    pub jobs_abandoned: u64,
+    /// Jobs whose lease was lost or whose upload was rejected.
+    pub jobs_lost: u64,
+    /// Rows committed by this worker.
+    pub rows_committed: u64,
+    /// Calls that failed transiently and were retried.
+    pub transient_errors: u64,
+}
+
+impl WorkerStats {
+    fn jobs_finished(&self) -> u64 {
+        self.jobs_committed + self.jobs_duplicate + self.jobs_failed + self.jobs_lost
+    }
+}
+
+/// A fatal worker error.
+#[derive(Debug, thiserror::Error)]
+pub enum WorkerError {
+    /// Invalid settings.
+    #[error("configuration: {0}")]
+    Config(String),
+    /// The compute pool could not be built.
+    #[error("compute pool: {0}")]
+    Pool(#[from] rayon::ThreadPoolBuildError),
+    /// The coordinator speaks another protocol version.
+    #[error("protocol mismatch: {0}")]
+    Protocol(String),
+    /// The coordinator refused the token.
+    #[error("unauthenticated: {0}")]
+    Unauthenticated(String),
+    /// The coordinator answered an unexpected error.
+    #[error("coordinator error: {0}")]
+    Rpc(tonic::Status),
+    /// No call reached the coordinator for too long.
+    #[error("coordinator unreachable for {0:?}")]
+    CoordinatorGone(Duration),
+}
+
+/// Runs a worker until the campaign finishes (with `exit_when_idle`), `max_jobs` is reached or
+/// `shutdown` fires.
+///
+/// # Errors
+/// See [`WorkerError`]; a drain requested by `shutdown` is not an error.
+pub async fn run(config: WorkerConfig, shutdown: Shutdown) -> Result<WorkerStats, WorkerError> {
+    if config.batch_rows == 0 {
+        return Err(WorkerError::Config("batch_rows must be at least 1".into()));
+    }
+    let threads = config.threads.unwrap_or_else(available_threads).max(1);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(|i| format!("sf-compute-{i}"))
+        .build()?;
+    let client = conn::client(
+        &config.coordinator,
+        config.token.as_deref(),
+        config.tls.as_ref(),
+    )
+    .map_err(WorkerError::Config)?;
+    let backoff = Backoff::new(config.backoff);
+    let mut worker = Worker {
+        config,
+        threads,
+        pool,
+        client,
+        shutdown,
+        backoff,
+        session: None,
+        stats: WorkerStats::default(),
+        last_contact: Instant::now(),
+    };
+    let result = worker.main_loop().await;
+    info!(stats = ?worker.stats, "worker stopped");
+    result.map(|()| worker.stats)
+}
+
+/// What the coordinator told us at registration.
+#[derive(Clone, Debug)]
+struct Session {
+    worker_id: String,
+    heartbeat: Duration,
+    batch_rows: usize,
+}
+
+struct Worker {
+    config: WorkerConfig,
+    threads: usize,
+    pool: rayon::ThreadPool,
+    client: Client,
+    shutdown: Shutdown,
+    backoff: Backoff,
+    session: Option<Session>,
+    stats: WorkerStats,
+    last_contact: Instant,
+}
+
+/// How one attempt at a job ended.
+enum JobEnd {
+    Upload(Result<Committed, UploadError>),
+    LeaseEnded(pb::LeaseStatus),
+    DrainTimeout,
+    Immediate,
+}
+
+impl Worker {
+    async fn main_loop(&mut self) -> Result<(), WorkerError> {
+        loop {
+            if self.shutdown.level() >= ShutdownLevel::Drain {
+                return Ok(());
+            }
+            if self
+                .config
+                .max_jobs
+                .is_some_and(|m| self.stats.jobs_finished() + self.stats.jobs_abandoned >= m)
+            {
+                info!("max jobs reached");
+                return Ok(());
+            }
+            let session = match &self.session {
+                Some(s) => s.clone(),
+                None => match self.register().await? {
+                    Some(s) => s,
+                    None => return Ok(()), // shut down while registering
+                },
+            };
+            let req = pb::LeaseJobRequest {
+                worker_id: session.worker_id.clone(),
+                wait_ms: self.config.lease_wait.as_millis() as u64,
+            };
+            let mut client = self.client.clone();
+            let mut sd = self.shutdown.clone();
+            let resp = tokio::select! {
+                r = client.lease_job(req) => r,
+                _ = sd.reached(ShutdownLevel::Drain) => return Ok(()),
+            };
+            match resp {
+                Ok(resp) => {
+                    self.contact();
+                    let resp = resp.into_inner();
+                    if let Some(grant) = resp.grant {
+                        self.stats.jobs_leased += 1;
+                        self.run_grant(&session, grant).await;
+                    } else if resp.campaign_finished && self.config.exit_when_idle {
+                        info!("campaign finished: exiting");
+                        return Ok(());
+                    } else {
+                        let wait = match resp.retry_after_ms {
+                            0 if resp.campaign_finished => Duration::from_secs(5),
+                            0 => Duration::ZERO,
+                            ms => Duration::from_millis(ms),
+                        };
+                        if !wait.is_zero() && !self.sleep(wait).await {
+                            return Ok(());
+                        }
+                    }
+                }
+                Err(status) => self.lease_error(status).await?,
+            }
+        }
+    }
+
+    fn contact(&mut self) {
+        self.last_contact = Instant::now();
+        self.backoff.reset();
+    }
+
+    /// Sleeps `d` unless a drain is requested first (then returns false).
+    async fn sleep(&mut self, d: Duration) -> bool {
+        let mut sd = self.shutdown.clone();
+        tokio::select! {
+            _ = tokio::time::sleep(d) => true,
+            _ = sd.reached(ShutdownLevel::Drain) => false,
+        }
+    }
+
+    /// Backs off after a transient failure; an error when the coordinator has been away too long.
+    async fn back_off(&mut self, what: &str, status: &tonic::Status) -> Result<bool, WorkerError> {
+        self.stats.transient_errors += 1;
+        if let Some(limit) = self.config.give_up_after
+            && self.last_contact.elapsed() > limit
+        {
+            return Err(WorkerError::CoordinatorGone(limit));
+        }
+        let d = self.backoff.next_delay();
+        if self.backoff.failures() <= 1 || self.backoff.failures().is_multiple_of(10) {
+            warn!(code = ?status.code(), message = status.message(), retry_in_ms = d.as_millis() as u64, "{what} failed; retrying");
+        } else {
+            debug!(code = ?status.code(), "{what} failed; retrying");
+        }
+        Ok(self.sleep(d).await)
+    }
+
+    async fn lease_error(&mut self, status: tonic::Status) -> Result<(), WorkerError> {
+        match status.code() {
+            tonic::Code::Unauthenticated => {
+                Err(WorkerError::Unauthenticated(status.message().into()))
+            }
+            // The coordinator does not know us (e.g. it lost its worker table): register again.
+            tonic::Code::NotFound => {
+                warn!(
+                    message = status.message(),
+                    "coordinator does not know this worker; registering again"
+                );
+                self.session = None;
+                Ok(())
+            }
+            _ if is_transient(&status) => self.back_off("lease", &status).await.map(|_| ()),
+            _ => Err(WorkerError::Rpc(status)),
+        }
+    }
+
+    /// Registers (retrying with backoff); `None` if shut down meanwhile.
+    async fn register(&mut self) -> Result<Option<Session>, WorkerError> {
+        loop {
+            let req = pb::RegisterRequest {
+                protocol_version: shearfarm_proto::PROTOCOL_VERSION,
+                hostname: self.config.hostname.clone(),
+                threads: self.threads as u32,
+                software_version: env!("CARGO_PKG_VERSION").to_string(),
+            };
+            let mut client = self.client.clone();
+            let mut sd = self.shutdown.clone();
+            let r = tokio::select! {
+                r = client.register(req) => r,
+                _ = sd.reached(ShutdownLevel::Drain) => return Ok(None),
+            };
+            match r {
+                Ok(resp) => {
+                    self.contact();
+                    let resp = resp.into_inner();
+                    if resp.protocol_version != shearfarm_proto::PROTOCOL_VERSION {
+                        return Err(WorkerError::Protocol(format!(
+                            "coordinator speaks version {}, this worker {}",
+                            resp.protocol_version,
+                            shearfarm_proto::PROTOCOL_VERSION
+                        )));
+                    }
+                    let heartbeat = match resp.heartbeat_interval_ms {
+                        0 => Duration::from_millis((resp.lease_ttl_ms / 3).max(100)),
+                        ms => Duration::from_millis(ms),
+                    };
+                    let batch_rows = match resp.max_batch_rows {
+                        0 => self.config.batch_rows,
+                        m => self.config.batch_rows.min(m as usize),
+                    };
+                    let s = Session {
+                        worker_id: resp.worker_id,
+                        heartbeat,
+                        batch_rows,
+                    };
+                    info!(worker_id = %s.worker_id, campaign = %resp.campaign, threads = self.threads, "registered");
+                    self.session = Some(s.clone());
+                    return Ok(Some(s));
+                }
+                Err(status) => match status.code() {
+                    tonic::Code::Unauthenticated => {
+                        return Err(WorkerError::Unauthenticated(status.message().into()));
+                    }
+                    tonic::Code::FailedPrecondition => {
+                        return Err(WorkerError::Protocol(status.message().into()));
+                    }
+                    _ if is_transient(&status) => {
+                        if !self.back_off("register", &status).await? {
+                            return Ok(None);
+                        }
+                    }
+                    _ => return Err(WorkerError::Rpc(status)),
+                },
+            }
+        }
+    }
+
+    /// Runs one granted job to its end (committed, failed, lost or abandoned).
+    async fn run_grant(&mut self, session: &Session, grant: pb::JobGrant) {
+        let key = match key_from_opt(grant.key) {
+            Ok(k) => k,
+            Err(e) => {
+                warn!(cause = %e, "grant without a valid key; ignoring it (the lease will expire)");
+                self.stats.jobs_lost += 1;
+                return;
+            }
+        };
+        let span = info_span!("job", job = %key, epoch = grant.epoch, attempt = grant.attempt, worker = %session.worker_id);
+        let epoch = grant.epoch;
+        async move {
+            let spec = grant
+                .spec
+                .ok_or(shearfarm_proto::ProtoError::Missing {
+                    field: "grant.spec",
+                })
+                .and_then(JobSpec::try_from);
+            let spec = match spec {
+                Ok(s) => Arc::new(s),
+                Err(e) => {
+                    self.fail(session, key, epoch, format!("invalid job spec: {e}"))
+                        .await;
+                    return;
+                }
+            };
+            info!(rows = spec.n_rows(), "job started");
+            let started = Instant::now();
+            self.run_job(session, key, epoch, spec).await;
+            debug!(
+                elapsed_ms = started.elapsed().as_millis() as u64,
+                "job ended"
+            );
+        }
+        .instrument(span)
+        .await
+    }
+
+    async fn run_job(&mut self, session: &Session, key: JobKey, epoch: u64, spec: Arc<JobSpec>) {
+        let progress_slot = Arc::new(Mutex::new(Arc::new(JobProgress::default())));
+        let (lease_tx, mut lease_rx) = watch::channel(pb::LeaseStatus::Held);
+        let heartbeat = tokio::spawn(
+            heartbeat_loop(
+                self.client.clone(),
+                session.worker_id.clone(),
+                key,
+                epoch,
+                session.heartbeat,
+                progress_slot.clone(),
+                lease_tx,
+            )
+            .in_current_span(),
+        );
+        let plan = UploadPlan {
+            key,
+            epoch,
+            worker_id: session.worker_id.clone(),
+            n_rows: spec.n_rows(),
+            batch_rows: session.batch_rows,
+        };
+        let mut drain_deadline: Option<tokio::time::Instant> = None;
+        let mut tries = 0u32;
+        let mut heartbeat_alive = true;
+        loop {
+            tries += 1;
+            let progress = Arc::new(JobProgress::default());
+            *progress_slot.lock().expect("progress lock") = progress.clone();
+            let (row_tx, row_rx) = tokio::sync::mpsc::channel(plan.batch_rows.max(16));
+            let done = compute::spawn_job(
+                &self.pool,
+                spec.clone(),
+                row_tx,
+                progress.clone(),
+                self.config.faults.clone(),
+            );
+            let mut client = self.client.clone();
+            // Boxed so that dropping it really cancels the call before a retry.
+            let mut up = Box::pin(upload::upload_job(&mut client, &plan, row_rx, done));
+            let end = loop {
+                let mut sd_drain = self.shutdown.clone();
+                let mut sd_now = self.shutdown.clone();
+                let deadline = drain_deadline;
+                tokio::select! {
+                    r = &mut up => break JobEnd::Upload(r),
+                    r = lease_rx.changed(), if heartbeat_alive => {
+                        let s = *lease_rx.borrow();
+                        if r.is_err() {
+                            heartbeat_alive = false;
+                        } else if s != pb::LeaseStatus::Held {
+                            break JobEnd::LeaseEnded(s);
+                        }
+                    }
+                    _ = sd_drain.reached(ShutdownLevel::Drain), if deadline.is_none() => {
+                        info!(grace_s = self.config.drain_grace.as_secs_f64(), "draining: finishing the current job within the grace period");
+                        drain_deadline = Some(tokio::time::Instant::now() + self.config.drain_grace);
+                    }
+                    _ = sleep_until_opt(deadline) => break JobEnd::DrainTimeout,
+                    _ = sd_now.reached(ShutdownLevel::Immediate) => break JobEnd::Immediate,
+                }
+            };
+            // Dropping the upload cancels the call and stops the computation.
+            progress.cancel();
+            drop(up);
+            match end {
+                JobEnd::Upload(Ok(Committed::Committed { rows })) => {
+                    info!(rows, "job committed");
+                    self.stats.jobs_committed += 1;
+                    self.stats.rows_committed += rows;
+                }
+                JobEnd::Upload(Ok(Committed::Duplicate)) => {
+                    info!("job was already committed (duplicate upload)");
+                    self.stats.jobs_duplicate += 1;
+                }
+                JobEnd::Upload(Err(UploadError::Compute(e @ ComputeError::Measurement { .. }))) => {
+                    warn!(cause = %e, "job failed");
+                    self.fail(session, key, epoch, e.to_string()).await;
+                }
+                JobEnd::Upload(Err(UploadError::Compute(ComputeError::Cancelled))) => {
+                    self.abandon(
+                        session,
+                        key,
+                        epoch,
+                        "computation cancelled",
+                        Duration::from_secs(2),
+                    )
+                    .await;
+                }
+                JobEnd::Upload(Err(UploadError::Rejected(status))) => {
+                    warn!(code = ?status.code(), message = status.message(), "upload rejected; dropping the job");
+                    self.stats.jobs_lost += 1;
+                }
+                JobEnd::Upload(Err(UploadError::Transient(status))) => {
+                    if tries < self.config.max_upload_tries
+                        && drain_deadline.is_none()
+                        && self.back_off("upload", &status).await.unwrap_or(false)
+                    {
+                        continue;
+                    }
+                    warn!(tries, "upload failed repeatedly; giving the job back");
+                    self.abandon(session, key, epoch, "upload failed", Duration::from_secs(2))
+                        .await;
+                }
+                JobEnd::LeaseEnded(status) => {
+                    warn!(?status, "lease ended; stopping the job");
+                    self.stats.jobs_lost += 1;
+                }
+                JobEnd::DrainTimeout => {
+                    self.abandon(
+                        session,
+                        key,
+                        epoch,
+                        "worker shutting down",
+                        Duration::from_secs(5),
+                    )
+                    .await;
+                }
+                JobEnd::Immediate => {
+                    self.abandon(
+                        session,
+                        key,
+                        epoch,
+                        "worker stopped",
+                        Duration::from_secs(1),
+                    )
+                    .await;
+                }
+            }
+            break;
+        }
+        heartbeat.abort();
+    }
+
+    async fn fail(&mut self, session: &Session, key: JobKey, epoch: u64, message: String) {
+        self.stats.jobs_failed += 1;
+        let req = pb::FailRequest {
+            worker_id: session.worker_id.clone(),
+            key: Some(key.into()),
+            epoch,
+            class: pb::FailureClass::JobError as i32,
+            message,
+        };
+        for _ in 0..5 {
+            let mut client = self.client.clone();
+            match tokio::time::timeout(Duration::from_secs(10), client.fail(req.clone())).await {
+                Ok(Ok(resp)) => {
+                    self.contact();
+                    let state = pb::JobState::try_from(resp.into_inner().state)
+                        .unwrap_or(pb::JobState::Unspecified);
+                    info!(?state, "failure reported");
+                    return;
+                }
+                Ok(Err(status)) if !is_transient(&status) => {
+                    warn!(code = ?status.code(), message = status.message(), "failure report rejected");
+                    return;
+                }
+                Ok(Err(status)) => {
+                    if !self.back_off("fail", &status).await.unwrap_or(false) {
+                        return;
+                    }
+                }
+                Err(_) => {
+                    if !self
+                        .back_off("fail", &tonic::Status::deadline_exceeded("fail timed out"))
+                        .await
+                        .unwrap_or(false)
+                    {
+                        return;
+                    }
+                }
+            }
+        }
+        warn!("could not report the failure; the lease will expire");
+    }
+
+    /// Gives a job back, best effort within `limit` (the lease expires anyway otherwise).
+    async fn abandon(
+        &mut self,
+        session: &Session,
+        key: JobKey,
+        epoch: u64,
+        reason: &str,
+        limit: Duration,
+    ) {
+        self.stats.jobs_abandoned += 1;
+        let req = pb::AbandonRequest {
+            worker_id: session.worker_id.clone(),
+            key: Some(key.into()),
+            epoch,
+            reason: reason.to_string(),
+        };
+        let mut client = self.client.clone();
+        match tokio::time::timeout(limit, client.abandon(req)).await {
+            Ok(Ok(_)) => info!(reason, "job abandoned"),
+            Ok(Err(status)) => {
+                warn!(code = ?status.code(), message = status.message(), "abandon failed; the lease will expire")
+            }
+            Err(_) => warn!("abandon timed out; the lease will expire"),
+        }
+    }
+}
+
+async fn sleep_until_opt(deadline: Option<tokio::time::Instant>) {
+    match deadline {
+        Some(d) => tokio::time::sleep_until(d).await,
+        None => std::future::pending().await,
+    }
+}
+
+/// Heartbeats one held lease until aborted, or until the coordinator says it is no longer held
+/// (then publishes the status and returns).
+async fn heartbeat_loop(
+    mut client: Client,
+    worker_id: String,
+    key: JobKey,
+    epoch: u64,
+    interval: Duration,
+    progress: Arc<Mutex<Arc<JobProgress>>>,
+    status_tx: watch::Sender<pb::LeaseStatus>,
+) {
+    let mut ticker = tokio::time::interval(interval);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    ticker.tick().await; // the first tick is immediate: the grant itself is fresh
+    loop {
+        ticker.tick().await;
+        let rows_done = progress.lock().map(|p| p.rows_done()).unwrap_or(0);
+        let req = pb::HeartbeatRequest {
+            worker_id: worker_id.clone(),
+            key: Some(key.into()),
+            epoch,
+            rows_done,
+        };
+        match tokio::time::timeout(interval.max(Duration::from_secs(1)), client.heartbeat(req))
+            .await
+        {
+            Ok(Ok(resp)) => {
+                let s = pb::LeaseStatus::try_from(resp.into_inner().status)
+                    .unwrap_or(pb::LeaseStatus::Unspecified);
+                match s {
+                    pb::LeaseStatus::Held | pb::LeaseStatus::Unspecified => {}
+                    other => {
+                        let _ = status_tx.send(other);
+                        return;
+                    }
+                }
+            }
+            // A stale epoch is a lost lease.
+            Ok(Err(status)) if status.code() == tonic::Code::FailedPrecondition => {
+                debug!(
+                    message = status.message(),
+                    "heartbeat: lease no longer held"
+                );
+                let _ = status_tx.send(pb::LeaseStatus::Lost);
+                return;
+            }
+            Ok(Err(status)) => {
+                debug!(code = ?status.code(), message = status.message(), "heartbeat failed")
+            }
+            Err(_) => debug!("heartbeat timed out"),
+        }
+    }
+}
