@@ -1,1 +1,152 @@
-fn main() {}
+//! `shearfarm-coordinator`: argument parsing and logging setup only; everything else is in the
+//! library.
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use shearfarm_coordinator::{Campaign, ServeConfig, StoreKind, TlsIdentity, auth, campaign, client, local};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(name = "shearfarm-coordinator", version, about = "shearfarm coordinator: campaigns, leases, commits, m/c aggregation")]
+struct Cli {
+    /// Log as JSON lines (filter with RUST_LOG, default `info`).
+    #[arg(long, global = true)]
+    log_json: bool,
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Serve a campaign to workers.
+    Serve(ServeArgs),
+    /// Print a complete, commented campaign file.
+    Campaign(CampaignArgs),
+    /// Show progress of a running coordinator.
+    Status(client::StatusArgs),
+    /// Show the m/c summary of a running coordinator.
+    Summary(client::SummaryArgs),
+    /// List jobs of a running coordinator.
+    Jobs(client::JobsArgs),
+    /// Run a whole campaign locally (coordinator + worker processes).
+    Run(local::RunArgs),
+}
+
+#[derive(clap::Args)]
+struct ServeArgs {
+    /// Campaign file (TOML; `shearfarm-coordinator campaign` prints one).
+    #[arg(long)]
+    campaign: PathBuf,
+    /// State directory (sled database).
+    #[arg(long)]
+    state: PathBuf,
+    /// Listen address.
+    #[arg(long, default_value = "0.0.0.0:50051")]
+    listen: String,
+    /// File holding the bearer token (else env SHEARFARM_TOKEN; neither: no authentication).
+    #[arg(long)]
+    token_file: Option<PathBuf>,
+    /// Reconstruct the job table from the campaign file and committed row files.
+    #[arg(long)]
+    rebuild_state: bool,
+    /// TLS certificate chain (PEM); requires --tls-key.
+    #[arg(long, requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// TLS private key (PEM).
+    #[arg(long, requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// Output directory (default: the campaign's output.dir).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// sled page cache, MiB.
+    #[arg(long, default_value_t = 64)]
+    cache_mib: u64,
+    /// Exit once the campaign is finished and its summary written.
+    #[arg(long)]
+    exit_when_finished: bool,
+}
+
+#[derive(clap::Args)]
+struct CampaignArgs {
+    /// Simulation preset.
+    #[arg(long, default_value = "basic-0.02")]
+    preset: String,
+    /// Regions (nside-512 pixels nearest the field centre).
+    #[arg(long, default_value_t = 480)]
+    regions: u32,
+    /// Objects per region.
+    #[arg(long, default_value_t = 200)]
+    objects_per_region: u32,
+    /// Output directory written into the file.
+    #[arg(long, default_value = "shearfarm-out")]
+    out: PathBuf,
+}
+
+fn init_logging(json: bool) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let b = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    if json { b.json().init() } else { b.init() }
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! { _ = ctrl_c => {}, _ = term => {} }
+}
+
+async fn serve(a: ServeArgs) -> anyhow::Result<()> {
+    let (campaign, toml) = Campaign::load(&a.campaign)?;
+    let mut cfg = ServeConfig::new(campaign, toml, a.state);
+    cfg.store = StoreKind::Sled { cache_bytes: a.cache_mib << 20 };
+    cfg.rebuild_state = a.rebuild_state;
+    cfg.out_dir = a.out;
+    cfg.exit_when_finished = a.exit_when_finished;
+    cfg.token = auth::load_token(a.token_file.as_deref())?;
+    if let (Some(c), Some(k)) = (a.tls_cert, a.tls_key) {
+        cfg.tls = Some(TlsIdentity {
+            cert_pem: std::fs::read(&c).with_context(|| format!("reading {}", c.display()))?,
+            key_pem: std::fs::read(&k).with_context(|| format!("reading {}", k.display()))?,
+        });
+    }
+    let listener = tokio::net::TcpListener::bind(&a.listen).await.with_context(|| format!("binding {}", a.listen))?;
+    let out = shearfarm_coordinator::serve(cfg, listener, shutdown_signal()).await?;
+    if let Some(s) = out.summary {
+        println!("{}", shearfarm_coordinator::outputs::table_markdown(&s));
+    }
+    Ok(())
+}
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    init_logging(cli.log_json);
+    match cli.cmd {
+        Cmd::Serve(a) => serve(a).await,
+        Cmd::Campaign(a) => {
+            let opt = campaign::TemplateOptions {
+                preset: a.preset,
+                regions: a.regions,
+                objects_per_region: a.objects_per_region,
+                out: a.out,
+            };
+            print!("{}", campaign::template(&opt)?);
+            Ok(())
+        }
+        Cmd::Status(a) => client::status(a).await,
+        Cmd::Summary(a) => client::summary(a).await,
+        Cmd::Jobs(a) => client::jobs(a).await,
+        Cmd::Run(a) => local::run(a).await,
+    }
+}

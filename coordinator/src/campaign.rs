@@ -1,0 +1,608 @@
+//! The campaign file (TOML): what to simulate and measure, where, how many times, and the
+//! farm's timing. [`Campaign::from_toml`] parses, [`Campaign::resolve`] validates and expands it
+//! into the job list; [`template`] prints a complete, commented file to start from.
+
+use crate::error::CampaignError;
+use serde::{Deserialize, Serialize};
+use shearfarm::job::{JobSpec, VariantSpec};
+use shearfarm::measure::MeasureConfig;
+use shearfarm::sim::SimSpec;
+use shearfarm_proto::JobKey;
+use std::path::PathBuf;
+
+/// HEALPix depth of a region: nside = 512 = 2^9.
+pub const REGION_DEPTH: u8 = 9;
+/// Number of nside-512 pixels on the sphere (12 · 512²).
+pub const N_PIXELS: u64 = 12 * 512 * 512;
+/// Default field centre (lon, lat) in degrees (an arbitrary southern-sky field, away from the
+/// Galactic plane).
+pub const DEFAULT_CENTRE: [f64; 2] = [9.5, -44.0];
+
+/// A campaign file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Campaign {
+    /// Campaign name (shown in progress and reports).
+    pub name: String,
+    /// Campaign seed: every random draw of every job is keyed by it.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Default simulation preset for variants that name neither `preset` nor `sim`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preset: Option<String>,
+    /// Default full simulation spec (overrides `preset`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sim: Option<SimSpec>,
+    /// Measurement variants (rows of the paper's Table 3). Empty: one variant named after the
+    /// default preset, with the default measurement.
+    #[serde(default)]
+    pub variants: Vec<VariantEntry>,
+    /// Sky regions.
+    #[serde(default)]
+    pub regions: Regions,
+    /// Shear realisations per region, 1..=4 (indices 0..n of (+g,0), (−g,0), (0,+g), (0,−g));
+    /// m and c need all 4.
+    #[serde(default = "default_realisations")]
+    pub realisations: u8,
+    /// Objects simulated per region (per variant).
+    #[serde(default = "default_objects")]
+    pub objects_per_region: u32,
+    /// Lease and retry timing.
+    #[serde(default)]
+    pub lease: LeaseSettings,
+    /// Outputs and the final bootstrap.
+    #[serde(default)]
+    pub output: OutputSettings,
+}
+
+/// One measurement variant of a campaign file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VariantEntry {
+    /// Name shown in tables.
+    pub name: String,
+    /// Simulation preset (see `shearfarm::sim::PRESETS`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preset: Option<String>,
+    /// Full simulation spec (overrides `preset`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sim: Option<SimSpec>,
+    /// Measurement configuration.
+    #[serde(default)]
+    pub measure: MeasureConfig,
+}
+
+/// Which regions a campaign covers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Regions {
+    /// The `count` nside-512 nested pixels nearest `centre` (ignored when `pixels` is set).
+    #[serde(default = "default_region_count")]
+    pub count: u32,
+    /// Field centre (lon, lat) in degrees.
+    #[serde(default = "default_centre")]
+    pub centre: [f64; 2],
+    /// Explicit nside-512 nested pixel list (overrides `count`/`centre`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pixels: Option<Vec<u64>>,
+}
+
+impl Default for Regions {
+    fn default() -> Self {
+        Regions { count: default_region_count(), centre: DEFAULT_CENTRE, pixels: None }
+    }
+}
+
+/// Lease and retry timing.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LeaseSettings {
+    /// Lease time-to-live, seconds: a lease not heartbeated for this long is lost.
+    pub ttl_s: f64,
+    /// Heartbeat interval workers are told to use, seconds (≤ ttl_s / 2).
+    pub heartbeat_s: f64,
+    /// Job errors tolerated before a job fails permanently.
+    pub max_attempts: u32,
+    /// Lost leases (worker died) tolerated before a job fails permanently.
+    pub max_worker_lost: u32,
+    /// After a coordinator restart, outstanding leases get at least this long, seconds.
+    pub restart_grace_s: f64,
+}
+
+impl Default for LeaseSettings {
+    fn default() -> Self {
+        LeaseSettings { ttl_s: 60.0, heartbeat_s: 15.0, max_attempts: 3, max_worker_lost: 10, restart_grace_s: 120.0 }
+    }
+}
+
+/// Outputs and the final bootstrap.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputSettings {
+    /// Output directory: `rows/`, `summary.json`, `summary.md`.
+    pub dir: PathBuf,
+    /// Replicates of the final paired bootstrap.
+    pub bootstrap_replicates: usize,
+    /// Seed of the final bootstrap (default: the campaign seed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bootstrap_seed: Option<u64>,
+    /// Replicates of the cheap live error shown in progress (0 = point estimate only).
+    pub live_replicates: usize,
+    /// Seconds between live error recomputations.
+    pub live_interval_s: f64,
+}
+
+impl Default for OutputSettings {
+    fn default() -> Self {
+        OutputSettings {
+            dir: PathBuf::from("shearfarm-out"),
+            bootstrap_replicates: 200,
+            bootstrap_seed: None,
+            live_replicates: 20,
+            live_interval_s: 10.0,
+        }
+    }
+}
+
+fn default_seed() -> u64 {
+    1
+}
+fn default_realisations() -> u8 {
+    4
+}
+fn default_objects() -> u32 {
+    200
+}
+fn default_region_count() -> u32 {
+    480
+}
+fn default_centre() -> [f64; 2] {
+    DEFAULT_CENTRE
+}
+
+/// A validated campaign expanded into its regions, variants and jobs.
+#[derive(Clone, Debug)]
+pub struct ResolvedCampaign {
+    /// The campaign as parsed.
+    pub campaign: Campaign,
+    /// Region ids in campaign order.
+    pub regions: Vec<u64>,
+    /// Variants in index order (the `variant` column of the rows).
+    pub variants: Vec<VariantSpec>,
+}
+
+impl ResolvedCampaign {
+    /// Every job key, region-major.
+    pub fn job_keys(&self) -> Vec<JobKey> {
+        let mut keys = Vec::with_capacity(self.regions.len() * self.campaign.realisations as usize);
+        for &region in &self.regions {
+            for realisation in 0..self.campaign.realisations {
+                keys.push(JobKey { region, realisation });
+            }
+        }
+        keys
+    }
+
+    /// The spec of one job.
+    pub fn job_spec(&self, key: JobKey) -> JobSpec {
+        JobSpec {
+            campaign_seed: self.campaign.seed,
+            region: key.region,
+            realisation: key.realisation,
+            n_objects: self.campaign.objects_per_region,
+            variants: self.variants.clone(),
+        }
+    }
+
+    /// Rows one job produces.
+    pub fn rows_per_job(&self) -> u64 {
+        self.campaign.objects_per_region as u64 * self.variants.len() as u64
+    }
+
+    /// Whether `key` is a job of this campaign.
+    pub fn contains(&self, key: JobKey) -> bool {
+        key.realisation < self.campaign.realisations && self.regions.contains(&key.region)
+    }
+}
+
+/// STAND-IN for `shearfarm::sim::regions_near(lon, lat, count)` (being written by the science
+/// helper): the nside-512 nested pixel containing the centre and the `count − 1` following
+/// pixel ids. NOT the nearest pixels on the sky; replace with the real function when it lands.
+pub fn regions_near_standin(lon_deg: f64, lat_deg: f64, count: u32) -> Vec<u64> {
+    let first = cdshealpix::nested::hash(REGION_DEPTH, lon_deg.to_radians(), lat_deg.to_radians());
+    let first = first.min(N_PIXELS - count as u64);
+    (first..first + count as u64).collect()
+}
+
+fn invalid(field: impl Into<String>, reason: impl Into<String>) -> CampaignError {
+    CampaignError::Invalid { field: field.into(), reason: reason.into() }
+}
+
+fn resolve_sim(
+    field: &str,
+    preset: Option<&str>,
+    sim: Option<&SimSpec>,
+) -> Result<Option<SimSpec>, CampaignError> {
+    if let Some(s) = sim {
+        return Ok(Some(s.clone()));
+    }
+    match preset {
+        Some(p) => shearfarm::sim::preset(p).map(Some).ok_or_else(|| {
+            invalid(
+                format!("{field}preset"),
+                format!("unknown preset `{p}` (known: {})", shearfarm::sim::PRESETS.join(", ")),
+            )
+        }),
+        None => Ok(None),
+    }
+}
+
+impl Campaign {
+    /// Parses a campaign file (no validation beyond types; see [`resolve`](Self::resolve)).
+    pub fn from_toml(text: &str) -> Result<Campaign, CampaignError> {
+        toml::from_str(text).map_err(|e| CampaignError::Parse(Box::new(e)))
+    }
+
+    /// Reads and parses a campaign file.
+    pub fn load(path: &std::path::Path) -> Result<(Campaign, String), CampaignError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| CampaignError::Read { path: path.to_owned(), source })?;
+        Ok((Campaign::from_toml(&text)?, text))
+    }
+
+    /// Validates every field; errors name the field (`lease.ttl_s`, `variants[1].preset`...).
+    pub fn validate(&self) -> Result<(), CampaignError> {
+        self.resolve().map(|_| ())
+    }
+
+    /// Validates and expands the campaign.
+    pub fn resolve(&self) -> Result<ResolvedCampaign, CampaignError> {
+        if self.name.trim().is_empty() {
+            return Err(invalid("name", "must not be empty"));
+        }
+        let default_sim = resolve_sim("", self.preset.as_deref(), self.sim.as_ref())?;
+        let mut variants = Vec::new();
+        if self.variants.is_empty() {
+            let sim = default_sim
+                .clone()
+                .ok_or_else(|| invalid("variants", "no variants and no top-level `preset` or `sim`"))?;
+            let name = self.preset.clone().unwrap_or_else(|| self.name.clone());
+            variants.push(VariantSpec { name, sim, measure: MeasureConfig::default() });
+        }
+        for (i, v) in self.variants.iter().enumerate() {
+            let field = format!("variants[{i}].");
+            if v.name.trim().is_empty() {
+                return Err(invalid(format!("{field}name"), "must not be empty"));
+            }
+            if self.variants[..i].iter().any(|w| w.name == v.name) {
+                return Err(invalid(format!("{field}name"), format!("duplicate variant name `{}`", v.name)));
+            }
+            let sim = resolve_sim(&field, v.preset.as_deref(), v.sim.as_ref())?
+                .or_else(|| default_sim.clone())
+                .ok_or_else(|| invalid(format!("{field}preset"), "needs `preset` or `sim` (none at top level either)"))?;
+            if !(sim.shear.is_finite() && sim.shear > 0.0 && sim.shear < 1.0) {
+                return Err(invalid(format!("{field}sim.shear"), format!("{} not in (0, 1)", sim.shear)));
+            }
+            let m = &v.measure;
+            if !(m.step.is_finite() && m.step > 0.0 && m.step < 0.5) {
+                return Err(invalid(format!("{field}measure.step"), format!("{} not in (0, 0.5)", m.step)));
+            }
+            variants.push(VariantSpec { name: v.name.clone(), sim, measure: v.measure.clone() });
+        }
+        if variants.len() > u16::MAX as usize {
+            return Err(invalid("variants", "more than 65535 variants"));
+        }
+        if self.realisations == 0 || self.realisations > shearfarm::job::N_REALISATIONS {
+            return Err(invalid("realisations", format!("{} not in 1..=4", self.realisations)));
+        }
+        if self.objects_per_region == 0 {
+            return Err(invalid("objects_per_region", "must be at least 1"));
+        }
+        let regions = match &self.regions.pixels {
+            Some(p) => {
+                if p.is_empty() {
+                    return Err(invalid("regions.pixels", "must not be empty (omit it to use `count`)"));
+                }
+                let mut seen = std::collections::HashSet::new();
+                for (i, &px) in p.iter().enumerate() {
+                    if px >= N_PIXELS {
+                        return Err(invalid(format!("regions.pixels[{i}]"), format!("{px} ≥ {N_PIXELS} (nside 512)")));
+                    }
+                    if !seen.insert(px) {
+                        return Err(invalid(format!("regions.pixels[{i}]"), format!("duplicate pixel {px}")));
+                    }
+                }
+                p.clone()
+            }
+            None => {
+                let [lon, lat] = self.regions.centre;
+                if !(lon.is_finite() && (0.0..360.0).contains(&lon)) {
+                    return Err(invalid("regions.centre", format!("longitude {lon} not in [0, 360)")));
+                }
+                if !(lat.is_finite() && (-90.0..=90.0).contains(&lat)) {
+                    return Err(invalid("regions.centre", format!("latitude {lat} not in [-90, 90]")));
+                }
+                if self.regions.count == 0 || self.regions.count as u64 > N_PIXELS {
+                    return Err(invalid("regions.count", format!("{} not in 1..={N_PIXELS}", self.regions.count)));
+                }
+                regions_near_standin(lon, lat, self.regions.count)
+            }
+        };
+        let l = &self.lease;
+        if !(l.ttl_s.is_finite() && l.ttl_s >= 0.1) {
+            return Err(invalid("lease.ttl_s", format!("{} must be ≥ 0.1 s", l.ttl_s)));
+        }
+        if !(l.heartbeat_s.is_finite() && l.heartbeat_s > 0.0 && l.heartbeat_s <= l.ttl_s / 2.0) {
+            return Err(invalid("lease.heartbeat_s", format!("{} must be in (0, ttl_s/2 = {}]", l.heartbeat_s, l.ttl_s / 2.0)));
+        }
+        if l.max_attempts == 0 {
+            return Err(invalid("lease.max_attempts", "must be at least 1"));
+        }
+        if !(l.restart_grace_s.is_finite() && l.restart_grace_s >= 0.0) {
+            return Err(invalid("lease.restart_grace_s", "must be ≥ 0"));
+        }
+        let o = &self.output;
+        if o.dir.as_os_str().is_empty() {
+            return Err(invalid("output.dir", "must not be empty"));
+        }
+        if o.bootstrap_replicates < 2 {
+            return Err(invalid("output.bootstrap_replicates", "must be at least 2"));
+        }
+        if !(o.live_interval_s.is_finite() && o.live_interval_s > 0.0) {
+            return Err(invalid("output.live_interval_s", "must be > 0"));
+        }
+        Ok(ResolvedCampaign { campaign: self.clone(), regions, variants })
+    }
+
+    /// Seed of the final bootstrap.
+    pub fn bootstrap_seed(&self) -> u64 {
+        self.output.bootstrap_seed.unwrap_or(self.seed)
+    }
+}
+
+/// Options of the `campaign` template command.
+#[derive(Clone, Debug)]
+pub struct TemplateOptions {
+    /// Preset name.
+    pub preset: String,
+    /// Region count.
+    pub regions: u32,
+    /// Objects per region.
+    pub objects_per_region: u32,
+    /// Output directory.
+    pub out: PathBuf,
+}
+
+/// A complete, commented campaign file for a preset; it parses back with [`Campaign::from_toml`].
+///
+/// # Errors
+/// [`CampaignError::Invalid`] for an unknown preset.
+pub fn template(opt: &TemplateOptions) -> Result<String, CampaignError> {
+    let sim = shearfarm::sim::preset(&opt.preset).ok_or_else(|| {
+        invalid("preset", format!("unknown preset `{}` (known: {})", opt.preset, shearfarm::sim::PRESETS.join(", ")))
+    })?;
+    let l = LeaseSettings::default();
+    let o = OutputSettings::default();
+    let m = MeasureConfig::default();
+    let method = toml::Value::try_from(m.method).map(|v| v.to_string()).unwrap_or_else(|_| "\"lm-gauss\"".into());
+    let sim_toml = toml::to_string(&sim).unwrap_or_default();
+    let sim_commented: String = sim_toml.lines().map(|l| format!("# {l}\n")).collect();
+    let out = opt.out.display().to_string().replace('\\', "\\\\").replace('"', "\\\"");
+    Ok(format!(
+        r#"# shearfarm campaign file: regions x shear realisations = jobs, each job measured for every
+# variant. Validate it with `shearfarm-coordinator serve --campaign FILE ...` (errors name the
+# field). Every field below is shown with its default unless the command line set it.
+
+# Campaign name, shown in progress displays and reports.
+name = "{preset}"
+# Campaign seed: every random draw (objects, noise, bootstrap) is keyed by it, so the same file
+# gives the same rows and the same summary bit for bit.
+seed = {seed}
+# Shear realisations per region, 1..=4: (+g,0), (-g,0), (0,+g), (0,-g). m and c need all 4.
+realisations = 4
+# Objects simulated per region (per variant). The paper has ~1900 per nside-512 pixel.
+objects_per_region = {objects}
+
+[regions]
+# The `count` HEALPix nside-512 nested pixels nearest the field centre (one job per pixel and
+# realisation). The paper's campaign is 480.
+count = {regions}
+# Field centre (longitude, latitude) in degrees.
+centre = [{lon:?}, {lat:?}]
+# Or an explicit list of nside-512 nested pixels, which overrides count and centre:
+# pixels = [1234, 1235]
+
+# One [[variants]] table per measurement variant (a row of the paper's Table 3). Each names a
+# simulation `preset` ({presets}) or gives a full `[variants.sim]` table, and a measurement.
+[[variants]]
+# Name shown in tables.
+name = "{preset}"
+# Simulation preset.
+preset = "{preset}"
+# The preset expands to the following simulation spec (fields documented in
+# shearfarm::sim::SimSpec); uncomment and edit to override the preset entirely:
+# [variants.sim]
+{sim_commented}
+[variants.measure]
+# Shape method on each metacal image: "lm-gauss" (Gaussian PSF + LM gauss fit, the paper's) or
+# "admom" (adaptive moments, faster).
+method = {method}
+# Metacal shear step (the response is a finite difference over +-step).
+step = {step:?}
+# Noise symmetrisation with a 90-degree-rotated noise field.
+fixnoise = {fixnoise}
+
+[lease]
+# Lease time-to-live, seconds: a job whose worker stops heartbeating for this long is requeued.
+ttl_s = {ttl:?}
+# Heartbeat interval workers are told to use, seconds (at most ttl_s / 2).
+heartbeat_s = {hb:?}
+# Job errors (a failure of the job itself) tolerated before the job fails for good.
+max_attempts = {max_attempts}
+# Lost leases (worker died, lease expired) tolerated before the job fails for good.
+max_worker_lost = {max_lost}
+# After a coordinator restart, leases still outstanding get at least this long, seconds, so
+# workers that kept running can finish and upload.
+restart_grace_s = {grace:?}
+
+[output]
+# Output directory: rows/ (one binary row file per job), summary.json, summary.md.
+dir = "{out}"
+# Replicates of the final paired bootstrap (objects resampled jointly across realisations).
+bootstrap_replicates = {boot}
+# Seed of the final bootstrap (default: the campaign seed).
+# bootstrap_seed = {seed}
+# Replicates of the cheap live error shown in progress (0 = point estimate only).
+live_replicates = {live}
+# Seconds between recomputations of the live error.
+live_interval_s = {live_interval:?}
+"#,
+        preset = opt.preset,
+        seed = default_seed(),
+        objects = opt.objects_per_region,
+        regions = opt.regions,
+        lon = DEFAULT_CENTRE[0],
+        lat = DEFAULT_CENTRE[1],
+        presets = shearfarm::sim::PRESETS.join(", "),
+        sim_commented = sim_commented,
+        method = method,
+        step = m.step,
+        fixnoise = m.fixnoise,
+        ttl = l.ttl_s,
+        hb = l.heartbeat_s,
+        max_attempts = l.max_attempts,
+        max_lost = l.max_worker_lost,
+        grace = l.restart_grace_s,
+        out = out,
+        boot = o.bootstrap_replicates,
+        live = o.live_replicates,
+        live_interval = o.live_interval_s,
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn opts() -> TemplateOptions {
+        TemplateOptions { preset: "basic-0.02".into(), regions: 8, objects_per_region: 30, out: "out dir".into() }
+    }
+
+    #[test]
+    fn template_parses_back_and_validates() {
+        let text = template(&opts()).unwrap();
+        let c = Campaign::from_toml(&text).unwrap();
+        let r = c.resolve().unwrap();
+        assert_eq!(r.regions.len(), 8);
+        assert_eq!(c.objects_per_region, 30);
+        assert_eq!(r.variants.len(), 1);
+        assert_eq!(r.variants[0].name, "basic-0.02");
+        assert_eq!(r.variants[0].sim, shearfarm::sim::preset("basic-0.02").unwrap());
+        assert_eq!(r.variants[0].measure, MeasureConfig::default());
+        assert_eq!(c.output.dir, PathBuf::from("out dir"));
+        assert_eq!(r.job_keys().len(), 32);
+        assert_eq!(c.lease, LeaseSettings::default());
+        // Every non-blank line that is not a table header or comment is preceded by a comment.
+        let lines: Vec<&str> = text.lines().collect();
+        for (i, l) in lines.iter().enumerate() {
+            if !l.trim().is_empty() && !l.starts_with('#') && !l.starts_with('[') {
+                assert!(lines[i - 1].starts_with('#') || lines[i - 1].starts_with('['), "uncommented: {l}");
+            }
+        }
+    }
+
+    #[test]
+    fn unknown_preset_in_template() {
+        let e = template(&TemplateOptions { preset: "nope".into(), ..opts() }).unwrap_err();
+        assert!(e.to_string().contains("preset"), "{e}");
+    }
+
+    fn base() -> Campaign {
+        Campaign::from_toml("name = \"t\"\npreset = \"basic-0.02\"\n[regions]\ncount = 4\n").unwrap()
+    }
+
+    fn field_of(c: &Campaign) -> String {
+        match c.validate().unwrap_err() {
+            CampaignError::Invalid { field, .. } => field,
+            e => panic!("not a field error: {e}"),
+        }
+    }
+
+    #[test]
+    fn minimal_file_defaults() {
+        let r = base().resolve().unwrap();
+        assert_eq!(r.variants.len(), 1);
+        assert_eq!(r.variants[0].name, "basic-0.02");
+        assert_eq!(r.campaign.realisations, 4);
+        assert_eq!(r.job_keys().len(), 16);
+        assert_eq!(r.rows_per_job(), 200);
+        let k = r.job_keys()[5];
+        assert_eq!(k, JobKey { region: r.regions[1], realisation: 1 });
+        assert!(r.contains(k));
+        assert!(!r.contains(JobKey { region: r.regions[0], realisation: 4 }));
+        let spec = r.job_spec(k);
+        assert_eq!((spec.region, spec.realisation, spec.n_objects), (k.region, 1, 200));
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        let mut c = base();
+        c.lease.ttl_s = 0.0;
+        assert_eq!(field_of(&c), "lease.ttl_s");
+        let mut c = base();
+        c.lease.heartbeat_s = 40.0;
+        assert_eq!(field_of(&c), "lease.heartbeat_s");
+        let mut c = base();
+        c.realisations = 5;
+        assert_eq!(field_of(&c), "realisations");
+        let mut c = base();
+        c.regions.pixels = Some(vec![1, 2, 1]);
+        assert_eq!(field_of(&c), "regions.pixels[2]");
+        let mut c = base();
+        c.regions.pixels = Some(vec![N_PIXELS]);
+        assert_eq!(field_of(&c), "regions.pixels[0]");
+        let mut c = base();
+        c.regions.centre = [10.0, 95.0];
+        assert_eq!(field_of(&c), "regions.centre");
+        let mut c = base();
+        c.objects_per_region = 0;
+        assert_eq!(field_of(&c), "objects_per_region");
+        let mut c = base();
+        c.preset = Some("basic-9".into());
+        assert_eq!(field_of(&c), "preset");
+        let mut c = base();
+        c.preset = None;
+        assert_eq!(field_of(&c), "variants");
+        let mut c = base();
+        c.variants = vec![
+            VariantEntry { name: "a".into(), preset: None, sim: None, measure: Default::default() },
+            VariantEntry { name: "a".into(), preset: Some("basic-0.05".into()), sim: None, measure: Default::default() },
+        ];
+        assert_eq!(field_of(&c), "variants[1].name");
+        c.variants[1].name = "b".into();
+        c.variants[1].preset = Some("x".into());
+        assert_eq!(field_of(&c), "variants[1].preset");
+        c.variants[1].preset = None;
+        c.variants[1].measure.step = -1.0;
+        assert_eq!(field_of(&c), "variants[1].measure.step");
+        c.variants[1].measure.step = 0.01;
+        let r = c.resolve().unwrap();
+        assert_eq!(r.variants[0].sim.shear, 0.02);
+        let mut c = base();
+        c.output.bootstrap_replicates = 1;
+        assert_eq!(field_of(&c), "output.bootstrap_replicates");
+    }
+
+    #[test]
+    fn unknown_keys_are_parse_errors_naming_the_key() {
+        let e = Campaign::from_toml("name = \"t\"\npreset = \"basic-0.02\"\n[lease]\nttl = 3\n").unwrap_err();
+        assert!(e.to_string().contains("ttl"), "{e}");
+    }
+
+    #[test]
+    fn explicit_pixels_keep_order() {
+        let mut c = base();
+        c.regions.pixels = Some(vec![900, 5, 77]);
+        assert_eq!(c.resolve().unwrap().regions, vec![900, 5, 77]);
+    }
+}

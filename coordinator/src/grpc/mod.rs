@@ -1,0 +1,434 @@
+//! The gRPC adapter: [`Coordinator`] holds the shared state and implements the generated
+//! `Worker` and `Campaign` services as thin handlers — decode, lock the [`JobBook`], call the
+//! state machine, persist (sled writes are synchronous, nothing awaits under the lock), reply.
+//! Errors become `Status` through the one `From<CoordinatorError>` impl.
+//!
+//! Background tasks ([`Coordinator::spawn_background`]): the lease reaper, the aggregator
+//! (folds committed jobs, writes the final summary) and the live estimator.
+
+mod campaign;
+mod worker;
+
+use crate::aggregate::{self, Aggregator};
+use crate::book::{JobBook, JobRecord, StateCounts};
+use crate::campaign::ResolvedCampaign;
+use crate::error::{CoordinatorError, Result};
+use crate::outputs::{self, Summary, VariantReport};
+use crate::rowfile;
+use crate::store::JobStore;
+use shearfarm_proto::JobKey;
+use shearfarm_proto::pb;
+use std::collections::{HashMap, VecDeque};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+use tokio::sync::{Notify, mpsc, watch};
+
+/// Current time, Unix ms (the only clock the coordinator uses for leases).
+pub fn now_ms() -> i64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_millis() as i64).unwrap_or(0)
+}
+
+/// What the coordinator knows about a worker (in memory only: workers re-appear by calling).
+#[derive(Clone, Debug)]
+pub struct WorkerInfo {
+    /// Host name sent at registration ("?" for a worker known only from later calls).
+    pub hostname: String,
+    /// Threads it reported.
+    pub threads: u32,
+    /// Last call.
+    pub last_seen: Instant,
+    /// Jobs it committed since this coordinator started.
+    pub jobs_done: u64,
+}
+
+/// Messages to the aggregator task.
+#[derive(Debug)]
+pub(crate) enum AggMsg {
+    /// A job was committed; fold its row file.
+    Committed(JobKey, PathBuf),
+    /// The book may have finished (fail, cancel, startup): write the summary if so.
+    CheckFinished,
+}
+
+/// Locks a std mutex, continuing after a panic elsewhere (every critical section leaves the
+/// data consistent between statements that can panic).
+pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// State shared by all handlers and background tasks.
+pub struct Shared {
+    /// The campaign.
+    pub campaign: ResolvedCampaign,
+    /// The campaign file text.
+    pub campaign_toml: String,
+    /// Output directory.
+    pub out_dir: PathBuf,
+    /// Row files directory (`<out>/rows`).
+    pub rows_dir: PathBuf,
+    /// Persistent state.
+    pub store: Arc<dyn JobStore>,
+    /// The job state machine. A std mutex: sections are short and never span an `.await`.
+    pub book: Mutex<JobBook>,
+    /// Known workers.
+    pub workers: Mutex<HashMap<String, WorkerInfo>>,
+    /// Running estimators.
+    pub agg: Mutex<Aggregator>,
+    /// The final summary once written.
+    pub summary: Mutex<Option<Summary>>,
+    /// Woken when a job becomes pending or the campaign finishes (long-polling leases wait on it).
+    pub jobs_changed: Notify,
+    /// Bumped on every state change (progress watchers).
+    pub version: watch::Sender<u64>,
+    /// True once shutdown started (ends watch streams and long polls).
+    pub shutting_down: watch::Sender<bool>,
+    /// True once the final summary is written for a finished campaign.
+    pub finished: watch::Sender<bool>,
+    pub(crate) agg_tx: mpsc::UnboundedSender<AggMsg>,
+    agg_rx: Mutex<Option<mpsc::UnboundedReceiver<AggMsg>>>,
+    /// Rows committed (including those restored at startup).
+    pub rows_committed: AtomicU64,
+    rate: Mutex<VecDeque<(Instant, u64)>>,
+    /// When this coordinator started.
+    pub started: Instant,
+    boot_tag: u32,
+    worker_seq: AtomicU64,
+}
+
+/// The coordinator: cheap to clone, implements both services.
+#[derive(Clone)]
+pub struct Coordinator {
+    /// Shared state.
+    pub shared: Arc<Shared>,
+}
+
+impl Coordinator {
+    /// Builds a coordinator around restored state (see `startup::open_state`).
+    pub(crate) fn new(
+        campaign: ResolvedCampaign,
+        campaign_toml: String,
+        out_dir: PathBuf,
+        store: Arc<dyn JobStore>,
+        book: JobBook,
+    ) -> Coordinator {
+        let (agg_tx, agg_rx) = mpsc::unbounded_channel();
+        let rows_committed = book.records().map(|r| r.rows).sum();
+        let agg = Aggregator::new(&campaign.variants);
+        let boot_tag = (now_ms() as u64 ^ std::process::id() as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) as u32;
+        let shared = Shared {
+            rows_dir: out_dir.join("rows"),
+            out_dir,
+            campaign,
+            campaign_toml,
+            store,
+            book: Mutex::new(book),
+            workers: Mutex::new(HashMap::new()),
+            agg: Mutex::new(agg),
+            summary: Mutex::new(None),
+            jobs_changed: Notify::new(),
+            version: watch::Sender::new(0),
+            shutting_down: watch::Sender::new(false),
+            finished: watch::Sender::new(false),
+            agg_tx,
+            agg_rx: Mutex::new(Some(agg_rx)),
+            rows_committed: AtomicU64::new(rows_committed),
+            rate: Mutex::new(VecDeque::new()),
+            started: Instant::now(),
+            boot_tag,
+            worker_seq: AtomicU64::new(0),
+        };
+        Coordinator { shared: Arc::new(shared) }
+    }
+
+    /// A new worker id, unique across coordinator restarts (boot tag + sequence).
+    pub(crate) fn new_worker_id(&self) -> String {
+        let n = self.shared.worker_seq.fetch_add(1, Ordering::Relaxed) + 1;
+        format!("w{:08x}-{n}", self.shared.boot_tag)
+    }
+
+    /// Marks a worker alive (registering it implicitly if unknown, e.g. after a restart).
+    pub(crate) fn touch(&self, worker: &str) {
+        let mut w = lock(&self.shared.workers);
+        w.entry(worker.to_owned())
+            .or_insert_with(|| WorkerInfo { hostname: "?".into(), threads: 0, last_seen: Instant::now(), jobs_done: 0 })
+            .last_seen = Instant::now();
+    }
+
+    /// Persists changed records while the book lock is held (keeps store order = book order).
+    pub(crate) fn persist(&self, recs: &[JobRecord]) -> Result<()> {
+        if !recs.is_empty() {
+            self.shared.store.put_jobs(recs)?;
+        }
+        Ok(())
+    }
+
+    /// Signals watchers that something changed.
+    pub(crate) fn bump(&self) {
+        self.shared.version.send_modify(|v| *v += 1);
+    }
+
+    /// Wakes long-polling leases.
+    pub(crate) fn wake_leasers(&self) {
+        self.shared.jobs_changed.notify_waiters();
+    }
+
+    /// Expires overdue leases now; returns how many.
+    pub fn expire_now(&self) -> Result<usize> {
+        let now = now_ms();
+        let (n, finished) = {
+            let mut book = lock(&self.shared.book);
+            let expired = book.expire(now);
+            self.persist(&expired)?;
+            for r in &expired {
+                tracing::warn!(job = %r.key(), worker = r.worker.as_deref().unwrap_or("?"), epoch = r.epoch, state = ?r.state, "lease expired");
+            }
+            (expired.len(), book.is_finished())
+        };
+        if n > 0 {
+            self.wake_leasers();
+            self.bump();
+            if finished {
+                let _ = self.shared.agg_tx.send(AggMsg::CheckFinished);
+            }
+        }
+        Ok(n)
+    }
+
+    pub(crate) fn record_commit(&self, rows: u64) {
+        let total = self.shared.rows_committed.fetch_add(rows, Ordering::Relaxed) + rows;
+        let mut w = lock(&self.shared.rate);
+        let now = Instant::now();
+        w.push_back((now, total));
+        while w.len() > 2 && now.duration_since(w[0].0) > Duration::from_secs(60) {
+            w.pop_front();
+        }
+    }
+
+    /// Rows per second over the last minute of commits (0 before two commits).
+    pub fn rows_per_second(&self) -> f64 {
+        let w = lock(&self.shared.rate);
+        match (w.front(), w.back()) {
+            (Some(a), Some(b)) if b.0 > a.0 => (b.1 - a.1) as f64 / b.0.duration_since(a.0).as_secs_f64(),
+            _ => 0.0,
+        }
+    }
+
+    /// Job counts.
+    pub fn counts(&self) -> StateCounts {
+        lock(&self.shared.book).counts()
+    }
+
+    /// Starts the reaper, aggregator and live-estimator tasks (once). They stop at shutdown.
+    pub fn spawn_background(&self) {
+        let Some(rx) = lock(&self.shared.agg_rx).take() else { return };
+        let c = self.clone();
+        tokio::spawn(async move { c.aggregator_task(rx).await });
+        let c = self.clone();
+        tokio::spawn(async move { c.reaper_task().await });
+        let c = self.clone();
+        tokio::spawn(async move { c.live_task().await });
+        // Fold everything committed before a restart, then check for completion.
+        let results = self.shared.store.results().unwrap_or_default();
+        for r in results {
+            let _ = self.shared.agg_tx.send(AggMsg::Committed(r.key(), self.shared.rows_dir.join(&r.file)));
+        }
+        let _ = self.shared.agg_tx.send(AggMsg::CheckFinished);
+    }
+
+    async fn reaper_task(self) {
+        let ttl = self.shared.campaign.campaign.lease.ttl_s;
+        let period = Duration::from_secs_f64((ttl / 4.0).clamp(0.05, 1.0));
+        let mut stop = self.shared.shutting_down.subscribe();
+        loop {
+            tokio::select! {
+                _ = tokio::time::sleep(period) => {}
+                _ = stop.wait_for(|s| *s) => return,
+            }
+            if let Err(e) = self.expire_now() {
+                tracing::error!(cause = %e, "expiring leases failed");
+            }
+        }
+    }
+
+    async fn aggregator_task(self, mut rx: mpsc::UnboundedReceiver<AggMsg>) {
+        let mut finalized_at: Option<u64> = None;
+        while let Some(msg) = rx.recv().await {
+            match msg {
+                AggMsg::Committed(key, path) => {
+                    let shared = self.shared.clone();
+                    let res = tokio::task::spawn_blocking(move || {
+                        // Read outside the lock; fold under it (CPU only).
+                        if lock(&shared.agg).has(key) {
+                            return Ok(false);
+                        }
+                        let (_, rows) = rowfile::read_all(&path)?;
+                        Ok::<_, CoordinatorError>(lock(&shared.agg).fold(key, &rows))
+                    })
+                    .await;
+                    match res {
+                        Ok(Ok(_)) => {}
+                        Ok(Err(e)) => tracing::error!(job = %key, cause = %e, "folding committed rows failed"),
+                        Err(e) => tracing::error!(job = %key, cause = %e, "aggregation task panicked"),
+                    }
+                }
+                AggMsg::CheckFinished => {}
+            }
+            // Finalise when every job is settled and every committed job folded.
+            let (finished, counts) = {
+                let b = lock(&self.shared.book);
+                (b.is_finished(), b.counts())
+            };
+            let folded = lock(&self.shared.agg).jobs_folded() as u64;
+            if finished && folded >= counts.done && finalized_at != Some(counts.done) && rx.is_empty() {
+                finalized_at = Some(counts.done);
+                match self.finalize(counts).await {
+                    Ok(()) => {}
+                    Err(e) => tracing::error!(cause = %e, "writing the final summary failed"),
+                }
+            }
+        }
+    }
+
+    /// Full bootstrap, `summary.json` + `summary.md`, then marks the campaign finished.
+    async fn finalize(&self, counts: StateCounts) -> Result<()> {
+        let c = &self.shared.campaign.campaign;
+        let (n, seed) = (c.output.bootstrap_replicates, c.bootstrap_seed());
+        let snapshot = lock(&self.shared.agg).snapshot();
+        tracing::info!(replicates = n, "campaign settled: running the final bootstrap");
+        let ests = tokio::task::spawn_blocking(move || {
+            let e = aggregate::estimate_all(&snapshot, n, seed);
+            (snapshot, e)
+        })
+        .await
+        .map_err(|e| CoordinatorError::Task(e.to_string()))?;
+        let jobs = (counts.total(), counts.done, counts.failed);
+        let summary = Summary {
+            campaign: c.name.clone(),
+            seed: c.seed,
+            bootstrap_replicates: n,
+            bootstrap_seed: seed,
+            is_final: counts.cancelled == 0,
+            variants: ests.0.iter().zip(&ests.1).map(|(v, e)| VariantReport::new(&v.name, v.shear, e.as_ref(), jobs)).collect(),
+        };
+        let dir = self.shared.out_dir.clone();
+        let s2 = summary.clone();
+        tokio::task::spawn_blocking(move || outputs::write_summary(&dir, &s2))
+            .await
+            .map_err(|e| CoordinatorError::Task(e.to_string()))??;
+        tracing::info!(dir = %self.shared.out_dir.display(), "wrote summary.json and summary.md");
+        *lock(&self.shared.summary) = Some(summary);
+        self.shared.finished.send_replace(true);
+        self.bump();
+        Ok(())
+    }
+
+    async fn live_task(self) {
+        let o = &self.shared.campaign.campaign.output;
+        let (n, seed, period) = (o.live_replicates, self.shared.campaign.campaign.seed ^ 0x5EED, o.live_interval_s);
+        let mut stop = self.shared.shutting_down.subscribe();
+        let mut last_folded = 0usize;
+        let mut first = true;
+        loop {
+            let wait = if first { Duration::from_millis(500) } else { Duration::from_secs_f64(period) };
+            tokio::select! {
+                _ = tokio::time::sleep(wait) => {}
+                _ = stop.wait_for(|s| *s) => return,
+            }
+            let folded = lock(&self.shared.agg).jobs_folded();
+            if folded == last_folded {
+                continue;
+            }
+            first = false;
+            last_folded = folded;
+            let snapshot = lock(&self.shared.agg).snapshot();
+            match tokio::task::spawn_blocking(move || aggregate::estimate_all(&snapshot, n, seed)).await {
+                Ok(ests) => {
+                    let mut agg = lock(&self.shared.agg);
+                    for (l, e) in agg.live.iter_mut().zip(ests) {
+                        l.summary = e;
+                        l.jobs_folded = folded;
+                    }
+                    drop(agg);
+                    self.bump();
+                }
+                Err(e) => tracing::error!(cause = %e, "live estimate panicked"),
+            }
+        }
+    }
+
+    /// A progress snapshot.
+    pub fn progress(&self) -> pb::Progress {
+        let s = &self.shared;
+        let (counts, held) = {
+            let b = lock(&s.book);
+            let mut held: HashMap<String, u32> = HashMap::new();
+            for r in b.records() {
+                if r.state == crate::book::JobState::Leased
+                    && let Some(w) = &r.worker
+                {
+                    *held.entry(w.clone()).or_default() += 1;
+                }
+            }
+            (b.counts(), held)
+        };
+        let rows_committed = s.rows_committed.load(Ordering::Relaxed);
+        let rows_total = counts.total() * s.campaign.rows_per_job();
+        let rate = self.rows_per_second();
+        let remaining_rows = (counts.pending + counts.leased) * s.campaign.rows_per_job();
+        let eta = if remaining_rows == 0 { 0.0 } else if rate > 0.0 { remaining_rows as f64 / rate } else { -1.0 };
+        let mut workers: Vec<pb::WorkerStatus> = lock(&s.workers)
+            .iter()
+            .map(|(id, w)| pb::WorkerStatus {
+                worker_id: id.clone(),
+                hostname: w.hostname.clone(),
+                last_seen_age_s: w.last_seen.elapsed().as_secs_f64(),
+                jobs_held: held.get(id).copied().unwrap_or(0),
+                jobs_done: w.jobs_done,
+                threads: w.threads,
+            })
+            .collect();
+        workers.sort_by(|a, b| a.worker_id.cmp(&b.worker_id));
+        let variants = {
+            let agg = lock(&s.agg);
+            agg.variants
+                .iter()
+                .zip(&agg.live)
+                .map(|(v, l)| {
+                    let mut p = pb::VariantProgress { name: v.name.clone(), ..Default::default() };
+                    if let Some(b) = &l.summary {
+                        p.has_estimate = true;
+                        p.n_objects = b.n_objects;
+                        (p.m1, p.m1_err, p.m2, p.m2_err) = (b.m1, b.m1_err, b.m2, b.m2_err);
+                        (p.c1, p.c1_err, p.c2, p.c2_err) = (b.c1, b.c1_err, b.c2, b.c2_err);
+                    }
+                    p
+                })
+                .collect()
+        };
+        let nv = s.campaign.variants.len().max(1) as u64;
+        pb::Progress {
+            campaign: s.campaign.campaign.name.clone(),
+            jobs_total: counts.total(),
+            jobs_pending: counts.pending,
+            jobs_leased: counts.leased,
+            jobs_done: counts.done,
+            jobs_failed: counts.failed,
+            jobs_cancelled: counts.cancelled,
+            objects_committed: rows_committed / nv,
+            rows_committed,
+            rows_total,
+            rows_per_second: rate,
+            eta_seconds: eta,
+            elapsed_seconds: s.started.elapsed().as_secs_f64(),
+            workers,
+            variants,
+            finished: counts.pending == 0 && counts.leased == 0,
+            now_unix_ms: now_ms(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,388 @@
+//! The `Worker` service: register, long-poll lease, heartbeat, abandon, fail, upload.
+
+use super::{AggMsg, Coordinator, WorkerInfo, lock, now_ms};
+use crate::book::{FailureKind, HeartbeatOutcome, UploadCheck};
+use crate::error::{CoordinatorError, Result};
+use crate::rowfile::{self, RowFileWriter};
+use crate::store::ResultEntry;
+use shearfarm_proto::convert::job::key_from_opt;
+use shearfarm_proto::convert::rows::{batch_to_rows, row_is_finite};
+use shearfarm_proto::pb::{self, upload_message::Msg};
+use shearfarm_proto::{JobKey, MAX_MESSAGE_BYTES, PROTOCOL_VERSION};
+use std::time::{Duration, Instant};
+use tokio_stream::{Stream, StreamExt};
+use tonic::{Request, Response, Status};
+use tracing::Instrument;
+
+/// Longest a LeaseJob call is held open, ms.
+pub const MAX_LEASE_WAIT_MS: u64 = 30_000;
+
+/// Clears a job's in-flight upload mark unless the upload reached its commit.
+struct UploadGuard<'a> {
+    c: &'a Coordinator,
+    key: JobKey,
+    epoch: u64,
+    armed: bool,
+}
+
+impl Drop for UploadGuard<'_> {
+    fn drop(&mut self) {
+        if self.armed {
+            lock(&self.c.shared.book).end_upload(self.key, self.epoch);
+        }
+    }
+}
+
+impl Coordinator {
+    fn do_register(&self, r: pb::RegisterRequest) -> Result<pb::RegisterResponse> {
+        if r.protocol_version != PROTOCOL_VERSION {
+            return Err(CoordinatorError::ProtocolVersion { worker: r.protocol_version, coordinator: PROTOCOL_VERSION });
+        }
+        let id = self.new_worker_id();
+        lock(&self.shared.workers).insert(
+            id.clone(),
+            WorkerInfo { hostname: r.hostname.clone(), threads: r.threads, last_seen: Instant::now(), jobs_done: 0 },
+        );
+        tracing::info!(worker = %id, host = %r.hostname, threads = r.threads, version = %r.software_version, "worker registered");
+        self.bump();
+        let l = &self.shared.campaign.campaign.lease;
+        Ok(pb::RegisterResponse {
+            worker_id: id,
+            protocol_version: PROTOCOL_VERSION,
+            campaign: self.shared.campaign.campaign.name.clone(),
+            heartbeat_interval_ms: (l.heartbeat_s * 1000.0) as u64,
+            lease_ttl_ms: (l.ttl_s * 1000.0) as u64,
+            max_batch_rows: shearfarm_proto::DEFAULT_BATCH_ROWS as u32,
+            max_message_bytes: MAX_MESSAGE_BYTES as u64,
+        })
+    }
+
+    fn try_lease(&self, worker: &str) -> Result<(Option<crate::book::Grant>, bool)> {
+        let now = now_ms();
+        let mut book = lock(&self.shared.book);
+        let expired = book.expire(now);
+        self.persist(&expired)?;
+        let got = book.lease(worker, now);
+        if let Some((_, rec)) = &got {
+            self.persist(std::slice::from_ref(rec))?;
+        }
+        Ok((got.map(|g| g.0), book.is_finished()))
+    }
+
+    async fn do_lease(&self, r: pb::LeaseJobRequest) -> Result<pb::LeaseJobResponse> {
+        if r.worker_id.is_empty() {
+            return Err(CoordinatorError::Invalid { what: "lease", reason: "empty worker_id".into() });
+        }
+        self.touch(&r.worker_id);
+        let deadline = tokio::time::Instant::now() + Duration::from_millis(r.wait_ms.min(MAX_LEASE_WAIT_MS));
+        let mut stop = self.shared.shutting_down.subscribe();
+        let none = |finished| pb::LeaseJobResponse { grant: None, campaign_finished: finished, retry_after_ms: 1000 };
+        loop {
+            let notified = self.shared.jobs_changed.notified();
+            tokio::pin!(notified);
+            notified.as_mut().enable();
+            let (grant, finished) = self.try_lease(&r.worker_id)?;
+            if let Some(g) = grant {
+                tracing::info!(worker = %r.worker_id, job = %g.key, epoch = g.epoch, attempt = g.attempt, "lease granted");
+                self.bump();
+                let spec = self.shared.campaign.job_spec(g.key);
+                return Ok(pb::LeaseJobResponse {
+                    grant: Some(pb::JobGrant {
+                        key: Some(g.key.into()),
+                        attempt: g.attempt,
+                        epoch: g.epoch,
+                        deadline_unix_ms: g.deadline_ms,
+                        spec: Some((&spec).into()),
+                    }),
+                    campaign_finished: false,
+                    retry_after_ms: 0,
+                });
+            }
+            if finished || *stop.borrow() || tokio::time::Instant::now() >= deadline {
+                return Ok(none(finished));
+            }
+            // Wake for a requeued job, the nearest lease expiry, the wait deadline or shutdown.
+            let mut wake = deadline;
+            if let Some(d) = lock(&self.shared.book).next_deadline() {
+                let dt = Duration::from_millis((d - now_ms()).max(0) as u64 + 1);
+                wake = wake.min(tokio::time::Instant::now() + dt);
+            }
+            tokio::select! {
+                _ = &mut notified => {}
+                _ = tokio::time::sleep_until(wake) => {}
+                _ = stop.wait_for(|s| *s) => return Ok(none(false)),
+            }
+        }
+    }
+
+    fn do_heartbeat(&self, r: pb::HeartbeatRequest) -> Result<pb::HeartbeatResponse> {
+        self.touch(&r.worker_id);
+        let Some(k) = r.key else {
+            return Ok(pb::HeartbeatResponse { status: pb::LeaseStatus::Unspecified as i32, deadline_unix_ms: 0 });
+        };
+        let key = JobKey::try_from(k)?;
+        let out = lock(&self.shared.book).heartbeat(&r.worker_id, key, r.epoch, now_ms());
+        let (status, deadline) = match out {
+            HeartbeatOutcome::Held(d) => (pb::LeaseStatus::Held, d),
+            HeartbeatOutcome::Lost => (pb::LeaseStatus::Lost, 0),
+            HeartbeatOutcome::Cancelled => (pb::LeaseStatus::Cancelled, 0),
+            HeartbeatOutcome::Done => (pb::LeaseStatus::Done, 0),
+        };
+        if status != pb::LeaseStatus::Held {
+            tracing::debug!(worker = %r.worker_id, job = %key, epoch = r.epoch, ?status, "heartbeat for a lease not held");
+        }
+        Ok(pb::HeartbeatResponse { status: status as i32, deadline_unix_ms: deadline })
+    }
+
+    fn do_abandon(&self, r: pb::AbandonRequest) -> Result<pb::AbandonResponse> {
+        self.touch(&r.worker_id);
+        let key = key_from_opt(r.key)?;
+        {
+            let mut book = lock(&self.shared.book);
+            let rec = book.abandon(&r.worker_id, key, r.epoch, &r.reason)?;
+            self.persist(&[rec])?;
+        }
+        tracing::info!(worker = %r.worker_id, job = %key, epoch = r.epoch, reason = %r.reason, "job abandoned");
+        self.wake_leasers();
+        self.bump();
+        Ok(pb::AbandonResponse {})
+    }
+
+    fn do_fail(&self, r: pb::FailRequest) -> Result<pb::FailResponse> {
+        self.touch(&r.worker_id);
+        let key = key_from_opt(r.key)?;
+        let kind = match pb::FailureClass::try_from(r.class) {
+            Ok(pb::FailureClass::JobError) => FailureKind::JobError,
+            Ok(pb::FailureClass::WorkerError) => FailureKind::WorkerError,
+            _ => return Err(shearfarm_proto::ProtoError::UnknownEnum { field: "class", value: r.class }.into()),
+        };
+        let (rec, finished) = {
+            let mut book = lock(&self.shared.book);
+            let rec = book.fail(&r.worker_id, key, r.epoch, kind, &r.message)?;
+            self.persist(std::slice::from_ref(&rec))?;
+            (rec, book.is_finished())
+        };
+        if rec.state == crate::book::JobState::Failed {
+            self.shared.store.flush()?;
+            tracing::error!(worker = %r.worker_id, job = %key, failures = rec.failures, message = %r.message, "job failed permanently");
+        } else {
+            tracing::warn!(worker = %r.worker_id, job = %key, ?kind, message = %r.message, "job failed; requeued");
+        }
+        self.wake_leasers();
+        self.bump();
+        if finished {
+            let _ = self.shared.agg_tx.send(AggMsg::CheckFinished);
+        }
+        Ok(pb::FailResponse { state: crate::grpc::campaign::state_to_pb(rec.state) as i32 })
+    }
+
+    /// The upload handler over any stream of messages (the gRPC method passes its
+    /// `Streaming`; tests pass an iterator). See the `Upload` RPC documentation for the
+    /// protocol; any failure stores nothing.
+    pub async fn upload_stream<S>(&self, req: Request<S>) -> Result<Response<pb::UploadResponse>, Status>
+    where
+        S: Stream<Item = std::result::Result<pb::UploadMessage, Status>> + Unpin + Send,
+    {
+        let mut stream = req.into_inner();
+        let header = match stream.next().await {
+            Some(Ok(pb::UploadMessage { msg: Some(Msg::Header(h)) })) => h,
+            Some(Err(s)) => return Err(s),
+            None => return Err(CoordinatorError::upload("empty stream").into()),
+            Some(Ok(_)) => return Err(CoordinatorError::upload("the first message must be the header").into()),
+        };
+        let key = key_from_opt(header.key).map_err(CoordinatorError::from)?;
+        let span = tracing::info_span!("upload", job = %key, worker = %header.worker_id, epoch = header.epoch);
+        self.ingest(key, header.worker_id, header.epoch, header.n_rows, stream)
+            .instrument(span)
+            .await
+            .map(Response::new)
+            .map_err(|e| {
+                tracing::warn!(cause = %e, "upload rejected");
+                Status::from(e)
+            })
+    }
+
+    async fn ingest<S>(&self, key: JobKey, worker: String, epoch: u64, n_rows: u64, mut stream: S) -> Result<pb::UploadResponse>
+    where
+        S: Stream<Item = std::result::Result<pb::UploadMessage, Status>> + Unpin + Send,
+    {
+        self.touch(&worker);
+        let camp = &self.shared.campaign;
+        let attempt = {
+            let mut book = lock(&self.shared.book);
+            match book.begin_upload(&worker, key, epoch)? {
+                UploadCheck::Duplicate => {
+                    let rows = book.get(key).map_or(0, |r| r.rows);
+                    tracing::info!("duplicate upload of a committed job acknowledged");
+                    return Ok(pb::UploadResponse { outcome: pb::UploadOutcome::Duplicate as i32, rows });
+                }
+                UploadCheck::Accept => book.get(key).map_or(1, |r| r.attempt()),
+            }
+        };
+        let mut guard = UploadGuard { c: self, key, epoch, armed: true };
+        let expected = camp.rows_per_job();
+        if n_rows != expected {
+            return Err(CoordinatorError::upload(format!("header announces {n_rows} rows, the job has {expected}")));
+        }
+        let n_obj = camp.campaign.objects_per_region as usize;
+        let n_var = camp.variants.len();
+        let mut seen = vec![false; n_obj * n_var];
+        let mut writer = RowFileWriter::create(&self.shared.rows_dir, key, attempt, epoch, camp.campaign.seed)?;
+        let mut rows = Vec::new();
+        let trailer = loop {
+            let msg = match stream.next().await {
+                None => return Err(CoordinatorError::upload("stream ended before the trailer")),
+                Some(Err(s)) => {
+                    return Err(CoordinatorError::upload(format!("stream failed: {}", s.message())));
+                }
+                Some(Ok(m)) => m,
+            };
+            match msg.msg {
+                Some(Msg::Batch(b)) => {
+                    rows.clear();
+                    batch_to_rows(&b, &mut rows)?;
+                    for (i, r) in rows.iter().enumerate() {
+                        let bad = |why: String| CoordinatorError::upload(format!("row {} of the batch: {why}", i));
+                        if r.region != key.region || r.realisation != key.realisation {
+                            return Err(bad(format!("belongs to job {}/{}", r.region, r.realisation)));
+                        }
+                        if r.variant as usize >= n_var || r.object as usize >= n_obj {
+                            return Err(bad(format!("object {} variant {} out of range", r.object, r.variant)));
+                        }
+                        let slot = &mut seen[r.variant as usize * n_obj + r.object as usize];
+                        if *slot {
+                            return Err(bad(format!("object {} variant {} sent twice", r.object, r.variant)));
+                        }
+                        *slot = true;
+                        if !row_is_finite(r) {
+                            return Err(bad(format!("object {} variant {} has a non-finite value", r.object, r.variant)));
+                        }
+                        writer.push(r)?;
+                    }
+                }
+                Some(Msg::Trailer(t)) => break t,
+                Some(Msg::Header(_)) => return Err(CoordinatorError::upload("a second header")),
+                None => return Err(CoordinatorError::upload("an empty message")),
+            }
+        };
+        if trailer.count != writer.count() || writer.count() != expected {
+            return Err(CoordinatorError::upload(format!(
+                "trailer count {}, rows received {}, job has {expected}",
+                trailer.count,
+                writer.count()
+            )));
+        }
+        if trailer.digest != writer.digest() {
+            return Err(CoordinatorError::upload(format!(
+                "digest mismatch: trailer {:08x}, rows received {:08x}",
+                trailer.digest,
+                writer.digest()
+            )));
+        }
+        // Commit: re-check the lease, then file + one transaction + flush in a task that
+        // finishes even if this call is dropped.
+        let done_rec = {
+            let mut book = lock(&self.shared.book);
+            match book.begin_commit(&worker, key, epoch)? {
+                UploadCheck::Duplicate => {
+                    return Ok(pb::UploadResponse { outcome: pb::UploadOutcome::Duplicate as i32, rows: expected });
+                }
+                UploadCheck::Accept => book.done_record(key, expected)?,
+            }
+        };
+        guard.armed = false;
+        drop(guard);
+        let c = self.clone();
+        let worker2 = worker.clone();
+        let committed = tokio::spawn(async move { c.commit(key, epoch, worker2, writer, done_rec).await });
+        committed.await.map_err(|e| CoordinatorError::Task(e.to_string()))??;
+        Ok(pb::UploadResponse { outcome: pb::UploadOutcome::Committed as i32, rows: expected })
+    }
+
+    async fn commit(
+        &self,
+        key: JobKey,
+        epoch: u64,
+        worker: String,
+        writer: RowFileWriter,
+        done_rec: crate::book::JobRecord,
+    ) -> Result<()> {
+        let store = self.shared.store.clone();
+        let rows = done_rec.rows;
+        let res = tokio::task::spawn_blocking(move || {
+            let (h, path) = writer.finish()?;
+            let entry = ResultEntry {
+                region: key.region,
+                realisation: key.realisation,
+                attempt: h.attempt,
+                epoch: h.epoch,
+                rows: h.count,
+                digest: h.digest,
+                file: rowfile::file_name(key),
+                committed_ms: now_ms(),
+            };
+            store.commit(&done_rec, &entry)?;
+            Ok::<_, CoordinatorError>(path)
+        })
+        .await
+        .map_err(|e| CoordinatorError::Task(e.to_string()))
+        .and_then(|r| r);
+        let path = match res {
+            Ok(p) => p,
+            Err(e) => {
+                lock(&self.shared.book).abort_commit(key, epoch);
+                tracing::error!(cause = %e, "commit failed");
+                return Err(e);
+            }
+        };
+        let finished = {
+            let mut book = lock(&self.shared.book);
+            book.complete(key, epoch, rows)?;
+            book.is_finished()
+        };
+        if let Some(w) = lock(&self.shared.workers).get_mut(&worker) {
+            w.jobs_done += 1;
+        }
+        self.record_commit(rows);
+        tracing::info!(rows, "job committed");
+        let _ = self.shared.agg_tx.send(AggMsg::Committed(key, path));
+        if finished {
+            self.wake_leasers();
+            let _ = self.shared.agg_tx.send(AggMsg::CheckFinished);
+        }
+        self.bump();
+        Ok(())
+    }
+}
+
+#[tonic::async_trait]
+impl pb::worker_server::Worker for Coordinator {
+    async fn register(&self, req: Request<pb::RegisterRequest>) -> Result<Response<pb::RegisterResponse>, Status> {
+        Ok(Response::new(self.do_register(req.into_inner())?))
+    }
+
+    async fn lease_job(&self, req: Request<pb::LeaseJobRequest>) -> Result<Response<pb::LeaseJobResponse>, Status> {
+        let r = req.into_inner();
+        let span = tracing::debug_span!("lease", worker = %r.worker_id);
+        Ok(Response::new(self.do_lease(r).instrument(span).await?))
+    }
+
+    async fn heartbeat(&self, req: Request<pb::HeartbeatRequest>) -> Result<Response<pb::HeartbeatResponse>, Status> {
+        Ok(Response::new(self.do_heartbeat(req.into_inner())?))
+    }
+
+    async fn abandon(&self, req: Request<pb::AbandonRequest>) -> Result<Response<pb::AbandonResponse>, Status> {
+        Ok(Response::new(self.do_abandon(req.into_inner())?))
+    }
+
+    async fn fail(&self, req: Request<pb::FailRequest>) -> Result<Response<pb::FailResponse>, Status> {
+        Ok(Response::new(self.do_fail(req.into_inner())?))
+    }
+
+    async fn upload(
+        &self,
+        req: Request<tonic::Streaming<pb::UploadMessage>>,
+    ) -> Result<Response<pb::UploadResponse>, Status> {
+        self.upload_stream(req).await
+    }
+}

@@ -1,0 +1,187 @@
+//! Final outputs in the campaign's output directory: `summary.json` and `summary.md` (the
+//! paper's Table 3 layout: m × 10², c × 10⁴ with bootstrap errors).
+
+use crate::error::CoordinatorError;
+use serde::{Deserialize, Serialize};
+use shearfarm::stats::BiasSummary;
+use std::path::Path;
+
+/// One variant of `summary.json`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct VariantReport {
+    /// Variant name.
+    pub name: String,
+    /// Applied shear magnitude.
+    pub shear: f64,
+    /// Objects kept by the estimator.
+    pub n_objects: u64,
+    /// Mean response R11.
+    #[serde(rename = "R11")]
+    pub r11: f64,
+    /// Mean response R22.
+    #[serde(rename = "R22")]
+    pub r22: f64,
+    /// m1.
+    pub m1: f64,
+    /// Bootstrap error of m1.
+    pub m1_err: f64,
+    /// m2.
+    pub m2: f64,
+    /// Bootstrap error of m2.
+    pub m2_err: f64,
+    /// c1.
+    pub c1: f64,
+    /// Bootstrap error of c1.
+    pub c1_err: f64,
+    /// c2.
+    pub c2: f64,
+    /// Bootstrap error of c2.
+    pub c2_err: f64,
+    /// Jobs in the campaign.
+    pub jobs_total: u64,
+    /// Jobs committed.
+    pub jobs_done: u64,
+    /// Jobs failed permanently.
+    pub jobs_failed: u64,
+    /// False when no estimate could be made (the numbers are then NaN, written as null).
+    pub has_estimate: bool,
+}
+
+impl VariantReport {
+    /// A report line from an estimate (None: no estimate, NaN numbers).
+    pub fn new(name: &str, shear: f64, s: Option<&BiasSummary>, jobs: (u64, u64, u64)) -> Self {
+        let nan = f64::NAN;
+        let d = BiasSummary { r11: nan, r22: nan, m1: nan, m1_err: nan, m2: nan, m2_err: nan, c1: nan, c1_err: nan, c2: nan, c2_err: nan, n_objects: 0 };
+        let b = s.unwrap_or(&d);
+        VariantReport {
+            name: name.to_owned(),
+            shear,
+            n_objects: b.n_objects,
+            r11: b.r11,
+            r22: b.r22,
+            m1: b.m1,
+            m1_err: b.m1_err,
+            m2: b.m2,
+            m2_err: b.m2_err,
+            c1: b.c1,
+            c1_err: b.c1_err,
+            c2: b.c2,
+            c2_err: b.c2_err,
+            jobs_total: jobs.0,
+            jobs_done: jobs.1,
+            jobs_failed: jobs.2,
+            has_estimate: s.is_some(),
+        }
+    }
+}
+
+/// `summary.json`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Campaign name.
+    pub campaign: String,
+    /// Campaign seed.
+    pub seed: u64,
+    /// Bootstrap replicates of the errors.
+    pub bootstrap_replicates: usize,
+    /// Bootstrap seed.
+    pub bootstrap_seed: u64,
+    /// Whether this is the final summary of a complete campaign.
+    pub is_final: bool,
+    /// One entry per variant.
+    pub variants: Vec<VariantReport>,
+}
+
+fn pm(x: f64, e: f64, scale: f64) -> String {
+    if x.is_finite() && e.is_finite() { format!("{:.2} ± {:.2}", x * scale, e * scale) } else { "–".into() }
+}
+
+/// The paper's Table 3 layout in Markdown.
+pub fn table_markdown(s: &Summary) -> String {
+    let mut out = format!("# {}\n\n", s.campaign);
+    out.push_str("| variant | shear | objects | m1 × 10² | m2 × 10² | c1 × 10⁴ | c2 × 10⁴ |\n");
+    out.push_str("|---|---|---|---|---|---|---|\n");
+    for v in &s.variants {
+        out.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} |\n",
+            v.name,
+            v.shear,
+            v.n_objects,
+            pm(v.m1, v.m1_err, 1e2),
+            pm(v.m2, v.m2_err, 1e2),
+            pm(v.c1, v.c1_err, 1e4),
+            pm(v.c2, v.c2_err, 1e4),
+        ));
+    }
+    let v0 = s.variants.first();
+    out.push_str(&format!(
+        "\nErrors: {}-replicate paired bootstrap (seed {}), objects resampled jointly across the four shear realisations. Jobs: {} done, {} failed of {}.{}\n",
+        s.bootstrap_replicates,
+        s.bootstrap_seed,
+        v0.map_or(0, |v| v.jobs_done),
+        v0.map_or(0, |v| v.jobs_failed),
+        v0.map_or(0, |v| v.jobs_total),
+        if s.is_final { "" } else { " (not final: campaign incomplete)" },
+    ));
+    out
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CoordinatorError> {
+    let io = |source| CoordinatorError::Io { what: format!("writing {}", path.display()), source };
+    let tmp = path.with_extension("tmp");
+    {
+        use std::io::Write;
+        let mut f = std::fs::File::create(&tmp).map_err(io)?;
+        f.write_all(bytes).map_err(io)?;
+        f.sync_all().map_err(io)?;
+    }
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+/// Writes `summary.json` and `summary.md` into `dir` (atomically each).
+pub fn write_summary(dir: &Path, s: &Summary) -> Result<(), CoordinatorError> {
+    std::fs::create_dir_all(dir).map_err(|source| CoordinatorError::Io { what: format!("creating {}", dir.display()), source })?;
+    let json = serde_json::to_string_pretty(s).expect("summary serialises");
+    write_atomic(&dir.join("summary.json"), json.as_bytes())?;
+    write_atomic(&dir.join("summary.md"), table_markdown(s).as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn summary() -> Summary {
+        let b = BiasSummary { n_objects: 1000, r11: 0.8, r22: 0.81, m1: 0.0001, m1_err: 0.001, m2: -0.0002, m2_err: 0.001, c1: -2e-6, c1_err: 1.4e-5, c2: 1.06e-4, c2_err: 1.4e-5 };
+        Summary {
+            campaign: "t".into(),
+            seed: 1,
+            bootstrap_replicates: 200,
+            bootstrap_seed: 1,
+            is_final: true,
+            variants: vec![VariantReport::new("basic-0.02", 0.02, Some(&b), (32, 31, 1)), VariantReport::new("empty", 0.05, None, (32, 31, 1))],
+        }
+    }
+
+    #[test]
+    fn table_layout_scales_like_the_paper() {
+        let md = table_markdown(&summary());
+        // m × 10²: 1e-4 → 0.01; c × 10⁴: 1.06e-4 → 1.06 (the paper's Basic-0.02 c2 entry format).
+        assert!(md.contains("| basic-0.02 | 0.02 | 1000 | 0.01 ± 0.10 | -0.02 ± 0.10 | -0.02 ± 0.14 | 1.06 ± 0.14 |"), "{md}");
+        assert!(md.contains("| empty | 0.05 | 0 | – | – | – | – |"), "{md}");
+        assert!(md.contains("31 done, 1 failed of 32"));
+    }
+
+    #[test]
+    fn json_has_the_documented_keys() {
+        let d = tempfile::tempdir().unwrap();
+        write_summary(d.path(), &summary()).unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(d.path().join("summary.json")).unwrap()).unwrap();
+        let v0 = &v["variants"][0];
+        for k in ["name", "n_objects", "R11", "R22", "m1", "m1_err", "m2", "m2_err", "c1", "c1_err", "c2", "c2_err", "jobs_total", "jobs_done", "jobs_failed"] {
+            assert!(!v0[k].is_null(), "missing {k}");
+        }
+        assert_eq!(v0["R11"], 0.8);
+        assert!(v["variants"][1]["m1"].is_null());
+        assert!(d.path().join("summary.md").exists());
+    }
+}
