@@ -65,7 +65,7 @@ fn abandon_is_free_and_requeues_first() {
 
 #[test]
 fn job_errors_are_charged_and_fail_after_max_attempts() {
-    let mut b = book(1);
+    let mut b = JobBook::new([key(0, 0)], LeasePolicy { ttl_ms: TTL, max_attempts: 2, max_lost: 1 });
     let (g, _) = b.lease("w1", 0).unwrap();
     let r = b.fail("w1", g.key, g.epoch, FailureKind::JobError, "boom").unwrap();
     assert_eq!((r.state, r.failures), (JobState::Pending, 1));
