@@ -202,3 +202,6 @@ pub fn open_state(cfg: &ServeConfig, rc: &ResolvedCampaign, toml: &str, out_dir:
     store.flush()?;
     Ok((store, book))
 }
+
+#[cfg(test)]
+mod tests;
