@@ -12,9 +12,9 @@ use std::fmt::Write as _;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
+use tokio_stream::StreamExt;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Channel, Endpoint};
-use tokio_stream::StreamExt;
 
 /// Arguments of `shearfarm-coordinator status`.
 #[derive(Clone, Debug, clap::Args)]
@@ -78,9 +78,11 @@ pub async fn connect(addr: &str, token: Option<&str>) -> anyhow::Result<Client> 
         .connect()
         .await
         .with_context(|| format!("cannot reach the coordinator at {addr}"))?;
-    Ok(CampaignClient::with_interceptor(channel, AttachToken::new(token)?)
-        .max_decoding_message_size(shearfarm_proto::MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(shearfarm_proto::MAX_MESSAGE_BYTES))
+    Ok(
+        CampaignClient::with_interceptor(channel, AttachToken::new(token)?)
+            .max_decoding_message_size(shearfarm_proto::MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(shearfarm_proto::MAX_MESSAGE_BYTES),
+    )
 }
 
 async fn connect_with(addr: &str, token_file: Option<&std::path::Path>) -> anyhow::Result<Client> {
@@ -100,10 +102,18 @@ fn status_err(what: &str, s: tonic::Status) -> anyhow::Error {
 pub async fn status(args: StatusArgs) -> anyhow::Result<()> {
     let mut client = connect_with(&args.addr, args.token_file.as_deref()).await?;
     if args.watch {
-        let last = watch(&mut client, Duration::from_secs_f64(args.interval.max(0.05)), true).await?;
+        let last = watch(
+            &mut client,
+            Duration::from_secs_f64(args.interval.max(0.05)),
+            true,
+        )
+        .await?;
         print!("{}", format_progress(&last));
     } else {
-        let p = client.get_progress(pb::GetProgressRequest {}).await.map_err(|s| status_err("progress", s))?;
+        let p = client
+            .get_progress(pb::GetProgressRequest {})
+            .await
+            .map_err(|s| status_err("progress", s))?;
         print!("{}", format_progress(&p.into_inner()));
     }
     Ok(())
@@ -115,9 +125,15 @@ pub async fn status(args: StatusArgs) -> anyhow::Result<()> {
 ///
 /// # Errors
 /// If the stream cannot be opened or ends with an error.
-pub async fn watch(client: &mut Client, interval: Duration, plain_lines: bool) -> anyhow::Result<pb::Progress> {
+pub async fn watch(
+    client: &mut Client,
+    interval: Duration,
+    plain_lines: bool,
+) -> anyhow::Result<pb::Progress> {
     let mut stream = client
-        .watch_progress(pb::WatchProgressRequest { interval_ms: interval.as_millis() as u64 })
+        .watch_progress(pb::WatchProgressRequest {
+            interval_ms: interval.as_millis() as u64,
+        })
         .await
         .map_err(|s| status_err("watch", s))?
         .into_inner();
@@ -125,8 +141,10 @@ pub async fn watch(client: &mut Client, interval: Duration, plain_lines: bool) -
     let bar = indicatif::ProgressBar::new(0);
     if tty {
         bar.set_style(
-            indicatif::ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40.cyan/blue} {pos}/{len} jobs  {msg}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            indicatif::ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:40.cyan/blue} {pos}/{len} jobs  {msg}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
         );
     } else {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
@@ -155,12 +173,22 @@ pub async fn watch(client: &mut Client, interval: Duration, plain_lines: bool) -
 }
 
 fn bar_message(p: &pb::Progress) -> String {
-    let mut s = format!("{:.0} rows/s  ETA {}", p.rows_per_second, fmt_eta(p.eta_seconds));
+    let mut s = format!(
+        "{:.0} rows/s  ETA {}",
+        p.rows_per_second,
+        fmt_eta(p.eta_seconds)
+    );
     if p.jobs_failed > 0 {
         let _ = write!(s, "  failed {}", p.jobs_failed);
     }
     if let Some(v) = p.variants.iter().find(|v| v.has_estimate) {
-        let _ = write!(s, "  {}: m1 = {} m2 = {}", v.name, pm(v.m1, v.m1_err), pm(v.m2, v.m2_err));
+        let _ = write!(
+            s,
+            "  {}: m1 = {} m2 = {}",
+            v.name,
+            pm(v.m1, v.m1_err),
+            pm(v.m2, v.m2_err)
+        );
     }
     s
 }
@@ -191,7 +219,11 @@ fn pm(x: f64, e: f64) -> String {
 /// workers with their last-heartbeat age, and the live m and c per variant.
 pub fn format_progress(p: &pb::Progress) -> String {
     let mut s = String::new();
-    let pct = if p.jobs_total > 0 { 100.0 * p.jobs_done as f64 / p.jobs_total as f64 } else { 0.0 };
+    let pct = if p.jobs_total > 0 {
+        100.0 * p.jobs_done as f64 / p.jobs_total as f64
+    } else {
+        0.0
+    };
     let _ = writeln!(
         s,
         "campaign {}: {}/{} jobs done ({pct:.1}%){}",
@@ -217,7 +249,11 @@ pub fn format_progress(p: &pb::Progress) -> String {
     );
     if !p.workers.is_empty() {
         let _ = writeln!(s, "  workers ({}):", p.workers.len());
-        let _ = writeln!(s, "    {:<24} {:<20} {:>7} {:>5} {:>6} {:>10}", "id", "host", "threads", "held", "done", "last seen");
+        let _ = writeln!(
+            s,
+            "    {:<24} {:<20} {:>7} {:>5} {:>6} {:>10}",
+            "id", "host", "threads", "held", "done", "last seen"
+        );
         for w in &p.workers {
             let _ = writeln!(
                 s,
@@ -241,7 +277,11 @@ pub fn format_progress(p: &pb::Progress) -> String {
                     pm(v.c2, v.c2_err)
                 );
             } else {
-                let _ = writeln!(s, "    {:<16} n={:<9} (no estimate yet)", v.name, v.n_objects);
+                let _ = writeln!(
+                    s,
+                    "    {:<16} n={:<9} (no estimate yet)",
+                    v.name, v.n_objects
+                );
             }
         }
     }
@@ -254,11 +294,17 @@ pub fn format_summary(r: &pb::GetSummaryResponse) -> String {
     let mut s = if !r.table_markdown.trim().is_empty() {
         r.table_markdown.clone()
     } else {
-        let mut s = String::from("| variant | objects | R11 | R22 | m1 × 10² | m2 × 10² | c1 × 10⁴ | c2 × 10⁴ |\n");
+        let mut s = String::from(
+            "| variant | objects | R11 | R22 | m1 × 10² | m2 × 10² | c1 × 10⁴ | c2 × 10⁴ |\n",
+        );
         s.push_str("|---|---|---|---|---|---|---|---|\n");
         for v in &r.variants {
             let f = |x: f64, e: f64, k: f64| {
-                if v.has_estimate && x.is_finite() { format!("{:.2} ± {:.2}", x * k, e * k) } else { "–".into() }
+                if v.has_estimate && x.is_finite() {
+                    format!("{:.2} ± {:.2}", x * k, e * k)
+                } else {
+                    "–".into()
+                }
             };
             let _ = writeln!(
                 s,
@@ -279,7 +325,9 @@ pub fn format_summary(r: &pb::GetSummaryResponse) -> String {
         s.push('\n');
     }
     if !r.is_final {
-        s.push_str("(live summary: the campaign is not finished; errors are the cheap live estimate)\n");
+        s.push_str(
+            "(live summary: the campaign is not finished; errors are the cheap live estimate)\n",
+        );
     }
     s
 }
@@ -290,7 +338,11 @@ pub fn format_summary(r: &pb::GetSummaryResponse) -> String {
 /// If the coordinator cannot be reached or refuses the call.
 pub async fn summary(args: SummaryArgs) -> anyhow::Result<()> {
     let mut client = connect_with(&args.addr, args.token_file.as_deref()).await?;
-    let r = client.get_summary(pb::GetSummaryRequest {}).await.map_err(|s| status_err("summary", s))?.into_inner();
+    let r = client
+        .get_summary(pb::GetSummaryRequest {})
+        .await
+        .map_err(|s| status_err("summary", s))?
+        .into_inner();
     if args.json {
         for v in &r.variants {
             println!(
@@ -320,7 +372,11 @@ pub async fn summary(args: SummaryArgs) -> anyhow::Result<()> {
 }
 
 fn json_num(x: f64) -> String {
-    if x.is_finite() { format!("{x}") } else { "null".into() }
+    if x.is_finite() {
+        format!("{x}")
+    } else {
+        "null".into()
+    }
 }
 
 /// Parses a job state name (`pending`, `leased`, `done`, `failed`, `cancelled`).
@@ -335,7 +391,9 @@ pub fn parse_state(s: &str) -> anyhow::Result<pb::JobState> {
         "failed" => pb::JobState::Failed,
         "cancelled" | "canceled" => pb::JobState::Cancelled,
         "all" => pb::JobState::Unspecified,
-        other => anyhow::bail!("unknown job state `{other}` (pending, leased, done, failed, cancelled)"),
+        other => {
+            anyhow::bail!("unknown job state `{other}` (pending, leased, done, failed, cancelled)")
+        }
     })
 }
 
@@ -357,7 +415,10 @@ pub fn format_jobs(jobs: &[pb::JobInfo]) -> String {
         "job (region/r)", "state", "attempt", "epoch", "worker", "requeues", "rows"
     );
     for j in jobs {
-        let key = j.key.map(|k| format!("{}/{}", k.region, k.realisation)).unwrap_or_else(|| "?".into());
+        let key = j
+            .key
+            .map(|k| format!("{}/{}", k.region, k.realisation))
+            .unwrap_or_else(|| "?".into());
         let _ = writeln!(
             s,
             "{:<16} {:<9} {:>7} {:>6} {:<24} {:>8} {:>8}  {}",
@@ -380,10 +441,18 @@ pub fn format_jobs(jobs: &[pb::JobInfo]) -> String {
 /// # Errors
 /// If the state name is unknown or the coordinator cannot be reached or refuses the call.
 pub async fn jobs(args: JobsArgs) -> anyhow::Result<()> {
-    let state = args.state.as_deref().map(parse_state).transpose()?.unwrap_or(pb::JobState::Unspecified);
+    let state = args
+        .state
+        .as_deref()
+        .map(parse_state)
+        .transpose()?
+        .unwrap_or(pb::JobState::Unspecified);
     let mut client = connect_with(&args.addr, args.token_file.as_deref()).await?;
     let r = client
-        .list_jobs(pb::ListJobsRequest { state: state as i32, limit: args.limit })
+        .list_jobs(pb::ListJobsRequest {
+            state: state as i32,
+            limit: args.limit,
+        })
         .await
         .map_err(|s| status_err("jobs", s))?
         .into_inner();

@@ -114,27 +114,40 @@ pub async fn run(args: RunArgs) -> anyhow::Result<()> {
 pub fn find_worker_binary(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
     let name = format!("shearfarm-worker{}", std::env::consts::EXE_SUFFIX);
     if let Some(p) = explicit {
-        anyhow::ensure!(p.is_file(), "the worker binary {} does not exist", p.display());
+        anyhow::ensure!(
+            p.is_file(),
+            "the worker binary {} does not exist",
+            p.display()
+        );
         return Ok(p.to_owned());
     }
     if let Some(p) = std::env::var_os(WORKER_BIN_ENV).filter(|p| !p.is_empty()) {
         let p = PathBuf::from(p);
-        anyhow::ensure!(p.is_file(), "${WORKER_BIN_ENV} names {}, which does not exist", p.display());
+        anyhow::ensure!(
+            p.is_file(),
+            "${WORKER_BIN_ENV} names {}, which does not exist",
+            p.display()
+        );
         return Ok(p);
     }
     let exe = std::env::current_exe().context("locating the current executable")?;
-    let dir = exe.parent().context("the current executable has no directory")?;
+    let dir = exe
+        .parent()
+        .context("the current executable has no directory")?;
     let mut candidates = vec![dir.join(&name)];
     if let Some(up) = dir.parent() {
         candidates.push(up.join(&name));
     }
-    candidates.into_iter().find(|p| p.is_file()).with_context(|| {
-        format!(
-            "cannot find the worker binary `{name}` next to {}: build it with \
+    candidates
+        .into_iter()
+        .find(|p| p.is_file())
+        .with_context(|| {
+            format!(
+                "cannot find the worker binary `{name}` next to {}: build it with \
              `cargo build --release -p shearfarm-worker` (or pass --worker-bin PATH)",
-            exe.display()
-        )
-    })
+                exe.display()
+            )
+        })
 }
 
 /// The campaign of a local run (the `campaign` template with the run's flags, a short lease).
@@ -151,22 +164,32 @@ pub fn local_campaign(args: &RunArgs) -> anyhow::Result<(Campaign, String)> {
     let mut c = Campaign::from_toml(&text).context("parsing the campaign template")?;
     c.seed = args.seed;
     c.output.dir = args.out.clone();
-    anyhow::ensure!(args.lease_ttl.is_finite() && args.lease_ttl >= 1.0, "--lease-ttl must be at least 1 s");
+    anyhow::ensure!(
+        args.lease_ttl.is_finite() && args.lease_ttl >= 1.0,
+        "--lease-ttl must be at least 1 s"
+    );
     c.lease.ttl_s = args.lease_ttl;
     c.lease.heartbeat_s = (args.lease_ttl / 4.0).max(0.25);
     c.lease.restart_grace_s = args.lease_ttl;
     c.validate()?;
     let body = toml::to_string(&c).context("writing the campaign file")?;
-    let text = format!("# Campaign of `shearfarm-coordinator run` (see `shearfarm-coordinator campaign` for a commented file).\n{body}");
+    let text = format!(
+        "# Campaign of `shearfarm-coordinator run` (see `shearfarm-coordinator campaign` for a commented file).\n{body}"
+    );
     Ok((c, text))
 }
 
 fn random_token() -> String {
     use std::io::Read;
     let mut b = [0u8; 24];
-    let ok = std::fs::File::open("/dev/urandom").and_then(|mut f| f.read_exact(&mut b)).is_ok();
+    let ok = std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut b))
+        .is_ok();
     if !ok {
-        let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+        let t = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0);
         let x = t ^ ((std::process::id() as u128) << 64);
         b[..16].copy_from_slice(&x.to_le_bytes());
     }
@@ -194,7 +217,9 @@ pub async fn run_local(args: RunArgs) -> anyhow::Result<LocalOutcome> {
     cfg.token = Some(token.clone());
     cfg.exit_when_finished = true;
     cfg.linger = Duration::from_secs(2);
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.context("binding 127.0.0.1:0")?;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        .await
+        .context("binding 127.0.0.1:0")?;
     let addr = format!("http://{}", listener.local_addr()?);
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let mut stop_tx = Some(stop_tx);
@@ -205,7 +230,9 @@ pub async fn run_local(args: RunArgs) -> anyhow::Result<LocalOutcome> {
     let threads = args
         .threads_per_worker
         .unwrap_or_else(|| {
-            let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+            let cpus = std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1);
             (cpus / args.workers as usize).max(1)
         })
         .max(1);
@@ -224,7 +251,8 @@ pub async fn run_local(args: RunArgs) -> anyhow::Result<LocalOutcome> {
     // 0: run; 1: Ctrl-C (workers drain by themselves, killed after 8 s); 2: kill now.
     let (kill_tx, kill_rx) = tokio::sync::watch::channel(0u8);
     for i in 0..args.workers {
-        let log = std::fs::File::create(logs.join(format!("worker-{i}.log"))).context("creating a worker log")?;
+        let log = std::fs::File::create(logs.join(format!("worker-{i}.log")))
+            .context("creating a worker log")?;
         let mut child = tokio::process::Command::new(&worker_bin)
             .arg("--coordinator")
             .arg(&addr)
@@ -248,9 +276,9 @@ pub async fn run_local(args: RunArgs) -> anyhow::Result<LocalOutcome> {
         tokio::spawn(async move {
             let status = tokio::select! {
                 s = child.wait() => s,
-                _ = kill.wait_for(|k| *k > 0) => {
+                level = async { kill.wait_for(|k| *k > 0).await.map(|r| *r).unwrap_or(2) } => {
                     // Ctrl-C: the worker drains by itself (same process group); else stop it.
-                    let wait = if *kill.borrow() == 1 { Duration::from_secs(8) } else { Duration::ZERO };
+                    let wait = if level == 1 { Duration::from_secs(8) } else { Duration::ZERO };
                     match tokio::time::timeout(wait, child.wait()).await {
                         Ok(s) => s,
                         Err(_) => {
@@ -260,7 +288,9 @@ pub async fn run_local(args: RunArgs) -> anyhow::Result<LocalOutcome> {
                     }
                 }
             };
-            let status = status.map(|s| s.to_string()).unwrap_or_else(|e| e.to_string());
+            let status = status
+                .map(|s| s.to_string())
+                .unwrap_or_else(|e| e.to_string());
             let _ = tx.send((i, status));
         });
     }
@@ -272,7 +302,9 @@ pub async fn run_local(args: RunArgs) -> anyhow::Result<LocalOutcome> {
         if args.quiet {
             std::future::pending::<()>().await;
         }
-        client::watch(&mut c, Duration::from_millis(500), true).await.map(|_| ())
+        client::watch(&mut c, Duration::from_millis(500), true)
+            .await
+            .map(|_| ())
     };
     tokio::pin!(progress);
     let mut progress_done = false;
@@ -326,10 +358,19 @@ pub async fn run_local(args: RunArgs) -> anyhow::Result<LocalOutcome> {
     if alive > 0 {
         tracing::debug!(alive, "stopping the remaining workers");
         let _ = kill_tx.send(2);
-        while tokio::time::timeout(Duration::from_secs(2), exit_rx.recv()).await.is_ok_and(|r| r.is_some()) {}
+        while tokio::time::timeout(Duration::from_secs(2), exit_rx.recv())
+            .await
+            .is_ok_and(|r| r.is_some())
+        {}
     }
-    let summary = outcome.summary.context("the coordinator stopped without a final summary")?;
-    Ok(LocalOutcome { summary, out_dir: out, elapsed: started.elapsed() })
+    let summary = outcome
+        .summary
+        .context("the coordinator stopped without a final summary")?;
+    Ok(LocalOutcome {
+        summary,
+        out_dir: out,
+        elapsed: started.elapsed(),
+    })
 }
 
 #[cfg(test)]
@@ -358,10 +399,18 @@ mod tests {
         if std::env::var_os(WORKER_BIN_ENV).is_none() {
             let exe = std::env::current_exe().unwrap();
             let next = exe.parent().unwrap().join("shearfarm-worker");
-            let up = exe.parent().unwrap().parent().unwrap().join("shearfarm-worker");
+            let up = exe
+                .parent()
+                .unwrap()
+                .parent()
+                .unwrap()
+                .join("shearfarm-worker");
             if !next.exists() && !up.exists() {
                 let e = find_worker_binary(None).unwrap_err().to_string();
-                assert!(e.contains("cargo build --release -p shearfarm-worker"), "{e}");
+                assert!(
+                    e.contains("cargo build --release -p shearfarm-worker"),
+                    "{e}"
+                );
             }
         }
     }

@@ -1,0 +1,17 @@
+//! The acceptance cases of the farm (issue 3).
+//!
+//! * [`two_workers`]: a complete campaign with two in-process workers.
+//! * [`worker_killed`]: a worker process SIGKILLed mid-job; the job is leased again.
+//! * [`coordinator_restart`]: the coordinator process killed and restarted on its state.
+//! * [`rejections`]: stale and foreign uploads store nothing; missing tokens are refused.
+//! * [`worker_behaviour`]: drain on SIGTERM, job errors reported with Fail, reconnection.
+//! * [`local_run`]: the one-command local campaign.
+
+mod harness;
+
+mod coordinator_restart;
+mod local_run;
+mod rejections;
+mod two_workers;
+mod worker_behaviour;
+mod worker_killed;

@@ -1,0 +1,75 @@
+//! Acceptance 1: two workers complete a small campaign; every row is present exactly once and
+//! the summary has finite m, c and errors.
+
+use super::harness::*;
+use shearfarm_proto::{JobKey, pb};
+use std::time::Duration;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_workers_complete_a_campaign_exactly_once() {
+    let dir = temp_dir();
+    let shape = Shape::new(8, 30);
+    let co = InProc::start(serve_config(&shape, dir.path())).await;
+    let rc = co.coord.shared.campaign.clone();
+    // A little work per object so that both workers get jobs.
+    let mut wc = worker_config(&co.url, 1);
+    wc.faults.delay_per_row = Duration::from_millis(1);
+    let w1 = spawn_worker(wc.clone());
+    let w2 = spawn_worker(wc);
+    co.wait_finished(Duration::from_secs(90)).await;
+    let s1 = within(Duration::from_secs(20), "worker 1 exit", w1)
+        .await
+        .unwrap()
+        .expect("worker 1");
+    let s2 = within(Duration::from_secs(20), "worker 2 exit", w2)
+        .await
+        .unwrap()
+        .expect("worker 2");
+    assert_eq!(s1.jobs_committed + s2.jobs_committed, 32, "{s1:?} {s2:?}");
+    assert!(
+        s1.jobs_committed > 0 && s2.jobs_committed > 0,
+        "both workers should have worked: {s1:?} {s2:?}"
+    );
+    assert_eq!(s1.rows_committed + s2.rows_committed, 8 * 4 * 30);
+
+    let mut client = campaign_client(&co.url, None).await;
+    let p = client
+        .get_progress(pb::GetProgressRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(p.finished);
+    assert_eq!(
+        (
+            p.jobs_total,
+            p.jobs_done,
+            p.jobs_pending,
+            p.jobs_leased,
+            p.jobs_failed
+        ),
+        (32, 32, 0, 0, 0)
+    );
+    assert_eq!(p.rows_committed, 8 * 4 * 30);
+    let done = jobs_in(&mut client, pb::JobState::Done).await;
+    assert_eq!(done.len(), 32);
+    drop(client);
+
+    let outcome = co.stop().await;
+    assert!(outcome.finished);
+    let summary = outcome.summary.expect("final summary");
+    assert_summary_finite(&summary);
+    let out = dir.path().join("out");
+    let on_disk: shearfarm_coordinator::Summary =
+        serde_json::from_str(&std::fs::read_to_string(summary_json(&out)).unwrap()).unwrap();
+    assert_eq!(on_disk, summary);
+    assert!(out.join("summary.md").is_file());
+
+    let rows = read_rows(&out);
+    assert_rows_exactly_once(&rows, &rc.regions, 4, 30, rc.variants.len() as u16);
+    assert_rows_match_science(&rows, |region, realisation| {
+        rc.job_spec(JobKey {
+            region,
+            realisation,
+        })
+    });
+}
