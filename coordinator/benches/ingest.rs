@@ -20,7 +20,10 @@ use std::time::{Duration, Instant};
 use tonic::transport::Channel;
 
 fn env(name: &str, default: u64) -> u64 {
-    std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
 }
 
 fn rss_mib() -> f64 {
@@ -32,10 +35,19 @@ fn rss_mib() -> f64 {
         .map_or(f64::NAN, |kb| kb / 1024.0)
 }
 
-async fn start(toml: String, dir: &std::path::Path) -> (String, tokio::sync::oneshot::Sender<()>, tokio::task::JoinHandle<()>) {
+async fn start(
+    toml: String,
+    dir: &std::path::Path,
+) -> (
+    String,
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<()>,
+) {
     let c = Campaign::from_toml(&toml).unwrap();
     let mut cfg = ServeConfig::new(c, toml, dir.join("state"));
-    cfg.store = StoreKind::Sled { cache_bytes: 64 << 20 };
+    cfg.store = StoreKind::Sled {
+        cache_bytes: 64 << 20,
+    };
     cfg.out_dir = Some(dir.join("out"));
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = format!("http://{}", listener.local_addr().unwrap());
@@ -52,18 +64,27 @@ async fn start(toml: String, dir: &std::path::Path) -> (String, tokio::sync::one
 }
 
 async fn client(addr: &str) -> WorkerClient<Channel> {
-    let ch = Channel::from_shared(addr.to_owned()).unwrap().connect().await.unwrap();
+    let ch = Channel::from_shared(addr.to_owned())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
     WorkerClient::new(ch)
         .max_decoding_message_size(shearfarm_proto::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(shearfarm_proto::MAX_MESSAGE_BYTES)
 }
 
 async fn register(c: &mut WorkerClient<Channel>) -> String {
-    c.register(pb::RegisterRequest { protocol_version: shearfarm_proto::PROTOCOL_VERSION, hostname: "bench".into(), threads: 1, software_version: "bench".into() })
-        .await
-        .unwrap()
-        .into_inner()
-        .worker_id
+    c.register(pb::RegisterRequest {
+        protocol_version: shearfarm_proto::PROTOCOL_VERSION,
+        hostname: "bench".into(),
+        threads: 1,
+        software_version: "bench".into(),
+    })
+    .await
+    .unwrap()
+    .into_inner()
+    .worker_id
 }
 
 async fn ingest() {
@@ -86,19 +107,44 @@ async fn ingest() {
             let w = register(&mut c).await;
             let mut rows_sent = 0u64;
             loop {
-                let r = c.lease_job(pb::LeaseJobRequest { worker_id: w.clone(), wait_ms: 0 }).await.unwrap().into_inner();
+                let r = c
+                    .lease_job(pb::LeaseJobRequest {
+                        worker_id: w.clone(),
+                        wait_ms: 0,
+                    })
+                    .await
+                    .unwrap()
+                    .into_inner();
                 let Some(g) = r.grant else { break };
                 let k = g.key.unwrap();
-                let rows: Vec<ShapeRow> = (0..objects).map(|o| sample_row(k.region, k.realisation as u8, o, 0)).collect();
+                let rows: Vec<ShapeRow> = (0..objects)
+                    .map(|o| sample_row(k.region, k.realisation as u8, o, 0))
+                    .collect();
                 let digest = digest_rows(&rows);
                 let mut msgs = vec![pb::UploadMessage {
-                    msg: Some(Msg::Header(pb::UploadHeader { key: g.key, epoch: g.epoch, worker_id: w.clone(), n_rows: rows.len() as u64 })),
+                    msg: Some(Msg::Header(pb::UploadHeader {
+                        key: g.key,
+                        epoch: g.epoch,
+                        worker_id: w.clone(),
+                        n_rows: rows.len() as u64,
+                    })),
                 }];
                 for chunk in rows.chunks(shearfarm_proto::DEFAULT_BATCH_ROWS) {
-                    msgs.push(pb::UploadMessage { msg: Some(Msg::Batch(rows_to_batch(chunk))) });
+                    msgs.push(pb::UploadMessage {
+                        msg: Some(Msg::Batch(rows_to_batch(chunk))),
+                    });
                 }
-                msgs.push(pb::UploadMessage { msg: Some(Msg::Trailer(pb::UploadTrailer { count: rows.len() as u64, digest })) });
-                let r = c.upload(tokio_stream::iter(msgs)).await.unwrap().into_inner();
+                msgs.push(pb::UploadMessage {
+                    msg: Some(Msg::Trailer(pb::UploadTrailer {
+                        count: rows.len() as u64,
+                        digest,
+                    })),
+                });
+                let r = c
+                    .upload(tokio_stream::iter(msgs))
+                    .await
+                    .unwrap()
+                    .into_inner();
                 assert_eq!(r.outcome, pb::UploadOutcome::Committed as i32);
                 rows_sent += rows.len() as u64;
             }
@@ -141,10 +187,24 @@ async fn lease_round_trips() {
             let mut lat = Vec::new();
             while Instant::now() < deadline {
                 let t = Instant::now();
-                let r = c.lease_job(pb::LeaseJobRequest { worker_id: w.clone(), wait_ms: 0 }).await.unwrap().into_inner();
+                let r = c
+                    .lease_job(pb::LeaseJobRequest {
+                        worker_id: w.clone(),
+                        wait_ms: 0,
+                    })
+                    .await
+                    .unwrap()
+                    .into_inner();
                 lat.push(t.elapsed().as_secs_f64());
                 if let Some(g) = r.grant {
-                    c.abandon(pb::AbandonRequest { worker_id: w.clone(), key: g.key, epoch: g.epoch, reason: String::new() }).await.unwrap();
+                    c.abandon(pb::AbandonRequest {
+                        worker_id: w.clone(),
+                        key: g.key,
+                        epoch: g.epoch,
+                        reason: String::new(),
+                    })
+                    .await
+                    .unwrap();
                     n += 1;
                 }
             }
@@ -160,7 +220,12 @@ async fn lease_round_trips() {
     }
     let dt = t0.elapsed().as_secs_f64();
     lat.sort_by(f64::total_cmp);
-    let q = |p: f64| lat.get(((lat.len() as f64 - 1.0) * p) as usize).copied().unwrap_or(f64::NAN) * 1e3;
+    let q = |p: f64| {
+        lat.get(((lat.len() as f64 - 1.0) * p) as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+            * 1e3
+    };
     println!(
         "lease: {workers} concurrent workers, {total} lease+abandon round trips in {dt:.2} s = {:.0} round trips/s; LeaseJob latency p50 {:.2} ms, p99 {:.2} ms",
         total as f64 / dt,
@@ -176,7 +241,10 @@ fn main() {
         // `cargo test --benches` / `cargo bench -- --list`: nothing to run as a test.
         return;
     }
-    let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .unwrap();
     rt.block_on(async {
         ingest().await;
         lease_round_trips().await;

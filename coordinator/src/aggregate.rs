@@ -57,7 +57,12 @@ impl Aggregator {
         Aggregator {
             variants: variants
                 .iter()
-                .map(|v| VariantAgg { name: v.name.clone(), shear: v.sim.shear, acc: BiasAccumulator::new(v.sim.shear), rows: 0 })
+                .map(|v| VariantAgg {
+                    name: v.name.clone(),
+                    shear: v.sim.shear,
+                    acc: BiasAccumulator::new(v.sim.shear),
+                    rows: 0,
+                })
                 .collect(),
             folded: HashSet::new(),
             live: vec![LiveEstimate::default(); variants.len()],
@@ -106,14 +111,22 @@ impl Aggregator {
 
 /// Point estimates with `replicates`-replicate bootstrap errors (0 replicates: errors from
 /// nothing, i.e. 0), per variant.
-pub fn estimate_all(variants: &[VariantAgg], replicates: usize, seed: u64) -> Vec<Option<BiasSummary>> {
+pub fn estimate_all(
+    variants: &[VariantAgg],
+    replicates: usize,
+    seed: u64,
+) -> Vec<Option<BiasSummary>> {
     variants
         .iter()
         .map(|v| {
             if v.rows == 0 {
                 return None;
             }
-            if replicates >= 2 { v.acc.bootstrap(replicates, seed) } else { v.acc.estimate() }
+            if replicates >= 2 {
+                v.acc.bootstrap(replicates, seed)
+            } else {
+                v.acc.estimate()
+            }
         })
         .collect()
 }

@@ -21,15 +21,23 @@ pub const TOKEN_ENV: &str = "SHEARFARM_TOKEN";
 /// The file cannot be read or is empty.
 pub fn load_token(file: Option<&Path>) -> Result<Option<String>, CoordinatorError> {
     if let Some(p) = file {
-        let t = std::fs::read_to_string(p)
-            .map_err(|source| CoordinatorError::Io { what: format!("reading token file {}", p.display()), source })?;
+        let t = std::fs::read_to_string(p).map_err(|source| CoordinatorError::Io {
+            what: format!("reading token file {}", p.display()),
+            source,
+        })?;
         let t = t.trim().to_owned();
         if t.is_empty() {
-            return Err(CoordinatorError::Invalid { what: "token file", reason: format!("{} is empty", p.display()) });
+            return Err(CoordinatorError::Invalid {
+                what: "token file",
+                reason: format!("{} is empty", p.display()),
+            });
         }
         return Ok(Some(t));
     }
-    Ok(std::env::var(TOKEN_ENV).ok().map(|t| t.trim().to_owned()).filter(|t| !t.is_empty()))
+    Ok(std::env::var(TOKEN_ENV)
+        .ok()
+        .map(|t| t.trim().to_owned())
+        .filter(|t| !t.is_empty()))
 }
 
 fn ct_eq(a: &[u8], b: &[u8]) -> bool {
@@ -48,13 +56,17 @@ pub struct RequireToken {
 impl RequireToken {
     /// A check for `token` (None: everything passes).
     pub fn new(token: Option<String>) -> Self {
-        RequireToken { token: token.map(Into::into) }
+        RequireToken {
+            token: token.map(Into::into),
+        }
     }
 
     /// Checks a request's metadata.
     #[allow(clippy::result_large_err)]
     pub fn check<T>(&self, req: &Request<T>) -> Result<(), Status> {
-        let Some(expected) = &self.token else { return Ok(()) };
+        let Some(expected) = &self.token else {
+            return Ok(());
+        };
         let got = req
             .metadata()
             .get("authorization")
@@ -89,10 +101,16 @@ impl AttachToken {
     /// The token is not valid header text.
     pub fn new(token: Option<&str>) -> Result<Self, CoordinatorError> {
         let value = match token {
-            Some(t) => Some(format!("Bearer {t}").parse().map_err(|_| CoordinatorError::Invalid {
-                what: "token",
-                reason: "not valid HTTP header text".into(),
-            })?),
+            Some(t) => {
+                Some(
+                    format!("Bearer {t}")
+                        .parse()
+                        .map_err(|_| CoordinatorError::Invalid {
+                            what: "token",
+                            reason: "not valid HTTP header text".into(),
+                        })?,
+                )
+            }
             None => None,
         };
         Ok(AttachToken { value })
@@ -124,7 +142,9 @@ mod tests {
         let r = attach.call(Request::new(())).unwrap();
         assert!(req_tok.call(r).is_ok());
         let mut wrong = AttachToken::new(Some("s3cre7")).unwrap();
-        let e = req_tok.call(wrong.call(Request::new(())).unwrap()).unwrap_err();
+        let e = req_tok
+            .call(wrong.call(Request::new(())).unwrap())
+            .unwrap_err();
         assert_eq!(e.code(), tonic::Code::Unauthenticated);
         assert!(!ct_eq(b"ab", b"abc"));
     }

@@ -89,7 +89,11 @@ pub struct Regions {
 
 impl Default for Regions {
     fn default() -> Self {
-        Regions { count: default_region_count(), centre: DEFAULT_CENTRE, pixels: None }
+        Regions {
+            count: default_region_count(),
+            centre: DEFAULT_CENTRE,
+            pixels: None,
+        }
     }
 }
 
@@ -111,7 +115,13 @@ pub struct LeaseSettings {
 
 impl Default for LeaseSettings {
     fn default() -> Self {
-        LeaseSettings { ttl_s: 60.0, heartbeat_s: 15.0, max_attempts: 3, max_worker_lost: 10, restart_grace_s: 120.0 }
+        LeaseSettings {
+            ttl_s: 60.0,
+            heartbeat_s: 15.0,
+            max_attempts: 3,
+            max_worker_lost: 10,
+            restart_grace_s: 120.0,
+        }
     }
 }
 
@@ -177,7 +187,10 @@ impl ResolvedCampaign {
         let mut keys = Vec::with_capacity(self.regions.len() * self.campaign.realisations as usize);
         for &region in &self.regions {
             for realisation in 0..self.campaign.realisations {
-                keys.push(JobKey { region, realisation });
+                keys.push(JobKey {
+                    region,
+                    realisation,
+                });
             }
         }
         keys
@@ -215,7 +228,10 @@ pub fn regions_near_standin(lon_deg: f64, lat_deg: f64, count: u32) -> Vec<u64> 
 }
 
 fn invalid(field: impl Into<String>, reason: impl Into<String>) -> CampaignError {
-    CampaignError::Invalid { field: field.into(), reason: reason.into() }
+    CampaignError::Invalid {
+        field: field.into(),
+        reason: reason.into(),
+    }
 }
 
 fn resolve_sim(
@@ -230,7 +246,10 @@ fn resolve_sim(
         Some(p) => shearfarm::sim::preset(p).map(Some).ok_or_else(|| {
             invalid(
                 format!("{field}preset"),
-                format!("unknown preset `{p}` (known: {})", shearfarm::sim::PRESETS.join(", ")),
+                format!(
+                    "unknown preset `{p}` (known: {})",
+                    shearfarm::sim::PRESETS.join(", ")
+                ),
             )
         }),
         None => Ok(None),
@@ -245,8 +264,10 @@ impl Campaign {
 
     /// Reads and parses a campaign file.
     pub fn load(path: &std::path::Path) -> Result<(Campaign, String), CampaignError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| CampaignError::Read { path: path.to_owned(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| CampaignError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
         Ok((Campaign::from_toml(&text)?, text))
     }
 
@@ -263,11 +284,15 @@ impl Campaign {
         let default_sim = resolve_sim("", self.preset.as_deref(), self.sim.as_ref())?;
         let mut variants = Vec::new();
         if self.variants.is_empty() {
-            let sim = default_sim
-                .clone()
-                .ok_or_else(|| invalid("variants", "no variants and no top-level `preset` or `sim`"))?;
+            let sim = default_sim.clone().ok_or_else(|| {
+                invalid("variants", "no variants and no top-level `preset` or `sim`")
+            })?;
             let name = self.preset.clone().unwrap_or_else(|| self.name.clone());
-            variants.push(VariantSpec { name, sim, measure: MeasureConfig::default() });
+            variants.push(VariantSpec {
+                name,
+                sim,
+                measure: MeasureConfig::default(),
+            });
         }
         for (i, v) in self.variants.iter().enumerate() {
             let field = format!("variants[{i}].");
@@ -275,25 +300,46 @@ impl Campaign {
                 return Err(invalid(format!("{field}name"), "must not be empty"));
             }
             if self.variants[..i].iter().any(|w| w.name == v.name) {
-                return Err(invalid(format!("{field}name"), format!("duplicate variant name `{}`", v.name)));
+                return Err(invalid(
+                    format!("{field}name"),
+                    format!("duplicate variant name `{}`", v.name),
+                ));
             }
             let sim = resolve_sim(&field, v.preset.as_deref(), v.sim.as_ref())?
                 .or_else(|| default_sim.clone())
-                .ok_or_else(|| invalid(format!("{field}preset"), "needs `preset` or `sim` (none at top level either)"))?;
+                .ok_or_else(|| {
+                    invalid(
+                        format!("{field}preset"),
+                        "needs `preset` or `sim` (none at top level either)",
+                    )
+                })?;
             if !(sim.shear.is_finite() && sim.shear > 0.0 && sim.shear < 1.0) {
-                return Err(invalid(format!("{field}sim.shear"), format!("{} not in (0, 1)", sim.shear)));
+                return Err(invalid(
+                    format!("{field}sim.shear"),
+                    format!("{} not in (0, 1)", sim.shear),
+                ));
             }
             let m = &v.measure;
             if !(m.step.is_finite() && m.step > 0.0 && m.step < 0.5) {
-                return Err(invalid(format!("{field}measure.step"), format!("{} not in (0, 0.5)", m.step)));
+                return Err(invalid(
+                    format!("{field}measure.step"),
+                    format!("{} not in (0, 0.5)", m.step),
+                ));
             }
-            variants.push(VariantSpec { name: v.name.clone(), sim, measure: v.measure.clone() });
+            variants.push(VariantSpec {
+                name: v.name.clone(),
+                sim,
+                measure: v.measure.clone(),
+            });
         }
         if variants.len() > u16::MAX as usize {
             return Err(invalid("variants", "more than 65535 variants"));
         }
         if self.realisations == 0 || self.realisations > shearfarm::job::N_REALISATIONS {
-            return Err(invalid("realisations", format!("{} not in 1..=4", self.realisations)));
+            return Err(invalid(
+                "realisations",
+                format!("{} not in 1..=4", self.realisations),
+            ));
         }
         if self.objects_per_region == 0 {
             return Err(invalid("objects_per_region", "must be at least 1"));
@@ -301,15 +347,24 @@ impl Campaign {
         let regions = match &self.regions.pixels {
             Some(p) => {
                 if p.is_empty() {
-                    return Err(invalid("regions.pixels", "must not be empty (omit it to use `count`)"));
+                    return Err(invalid(
+                        "regions.pixels",
+                        "must not be empty (omit it to use `count`)",
+                    ));
                 }
                 let mut seen = std::collections::HashSet::new();
                 for (i, &px) in p.iter().enumerate() {
                     if px >= N_PIXELS {
-                        return Err(invalid(format!("regions.pixels[{i}]"), format!("{px} ≥ {N_PIXELS} (nside 512)")));
+                        return Err(invalid(
+                            format!("regions.pixels[{i}]"),
+                            format!("{px} ≥ {N_PIXELS} (nside 512)"),
+                        ));
                     }
                     if !seen.insert(px) {
-                        return Err(invalid(format!("regions.pixels[{i}]"), format!("duplicate pixel {px}")));
+                        return Err(invalid(
+                            format!("regions.pixels[{i}]"),
+                            format!("duplicate pixel {px}"),
+                        ));
                     }
                 }
                 p.clone()
@@ -317,23 +372,42 @@ impl Campaign {
             None => {
                 let [lon, lat] = self.regions.centre;
                 if !(lon.is_finite() && (0.0..360.0).contains(&lon)) {
-                    return Err(invalid("regions.centre", format!("longitude {lon} not in [0, 360)")));
+                    return Err(invalid(
+                        "regions.centre",
+                        format!("longitude {lon} not in [0, 360)"),
+                    ));
                 }
                 if !(lat.is_finite() && (-90.0..=90.0).contains(&lat)) {
-                    return Err(invalid("regions.centre", format!("latitude {lat} not in [-90, 90]")));
+                    return Err(invalid(
+                        "regions.centre",
+                        format!("latitude {lat} not in [-90, 90]"),
+                    ));
                 }
                 if self.regions.count == 0 || self.regions.count as u64 > N_PIXELS {
-                    return Err(invalid("regions.count", format!("{} not in 1..={N_PIXELS}", self.regions.count)));
+                    return Err(invalid(
+                        "regions.count",
+                        format!("{} not in 1..={N_PIXELS}", self.regions.count),
+                    ));
                 }
                 regions_near_standin(lon, lat, self.regions.count)
             }
         };
         let l = &self.lease;
         if !(l.ttl_s.is_finite() && l.ttl_s >= 0.1) {
-            return Err(invalid("lease.ttl_s", format!("{} must be ≥ 0.1 s", l.ttl_s)));
+            return Err(invalid(
+                "lease.ttl_s",
+                format!("{} must be ≥ 0.1 s", l.ttl_s),
+            ));
         }
         if !(l.heartbeat_s.is_finite() && l.heartbeat_s > 0.0 && l.heartbeat_s <= l.ttl_s / 2.0) {
-            return Err(invalid("lease.heartbeat_s", format!("{} must be in (0, ttl_s/2 = {}]", l.heartbeat_s, l.ttl_s / 2.0)));
+            return Err(invalid(
+                "lease.heartbeat_s",
+                format!(
+                    "{} must be in (0, ttl_s/2 = {}]",
+                    l.heartbeat_s,
+                    l.ttl_s / 2.0
+                ),
+            ));
         }
         if l.max_attempts == 0 {
             return Err(invalid("lease.max_attempts", "must be at least 1"));
@@ -351,7 +425,11 @@ impl Campaign {
         if !(o.live_interval_s.is_finite() && o.live_interval_s > 0.0) {
             return Err(invalid("output.live_interval_s", "must be > 0"));
         }
-        Ok(ResolvedCampaign { campaign: self.clone(), regions, variants })
+        Ok(ResolvedCampaign {
+            campaign: self.clone(),
+            regions,
+            variants,
+        })
     }
 
     /// Seed of the final bootstrap.
@@ -379,15 +457,29 @@ pub struct TemplateOptions {
 /// [`CampaignError::Invalid`] for an unknown preset.
 pub fn template(opt: &TemplateOptions) -> Result<String, CampaignError> {
     let sim = shearfarm::sim::preset(&opt.preset).ok_or_else(|| {
-        invalid("preset", format!("unknown preset `{}` (known: {})", opt.preset, shearfarm::sim::PRESETS.join(", ")))
+        invalid(
+            "preset",
+            format!(
+                "unknown preset `{}` (known: {})",
+                opt.preset,
+                shearfarm::sim::PRESETS.join(", ")
+            ),
+        )
     })?;
     let l = LeaseSettings::default();
     let o = OutputSettings::default();
     let m = MeasureConfig::default();
-    let method = toml::Value::try_from(m.method).map(|v| v.to_string()).unwrap_or_else(|_| "\"lm-gauss\"".into());
+    let method = toml::Value::try_from(m.method)
+        .map(|v| v.to_string())
+        .unwrap_or_else(|_| "\"lm-gauss\"".into());
     let sim_toml = toml::to_string(&sim).unwrap_or_default();
     let sim_commented: String = sim_toml.lines().map(|l| format!("# {l}\n")).collect();
-    let out = opt.out.display().to_string().replace('\\', "\\\\").replace('"', "\\\"");
+    let out = opt
+        .out
+        .display()
+        .to_string()
+        .replace('\\', "\\\\")
+        .replace('"', "\\\"");
     Ok(format!(
         r#"# shearfarm campaign file: regions x shear realisations = jobs, each job measured for every
 # variant. Validate it with `shearfarm-coordinator serve --campaign FILE ...` (errors name the
@@ -485,7 +577,12 @@ mod tests {
     use super::*;
 
     fn opts() -> TemplateOptions {
-        TemplateOptions { preset: "basic-0.02".into(), regions: 8, objects_per_region: 30, out: "out dir".into() }
+        TemplateOptions {
+            preset: "basic-0.02".into(),
+            regions: 8,
+            objects_per_region: 30,
+            out: "out dir".into(),
+        }
     }
 
     #[test]
@@ -497,7 +594,10 @@ mod tests {
         assert_eq!(c.objects_per_region, 30);
         assert_eq!(r.variants.len(), 1);
         assert_eq!(r.variants[0].name, "basic-0.02");
-        assert_eq!(r.variants[0].sim, shearfarm::sim::preset("basic-0.02").unwrap());
+        assert_eq!(
+            r.variants[0].sim,
+            shearfarm::sim::preset("basic-0.02").unwrap()
+        );
         assert_eq!(r.variants[0].measure, MeasureConfig::default());
         assert_eq!(c.output.dir, PathBuf::from("out dir"));
         assert_eq!(r.job_keys().len(), 32);
@@ -506,19 +606,27 @@ mod tests {
         let lines: Vec<&str> = text.lines().collect();
         for (i, l) in lines.iter().enumerate() {
             if !l.trim().is_empty() && !l.starts_with('#') && !l.starts_with('[') {
-                assert!(lines[i - 1].starts_with('#') || lines[i - 1].starts_with('['), "uncommented: {l}");
+                assert!(
+                    lines[i - 1].starts_with('#') || lines[i - 1].starts_with('['),
+                    "uncommented: {l}"
+                );
             }
         }
     }
 
     #[test]
     fn unknown_preset_in_template() {
-        let e = template(&TemplateOptions { preset: "nope".into(), ..opts() }).unwrap_err();
+        let e = template(&TemplateOptions {
+            preset: "nope".into(),
+            ..opts()
+        })
+        .unwrap_err();
         assert!(e.to_string().contains("preset"), "{e}");
     }
 
     fn base() -> Campaign {
-        Campaign::from_toml("name = \"t\"\npreset = \"basic-0.02\"\n[regions]\ncount = 4\n").unwrap()
+        Campaign::from_toml("name = \"t\"\npreset = \"basic-0.02\"\n[regions]\ncount = 4\n")
+            .unwrap()
     }
 
     fn field_of(c: &Campaign) -> String {
@@ -537,11 +645,23 @@ mod tests {
         assert_eq!(r.job_keys().len(), 16);
         assert_eq!(r.rows_per_job(), 200);
         let k = r.job_keys()[5];
-        assert_eq!(k, JobKey { region: r.regions[1], realisation: 1 });
+        assert_eq!(
+            k,
+            JobKey {
+                region: r.regions[1],
+                realisation: 1
+            }
+        );
         assert!(r.contains(k));
-        assert!(!r.contains(JobKey { region: r.regions[0], realisation: 4 }));
+        assert!(!r.contains(JobKey {
+            region: r.regions[0],
+            realisation: 4
+        }));
         let spec = r.job_spec(k);
-        assert_eq!((spec.region, spec.realisation, spec.n_objects), (k.region, 1, 200));
+        assert_eq!(
+            (spec.region, spec.realisation, spec.n_objects),
+            (k.region, 1, 200)
+        );
     }
 
     #[test]
@@ -575,8 +695,18 @@ mod tests {
         assert_eq!(field_of(&c), "variants");
         let mut c = base();
         c.variants = vec![
-            VariantEntry { name: "a".into(), preset: None, sim: None, measure: Default::default() },
-            VariantEntry { name: "a".into(), preset: Some("basic-0.05".into()), sim: None, measure: Default::default() },
+            VariantEntry {
+                name: "a".into(),
+                preset: None,
+                sim: None,
+                measure: Default::default(),
+            },
+            VariantEntry {
+                name: "a".into(),
+                preset: Some("basic-0.05".into()),
+                sim: None,
+                measure: Default::default(),
+            },
         ];
         assert_eq!(field_of(&c), "variants[1].name");
         c.variants[1].name = "b".into();
@@ -595,7 +725,8 @@ mod tests {
 
     #[test]
     fn unknown_keys_are_parse_errors_naming_the_key() {
-        let e = Campaign::from_toml("name = \"t\"\npreset = \"basic-0.02\"\n[lease]\nttl = 3\n").unwrap_err();
+        let e = Campaign::from_toml("name = \"t\"\npreset = \"basic-0.02\"\n[lease]\nttl = 3\n")
+            .unwrap_err();
         assert!(e.to_string().contains("ttl"), "{e}");
     }
 

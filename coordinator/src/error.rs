@@ -133,7 +133,10 @@ pub enum CoordinatorError {
 impl CoordinatorError {
     /// An `Invalid` upload error.
     pub fn upload(reason: impl Into<String>) -> Self {
-        CoordinatorError::Invalid { what: "upload", reason: reason.into() }
+        CoordinatorError::Invalid {
+            what: "upload",
+            reason: reason.into(),
+        }
     }
 }
 
@@ -144,17 +147,16 @@ impl From<CoordinatorError> for tonic::Status {
         let code = match &e {
             CoordinatorError::Book(b) => match b {
                 BookError::UnknownJob { .. } => Code::NotFound,
-                BookError::StaleEpoch { .. } | BookError::NotHolder { .. } | BookError::WrongState { .. } => {
-                    Code::FailedPrecondition
-                }
+                BookError::StaleEpoch { .. }
+                | BookError::NotHolder { .. }
+                | BookError::WrongState { .. } => Code::FailedPrecondition,
                 BookError::UploadInProgress { .. } => Code::Aborted,
             },
             CoordinatorError::Proto(_) | CoordinatorError::Invalid { .. } => Code::InvalidArgument,
             CoordinatorError::ProtocolVersion { .. } => Code::FailedPrecondition,
             CoordinatorError::Campaign(_) => Code::FailedPrecondition,
-            CoordinatorError::Store(StoreError::Corrupt { .. }) | CoordinatorError::RowFile(RowFileError::Corrupt { .. }) => {
-                Code::DataLoss
-            }
+            CoordinatorError::Store(StoreError::Corrupt { .. })
+            | CoordinatorError::RowFile(RowFileError::Corrupt { .. }) => Code::DataLoss,
             CoordinatorError::Store(_)
             | CoordinatorError::RowFile(_)
             | CoordinatorError::State { .. }

@@ -95,7 +95,9 @@ impl ServeConfig {
             campaign,
             campaign_toml,
             state_dir,
-            store: StoreKind::Sled { cache_bytes: store::SledStore::DEFAULT_CACHE },
+            store: StoreKind::Sled {
+                cache_bytes: store::SledStore::DEFAULT_CACHE,
+            },
             out_dir: None,
             rebuild_state: false,
             token: None,
@@ -121,9 +123,18 @@ impl Coordinator {
     /// Background tasks start with [`Coordinator::spawn_background`] (done by [`serve`]).
     pub fn open(cfg: &ServeConfig) -> Result<Coordinator> {
         let rc = cfg.campaign.resolve()?;
-        let out_dir = cfg.out_dir.clone().unwrap_or_else(|| rc.campaign.output.dir.clone());
+        let out_dir = cfg
+            .out_dir
+            .clone()
+            .unwrap_or_else(|| rc.campaign.output.dir.clone());
         let (store, book) = startup::open_state(cfg, &rc, &cfg.campaign_toml, &out_dir)?;
-        Ok(Coordinator::new(rc, cfg.campaign_toml.clone(), out_dir, store, book))
+        Ok(Coordinator::new(
+            rc,
+            cfg.campaign_toml.clone(),
+            out_dir,
+            store,
+            book,
+        ))
     }
 }
 
@@ -228,5 +239,8 @@ pub async fn serve_coordinator(
         tracing::error!(cause = %e, "final flush of the state failed");
     }
     let summary = grpc::lock(&coord.shared.summary).clone();
-    Ok(ServeOutcome { finished: *coord.shared.finished.borrow(), summary })
+    Ok(ServeOutcome {
+        finished: *coord.shared.finished.borrow(),
+        summary,
+    })
 }

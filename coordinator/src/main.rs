@@ -3,11 +3,17 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use shearfarm_coordinator::{Campaign, ServeConfig, StoreKind, TlsIdentity, auth, campaign, client, local};
+use shearfarm_coordinator::{
+    Campaign, ServeConfig, StoreKind, TlsIdentity, auth, campaign, client, local,
+};
 use std::path::PathBuf;
 
 #[derive(Parser)]
-#[command(name = "shearfarm-coordinator", version, about = "shearfarm coordinator: campaigns, leases, commits, m/c aggregation")]
+#[command(
+    name = "shearfarm-coordinator",
+    version,
+    about = "shearfarm coordinator: campaigns, leases, commits, m/c aggregation"
+)]
 struct Cli {
     /// Log as JSON lines (filter with RUST_LOG, default `info`).
     #[arg(long, global = true)]
@@ -83,8 +89,11 @@ struct CampaignArgs {
 }
 
 fn init_logging(json: bool) {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
-    let b = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let b = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
     if json { b.json().init() } else { b.init() }
 }
 
@@ -109,7 +118,9 @@ async fn shutdown_signal() {
 async fn serve(a: ServeArgs) -> anyhow::Result<()> {
     let (campaign, toml) = Campaign::load(&a.campaign)?;
     let mut cfg = ServeConfig::new(campaign, toml, a.state);
-    cfg.store = StoreKind::Sled { cache_bytes: a.cache_mib << 20 };
+    cfg.store = StoreKind::Sled {
+        cache_bytes: a.cache_mib << 20,
+    };
     cfg.rebuild_state = a.rebuild_state;
     cfg.out_dir = a.out;
     cfg.exit_when_finished = a.exit_when_finished;
@@ -120,7 +131,9 @@ async fn serve(a: ServeArgs) -> anyhow::Result<()> {
             key_pem: std::fs::read(&k).with_context(|| format!("reading {}", k.display()))?,
         });
     }
-    let listener = tokio::net::TcpListener::bind(&a.listen).await.with_context(|| format!("binding {}", a.listen))?;
+    let listener = tokio::net::TcpListener::bind(&a.listen)
+        .await
+        .with_context(|| format!("binding {}", a.listen))?;
     let out = shearfarm_coordinator::serve(cfg, listener, shutdown_signal()).await?;
     if let Some(s) = out.summary {
         println!("{}", shearfarm_coordinator::outputs::table_markdown(&s));

@@ -51,7 +51,19 @@ impl VariantReport {
     /// A report line from an estimate (None: no estimate, NaN numbers).
     pub fn new(name: &str, shear: f64, s: Option<&BiasSummary>, jobs: (u64, u64, u64)) -> Self {
         let nan = f64::NAN;
-        let d = BiasSummary { r11: nan, r22: nan, m1: nan, m1_err: nan, m2: nan, m2_err: nan, c1: nan, c1_err: nan, c2: nan, c2_err: nan, n_objects: 0 };
+        let d = BiasSummary {
+            r11: nan,
+            r22: nan,
+            m1: nan,
+            m1_err: nan,
+            m2: nan,
+            m2_err: nan,
+            c1: nan,
+            c1_err: nan,
+            c2: nan,
+            c2_err: nan,
+            n_objects: 0,
+        };
         let b = s.unwrap_or(&d);
         VariantReport {
             name: name.to_owned(),
@@ -93,7 +105,11 @@ pub struct Summary {
 }
 
 fn pm(x: f64, e: f64, scale: f64) -> String {
-    if x.is_finite() && e.is_finite() { format!("{:.2} ± {:.2}", x * scale, e * scale) } else { "–".into() }
+    if x.is_finite() && e.is_finite() {
+        format!("{:.2} ± {:.2}", x * scale, e * scale)
+    } else {
+        "–".into()
+    }
 }
 
 /// The paper's Table 3 layout in Markdown.
@@ -127,7 +143,10 @@ pub fn table_markdown(s: &Summary) -> String {
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CoordinatorError> {
-    let io = |source| CoordinatorError::Io { what: format!("writing {}", path.display()), source };
+    let io = |source| CoordinatorError::Io {
+        what: format!("writing {}", path.display()),
+        source,
+    };
     let tmp = path.with_extension("tmp");
     {
         use std::io::Write;
@@ -140,7 +159,10 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CoordinatorError> {
 
 /// Writes `summary.json` and `summary.md` into `dir` (atomically each).
 pub fn write_summary(dir: &Path, s: &Summary) -> Result<(), CoordinatorError> {
-    std::fs::create_dir_all(dir).map_err(|source| CoordinatorError::Io { what: format!("creating {}", dir.display()), source })?;
+    std::fs::create_dir_all(dir).map_err(|source| CoordinatorError::Io {
+        what: format!("creating {}", dir.display()),
+        source,
+    })?;
     let json = serde_json::to_string_pretty(s).expect("summary serialises");
     write_atomic(&dir.join("summary.json"), json.as_bytes())?;
     write_atomic(&dir.join("summary.md"), table_markdown(s).as_bytes())
@@ -151,14 +173,29 @@ mod tests {
     use super::*;
 
     fn summary() -> Summary {
-        let b = BiasSummary { n_objects: 1000, r11: 0.8, r22: 0.81, m1: 0.0001, m1_err: 0.001, m2: -0.0002, m2_err: 0.001, c1: -2e-6, c1_err: 1.4e-5, c2: 1.06e-4, c2_err: 1.4e-5 };
+        let b = BiasSummary {
+            n_objects: 1000,
+            r11: 0.8,
+            r22: 0.81,
+            m1: 0.0001,
+            m1_err: 0.001,
+            m2: -0.0002,
+            m2_err: 0.001,
+            c1: -2e-6,
+            c1_err: 1.4e-5,
+            c2: 1.06e-4,
+            c2_err: 1.4e-5,
+        };
         Summary {
             campaign: "t".into(),
             seed: 1,
             bootstrap_replicates: 200,
             bootstrap_seed: 1,
             is_final: true,
-            variants: vec![VariantReport::new("basic-0.02", 0.02, Some(&b), (32, 31, 1)), VariantReport::new("empty", 0.05, None, (32, 31, 1))],
+            variants: vec![
+                VariantReport::new("basic-0.02", 0.02, Some(&b), (32, 31, 1)),
+                VariantReport::new("empty", 0.05, None, (32, 31, 1)),
+            ],
         }
     }
 
@@ -175,9 +212,26 @@ mod tests {
     fn json_has_the_documented_keys() {
         let d = tempfile::tempdir().unwrap();
         write_summary(d.path(), &summary()).unwrap();
-        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(d.path().join("summary.json")).unwrap()).unwrap();
+        let v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(d.path().join("summary.json")).unwrap()).unwrap();
         let v0 = &v["variants"][0];
-        for k in ["name", "n_objects", "R11", "R22", "m1", "m1_err", "m2", "m2_err", "c1", "c1_err", "c2", "c2_err", "jobs_total", "jobs_done", "jobs_failed"] {
+        for k in [
+            "name",
+            "n_objects",
+            "R11",
+            "R22",
+            "m1",
+            "m1_err",
+            "m2",
+            "m2_err",
+            "c1",
+            "c1_err",
+            "c2",
+            "c2_err",
+            "jobs_total",
+            "jobs_done",
+            "jobs_failed",
+        ] {
             assert!(!v0[k].is_null(), "missing {k}");
         }
         assert_eq!(v0["R11"], 0.8);

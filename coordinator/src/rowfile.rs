@@ -94,7 +94,10 @@ impl RowFileHeader {
         let u64_at = |o: usize| u64::from_le_bytes(h[o..o + 8].try_into().expect("8 bytes"));
         let u32_at = |o: usize| u32::from_le_bytes(h[o..o + 4].try_into().expect("4 bytes"));
         Ok(RowFileHeader {
-            key: JobKey { region: u64_at(16), realisation: h[12] },
+            key: JobKey {
+                region: u64_at(16),
+                realisation: h[12],
+            },
             attempt: u32_at(24),
             digest: u32_at(28),
             epoch: u64_at(32),
@@ -115,7 +118,10 @@ pub fn path_for(rows_dir: &Path, key: JobKey) -> PathBuf {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> RowFileError + '_ {
-    move |source| RowFileError::Io { path: path.to_owned(), source }
+    move |source| RowFileError::Io {
+        path: path.to_owned(),
+        source,
+    }
 }
 
 static TMP_SEQ: AtomicU64 = AtomicU64::new(0);
@@ -133,15 +139,39 @@ pub struct RowFileWriter {
 
 impl RowFileWriter {
     /// Creates `<rows_dir>/.tmp-…` for the job (the directory is created if missing).
-    pub fn create(rows_dir: &Path, key: JobKey, attempt: u32, epoch: u64, campaign_seed: u64) -> Result<Self, RowFileError> {
+    pub fn create(
+        rows_dir: &Path,
+        key: JobKey,
+        attempt: u32,
+        epoch: u64,
+        campaign_seed: u64,
+    ) -> Result<Self, RowFileError> {
         std::fs::create_dir_all(rows_dir).map_err(io(rows_dir))?;
         let seq = TMP_SEQ.fetch_add(1, Ordering::Relaxed);
-        let tmp = rows_dir.join(format!(".tmp-{}-e{epoch}-{}-{seq}", file_name(key), std::process::id()));
+        let tmp = rows_dir.join(format!(
+            ".tmp-{}-e{epoch}-{}-{seq}",
+            file_name(key),
+            std::process::id()
+        ));
         let f = File::create(&tmp).map_err(io(&tmp))?;
         let mut out = BufWriter::with_capacity(1 << 20, f);
-        let header = RowFileHeader { key, attempt, epoch, count: 0, digest: 0, campaign_seed };
+        let header = RowFileHeader {
+            key,
+            attempt,
+            epoch,
+            count: 0,
+            digest: 0,
+            campaign_seed,
+        };
         out.write_all(&[0u8; HEADER_BYTES]).map_err(io(&tmp))?;
-        Ok(RowFileWriter { tmp, dest: path_for(rows_dir, key), dir: rows_dir.to_owned(), out: Some(out), header, digest: RowDigest::new() })
+        Ok(RowFileWriter {
+            tmp,
+            dest: path_for(rows_dir, key),
+            dir: rows_dir.to_owned(),
+            out: Some(out),
+            header,
+            digest: RowDigest::new(),
+        })
     }
 
     /// Appends one row.
@@ -170,7 +200,10 @@ impl RowFileWriter {
         self.header.digest = self.digest.finish();
         let out = self.out.take().expect("open");
         let tmp = self.tmp.clone();
-        let mut f = out.into_inner().map_err(|e| RowFileError::Io { path: tmp.clone(), source: e.into_error() })?;
+        let mut f = out.into_inner().map_err(|e| RowFileError::Io {
+            path: tmp.clone(),
+            source: e.into_error(),
+        })?;
         f.seek(SeekFrom::Start(0)).map_err(io(&tmp))?;
         f.write_all(&self.header.encode()).map_err(io(&tmp))?;
         f.sync_all().map_err(io(&tmp))?;
@@ -203,7 +236,10 @@ pub fn read_header(path: &Path) -> Result<RowFileHeader, RowFileError> {
 }
 
 fn check_header(path: &Path, f: &mut impl Read, len: u64) -> Result<RowFileHeader, RowFileError> {
-    let corrupt = |reason: String| RowFileError::Corrupt { path: path.to_owned(), reason };
+    let corrupt = |reason: String| RowFileError::Corrupt {
+        path: path.to_owned(),
+        reason,
+    };
     if len < HEADER_BYTES as u64 {
         return Err(corrupt(format!("{len} bytes, shorter than the header")));
     }
@@ -212,7 +248,10 @@ fn check_header(path: &Path, f: &mut impl Read, len: u64) -> Result<RowFileHeade
     let header = RowFileHeader::decode(&h).map_err(corrupt)?;
     let expect = HEADER_BYTES as u64 + header.count * ROW_BYTES as u64;
     if len != expect {
-        return Err(corrupt(format!("{len} bytes, header says {} rows = {expect} bytes", header.count)));
+        return Err(corrupt(format!(
+            "{len} bytes, header says {} rows = {expect} bytes",
+            header.count
+        )));
     }
     Ok(header)
 }
@@ -223,7 +262,10 @@ fn check_header(path: &Path, f: &mut impl Read, len: u64) -> Result<RowFileHeade
 /// # Errors
 /// [`RowFileError::Corrupt`] on any check failure (after `f` has seen the rows read so far:
 /// callers that fold rows must verify first with [`verify`] or discard on error).
-pub fn for_each_row(path: &Path, mut f: impl FnMut(ShapeRow)) -> Result<RowFileHeader, RowFileError> {
+pub fn for_each_row(
+    path: &Path,
+    mut f: impl FnMut(ShapeRow),
+) -> Result<RowFileHeader, RowFileError> {
     let file = File::open(path).map_err(io(path))?;
     let len = file.metadata().map_err(io(path))?.len();
     let mut r = BufReader::with_capacity(1 << 20, file);
@@ -233,14 +275,20 @@ pub fn for_each_row(path: &Path, mut f: impl FnMut(ShapeRow)) -> Result<RowFileH
     for i in 0..header.count {
         r.read_exact(&mut buf).map_err(io(path))?;
         d.update_encoded(&buf);
-        let row = decode_row(&buf)
-            .ok_or_else(|| RowFileError::Corrupt { path: path.to_owned(), reason: format!("row {i} does not decode") })?;
+        let row = decode_row(&buf).ok_or_else(|| RowFileError::Corrupt {
+            path: path.to_owned(),
+            reason: format!("row {i} does not decode"),
+        })?;
         f(row);
     }
     if d.finish() != header.digest {
         return Err(RowFileError::Corrupt {
             path: path.to_owned(),
-            reason: format!("digest {:08x} of the rows, header says {:08x}", d.finish(), header.digest),
+            reason: format!(
+                "digest {:08x} of the rows, header says {:08x}",
+                d.finish(),
+                header.digest
+            ),
         });
     }
     Ok(header)
@@ -263,7 +311,12 @@ pub fn list(rows_dir: &Path) -> Result<Vec<PathBuf>, RowFileError> {
     let rd = match std::fs::read_dir(rows_dir) {
         Ok(rd) => rd,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(RowFileError::Io { path: rows_dir.to_owned(), source: e }),
+        Err(e) => {
+            return Err(RowFileError::Io {
+                path: rows_dir.to_owned(),
+                source: e,
+            });
+        }
     };
     let mut out = Vec::new();
     for ent in rd {
@@ -280,10 +333,14 @@ pub fn list(rows_dir: &Path) -> Result<Vec<PathBuf>, RowFileError> {
 
 /// Removes leftover temporary files (from uploads interrupted by a crash).
 pub fn remove_temporaries(rows_dir: &Path) -> usize {
-    let Ok(rd) = std::fs::read_dir(rows_dir) else { return 0 };
+    let Ok(rd) = std::fs::read_dir(rows_dir) else {
+        return 0;
+    };
     let mut n = 0;
     for ent in rd.flatten() {
-        if ent.file_name().to_string_lossy().starts_with(".tmp-") && std::fs::remove_file(ent.path()).is_ok() {
+        if ent.file_name().to_string_lossy().starts_with(".tmp-")
+            && std::fs::remove_file(ent.path()).is_ok()
+        {
             n += 1;
         }
     }
@@ -297,7 +354,10 @@ mod tests {
     use shearfarm_proto::testing::sample_row;
 
     fn write(dir: &Path, n: u32) -> (RowFileHeader, PathBuf, Vec<ShapeRow>) {
-        let key = JobKey { region: 1234, realisation: 2 };
+        let key = JobKey {
+            region: 1234,
+            realisation: 2,
+        };
         let rows: Vec<ShapeRow> = (0..n).map(|i| sample_row(1234, 2, i, 0)).collect();
         let mut w = RowFileWriter::create(dir, key, 3, 7, 99).unwrap();
         for r in &rows {
@@ -313,7 +373,20 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let (h, p, rows) = write(d.path(), 25);
         assert_eq!(p, d.path().join("job-0001234-2.rows"));
-        assert_eq!(h, RowFileHeader { key: JobKey { region: 1234, realisation: 2 }, attempt: 3, epoch: 7, count: 25, digest: digest_rows(&rows), campaign_seed: 99 });
+        assert_eq!(
+            h,
+            RowFileHeader {
+                key: JobKey {
+                    region: 1234,
+                    realisation: 2
+                },
+                attempt: 3,
+                epoch: 7,
+                count: 25,
+                digest: digest_rows(&rows),
+                campaign_seed: 99
+            }
+        );
         assert_eq!(std::fs::metadata(&p).unwrap().len(), 64 + 25 * 634);
         let (h2, back) = read_all(&p).unwrap();
         assert_eq!(h2, h);
@@ -335,7 +408,17 @@ mod tests {
     #[test]
     fn dropped_writer_leaves_nothing() {
         let d = tempfile::tempdir().unwrap();
-        let mut w = RowFileWriter::create(d.path(), JobKey { region: 1, realisation: 0 }, 1, 1, 1).unwrap();
+        let mut w = RowFileWriter::create(
+            d.path(),
+            JobKey {
+                region: 1,
+                realisation: 0,
+            },
+            1,
+            1,
+            1,
+        )
+        .unwrap();
         w.push(&sample_row(1, 0, 0, 0)).unwrap();
         drop(w);
         assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 0);

@@ -82,7 +82,10 @@ impl JobRecord {
 
     /// The job's key.
     pub fn key(&self) -> JobKey {
-        JobKey { region: self.region, realisation: self.realisation }
+        JobKey {
+            region: self.region,
+            realisation: self.realisation,
+        }
     }
 
     /// 1-based attempt number of the current or next grant (charged failures + 1).
@@ -250,7 +253,12 @@ impl JobBook {
 
     /// A book restored from persisted records (queue order: pending jobs in key order).
     pub fn from_records(records: impl IntoIterator<Item = JobRecord>, policy: LeasePolicy) -> Self {
-        let mut book = JobBook { jobs: BTreeMap::new(), queue: VecDeque::new(), policy, counts: StateCounts::default() };
+        let mut book = JobBook {
+            jobs: BTreeMap::new(),
+            queue: VecDeque::new(),
+            policy,
+            counts: StateCounts::default(),
+        };
         let mut order = Vec::new();
         for rec in records {
             let key = rec.key();
@@ -258,7 +266,15 @@ impl JobBook {
             if rec.state == JobState::Pending {
                 order.push(key);
             }
-            book.jobs.insert(key, Entry { rec, queued: false, uploading: None, committing: false });
+            book.jobs.insert(
+                key,
+                Entry {
+                    rec,
+                    queued: false,
+                    uploading: None,
+                    committing: false,
+                },
+            );
         }
         for k in order {
             book.enqueue_back(k);
@@ -306,8 +322,12 @@ impl JobBook {
             e.rec.worker = Some(worker.to_owned());
             e.rec.deadline_ms = now_ms + self.policy.ttl_ms;
             e.uploading = None;
-            let grant =
-                Grant { key: k, attempt: e.rec.attempt(), epoch: e.rec.epoch, deadline_ms: e.rec.deadline_ms };
+            let grant = Grant {
+                key: k,
+                attempt: e.rec.attempt(),
+                epoch: e.rec.epoch,
+                deadline_ms: e.rec.deadline_ms,
+            };
             self.set_state(k, JobState::Leased);
             return Some((grant, self.jobs[&k].rec.clone()));
         }
@@ -322,20 +342,39 @@ impl JobBook {
     fn check_lease(&self, worker: &str, key: JobKey, epoch: u64) -> Result<(), BookError> {
         let e = self.entry(key)?;
         if e.rec.state != JobState::Leased {
-            return Err(BookError::WrongState { key, state: e.rec.state });
+            return Err(BookError::WrongState {
+                key,
+                state: e.rec.state,
+            });
         }
         if epoch == 0 || epoch != e.rec.epoch {
-            return Err(BookError::StaleEpoch { key, epoch, current: e.rec.epoch });
+            return Err(BookError::StaleEpoch {
+                key,
+                epoch,
+                current: e.rec.epoch,
+            });
         }
         if e.rec.worker.as_deref() != Some(worker) {
-            return Err(BookError::NotHolder { key, epoch, worker: worker.to_owned() });
+            return Err(BookError::NotHolder {
+                key,
+                epoch,
+                worker: worker.to_owned(),
+            });
         }
         Ok(())
     }
 
     /// Extends a held lease to `now + ttl`.
-    pub fn heartbeat(&mut self, worker: &str, key: JobKey, epoch: u64, now_ms: i64) -> HeartbeatOutcome {
-        let Some(e) = self.jobs.get(&key) else { return HeartbeatOutcome::Lost };
+    pub fn heartbeat(
+        &mut self,
+        worker: &str,
+        key: JobKey,
+        epoch: u64,
+        now_ms: i64,
+    ) -> HeartbeatOutcome {
+        let Some(e) = self.jobs.get(&key) else {
+            return HeartbeatOutcome::Lost;
+        };
         match e.rec.state {
             JobState::Done => return HeartbeatOutcome::Done,
             JobState::Cancelled => return HeartbeatOutcome::Cancelled,
@@ -350,7 +389,13 @@ impl JobBook {
     }
 
     /// Gives a held job back without charge; it is requeued at the front.
-    pub fn abandon(&mut self, worker: &str, key: JobKey, epoch: u64, reason: &str) -> Result<JobRecord, BookError> {
+    pub fn abandon(
+        &mut self,
+        worker: &str,
+        key: JobKey,
+        epoch: u64,
+        reason: &str,
+    ) -> Result<JobRecord, BookError> {
         self.check_lease(worker, key, epoch)?;
         let e = self.jobs.get_mut(&key).expect("checked");
         e.rec.requeues += 1;
@@ -380,8 +425,13 @@ impl JobBook {
         let next = match kind {
             FailureKind::JobError => {
                 e.rec.failures += 1;
-                e.rec.last_error = Some(format!("job error (attempt {}): {message}", e.rec.failures));
-                if e.rec.failures >= max { JobState::Failed } else { JobState::Pending }
+                e.rec.last_error =
+                    Some(format!("job error (attempt {}): {message}", e.rec.failures));
+                if e.rec.failures >= max {
+                    JobState::Failed
+                } else {
+                    JobState::Pending
+                }
             }
             FailureKind::WorkerError => {
                 e.rec.requeues += 1;
@@ -402,7 +452,9 @@ impl JobBook {
         let expired: Vec<JobKey> = self
             .jobs
             .iter()
-            .filter(|(_, e)| e.rec.state == JobState::Leased && e.rec.deadline_ms <= now_ms && !e.committing)
+            .filter(|(_, e)| {
+                e.rec.state == JobState::Leased && e.rec.deadline_ms <= now_ms && !e.committing
+            })
             .map(|(k, _)| *k)
             .collect();
         let mut out = Vec::with_capacity(expired.len());
@@ -415,7 +467,11 @@ impl JobBook {
                 e.rec.epoch,
                 e.rec.worker.as_deref().unwrap_or("?")
             ));
-            let next = if e.rec.lost > max_lost { JobState::Failed } else { JobState::Pending };
+            let next = if e.rec.lost > max_lost {
+                JobState::Failed
+            } else {
+                JobState::Pending
+            };
             self.set_state(k, next);
             if next == JobState::Pending {
                 self.enqueue_front(k);
@@ -448,18 +504,36 @@ impl JobBook {
 
     /// Starts receiving an upload: Accept when (worker, key, epoch) is the job's latest lease —
     /// held, or expired with nobody granted since —, Duplicate when the job is already done.
-    pub fn begin_upload(&mut self, worker: &str, key: JobKey, epoch: u64) -> Result<UploadCheck, BookError> {
+    pub fn begin_upload(
+        &mut self,
+        worker: &str,
+        key: JobKey,
+        epoch: u64,
+    ) -> Result<UploadCheck, BookError> {
         let e = self.entry(key)?;
         match e.rec.state {
             JobState::Done => return Ok(UploadCheck::Duplicate),
-            JobState::Failed | JobState::Cancelled => return Err(BookError::WrongState { key, state: e.rec.state }),
+            JobState::Failed | JobState::Cancelled => {
+                return Err(BookError::WrongState {
+                    key,
+                    state: e.rec.state,
+                });
+            }
             JobState::Pending | JobState::Leased => {}
         }
         if epoch == 0 || epoch != e.rec.epoch {
-            return Err(BookError::StaleEpoch { key, epoch, current: e.rec.epoch });
+            return Err(BookError::StaleEpoch {
+                key,
+                epoch,
+                current: e.rec.epoch,
+            });
         }
         if e.rec.worker.as_deref() != Some(worker) {
-            return Err(BookError::NotHolder { key, epoch, worker: worker.to_owned() });
+            return Err(BookError::NotHolder {
+                key,
+                epoch,
+                worker: worker.to_owned(),
+            });
         }
         if e.uploading.is_some() || e.committing {
             return Err(BookError::UploadInProgress { key });
@@ -481,22 +555,42 @@ impl JobBook {
     /// The upload was received and verified: re-checks that it is still the job's latest lease
     /// and marks the job as committing (not expirable, not grantable: a pending job is taken
     /// off the queue by becoming Leased again under the same epoch).
-    pub fn begin_commit(&mut self, worker: &str, key: JobKey, epoch: u64) -> Result<UploadCheck, BookError> {
+    pub fn begin_commit(
+        &mut self,
+        worker: &str,
+        key: JobKey,
+        epoch: u64,
+    ) -> Result<UploadCheck, BookError> {
         let e = self.entry(key)?;
         if e.rec.state == JobState::Done {
             return Ok(UploadCheck::Duplicate);
         }
         if e.uploading != Some(epoch) {
-            return Err(BookError::StaleEpoch { key, epoch, current: e.rec.epoch });
+            return Err(BookError::StaleEpoch {
+                key,
+                epoch,
+                current: e.rec.epoch,
+            });
         }
         if !matches!(e.rec.state, JobState::Pending | JobState::Leased) {
-            return Err(BookError::WrongState { key, state: e.rec.state });
+            return Err(BookError::WrongState {
+                key,
+                state: e.rec.state,
+            });
         }
         if e.rec.epoch != epoch {
-            return Err(BookError::StaleEpoch { key, epoch, current: e.rec.epoch });
+            return Err(BookError::StaleEpoch {
+                key,
+                epoch,
+                current: e.rec.epoch,
+            });
         }
         if e.rec.worker.as_deref() != Some(worker) {
-            return Err(BookError::NotHolder { key, epoch, worker: worker.to_owned() });
+            return Err(BookError::NotHolder {
+                key,
+                epoch,
+                worker: worker.to_owned(),
+            });
         }
         if e.rec.state == JobState::Pending {
             // Expired but not re-granted: take it back (the queue skips non-pending entries).
@@ -519,7 +613,11 @@ impl JobBook {
     pub fn complete(&mut self, key: JobKey, epoch: u64, rows: u64) -> Result<JobRecord, BookError> {
         let e = self.entry(key)?;
         if !e.committing || e.uploading != Some(epoch) {
-            return Err(BookError::StaleEpoch { key, epoch, current: e.rec.epoch });
+            return Err(BookError::StaleEpoch {
+                key,
+                epoch,
+                current: e.rec.epoch,
+            });
         }
         let e = self.jobs.get_mut(&key).expect("checked");
         e.committing = false;
@@ -539,7 +637,9 @@ impl JobBook {
         let keys: Vec<JobKey> = self
             .jobs
             .iter()
-            .filter(|(_, e)| matches!(e.rec.state, JobState::Pending | JobState::Leased) && !e.committing)
+            .filter(|(_, e)| {
+                matches!(e.rec.state, JobState::Pending | JobState::Leased) && !e.committing
+            })
             .map(|(k, _)| *k)
             .collect();
         for &k in &keys {
@@ -550,8 +650,12 @@ impl JobBook {
 
     /// Requeues every Failed job with a fresh budget.
     pub fn retry_failed(&mut self) -> Vec<JobRecord> {
-        let keys: Vec<JobKey> =
-            self.jobs.iter().filter(|(_, e)| e.rec.state == JobState::Failed).map(|(k, _)| *k).collect();
+        let keys: Vec<JobKey> = self
+            .jobs
+            .iter()
+            .filter(|(_, e)| e.rec.state == JobState::Failed)
+            .map(|(k, _)| *k)
+            .collect();
         for &k in &keys {
             let e = self.jobs.get_mut(&k).expect("listed");
             e.rec.failures = 0;

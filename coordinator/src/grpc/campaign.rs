@@ -30,7 +30,11 @@ fn job_info(r: &JobRecord) -> pb::JobInfo {
         attempt: r.attempt(),
         epoch: r.epoch,
         worker_id: r.worker.clone().unwrap_or_default(),
-        deadline_unix_ms: if r.state == JobState::Leased { r.deadline_ms } else { 0 },
+        deadline_unix_ms: if r.state == JobState::Leased {
+            r.deadline_ms
+        } else {
+            0
+        },
         last_error: r.last_error.clone().unwrap_or_default(),
         requeues: r.requeues + r.lost,
         rows: r.rows,
@@ -78,7 +82,9 @@ impl Coordinator {
                 .variants
                 .iter()
                 .zip(&agg.live)
-                .map(|(v, l): (_, &LiveEstimate)| VariantReport::new(&v.name, v.shear, l.summary.as_ref(), jobs))
+                .map(|(v, l): (_, &LiveEstimate)| {
+                    VariantReport::new(&v.name, v.shear, l.summary.as_ref(), jobs)
+                })
                 .collect(),
         }
     }
@@ -122,7 +128,10 @@ type ProgressStream = Pin<Box<dyn Stream<Item = std::result::Result<pb::Progress
 
 #[tonic::async_trait]
 impl pb::campaign_server::Campaign for Coordinator {
-    async fn get_campaign(&self, _: Request<pb::GetCampaignRequest>) -> Result<Response<pb::GetCampaignResponse>, Status> {
+    async fn get_campaign(
+        &self,
+        _: Request<pb::GetCampaignRequest>,
+    ) -> Result<Response<pb::GetCampaignResponse>, Status> {
         let rc = &self.shared.campaign;
         let c = &rc.campaign;
         Ok(Response::new(pb::GetCampaignResponse {
@@ -139,7 +148,10 @@ impl pb::campaign_server::Campaign for Coordinator {
         }))
     }
 
-    async fn get_progress(&self, _: Request<pb::GetProgressRequest>) -> Result<Response<pb::Progress>, Status> {
+    async fn get_progress(
+        &self,
+        _: Request<pb::GetProgressRequest>,
+    ) -> Result<Response<pb::Progress>, Status> {
         Ok(Response::new(self.progress()))
     }
 
@@ -168,10 +180,15 @@ impl pb::campaign_server::Campaign for Coordinator {
                 }
             }
         });
-        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))))
+        Ok(Response::new(Box::pin(
+            tokio_stream::wrappers::ReceiverStream::new(rx),
+        )))
     }
 
-    async fn get_summary(&self, _: Request<pb::GetSummaryRequest>) -> Result<Response<pb::GetSummaryResponse>, Status> {
+    async fn get_summary(
+        &self,
+        _: Request<pb::GetSummaryRequest>,
+    ) -> Result<Response<pb::GetSummaryResponse>, Status> {
         let s = self.current_summary();
         Ok(Response::new(pb::GetSummaryResponse {
             variants: s.variants.iter().map(variant_pb).collect(),
@@ -180,14 +197,26 @@ impl pb::campaign_server::Campaign for Coordinator {
         }))
     }
 
-    async fn list_jobs(&self, req: Request<pb::ListJobsRequest>) -> Result<Response<pb::ListJobsResponse>, Status> {
+    async fn list_jobs(
+        &self,
+        req: Request<pb::ListJobsRequest>,
+    ) -> Result<Response<pb::ListJobsResponse>, Status> {
         let r = req.into_inner();
         let want = match pb::JobState::try_from(r.state) {
             Ok(pb::JobState::Unspecified) => None,
             Ok(s) => Some(s),
-            Err(_) => return Err(Status::invalid_argument(format!("unknown job state {}", r.state))),
+            Err(_) => {
+                return Err(Status::invalid_argument(format!(
+                    "unknown job state {}",
+                    r.state
+                )));
+            }
         };
-        let limit = if r.limit == 0 { usize::MAX } else { r.limit as usize };
+        let limit = if r.limit == 0 {
+            usize::MAX
+        } else {
+            r.limit as usize
+        };
         let book = lock(&self.shared.book);
         let jobs = book
             .records()
@@ -198,11 +227,21 @@ impl pb::campaign_server::Campaign for Coordinator {
         Ok(Response::new(pb::ListJobsResponse { jobs }))
     }
 
-    async fn cancel(&self, _: Request<pb::CancelRequest>) -> Result<Response<pb::CancelResponse>, Status> {
-        Ok(Response::new(pb::CancelResponse { jobs_cancelled: self.do_cancel()? }))
+    async fn cancel(
+        &self,
+        _: Request<pb::CancelRequest>,
+    ) -> Result<Response<pb::CancelResponse>, Status> {
+        Ok(Response::new(pb::CancelResponse {
+            jobs_cancelled: self.do_cancel()?,
+        }))
     }
 
-    async fn retry_failed(&self, _: Request<pb::RetryFailedRequest>) -> Result<Response<pb::RetryFailedResponse>, Status> {
-        Ok(Response::new(pb::RetryFailedResponse { jobs_requeued: self.do_retry_failed()? }))
+    async fn retry_failed(
+        &self,
+        _: Request<pb::RetryFailedRequest>,
+    ) -> Result<Response<pb::RetryFailedResponse>, Status> {
+        Ok(Response::new(pb::RetryFailedResponse {
+            jobs_requeued: self.do_retry_failed()?,
+        }))
     }
 }

@@ -27,7 +27,10 @@ use tokio::sync::{Notify, mpsc, watch};
 
 /// Current time, Unix ms (the only clock the coordinator uses for leases).
 pub fn now_ms() -> i64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_millis() as i64).unwrap_or(0)
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as i64)
+        .unwrap_or(0)
 }
 
 /// What the coordinator knows about a worker (in memory only: workers re-appear by calling).
@@ -116,7 +119,8 @@ impl Coordinator {
         let (agg_tx, agg_rx) = mpsc::unbounded_channel();
         let rows_committed = book.records().map(|r| r.rows).sum();
         let agg = Aggregator::new(&campaign.variants);
-        let boot_tag = (now_ms() as u64 ^ std::process::id() as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) as u32;
+        let boot_tag = (now_ms() as u64 ^ std::process::id() as u64)
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15) as u32;
         let shared = Shared {
             rows_dir: out_dir.join("rows"),
             out_dir,
@@ -139,7 +143,9 @@ impl Coordinator {
             boot_tag,
             worker_seq: AtomicU64::new(0),
         };
-        Coordinator { shared: Arc::new(shared) }
+        Coordinator {
+            shared: Arc::new(shared),
+        }
     }
 
     /// A new worker id, unique across coordinator restarts (boot tag + sequence).
@@ -152,7 +158,12 @@ impl Coordinator {
     pub(crate) fn touch(&self, worker: &str) {
         let mut w = lock(&self.shared.workers);
         w.entry(worker.to_owned())
-            .or_insert_with(|| WorkerInfo { hostname: "?".into(), threads: 0, last_seen: Instant::now(), jobs_done: 0 })
+            .or_insert_with(|| WorkerInfo {
+                hostname: "?".into(),
+                threads: 0,
+                last_seen: Instant::now(),
+                jobs_done: 0,
+            })
             .last_seen = Instant::now();
     }
 
@@ -197,7 +208,11 @@ impl Coordinator {
     }
 
     pub(crate) fn record_commit(&self, rows: u64) {
-        let total = self.shared.rows_committed.fetch_add(rows, Ordering::Relaxed) + rows;
+        let total = self
+            .shared
+            .rows_committed
+            .fetch_add(rows, Ordering::Relaxed)
+            + rows;
         let mut w = lock(&self.shared.rate);
         let now = Instant::now();
         w.push_back((now, total));
@@ -210,7 +225,9 @@ impl Coordinator {
     pub fn rows_per_second(&self) -> f64 {
         let w = lock(&self.shared.rate);
         match (w.front(), w.back()) {
-            (Some(a), Some(b)) if b.0 > a.0 => (b.1 - a.1) as f64 / b.0.duration_since(a.0).as_secs_f64(),
+            (Some(a), Some(b)) if b.0 > a.0 => {
+                (b.1 - a.1) as f64 / b.0.duration_since(a.0).as_secs_f64()
+            }
             _ => 0.0,
         }
     }
@@ -222,7 +239,9 @@ impl Coordinator {
 
     /// Starts the reaper, aggregator and live-estimator tasks (once). They stop at shutdown.
     pub fn spawn_background(&self) {
-        let Some(rx) = lock(&self.shared.agg_rx).take() else { return };
+        let Some(rx) = lock(&self.shared.agg_rx).take() else {
+            return;
+        };
         let c = self.clone();
         tokio::spawn(async move { c.aggregator_task(rx).await });
         let c = self.clone();
@@ -232,7 +251,10 @@ impl Coordinator {
         // Fold everything committed before a restart, then check for completion.
         let results = self.shared.store.results().unwrap_or_default();
         for r in results {
-            let _ = self.shared.agg_tx.send(AggMsg::Committed(r.key(), self.shared.rows_dir.join(&r.file)));
+            let _ = self.shared.agg_tx.send(AggMsg::Committed(
+                r.key(),
+                self.shared.rows_dir.join(&r.file),
+            ));
         }
         let _ = self.shared.agg_tx.send(AggMsg::CheckFinished);
     }
@@ -269,8 +291,12 @@ impl Coordinator {
                     .await;
                     match res {
                         Ok(Ok(_)) => {}
-                        Ok(Err(e)) => tracing::error!(job = %key, cause = %e, "folding committed rows failed"),
-                        Err(e) => tracing::error!(job = %key, cause = %e, "aggregation task panicked"),
+                        Ok(Err(e)) => {
+                            tracing::error!(job = %key, cause = %e, "folding committed rows failed")
+                        }
+                        Err(e) => {
+                            tracing::error!(job = %key, cause = %e, "aggregation task panicked")
+                        }
                     }
                 }
                 AggMsg::CheckFinished => {}
@@ -281,7 +307,11 @@ impl Coordinator {
                 (b.is_finished(), b.counts())
             };
             let folded = lock(&self.shared.agg).jobs_folded() as u64;
-            if finished && folded >= counts.done && finalized_at != Some(counts.done) && rx.is_empty() {
+            if finished
+                && folded >= counts.done
+                && finalized_at != Some(counts.done)
+                && rx.is_empty()
+            {
                 finalized_at = Some(counts.done);
                 match self.finalize(counts).await {
                     Ok(()) => {}
@@ -296,7 +326,10 @@ impl Coordinator {
         let c = &self.shared.campaign.campaign;
         let (n, seed) = (c.output.bootstrap_replicates, c.bootstrap_seed());
         let snapshot = lock(&self.shared.agg).snapshot();
-        tracing::info!(replicates = n, "campaign settled: running the final bootstrap");
+        tracing::info!(
+            replicates = n,
+            "campaign settled: running the final bootstrap"
+        );
         let ests = tokio::task::spawn_blocking(move || {
             let e = aggregate::estimate_all(&snapshot, n, seed);
             (snapshot, e)
@@ -310,7 +343,12 @@ impl Coordinator {
             bootstrap_replicates: n,
             bootstrap_seed: seed,
             is_final: counts.cancelled == 0,
-            variants: ests.0.iter().zip(&ests.1).map(|(v, e)| VariantReport::new(&v.name, v.shear, e.as_ref(), jobs)).collect(),
+            variants: ests
+                .0
+                .iter()
+                .zip(&ests.1)
+                .map(|(v, e)| VariantReport::new(&v.name, v.shear, e.as_ref(), jobs))
+                .collect(),
         };
         let dir = self.shared.out_dir.clone();
         let s2 = summary.clone();
@@ -326,12 +364,20 @@ impl Coordinator {
 
     async fn live_task(self) {
         let o = &self.shared.campaign.campaign.output;
-        let (n, seed, period) = (o.live_replicates, self.shared.campaign.campaign.seed ^ 0x5EED, o.live_interval_s);
+        let (n, seed, period) = (
+            o.live_replicates,
+            self.shared.campaign.campaign.seed ^ 0x5EED,
+            o.live_interval_s,
+        );
         let mut stop = self.shared.shutting_down.subscribe();
         let mut last_folded = 0usize;
         let mut first = true;
         loop {
-            let wait = if first { Duration::from_millis(500) } else { Duration::from_secs_f64(period) };
+            let wait = if first {
+                Duration::from_millis(500)
+            } else {
+                Duration::from_secs_f64(period)
+            };
             tokio::select! {
                 _ = tokio::time::sleep(wait) => {}
                 _ = stop.wait_for(|s| *s) => return,
@@ -343,7 +389,9 @@ impl Coordinator {
             first = false;
             last_folded = folded;
             let snapshot = lock(&self.shared.agg).snapshot();
-            match tokio::task::spawn_blocking(move || aggregate::estimate_all(&snapshot, n, seed)).await {
+            match tokio::task::spawn_blocking(move || aggregate::estimate_all(&snapshot, n, seed))
+                .await
+            {
                 Ok(ests) => {
                     let mut agg = lock(&self.shared.agg);
                     for (l, e) in agg.live.iter_mut().zip(ests) {
@@ -377,7 +425,13 @@ impl Coordinator {
         let rows_total = counts.total() * s.campaign.rows_per_job();
         let rate = self.rows_per_second();
         let remaining_rows = (counts.pending + counts.leased) * s.campaign.rows_per_job();
-        let eta = if remaining_rows == 0 { 0.0 } else if rate > 0.0 { remaining_rows as f64 / rate } else { -1.0 };
+        let eta = if remaining_rows == 0 {
+            0.0
+        } else if rate > 0.0 {
+            remaining_rows as f64 / rate
+        } else {
+            -1.0
+        };
         let mut workers: Vec<pb::WorkerStatus> = lock(&s.workers)
             .iter()
             .map(|(id, w)| pb::WorkerStatus {
@@ -396,7 +450,10 @@ impl Coordinator {
                 .iter()
                 .zip(&agg.live)
                 .map(|(v, l)| {
-                    let mut p = pb::VariantProgress { name: v.name.clone(), ..Default::default() };
+                    let mut p = pb::VariantProgress {
+                        name: v.name.clone(),
+                        ..Default::default()
+                    };
                     if let Some(b) = &l.summary {
                         p.has_estimate = true;
                         p.n_objects = b.n_objects;

@@ -43,36 +43,62 @@ async fn register(c: &Coordinator) -> String {
 }
 
 async fn lease(c: &Coordinator, w: &str) -> pb::JobGrant {
-    c.lease_job(Request::new(pb::LeaseJobRequest { worker_id: w.into(), wait_ms: 0 }))
-        .await
-        .unwrap()
-        .into_inner()
-        .grant
-        .expect("a job is available")
+    c.lease_job(Request::new(pb::LeaseJobRequest {
+        worker_id: w.into(),
+        wait_ms: 0,
+    }))
+    .await
+    .unwrap()
+    .into_inner()
+    .grant
+    .expect("a job is available")
 }
 
 fn rows_for(g: &pb::JobGrant) -> Vec<ShapeRow> {
     let k = g.key.unwrap();
-    (0..N_OBJ).map(|o| sample_row(k.region, k.realisation as u8, o, 0)).collect()
+    (0..N_OBJ)
+        .map(|o| sample_row(k.region, k.realisation as u8, o, 0))
+        .collect()
 }
 
-fn msgs(w: &str, g: &pb::JobGrant, epoch: u64, rows: &[ShapeRow], digest: u32) -> Vec<Result<pb::UploadMessage, Status>> {
+fn msgs(
+    w: &str,
+    g: &pb::JobGrant,
+    epoch: u64,
+    rows: &[ShapeRow],
+    digest: u32,
+) -> Vec<Result<pb::UploadMessage, Status>> {
     let m = |msg| Ok(pb::UploadMessage { msg: Some(msg) });
     vec![
-        m(Msg::Header(pb::UploadHeader { key: g.key, epoch, worker_id: w.into(), n_rows: N_OBJ as u64 })),
+        m(Msg::Header(pb::UploadHeader {
+            key: g.key,
+            epoch,
+            worker_id: w.into(),
+            n_rows: N_OBJ as u64,
+        })),
         m(Msg::Batch(rows_to_batch(&rows[..2]))),
         m(Msg::Batch(rows_to_batch(&rows[2..]))),
-        m(Msg::Trailer(pb::UploadTrailer { count: rows.len() as u64, digest })),
+        m(Msg::Trailer(pb::UploadTrailer {
+            count: rows.len() as u64,
+            digest,
+        })),
     ]
 }
 
-async fn upload(c: &Coordinator, m: Vec<Result<pb::UploadMessage, Status>>) -> Result<pb::UploadResponse, Status> {
-    c.upload_stream(Request::new(tokio_stream::iter(m))).await.map(|r| r.into_inner())
+async fn upload(
+    c: &Coordinator,
+    m: Vec<Result<pb::UploadMessage, Status>>,
+) -> Result<pb::UploadResponse, Status> {
+    c.upload_stream(Request::new(tokio_stream::iter(m)))
+        .await
+        .map(|r| r.into_inner())
 }
 
 /// Nothing stored: no row file (final or temporary) and no result entry.
 fn assert_nothing_stored(c: &Coordinator) {
-    let files: Vec<_> = std::fs::read_dir(&c.shared.rows_dir).map(|d| d.flatten().map(|e| e.file_name()).collect()).unwrap_or_default();
+    let files: Vec<_> = std::fs::read_dir(&c.shared.rows_dir)
+        .map(|d| d.flatten().map(|e| e.file_name()).collect())
+        .unwrap_or_default();
     assert!(files.is_empty(), "files left: {files:?}");
     assert!(c.shared.store.results().unwrap().is_empty());
     assert_eq!(c.counts().done, 0);
@@ -88,14 +114,24 @@ async fn good_upload_commits_once_then_duplicate() {
     let spec = shearfarm::job::JobSpec::try_from(g.spec.clone().unwrap()).unwrap();
     assert_eq!(spec.n_objects, N_OBJ);
     let hb = c
-        .heartbeat(Request::new(pb::HeartbeatRequest { worker_id: w.clone(), key: g.key, epoch: g.epoch, rows_done: 0 }))
+        .heartbeat(Request::new(pb::HeartbeatRequest {
+            worker_id: w.clone(),
+            key: g.key,
+            epoch: g.epoch,
+            rows_done: 0,
+        }))
         .await
         .unwrap()
         .into_inner();
     assert_eq!(hb.status, pb::LeaseStatus::Held as i32);
     let rows = rows_for(&g);
-    let r = upload(&c, msgs(&w, &g, g.epoch, &rows, digest_rows(&rows))).await.unwrap();
-    assert_eq!((r.outcome, r.rows), (pb::UploadOutcome::Committed as i32, N_OBJ as u64));
+    let r = upload(&c, msgs(&w, &g, g.epoch, &rows, digest_rows(&rows)))
+        .await
+        .unwrap();
+    assert_eq!(
+        (r.outcome, r.rows),
+        (pb::UploadOutcome::Committed as i32, N_OBJ as u64)
+    );
     let key = JobKey::try_from(g.key.unwrap()).unwrap();
     let (h, back) = rowfile::read_all(&rowfile::path_for(&c.shared.rows_dir, key)).unwrap();
     assert_eq!(back, rows);
@@ -106,11 +142,18 @@ async fn good_upload_commits_once_then_duplicate() {
     assert_eq!(c.counts().done, 1);
     assert_eq!(c.progress().rows_committed, N_OBJ as u64);
     // A retried upload after the commit is a duplicate and changes nothing.
-    let r = upload(&c, msgs(&w, &g, g.epoch, &rows, digest_rows(&rows))).await.unwrap();
+    let r = upload(&c, msgs(&w, &g, g.epoch, &rows, digest_rows(&rows)))
+        .await
+        .unwrap();
     assert_eq!(r.outcome, pb::UploadOutcome::Duplicate as i32);
     assert_eq!(c.shared.store.results().unwrap().len(), 1);
     let hb = c
-        .heartbeat(Request::new(pb::HeartbeatRequest { worker_id: w.clone(), key: g.key, epoch: g.epoch, rows_done: 0 }))
+        .heartbeat(Request::new(pb::HeartbeatRequest {
+            worker_id: w.clone(),
+            key: g.key,
+            epoch: g.epoch,
+            rows_done: 0,
+        }))
         .await
         .unwrap()
         .into_inner();
@@ -129,12 +172,16 @@ async fn stale_epoch_upload_is_rejected_and_stores_nothing() {
     let g2 = lease(&c, &w2).await;
     assert_eq!((g2.key, g2.epoch), (g1.key, 2));
     let rows = rows_for(&g1);
-    let e = upload(&c, msgs(&w1, &g1, g1.epoch, &rows, digest_rows(&rows))).await.unwrap_err();
+    let e = upload(&c, msgs(&w1, &g1, g1.epoch, &rows, digest_rows(&rows)))
+        .await
+        .unwrap_err();
     assert_eq!(e.code(), Code::FailedPrecondition, "{e}");
     assert!(e.message().contains("stale"), "{e}");
     assert_nothing_stored(&c);
     // The current holder's upload still goes through.
-    let r = upload(&c, msgs(&w2, &g2, g2.epoch, &rows, digest_rows(&rows))).await.unwrap();
+    let r = upload(&c, msgs(&w2, &g2, g2.epoch, &rows, digest_rows(&rows)))
+        .await
+        .unwrap();
     assert_eq!(r.outcome, pb::UploadOutcome::Committed as i32);
 }
 
@@ -147,15 +194,33 @@ async fn upload_for_a_job_never_held_is_rejected() {
     let g = lease(&c, &w1).await;
     let rows = rows_for(&g);
     // Another worker claims w1's lease.
-    let e = upload(&c, msgs(&w2, &g, g.epoch, &rows, digest_rows(&rows))).await.unwrap_err();
+    let e = upload(&c, msgs(&w2, &g, g.epoch, &rows, digest_rows(&rows)))
+        .await
+        .unwrap_err();
     assert_eq!(e.code(), Code::FailedPrecondition, "{e}");
     // A job nobody was granted (epoch 0 / never leased).
-    let other = pb::JobGrant { key: Some(pb::JobKey { region: 11, realisation: 3 }), ..g.clone() };
-    let e = upload(&c, msgs(&w1, &other, 1, &rows_for(&other), 0)).await.unwrap_err();
+    let other = pb::JobGrant {
+        key: Some(pb::JobKey {
+            region: 11,
+            realisation: 3,
+        }),
+        ..g.clone()
+    };
+    let e = upload(&c, msgs(&w1, &other, 1, &rows_for(&other), 0))
+        .await
+        .unwrap_err();
     assert_eq!(e.code(), Code::FailedPrecondition, "{e}");
     // A job that is not in the campaign.
-    let alien = pb::JobGrant { key: Some(pb::JobKey { region: 999, realisation: 0 }), ..g.clone() };
-    let e = upload(&c, msgs(&w1, &alien, 1, &rows, 0)).await.unwrap_err();
+    let alien = pb::JobGrant {
+        key: Some(pb::JobKey {
+            region: 999,
+            realisation: 0,
+        }),
+        ..g.clone()
+    };
+    let e = upload(&c, msgs(&w1, &alien, 1, &rows, 0))
+        .await
+        .unwrap_err();
     assert_eq!(e.code(), Code::NotFound, "{e}");
     assert_nothing_stored(&c);
 }
@@ -169,7 +234,9 @@ async fn bad_digest_count_or_values_are_rejected_and_the_lease_stays_usable() {
     let rows = rows_for(&g);
     let good = digest_rows(&rows);
 
-    let e = upload(&c, msgs(&w, &g, g.epoch, &rows, good ^ 1)).await.unwrap_err();
+    let e = upload(&c, msgs(&w, &g, g.epoch, &rows, good ^ 1))
+        .await
+        .unwrap_err();
     assert_eq!(e.code(), Code::InvalidArgument);
     assert!(e.message().contains("digest"), "{e}");
     assert_nothing_stored(&c);
@@ -181,17 +248,23 @@ async fn bad_digest_count_or_values_are_rejected_and_the_lease_stays_usable() {
 
     let mut bad = rows.clone();
     bad[3].mcal[2].g[1] = f64::NAN;
-    let e = upload(&c, msgs(&w, &g, g.epoch, &bad, digest_rows(&bad))).await.unwrap_err();
+    let e = upload(&c, msgs(&w, &g, g.epoch, &bad, digest_rows(&bad)))
+        .await
+        .unwrap_err();
     assert!(e.message().contains("non-finite"), "{e}");
 
     let mut dup = rows.clone();
     dup[4] = dup[0];
-    let e = upload(&c, msgs(&w, &g, g.epoch, &dup, digest_rows(&dup))).await.unwrap_err();
+    let e = upload(&c, msgs(&w, &g, g.epoch, &dup, digest_rows(&dup)))
+        .await
+        .unwrap_err();
     assert!(e.message().contains("twice"), "{e}");
 
     let mut alien = rows.clone();
     alien[1].region += 1;
-    let e = upload(&c, msgs(&w, &g, g.epoch, &alien, digest_rows(&alien))).await.unwrap_err();
+    let e = upload(&c, msgs(&w, &g, g.epoch, &alien, digest_rows(&alien)))
+        .await
+        .unwrap_err();
     assert!(e.message().contains("belongs to job"), "{e}");
 
     let mut m = msgs(&w, &g, g.epoch, &rows, good);
@@ -206,7 +279,9 @@ async fn bad_digest_count_or_values_are_rejected_and_the_lease_stays_usable() {
     assert_nothing_stored(&c);
 
     // After all those rejections the lease is intact and a correct upload commits.
-    let r = upload(&c, msgs(&w, &g, g.epoch, &rows, good)).await.unwrap();
+    let r = upload(&c, msgs(&w, &g, g.epoch, &rows, good))
+        .await
+        .unwrap();
     assert_eq!(r.outcome, pb::UploadOutcome::Committed as i32);
 }
 
@@ -215,7 +290,10 @@ async fn protocol_version_mismatch_is_refused() {
     let d = tempfile::tempdir().unwrap();
     let c = coordinator(d.path());
     let e = c
-        .register(Request::new(pb::RegisterRequest { protocol_version: 0, ..Default::default() }))
+        .register(Request::new(pb::RegisterRequest {
+            protocol_version: 0,
+            ..Default::default()
+        }))
         .await
         .unwrap_err();
     assert_eq!(e.code(), Code::FailedPrecondition);
@@ -227,9 +305,14 @@ async fn failures_abandon_cancel_and_job_list() {
     let c = coordinator(d.path());
     let w = register(&c).await;
     let g = lease(&c, &w).await;
-    c.abandon(Request::new(pb::AbandonRequest { worker_id: w.clone(), key: g.key, epoch: g.epoch, reason: "SIGTERM".into() }))
-        .await
-        .unwrap();
+    c.abandon(Request::new(pb::AbandonRequest {
+        worker_id: w.clone(),
+        key: g.key,
+        epoch: g.epoch,
+        reason: "SIGTERM".into(),
+    }))
+    .await
+    .unwrap();
     // Requeued first, no charge.
     let g = lease(&c, &w).await;
     assert_eq!((g.epoch, g.attempt), (2, 1));
@@ -251,7 +334,10 @@ async fn failures_abandon_cancel_and_job_list() {
     let r = c.fail(Request::new(fail(&g2))).await.unwrap().into_inner();
     assert_eq!(r.state, pb::JobState::Failed as i32);
     let jobs = c
-        .list_jobs(Request::new(pb::ListJobsRequest { state: pb::JobState::Failed as i32, limit: 0 }))
+        .list_jobs(Request::new(pb::ListJobsRequest {
+            state: pb::JobState::Failed as i32,
+            limit: 0,
+        }))
         .await
         .unwrap()
         .into_inner()
@@ -266,11 +352,28 @@ async fn failures_abandon_cancel_and_job_list() {
     assert_eq!(p.workers.len(), 1);
     assert_eq!(p.workers[0].jobs_held, 7);
 
-    let n = c.cancel(Request::new(pb::CancelRequest {})).await.unwrap().into_inner().jobs_cancelled;
+    let n = c
+        .cancel(Request::new(pb::CancelRequest {}))
+        .await
+        .unwrap()
+        .into_inner()
+        .jobs_cancelled;
     assert_eq!(n, 7);
-    let r = c.lease_job(Request::new(pb::LeaseJobRequest { worker_id: w.clone(), wait_ms: 10_000 })).await.unwrap().into_inner();
+    let r = c
+        .lease_job(Request::new(pb::LeaseJobRequest {
+            worker_id: w.clone(),
+            wait_ms: 10_000,
+        }))
+        .await
+        .unwrap()
+        .into_inner();
     assert!(r.grant.is_none() && r.campaign_finished);
-    let n = c.retry_failed(Request::new(pb::RetryFailedRequest {})).await.unwrap().into_inner().jobs_requeued;
+    let n = c
+        .retry_failed(Request::new(pb::RetryFailedRequest {}))
+        .await
+        .unwrap()
+        .into_inner()
+        .jobs_requeued;
     assert_eq!(n, 1);
 }
 
@@ -286,13 +389,27 @@ async fn long_poll_wakes_when_a_job_is_requeued() {
     let c2 = c.clone();
     let w2 = w.clone();
     let poll = tokio::spawn(async move {
-        c2.lease_job(Request::new(pb::LeaseJobRequest { worker_id: w2, wait_ms: 20_000 })).await.unwrap().into_inner()
+        c2.lease_job(Request::new(pb::LeaseJobRequest {
+            worker_id: w2,
+            wait_ms: 20_000,
+        }))
+        .await
+        .unwrap()
+        .into_inner()
     });
     tokio::time::sleep(Duration::from_millis(50)).await;
     let g = &grants[3];
-    c.abandon(Request::new(pb::AbandonRequest { worker_id: w.clone(), key: g.key, epoch: g.epoch, reason: String::new() }))
+    c.abandon(Request::new(pb::AbandonRequest {
+        worker_id: w.clone(),
+        key: g.key,
+        epoch: g.epoch,
+        reason: String::new(),
+    }))
+    .await
+    .unwrap();
+    let r = tokio::time::timeout(Duration::from_secs(5), poll)
         .await
+        .expect("woken well before the 20 s wait")
         .unwrap();
-    let r = tokio::time::timeout(Duration::from_secs(5), poll).await.expect("woken well before the 20 s wait").unwrap();
     assert_eq!(r.grant.unwrap().key, g.key);
 }

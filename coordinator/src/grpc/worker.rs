@@ -36,12 +36,20 @@ impl Drop for UploadGuard<'_> {
 impl Coordinator {
     fn do_register(&self, r: pb::RegisterRequest) -> Result<pb::RegisterResponse> {
         if r.protocol_version != PROTOCOL_VERSION {
-            return Err(CoordinatorError::ProtocolVersion { worker: r.protocol_version, coordinator: PROTOCOL_VERSION });
+            return Err(CoordinatorError::ProtocolVersion {
+                worker: r.protocol_version,
+                coordinator: PROTOCOL_VERSION,
+            });
         }
         let id = self.new_worker_id();
         lock(&self.shared.workers).insert(
             id.clone(),
-            WorkerInfo { hostname: r.hostname.clone(), threads: r.threads, last_seen: Instant::now(), jobs_done: 0 },
+            WorkerInfo {
+                hostname: r.hostname.clone(),
+                threads: r.threads,
+                last_seen: Instant::now(),
+                jobs_done: 0,
+            },
         );
         tracing::info!(worker = %id, host = %r.hostname, threads = r.threads, version = %r.software_version, "worker registered");
         self.bump();
@@ -58,10 +66,10 @@ impl Coordinator {
     }
 
     fn try_lease(&self, worker: &str) -> Result<(Option<crate::book::Grant>, bool)> {
+        // Expiry is left to the reaper (every min(ttl/4, 1 s)): scanning every lease here
+        // would make each grant O(jobs).
         let now = now_ms();
         let mut book = lock(&self.shared.book);
-        let expired = book.expire(now);
-        self.persist(&expired)?;
         let got = book.lease(worker, now);
         if let Some((_, rec)) = &got {
             self.persist(std::slice::from_ref(rec))?;
@@ -71,12 +79,20 @@ impl Coordinator {
 
     async fn do_lease(&self, r: pb::LeaseJobRequest) -> Result<pb::LeaseJobResponse> {
         if r.worker_id.is_empty() {
-            return Err(CoordinatorError::Invalid { what: "lease", reason: "empty worker_id".into() });
+            return Err(CoordinatorError::Invalid {
+                what: "lease",
+                reason: "empty worker_id".into(),
+            });
         }
         self.touch(&r.worker_id);
-        let deadline = tokio::time::Instant::now() + Duration::from_millis(r.wait_ms.min(MAX_LEASE_WAIT_MS));
+        let deadline =
+            tokio::time::Instant::now() + Duration::from_millis(r.wait_ms.min(MAX_LEASE_WAIT_MS));
         let mut stop = self.shared.shutting_down.subscribe();
-        let none = |finished| pb::LeaseJobResponse { grant: None, campaign_finished: finished, retry_after_ms: 1000 };
+        let none = |finished| pb::LeaseJobResponse {
+            grant: None,
+            campaign_finished: finished,
+            retry_after_ms: 1000,
+        };
         loop {
             let notified = self.shared.jobs_changed.notified();
             tokio::pin!(notified);
@@ -101,15 +117,11 @@ impl Coordinator {
             if finished || *stop.borrow() || tokio::time::Instant::now() >= deadline {
                 return Ok(none(finished));
             }
-            // Wake for a requeued job, the nearest lease expiry, the wait deadline or shutdown.
-            let mut wake = deadline;
-            if let Some(d) = lock(&self.shared.book).next_deadline() {
-                let dt = Duration::from_millis((d - now_ms()).max(0) as u64 + 1);
-                wake = wake.min(tokio::time::Instant::now() + dt);
-            }
+            // Woken for a requeued job (abandon, failure, expiry by the reaper), the wait
+            // deadline or shutdown.
             tokio::select! {
                 _ = &mut notified => {}
-                _ = tokio::time::sleep_until(wake) => {}
+                _ = tokio::time::sleep_until(deadline) => {}
                 _ = stop.wait_for(|s| *s) => return Ok(none(false)),
             }
         }
@@ -118,7 +130,10 @@ impl Coordinator {
     fn do_heartbeat(&self, r: pb::HeartbeatRequest) -> Result<pb::HeartbeatResponse> {
         self.touch(&r.worker_id);
         let Some(k) = r.key else {
-            return Ok(pb::HeartbeatResponse { status: pb::LeaseStatus::Unspecified as i32, deadline_unix_ms: 0 });
+            return Ok(pb::HeartbeatResponse {
+                status: pb::LeaseStatus::Unspecified as i32,
+                deadline_unix_ms: 0,
+            });
         };
         let key = JobKey::try_from(k)?;
         let out = lock(&self.shared.book).heartbeat(&r.worker_id, key, r.epoch, now_ms());
@@ -131,7 +146,10 @@ impl Coordinator {
         if status != pb::LeaseStatus::Held {
             tracing::debug!(worker = %r.worker_id, job = %key, epoch = r.epoch, ?status, "heartbeat for a lease not held");
         }
-        Ok(pb::HeartbeatResponse { status: status as i32, deadline_unix_ms: deadline })
+        Ok(pb::HeartbeatResponse {
+            status: status as i32,
+            deadline_unix_ms: deadline,
+        })
     }
 
     fn do_abandon(&self, r: pb::AbandonRequest) -> Result<pb::AbandonResponse> {
@@ -154,7 +172,13 @@ impl Coordinator {
         let kind = match pb::FailureClass::try_from(r.class) {
             Ok(pb::FailureClass::JobError) => FailureKind::JobError,
             Ok(pb::FailureClass::WorkerError) => FailureKind::WorkerError,
-            _ => return Err(shearfarm_proto::ProtoError::UnknownEnum { field: "class", value: r.class }.into()),
+            _ => {
+                return Err(shearfarm_proto::ProtoError::UnknownEnum {
+                    field: "class",
+                    value: r.class,
+                }
+                .into());
+            }
         };
         let (rec, finished) = {
             let mut book = lock(&self.shared.book);
@@ -173,22 +197,33 @@ impl Coordinator {
         if finished {
             let _ = self.shared.agg_tx.send(AggMsg::CheckFinished);
         }
-        Ok(pb::FailResponse { state: crate::grpc::campaign::state_to_pb(rec.state) as i32 })
+        Ok(pb::FailResponse {
+            state: crate::grpc::campaign::state_to_pb(rec.state) as i32,
+        })
     }
 
     /// The upload handler over any stream of messages (the gRPC method passes its
     /// `Streaming`; tests pass an iterator). See the `Upload` RPC documentation for the
     /// protocol; any failure stores nothing.
-    pub async fn upload_stream<S>(&self, req: Request<S>) -> Result<Response<pb::UploadResponse>, Status>
+    pub async fn upload_stream<S>(
+        &self,
+        req: Request<S>,
+    ) -> Result<Response<pb::UploadResponse>, Status>
     where
         S: Stream<Item = std::result::Result<pb::UploadMessage, Status>> + Unpin + Send,
     {
         let mut stream = req.into_inner();
         let header = match stream.next().await {
-            Some(Ok(pb::UploadMessage { msg: Some(Msg::Header(h)) })) => h,
+            Some(Ok(pb::UploadMessage {
+                msg: Some(Msg::Header(h)),
+            })) => h,
             Some(Err(s)) => return Err(s),
             None => return Err(CoordinatorError::upload("empty stream").into()),
-            Some(Ok(_)) => return Err(CoordinatorError::upload("the first message must be the header").into()),
+            Some(Ok(_)) => {
+                return Err(
+                    CoordinatorError::upload("the first message must be the header").into(),
+                );
+            }
         };
         let key = key_from_opt(header.key).map_err(CoordinatorError::from)?;
         let span = tracing::info_span!("upload", job = %key, worker = %header.worker_id, epoch = header.epoch);
@@ -202,7 +237,14 @@ impl Coordinator {
             })
     }
 
-    async fn ingest<S>(&self, key: JobKey, worker: String, epoch: u64, n_rows: u64, mut stream: S) -> Result<pb::UploadResponse>
+    async fn ingest<S>(
+        &self,
+        key: JobKey,
+        worker: String,
+        epoch: u64,
+        n_rows: u64,
+        mut stream: S,
+    ) -> Result<pb::UploadResponse>
     where
         S: Stream<Item = std::result::Result<pb::UploadMessage, Status>> + Unpin + Send,
     {
@@ -214,26 +256,45 @@ impl Coordinator {
                 UploadCheck::Duplicate => {
                     let rows = book.get(key).map_or(0, |r| r.rows);
                     tracing::info!("duplicate upload of a committed job acknowledged");
-                    return Ok(pb::UploadResponse { outcome: pb::UploadOutcome::Duplicate as i32, rows });
+                    return Ok(pb::UploadResponse {
+                        outcome: pb::UploadOutcome::Duplicate as i32,
+                        rows,
+                    });
                 }
                 UploadCheck::Accept => book.get(key).map_or(1, |r| r.attempt()),
             }
         };
-        let mut guard = UploadGuard { c: self, key, epoch, armed: true };
+        let mut guard = UploadGuard {
+            c: self,
+            key,
+            epoch,
+            armed: true,
+        };
         let expected = camp.rows_per_job();
         if n_rows != expected {
-            return Err(CoordinatorError::upload(format!("header announces {n_rows} rows, the job has {expected}")));
+            return Err(CoordinatorError::upload(format!(
+                "header announces {n_rows} rows, the job has {expected}"
+            )));
         }
         let n_obj = camp.campaign.objects_per_region as usize;
         let n_var = camp.variants.len();
         let mut seen = vec![false; n_obj * n_var];
-        let mut writer = RowFileWriter::create(&self.shared.rows_dir, key, attempt, epoch, camp.campaign.seed)?;
+        let mut writer = RowFileWriter::create(
+            &self.shared.rows_dir,
+            key,
+            attempt,
+            epoch,
+            camp.campaign.seed,
+        )?;
         let mut rows = Vec::new();
         let trailer = loop {
             let msg = match stream.next().await {
                 None => return Err(CoordinatorError::upload("stream ended before the trailer")),
                 Some(Err(s)) => {
-                    return Err(CoordinatorError::upload(format!("stream failed: {}", s.message())));
+                    return Err(CoordinatorError::upload(format!(
+                        "stream failed: {}",
+                        s.message()
+                    )));
                 }
                 Some(Ok(m)) => m,
             };
@@ -242,20 +303,34 @@ impl Coordinator {
                     rows.clear();
                     batch_to_rows(&b, &mut rows)?;
                     for (i, r) in rows.iter().enumerate() {
-                        let bad = |why: String| CoordinatorError::upload(format!("row {} of the batch: {why}", i));
+                        let bad = |why: String| {
+                            CoordinatorError::upload(format!("row {} of the batch: {why}", i))
+                        };
                         if r.region != key.region || r.realisation != key.realisation {
-                            return Err(bad(format!("belongs to job {}/{}", r.region, r.realisation)));
+                            return Err(bad(format!(
+                                "belongs to job {}/{}",
+                                r.region, r.realisation
+                            )));
                         }
                         if r.variant as usize >= n_var || r.object as usize >= n_obj {
-                            return Err(bad(format!("object {} variant {} out of range", r.object, r.variant)));
+                            return Err(bad(format!(
+                                "object {} variant {} out of range",
+                                r.object, r.variant
+                            )));
                         }
                         let slot = &mut seen[r.variant as usize * n_obj + r.object as usize];
                         if *slot {
-                            return Err(bad(format!("object {} variant {} sent twice", r.object, r.variant)));
+                            return Err(bad(format!(
+                                "object {} variant {} sent twice",
+                                r.object, r.variant
+                            )));
                         }
                         *slot = true;
                         if !row_is_finite(r) {
-                            return Err(bad(format!("object {} variant {} has a non-finite value", r.object, r.variant)));
+                            return Err(bad(format!(
+                                "object {} variant {} has a non-finite value",
+                                r.object, r.variant
+                            )));
                         }
                         writer.push(r)?;
                     }
@@ -285,7 +360,10 @@ impl Coordinator {
             let mut book = lock(&self.shared.book);
             match book.begin_commit(&worker, key, epoch)? {
                 UploadCheck::Duplicate => {
-                    return Ok(pb::UploadResponse { outcome: pb::UploadOutcome::Duplicate as i32, rows: expected });
+                    return Ok(pb::UploadResponse {
+                        outcome: pb::UploadOutcome::Duplicate as i32,
+                        rows: expected,
+                    });
                 }
                 UploadCheck::Accept => book.done_record(key, expected)?,
             }
@@ -294,9 +372,15 @@ impl Coordinator {
         drop(guard);
         let c = self.clone();
         let worker2 = worker.clone();
-        let committed = tokio::spawn(async move { c.commit(key, epoch, worker2, writer, done_rec).await });
-        committed.await.map_err(|e| CoordinatorError::Task(e.to_string()))??;
-        Ok(pb::UploadResponse { outcome: pb::UploadOutcome::Committed as i32, rows: expected })
+        let committed =
+            tokio::spawn(async move { c.commit(key, epoch, worker2, writer, done_rec).await });
+        committed
+            .await
+            .map_err(|e| CoordinatorError::Task(e.to_string()))??;
+        Ok(pb::UploadResponse {
+            outcome: pb::UploadOutcome::Committed as i32,
+            rows: expected,
+        })
     }
 
     async fn commit(
@@ -357,25 +441,40 @@ impl Coordinator {
 
 #[tonic::async_trait]
 impl pb::worker_server::Worker for Coordinator {
-    async fn register(&self, req: Request<pb::RegisterRequest>) -> Result<Response<pb::RegisterResponse>, Status> {
+    async fn register(
+        &self,
+        req: Request<pb::RegisterRequest>,
+    ) -> Result<Response<pb::RegisterResponse>, Status> {
         Ok(Response::new(self.do_register(req.into_inner())?))
     }
 
-    async fn lease_job(&self, req: Request<pb::LeaseJobRequest>) -> Result<Response<pb::LeaseJobResponse>, Status> {
+    async fn lease_job(
+        &self,
+        req: Request<pb::LeaseJobRequest>,
+    ) -> Result<Response<pb::LeaseJobResponse>, Status> {
         let r = req.into_inner();
         let span = tracing::debug_span!("lease", worker = %r.worker_id);
         Ok(Response::new(self.do_lease(r).instrument(span).await?))
     }
 
-    async fn heartbeat(&self, req: Request<pb::HeartbeatRequest>) -> Result<Response<pb::HeartbeatResponse>, Status> {
+    async fn heartbeat(
+        &self,
+        req: Request<pb::HeartbeatRequest>,
+    ) -> Result<Response<pb::HeartbeatResponse>, Status> {
         Ok(Response::new(self.do_heartbeat(req.into_inner())?))
     }
 
-    async fn abandon(&self, req: Request<pb::AbandonRequest>) -> Result<Response<pb::AbandonResponse>, Status> {
+    async fn abandon(
+        &self,
+        req: Request<pb::AbandonRequest>,
+    ) -> Result<Response<pb::AbandonResponse>, Status> {
         Ok(Response::new(self.do_abandon(req.into_inner())?))
     }
 
-    async fn fail(&self, req: Request<pb::FailRequest>) -> Result<Response<pb::FailResponse>, Status> {
+    async fn fail(
+        &self,
+        req: Request<pb::FailRequest>,
+    ) -> Result<Response<pb::FailResponse>, Status> {
         Ok(Response::new(self.do_fail(req.into_inner())?))
     }
 

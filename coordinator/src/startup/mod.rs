@@ -28,11 +28,18 @@ pub fn fingerprint(c: &ResolvedCampaign) -> u32 {
 /// The lease policy of a campaign.
 pub fn policy(c: &ResolvedCampaign) -> LeasePolicy {
     let l = &c.campaign.lease;
-    LeasePolicy { ttl_ms: (l.ttl_s * 1000.0) as i64, max_attempts: l.max_attempts, max_lost: l.max_worker_lost }
+    LeasePolicy {
+        ttl_ms: (l.ttl_s * 1000.0) as i64,
+        max_attempts: l.max_attempts,
+        max_lost: l.max_worker_lost,
+    }
 }
 
 fn state_err(dir: &Path, reason: impl Into<String>) -> CoordinatorError {
-    CoordinatorError::State { dir: dir.to_owned(), reason: reason.into() }
+    CoordinatorError::State {
+        dir: dir.to_owned(),
+        reason: reason.into(),
+    }
 }
 
 fn open_store(cfg: &ServeConfig) -> Result<Arc<dyn JobStore>> {
@@ -41,9 +48,13 @@ fn open_store(cfg: &ServeConfig) -> Result<Arc<dyn JobStore>> {
         StoreKind::Sled { cache_bytes } => {
             let dir = cfg.state_dir.join("sled");
             if cfg.rebuild_state && dir.exists() {
-                let aside = cfg.state_dir.join(format!("sled.replaced-{}", crate::grpc::now_ms()));
-                std::fs::rename(&dir, &aside)
-                    .map_err(|source| CoordinatorError::Io { what: format!("moving {} aside", dir.display()), source })?;
+                let aside = cfg
+                    .state_dir
+                    .join(format!("sled.replaced-{}", crate::grpc::now_ms()));
+                std::fs::rename(&dir, &aside).map_err(|source| CoordinatorError::Io {
+                    what: format!("moving {} aside", dir.display()),
+                    source,
+                })?;
                 tracing::warn!(old = %aside.display(), "--rebuild-state: moved the old state database aside");
             }
             std::fs::create_dir_all(&cfg.state_dir).map_err(|source| CoordinatorError::Io {
@@ -54,7 +65,9 @@ fn open_store(cfg: &ServeConfig) -> Result<Arc<dyn JobStore>> {
                 Ok(s) => Ok(Arc::new(s)),
                 Err(e) => Err(state_err(
                     &cfg.state_dir,
-                    format!("cannot open the state database ({e}); it may be corrupt: restart with --rebuild-state to reconstruct it from the campaign file and the committed row files"),
+                    format!(
+                        "cannot open the state database ({e}); it may be corrupt: restart with --rebuild-state to reconstruct it from the campaign file and the committed row files"
+                    ),
                 )),
             }
         }
@@ -62,8 +75,15 @@ fn open_store(cfg: &ServeConfig) -> Result<Arc<dyn JobStore>> {
 }
 
 /// Reconstructs job records and the result index from the row files.
-fn scan_row_files(rc: &ResolvedCampaign, rows_dir: &Path) -> Result<(Vec<JobRecord>, Vec<ResultEntry>)> {
-    let mut recs: BTreeMap<JobKey, JobRecord> = rc.job_keys().into_iter().map(|k| (k, JobRecord::new(k))).collect();
+fn scan_row_files(
+    rc: &ResolvedCampaign,
+    rows_dir: &Path,
+) -> Result<(Vec<JobRecord>, Vec<ResultEntry>)> {
+    let mut recs: BTreeMap<JobKey, JobRecord> = rc
+        .job_keys()
+        .into_iter()
+        .map(|k| (k, JobRecord::new(k)))
+        .collect();
     let mut results = Vec::new();
     for path in rowfile::list(rows_dir)? {
         let bad = |why: String| {
@@ -79,12 +99,23 @@ fn scan_row_files(rc: &ResolvedCampaign, rows_dir: &Path) -> Result<(Vec<JobReco
                 continue;
             }
         };
-        if h.campaign_seed != rc.campaign.seed || h.count != rc.rows_per_job() || !recs.contains_key(&h.key) {
-            bad(format!("job {} seed {} rows {} does not belong to this campaign", h.key, h.campaign_seed, h.count));
+        if h.campaign_seed != rc.campaign.seed
+            || h.count != rc.rows_per_job()
+            || !recs.contains_key(&h.key)
+        {
+            bad(format!(
+                "job {} seed {} rows {} does not belong to this campaign",
+                h.key, h.campaign_seed, h.count
+            ));
             continue;
         }
-        if path.file_name().map(|n| n.to_string_lossy().into_owned()) != Some(rowfile::file_name(h.key)) {
-            bad(format!("file name does not match its header (job {})", h.key));
+        if path.file_name().map(|n| n.to_string_lossy().into_owned())
+            != Some(rowfile::file_name(h.key))
+        {
+            bad(format!(
+                "file name does not match its header (job {})",
+                h.key
+            ));
             continue;
         }
         let r = recs.get_mut(&h.key).expect("checked");
@@ -107,11 +138,19 @@ fn scan_row_files(rc: &ResolvedCampaign, rows_dir: &Path) -> Result<(Vec<JobReco
 }
 
 /// Opens or initialises the state for a campaign; returns the store and the restored book.
-pub fn open_state(cfg: &ServeConfig, rc: &ResolvedCampaign, toml: &str, out_dir: &Path) -> Result<(Arc<dyn JobStore>, JobBook)> {
+pub fn open_state(
+    cfg: &ServeConfig,
+    rc: &ResolvedCampaign,
+    toml: &str,
+    out_dir: &Path,
+) -> Result<(Arc<dyn JobStore>, JobBook)> {
     let rows_dir = out_dir.join("rows");
     let removed = rowfile::remove_temporaries(&rows_dir);
     if removed > 0 {
-        tracing::info!(removed, "removed temporary row files of interrupted uploads");
+        tracing::info!(
+            removed,
+            "removed temporary row files of interrupted uploads"
+        );
     }
     let store = open_store(cfg)?;
     let fp = fingerprint(rc);
@@ -122,7 +161,9 @@ pub fn open_state(cfg: &ServeConfig, rc: &ResolvedCampaign, toml: &str, out_dir:
         created_ms: crate::grpc::now_ms(),
     };
     let corrupt = |e: StoreError| match e {
-        StoreError::Corrupt { .. } => state_err(&cfg.state_dir, format!("{e}; restart with --rebuild-state")),
+        StoreError::Corrupt { .. } => {
+            state_err(&cfg.state_dir, format!("{e}; restart with --rebuild-state"))
+        }
         e => e.into(),
     };
     let existing = store.campaign().map_err(corrupt)?;
@@ -133,10 +174,17 @@ pub fn open_state(cfg: &ServeConfig, rc: &ResolvedCampaign, toml: &str, out_dir:
             store.clear()?;
             store.init(&stored_campaign, &recs)?;
             for r in &results {
-                let rec = recs.iter().find(|j| j.key() == r.key()).expect("result of a campaign job");
+                let rec = recs
+                    .iter()
+                    .find(|j| j.key() == r.key())
+                    .expect("result of a campaign job");
                 store.commit(rec, r)?;
             }
-            tracing::warn!(done = results.len(), jobs = recs.len(), "state rebuilt from the campaign file and row files");
+            tracing::warn!(
+                done = results.len(),
+                jobs = recs.len(),
+                "state rebuilt from the campaign file and row files"
+            );
             recs
         }
         (None, false) => {
@@ -160,14 +208,20 @@ pub fn open_state(cfg: &ServeConfig, rc: &ResolvedCampaign, toml: &str, out_dir:
             if c.fingerprint != fp {
                 return Err(state_err(
                     &cfg.state_dir,
-                    format!("belongs to campaign `{}` with a different job set (seed, regions, realisations, objects or variants changed); use a new state directory", c.name),
+                    format!(
+                        "belongs to campaign `{}` with a different job set (seed, regions, realisations, objects or variants changed); use a new state directory",
+                        c.name
+                    ),
                 ));
             }
             let mut recs = store.jobs().map_err(corrupt)?;
             let results = store.results().map_err(corrupt)?;
             let keys: HashSet<JobKey> = rc.job_keys().into_iter().collect();
             if recs.len() != keys.len() || recs.iter().any(|r| !keys.contains(&r.key())) {
-                return Err(state_err(&cfg.state_dir, "job table does not match the campaign; restart with --rebuild-state"));
+                return Err(state_err(
+                    &cfg.state_dir,
+                    "job table does not match the campaign; restart with --rebuild-state",
+                ));
             }
             // The result index is authoritative for Done; every indexed file must exist.
             let done: HashSet<JobKey> = results.iter().map(|r| r.key()).collect();
@@ -177,7 +231,13 @@ pub fn open_state(cfg: &ServeConfig, rc: &ResolvedCampaign, toml: &str, out_dir:
                     state_err(&cfg.state_dir, format!("committed row file of job {} is missing or damaged ({e}); restart with --rebuild-state", r.key()))
                 })?;
                 if h.digest != r.digest || h.count != r.rows {
-                    return Err(state_err(&cfg.state_dir, format!("row file of job {} does not match the result index; restart with --rebuild-state", r.key())));
+                    return Err(state_err(
+                        &cfg.state_dir,
+                        format!(
+                            "row file of job {} does not match the result index; restart with --rebuild-state",
+                            r.key()
+                        ),
+                    ));
                 }
             }
             let mut fixed = Vec::new();
@@ -188,7 +248,11 @@ pub fn open_state(cfg: &ServeConfig, rc: &ResolvedCampaign, toml: &str, out_dir:
                 }
             }
             store.put_jobs(&fixed)?;
-            tracing::info!(jobs = recs.len(), done = done.len(), "resumed campaign state");
+            tracing::info!(
+                jobs = recs.len(),
+                done = done.len(),
+                "resumed campaign state"
+            );
             recs
         }
     };
@@ -196,7 +260,11 @@ pub fn open_state(cfg: &ServeConfig, rc: &ResolvedCampaign, toml: &str, out_dir:
     let grace_ms = (rc.campaign.lease.restart_grace_s * 1000.0).max(policy.ttl_ms as f64) as i64;
     let graced = book.grant_restart_grace(crate::grpc::now_ms(), grace_ms);
     if !graced.is_empty() {
-        tracing::info!(leases = graced.len(), grace_s = grace_ms as f64 / 1000.0, "outstanding leases given a restart grace period");
+        tracing::info!(
+            leases = graced.len(),
+            grace_s = grace_ms as f64 / 1000.0,
+            "outstanding leases given a restart grace period"
+        );
     }
     store.put_jobs(&graced)?;
     store.flush()?;

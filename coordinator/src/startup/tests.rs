@@ -20,33 +20,62 @@ fn config(dir: &Path, objects: u32) -> ServeConfig {
         "name = \"r\"\npreset = \"basic-0.02\"\nobjects_per_region = {objects}\n[regions]\npixels = [20, 21]\n[lease]\nttl_s = 30\nheartbeat_s = 5\nrestart_grace_s = 90\n"
     );
     let mut cfg = ServeConfig::new(Campaign::from_toml(&toml).unwrap(), toml, dir.join("state"));
-    cfg.store = crate::StoreKind::Sled { cache_bytes: 4 << 20 };
+    cfg.store = crate::StoreKind::Sled {
+        cache_bytes: 4 << 20,
+    };
     cfg.out_dir = Some(dir.join("out"));
     cfg
 }
 
 async fn register(c: &Coordinator) -> String {
-    c.register(Request::new(pb::RegisterRequest { protocol_version: shearfarm_proto::PROTOCOL_VERSION, ..Default::default() }))
-        .await
-        .unwrap()
-        .into_inner()
-        .worker_id
+    c.register(Request::new(pb::RegisterRequest {
+        protocol_version: shearfarm_proto::PROTOCOL_VERSION,
+        ..Default::default()
+    }))
+    .await
+    .unwrap()
+    .into_inner()
+    .worker_id
 }
 
 async fn lease(c: &Coordinator, w: &str) -> pb::JobGrant {
-    c.lease_job(Request::new(pb::LeaseJobRequest { worker_id: w.into(), wait_ms: 0 })).await.unwrap().into_inner().grant.unwrap()
+    c.lease_job(Request::new(pb::LeaseJobRequest {
+        worker_id: w.into(),
+        wait_ms: 0,
+    }))
+    .await
+    .unwrap()
+    .into_inner()
+    .grant
+    .unwrap()
 }
 
-async fn upload(c: &Coordinator, w: &str, g: &pb::JobGrant) -> Result<pb::UploadResponse, tonic::Status> {
+async fn upload(
+    c: &Coordinator,
+    w: &str,
+    g: &pb::JobGrant,
+) -> Result<pb::UploadResponse, tonic::Status> {
     let k = g.key.unwrap();
-    let rows: Vec<ShapeRow> = (0..N_OBJ).map(|o| sample_row(k.region, k.realisation as u8, o, 0)).collect();
+    let rows: Vec<ShapeRow> = (0..N_OBJ)
+        .map(|o| sample_row(k.region, k.realisation as u8, o, 0))
+        .collect();
     let m = |msg| Ok(pb::UploadMessage { msg: Some(msg) });
     let msgs = vec![
-        m(Msg::Header(pb::UploadHeader { key: g.key, epoch: g.epoch, worker_id: w.into(), n_rows: N_OBJ as u64 })),
+        m(Msg::Header(pb::UploadHeader {
+            key: g.key,
+            epoch: g.epoch,
+            worker_id: w.into(),
+            n_rows: N_OBJ as u64,
+        })),
         m(Msg::Batch(rows_to_batch(&rows))),
-        m(Msg::Trailer(pb::UploadTrailer { count: N_OBJ as u64, digest: digest_rows(&rows) })),
+        m(Msg::Trailer(pb::UploadTrailer {
+            count: N_OBJ as u64,
+            digest: digest_rows(&rows),
+        })),
     ];
-    c.upload_stream(Request::new(tokio_stream::iter(msgs))).await.map(|r| r.into_inner())
+    c.upload_stream(Request::new(tokio_stream::iter(msgs)))
+        .await
+        .map(|r| r.into_inner())
 }
 
 fn state_reason(e: CoordinatorError) -> String {
@@ -74,17 +103,32 @@ async fn restart_resumes_with_grace_and_accepts_running_workers() {
     // The outstanding lease got the restart grace (90 s > ttl 30 s).
     let key = shearfarm_proto::JobKey::try_from(g_running.key.unwrap()).unwrap();
     let deadline = lock(&c.shared.book).get(key).unwrap().deadline_ms;
-    assert!(deadline >= now_ms() + 80_000, "deadline {deadline} now {}", now_ms());
+    assert!(
+        deadline >= now_ms() + 80_000,
+        "deadline {deadline} now {}",
+        now_ms()
+    );
     // The worker that kept running (unknown to this process) heartbeats and uploads.
     let hb = c
-        .heartbeat(Request::new(pb::HeartbeatRequest { worker_id: w.clone(), key: g_running.key, epoch: g_running.epoch, rows_done: 0 }))
+        .heartbeat(Request::new(pb::HeartbeatRequest {
+            worker_id: w.clone(),
+            key: g_running.key,
+            epoch: g_running.epoch,
+            rows_done: 0,
+        }))
         .await
         .unwrap()
         .into_inner();
     assert_eq!(hb.status, pb::LeaseStatus::Held as i32);
-    assert_eq!(upload(&c, &w, &g_running).await.unwrap().outcome, pb::UploadOutcome::Committed as i32);
+    assert_eq!(
+        upload(&c, &w, &g_running).await.unwrap().outcome,
+        pb::UploadOutcome::Committed as i32
+    );
     // The job committed before the restart is a duplicate.
-    assert_eq!(upload(&c, &w, &g_done).await.unwrap().outcome, pb::UploadOutcome::Duplicate as i32);
+    assert_eq!(
+        upload(&c, &w, &g_done).await.unwrap().outcome,
+        pb::UploadOutcome::Duplicate as i32
+    );
     assert_eq!(c.counts().done, 2);
     assert_eq!(c.shared.store.results().unwrap().len(), 2);
 }
@@ -104,7 +148,10 @@ async fn lost_state_is_detected_and_rebuilt_from_row_files() {
     }
     std::fs::remove_dir_all(d.path().join("state")).unwrap();
     let reason = state_reason(Coordinator::open(&cfg).err().unwrap());
-    assert!(reason.contains("--rebuild-state") && reason.contains("3 committed row files"), "{reason}");
+    assert!(
+        reason.contains("--rebuild-state") && reason.contains("3 committed row files"),
+        "{reason}"
+    );
 
     // Damage one row file: the rebuild rejects it and the job runs again.
     let rows = d.path().join("out/rows");
@@ -119,7 +166,11 @@ async fn lost_state_is_detected_and_rebuilt_from_row_files() {
     let counts = c.counts();
     assert_eq!((counts.done, counts.pending, counts.leased), (2, 6, 0));
     assert_eq!(c.shared.store.results().unwrap().len(), 2);
-    assert!(rows.join("rejected").join(files[1].file_name().unwrap()).exists());
+    assert!(
+        rows.join("rejected")
+            .join(files[1].file_name().unwrap())
+            .exists()
+    );
     drop(c);
     // And the rebuilt state reopens normally.
     cfg.rebuild_state = false;
@@ -136,20 +187,42 @@ async fn changed_campaign_and_corrupt_values_are_reported() {
         let g = lease(&c, &w).await;
         upload(&c, &w, &g).await.unwrap();
     }
-    let reason = state_reason(Coordinator::open(&config(d.path(), N_OBJ + 1)).err().unwrap());
+    let reason = state_reason(
+        Coordinator::open(&config(d.path(), N_OBJ + 1))
+            .err()
+            .unwrap(),
+    );
     assert!(reason.contains("different job set"), "{reason}");
 
     // Garble one stored job record.
     {
         let s = crate::store::SledStore::open(&d.path().join("state/sled"), 4 << 20).unwrap();
-        s.put_raw_job(shearfarm_proto::JobKey { region: 21, realisation: 2 }, b"\x01{}garbage").unwrap();
+        s.put_raw_job(
+            shearfarm_proto::JobKey {
+                region: 21,
+                realisation: 2,
+            },
+            b"\x01{}garbage",
+        )
+        .unwrap();
     }
     let reason = state_reason(Coordinator::open(&config(d.path(), N_OBJ)).err().unwrap());
-    assert!(reason.contains("corrupt") && reason.contains("--rebuild-state"), "{reason}");
+    assert!(
+        reason.contains("corrupt") && reason.contains("--rebuild-state"),
+        "{reason}"
+    );
     let mut cfg = config(d.path(), N_OBJ);
     cfg.rebuild_state = true;
     let c = Coordinator::open(&cfg).unwrap();
     assert_eq!(c.counts().done, 1);
     // The old database was moved aside, not deleted.
-    assert!(std::fs::read_dir(d.path().join("state")).unwrap().flatten().any(|e| e.file_name().to_string_lossy().starts_with("sled.replaced-")));
+    assert!(
+        std::fs::read_dir(d.path().join("state"))
+            .unwrap()
+            .flatten()
+            .any(|e| e
+                .file_name()
+                .to_string_lossy()
+                .starts_with("sled.replaced-"))
+    );
 }

@@ -55,7 +55,10 @@ pub struct ResultEntry {
 impl ResultEntry {
     /// The job's key.
     pub fn key(&self) -> JobKey {
-        JobKey { region: self.region, realisation: self.realisation }
+        JobKey {
+            region: self.region,
+            realisation: self.realisation,
+        }
     }
 }
 
@@ -97,8 +100,16 @@ pub fn encode_value<T: Serialize>(v: &T) -> Vec<u8> {
 }
 
 /// Decodes a value written by [`encode_value`], checking its CRC and version.
-pub fn decode_value<T: for<'de> Deserialize<'de>>(keyspace: &'static str, key: &[u8], bytes: &[u8]) -> Result<T, StoreError> {
-    let corrupt = |reason: String| StoreError::Corrupt { keyspace, key: hex(key), reason };
+pub fn decode_value<T: for<'de> Deserialize<'de>>(
+    keyspace: &'static str,
+    key: &[u8],
+    bytes: &[u8],
+) -> Result<T, StoreError> {
+    let corrupt = |reason: String| StoreError::Corrupt {
+        keyspace,
+        key: hex(key),
+        reason,
+    };
     if bytes.len() < 5 {
         return Err(corrupt(format!("{} bytes", bytes.len())));
     }
@@ -132,11 +143,19 @@ pub(crate) mod contract {
     use crate::book::JobState;
 
     fn rec(r: u64, s: u8) -> JobRecord {
-        JobRecord::new(JobKey { region: r, realisation: s })
+        JobRecord::new(JobKey {
+            region: r,
+            realisation: s,
+        })
     }
 
     fn campaign() -> StoredCampaign {
-        StoredCampaign { name: "c".into(), toml: "name = \"c\"".into(), fingerprint: 7, created_ms: 5 }
+        StoredCampaign {
+            name: "c".into(),
+            toml: "name = \"c\"".into(),
+            fingerprint: 7,
+            created_ms: 5,
+        }
     }
 
     /// Runs the contract on a fresh, empty store.
@@ -194,7 +213,10 @@ pub(crate) mod contract {
         let back: JobRecord = decode_value("jobs", b"k", &b).unwrap();
         assert_eq!(back, r);
         b[3] ^= 0x01;
-        assert!(matches!(decode_value::<JobRecord>("jobs", b"k", &b), Err(StoreError::Corrupt { .. })));
+        assert!(matches!(
+            decode_value::<JobRecord>("jobs", b"k", &b),
+            Err(StoreError::Corrupt { .. })
+        ));
         assert!(decode_value::<JobRecord>("jobs", b"k", &[1, 2]).is_err());
         let mut v2 = encode_value(&r);
         v2[0] = 2;

@@ -33,17 +33,31 @@ impl SledStore {
     /// # Errors
     /// sled's own errors, including `Corruption` for a damaged log or snapshot.
     pub fn open(dir: &Path, cache_bytes: u64) -> Result<Self, StoreError> {
-        let db = sled::Config::new().path(dir).cache_capacity(cache_bytes).mode(sled::Mode::LowSpace).open()?;
+        let db = sled::Config::new()
+            .path(dir)
+            .cache_capacity(cache_bytes)
+            .mode(sled::Mode::LowSpace)
+            .open()?;
         Self::from_db(db)
     }
 
     /// A temporary database, deleted on drop (tests).
     pub fn temporary() -> Result<Self, StoreError> {
-        Self::from_db(sled::Config::new().temporary(true).cache_capacity(8 << 20).open()?)
+        Self::from_db(
+            sled::Config::new()
+                .temporary(true)
+                .cache_capacity(8 << 20)
+                .open()?,
+        )
     }
 
     fn from_db(db: sled::Db) -> Result<Self, StoreError> {
-        Ok(SledStore { meta: db.open_tree("meta")?, jobs: db.open_tree("jobs")?, results: db.open_tree("results")?, db })
+        Ok(SledStore {
+            meta: db.open_tree("meta")?,
+            jobs: db.open_tree("jobs")?,
+            results: db.open_tree("results")?,
+            db,
+        })
     }
 
     /// Whether sled recovered an existing database on open.
@@ -53,13 +67,20 @@ impl SledStore {
 
     /// Writes raw bytes under a job key (tests of corruption detection).
     #[doc(hidden)]
-    pub fn put_raw_job(&self, key: shearfarm_proto::JobKey, bytes: &[u8]) -> Result<(), StoreError> {
+    pub fn put_raw_job(
+        &self,
+        key: shearfarm_proto::JobKey,
+        bytes: &[u8],
+    ) -> Result<(), StoreError> {
         self.jobs.insert(job_key_bytes(key), bytes)?;
         Ok(())
     }
 }
 
-fn scan<T: for<'de> serde::Deserialize<'de>>(tree: &sled::Tree, keyspace: &'static str) -> Result<Vec<T>, StoreError> {
+fn scan<T: for<'de> serde::Deserialize<'de>>(
+    tree: &sled::Tree,
+    keyspace: &'static str,
+) -> Result<Vec<T>, StoreError> {
     let mut out = Vec::with_capacity(tree.len());
     for kv in tree.iter() {
         let (k, v) = kv?;
@@ -96,7 +117,8 @@ impl JobStore for SledStore {
 
     fn put_jobs(&self, records: &[JobRecord]) -> Result<(), StoreError> {
         if records.len() == 1 {
-            self.jobs.insert(job_key_bytes(records[0].key()), encode_value(&records[0]))?;
+            self.jobs
+                .insert(job_key_bytes(records[0].key()), encode_value(&records[0]))?;
             return Ok(());
         }
         let mut batch = sled::Batch::default();
@@ -154,10 +176,18 @@ mod tests {
     #[test]
     fn survives_reopen_and_detects_corrupt_values() {
         let d = tempfile::tempdir().unwrap();
-        let k = JobKey { region: 5, realisation: 1 };
+        let k = JobKey {
+            region: 5,
+            realisation: 1,
+        };
         {
             let s = SledStore::open(d.path(), 4 << 20).unwrap();
-            let c = StoredCampaign { name: "x".into(), toml: String::new(), fingerprint: 1, created_ms: 0 };
+            let c = StoredCampaign {
+                name: "x".into(),
+                toml: String::new(),
+                fingerprint: 1,
+                created_ms: 0,
+            };
             s.init(&c, &[JobRecord::new(k)]).unwrap();
         }
         let s = SledStore::open(d.path(), 4 << 20).unwrap();
@@ -168,7 +198,11 @@ mod tests {
         bad[4] ^= 0x20;
         s.put_raw_job(k, &bad).unwrap();
         match s.jobs() {
-            Err(StoreError::Corrupt { keyspace: "jobs", key, .. }) => assert_eq!(key, "000000000000000501"),
+            Err(StoreError::Corrupt {
+                keyspace: "jobs",
+                key,
+                ..
+            }) => assert_eq!(key, "000000000000000501"),
             other => panic!("expected corruption, got {other:?}"),
         }
     }
