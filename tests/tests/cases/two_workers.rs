@@ -54,6 +54,50 @@ async fn two_workers_complete_a_campaign_exactly_once() {
     assert_eq!(done.len(), 32);
     drop(client);
 
+    // The client commands against the live coordinator.
+    let cli = |args: &[&str]| {
+        let mut c = tokio::process::Command::new(COORDINATOR_BIN);
+        c.args(args)
+            .arg("--addr")
+            .arg(&co.url)
+            .env("RUST_LOG", "warn")
+            .env_remove("SHEARFARM_TOKEN");
+        c
+    };
+    let status = cli(&["status"]).output().await.unwrap();
+    let text = String::from_utf8_lossy(&status.stdout);
+    assert!(
+        status.status.success(),
+        "status: {}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    assert!(
+        text.contains("32/32 jobs done (100.0%), finished"),
+        "{text}"
+    );
+    assert!(
+        text.contains("pending 0  leased 0  done 32  failed 0"),
+        "{text}"
+    );
+    let watch = cli(&["status", "--watch", "--interval", "0.1"])
+        .output()
+        .await
+        .unwrap();
+    assert!(
+        watch.status.success()
+            && String::from_utf8_lossy(&watch.stdout).contains("32/32 jobs done")
+    );
+    let summary_out = cli(&["summary"]).output().await.unwrap();
+    let text = String::from_utf8_lossy(&summary_out.stdout);
+    assert!(
+        summary_out.status.success() && text.contains("basic-0.02") && text.contains("m1"),
+        "{text}"
+    );
+    let jobs = cli(&["jobs", "--state", "done"]).output().await.unwrap();
+    assert!(String::from_utf8_lossy(&jobs.stdout).contains("32 jobs"));
+    let failed = cli(&["jobs", "--state", "failed"]).output().await.unwrap();
+    assert!(String::from_utf8_lossy(&failed.stdout).contains("0 jobs"));
+
     let outcome = co.stop().await;
     assert!(outcome.finished);
     let summary = outcome.summary.expect("final summary");

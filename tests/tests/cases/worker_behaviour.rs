@@ -105,6 +105,33 @@ async fn sigterm_within_the_grace_finishes_the_job_and_exits_0() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_second_sigterm_exits_at_once() {
+    let dir = temp_dir();
+    let mut shape = Shape::new(1, 40);
+    shape.realisations = 1;
+    let co = InProc::start(serve_config(&shape, dir.path())).await;
+    let mut w = slow_worker(&co.url, 100, 30.0); // 4 s job, 30 s grace
+    let client = campaign_client(&co.url, None).await;
+    leased_job(&client).await;
+    let pid = w.id().unwrap();
+    sigterm(pid);
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    assert!(
+        w.try_wait().unwrap().is_none(),
+        "the first SIGTERM drains (the job is still running)"
+    );
+    let t = Instant::now();
+    sigterm(pid);
+    let status = within(Duration::from_secs(5), "worker exit", w.wait())
+        .await
+        .unwrap();
+    assert_eq!(status.code(), Some(130), "{status}");
+    assert!(t.elapsed() < Duration::from_secs(2));
+    drop(client);
+    co.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_panicking_measurement_is_reported_and_the_job_fails_after_max_attempts() {
     let dir = temp_dir();
     let mut shape = Shape::new(1, 10);
