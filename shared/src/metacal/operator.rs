@@ -1,0 +1,473 @@
+//! The metacal operator for one observation: one deconvolved k-grid and one target, applied
+//! for every shear.
+//!
+//! For a complex stamp `z` (image + i·rotated noise), the output of one type with world shear
+//! matrix `S` is, at output pixel frequency `q` (rad/pixel) and world frequency `k = J⁻ᵀq`:
+//! `O(q) = G(k) · D(Jᵀ S k)` if `|S k| ≤ maxk_psf`, else 0, with
+//! `D(q') = Z(q') / P(q')` (GalSim's deconvolution rule: `1/P` when `|P| ≥ 1e-5·flux_psf`, else
+//! `1/(1e-5·flux_psf)`), `Z`, `P` the Lanczos-15 interpolants' FTs (centred on the stamps' true
+//! centres) and `G(k) = flux_psf·exp(−|k|²σ²/2)` the dilated target. The stamp is then
+//! `out(n) = (1/N²) Σ_q O(q) e^{i q·(n−c)}` on an `N = n_out` grid whose frequencies beyond
+//! Nyquist are folded back (GalSim's `wrap`). The operator is real-linear and maps real
+//! images to real images, so real and imaginary parts of `z` go through independently.
+//!
+//! `D` is tabulated once on the `n_pad = 2·n_out` grid (for a 64-pixel stamp: 4× padding,
+//! like GalSim) and read at the sheared frequencies with the Quintic kernel; the `maxk` cut is
+//! applied exactly at each sheared frequency, not on the grid.
+
+use super::TargetPsf;
+use super::kgrid::{
+    ExtGrid, eval_mapped, ext_grid, good_fft_size, interpolated_maxk, interpolated_stepk, matinv,
+    matmul, padded_dft, singular_values, with_fft,
+};
+use super::target::{KImage, azgauss_sigma, gauss_sigma};
+use crate::error::{Error, Result};
+use crate::jacobian::Jacobian;
+use crate::row::MetacalType;
+use num_complex::Complex64 as C64;
+use rustfft::FftDirection;
+use std::f64::consts::PI;
+
+/// GalSim's kvalue_accuracy.
+const KVALUE_ACCURACY: f64 = 1e-5;
+/// Margin of the tabulated grids (stencil reach plus the k-image overshoot).
+const MARGIN: usize = 6;
+
+/// `Jᵀ` as the map world k → pixel frequency `(q_col, q_row)`.
+pub(crate) fn jt(j: &Jacobian) -> [[f64; 2]; 2] {
+    [[j.dudcol, j.dvdcol], [j.dudrow, j.dvdrow]]
+}
+
+/// The PSF side: its tabulated interpolant, maxk and the derived target.
+pub(crate) struct PsfModel {
+    /// `P(q)` on the PSF's own padded grid (PSF pixel frequencies, size `grid.n`).
+    pub grid: ExtGrid,
+    /// `Jpᵀ` of the PSF Jacobian.
+    pub jt: [[f64; 2]; 2],
+    /// Sum of the PSF image.
+    pub flux: f64,
+    /// maxk of the PSF interpolant (rad/arcsec).
+    pub maxk: f64,
+    /// Target σ before dilation (arcsec).
+    pub sigma_t: f64,
+    /// Spacing (rad/arcsec) and even size `N` of the target-derivation k-image.
+    #[allow(dead_code)]
+    pub kimage: (f64, usize),
+}
+
+/// Grid sizes for a stamp: `n_out = good(f·max(stamp and PSF dims, 64))` with `f = out_factor`
+/// (2 by default: at least 128, GalSim's minimum_fft_size, which is what GalSim uses for
+/// 44–64-pixel stamps), `n_pad = 2·n_out`.
+pub(crate) fn sizes(
+    nrow: usize,
+    ncol: usize,
+    psf_dims: (usize, usize),
+    out_factor: f64,
+) -> (usize, usize) {
+    let m = nrow.max(ncol).max(psf_dims.0).max(psf_dims.1);
+    let n_out =
+        good_fft_size(((out_factor * m as f64).ceil() as usize).max((64.0 * out_factor) as usize));
+    (n_out, 2 * n_out)
+}
+
+/// Tabulates the PSF interpolant, computes its stepk/maxk and derives the target.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn build_psf(
+    psf_img: &[f64],
+    prow: usize,
+    pcol: usize,
+    pjac: &Jacobian,
+    n_pad: usize,
+    kind: TargetPsf,
+    offset_grid: bool,
+) -> Result<PsfModel> {
+    let flux: f64 = psf_img.iter().sum();
+    if flux.is_nan() || flux <= 0.0 {
+        return Err(Error::Metacal(format!(
+            "PSF image sums to {flux}, must be > 0"
+        )));
+    }
+    let pz: Vec<C64> = psf_img.iter().map(|&v| C64::new(v, 0.0)).collect();
+    // Pad the PSF at least 4× its own size for its own tabulation.
+    let n_p = good_fft_size(4 * prow.max(pcol)).max(n_pad);
+    let dft = padded_dft(&pz, prow, pcol, n_p, false);
+    let (pmaj, pmin) = singular_values(jt(pjac));
+    let maxk = interpolated_maxk(&dft, n_p, flux, pmaj);
+    let stepk = interpolated_stepk(psf_img, prow, pcol, pmin);
+    let pcent = ((pcol as f64 - 1.0) / 2.0, (prow as f64 - 1.0) / 2.0);
+    let e_big = ((0.13 * n_p as f64).ceil() as usize) + MARGIN;
+    let own = ext_grid(&dft, n_p, e_big, pcent, |_, _, v| v);
+
+    // Target from the k-image on GalSim's drawKImage grid.
+    let dk = stepk / 4.0;
+    let half = (4.0 * maxk / stepk).ceil() as i64;
+    let nk = (2 * half) as usize;
+    let side = nk + 1;
+    let mut re = vec![0.0; side * side];
+    let hp = 2.0 * PI / n_p as f64;
+    // index map: k = dk·(i, j) → q = Jpᵀ k → a = q / hp
+    let jp = jt(pjac);
+    let a = [
+        [jp[0][0] * dk / hp, jp[0][1] * dk / hp],
+        [jp[1][0] * dk / hp, jp[1][1] * dk / hp],
+    ];
+    eval_mapped(
+        &own,
+        a,
+        (-half, half),
+        (-half, half),
+        |_, _| true,
+        |i, j, v| {
+            re[((j + half) as usize) * side + (i + half) as usize] = v.re;
+        },
+    );
+    let kim = KImage { re, n: nk, dk };
+    let sigma_t = match kind {
+        TargetPsf::Gauss => gauss_sigma(&kim, flux, offset_grid)?,
+        TargetPsf::AzGauss => azgauss_sigma(&kim, flux, offset_grid)?,
+    };
+
+    Ok(PsfModel {
+        grid: own,
+        jt: jt(pjac),
+        flux,
+        maxk,
+        sigma_t,
+        kimage: (dk, nk),
+    })
+}
+
+/// Everything that depends on the PSF, the stamp geometry and the configuration but not on
+/// the stamp's pixels: the target, and for each shear the reconvolution-over-deconvolution
+/// factor on the output frequency grid,
+/// `H_t(m) = G(k_m)·e^{−i q_m·c} / P(Jᵀ S_t k_m)` (GalSim's deconvolution rule, 0 outside the
+/// maxk cut). Built once per distinct PSF (see [`reconvolver`]'s cache) and shared by all objects
+/// and all types, so a stamp costs one forward FFT, one Quintic interpolation of its own k-grid
+/// per sheared type and one inverse FFT per type.
+pub(crate) struct Reconvolver {
+    pub n_out: usize,
+    pub n_pad: usize,
+    nrow: usize,
+    ncol: usize,
+    /// Target σ after dilation (arcsec).
+    pub sigma: f64,
+    /// Target σ before dilation (arcsec).
+    #[allow(dead_code)]
+    pub sigma_t: f64,
+    /// Sum of the PSF image.
+    pub psf_flux: f64,
+    mext: i64,
+    /// Index maps `a = A_t m` (output index → padded-grid index) per type.
+    maps: [[[f64; 2]; 2]; 5],
+    /// Shears per type.
+    shears: [(f64, f64); 5],
+    /// `H_t` on `[−mext, mext]²`, row-major `[m_row][m_col]`.
+    h: [Vec<C64>; 5],
+    /// Inside-the-cut predicate parameters: `k = J⁻ᵀ (h_pad a)`, `|k|² ≤ maxk2`.
+    jt_inv: [[f64; 2]; 2],
+    maxk2: f64,
+}
+
+/// Cache key: exact bits of everything a [`Reconvolver`] depends on.
+struct Key {
+    psf: Vec<f64>,
+    dims: [usize; 4],
+    jacs: [u64; 8],
+    params: [u64; 4],
+}
+
+impl Key {
+    /// Bitwise equality (no allocation): the small fields first, then the PSF pixels.
+    fn matches(&self, psf: &[f64], dims: &[usize; 4], jacs: &[u64; 8], params: &[u64; 4]) -> bool {
+        self.dims == *dims
+            && self.jacs == *jacs
+            && self.params == *params
+            && self.psf.len() == psf.len()
+            && self
+                .psf
+                .iter()
+                .zip(psf)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+    }
+}
+
+const CACHE_SIZE: usize = 4;
+
+thread_local! {
+    static CACHE: std::cell::RefCell<Vec<(Key, std::rc::Rc<Reconvolver>)>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// The [`Reconvolver`] for a stamp of `nrow × ncol` with Jacobian `ijac` and PSF `(psf, pjac)`,
+/// from a small per-thread cache (4 entries, most recent first) keyed on the exact PSF pixels,
+/// both Jacobians' linear parts, the sizes and the configuration. Simulations with one PSF
+/// therefore derive the target and the PSF tables once per thread.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn reconvolver(
+    nrow: usize,
+    ncol: usize,
+    ijac: &Jacobian,
+    psf: &[f64],
+    prow: usize,
+    pcol: usize,
+    pjac: &Jacobian,
+    step: f64,
+    kind: TargetPsf,
+    out_factor: f64,
+    offset_grid: bool,
+) -> Result<std::rc::Rc<Reconvolver>> {
+    let b = |v: f64| v.to_bits();
+    let dims = [nrow, ncol, prow, pcol];
+    let jacs = [
+        b(ijac.dudcol),
+        b(ijac.dudrow),
+        b(ijac.dvdcol),
+        b(ijac.dvdrow),
+        b(pjac.dudcol),
+        b(pjac.dudrow),
+        b(pjac.dvdcol),
+        b(pjac.dvdrow),
+    ];
+    let params = [b(step), kind as u64, b(out_factor), offset_grid as u64];
+    if let Some(r) = CACHE.with(|c| {
+        let mut c = c.borrow_mut();
+        let pos = c
+            .iter()
+            .position(|(k, _)| k.matches(psf, &dims, &jacs, &params))?;
+        let e = c.remove(pos);
+        let r = e.1.clone();
+        c.insert(0, e);
+        Some(r)
+    }) {
+        return Ok(r);
+    }
+    let key = Key {
+        psf: psf.to_vec(),
+        dims,
+        jacs,
+        params,
+    };
+    let (n_out, n_pad) = sizes(nrow, ncol, (prow, pcol), out_factor);
+    let model = build_psf(psf, prow, pcol, pjac, n_pad, kind, offset_grid)?;
+    let r = std::rc::Rc::new(build_reconvolver(
+        &model, nrow, ncol, ijac, n_out, n_pad, step,
+    ));
+    CACHE.with(|c| {
+        let mut c = c.borrow_mut();
+        c.insert(0, (key, r.clone()));
+        c.truncate(CACHE_SIZE);
+    });
+    Ok(r)
+}
+
+fn build_reconvolver(
+    psf: &PsfModel,
+    nrow: usize,
+    ncol: usize,
+    jac: &Jacobian,
+    n_out: usize,
+    n_pad: usize,
+    step: f64,
+) -> Reconvolver {
+    let sigma = psf.sigma_t * (1.0 + 2.0 * step.abs());
+    let t = jt(jac);
+    let ji = matinv(t);
+    let h_out = 2.0 * PI / n_out as f64;
+    let h_pad = 2.0 * PI / n_pad as f64;
+    // The disc |S k| ≤ maxk maps to |q_out| ≤ ‖Jᵀ‖‖S⁻¹‖ maxk.
+    let (jmaj, _) = singular_values(t);
+    let g = step.abs();
+    let smax = ((1.0 + g) / (1.0 - g * g).sqrt()).max(1.0);
+    let mext = ((jmaj * smax * psf.maxk / h_out).ceil() as i64) + 2;
+    let side = (2 * mext + 1) as usize;
+    // Target × centring phase on the output grid.
+    let (cc, cr) = ((ncol as f64 - 1.0) / 2.0, (nrow as f64 - 1.0) / 2.0);
+    let phase = |mm: i64, c: f64| C64::from_polar(1.0, -h_out * mm as f64 * c);
+    let ph_c: Vec<C64> = (-mext..=mext).map(|mm| phase(mm, cc)).collect();
+    let ph_r: Vec<C64> = (-mext..=mext).map(|mm| phase(mm, cr)).collect();
+    let two_s2 = 0.5 * sigma * sigma;
+    let mut w = Vec::with_capacity(side * side);
+    for mr in -mext..=mext {
+        for mc in -mext..=mext {
+            let (qc, qr) = (h_out * mc as f64, h_out * mr as f64);
+            let ku = ji[0][0] * qc + ji[0][1] * qr;
+            let kv = ji[1][0] * qc + ji[1][1] * qr;
+            let gv = psf.flux * (-(ku * ku + kv * kv) * two_s2).exp();
+            w.push(ph_c[(mc + mext) as usize] * ph_r[(mr + mext) as usize] * gv);
+        }
+    }
+    // Strictly inside the cut (relative margin 1e-9): frequencies exactly on the maxk circle
+    // (e.g. (π/scale, 0) when maxk is capped at Nyquist) are dropped deterministically. For an
+    // even PSF stamp centred between pixels P vanishes on the Nyquist lines, so that single
+    // mode would be amplified by the 1e5 cap; GalSim keeps or drops it by float rounding.
+    let maxk2 = psf.maxk * psf.maxk * (1.0 - 1e-9);
+    let thr = KVALUE_ACCURACY * psf.flux;
+    let (thr2, cap) = (thr * thr, 1.0 / thr);
+    let shears: [(f64, f64); 5] = std::array::from_fn(|i| MetacalType::ALL[i].shear(step));
+    let mut maps = [[[0.0; 2]; 2]; 5];
+    let h: [Vec<C64>; 5] = std::array::from_fn(|i| {
+        let (g1, g2) = shears[i];
+        let f = 1.0 / (1.0 - g1 * g1 - g2 * g2).sqrt();
+        let s = [[f * (1.0 + g1), f * g2], [f * g2, f * (1.0 - g1)]];
+        // q_in = Jᵀ S J⁻ᵀ q_out; index space: a_in = (h_out/h_pad) · M · m.
+        let m = matmul(matmul(t, s), ji);
+        let r = h_out / h_pad;
+        let a = [[r * m[0][0], r * m[0][1]], [r * m[1][0], r * m[1][1]]];
+        maps[i] = a;
+        // The PSF is read on its own grid: q_psf = Jpᵀ S J⁻ᵀ q_out (one interpolation), and the
+        // cut is tested in world units from the PSF-grid index, k = Jp⁻ᵀ (h_psf a_psf).
+        let mp = matmul(matmul(psf.jt, s), ji);
+        let h_psf = 2.0 * PI / psf.grid.n as f64;
+        let rp = h_out / h_psf;
+        let ap = [
+            [rp * mp[0][0], rp * mp[0][1]],
+            [rp * mp[1][0], rp * mp[1][1]],
+        ];
+        let jpi = matinv(psf.jt);
+        let inside = |x: f64, y: f64| inside_cut(jpi, h_psf, maxk2, x, y);
+        let mut hv = vec![C64::new(0.0, 0.0); side * side];
+        let mut sink = |mc: i64, mr: i64, p: C64| {
+            let idx = (mr + mext) as usize * side + (mc + mext) as usize;
+            // GalSim's deconvolution rule.
+            let pinv = if p.norm_sqr() >= thr2 {
+                p.inv()
+            } else {
+                C64::new(cap, 0.0)
+            };
+            hv[idx] = w[idx] * pinv;
+        };
+        // An integer diagonal map (noshear with the PSF on the image's pixel grid) reads grid
+        // points directly; Quintic weights there are exactly (0, 0, 1, 0, 0, 0).
+        let k = ap[0][0].round();
+        if ap[0][1] == 0.0 && ap[1][0] == 0.0 && ap[0][0] == k && ap[1][1] == k && k >= 1.0 {
+            let k = k as i64;
+            let lim = psf.grid.hi().min(-psf.grid.lo()) - 1;
+            for mr in -mext..=mext {
+                for mc in -mext..=mext {
+                    let (x, y) = (k * mc, k * mr);
+                    if x.abs() <= lim && y.abs() <= lim && inside(x as f64, y as f64) {
+                        sink(mc, mr, psf.grid.get(x, y));
+                    }
+                }
+            }
+        } else {
+            eval_mapped(&psf.grid, ap, (-mext, mext), (-mext, mext), inside, sink);
+        }
+        hv
+    });
+    Reconvolver {
+        n_out,
+        n_pad,
+        nrow,
+        ncol,
+        sigma,
+        sigma_t: psf.sigma_t,
+        psf_flux: psf.flux,
+        mext,
+        maps,
+        shears,
+        h,
+        jt_inv: ji,
+        maxk2,
+    }
+}
+
+/// `m mod n` for `|m| < 2n` without an integer division.
+#[inline(always)]
+fn wrap(m: i64, n: i64) -> usize {
+    let mut v = m;
+    if v < 0 {
+        v += n;
+        if v < 0 {
+            v += n;
+        }
+    } else if v >= n {
+        v -= n;
+        if v >= n {
+            v -= n;
+        }
+    }
+    v as usize
+}
+
+#[inline]
+fn inside_cut(ji: [[f64; 2]; 2], h_pad: f64, maxk2: f64, x: f64, y: f64) -> bool {
+    let (qc, qr) = (h_pad * x, h_pad * y);
+    let ku = ji[0][0] * qc + ji[0][1] * qr;
+    let kv = ji[1][0] * qc + ji[1][1] * qr;
+    ku * ku + kv * kv <= maxk2
+}
+
+impl Reconvolver {
+    /// Applies the five metacal operators to the complex stamp `z` (row-major `nrow × ncol`),
+    /// returning the five complex output stamps in `MetacalType` order.
+    pub fn apply(&self, z: &[C64]) -> [Vec<C64>; 5] {
+        let dft = padded_dft(z, self.nrow, self.ncol, self.n_pad, false);
+        let cent = (
+            (self.ncol as f64 - 1.0) / 2.0,
+            (self.nrow as f64 - 1.0) / 2.0,
+        );
+        let zg = ext_grid(&dft, self.n_pad, MARGIN, cent, |_, _, v| v);
+        let h_pad = 2.0 * PI / self.n_pad as f64;
+        let (ji, maxk2) = (self.jt_inv, self.maxk2);
+        let inside = |x: f64, y: f64| inside_cut(ji, h_pad, maxk2, x, y);
+        let mext = self.mext;
+        let side = (2 * mext + 1) as usize;
+        let n = self.n_out;
+        let nn = n as i64;
+        std::array::from_fn(|t| {
+            let h = &self.h[t];
+            let mut acc = vec![C64::new(0.0, 0.0); n * n]; // row-major [m_row][m_col], wrapped
+            let mut sink = |mc: i64, mr: i64, v: C64| {
+                let hv = h[(mr + mext) as usize * side + (mc + mext) as usize];
+                let (ic, ir) = (wrap(mc, nn), wrap(mr, nn));
+                acc[ir * n + ic] += v * hv;
+            };
+            let (g1, g2) = self.shears[t];
+            if g1 == 0.0 && g2 == 0.0 {
+                // No shear: the output frequencies are every other tabulated point; read them.
+                let lim = zg.n as i64 / 2 + zg.e as i64 - 1;
+                let r = (self.n_pad / self.n_out) as i64;
+                for mr in -mext..=mext {
+                    for mc in -mext..=mext {
+                        let (x, y) = (r * mc, r * mr);
+                        if x.abs() <= lim && y.abs() <= lim && inside(x as f64, y as f64) {
+                            sink(mc, mr, zg.get(x, y));
+                        }
+                    }
+                }
+            } else {
+                eval_mapped(
+                    &zg,
+                    self.maps[t],
+                    (-mext, mext),
+                    (-mext, mext),
+                    inside,
+                    sink,
+                );
+            }
+            inverse_to_stamp(acc, n, self.nrow, self.ncol)
+        })
+    }
+}
+
+/// `out(r, c) = (1/n²) Σ acc[m] e^{+2πi m·(r, c)/n}` for the first `nrow × ncol` pixels.
+fn inverse_to_stamp(mut acc: Vec<C64>, n: usize, nrow: usize, ncol: usize) -> Vec<C64> {
+    // Along columns index (rows of acc are m_row lines): transform each line over m_col.
+    with_fft(n, FftDirection::Inverse, |f| f.process(&mut acc));
+    // acc[m_row][c]; now transform over m_row for the needed c.
+    let mut t = vec![C64::new(0.0, 0.0); ncol * n];
+    for mr in 0..n {
+        for c in 0..ncol {
+            t[c * n + mr] = acc[mr * n + c];
+        }
+    }
+    with_fft(n, FftDirection::Inverse, |f| f.process(&mut t));
+    let norm = 1.0 / (n * n) as f64;
+    let mut out = vec![C64::new(0.0, 0.0); nrow * ncol];
+    for r in 0..nrow {
+        for c in 0..ncol {
+            out[r * ncol + c] = t[c * n + r] * norm;
+        }
+    }
+    out
+}
