@@ -94,7 +94,7 @@ async fn ingest() {
     let regions = jobs.div_ceil(4);
     let dir = tempfile::tempdir().unwrap();
     let toml = format!(
-        "name = \"bench\"\npreset = \"basic-0.02\"\nobjects_per_region = {objects}\n[regions]\ncount = {regions}\n[output]\nlive_replicates = 0\nlive_interval_s = 3600\n"
+        "name = \"bench\"\npreset = \"basic-0.02\"\nobjects_per_region = {objects}\n[regions]\ncount = {regions}\n[output]\nlive_replicates = 50\n"
     );
     let (addr, stop, h) = start(toml, dir.path()).await;
     let rss0 = rss_mib();

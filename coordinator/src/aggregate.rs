@@ -5,40 +5,34 @@
 //! committed row file (read whole: memory is bounded by one job's rows, never the campaign's).
 //! After a restart every committed job is folded again from the result index.
 //!
-//! Live errors: [`Aggregator::live`] holds the latest point estimate (`estimate()`) and a cheap
-//! error from `bootstrap(live_replicates, seed)` recomputed on a timer off the lock (see
-//! `grpc::spawn_live_estimator`); the final summary uses the full bootstrap.
+//! Live errors: each variant also keeps a [`PoissonBootstrap`] (`output.live_replicates`
+//! replicates; weights hashed from the object id, so the pairing across realisations holds and
+//! the cost is O(replicates) per row and O(replicates) memory). Progress reports its point
+//! estimate ± error on every request; the final summary uses the exact paired bootstrap
+//! ([`BiasAccumulator::bootstrap`], `output.bootstrap_replicates`).
 
 use crate::error::RowFileError;
 use crate::rowfile;
 use shearfarm::job::VariantSpec;
 use shearfarm::row::ShapeRow;
-use shearfarm::stats::{BiasAccumulator, BiasSummary};
+use shearfarm::stats::{BiasAccumulator, BiasSummary, PoissonBootstrap};
 use shearfarm_proto::JobKey;
 use std::collections::HashSet;
 use std::path::Path;
 
-/// One variant's accumulator.
+/// One variant's accumulators.
 #[derive(Clone, Debug)]
 pub struct VariantAgg {
     /// Variant name.
     pub name: String,
     /// Applied shear magnitude.
     pub shear: f64,
-    /// Accumulated rows.
+    /// Exact estimator (all rows kept, paired bootstrap at the end).
     pub acc: BiasAccumulator,
+    /// Poisson bootstrap for the live error.
+    pub live: PoissonBootstrap,
     /// Rows folded.
     pub rows: u64,
-}
-
-/// The latest live estimate of one variant.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct LiveEstimate {
-    /// Point estimate with cheap errors (errors 0 when `live_replicates` is 0); None when too
-    /// few objects.
-    pub summary: Option<BiasSummary>,
-    /// Jobs folded when it was computed.
-    pub jobs_folded: usize,
 }
 
 /// Per-variant accumulators and the set of folded jobs.
@@ -47,26 +41,36 @@ pub struct Aggregator {
     /// Variants in index order.
     pub variants: Vec<VariantAgg>,
     folded: HashSet<JobKey>,
-    /// Latest live estimates (same order as `variants`).
-    pub live: Vec<LiveEstimate>,
 }
 
 impl Aggregator {
-    /// Empty accumulators for the campaign's variants.
-    pub fn new(variants: &[VariantSpec]) -> Self {
+    /// Empty accumulators for the campaign's variants; the live Poisson bootstrap uses
+    /// `live_replicates` replicates and `live_seed`.
+    pub fn new(variants: &[VariantSpec], live_replicates: usize, live_seed: u64) -> Self {
         Aggregator {
             variants: variants
                 .iter()
-                .map(|v| VariantAgg {
-                    name: v.name.clone(),
-                    shear: v.sim.shear,
-                    acc: BiasAccumulator::new(v.sim.shear),
-                    rows: 0,
+                .map(|v| {
+                    let (g, step) = (v.sim.shear, v.measure.step());
+                    VariantAgg {
+                        name: v.name.clone(),
+                        shear: g,
+                        acc: BiasAccumulator::with_step(g, step),
+                        live: PoissonBootstrap::with_step(g, step, live_replicates, live_seed),
+                        rows: 0,
+                    }
                 })
                 .collect(),
             folded: HashSet::new(),
-            live: vec![LiveEstimate::default(); variants.len()],
         }
+    }
+
+    /// Live estimates (point estimate ± Poisson-bootstrap error) per variant; cheap.
+    pub fn live(&self) -> Vec<Option<BiasSummary>> {
+        self.variants
+            .iter()
+            .map(|v| if v.rows == 0 { None } else { v.live.summary() })
+            .collect()
     }
 
     /// Whether a job was folded.
@@ -88,6 +92,7 @@ impl Aggregator {
         for r in rows {
             if let Some(v) = self.variants.get_mut(r.variant as usize) {
                 v.acc.add(r);
+                v.live.add_row(r);
                 v.rows += 1;
             }
         }
@@ -109,8 +114,8 @@ impl Aggregator {
     }
 }
 
-/// Point estimates with `replicates`-replicate bootstrap errors (0 replicates: errors from
-/// nothing, i.e. 0), per variant.
+/// Point estimates with `replicates`-replicate exact paired-bootstrap errors (fewer than 2
+/// replicates: point estimates, errors 0), per variant.
 pub fn estimate_all(
     variants: &[VariantAgg],
     replicates: usize,

@@ -136,10 +136,9 @@ pub struct OutputSettings {
     /// Seed of the final bootstrap (default: the campaign seed).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub bootstrap_seed: Option<u64>,
-    /// Replicates of the cheap live error shown in progress (0 = point estimate only).
+    /// Replicates of the Poisson bootstrap behind the live error shown in progress (cost
+    /// O(replicates) per row; 0 = point estimate only).
     pub live_replicates: usize,
-    /// Seconds between live error recomputations.
-    pub live_interval_s: f64,
 }
 
 impl Default for OutputSettings {
@@ -148,8 +147,7 @@ impl Default for OutputSettings {
             dir: PathBuf::from("shearfarm-out"),
             bootstrap_replicates: 200,
             bootstrap_seed: None,
-            live_replicates: 20,
-            live_interval_s: 10.0,
+            live_replicates: 50,
         }
     }
 }
@@ -218,13 +216,25 @@ impl ResolvedCampaign {
     }
 }
 
-/// STAND-IN for `shearfarm::sim::regions_near(lon, lat, count)` (being written by the science
-/// helper): the nside-512 nested pixel containing the centre and the `count − 1` following
-/// pixel ids. NOT the nearest pixels on the sky; replace with the real function when it lands.
-pub fn regions_near_standin(lon_deg: f64, lat_deg: f64, count: u32) -> Vec<u64> {
-    let first = cdshealpix::nested::hash(REGION_DEPTH, lon_deg.to_radians(), lat_deg.to_radians());
-    let first = first.min(N_PIXELS - count as u64);
-    (first..first + count as u64).collect()
+/// The `count` nside-512 nested pixels nearest the field centre (lon, lat in degrees).
+pub fn regions_near(lon_deg: f64, lat_deg: f64, count: u32) -> Vec<u64> {
+    shearfarm::sim::regions_near(lon_deg, lat_deg, count as usize)
+}
+
+/// Maps a `shearfarm` configuration error into a campaign error naming the full field path
+/// (`variants[1].measure.metacal.step`); `what` is the section (`sim`, `measure`).
+fn shared_err(prefix: &str, what: &str, e: shearfarm::Error) -> CampaignError {
+    match e {
+        shearfarm::Error::Config { field, message } => {
+            let field = if field.starts_with(what) {
+                field
+            } else {
+                format!("{what}.{field}")
+            };
+            invalid(format!("{prefix}{field}"), message)
+        }
+        e => invalid(format!("{prefix}{what}"), e.to_string()),
+    }
 }
 
 fn invalid(field: impl Into<String>, reason: impl Into<String>) -> CampaignError {
@@ -287,6 +297,7 @@ impl Campaign {
             let sim = default_sim.clone().ok_or_else(|| {
                 invalid("variants", "no variants and no top-level `preset` or `sim`")
             })?;
+            sim.validate().map_err(|e| shared_err("", "sim", e))?;
             let name = self.preset.clone().unwrap_or_else(|| self.name.clone());
             variants.push(VariantSpec {
                 name,
@@ -313,19 +324,10 @@ impl Campaign {
                         "needs `preset` or `sim` (none at top level either)",
                     )
                 })?;
-            if !(sim.shear.is_finite() && sim.shear > 0.0 && sim.shear < 1.0) {
-                return Err(invalid(
-                    format!("{field}sim.shear"),
-                    format!("{} not in (0, 1)", sim.shear),
-                ));
-            }
-            let m = &v.measure;
-            if !(m.step.is_finite() && m.step > 0.0 && m.step < 0.5) {
-                return Err(invalid(
-                    format!("{field}measure.step"),
-                    format!("{} not in (0, 0.5)", m.step),
-                ));
-            }
+            sim.validate().map_err(|e| shared_err(&field, "sim", e))?;
+            v.measure
+                .validate()
+                .map_err(|e| shared_err(&field, "measure", e))?;
             variants.push(VariantSpec {
                 name: v.name.clone(),
                 sim,
@@ -389,7 +391,7 @@ impl Campaign {
                         format!("{} not in 1..={N_PIXELS}", self.regions.count),
                     ));
                 }
-                regions_near_standin(lon, lat, self.regions.count)
+                regions_near(lon, lat, self.regions.count)
             }
         };
         let l = &self.lease;
@@ -422,9 +424,6 @@ impl Campaign {
         if o.bootstrap_replicates < 2 {
             return Err(invalid("output.bootstrap_replicates", "must be at least 2"));
         }
-        if !(o.live_interval_s.is_finite() && o.live_interval_s > 0.0) {
-            return Err(invalid("output.live_interval_s", "must be > 0"));
-        }
         Ok(ResolvedCampaign {
             campaign: self.clone(),
             regions,
@@ -436,6 +435,26 @@ impl Campaign {
     pub fn bootstrap_seed(&self) -> u64 {
         self.output.bootstrap_seed.unwrap_or(self.seed)
     }
+}
+
+/// A serde value as commented-out TOML under the table `prefix` (nested table headers are
+/// prefixed too), for the template.
+fn commented_tables<T: Serialize>(v: &T, prefix: &str) -> String {
+    let text = toml::to_string(v).unwrap_or_default();
+    let mut out = String::new();
+    for line in text.lines() {
+        if let Some(h) = line.strip_prefix('[') {
+            let h = h.trim_start_matches('[');
+            let brackets = line.len() - h.len();
+            let open = &line[..brackets];
+            out.push_str(&format!("# {open}{prefix}.{h}\n"));
+        } else if line.is_empty() {
+            out.push_str("#\n");
+        } else {
+            out.push_str(&format!("# {line}\n"));
+        }
+    }
+    out
 }
 
 /// Options of the `campaign` template command.
@@ -469,11 +488,8 @@ pub fn template(opt: &TemplateOptions) -> Result<String, CampaignError> {
     let l = LeaseSettings::default();
     let o = OutputSettings::default();
     let m = MeasureConfig::default();
-    let method = toml::Value::try_from(m.method)
-        .map(|v| v.to_string())
-        .unwrap_or_else(|_| "\"lm-gauss\"".into());
-    let sim_toml = toml::to_string(&sim).unwrap_or_default();
-    let sim_commented: String = sim_toml.lines().map(|l| format!("# {l}\n")).collect();
+    let sim_commented = commented_tables(&sim, "variants.sim");
+    let measure_commented = commented_tables(&m, "variants.measure");
     let out = opt
         .out
         .display()
@@ -515,15 +531,11 @@ preset = "{preset}"
 # shearfarm::sim::SimSpec); uncomment and edit to override the preset entirely:
 # [variants.sim]
 {sim_commented}
-[variants.measure]
-# Shape method on each metacal image: "lm-gauss" (Gaussian PSF + LM gauss fit, the paper's) or
-# "admom" (adaptive moments, faster).
-method = {method}
-# Metacal shear step (the response is a finite difference over +-step).
-step = {step:?}
-# Noise symmetrisation with a 90-degree-rotated noise field.
-fixnoise = {fixnoise}
-
+# The measurement (fields documented in shearfarm::measure::MeasureConfig; the defaults are
+# the paper's: metacal step 0.01, Gaussian target, noise symmetrisation, LM `gauss` fit with
+# priors). Uncomment and edit any of these defaults:
+# [variants.measure]
+{measure_commented}
 [lease]
 # Lease time-to-live, seconds: a job whose worker stops heartbeating for this long is requeued.
 ttl_s = {ttl:?}
@@ -544,10 +556,9 @@ dir = "{out}"
 bootstrap_replicates = {boot}
 # Seed of the final bootstrap (default: the campaign seed).
 # bootstrap_seed = {seed}
-# Replicates of the cheap live error shown in progress (0 = point estimate only).
+# Replicates of the Poisson bootstrap behind the live m +- error shown in progress (cost grows
+# with it per row; 0 = point estimate only).
 live_replicates = {live}
-# Seconds between recomputations of the live error.
-live_interval_s = {live_interval:?}
 "#,
         preset = opt.preset,
         seed = default_seed(),
@@ -557,9 +568,7 @@ live_interval_s = {live_interval:?}
         lat = DEFAULT_CENTRE[1],
         presets = shearfarm::sim::PRESETS.join(", "),
         sim_commented = sim_commented,
-        method = method,
-        step = m.step,
-        fixnoise = m.fixnoise,
+        measure_commented = measure_commented,
         ttl = l.ttl_s,
         hb = l.heartbeat_s,
         max_attempts = l.max_attempts,
@@ -568,7 +577,6 @@ live_interval_s = {live_interval:?}
         out = out,
         boot = o.bootstrap_replicates,
         live = o.live_replicates,
-        live_interval = o.live_interval_s,
     ))
 }
 
@@ -713,9 +721,17 @@ mod tests {
         c.variants[1].preset = Some("x".into());
         assert_eq!(field_of(&c), "variants[1].preset");
         c.variants[1].preset = None;
-        c.variants[1].measure.step = -1.0;
-        assert_eq!(field_of(&c), "variants[1].measure.step");
-        c.variants[1].measure.step = 0.01;
+        c.variants[1].measure.metacal.step = -1.0;
+        assert_eq!(field_of(&c), "variants[1].measure.metacal.step");
+        c.variants[1].measure.metacal.step = 0.01;
+        c.variants[1].sim = Some(shearfarm::sim::preset("basic-0.05").unwrap());
+        c.variants[1].sim.as_mut().unwrap().pixel_scale = -1.0;
+        assert!(
+            field_of(&c).starts_with("variants[1].sim."),
+            "{}",
+            field_of(&c)
+        );
+        c.variants[1].sim = None;
         let r = c.resolve().unwrap();
         assert_eq!(r.variants[0].sim.shear, 0.02);
         let mut c = base();

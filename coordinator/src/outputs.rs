@@ -63,6 +63,7 @@ impl VariantReport {
             c2: nan,
             c2_err: nan,
             n_objects: 0,
+            ..Default::default()
         };
         let b = s.unwrap_or(&d);
         VariantReport {
@@ -185,6 +186,7 @@ mod tests {
             c1_err: 1.4e-5,
             c2: 1.06e-4,
             c2_err: 1.4e-5,
+            ..Default::default()
         };
         Summary {
             campaign: "t".into(),

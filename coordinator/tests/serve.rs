@@ -17,7 +17,7 @@ const TOKEN: &str = "test-token-123";
 
 fn config(dir: &std::path::Path, regions: u32, objects: u32) -> ServeConfig {
     let toml = format!(
-        "name = \"serve-test\"\npreset = \"basic-0.02\"\nseed = 7\nobjects_per_region = {objects}\n[regions]\ncount = {regions}\n[output]\nbootstrap_replicates = 20\nlive_replicates = 0\nlive_interval_s = 0.2\n"
+        "name = \"serve-test\"\npreset = \"basic-0.02\"\nseed = 7\nobjects_per_region = {objects}\n[regions]\ncount = {regions}\n[output]\nbootstrap_replicates = 20\nlive_replicates = 20\n"
     );
     let mut cfg = ServeConfig::new(Campaign::from_toml(&toml).unwrap(), toml, dir.join("state"));
     cfg.store = StoreKind::Memory;
@@ -186,17 +186,15 @@ async fn run_jobs(mut w: AuthedWorker) -> u64 {
     }
 }
 
-/// Needs the stats implementation (`BiasAccumulator`); the placeholder panics.
-#[ignore = "needs the BiasAccumulator implementation (merged from main)"]
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_small_campaign_runs_to_its_summary() {
     let d = tempfile::tempdir().unwrap();
-    let mut cfg = config(d.path(), 3, 40);
+    let mut cfg = config(d.path(), 2, 6);
     cfg.exit_when_finished = true;
     let (ch, _stop, h) = start(cfg).await;
     let w = || WorkerClient::with_interceptor(ch.clone(), AttachToken::new(Some(TOKEN)).unwrap());
     let (a, b) = tokio::join!(run_jobs(w()), run_jobs(w()));
-    assert_eq!(a + b, 12);
+    assert_eq!(a + b, 8);
     let out = tokio::time::timeout(Duration::from_secs(30), h)
         .await
         .expect("serve exits when finished")
@@ -206,20 +204,20 @@ async fn a_small_campaign_runs_to_its_summary() {
     assert!(s.is_final);
     assert_eq!(s.variants.len(), 1);
     let v = &s.variants[0];
-    assert_eq!((v.jobs_total, v.jobs_done, v.jobs_failed), (12, 12, 0));
+    assert_eq!((v.jobs_total, v.jobs_done, v.jobs_failed), (8, 8, 0));
     assert!(
         v.has_estimate && v.m1.is_finite() && v.m1_err.is_finite() && v.c2.is_finite(),
         "{v:?}"
     );
     let json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(d.path().join("out/summary.json")).unwrap()).unwrap();
-    assert_eq!(json["variants"][0]["jobs_done"], 12);
+    assert_eq!(json["variants"][0]["jobs_done"], 8);
     let md = std::fs::read_to_string(d.path().join("out/summary.md")).unwrap();
     assert!(md.contains("| basic-0.02 |"), "{md}");
     assert_eq!(
         shearfarm_coordinator::rowfile::list(&d.path().join("out/rows"))
             .unwrap()
             .len(),
-        12
+        8
     );
 }

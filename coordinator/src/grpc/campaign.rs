@@ -2,7 +2,6 @@
 //! cancel, retry failed.
 
 use super::{AggMsg, Coordinator, lock};
-use crate::aggregate::LiveEstimate;
 use crate::book::{JobRecord, JobState};
 use crate::error::Result;
 use crate::outputs::{self, Summary, VariantReport};
@@ -76,15 +75,13 @@ impl Coordinator {
             campaign: c.name.clone(),
             seed: c.seed,
             bootstrap_replicates: c.output.live_replicates,
-            bootstrap_seed: c.seed ^ 0x5EED,
+            bootstrap_seed: super::live_seed(c.seed),
             is_final: false,
             variants: agg
                 .variants
                 .iter()
-                .zip(&agg.live)
-                .map(|(v, l): (_, &LiveEstimate)| {
-                    VariantReport::new(&v.name, v.shear, l.summary.as_ref(), jobs)
-                })
+                .zip(agg.live())
+                .map(|(v, l)| VariantReport::new(&v.name, v.shear, l.as_ref(), jobs))
                 .collect(),
         }
     }

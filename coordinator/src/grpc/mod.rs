@@ -25,6 +25,11 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use tokio::sync::{Notify, mpsc, watch};
 
+/// Seed of the live Poisson bootstrap (derived from the campaign seed).
+pub fn live_seed(campaign_seed: u64) -> u64 {
+    campaign_seed ^ 0x5EED_0000_11FE
+}
+
 /// Current time, Unix ms (the only clock the coordinator uses for leases).
 pub fn now_ms() -> i64 {
     std::time::SystemTime::now()
@@ -118,7 +123,12 @@ impl Coordinator {
     ) -> Coordinator {
         let (agg_tx, agg_rx) = mpsc::unbounded_channel();
         let rows_committed = book.records().map(|r| r.rows).sum();
-        let agg = Aggregator::new(&campaign.variants);
+        let o = &campaign.campaign.output;
+        let agg = Aggregator::new(
+            &campaign.variants,
+            o.live_replicates,
+            live_seed(campaign.campaign.seed),
+        );
         let boot_tag = (now_ms() as u64 ^ std::process::id() as u64)
             .wrapping_mul(0x9E37_79B9_7F4A_7C15) as u32;
         let shared = Shared {
@@ -246,8 +256,6 @@ impl Coordinator {
         tokio::spawn(async move { c.aggregator_task(rx).await });
         let c = self.clone();
         tokio::spawn(async move { c.reaper_task().await });
-        let c = self.clone();
-        tokio::spawn(async move { c.live_task().await });
         // Fold everything committed before a restart, then check for completion.
         let results = self.shared.store.results().unwrap_or_default();
         for r in results {
@@ -276,6 +284,8 @@ impl Coordinator {
 
     async fn aggregator_task(self, mut rx: mpsc::UnboundedReceiver<AggMsg>) {
         let mut finalized_at: Option<u64> = None;
+        // Jobs whose rows could not be folded (logged): they must not block the summary.
+        let mut unfoldable: std::collections::HashSet<JobKey> = Default::default();
         while let Some(msg) = rx.recv().await {
             match msg {
                 AggMsg::Committed(key, path) => {
@@ -292,9 +302,11 @@ impl Coordinator {
                     match res {
                         Ok(Ok(_)) => {}
                         Ok(Err(e)) => {
+                            unfoldable.insert(key);
                             tracing::error!(job = %key, cause = %e, "folding committed rows failed")
                         }
                         Err(e) => {
+                            unfoldable.insert(key);
                             tracing::error!(job = %key, cause = %e, "aggregation task panicked")
                         }
                     }
@@ -306,7 +318,7 @@ impl Coordinator {
                 let b = lock(&self.shared.book);
                 (b.is_finished(), b.counts())
             };
-            let folded = lock(&self.shared.agg).jobs_folded() as u64;
+            let folded = lock(&self.shared.agg).jobs_folded() as u64 + unfoldable.len() as u64;
             if finished
                 && folded >= counts.done
                 && finalized_at != Some(counts.done)
@@ -362,50 +374,6 @@ impl Coordinator {
         Ok(())
     }
 
-    async fn live_task(self) {
-        let o = &self.shared.campaign.campaign.output;
-        let (n, seed, period) = (
-            o.live_replicates,
-            self.shared.campaign.campaign.seed ^ 0x5EED,
-            o.live_interval_s,
-        );
-        let mut stop = self.shared.shutting_down.subscribe();
-        let mut last_folded = 0usize;
-        let mut first = true;
-        loop {
-            let wait = if first {
-                Duration::from_millis(500)
-            } else {
-                Duration::from_secs_f64(period)
-            };
-            tokio::select! {
-                _ = tokio::time::sleep(wait) => {}
-                _ = stop.wait_for(|s| *s) => return,
-            }
-            let folded = lock(&self.shared.agg).jobs_folded();
-            if folded == last_folded {
-                continue;
-            }
-            first = false;
-            last_folded = folded;
-            let snapshot = lock(&self.shared.agg).snapshot();
-            match tokio::task::spawn_blocking(move || aggregate::estimate_all(&snapshot, n, seed))
-                .await
-            {
-                Ok(ests) => {
-                    let mut agg = lock(&self.shared.agg);
-                    for (l, e) in agg.live.iter_mut().zip(ests) {
-                        l.summary = e;
-                        l.jobs_folded = folded;
-                    }
-                    drop(agg);
-                    self.bump();
-                }
-                Err(e) => tracing::error!(cause = %e, "live estimate panicked"),
-            }
-        }
-    }
-
     /// A progress snapshot.
     pub fn progress(&self) -> pb::Progress {
         let s = &self.shared;
@@ -448,13 +416,13 @@ impl Coordinator {
             let agg = lock(&s.agg);
             agg.variants
                 .iter()
-                .zip(&agg.live)
+                .zip(agg.live())
                 .map(|(v, l)| {
                     let mut p = pb::VariantProgress {
                         name: v.name.clone(),
                         ..Default::default()
                     };
-                    if let Some(b) = &l.summary {
+                    if let Some(b) = l {
                         p.has_estimate = true;
                         p.n_objects = b.n_objects;
                         (p.m1, p.m1_err, p.m2, p.m2_err) = (b.m1, b.m1_err, b.m2, b.m2_err);

@@ -6,7 +6,7 @@ use crate::error::{CoordinatorError, Result};
 use crate::rowfile::{self, RowFileWriter};
 use crate::store::ResultEntry;
 use shearfarm_proto::convert::job::key_from_opt;
-use shearfarm_proto::convert::rows::{batch_to_rows, row_is_finite};
+use shearfarm_proto::convert::rows::{batch_to_rows, first_nonfinite};
 use shearfarm_proto::pb::{self, upload_message::Msg};
 use shearfarm_proto::{JobKey, MAX_MESSAGE_BYTES, PROTOCOL_VERSION};
 use std::time::{Duration, Instant};
@@ -326,10 +326,13 @@ impl Coordinator {
                             )));
                         }
                         *slot = true;
-                        if !row_is_finite(r) {
+                        if let Some((t, field)) = first_nonfinite(r) {
                             return Err(bad(format!(
-                                "object {} variant {} has a non-finite value",
-                                r.object, r.variant
+                                "object {} variant {} has a non-finite {} in metacal type {} (unflagged)",
+                                r.object,
+                                r.variant,
+                                field,
+                                shearfarm::row::MetacalType::ALL[t].name()
                             )));
                         }
                         writer.push(r)?;

@@ -218,20 +218,40 @@ pub fn batch_to_rows(batch: &pb::RowBatch, out: &mut Vec<ShapeRow>) -> Result<()
     Ok(())
 }
 
-/// Whether every measured value of a row is finite (truth values may be NaN: real data).
-///
-/// The coordinator rejects uploads with non-finite measurement values; flagged measurements
-/// must still carry finite placeholders (e.g. 0).
+/// The first non-finite measured value of a row, as `(metacal type index, field name)`, or
+/// `None` when all are finite. Measurements with flags set are exempt (a failed fit may carry
+/// NaN), and so is the truth (NaN for real data).
+pub fn first_nonfinite(r: &ShapeRow) -> Option<(usize, &'static str)> {
+    for (i, m) in r.mcal.iter().enumerate() {
+        if m.flags != 0 {
+            continue;
+        }
+        let fields = [
+            ("g1", m.g[0]),
+            ("g2", m.g[1]),
+            ("g_cov11", m.g_cov[0]),
+            ("g_cov12", m.g_cov[1]),
+            ("g_cov22", m.g_cov[2]),
+            ("t", m.t),
+            ("t_err", m.t_err),
+            ("flux", m.flux),
+            ("flux_err", m.flux_err),
+            ("s2n", m.s2n),
+            ("psf_g1", m.psf_g[0]),
+            ("psf_g2", m.psf_g[1]),
+            ("psf_t", m.psf_t),
+        ];
+        if let Some((name, _)) = fields.iter().find(|(_, x)| !x.is_finite()) {
+            return Some((i, name));
+        }
+    }
+    None
+}
+
+/// Whether every value of the unflagged measurements of a row is finite (see
+/// [`first_nonfinite`]).
 pub fn row_is_finite(r: &ShapeRow) -> bool {
-    r.mcal.iter().all(|m| {
-        m.g.iter()
-            .chain(&m.g_cov)
-            .chain(&m.psf_g)
-            .all(|x| x.is_finite())
-            && [m.t, m.t_err, m.flux, m.flux_err, m.s2n, m.psf_t]
-                .iter()
-                .all(|x| x.is_finite())
-    })
+    first_nonfinite(r).is_none()
 }
 
 #[cfg(test)]
@@ -297,5 +317,9 @@ mod tests {
         assert!(row_is_finite(&r));
         r.mcal[3].g_cov[1] = f64::INFINITY;
         assert!(!row_is_finite(&r));
+        assert_eq!(first_nonfinite(&r), Some((3, "g_cov12")));
+        // A flagged measurement may carry non-finite values.
+        r.mcal[3].flags = shearfarm::row::flags::GAL_FAILURE;
+        assert!(row_is_finite(&r));
     }
 }
