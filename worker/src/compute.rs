@@ -77,6 +77,9 @@ pub fn row_item(i: u64, n_variants: usize) -> (usize, u32) {
 }
 
 /// Measures one object, turning a panic in the science code into a [`ComputeError`].
+///
+/// The row is sent as the science core made it: a failed (flagged) measurement may carry NaN,
+/// which the coordinator accepts; unflagged measurements must be finite.
 pub fn measure_one(
     spec: &JobSpec,
     variant: usize,
@@ -147,7 +150,9 @@ pub fn measure_all(
     if nv == 0 || spec.n_objects == 0 {
         return Ok(());
     }
-    (0..spec.n_rows()).into_par_iter().try_for_each(|i| {
+    // The first measurement error wins over the `Cancelled` of the threads it stopped.
+    let first_error = std::sync::Mutex::new(None);
+    let result = (0..spec.n_rows()).into_par_iter().try_for_each(|i| {
         if progress.is_cancelled() {
             return Err(ComputeError::Cancelled);
         }
@@ -156,6 +161,10 @@ pub fn measure_all(
             Ok(row) => row,
             Err(e) => {
                 // Stop the other threads quickly: the job has failed.
+                first_error
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .get_or_insert(e.clone());
                 progress.cancel();
                 return Err(e);
             }
@@ -164,7 +173,11 @@ pub fn measure_all(
             .map_err(|_| ComputeError::Cancelled)?;
         progress.rows_done.fetch_add(1, Ordering::Relaxed);
         Ok(())
-    })
+    });
+    match first_error.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        Some(e) => Err(e),
+        None => result,
+    }
 }
 
 /// Measures every row of `spec` sequentially into a vector, in row-index order (reference
@@ -189,9 +202,12 @@ mod tests {
     use shearfarm::measure::MeasureConfig;
 
     fn spec(n_objects: u32, n_variants: usize) -> JobSpec {
+        // Small stamps keep the real measurement cheap (these tests are about the pipeline).
+        let mut sim = shearfarm::sim::preset("basic-0.02").unwrap();
+        sim.stamp_override = Some(32);
         let variant = |i: usize| VariantSpec {
             name: format!("v{i}"),
-            sim: shearfarm::sim::preset("basic-0.02").unwrap(),
+            sim: sim.clone(),
             measure: MeasureConfig::default(),
         };
         JobSpec {
@@ -223,7 +239,7 @@ mod tests {
 
     #[test]
     fn parallel_rows_equal_sequential_rows() {
-        let spec = Arc::new(spec(50, 2));
+        let spec = Arc::new(spec(6, 2));
         let (tx, mut rx) = mpsc::channel(4);
         let progress = Arc::new(JobProgress::default());
         let done = spawn_job(
@@ -238,9 +254,11 @@ mod tests {
             got.push(r);
         }
         assert_eq!(done.blocking_recv().unwrap(), Ok(()));
-        assert_eq!(progress.rows_done(), 100);
+        assert_eq!(progress.rows_done(), 12);
         got.sort_by_key(|r| (r.object, r.variant));
-        assert_eq!(got, measure_all_vec(&spec));
+        // Bit-for-bit through the canonical encoding (a failed fit's NaN is unequal to itself).
+        let digest = shearfarm_proto::digest::digest_rows;
+        assert_eq!(digest(&got), digest(&measure_all_vec(&spec)));
     }
 
     #[test]
@@ -268,10 +286,10 @@ mod tests {
 
     #[test]
     fn a_panic_becomes_a_measurement_error() {
-        let spec = Arc::new(spec(200, 2));
+        let spec = Arc::new(spec(8, 2));
         let (tx, mut rx) = mpsc::channel(1000);
         let faults = FaultInjection {
-            panic_at: Some((1, 17)),
+            panic_at: Some((1, 3)),
             ..Default::default()
         };
         let done = spawn_job(&pool(2), spec, tx, Arc::new(JobProgress::default()), faults);
@@ -282,7 +300,7 @@ mod tests {
                 object,
                 message,
             }) => {
-                assert_eq!((variant, object), (1, 17));
+                assert_eq!((variant, object), (1, 3));
                 assert!(message.contains("injected fault"), "{message}");
             }
             other => panic!("expected a measurement error, got {other:?}"),
