@@ -19,7 +19,7 @@ use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 /// Regions of the default local campaign (small: a minute or two on a laptop).
-pub const DEFAULT_REGIONS: u32 = 16;
+pub const DEFAULT_REGIONS: u32 = 8;
 /// Objects per region of the default local campaign.
 pub const DEFAULT_OBJECTS_PER_REGION: u32 = 200;
 /// Environment variable naming the worker binary (overrides the search next to this one).

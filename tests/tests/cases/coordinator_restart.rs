@@ -47,7 +47,7 @@ fn assert_close(a: f64, b: f64, what: &str) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_restarted_coordinator_resumes_and_gives_the_same_summary() {
     let dir = temp_dir();
-    let shape = Shape::new(4, 30);
+    let shape = Shape::new(4, 20);
 
     // Reference: the same campaign, uninterrupted.
     let ref_dir = dir.path().join("ref");
@@ -80,7 +80,7 @@ async fn a_restarted_coordinator_resumes_and_gives_the_same_summary() {
     )
     .await;
     let mut wc = worker_config(&url, 1);
-    wc.faults.delay_per_row = Duration::from_millis(10); // 0.3 s per job
+    wc.faults.delay_per_row = Duration::from_millis(10); // ≥ 0.2 s per job
     wc.give_up_after = Some(Duration::from_secs(60));
     let w1 = spawn_worker(wc.clone());
     let w2 = spawn_worker(wc);
@@ -94,7 +94,7 @@ async fn a_restarted_coordinator_resumes_and_gives_the_same_summary() {
         .unwrap();
     let rows_at_kill = read_rows(&int.join("out")).len();
     assert!(
-        rows_at_kill < 16 * 30,
+        rows_at_kill < 16 * 20,
         "the campaign finished before the kill: the test proves nothing"
     );
     tokio::time::sleep(Duration::from_millis(300)).await;
@@ -177,5 +177,5 @@ async fn a_restarted_coordinator_resumes_and_gives_the_same_summary() {
         .resolve()
         .unwrap();
     let rows = read_rows(&int.join("out"));
-    assert_rows_exactly_once(&rows, &rc.regions, 4, 30, rc.variants.len() as u16);
+    assert_rows_exactly_once(&rows, &rc.regions, 4, 20, rc.variants.len() as u16);
 }

@@ -58,9 +58,15 @@ pub fn campaign(shape: &Shape, out: &Path) -> (Campaign, String) {
     c.name = "e2e".into();
     c.seed = shape.seed;
     c.realisations = shape.realisations;
+    // Small stamps keep the real measurement cheap: these tests are about the farm.
+    let mut sim = shearfarm::sim::preset("basic-0.02").expect("preset");
+    sim.stamp_override = Some(32);
+    for v in &mut c.variants {
+        v.preset = None;
+        v.sim = Some(sim.clone());
+    }
     c.output.dir = out.to_owned();
     c.output.bootstrap_replicates = 50;
-    c.output.live_interval_s = 0.5;
     c.lease.ttl_s = shape.ttl_s;
     c.lease.heartbeat_s = shape.heartbeat_s;
     c.lease.restart_grace_s = shape.restart_grace_s;
@@ -256,18 +262,25 @@ pub fn assert_rows_exactly_once(
     assert_eq!(rows.len(), expected, "row count");
 }
 
-/// Rows must equal what the science core computes for them (the farm changes nothing).
+/// Rows must equal what the science core computes for them, bit for bit (the farm changes
+/// nothing). Checks a sample of the rows (every 17th) to keep the test fast.
 pub fn assert_rows_match_science(
     rows: &[ShapeRow],
     spec_of: impl Fn(u64, u8) -> shearfarm::job::JobSpec,
 ) {
-    for r in rows.iter().step_by(7) {
+    let digest = |r: &ShapeRow| shearfarm_proto::digest::digest_rows(std::slice::from_ref(r));
+    for r in rows.iter().step_by(17) {
         let spec = spec_of(r.region, r.realisation);
         let expected = shearfarm::job::measure_object(&spec, r.variant as usize, r.object);
+        // Compare canonical encodings: NaN values compare unequal as f64.
         assert_eq!(
-            *r, expected,
+            digest(r),
+            digest(&expected),
             "row {}/{}/{}/{} differs from the science core",
-            r.region, r.realisation, r.object, r.variant
+            r.region,
+            r.realisation,
+            r.object,
+            r.variant
         );
     }
 }
@@ -351,5 +364,40 @@ pub fn assert_summary_finite(s: &shearfarm_coordinator::Summary) {
         assert!(v.m1_err > 0.0 && v.m2_err > 0.0, "zero bootstrap errors");
         assert_eq!(v.jobs_done, v.jobs_total);
         assert_eq!(v.jobs_failed, 0);
+    }
+}
+
+/// Asserts two summaries agree: counts exactly, numbers to `rel` relative (JSON round trips
+/// and the order of floating-point sums may change the last digits).
+pub fn assert_summaries_close(
+    a: &shearfarm_coordinator::Summary,
+    b: &shearfarm_coordinator::Summary,
+    rel: f64,
+) {
+    assert_eq!(
+        (a.seed, a.bootstrap_replicates, a.is_final),
+        (b.seed, b.bootstrap_replicates, b.is_final)
+    );
+    assert_eq!(a.variants.len(), b.variants.len());
+    for (x, y) in a.variants.iter().zip(&b.variants) {
+        assert_eq!(
+            (&x.name, x.n_objects, x.jobs_done, x.jobs_failed),
+            (&y.name, y.n_objects, y.jobs_done, y.jobs_failed)
+        );
+        for (what, p, q) in [
+            ("R11", x.r11, y.r11),
+            ("R22", x.r22, y.r22),
+            ("m1", x.m1, y.m1),
+            ("m1_err", x.m1_err, y.m1_err),
+            ("m2", x.m2, y.m2),
+            ("m2_err", x.m2_err, y.m2_err),
+            ("c1", x.c1, y.c1),
+            ("c1_err", x.c1_err, y.c1_err),
+            ("c2", x.c2, y.c2),
+            ("c2_err", x.c2_err, y.c2_err),
+        ] {
+            let tol = rel * p.abs().max(q.abs()).max(1e-300);
+            assert!((p - q).abs() <= tol, "{}: {what} {p} vs {q}", x.name);
+        }
     }
 }

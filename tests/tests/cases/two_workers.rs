@@ -11,9 +11,7 @@ async fn two_workers_complete_a_campaign_exactly_once() {
     let shape = Shape::new(8, 30);
     let co = InProc::start(serve_config(&shape, dir.path())).await;
     let rc = co.coord.shared.campaign.clone();
-    // A little work per object so that both workers get jobs.
-    let mut wc = worker_config(&co.url, 1);
-    wc.faults.delay_per_row = Duration::from_millis(1);
+    let wc = worker_config(&co.url, 1);
     let w1 = spawn_worker(wc.clone());
     let w2 = spawn_worker(wc);
     co.wait_finished(Duration::from_secs(90)).await;
@@ -105,7 +103,7 @@ async fn two_workers_complete_a_campaign_exactly_once() {
     let out = dir.path().join("out");
     let on_disk: shearfarm_coordinator::Summary =
         serde_json::from_str(&std::fs::read_to_string(summary_json(&out)).unwrap()).unwrap();
-    assert_eq!(on_disk, summary);
+    assert_summaries_close(&on_disk, &summary, 1e-14);
     assert!(out.join("summary.md").is_file());
 
     let rows = read_rows(&out);
