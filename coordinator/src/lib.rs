@@ -169,11 +169,18 @@ pub async fn serve_coordinator(
     let (reporter, health) = tonic_health::server::health_reporter();
     reporter.set_serving::<WorkerServer<Coordinator>>().await;
     reporter.set_serving::<CampaignServer<Coordinator>>().await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(shearfarm_proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .map_err(|e| CoordinatorError::Task(format!("reflection: {e}")))?;
+    // v1 and v1alpha (older grpcurl releases only speak v1alpha).
+    let reflection_builder = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(shearfarm_proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection_err =
+        |e: tonic_reflection::server::Error| CoordinatorError::Task(format!("reflection: {e}"));
+    let reflection = reflection_builder().build_v1().map_err(reflection_err)?;
+    let reflection_alpha = reflection_builder()
+        .build_v1alpha()
+        .map_err(reflection_err)?;
     let auth = auth::RequireToken::new(config.token.clone());
     let worker = WorkerServer::new(coord.clone())
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
@@ -193,6 +200,7 @@ pub async fn serve_coordinator(
     let router = builder
         .add_service(health)
         .add_service(reflection)
+        .add_service(reflection_alpha)
         .add_service(InterceptedService::new(worker, auth.clone()))
         .add_service(InterceptedService::new(campaign, auth));
 

@@ -71,6 +71,36 @@ async fn health_is_open_and_services_require_the_token() {
     }
     assert!(ok, "health reports SERVING for shearfarm.v1.Worker");
 
+    // Reflection (open, like health) lists both services, so grpcurl works without .proto files.
+    {
+        use tonic_reflection::pb::v1::{
+            ServerReflectionRequest, server_reflection_client::ServerReflectionClient,
+            server_reflection_request::MessageRequest, server_reflection_response::MessageResponse,
+        };
+        let mut refl = ServerReflectionClient::new(ch.clone());
+        let req = ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(MessageRequest::ListServices(String::new())),
+        };
+        let mut resp = refl
+            .server_reflection_info(tokio_stream::iter(vec![req]))
+            .await
+            .unwrap()
+            .into_inner();
+        let msg = resp.message().await.unwrap().unwrap();
+        let Some(MessageResponse::ListServicesResponse(list)) = msg.message_response else {
+            panic!("unexpected reflection response {msg:?}")
+        };
+        let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+        for want in [
+            "shearfarm.v1.Worker",
+            "shearfarm.v1.Campaign",
+            "grpc.health.v1.Health",
+        ] {
+            assert!(names.iter().any(|n| n == want), "{want} not in {names:?}");
+        }
+    }
+
     let mut anon = CampaignClient::new(ch.clone());
     let e = anon
         .get_progress(pb::GetProgressRequest {})
