@@ -8,14 +8,17 @@
 //!    separated from its fixed cost (start-up, final bootstrap, the 2 s linger that lets
 //!    workers hear the campaign is finished).
 //! 2. **Worker memory**: peak RSS (VmHWM) of one worker process measuring a single region of
-//!    N objects, for two N a decade apart: bounded by threads × batch size, not by N.
+//!    N objects, for two N a decade apart: the farm's buffers are bounded by threads × batch
+//!    size, not by N. Set `BENCH_MEM_STAMP=48` to fix the stamp size (otherwise the peak follows
+//!    the largest galaxy the science core draws, which grows with the sample).
 //!
-//! Written against the public entry points only, so it keeps working when the real science
-//! replaces the placeholder `measure_object`.
+//! Written against the public entry points only (`shearfarm::job::measure_object` is the
+//! science), so it follows the science core as it changes.
 //!
 //! Run: `cargo bench -p shearfarm-tests --bench farm_overhead`. Environment knobs:
 //! `BENCH_REGIONS` (8), `BENCH_OBJECTS` (200, the small size; the large is 4×),
-//! `BENCH_WORKERS` (2), `BENCH_THREADS` (threads per worker, 1), `BENCH_MEM_OBJECTS` (20000).
+//! `BENCH_WORKERS` (2), `BENCH_THREADS` (threads per worker, 1), `BENCH_MEM_OBJECTS` (20000),
+//! `BENCH_MEM_STAMP` (0: the preset's stamp rule).
 
 use rayon::prelude::*;
 use shearfarm_coordinator::local::{RunArgs, local_campaign, run_local};
@@ -95,6 +98,20 @@ fn worker_peak_rss(rt: &tokio::runtime::Runtime, objects: u32, threads: usize) -
     a.lease_ttl = 30.0;
     let (mut c, _) = local_campaign(&a).expect("campaign");
     c.realisations = 1;
+    // A fixed stamp size isolates the farm's buffers: with the preset's stamp rule the peak is
+    // set by the largest galaxy drawn (a bigger sample draws bigger stamps and FFTs).
+    if let Some(stamp) = std::env::var("BENCH_MEM_STAMP")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|&s: &usize| s > 0)
+    {
+        let mut sim = shearfarm::sim::preset(&a.preset).expect("preset");
+        sim.stamp_override = Some(stamp);
+        for v in &mut c.variants {
+            v.preset = None;
+            v.sim = Some(sim.clone());
+        }
+    }
     let text = toml::to_string(&c).unwrap();
     rt.block_on(async move {
         let mut cfg = ServeConfig::new(c, text, dir.path().join("state"));
@@ -178,7 +195,7 @@ fn main() {
             fixed
         );
         println!(
-            "overhead per row relative to the measurement: {:.1}% (meaningful once the real science replaces the placeholder)",
+            "overhead per row relative to the measurement: {:.1}% (noisy: small differences of large times)",
             100.0 * (farm_row - base_row) / base_row.max(1e-12)
         );
     }
