@@ -238,9 +238,22 @@ impl Worker {
             };
             let mut client = self.client.clone();
             let mut sd = self.shutdown.clone();
+            let call = client.lease_job(req);
+            tokio::pin!(call);
             let resp = tokio::select! {
-                r = client.lease_job(req) => r,
-                _ = sd.reached(ShutdownLevel::Drain) => return Ok(()),
+                r = &mut call => r,
+                _ = sd.reached(ShutdownLevel::Drain) => {
+                    // A grant may already be on its way: hear the answer (bounded) and give
+                    // the job back rather than leave it leased until its lease expires.
+                    let limit = self.config.drain_grace.min(self.config.lease_wait + Duration::from_secs(1));
+                    if let Ok(Ok(resp)) = tokio::time::timeout(limit, &mut call).await
+                        && let Some(grant) = resp.into_inner().grant
+                        && let Ok(key) = key_from_opt(grant.key)
+                    {
+                        self.abandon(&session, key, grant.epoch, "worker shutting down", Duration::from_secs(2)).await;
+                    }
+                    return Ok(());
+                }
             };
             match resp {
                 Ok(resp) => {
@@ -479,6 +492,19 @@ impl Worker {
                     _ = sleep_until_opt(deadline) => break JobEnd::DrainTimeout,
                     _ = sd_now.reached(ShutdownLevel::Immediate) => break JobEnd::Immediate,
                 }
+            };
+            // "Done" can race with our own upload's answer (the job was committed by this very
+            // upload, the heartbeat got there first): once every row is sent, hear the answer.
+            let end = match end {
+                JobEnd::LeaseEnded(pb::LeaseStatus::Done)
+                    if progress.rows_done() >= plan.n_rows =>
+                {
+                    match tokio::time::timeout(Duration::from_secs(5), &mut up).await {
+                        Ok(r) => JobEnd::Upload(r),
+                        Err(_) => JobEnd::LeaseEnded(pb::LeaseStatus::Done),
+                    }
+                }
+                other => other,
             };
             // Dropping the upload cancels the call and stops the computation.
             progress.cancel();

@@ -82,6 +82,7 @@ async fn sigterm_within_the_grace_finishes_the_job_and_exits_0() {
     let mut w = slow_worker(&co.url, 40, 30.0); // 0.8 s job, 30 s grace
     let client = campaign_client(&co.url, None).await;
     let held = leased_job(&client).await;
+    tokio::time::sleep(Duration::from_millis(300)).await; // the grant reached the worker
     sigterm(w.id().unwrap());
     let status = within(
         Duration::from_secs(20),
@@ -113,6 +114,7 @@ async fn a_second_sigterm_exits_at_once() {
     let mut w = slow_worker(&co.url, 100, 30.0); // 4 s job, 30 s grace
     let client = campaign_client(&co.url, None).await;
     leased_job(&client).await;
+    tokio::time::sleep(Duration::from_millis(300)).await; // the grant reached the worker
     let pid = w.id().unwrap();
     sigterm(pid);
     tokio::time::sleep(Duration::from_millis(200)).await;
