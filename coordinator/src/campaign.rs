@@ -47,6 +47,11 @@ pub struct Campaign {
     /// Objects simulated per region (per variant).
     #[serde(default = "default_objects")]
     pub objects_per_region: u32,
+    /// Object density in objects per arcmin²; when set it replaces `objects_per_region` by
+    /// `round(density × area of an nside-512 pixel)` (≈ 47.21 arcmin²; the paper's ~1900 per
+    /// pixel is ≈ 40 per arcmin²).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub density_per_arcmin2: Option<f64>,
     /// Lease and retry timing.
     #[serde(default)]
     pub lease: LeaseSettings,
@@ -158,6 +163,13 @@ fn default_seed() -> u64 {
 fn default_realisations() -> u8 {
     4
 }
+/// Area of one HEALPix nside-512 pixel in arcmin²: 4π sr / (12·512²).
+pub const NSIDE512_PIXEL_AREA_ARCMIN2: f64 = 4.0
+    * std::f64::consts::PI
+    * (180.0 * 60.0 / std::f64::consts::PI)
+    * (180.0 * 60.0 / std::f64::consts::PI)
+    / (12.0 * 512.0 * 512.0);
+
 fn default_objects() -> u32 {
     200
 }
@@ -343,7 +355,24 @@ impl Campaign {
                 format!("{} not in 1..=4", self.realisations),
             ));
         }
-        if self.objects_per_region == 0 {
+        let mut resolved_self = self.clone();
+        if let Some(d) = self.density_per_arcmin2 {
+            if !(d.is_finite() && d > 0.0) {
+                return Err(invalid(
+                    "density_per_arcmin2",
+                    format!("must be finite and > 0, got {d}"),
+                ));
+            }
+            let n = (d * NSIDE512_PIXEL_AREA_ARCMIN2).round();
+            if !(1.0..=u32::MAX as f64).contains(&n) {
+                return Err(invalid(
+                    "density_per_arcmin2",
+                    format!("gives {n} objects per region; need 1..=2^32-1"),
+                ));
+            }
+            resolved_self.objects_per_region = n as u32;
+        }
+        if resolved_self.objects_per_region == 0 {
             return Err(invalid("objects_per_region", "must be at least 1"));
         }
         let regions = match &self.regions.pixels {
@@ -425,7 +454,7 @@ impl Campaign {
             return Err(invalid("output.bootstrap_replicates", "must be at least 2"));
         }
         Ok(ResolvedCampaign {
-            campaign: self.clone(),
+            campaign: resolved_self,
             regions,
             variants,
         })
@@ -510,6 +539,8 @@ seed = {seed}
 realisations = 4
 # Objects simulated per region (per variant). The paper has ~1900 per nside-512 pixel.
 objects_per_region = {objects}
+# Or give a density instead, in objects per arcmin² (an nside-512 pixel is 47.21 arcmin²):
+# density_per_arcmin2 = 40.0
 
 [regions]
 # The `count` HEALPix nside-512 nested pixels nearest the field centre (one job per pixel and
@@ -695,6 +726,15 @@ mod tests {
         let mut c = base();
         c.objects_per_region = 0;
         assert_eq!(field_of(&c), "objects_per_region");
+        let mut c = base();
+        c.density_per_arcmin2 = Some(-1.0);
+        assert_eq!(field_of(&c), "density_per_arcmin2");
+        // A density replaces the count: 40 per arcmin² on a 47.21 arcmin² pixel is 1888.
+        let mut c = base();
+        c.density_per_arcmin2 = Some(40.0);
+        let r = c.resolve().unwrap();
+        assert_eq!(r.campaign.objects_per_region, 1888);
+        assert!((NSIDE512_PIXEL_AREA_ARCMIN2 - 47.2103).abs() < 1e-3);
         let mut c = base();
         c.preset = Some("basic-9".into());
         assert_eq!(field_of(&c), "preset");
