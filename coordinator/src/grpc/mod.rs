@@ -286,7 +286,18 @@ impl Coordinator {
         let mut finalized_at: Option<u64> = None;
         // Jobs whose rows could not be folded (logged): they must not block the summary.
         let mut unfoldable: std::collections::HashSet<JobKey> = Default::default();
-        while let Some(msg) = rx.recv().await {
+        // Ends with the server: otherwise this task (whose sender lives in the shared state)
+        // would keep the state, and the sled directory's lock, alive after `serve` returns.
+        // Commits not folded yet are durable and are folded again on the next start.
+        let mut stop = self.shared.shutting_down.subscribe();
+        loop {
+            let msg = tokio::select! {
+                m = rx.recv() => match m {
+                    Some(m) => m,
+                    None => break,
+                },
+                _ = stop.wait_for(|s| *s) => break,
+            };
             match msg {
                 AggMsg::Committed(key, path) => {
                     let shared = self.shared.clone();
