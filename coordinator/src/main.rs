@@ -15,7 +15,7 @@ use std::path::PathBuf;
     about = "shearfarm coordinator: campaigns, leases, commits, m/c aggregation"
 )]
 struct Cli {
-    /// Log as JSON lines (filter with RUST_LOG, default `info`).
+    /// Log as JSON lines (filter with RUST_LOG; default `info`, `warn` for `run`).
     #[arg(long, global = true)]
     log_json: bool,
     #[command(subcommand)]
@@ -88,9 +88,9 @@ struct CampaignArgs {
     out: PathBuf,
 }
 
-fn init_logging(json: bool) {
+fn init_logging(json: bool, default: &str) {
     let filter =
-        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| default.into());
     let b = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr);
@@ -144,7 +144,14 @@ async fn serve(a: ServeArgs) -> anyhow::Result<()> {
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    init_logging(cli.log_json);
+    // `run` draws a progress line on the terminal: keep its log quiet unless RUST_LOG says
+    // otherwise (the coordinator's full log is `RUST_LOG=info`).
+    let default_filter = if matches!(cli.cmd, Cmd::Run(_)) {
+        "warn"
+    } else {
+        "info"
+    };
+    init_logging(cli.log_json, default_filter);
     match cli.cmd {
         Cmd::Serve(a) => serve(a).await,
         Cmd::Campaign(a) => {
