@@ -103,33 +103,7 @@ thread_local! {
 }
 
 fn info(beta: f64) -> &'static MoffatInfo {
-    let key = beta.to_bits();
-    if let Some(i) = LOCAL.with(|l| l.borrow().iter().find(|(k, _)| *k == key).map(|(_, i)| *i)) {
-        return i;
-    }
-    let found = CACHE
-        .read()
-        .ok()
-        .and_then(|v| v.iter().find(|(k, _)| *k == key).map(|(_, i)| *i));
-    let i = match found {
-        Some(i) => i,
-        None => {
-            let built: &'static MoffatInfo = Box::leak(Box::new(MoffatInfo::build(beta)));
-            match CACHE.write() {
-                Ok(mut v) => {
-                    if let Some((_, i)) = v.iter().find(|(k, _)| *k == key) {
-                        *i
-                    } else {
-                        v.push((key, built));
-                        built
-                    }
-                }
-                Err(_) => built,
-            }
-        }
-    };
-    LOCAL.with(|l| l.borrow_mut().push((key, i)));
-    i
+    super::special::cached_table(&CACHE, &LOCAL, beta, || MoffatInfo::build(beta))
 }
 
 /// Unit-flux, unit-r0 Fourier transform at |k|·r0 = `k`.

@@ -215,33 +215,7 @@ pub(crate) fn info(n: f64) -> &'static SersicInfo {
     if n == 4.0 {
         return DEVAUC.get_or_init(|| Box::leak(Box::new(SersicInfo::build(4.0))));
     }
-    let key = n.to_bits();
-    if let Some(i) = LOCAL.with(|l| l.borrow().iter().find(|(k, _)| *k == key).map(|(_, i)| *i)) {
-        return i;
-    }
-    let found = OTHERS
-        .read()
-        .ok()
-        .and_then(|v| v.iter().find(|(k, _)| *k == key).map(|(_, i)| *i));
-    let i = match found {
-        Some(i) => i,
-        None => {
-            let built: &'static SersicInfo = Box::leak(Box::new(SersicInfo::build(n)));
-            match OTHERS.write() {
-                Ok(mut v) => {
-                    if let Some((_, i)) = v.iter().find(|(k, _)| *k == key) {
-                        *i
-                    } else {
-                        v.push((key, built));
-                        built
-                    }
-                }
-                Err(_) => built,
-            }
-        }
-    };
-    LOCAL.with(|l| l.borrow_mut().push((key, i)));
-    i
+    super::special::cached_table(&OTHERS, &LOCAL, n, || SersicInfo::build(n))
 }
 
 /// Unit-flux, unit-hlr Fourier transform at |k|·hlr = `k`.

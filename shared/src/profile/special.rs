@@ -284,6 +284,38 @@ impl UniformSpline {
     }
 }
 
+/// A process-wide table cache keyed by the bits of an `f64` parameter (a Sérsic index, a
+/// Moffat β), with a per-thread front so the hot path takes no lock: tables are built once,
+/// leaked (they live for the process) and shared by every thread.
+pub(crate) fn cached_table<T: Send + Sync + 'static>(
+    shared: &std::sync::RwLock<Vec<(u64, &'static T)>>,
+    local: &'static std::thread::LocalKey<std::cell::RefCell<Vec<(u64, &'static T)>>>,
+    param: f64,
+    build: impl FnOnce() -> T,
+) -> &'static T {
+    let key = param.to_bits();
+    let find = |v: &[(u64, &'static T)]| v.iter().find(|(k, _)| *k == key).map(|(_, i)| *i);
+    if let Some(i) = local.with(|l| find(&l.borrow())) {
+        return i;
+    }
+    let found = shared.read().ok().and_then(|v| find(&v));
+    let i = match found {
+        Some(i) => i,
+        None => {
+            let built: &'static T = Box::leak(Box::new(build()));
+            match shared.write() {
+                Ok(mut v) => find(&v).unwrap_or_else(|| {
+                    v.push((key, built));
+                    built
+                }),
+                Err(_) => built,
+            }
+        }
+    };
+    local.with(|l| l.borrow_mut().push((key, i)));
+    i
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
