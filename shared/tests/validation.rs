@@ -87,8 +87,8 @@ fn nonlinear_response_is_g_squared() {
 
 /// Issue 2: 64×64 stamps truncate galaxies stretched along a pixel axis and bias m1 (ngmix:
 /// −0.16 % at g = 0.02, m2 clean). The paper's rule (a multiple of 32 holding 99.5 % of the
-/// sheared object's flux) removes most of it; our default 99.99 % rule brings both components
-/// back to the g² value (0.040 ± 0.006 %) measured on 128×128 stamps.
+/// sheared object's flux) removes most of it but leaves ~5e-4; our default 99.99 % rule
+/// reproduces the 128×128 result of the same objects to 1e-4.
 #[test]
 #[ignore]
 fn stamp_truncation_and_the_stamp_rule() {
@@ -118,10 +118,18 @@ fn stamp_truncation_and_the_stamp_rule() {
     );
     // The paper's rule removes most of it (m1 within 0.1 % of g²).
     assert!((spaper.m1 - 0.04e-2).abs() < 0.1e-2, "99.5%: {spaper:?}");
-    // The default rule: both components at g² (0.040 ± 0.006 %).
+    // The default rule reproduces the untruncated (128×128) result on the same objects to
+    // 1e-4 in m, a third of the Roman requirement (3.2e-4); the 128×128 result is at g².
+    let (s128_spec, m) = noiseless("basic-0.02", Some(128));
+    let s128 = run(&s128_spec, &m, 400, 12);
+    show("128x128", &s128);
     assert!(
-        (sstrict.m1 - 0.04e-2).abs() < 0.006e-2 && (sstrict.m2 - 0.04e-2).abs() < 0.006e-2,
-        "{sstrict:?}"
+        (s128.m1 - 0.04e-2).abs() < 0.006e-2 && (s128.m2 - 0.04e-2).abs() < 0.006e-2,
+        "128x128: {s128:?}"
+    );
+    assert!(
+        (sstrict.m1 - s128.m1).abs() < 1e-4 && (sstrict.m2 - s128.m2).abs() < 1e-4,
+        "99.99%: {sstrict:?}"
     );
 }
 
