@@ -216,6 +216,25 @@ impl StateCounts {
     }
 }
 
+/// `epoch` is the job's current lease epoch (0 is never valid) and `worker` holds it.
+fn check_holder(e: &Entry, key: JobKey, worker: &str, epoch: u64) -> Result<(), BookError> {
+    if epoch == 0 || epoch != e.rec.epoch {
+        return Err(BookError::StaleEpoch {
+            key,
+            epoch,
+            current: e.rec.epoch,
+        });
+    }
+    if e.rec.worker.as_deref() != Some(worker) {
+        return Err(BookError::NotHolder {
+            key,
+            epoch,
+            worker: worker.to_owned(),
+        });
+    }
+    Ok(())
+}
+
 #[derive(Clone, Debug)]
 struct Entry {
     rec: JobRecord,
@@ -347,21 +366,7 @@ impl JobBook {
                 state: e.rec.state,
             });
         }
-        if epoch == 0 || epoch != e.rec.epoch {
-            return Err(BookError::StaleEpoch {
-                key,
-                epoch,
-                current: e.rec.epoch,
-            });
-        }
-        if e.rec.worker.as_deref() != Some(worker) {
-            return Err(BookError::NotHolder {
-                key,
-                epoch,
-                worker: worker.to_owned(),
-            });
-        }
-        Ok(())
+        check_holder(e, key, worker, epoch)
     }
 
     /// Extends a held lease to `now + ttl`.
@@ -521,20 +526,7 @@ impl JobBook {
             }
             JobState::Pending | JobState::Leased => {}
         }
-        if epoch == 0 || epoch != e.rec.epoch {
-            return Err(BookError::StaleEpoch {
-                key,
-                epoch,
-                current: e.rec.epoch,
-            });
-        }
-        if e.rec.worker.as_deref() != Some(worker) {
-            return Err(BookError::NotHolder {
-                key,
-                epoch,
-                worker: worker.to_owned(),
-            });
-        }
+        check_holder(e, key, worker, epoch)?;
         if e.uploading.is_some() || e.committing {
             return Err(BookError::UploadInProgress { key });
         }
