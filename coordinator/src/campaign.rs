@@ -144,6 +144,12 @@ pub struct OutputSettings {
     /// Replicates of the Poisson bootstrap behind the live error shown in progress (cost
     /// O(replicates) per row; 0 = point estimate only).
     pub live_replicates: usize,
+    /// Estimator of the final summary: `auto` (exact up to `exact_max_objects` objects per
+    /// variant, Poisson bootstrap above), `exact` or `poisson`.
+    pub final_estimator: crate::aggregate::FinalEstimator,
+    /// Objects per variant up to which `auto` uses the exact paired bootstrap (its memory,
+    /// about 220 bytes per object, is held while the final summary is computed).
+    pub exact_max_objects: u64,
 }
 
 impl Default for OutputSettings {
@@ -153,6 +159,8 @@ impl Default for OutputSettings {
             bootstrap_replicates: 200,
             bootstrap_seed: None,
             live_replicates: 50,
+            final_estimator: crate::aggregate::FinalEstimator::Auto,
+            exact_max_objects: 10_000_000,
         }
     }
 }

@@ -344,33 +344,52 @@ impl Coordinator {
         }
     }
 
-    /// Full bootstrap, `summary.json` + `summary.md`, then marks the campaign finished.
+    /// Final estimate from the committed row files (see [`aggregate::final_estimates`]),
+    /// `summary.json` + `summary.md`, then marks the campaign finished.
     async fn finalize(&self, counts: StateCounts) -> Result<()> {
-        let c = &self.shared.campaign.campaign;
-        let (n, seed) = (c.output.bootstrap_replicates, c.bootstrap_seed());
-        let snapshot = lock(&self.shared.agg).snapshot();
+        let rc = &self.shared.campaign;
+        let c = &rc.campaign;
+        let fs = aggregate::FinalSettings {
+            replicates: c.output.bootstrap_replicates,
+            seed: c.bootstrap_seed(),
+            estimator: c.output.final_estimator,
+            exact_max_objects: c.output.exact_max_objects,
+            objects_per_variant: rc.regions.len() as u64 * rc.campaign.objects_per_region as u64,
+        };
+        let keys: Vec<JobKey> = lock(&self.shared.book)
+            .records()
+            .filter(|r| r.state == crate::book::JobState::Done)
+            .map(|r| JobKey {
+                region: r.region,
+                realisation: r.realisation,
+            })
+            .collect();
+        let names = lock(&self.shared.agg).names();
         tracing::info!(
-            replicates = n,
-            "campaign settled: running the final bootstrap"
+            replicates = fs.replicates,
+            jobs = keys.len(),
+            "campaign settled: computing the final estimate from the row files"
         );
-        let ests = tokio::task::spawn_blocking(move || {
-            let e = aggregate::estimate_all(&snapshot, n, seed);
-            (snapshot, e)
+        let (variants, rows_dir) = (rc.variants.clone(), self.shared.rows_dir.clone());
+        let report = tokio::task::spawn_blocking(move || {
+            aggregate::final_estimates(&variants, &rows_dir, &keys, fs)
         })
         .await
         .map_err(|e| CoordinatorError::Task(e.to_string()))?;
+        for (key, e) in &report.unreadable {
+            tracing::error!(job = %key, cause = %e, "row file skipped in the final estimate");
+        }
         let jobs = (counts.total(), counts.done, counts.failed);
         let summary = Summary {
             campaign: c.name.clone(),
             seed: c.seed,
-            bootstrap_replicates: n,
-            bootstrap_seed: seed,
+            bootstrap_replicates: fs.replicates,
+            bootstrap_seed: fs.seed,
             is_final: counts.cancelled == 0,
-            variants: ests
-                .0
+            variants: names
                 .iter()
-                .zip(&ests.1)
-                .map(|(v, e)| VariantReport::new(&v.name, v.shear, e.as_ref(), jobs))
+                .zip(&report.estimates)
+                .map(|((name, shear), (e, _))| VariantReport::new(name, *shear, e.as_ref(), jobs))
                 .collect(),
         };
         let dir = self.shared.out_dir.clone();
