@@ -8,7 +8,9 @@
 //!    over 8 HTTP/2 connections; reports lease round trips/s.
 //!
 //! Environment: `INGEST_JOBS` (default 64), `INGEST_OBJECTS` (rows per job, default 5000),
-//! `INGEST_UPLOADERS` (4), `LEASE_WORKERS` (500), `LEASE_SECONDS` (5).
+//! `INGEST_UPLOADERS` (4), `INGEST_FINAL` (final estimator: auto, exact or poisson; default
+//! poisson, so the RSS after shows the serving memory alone), `LEASE_WORKERS` (500),
+//! `LEASE_SECONDS` (5).
 
 use shearfarm::row::ShapeRow;
 use shearfarm_coordinator::{Campaign, ServeConfig, StoreKind};
@@ -93,8 +95,9 @@ async fn ingest() {
     let uploaders = env("INGEST_UPLOADERS", 4);
     let regions = jobs.div_ceil(4);
     let dir = tempfile::tempdir().unwrap();
+    let fin = std::env::var("INGEST_FINAL").unwrap_or_else(|_| "poisson".into());
     let toml = format!(
-        "name = \"bench\"\npreset = \"basic-0.02\"\nobjects_per_region = {objects}\n[regions]\ncount = {regions}\n[output]\nlive_replicates = 50\n"
+        "name = \"bench\"\npreset = \"basic-0.02\"\nobjects_per_region = {objects}\n[regions]\ncount = {regions}\n[output]\nlive_replicates = 50\nfinal_estimator = \"{fin}\"\n"
     );
     let (addr, stop, h) = start(toml, dir.path()).await;
     let rss0 = rss_mib();
