@@ -36,6 +36,37 @@ pub enum Error {
     /// A fit failed in a way that is not a flag on the result.
     #[error("fit: {0}")]
     Fit(String),
+    /// A data file (MEDS, FITS catalog) cannot be read or written; names the file and, when
+    /// known, the HDU (extension name) and the zero-offset row (object index or table row).
+    #[error("{}", file_message(path, hdu.as_deref(), *row, message))]
+    File {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Extension name, e.g. `object_data` or `image_cutouts`.
+        hdu: Option<String>,
+        /// Zero-offset row of the table (for cutout HDUs: the object index).
+        row: Option<u64>,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+fn file_message(
+    path: &std::path::Path,
+    hdu: Option<&str>,
+    row: Option<u64>,
+    message: &str,
+) -> String {
+    let mut s = path.display().to_string();
+    if let Some(h) = hdu {
+        s.push_str(&format!(", HDU `{h}`"));
+    }
+    if let Some(r) = row {
+        s.push_str(&format!(", row {r}"));
+    }
+    s.push_str(": ");
+    s.push_str(message);
+    s
 }
 
 /// `Result` with the crate's [`Error`](enum@Error).

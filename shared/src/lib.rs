@@ -37,6 +37,7 @@ pub mod image;
 pub mod jacobian;
 pub mod job;
 pub mod measure;
+pub mod meds;
 pub mod metacal;
 pub mod observation;
 pub mod profile;

@@ -1,0 +1,351 @@
+//! MEDS reader and writer.
+//!
+//! Reference data: `shared/tests/data/meds/*` written by `scripts/make_meds.py` (GalSim stamps,
+//! Python `fitsio` files following the MEDS spec) with the sidecar `meds.json` of what it
+//! wrote. Pixel values are compared exactly (float32 → float64 is exact), pixel sums to
+//! 1e-12 relative (summation order), Jacobians and centres exactly.
+
+use serde_json::Value;
+use shearfarm::jacobian::Jacobian;
+use shearfarm::meds::{
+    CutoutIn, CutoutKind, MedsFile, MedsObjectIn, MedsVariant, PsfSource, PsfWeight, ReadOptions,
+    WriteOptions, flags, write_meds,
+};
+use shearfarm::{Image, Observation, PsfObs, SfRng};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+fn data(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/meds")
+        .join(name)
+}
+
+fn sidecar() -> Value {
+    let s = std::fs::read_to_string(data("meds.json")).unwrap();
+    serde_json::from_str(&s).unwrap()
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("shearfarm-meds-test-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d.join(name)
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap()
+}
+
+/// Equal to 4 ulp: serde_json's float parsing is not always correctly rounded.
+fn same(a: f64, b: f64) -> bool {
+    a == b || (a - b).abs() <= 4.0 * f64::EPSILON * b.abs()
+}
+
+fn same_jac(a: &Jacobian, b: &Jacobian) -> bool {
+    same(a.row0, b.row0)
+        && same(a.col0, b.col0)
+        && same(a.dvdrow, b.dvdrow)
+        && same(a.dvdcol, b.dvdcol)
+        && same(a.dudrow, b.dudrow)
+        && same(a.dudcol, b.dudcol)
+}
+
+fn close(a: f64, b: f64, rel: f64) -> bool {
+    (a - b).abs() <= rel * b.abs().max(1.0)
+}
+
+/// Checks every object and cutout of `m` against the sidecar entry `side`.
+fn check_against_sidecar(m: &MedsFile, side: &Value, zero_offset_shift: f64) {
+    let objs = side["objects"].as_array().unwrap();
+    assert_eq!(m.n_objects(), objs.len());
+    for (i, o) in objs.iter().enumerate() {
+        assert_eq!(m.id(i), o["id"].as_i64().unwrap(), "id of object {i}");
+        assert_eq!(m.ncutout(i), o["ncutout"].as_u64().unwrap() as usize);
+        assert_eq!(m.box_size(i), o["box_size"].as_u64().unwrap() as usize);
+        for c in o["cutouts"].as_array().unwrap() {
+            let j = c["icut"].as_u64().unwrap() as usize;
+            let info = m.cutout_info(i, j).unwrap();
+            let want = Jacobian::new(
+                f(&c["cutout_row"]),
+                f(&c["cutout_col"]),
+                f(&c["dvdrow"]),
+                f(&c["dvdcol"]),
+                f(&c["dudrow"]),
+                f(&c["dudcol"]),
+            );
+            assert!(
+                same_jac(&info.jacobian, &want),
+                "Jacobian of object {i} cutout {j}"
+            );
+            assert_eq!(info.file_id, c["file_id"].as_i64().unwrap());
+            assert_eq!(info.start_row, c["start_row"].as_i64().unwrap());
+            assert!(same(info.orig_row, f(&c["orig_row"]) - zero_offset_shift));
+            assert!(same(info.orig_col, f(&c["orig_col"]) - zero_offset_shift));
+            assert_eq!(
+                info.orig_start_row,
+                c["orig_start_row"].as_i64().unwrap() - zero_offset_shift as i64
+            );
+            let img = m.read_cutout(i, j, CutoutKind::Image).unwrap();
+            assert!(
+                close(img.sum(), f(&c["image_sum"]), 1e-12),
+                "image sum {i} {j}"
+            );
+            for p in c["image_pixels"].as_array().unwrap() {
+                let (r, cc) = (
+                    p[0].as_u64().unwrap() as usize,
+                    p[1].as_u64().unwrap() as usize,
+                );
+                assert!(
+                    same(img.get(r, cc), f(&p[2])),
+                    "pixel ({r}, {cc}) of {i} {j}"
+                );
+            }
+            let w = m.read_cutout(i, j, CutoutKind::Weight).unwrap();
+            assert!(close(w.sum(), f(&c["weight_sum"]), 1e-12));
+            assert_eq!(w.get(0, 0), f(&c["weight_00"]));
+            if m.has_cutouts(CutoutKind::Noise) {
+                let n = m.read_cutout(i, j, CutoutKind::Noise).unwrap();
+                assert!(close(n.sum(), f(&c["noise_sum"]), 1e-12));
+                let s = m.read_cutout(i, j, CutoutKind::Seg).unwrap();
+                assert_eq!(s.sum(), f(&c["seg_sum"]));
+                let b = m.read_cutout(i, j, CutoutKind::Bmask).unwrap();
+                assert_eq!(b.sum(), f(&c["bmask_sum"]));
+            }
+            if m.has_psf() {
+                let shape = c["psf_shape"].as_array().unwrap();
+                let shape = (
+                    shape[0].as_u64().unwrap() as usize,
+                    shape[1].as_u64().unwrap() as usize,
+                );
+                assert_eq!(info.psf_shape, Some(shape));
+                let (pr, pc) = info.psf_center.unwrap();
+                assert!(same(pr, f(&c["psf_cutout_row"])) && same(pc, f(&c["psf_cutout_col"])));
+            }
+            // The Jacobian convention against GalSim: sky offset of (Δrow, Δcol) = (2, 3).
+            let (v, u) = info
+                .jacobian
+                .vu(info.jacobian.row0 + 2.0, info.jacobian.col0 + 3.0);
+            let uv = c["uv_at_offset"].as_array().unwrap();
+            if info.jacobian.det() != 0.0 {
+                assert!((u - f(&uv[0])).abs() < 1e-12 && (v - f(&uv[1])).abs() < 1e-12);
+            }
+        }
+    }
+}
+
+#[test]
+fn standard_file_matches_what_the_script_wrote_fits_gz_fz() {
+    let side = sidecar();
+    for name in ["standard.fits", "standard.fits.gz", "standard.fits.fz"] {
+        let m = MedsFile::open(&data(name)).unwrap();
+        assert_eq!(m.variant(), MedsVariant::Standard, "{name}");
+        assert_eq!(m.max_cutouts(), 3);
+        assert_eq!(m.metadata().get_f64("magzp_ref"), Some(30.0));
+        assert_eq!(m.metadata().get_str("medsconf"), Some("shearfarm-test"));
+        let ii = m.image_info();
+        assert_eq!(ii.len(), 3);
+        assert_eq!(ii[1].image_path, "se_01.fits");
+        assert_eq!(ii[2].image_id, 502);
+        assert_eq!(ii[2].magzp, 29.8f32 as f64);
+        assert_eq!(ii[0].position_offset, 1.0);
+        check_against_sidecar(&m, &side["standard"], 0.0);
+    }
+}
+
+#[test]
+fn read_object_builds_observations_with_psf_and_noise() {
+    let side = sidecar();
+    let m = MedsFile::open(&data("standard.fits.fz")).unwrap();
+    for (i, o) in side["standard"]["objects"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .enumerate()
+    {
+        let obj = m.read_object(i, &ReadOptions::default()).unwrap();
+        let nc = o["ncutout"].as_u64().unwrap() as usize;
+        assert_eq!(obj.flags, 0);
+        assert_eq!(obj.id, o["id"].as_i64().unwrap());
+        assert_eq!(obj.obs.len(), nc - 1, "coadd skipped");
+        for (k, ob) in obj.obs.iter().enumerate() {
+            let c = &o["cutouts"][k + 1];
+            assert_eq!(obj.cutouts[k].icut, k + 1);
+            assert_eq!(obj.cutouts[k].obs_index, Some(k));
+            assert!(same(ob.jacobian.row0, f(&c["cutout_row"])));
+            assert!(same(ob.jacobian.dudrow, f(&c["dudrow"])));
+            assert!(close(ob.image.sum(), f(&c["image_sum"]), 1e-12));
+            assert!(close(
+                ob.noise.as_ref().unwrap().sum(),
+                f(&c["noise_sum"]),
+                1e-12
+            ));
+            assert_eq!(
+                ob.bmask
+                    .as_ref()
+                    .unwrap()
+                    .iter()
+                    .map(|&b| b as i64)
+                    .sum::<i64>(),
+                c["bmask_sum"].as_i64().unwrap()
+            );
+            let p = &ob.psf;
+            let shape = c["psf_shape"].as_array().unwrap();
+            assert_eq!(
+                p.image.shape(),
+                (
+                    shape[0].as_u64().unwrap() as usize,
+                    shape[1].as_u64().unwrap() as usize
+                )
+            );
+            assert!(close(p.image.sum(), f(&c["psf_sum"]), 1e-12));
+            let (nr, nc) = p.image.shape();
+            assert!(same(p.image.get(nr / 2, nc / 2), f(&c["psf_center_value"])));
+            // PSF Jacobian: the cutout's derivatives about psf_cutout_row/col (ngmix).
+            assert_eq!(
+                p.jacobian,
+                ob.jacobian
+                    .with_center(f(&c["psf_cutout_row"]), f(&c["psf_cutout_col"]))
+            );
+            assert_eq!(p.weight.get(0, 0), 1.0);
+        }
+        let with_coadd = ReadOptions {
+            use_coadd: true,
+            use_noise: false,
+            psf_weight: PsfWeight::NgmixMaxOver1000,
+            ..ReadOptions::default()
+        };
+        let all = m.read_object(i, &with_coadd).unwrap();
+        assert_eq!(all.obs.len(), nc);
+        assert!(all.obs[0].noise.is_none());
+        let s = all.obs[0].psf.image.max() / 1000.0;
+        assert_eq!(all.obs[0].psf.weight.get(1, 1), 1.0 / (s * s));
+    }
+}
+
+#[test]
+fn psf_box_size_layout() {
+    let side = sidecar();
+    let m = MedsFile::open(&data("psfbox.fits")).unwrap();
+    check_against_sidecar(&m, &side["psfbox"], 0.0);
+    let obj = m.read_object(1, &ReadOptions::default()).unwrap();
+    assert_eq!(obj.flags, 0);
+    assert_eq!(obj.obs.len(), 2);
+    assert_eq!(obj.obs[0].psf.image.shape(), (13, 13));
+    assert_eq!(
+        (obj.obs[0].psf.jacobian.row0, obj.obs[0].psf.jacobian.col0),
+        (6.0, 6.0)
+    );
+}
+
+#[test]
+fn roman_imsim_variant() {
+    let side = sidecar();
+    let s = &side["roman"];
+    let m = MedsFile::open(&data("roman.fits")).unwrap();
+    assert_eq!(m.variant(), MedsVariant::RomanImsim);
+    assert!(!m.has_psf());
+    assert_eq!(m.number(1), Some(4343));
+    assert_eq!(m.image_info()[0].image_path, "generated_by_galsim");
+    // orig_* are 1-offset in the file: the reader reports zero-offset values.
+    check_against_sidecar(&m, s, 1.0);
+    // Without a PSF source every cutout is flagged.
+    let obj = m.read_object(0, &ReadOptions::default()).unwrap();
+    assert!(obj.obs.is_empty());
+    assert_eq!(obj.flags, flags::PSF_MISSING | flags::NO_CUTOUTS);
+    // With a model, called with the cutout's sca; the coadd slot is never used.
+    let seen = Arc::new(Mutex::new(Vec::new()));
+    let seen2 = seen.clone();
+    let model = move |c: &shearfarm::meds::CutoutInfo| {
+        seen2.lock().unwrap().push((c.sca, c.dither));
+        let img = Image::from_fn(9, 9, |r, q| {
+            (-((r as f64 - 4.0).powi(2) + (q as f64 - 4.0).powi(2)) / 4.0).exp()
+        });
+        Ok(PsfObs::new(img, 1.0, c.jacobian.with_center(4.0, 4.0)))
+    };
+    let opts = ReadOptions {
+        use_coadd: true,
+        psf: PsfSource::Model(Arc::new(model)),
+        ..ReadOptions::default()
+    };
+    for i in 0..2 {
+        let obj = m.read_object(i, &opts).unwrap();
+        assert_eq!(obj.flags, 0);
+        assert_eq!(obj.obs.len(), 2);
+        let c = &s["objects"][i]["cutouts"][1];
+        assert!(same(
+            obj.obs[0].image.get(0, 0),
+            f(&c["image_pixels"][0][2])
+        ));
+    }
+    let want: Vec<_> = (0..2)
+        .flat_map(|i| (1..3).map(move |j| (i, j)))
+        .map(|(i, j)| (s["sca"][i][j].as_i64(), s["dither"][i][j].as_i64()))
+        .collect();
+    assert_eq!(*seen.lock().unwrap(), want);
+}
+
+#[test]
+fn bad_cutouts_are_flags() {
+    let m = MedsFile::open(&data("bad.fits")).unwrap();
+    let o = ReadOptions::default();
+    let r0 = m.read_object(0, &o).unwrap();
+    assert_eq!(r0.cutouts[0].flags, flags::NONFINITE_PIXELS);
+    assert_eq!(r0.obs.len(), 1);
+    assert_eq!(r0.flags, flags::NONFINITE_PIXELS);
+    let r1 = m.read_object(1, &o).unwrap();
+    assert_eq!(r1.cutouts[1].flags, flags::ZERO_WEIGHT);
+    assert_eq!(r1.obs.len(), 1);
+    let r2 = m.read_object(2, &o).unwrap();
+    assert_eq!(m.ncutout(2), 0);
+    assert!(r2.obs.is_empty() && r2.cutouts.is_empty());
+    assert_eq!(r2.flags, flags::NO_CUTOUTS);
+    let r3 = m.read_object(3, &o).unwrap();
+    assert_eq!(r3.cutouts[1].flags, flags::PSF_SIZE_MISMATCH);
+    assert_eq!(r3.obs.len(), 1);
+    // Out of range: an error naming file, HDU and row.
+    let e = m.read_object(9, &o).unwrap_err().to_string();
+    assert!(
+        e.contains("bad.fits") && e.contains("object_data") && e.contains("row 9"),
+        "{e}"
+    );
+    let e = m
+        .read_cutout(2, 5, CutoutKind::Image)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("row 2"), "{e}");
+}
+
+#[test]
+fn missing_hdus_wrong_dtypes_and_non_fits_are_errors() {
+    let m = MedsFile::open(&data("noweight.fits")).unwrap();
+    assert!(m.read_cutout(0, 1, CutoutKind::Image).is_ok());
+    let e = m
+        .read_object(0, &ReadOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("noweight.fits") && e.contains("weight_cutouts") && e.contains("row 0"),
+        "{e}"
+    );
+    assert!(
+        m.read_cutout(0, 1, CutoutKind::Seg)
+            .unwrap_err()
+            .to_string()
+            .contains("seg_cutouts")
+    );
+
+    let e = MedsFile::open(&data("stringid.fits"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("stringid.fits") && e.contains("object_data") && e.contains("`id`"),
+        "{e}"
+    );
+
+    let e = MedsFile::open(&data("meds.json")).unwrap_err().to_string();
+    assert!(e.contains("meds.json"), "{e}");
+    let e = MedsFile::open(&data("does-not-exist.fits"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("does-not-exist.fits"), "{e}");
+}
