@@ -26,10 +26,12 @@ fn sidecar() -> Value {
     serde_json::from_str(&s).unwrap()
 }
 
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("shearfarm-meds-test-{}", std::process::id()));
+/// A fresh scratch directory per test (removed by the test when it passes).
+fn scratch_dir(test: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("shearfarm-meds-{}-{test}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    d.join(name)
+    d
 }
 
 fn f(v: &Value) -> f64 {
@@ -348,4 +350,273 @@ fn missing_hdus_wrong_dtypes_and_non_fits_are_errors() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("does-not-exist.fits"), "{e}");
+}
+
+fn random_image(rng: &mut SfRng, nr: usize, nc: usize, scale: f64) -> Image {
+    Image::from_fn(nr, nc, |_, _| scale * rng.normal())
+}
+
+/// Objects with random pixels, masks, noise, non-square PSFs and distinct Jacobians.
+fn random_objects(rng: &mut SfRng) -> Vec<MedsObjectIn> {
+    (0..4)
+        .map(|i| {
+            let b = 8 + 2 * i;
+            let ncut = 1 + i % 3;
+            let cutouts = (0..ncut)
+                .map(|j| {
+                    let jac = Jacobian::new(
+                        rng.uniform_range(3.0, 5.0),
+                        rng.uniform_range(3.0, 5.0),
+                        0.11 + 0.01 * rng.normal(),
+                        0.01 * rng.normal(),
+                        0.01 * rng.normal(),
+                        -0.11 + 0.01 * rng.normal(),
+                    );
+                    let (pr, pc) = (5 + j, 7);
+                    let psf = PsfObs::new(
+                        Image::from_fn(pr, pc, |_, _| rng.uniform()),
+                        1.0,
+                        jac.with_center(rng.uniform_range(1.0, 3.0), 3.0),
+                    );
+                    CutoutIn {
+                        image: random_image(rng, b, b, 10.0),
+                        weight: Image::from_fn(b, b, |_, _| rng.uniform()),
+                        noise: (i != 1).then(|| random_image(rng, b, b, 1.0)),
+                        bmask: Some((0..b * b).map(|_| rng.next_u64() as u32).collect()),
+                        seg: (i == 2).then(|| (0..b * b).map(|k| k as i32 - 7).collect()),
+                        jacobian: jac,
+                        psf: Some(psf),
+                        file_id: j as i64,
+                        orig_start: (100 * i as i64, 7 * j as i64),
+                    }
+                })
+                .collect();
+            MedsObjectIn {
+                id: 10 * i as i64 + 3,
+                ra: 1.5 + i as f64,
+                dec: -0.5 * i as f64,
+                cutouts,
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn writer_round_trip_is_exact_plain_and_compressed() {
+    let mut rng = SfRng::from_seed(5);
+    let objs = random_objects(&mut rng);
+    let dir = scratch_dir("round-trip");
+    for compress in [false, true] {
+        let path = dir.join(if compress { "rt.fits.fz" } else { "rt.fits" });
+        let mut opts = WriteOptions {
+            compress,
+            ..WriteOptions::default()
+        };
+        opts.metadata
+            .values
+            .insert("magzp_ref".into(), shearfarm::meds::MetaValue::Float(30.0));
+        write_meds(&path, &objs, &opts).unwrap();
+        let m = MedsFile::open(&path).unwrap();
+        assert_eq!(m.n_objects(), objs.len());
+        assert_eq!(m.metadata().get_f64("magzp_ref"), Some(30.0));
+        assert_eq!(m.metadata().get_str("meds_fmt_version"), Some("0.9.1"));
+        assert_eq!(m.image_info().len(), 3);
+        let all = ReadOptions {
+            use_coadd: true,
+            ..ReadOptions::default()
+        };
+        for (i, o) in objs.iter().enumerate() {
+            assert_eq!(m.id(i), o.id);
+            assert_eq!(m.ra_dec(i), Some((o.ra, o.dec)));
+            assert_eq!(m.ncutout(i), o.cutouts.len());
+            let r = m.read_object(i, &all).unwrap();
+            assert_eq!(r.flags, 0);
+            for (j, (c, ob)) in o.cutouts.iter().zip(&r.obs).enumerate() {
+                assert_eq!(ob.image, c.image);
+                assert_eq!(ob.weight, c.weight);
+                assert_eq!(ob.jacobian, c.jacobian);
+                assert_eq!(ob.bmask, c.bmask);
+                assert_eq!(ob.psf, *c.psf.as_ref().unwrap());
+                let info = &r.cutouts[j];
+                assert_eq!(info.file_id, c.file_id);
+                assert_eq!((info.orig_start_row, info.orig_start_col), c.orig_start);
+                assert_eq!(info.orig_row, c.orig_start.0 as f64 + c.jacobian.row0);
+                // Noise is written when any cutout has it: zeros where this one had none.
+                let zeros = Image::zeros(c.image.nrow(), c.image.ncol());
+                assert_eq!(
+                    ob.noise.as_ref().unwrap(),
+                    c.noise.as_ref().unwrap_or(&zeros)
+                );
+                let seg = m.read_cutout(i, j, CutoutKind::Seg).unwrap();
+                let want: Vec<f64> = c.seg.as_ref().map_or(vec![0.0; seg.data().len()], |s| {
+                    s.iter().map(|&x| x as f64).collect()
+                });
+                assert_eq!(seg.data(), &want[..]);
+            }
+        }
+        // Float32 output rounds pixels to f32 (and nothing else).
+        let p32 = dir.join("rt32.fits");
+        write_meds(
+            &p32,
+            &objs,
+            &WriteOptions {
+                float64: false,
+                ..WriteOptions::default()
+            },
+        )
+        .unwrap();
+        let r = MedsFile::open(&p32).unwrap().read_object(0, &all).unwrap();
+        let want: Vec<f64> = objs[0].cutouts[0]
+            .image
+            .data()
+            .iter()
+            .map(|&x| x as f32 as f64)
+            .collect();
+        assert_eq!(r.obs[0].image.data(), &want[..]);
+        assert_eq!(r.obs[0].jacobian, objs[0].cutouts[0].jacobian);
+    }
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn writer_rejects_bad_input_and_leaves_no_file() {
+    let mut rng = SfRng::from_seed(6);
+    let mut objs = random_objects(&mut rng);
+    objs[2].cutouts[1].image = Image::zeros(3, 4);
+    let dir = scratch_dir("rejected");
+    let path = dir.join("rejected.fits");
+    let e = write_meds(&path, &objs, &WriteOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("rejected.fits") && e.contains("object_data") && e.contains("row 2"),
+        "{e}"
+    );
+    assert!(!path.exists());
+    assert_eq!(
+        std::fs::read_dir(&dir).unwrap().count(),
+        0,
+        "no temporary file left"
+    );
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// The measurement of objects read from a file written by `write_meds` equals the in-process
+/// measurement of the same rendered objects, bit for bit (same pixels, same RNG key).
+#[test]
+fn measurement_from_written_file_equals_in_process() {
+    use shearfarm::MultiBandObsList;
+    use shearfarm::measure::{MeasureConfig, measure_object};
+    use shearfarm::rng::Purpose;
+    let spec = shearfarm::sim::SimSpec::default();
+    let (seed, region, real) = (77u64, 1234u64, 2u8);
+    let rendered: Vec<Observation> = (0..3)
+        .map(|k| {
+            shearfarm::job::render_object(&spec, seed, region, real, k)
+                .unwrap()
+                .0
+        })
+        .collect();
+    let objs: Vec<MedsObjectIn> = rendered
+        .iter()
+        .enumerate()
+        .map(|(k, o)| MedsObjectIn::from_epochs(k as i64, 0.0, 0.0, std::slice::from_ref(o)))
+        .collect();
+    let dir = scratch_dir("rendered");
+    let path = dir.join("rendered.fits");
+    write_meds(&path, &objs, &WriteOptions::default()).unwrap();
+    let m = MedsFile::open(&path).unwrap();
+    let cfg = MeasureConfig::default();
+    for (k, o) in rendered.iter().enumerate() {
+        let read = m.read_object(k, &ReadOptions::default()).unwrap();
+        assert_eq!(read.flags, 0);
+        assert_eq!(read.obs.len(), 1);
+        assert_eq!(read.obs[0], *o, "observation {k} round trip");
+        let key = [region, k as u64, 0];
+        let mut r1 = SfRng::for_key(seed, Purpose::MetacalNoise, &key);
+        let mut r2 = SfRng::for_key(seed, Purpose::MetacalNoise, &key);
+        let a = measure_object(&MultiBandObsList::single(o.clone()), &cfg, &mut r1);
+        let b = measure_object(
+            &MultiBandObsList {
+                bands: vec![read.obs],
+            },
+            &cfg,
+            &mut r2,
+        );
+        assert_eq!(format!("{a:?}"), format!("{b:?}"), "object {k}");
+        assert_eq!(a[0].flags, 0, "the measurement itself succeeded");
+    }
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// Damaged copies of the small test files (random truncations and byte flips, seeded) are
+/// opened and fully read: errors are fine, panics are not.
+#[test]
+fn fuzzed_files_never_panic() {
+    let mut rng = SfRng::from_seed(2026);
+    let sources: Vec<Vec<u8>> = [
+        "standard.fits",
+        "standard.fits.fz",
+        "standard.fits.gz",
+        "roman.fits",
+    ]
+    .iter()
+    .map(|n| std::fs::read(data(n)).unwrap())
+    .collect();
+    let dir = scratch_dir("fuzz");
+    let path = dir.join("fuzz.fits");
+    let opts = [
+        ReadOptions::default(),
+        ReadOptions {
+            use_coadd: true,
+            ..ReadOptions::default()
+        },
+    ];
+    let (mut opened, mut failed_open) = (0, 0);
+    for trial in 0..200 {
+        let src = &sources[trial % sources.len()];
+        let mut bytes = src.clone();
+        if rng.uniform() < 0.4 {
+            bytes.truncate(rng.below(src.len() as u64) as usize);
+        } else {
+            for _ in 0..1 + rng.below(16) {
+                let at = rng.below(bytes.len() as u64) as usize;
+                bytes[at] = rng.next_u64() as u8;
+            }
+        }
+        std::fs::write(&path, &bytes).unwrap();
+        let result =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                match MedsFile::open(&path) {
+                    Ok(m) => {
+                        for i in 0..m.n_objects().min(50) {
+                            for o in &opts {
+                                let _ = m.read_object(i, o);
+                            }
+                            for j in 0..m.max_cutouts().min(8) {
+                                for k in CutoutKind::ALL {
+                                    let _ = m.read_cutout(i, j, k);
+                                }
+                            }
+                        }
+                        true
+                    }
+                    Err(e) => {
+                        assert!(e.to_string().contains("fuzz.fits"), "{e}");
+                        false
+                    }
+                }
+            }));
+        match result {
+            Ok(true) => opened += 1,
+            Ok(false) => failed_open += 1,
+            Err(_) => panic!("trial {trial} panicked"),
+        }
+    }
+    // Both outcomes occur, so the damage reached the reader (the test cannot pass vacuously).
+    assert!(
+        opened > 10 && failed_open > 10,
+        "opened {opened}, failed {failed_open}"
+    );
+    std::fs::remove_dir_all(dir).unwrap();
 }
