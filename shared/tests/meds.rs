@@ -576,8 +576,18 @@ fn fuzzed_files_never_panic() {
     for trial in 0..200 {
         let src = &sources[trial % sources.len()];
         let mut bytes = src.clone();
-        if rng.uniform() < 0.4 {
+        let u = rng.uniform();
+        if u < 0.3 {
             bytes.truncate(rng.below(src.len() as u64) as usize);
+        } else if u < 0.6 {
+            // Plausible but wrong header values: change digits in the first header blocks
+            // (NAXISn, TFORMn, repeats, PCOUNT...).
+            let head = bytes.len().min(8 * 2880);
+            let digits: Vec<usize> = (0..head).filter(|&k| bytes[k].is_ascii_digit()).collect();
+            for _ in 0..1 + rng.below(3) {
+                let at = digits[rng.below(digits.len() as u64) as usize];
+                bytes[at] = b'0' + rng.below(10) as u8;
+            }
         } else {
             for _ in 0..1 + rng.below(16) {
                 let at = rng.below(bytes.len() as u64) as usize;
@@ -619,4 +629,34 @@ fn fuzzed_files_never_panic() {
         "opened {opened}, failed {failed_open}"
     );
     std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// `MedsFile` is `Send + Sync`: concurrent reads from threads give the sequential results.
+#[test]
+fn concurrent_reads_equal_sequential() {
+    fn send_sync<T: Send + Sync>(_: &T) {}
+    let m = MedsFile::open(&data("standard.fits.fz")).unwrap();
+    send_sync(&m);
+    let o = ReadOptions::default();
+    let seq: Vec<_> = (0..m.n_objects())
+        .map(|i| m.read_object(i, &o).unwrap().obs)
+        .collect();
+    std::thread::scope(|s| {
+        let hs: Vec<_> = (0..4)
+            .map(|t| {
+                let (m, o) = (&m, &o);
+                s.spawn(move || {
+                    (0..12)
+                        .map(|k| (k + t) % m.n_objects())
+                        .map(|i| (i, m.read_object(i, o).unwrap().obs))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        for h in hs {
+            for (i, obs) in h.join().unwrap() {
+                assert_eq!(obs, seq[i]);
+            }
+        }
+    });
 }

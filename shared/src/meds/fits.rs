@@ -15,8 +15,10 @@ use std::path::Path;
 const BAD_HDU_NUM: c_int = 301;
 /// cfitsio status "column not found".
 const COL_NOT_FOUND: c_int = 219;
-/// Rows read per cfitsio call when reading whole columns.
-const ROW_BLOCK: i64 = 4096;
+/// Elements read per cfitsio call when reading whole numeric columns.
+const ELEM_BLOCK: i64 = 1 << 16;
+/// Characters read per cfitsio call when reading string columns.
+const CHAR_BLOCK: i64 = 1 << 20;
 
 /// One open FITS file (read-only or being written).
 pub(crate) struct Fits {
@@ -304,14 +306,14 @@ impl Fits {
         self.read_col_blocks(
             col,
             nrows,
-            |f, first_row, nelem, out: &mut [f64], status| {
+            |f, row, elem, nelem, out: &mut [f64], status| {
                 let mut anynul = 0;
                 unsafe {
                     sys::ffgcvd(
                         f,
                         col.num,
-                        first_row,
-                        1,
+                        row,
+                        elem,
                         nelem,
                         f64::NAN,
                         out.as_mut_ptr(),
@@ -328,14 +330,14 @@ impl Fits {
         self.read_col_blocks(
             col,
             nrows,
-            |f, first_row, nelem, out: &mut [i64], status| {
+            |f, row, elem, nelem, out: &mut [i64], status| {
                 let mut anynul = 0;
                 unsafe {
                     sys::ffgcvjj(
                         f,
                         col.num,
-                        first_row,
-                        1,
+                        row,
+                        elem,
                         nelem,
                         0,
                         out.as_mut_ptr(),
@@ -347,27 +349,31 @@ impl Fits {
         )
     }
 
+    /// Reads `nrows × repeat` elements in blocks of at most [`ELEM_BLOCK`] (blocks may span
+    /// rows), so memory grows only as data is actually read.
     fn read_col_blocks<T: Copy + Default>(
         &mut self,
         col: &Column,
         nrows: i64,
-        read: impl Fn(*mut sys::fitsfile, i64, i64, &mut [T], &mut c_int),
+        read: impl Fn(*mut sys::fitsfile, i64, i64, i64, &mut [T], &mut c_int),
     ) -> Result<Vec<T>, String> {
         if col.is_string() {
             return Err("is a string column, expected numbers".into());
         }
         let repeat = col.repeat.max(0);
+        let total = nrows.checked_mul(repeat).ok_or("column size overflows")?;
         let mut out: Vec<T> = Vec::new();
-        let mut row = 0i64;
-        while row < nrows {
-            let n = ROW_BLOCK.min(nrows - row);
-            let nelem = n.checked_mul(repeat).ok_or("column size overflows")?;
+        let mut done = 0i64;
+        while done < total {
+            let n = ELEM_BLOCK.min(total - done);
             let start = out.len();
-            out.resize(start + nelem as usize, T::default());
+            out.resize(start + n as usize, T::default());
             let mut status = 0;
-            read(self.ptr, row + 1, nelem, &mut out[start..], &mut status);
+            // 1-offset row and element of the flattened element `done`.
+            let (row, elem) = (done / repeat + 1, done % repeat + 1);
+            read(self.ptr, row, elem, n, &mut out[start..], &mut status);
             check(status)?;
-            row += n;
+            done += n;
         }
         Ok(out)
     }
@@ -382,7 +388,8 @@ impl Fits {
         let mut bufs: Vec<Vec<c_char>> = Vec::new();
         let mut row = 0i64;
         while row < nrows {
-            let n = ROW_BLOCK.min(nrows - row) as usize;
+            let rows_per_block = (CHAR_BLOCK / (width as i64 + 1)).max(1);
+            let n = rows_per_block.min(nrows - row) as usize;
             bufs.resize_with(n, || vec![0 as c_char; width + 1]);
             let mut ptrs: Vec<*mut c_char> = bufs.iter_mut().map(|b| b.as_mut_ptr()).collect();
             let mut status = 0;
@@ -423,27 +430,6 @@ impl Fits {
                 first + 1,
                 n as i64,
                 f64::NAN,
-                out.as_mut_ptr(),
-                &mut anynul,
-                &mut status,
-            )
-        };
-        check(status).map(|_| out)
-    }
-
-    /// Reads `n` pixels of the current image HDU from zero-offset element `first`, as `i32`
-    /// (cfitsio cannot decompress tile-compressed images into 64-bit integers).
-    pub fn read_pix_i32(&mut self, first: i64, n: usize) -> Result<Vec<i32>, String> {
-        let mut out = vec![0 as c_int; n];
-        let mut status = 0;
-        let mut anynul = 0;
-        unsafe {
-            sys::ffgpvk(
-                self.ptr,
-                1,
-                first + 1,
-                n as i64,
-                0,
                 out.as_mut_ptr(),
                 &mut anynul,
                 &mut status,

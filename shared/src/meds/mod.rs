@@ -31,6 +31,19 @@
 //!   stamp's true centre, Jacobian = the cutout's Jacobian re-centred there, as ngmix does) or
 //!   from a model called per cutout ([`PsfSource::Model`]), e.g. the Roman PSF by SCA.
 //!
+//! ## API at a glance
+//! * [`MedsFile`]: `open(&Path)`, `path()`, `n_objects()`, `id(i)`, `number(i)`, `ra_dec(i)`,
+//!   `box_size(i)`, `ncutout(i)` (coadd included), `max_cutouts()`, `variant()`, `metadata()`,
+//!   `image_info()`, `has_cutouts(kind)`, `has_psf()`, `cutout_info(i, j)`,
+//!   `read_object(i, &ReadOptions) -> MedsObject`, `read_cutout(i, j, CutoutKind) -> Image`.
+//! * [`ReadOptions`] `{ use_coadd, psf: PsfSource, psf_weight: PsfWeight, use_noise }`
+//!   (`Default`: no coadd, PSF from the file with unit weight, noise image used).
+//! * [`MedsObject`] `{ index, id, obs: ObsList, cutouts: Vec<CutoutInfo>, flags }`.
+//! * [`write_meds`]`(&Path, &[MedsObjectIn], &WriteOptions)`; [`MedsObjectIn::from_epochs`]
+//!   wraps rendered observations; [`CutoutIn::from_obs`] one observation.
+//! * Errors: [`Error::File`](crate::Error::File) `{ path, hdu, row, message }`, displayed as
+//!   `FILE, HDU `name`, row N: message`.
+//!
 //! ## Conventions (those of MEDS and ngmix)
 //! * every position in [`CutoutInfo`] is **zero-offset** (the centre of the first pixel is 0);
 //!   cutouts are row-major `[row][col]`, each `box_size²` pixels from `start_row` in the 1-d
@@ -59,6 +72,7 @@
 
 mod fits;
 mod read;
+mod tables;
 mod write;
 
 pub use read::MedsFile;

@@ -1,81 +1,20 @@
 //! The MEDS reader: [`MedsFile`].
 
-use super::fits::{Column, Fits};
-use super::{
-    CutoutInfo, CutoutKind, ImageInfo, MedsMetadata, MedsObject, MedsVariant, MetaValue, PsfSource,
-    PsfWeight, ReadOptions, flags,
+use super::fits::Fits;
+use super::tables::{
+    Col, MAX_BOX, ObjectTable, PixHdu, ferr, open_pix_hdu, read_image_info, read_metadata,
+    read_object_table,
 };
-use crate::error::{Error, Result};
+use super::{
+    CutoutInfo, CutoutKind, ImageInfo, MedsMetadata, MedsObject, MedsVariant, PsfSource, PsfWeight,
+    ReadOptions, flags,
+};
+use crate::error::Result;
 use crate::image::Image;
 use crate::jacobian::Jacobian;
 use crate::observation::{Observation, PsfObs};
-use std::os::raw::c_int;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
-
-/// Largest stamp side (pixels) accepted for cutouts and PSFs; larger values are corrupt data.
-pub(crate) const MAX_BOX: i64 = 4096;
-
-/// A per-object or per-cutout column: `repeat` values per row (1 = one value per object,
-/// broadcast to every cutout).
-#[derive(Clone, Debug)]
-struct Col<T> {
-    data: Vec<T>,
-    repeat: usize,
-}
-
-impl<T: Copy> Col<T> {
-    fn get(&self, i: usize, j: usize) -> Option<T> {
-        if self.repeat == 1 {
-            self.data.get(i).copied()
-        } else if j < self.repeat {
-            self.data.get(i * self.repeat + j).copied()
-        } else {
-            None
-        }
-    }
-}
-
-/// object_data, column by column.
-#[derive(Debug)]
-struct ObjectTable {
-    n: usize,
-    /// Cutout slots per object (repeat of `start_row`).
-    nmax: usize,
-    id: Col<i64>,
-    ncutout: Col<i64>,
-    box_size: Col<i64>,
-    ra: Option<Col<f64>>,
-    dec: Option<Col<f64>>,
-    number: Option<Col<i64>>,
-    file_id: Option<Col<i64>>,
-    start_row: Col<i64>,
-    orig_row: Option<Col<f64>>,
-    orig_col: Option<Col<f64>>,
-    orig_start_row: Option<Col<i64>>,
-    orig_start_col: Option<Col<i64>>,
-    cutout_row: Col<f64>,
-    cutout_col: Col<f64>,
-    dudrow: Col<f64>,
-    dudcol: Col<f64>,
-    dvdrow: Col<f64>,
-    dvdcol: Col<f64>,
-    psf_row_size: Option<Col<i64>>,
-    psf_col_size: Option<Col<i64>>,
-    psf_box_size: Option<Col<i64>>,
-    psf_start_row: Option<Col<i64>>,
-    psf_cutout_row: Option<Col<f64>>,
-    psf_cutout_col: Option<Col<f64>>,
-    sca: Option<Col<i64>>,
-    dither: Option<Col<i64>>,
-}
-
-/// A 1-d image HDU: its 1-offset number and length in pixels.
-#[derive(Clone, Copy, Debug)]
-struct PixHdu {
-    num: c_int,
-    len: i64,
-}
 
 /// An open MEDS file. `Send + Sync`: the cfitsio handle sits behind a mutex, so concurrent
 /// `read_object` calls are safe (and serialised on the I/O; decoding runs in parallel).
@@ -103,267 +42,6 @@ impl std::fmt::Debug for MedsFile {
 
 fn kind_slot(kind: CutoutKind) -> usize {
     CutoutKind::ALL.iter().position(|k| *k == kind).unwrap_or(0)
-}
-
-/// Error helper: file + HDU + row.
-fn ferr(path: &Path, hdu: &str, row: Option<u64>, message: impl Into<String>) -> Error {
-    Error::File {
-        path: path.to_path_buf(),
-        hdu: (!hdu.is_empty()).then(|| hdu.to_string()),
-        row,
-        message: message.into(),
-    }
-}
-
-/// Reads table columns of the current HDU, turning cfitsio errors into [`Error::File`].
-struct TableReader<'a> {
-    fits: &'a mut Fits,
-    path: &'a Path,
-    hdu: &'a str,
-    nrows: i64,
-}
-
-impl TableReader<'_> {
-    fn column(&mut self, name: &str) -> Result<Option<Column>> {
-        self.fits
-            .column(name)
-            .map_err(|m| ferr(self.path, self.hdu, None, format!("column `{name}`: {m}")))
-    }
-
-    fn opt_i64(&mut self, name: &str) -> Result<Option<Col<i64>>> {
-        let Some(c) = self.column(name)? else {
-            return Ok(None);
-        };
-        let data = self
-            .fits
-            .read_col_i64(&c, self.nrows)
-            .map_err(|m| ferr(self.path, self.hdu, None, format!("column `{name}`: {m}")))?;
-        Ok(Some(Col {
-            data,
-            repeat: c.repeat.max(1) as usize,
-        }))
-    }
-
-    fn opt_f64(&mut self, name: &str) -> Result<Option<Col<f64>>> {
-        let Some(c) = self.column(name)? else {
-            return Ok(None);
-        };
-        let data = self
-            .fits
-            .read_col_f64(&c, self.nrows)
-            .map_err(|m| ferr(self.path, self.hdu, None, format!("column `{name}`: {m}")))?;
-        Ok(Some(Col {
-            data,
-            repeat: c.repeat.max(1) as usize,
-        }))
-    }
-
-    fn opt_str(&mut self, name: &str) -> Result<Option<Vec<String>>> {
-        let Some(c) = self.column(name)? else {
-            return Ok(None);
-        };
-        if !c.is_string() {
-            return Ok(None);
-        }
-        self.fits
-            .read_col_str(&c, self.nrows)
-            .map(Some)
-            .map_err(|m| ferr(self.path, self.hdu, None, format!("column `{name}`: {m}")))
-    }
-
-    fn req_i64(&mut self, name: &str) -> Result<Col<i64>> {
-        self.opt_i64(name)?.ok_or_else(|| {
-            ferr(
-                self.path,
-                self.hdu,
-                None,
-                format!("missing column `{name}`"),
-            )
-        })
-    }
-
-    fn req_f64(&mut self, name: &str) -> Result<Col<f64>> {
-        self.opt_f64(name)?.ok_or_else(|| {
-            ferr(
-                self.path,
-                self.hdu,
-                None,
-                format!("missing column `{name}`"),
-            )
-        })
-    }
-}
-
-/// Moves to table `name`; `Ok(None)` if absent, `Err` if it is not a binary table.
-fn open_table(fits: &mut Fits, path: &Path, name: &str) -> Result<Option<i64>> {
-    let found = fits.move_to(name).map_err(|m| ferr(path, name, None, m))?;
-    if !found {
-        return Ok(None);
-    }
-    let t = fits.hdu_type().map_err(|m| ferr(path, name, None, m))?;
-    if t != 2 {
-        return Err(ferr(path, name, None, "is not a binary table"));
-    }
-    fits.nrows()
-        .map(Some)
-        .map_err(|m| ferr(path, name, None, m))
-}
-
-fn open_pix_hdu(fits: &mut Fits, path: &Path, name: &str) -> Result<Option<PixHdu>> {
-    let found = fits.move_to(name).map_err(|m| ferr(path, name, None, m))?;
-    if !found {
-        return Ok(None);
-    }
-    let t = fits.hdu_type().map_err(|m| ferr(path, name, None, m))?;
-    if t != 0 {
-        return Err(ferr(path, name, None, "is a table, expected a 1-d image"));
-    }
-    let (len, _bitpix) = fits.image_len().map_err(|m| ferr(path, name, None, m))?;
-    Ok(Some(PixHdu {
-        num: fits.hdu_num(),
-        len,
-    }))
-}
-
-fn read_object_table(fits: &mut Fits, path: &Path) -> Result<ObjectTable> {
-    let hdu = "object_data";
-    let nrows = open_table(fits, path, hdu)?
-        .ok_or_else(|| ferr(path, hdu, None, "missing HDU (not a MEDS file?)"))?;
-    let mut t = TableReader {
-        fits,
-        path,
-        hdu,
-        nrows,
-    };
-    let start_row = t.req_i64("start_row")?;
-    let ot = ObjectTable {
-        n: nrows as usize,
-        nmax: start_row.repeat,
-        id: t.req_i64("id")?,
-        ncutout: t.req_i64("ncutout")?,
-        box_size: t.req_i64("box_size")?,
-        ra: t.opt_f64("ra")?,
-        dec: t.opt_f64("dec")?,
-        number: t.opt_i64("number")?,
-        file_id: t.opt_i64("file_id")?,
-        start_row,
-        orig_row: t.opt_f64("orig_row")?,
-        orig_col: t.opt_f64("orig_col")?,
-        orig_start_row: t.opt_i64("orig_start_row")?,
-        orig_start_col: t.opt_i64("orig_start_col")?,
-        cutout_row: t.req_f64("cutout_row")?,
-        cutout_col: t.req_f64("cutout_col")?,
-        dudrow: t.req_f64("dudrow")?,
-        dudcol: t.req_f64("dudcol")?,
-        dvdrow: t.req_f64("dvdrow")?,
-        dvdcol: t.req_f64("dvdcol")?,
-        psf_row_size: t.opt_i64("psf_row_size")?,
-        psf_col_size: t.opt_i64("psf_col_size")?,
-        psf_box_size: t.opt_i64("psf_box_size")?,
-        psf_start_row: t.opt_i64("psf_start_row")?,
-        psf_cutout_row: t.opt_f64("psf_cutout_row")?,
-        psf_cutout_col: t.opt_f64("psf_cutout_col")?,
-        sca: t.opt_i64("sca")?,
-        dither: t.opt_i64("dither")?,
-    };
-    Ok(ot)
-}
-
-fn read_image_info(fits: &mut Fits, path: &Path) -> Result<Vec<ImageInfo>> {
-    let hdu = "image_info";
-    let nrows = open_table(fits, path, hdu)?.ok_or_else(|| ferr(path, hdu, None, "missing HDU"))?;
-    let mut t = TableReader {
-        fits,
-        path,
-        hdu,
-        nrows,
-    };
-    let n = nrows as usize;
-    let image_path = t.opt_str("image_path")?;
-    let ext_str = t.opt_str("image_ext")?;
-    let ext_num = if ext_str.is_none() {
-        t.opt_i64("image_ext")?
-    } else {
-        None
-    };
-    let image_id = match t.column("image_id")? {
-        Some(c) if !c.is_string() => t.opt_i64("image_id")?,
-        _ => None,
-    };
-    let image_flags = t.opt_i64("image_flags")?;
-    let magzp = t.opt_f64("magzp")?;
-    let scale = t.opt_f64("scale")?;
-    let position_offset = t.opt_f64("position_offset")?;
-    let d = ImageInfo::default();
-    Ok((0..n)
-        .map(|i| ImageInfo {
-            image_path: image_path
-                .as_ref()
-                .and_then(|v| v.get(i).cloned())
-                .unwrap_or_default(),
-            image_ext: match (&ext_str, &ext_num) {
-                (Some(v), _) => v.get(i).cloned().unwrap_or_default(),
-                (None, Some(c)) => c.get(i, 0).map(|x| x.to_string()).unwrap_or_default(),
-                _ => String::new(),
-            },
-            image_id: image_id
-                .as_ref()
-                .and_then(|c| c.get(i, 0))
-                .unwrap_or(d.image_id),
-            image_flags: image_flags
-                .as_ref()
-                .and_then(|c| c.get(i, 0))
-                .unwrap_or(d.image_flags),
-            magzp: magzp.as_ref().and_then(|c| c.get(i, 0)).unwrap_or(d.magzp),
-            scale: scale.as_ref().and_then(|c| c.get(i, 0)).unwrap_or(d.scale),
-            position_offset: position_offset
-                .as_ref()
-                .and_then(|c| c.get(i, 0))
-                .unwrap_or(d.position_offset),
-        })
-        .collect())
-}
-
-/// Reads row 0 of `metadata` (absent HDU → empty metadata; the Python reader would fail).
-fn read_metadata(fits: &mut Fits, path: &Path) -> Result<MedsMetadata> {
-    let hdu = "metadata";
-    let Some(nrows) = open_table(fits, path, hdu)? else {
-        return Ok(MedsMetadata::default());
-    };
-    let mut meta = MedsMetadata::default();
-    if nrows == 0 {
-        return Ok(meta);
-    }
-    let names = fits.column_names().map_err(|m| ferr(path, hdu, None, m))?;
-    let mut t = TableReader {
-        fits,
-        path,
-        hdu,
-        nrows: 1,
-    };
-    for name in names {
-        let Some(c) = t.column(&name)? else { continue };
-        let value = if c.is_string() {
-            t.opt_str(&name)?
-                .and_then(|v| v.into_iter().next())
-                .map(MetaValue::Str)
-        } else if matches!(
-            c.typecode.abs(),
-            11 | 14 | 21 | 31 | 41 | 81 | 20 | 30 | 40 | 80
-        ) {
-            t.opt_i64(&name)?
-                .and_then(|c| c.get(0, 0))
-                .map(MetaValue::Int)
-        } else {
-            t.opt_f64(&name)?
-                .and_then(|c| c.get(0, 0))
-                .map(MetaValue::Float)
-        };
-        if let Some(v) = value {
-            meta.values.insert(name.to_ascii_lowercase(), v);
-        }
-    }
-    Ok(meta)
 }
 
 impl MedsFile {
@@ -519,7 +197,11 @@ impl MedsFile {
         let start_row = o.start_row.get(i, j).unwrap_or(-1);
         let npix = box_size.saturating_mul(box_size);
         let image_len = self.cutout_hdus[0].map_or(0, |h| h.len);
-        if box_size <= 0 || box_size > MAX_BOX || start_row < 0 || start_row + npix > image_len {
+        if box_size <= 0
+            || box_size > MAX_BOX
+            || start_row < 0
+            || start_row.saturating_add(npix) > image_len
+        {
             flags |= flags::CUTOUT_OUT_OF_RANGE;
         }
         let cutout_row = o.cutout_row.get(i, j).unwrap_or(f64::NAN);
@@ -574,8 +256,8 @@ impl MedsFile {
             box_size: box_size.clamp(0, MAX_BOX) as usize,
             orig_row: f(&o.orig_row).unwrap_or(f64::NAN) - off,
             orig_col: f(&o.orig_col).unwrap_or(f64::NAN) - off,
-            orig_start_row: g(&o.orig_start_row).map_or(-9999, |x| x - off as i64),
-            orig_start_col: g(&o.orig_start_col).map_or(-9999, |x| x - off as i64),
+            orig_start_row: g(&o.orig_start_row).map_or(-9999, |x| x.saturating_sub(off as i64)),
+            orig_start_col: g(&o.orig_start_col).map_or(-9999, |x| x.saturating_sub(off as i64)),
             cutout_row,
             cutout_col,
             jacobian,
@@ -605,7 +287,7 @@ impl MedsFile {
                 Some(row as u64),
                 format!(
                     "pixels {start}..{} outside the HDU ({} pixels)",
-                    start + n as i64,
+                    start.saturating_add(n as i64),
                     hdu.len
                 ),
             ));
@@ -613,32 +295,6 @@ impl MedsFile {
         let mut f = self.fits.lock().unwrap_or_else(|p| p.into_inner());
         f.move_abs(hdu.num)
             .and_then(|_| f.read_pix_f64(start, n))
-            .map_err(|m| ferr(&self.path, name, Some(row as u64), m))
-    }
-
-    fn read_pixels_i32(
-        &self,
-        hdu: PixHdu,
-        name: &str,
-        row: usize,
-        start: i64,
-        n: usize,
-    ) -> Result<Vec<i32>> {
-        if start < 0 || start.saturating_add(n as i64) > hdu.len {
-            return Err(ferr(
-                &self.path,
-                name,
-                Some(row as u64),
-                format!(
-                    "pixels {start}..{} outside the HDU ({} pixels)",
-                    start + n as i64,
-                    hdu.len
-                ),
-            ));
-        }
-        let mut f = self.fits.lock().unwrap_or_else(|p| p.into_inner());
-        f.move_abs(hdu.num)
-            .and_then(|_| f.read_pix_i32(start, n))
             .map_err(|m| ferr(&self.path, name, Some(row as u64), m))
     }
 
@@ -671,6 +327,7 @@ impl MedsFile {
         &self,
         index: usize,
         info: &CutoutInfo,
+        spans: &mut ObjectSpans,
     ) -> Result<std::result::Result<Image, u32>> {
         let Some(hdu) = self.psf_hdu else {
             return Ok(Err(flags::PSF_MISSING));
@@ -685,13 +342,13 @@ impl MedsFile {
             return Ok(Err(flags::PSF_MISSING));
         }
         let n = nr * nc;
-        if start < 0 || start + n as i64 > hdu.len {
+        if start < 0 || start.saturating_add(n as i64) > hdu.len {
             return Ok(Err(flags::PSF_SIZE_MISMATCH));
         }
-        let data = self.read_pixels(hdu, "psf", index, start, n)?;
+        let data = self.span_read(spans, 4, hdu, "psf", index, start, n)?;
         let img = Image::from_vec(nr, nc, data)
             .map_err(|e| ferr(&self.path, "psf", Some(index as u64), e.to_string()))?;
-        if !img.all_finite() || !(img.sum() > 0.0) {
+        if !img.all_finite() || img.sum() <= 0.0 {
             return Ok(Err(flags::PSF_BAD));
         }
         Ok(Ok(img))
@@ -723,11 +380,15 @@ impl MedsFile {
             None
         };
         let bmask_hdu = self.cutout_hdus[kind_slot(CutoutKind::Bmask)];
-        let image_hdu = self.cutout_hdus[0].expect("checked at open");
+        let image_hdu = self.cutout_hdus[0]
+            .ok_or_else(|| ferr(&self.path, "image_cutouts", None, "missing HDU"))?;
         let mut obs = Vec::new();
         let mut cutouts = Vec::new();
-        for icut in first..ncut {
-            let mut info = self.cutout_info(index, icut)?;
+        let infos: Vec<CutoutInfo> = (first..ncut)
+            .map(|icut| self.cutout_info(index, icut))
+            .collect::<Result<_>>()?;
+        let mut spans = ObjectSpans::new(&infos);
+        for mut info in infos {
             if info.flags & (flags::CUTOUT_OUT_OF_RANGE | flags::BAD_JACOBIAN) == 0 {
                 let Some(whdu) = weight_hdu else {
                     return Err(ferr(
@@ -737,7 +398,8 @@ impl MedsFile {
                         "missing HDU",
                     ));
                 };
-                match self.build_obs(index, &info, image_hdu, whdu, noise_hdu, bmask_hdu, opts)? {
+                let hdus = [Some(image_hdu), Some(whdu), noise_hdu, bmask_hdu];
+                match self.build_obs(index, &info, hdus, &mut spans, opts)? {
                     Ok(o) => {
                         info.obs_index = Some(obs.len());
                         obs.push(o);
@@ -760,30 +422,54 @@ impl MedsFile {
         })
     }
 
-    #[allow(clippy::too_many_arguments)]
+    /// Reads `n` pixels of cutout kind `slot` (0 image, 1 weight, 2 noise, 3 bmask, 4 psf)
+    /// from the object's span when it covers them (one cfitsio read per HDU and object, which
+    /// matters for tile-compressed files), else directly.
+    fn span_read(
+        &self,
+        spans: &mut ObjectSpans,
+        slot: usize,
+        hdu: PixHdu,
+        name: &str,
+        index: usize,
+        start: i64,
+        n: usize,
+    ) -> Result<Vec<f64>> {
+        let (s0, len) = spans.range[if slot == 4 { 1 } else { 0 }];
+        let end = start.saturating_add(n as i64);
+        if len > 0 && start >= s0 && end <= s0 + len && s0 + len <= hdu.len {
+            if spans.data[slot].is_none() {
+                spans.data[slot] = Some(self.read_pixels(hdu, name, index, s0, len as usize)?);
+            }
+            if let Some(d) = &spans.data[slot] {
+                let off = (start - s0) as usize;
+                return Ok(d[off..off + n].to_vec());
+            }
+        }
+        self.read_pixels(hdu, name, index, start, n)
+    }
+
     fn build_obs(
         &self,
         index: usize,
         info: &CutoutInfo,
-        image_hdu: PixHdu,
-        weight_hdu: PixHdu,
-        noise_hdu: Option<PixHdu>,
-        bmask_hdu: Option<PixHdu>,
+        hdus: [Option<PixHdu>; 4],
+        spans: &mut ObjectSpans,
         opts: &ReadOptions,
     ) -> Result<std::result::Result<Observation, u32>> {
         let b = info.box_size;
         let n = b * b;
         let start = info.start_row;
-        for h in [Some(weight_hdu), noise_hdu, bmask_hdu]
-            .into_iter()
-            .flatten()
-        {
-            if start + n as i64 > h.len {
+        for h in hdus.iter().flatten() {
+            if start.saturating_add(n as i64) > h.len {
                 return Ok(Err(flags::CUTOUT_OUT_OF_RANGE));
             }
         }
-        let image = self.read_pixels(image_hdu, "image_cutouts", index, start, n)?;
-        let weight = self.read_pixels(weight_hdu, "weight_cutouts", index, start, n)?;
+        let [Some(image_hdu), Some(weight_hdu), noise_hdu, bmask_hdu] = hdus else {
+            return Ok(Err(flags::CUTOUT_OUT_OF_RANGE));
+        };
+        let image = self.span_read(spans, 0, image_hdu, "image_cutouts", index, start, n)?;
+        let weight = self.span_read(spans, 1, weight_hdu, "weight_cutouts", index, start, n)?;
         let mut f = 0;
         if !image.iter().chain(&weight).all(|x| x.is_finite()) {
             f |= flags::NONFINITE_PIXELS;
@@ -799,7 +485,7 @@ impl MedsFile {
         }
         let noise = match noise_hdu {
             Some(h) => {
-                let v = self.read_pixels(h, "noise_cutouts", index, start, n)?;
+                let v = self.span_read(spans, 2, h, "noise_cutouts", index, start, n)?;
                 if !v.iter().all(|x| x.is_finite()) {
                     return Ok(Err(flags::NONFINITE_PIXELS));
                 }
@@ -816,15 +502,16 @@ impl MedsFile {
         };
         let bmask = match bmask_hdu {
             Some(h) => Some(
-                self.read_pixels_i32(h, "bmask_cutouts", index, start, n)?
+                // 32-bit integers are exact in f64; `as i64 as u32` keeps the bits of negatives.
+                self.span_read(spans, 3, h, "bmask_cutouts", index, start, n)?
                     .into_iter()
-                    .map(|x| x as u32)
+                    .map(|x| x as i64 as u32)
                     .collect(),
             ),
             None => None,
         };
         let psf = match &opts.psf {
-            PsfSource::FromFile => match self.read_psf_image(index, info)? {
+            PsfSource::FromFile => match self.read_psf_image(index, info, spans)? {
                 Ok(img) => {
                     let (r0, c0) = info.psf_center.unwrap_or(img.true_center());
                     let jac = info.jacobian.with_center(r0, c0);
@@ -851,6 +538,56 @@ impl MedsFile {
         match Observation::try_new(image, weight, noise, bmask, info.jacobian, psf) {
             Ok(o) => Ok(Ok(o)),
             Err(_) => Ok(Err(flags::SHAPE_MISMATCH)),
+        }
+    }
+}
+
+/// The pixel ranges an object's cutouts (and PSFs) occupy, when they are contiguous as MEDS
+/// lays them out, with the pixels read so far (image, weight, noise, bmask, psf).
+struct ObjectSpans {
+    /// (start, length) for the cutout HDUs and for `psf`; length 0 = not contiguous.
+    range: [(i64, i64); 2],
+    data: [Option<Vec<f64>>; 5],
+}
+
+impl ObjectSpans {
+    fn new(infos: &[CutoutInfo]) -> Self {
+        let ok =
+            |c: &&CutoutInfo| c.flags & (flags::CUTOUT_OUT_OF_RANGE | flags::BAD_JACOBIAN) == 0;
+        let contiguous = |parts: Vec<(i64, i64)>| -> (i64, i64) {
+            let (Some(s), Some(e)) = (
+                parts.iter().map(|p| p.0).min(),
+                parts.iter().map(|p| p.0.saturating_add(p.1)).max(),
+            ) else {
+                return (0, 0);
+            };
+            let need: i64 = parts.iter().map(|p| p.1).sum();
+            if s >= 0 && e - s <= need {
+                (s, e - s)
+            } else {
+                (0, 0)
+            }
+        };
+        let cut = contiguous(
+            infos
+                .iter()
+                .filter(ok)
+                .map(|c| (c.start_row, (c.box_size * c.box_size) as i64))
+                .collect(),
+        );
+        let psf = contiguous(
+            infos
+                .iter()
+                .filter(ok)
+                .filter_map(|c| match (c.psf_shape, c.psf_start_row) {
+                    (Some((r, q)), Some(s)) if r * q > 0 => Some((s, (r * q) as i64)),
+                    _ => None,
+                })
+                .collect(),
+        );
+        Self {
+            range: [cut, psf],
+            data: Default::default(),
         }
     }
 }
