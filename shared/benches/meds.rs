@@ -1,7 +1,7 @@
 //! Benchmark: MEDS reader throughput, tile-compressed vs uncompressed.
 //!
 //! ```text
-//! cargo bench -p shearfarm --bench meds [-- --objects 300 --passes 5]
+//! cargo bench -p shearfarm --bench meds [-- --objects 300 --passes 5 --keep]
 //! ```
 //! Renders `--objects` objects of `basic-0.02` (two epochs each: realisations 0 and 1, plus
 //! the placeholder coadd slot), writes them with [`write_meds`] as float64 and float32 MEDS
@@ -24,11 +24,13 @@ fn thread_cpu_ns() -> Option<u64> {
 fn main() {
     let mut n = 300u32;
     let mut passes = 5u32;
+    let mut keep = false;
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
         match a.as_str() {
             "--objects" => n = it.next().and_then(|v| v.parse().ok()).expect("--objects N"),
             "--passes" => passes = it.next().and_then(|v| v.parse().ok()).expect("--passes N"),
+            "--keep" => keep = true,
             _ => {} // cargo bench passes --bench
         }
     }
@@ -106,5 +108,9 @@ fn main() {
             );
         }
     }
-    let _ = std::fs::remove_dir_all(&dir);
+    if keep {
+        println!("files kept in {}", dir.display());
+    } else {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -425,6 +425,7 @@ impl MedsFile {
     /// Reads `n` pixels of cutout kind `slot` (0 image, 1 weight, 2 noise, 3 bmask, 4 psf)
     /// from the object's span when it covers them (one cfitsio read per HDU and object, which
     /// matters for tile-compressed files), else directly.
+    #[allow(clippy::too_many_arguments)]
     fn span_read(
         &self,
         spans: &mut ObjectSpans,
