@@ -728,3 +728,62 @@ print("ok")
     }
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+/// Each per-cutout problem gives its flag (and only its flag), the good cutout survives.
+#[test]
+fn each_cutout_problem_has_its_flag() {
+    let mut rng = SfRng::from_seed(9);
+    let base = random_objects(&mut rng)[2].cutouts[0].clone(); // 12×12, PSF 5×7
+    let with = |f: &dyn Fn(&mut CutoutIn)| {
+        let mut c = base.clone();
+        f(&mut c);
+        c
+    };
+    let cutouts = vec![
+        base.clone(), // coadd slot
+        base.clone(), // good
+        with(&|c| c.weight.set(2, 3, -1.0)),
+        with(&|c| c.noise.as_mut().unwrap().set(0, 0, f64::NAN)),
+        with(&|c| c.psf.as_mut().unwrap().image = Image::zeros(5, 7)),
+        with(&|c| c.psf = None),
+        with(&|c| {
+            c.jacobian = Jacobian::new(4.0, 4.0, 0.0, 0.0, 0.0, 0.0);
+            c.psf.as_mut().unwrap().jacobian = c.jacobian.with_center(2.0, 3.0);
+        }),
+    ];
+    let want = [
+        0,
+        flags::NEGATIVE_WEIGHT,
+        flags::NONFINITE_PIXELS,
+        flags::PSF_BAD,
+        flags::PSF_MISSING,
+        flags::BAD_JACOBIAN,
+    ];
+    let obj = MedsObjectIn {
+        id: 1,
+        ra: 0.0,
+        dec: 0.0,
+        cutouts,
+    };
+    let dir = scratch_dir("flags");
+    let path = dir.join("flags.fits");
+    write_meds(&path, &[obj], &WriteOptions::default()).unwrap();
+    let m = MedsFile::open(&path).unwrap();
+    let r = m.read_object(0, &ReadOptions::default()).unwrap();
+    let got: Vec<u32> = r.cutouts.iter().map(|c| c.flags).collect();
+    assert_eq!(got, want);
+    assert_eq!(r.obs.len(), 1);
+    assert_eq!(r.cutouts[0].obs_index, Some(0));
+    assert_eq!(r.flags, want.iter().fold(0, |a, b| a | b));
+    // A failing PSF model flags every cutout it is asked for.
+    let failing = ReadOptions {
+        psf: PsfSource::Model(Arc::new(|_: &shearfarm::meds::CutoutInfo| {
+            Err(shearfarm::Error::InvalidInput("no PSF here".into()))
+        })),
+        ..ReadOptions::default()
+    };
+    let r = m.read_object(0, &failing).unwrap();
+    assert_eq!(r.cutouts[0].flags, flags::PSF_MODEL_FAILED);
+    assert!(r.obs.is_empty() && r.flags & flags::NO_CUTOUTS != 0);
+    std::fs::remove_dir_all(dir).unwrap();
+}
