@@ -52,7 +52,9 @@ impl MedsFile {
     /// [`Error::File`] if the file cannot be opened, `object_data` or `image_info` is missing,
     /// a required object_data column is missing or unreadable (`id`, `ncutout`, `box_size`,
     /// `start_row`, `cutout_row/col`, `dudrow`, `dudcol`, `dvdrow`, `dvdcol`), or
-    /// `image_cutouts` is missing or a `*_cutouts`/`psf` extension is not an image.
+    /// `image_cutouts` is missing or a `*_cutouts`/`psf` extension is not an image. Paths
+    /// containing `[` are refused (cfitsio would parse them as extended filename syntax).
+    /// A `.gz` file is decompressed into memory by cfitsio (memory = uncompressed size).
     pub fn open(path: &Path) -> Result<MedsFile> {
         let mut fits = Fits::open(path).map_err(|m| ferr(path, "", None, m))?;
         let objects = read_object_table(&mut fits, path)?;
