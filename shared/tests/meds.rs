@@ -663,66 +663,73 @@ fn concurrent_reads_equal_sequential() {
 
 /// A file from `write_meds` read back by Python `fitsio` following the MEDS conventions
 /// (start_row slices of the 1-d cutout HDUs, psf_row_size/psf_col_size/psf_start_row, index 0 =
-/// coadd). Skipped, with a note, when `python3` with `fitsio` is not available.
+/// coadd), plain and tile-compressed. Skipped, with a note, when `python3` with `fitsio` is not
+/// available.
 #[test]
 fn written_file_reads_in_python_fitsio() {
-    let ok = std::process::Command::new("python3")
-        .args(["-c", "import fitsio, numpy"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !ok {
-        eprintln!("skipped: python3 with fitsio not available");
-        return;
-    }
     let mut rng = SfRng::from_seed(8);
     let objs = random_objects(&mut rng);
     let dir = scratch_dir("python");
-    for (name, compress) in [("py.fits", false), ("py.fits.fz", true)] {
-        let path = dir.join(name);
-        write_meds(
-            &path,
-            &objs,
-            &WriteOptions {
+    let paths: Vec<String> = [("py.fits", false), ("py.fits.fz", true)]
+        .iter()
+        .map(|&(name, compress)| {
+            let path = dir.join(name);
+            let opts = WriteOptions {
                 compress,
                 ..WriteOptions::default()
-            },
-        )
-        .unwrap();
-        let (i, j) = (2, 1);
-        let c = &objs[i].cutouts[j];
-        let script = format!(
-            r#"
-import fitsio, numpy as np
-with fitsio.FITS({path:?}) as f:
-    od = f["object_data"].read()
-    assert list(od["id"]) == {ids:?}, od["id"]
-    i, j = {i}, {j}
-    b = od["box_size"][i]
-    s = od["start_row"][i, j]
-    im = f["image_cutouts"][s:s + b * b].reshape(b, b)
-    assert im[1, 2] == {p12:?}, im[1, 2]
-    assert od["cutout_row"][i, j] == {row0:?} and od["dudcol"][i, j] == {dudcol:?}
-    pr, pc, ps = od["psf_row_size"][i, j], od["psf_col_size"][i, j], od["psf_start_row"][i, j]
-    psf = f["psf"][ps:ps + pr * pc].reshape(pr, pc)
-    assert (pr, pc) == {pshape:?} and psf[0, 1] == {psf01:?}
-    assert f["metadata"].read()["meds_fmt_version"][0].strip() in (b"0.9.1", "0.9.1")
+            };
+            write_meds(&path, &objs, &opts).unwrap();
+            path.to_str().unwrap().to_string()
+        })
+        .collect();
+    let (i, j) = (2, 1);
+    let c = &objs[i].cutouts[j];
+    let script = format!(
+        r#"
+try:
+    import fitsio
+except ImportError:
+    print("skip")
+    raise SystemExit(0)
+def check(path):
+    with fitsio.FITS(path) as f:
+        od = f["object_data"].read()
+        assert list(od["id"]) == {ids:?}, od["id"]
+        i, j = {i}, {j}
+        b = od["box_size"][i]
+        s = od["start_row"][i, j]
+        im = f["image_cutouts"][s:s + b * b].reshape(b, b)
+        assert im[1, 2] == {p12:?}, im[1, 2]
+        assert od["cutout_row"][i, j] == {row0:?} and od["dudcol"][i, j] == {dudcol:?}
+        pr, pc, ps = od["psf_row_size"][i, j], od["psf_col_size"][i, j], od["psf_start_row"][i, j]
+        psf = f["psf"][ps:ps + pr * pc].reshape(pr, pc)
+        assert (pr, pc) == {pshape:?} and psf[0, 1] == {psf01:?}
+        assert f["metadata"].read()["meds_fmt_version"][0].strip() in (b"0.9.1", "0.9.1")
+for p in {paths:?}:
+    check(p)
 print("ok")
 "#,
-            path = path.to_str().unwrap(),
-            ids = objs.iter().map(|o| o.id).collect::<Vec<_>>(),
-            p12 = c.image.get(1, 2),
-            row0 = c.jacobian.row0,
-            dudcol = c.jacobian.dudcol,
-            pshape = c.psf.as_ref().unwrap().image.shape(),
-            psf01 = c.psf.as_ref().unwrap().image.get(0, 1),
-        );
-        let out = std::process::Command::new("python3")
-            .args(["-c", &script])
-            .output()
-            .unwrap();
+        ids = objs.iter().map(|o| o.id).collect::<Vec<_>>(),
+        p12 = c.image.get(1, 2),
+        row0 = c.jacobian.row0,
+        dudcol = c.jacobian.dudcol,
+        pshape = c.psf.as_ref().unwrap().image.shape(),
+        psf01 = c.psf.as_ref().unwrap().image.get(0, 1),
+    );
+    let Ok(out) = std::process::Command::new("python3")
+        .args(["-c", &script])
+        .output()
+    else {
+        eprintln!("skipped: python3 not available");
+        return;
+    };
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    if stdout.contains("skip") {
+        eprintln!("skipped: Python fitsio not installed");
+    } else {
         assert!(
-            out.status.success() && String::from_utf8_lossy(&out.stdout).contains("ok"),
-            "{name}: {}",
+            out.status.success() && stdout.contains("ok"),
+            "{}",
             String::from_utf8_lossy(&out.stderr)
         );
     }
