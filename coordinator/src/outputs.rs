@@ -1,10 +1,67 @@
 //! Final outputs in the campaign's output directory: `summary.json` and `summary.md` (the
-//! paper's Table 3 layout: m × 10², c × 10⁴ with bootstrap errors).
+//! paper's Table 3 layout: m × 10², c × 10⁴ with bootstrap errors), and `campaign.json` (the
+//! resolved campaign: every variant's simulation and measurement, the seed, the regions), which
+//! `shearfarm-coordinator report` and `inspect` read.
 
+use crate::campaign::ResolvedCampaign;
 use crate::error::CoordinatorError;
 use serde::{Deserialize, Serialize};
+use shearfarm::job::VariantSpec;
 use shearfarm::stats::BiasSummary;
 use std::path::Path;
+
+/// File name of the resolved campaign in the output directory.
+pub const CAMPAIGN_JSON: &str = "campaign.json";
+
+/// Format version of [`CampaignRecord`] (`campaign.json`).
+pub const CAMPAIGN_JSON_VERSION: u32 = 1;
+
+/// `campaign.json`: the campaign as the coordinator resolved it (presets expanded into full
+/// simulation specs), so that reports know each variant's galaxy, PSF, shear and sky level and
+/// can re-render any object bit for bit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CampaignRecord {
+    /// [`CAMPAIGN_JSON_VERSION`].
+    pub format_version: u32,
+    /// Campaign name.
+    pub name: String,
+    /// Campaign seed (every random draw of every job is keyed by it).
+    pub seed: u64,
+    /// Shear realisations per region (1..=4).
+    pub realisations: u8,
+    /// Objects per region (per variant).
+    pub objects_per_region: u32,
+    /// Region ids (HEALPix nside-512 nested pixels) in campaign order.
+    pub regions: Vec<u64>,
+    /// Variants in index order (the `variant` column of the rows).
+    pub variants: Vec<VariantSpec>,
+    /// Replicates of the final bootstrap.
+    pub bootstrap_replicates: usize,
+    /// Seed of the final bootstrap.
+    pub bootstrap_seed: u64,
+}
+
+impl CampaignRecord {
+    /// The record of a resolved campaign.
+    pub fn from_resolved(rc: &ResolvedCampaign) -> Self {
+        CampaignRecord {
+            format_version: CAMPAIGN_JSON_VERSION,
+            name: rc.campaign.name.clone(),
+            seed: rc.campaign.seed,
+            realisations: rc.campaign.realisations,
+            objects_per_region: rc.campaign.objects_per_region,
+            regions: rc.regions.clone(),
+            variants: rc.variants.clone(),
+            bootstrap_replicates: rc.campaign.output.bootstrap_replicates,
+            bootstrap_seed: rc.campaign.bootstrap_seed(),
+        }
+    }
+}
+
+/// `summary.json` writes a NaN (no estimate) as `null`; read it back as NaN.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
 
 /// One variant of `summary.json`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -17,25 +74,35 @@ pub struct VariantReport {
     pub n_objects: u64,
     /// Mean response R11.
     #[serde(rename = "R11")]
+    #[serde(deserialize_with = "nan_if_null")]
     pub r11: f64,
     /// Mean response R22.
     #[serde(rename = "R22")]
+    #[serde(deserialize_with = "nan_if_null")]
     pub r22: f64,
     /// m1.
+    #[serde(deserialize_with = "nan_if_null")]
     pub m1: f64,
     /// Bootstrap error of m1.
+    #[serde(deserialize_with = "nan_if_null")]
     pub m1_err: f64,
     /// m2.
+    #[serde(deserialize_with = "nan_if_null")]
     pub m2: f64,
     /// Bootstrap error of m2.
+    #[serde(deserialize_with = "nan_if_null")]
     pub m2_err: f64,
     /// c1.
+    #[serde(deserialize_with = "nan_if_null")]
     pub c1: f64,
     /// Bootstrap error of c1.
+    #[serde(deserialize_with = "nan_if_null")]
     pub c1_err: f64,
     /// c2.
+    #[serde(deserialize_with = "nan_if_null")]
     pub c2: f64,
     /// Bootstrap error of c2.
+    #[serde(deserialize_with = "nan_if_null")]
     pub c2_err: f64,
     /// Jobs in the campaign.
     pub jobs_total: u64,
@@ -158,6 +225,28 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CoordinatorError> {
     std::fs::rename(&tmp, path).map_err(io)
 }
 
+/// Writes `campaign.json` into `dir` (atomically).
+pub fn write_campaign(dir: &Path, rc: &ResolvedCampaign) -> Result<(), CoordinatorError> {
+    std::fs::create_dir_all(dir).map_err(|source| CoordinatorError::Io {
+        what: format!("creating {}", dir.display()),
+        source,
+    })?;
+    let json = serde_json::to_string_pretty(&CampaignRecord::from_resolved(rc))
+        .expect("campaign serialises");
+    write_atomic(&dir.join(CAMPAIGN_JSON), json.as_bytes())
+}
+
+/// Writes `campaign.json`, `summary.json` and `summary.md` into `dir` (atomically each; the
+/// campaign first, so a directory with a summary always has its campaign).
+pub fn write_outputs(
+    dir: &Path,
+    s: &Summary,
+    rc: &ResolvedCampaign,
+) -> Result<(), CoordinatorError> {
+    write_campaign(dir, rc)?;
+    write_summary(dir, s)
+}
+
 /// Writes `summary.json` and `summary.md` into `dir` (atomically each).
 pub fn write_summary(dir: &Path, s: &Summary) -> Result<(), CoordinatorError> {
     std::fs::create_dir_all(dir).map_err(|source| CoordinatorError::Io {
@@ -238,6 +327,31 @@ mod tests {
         }
         assert_eq!(v0["R11"], 0.8);
         assert!(v["variants"][1]["m1"].is_null());
+        // ... and reads back, null as NaN.
+        let back: Summary =
+            serde_json::from_slice(&std::fs::read(d.path().join("summary.json")).unwrap()).unwrap();
+        assert_eq!(back.variants[0], summary().variants[0]);
+        assert!(back.variants[1].m1.is_nan() && !back.variants[1].has_estimate);
         assert!(d.path().join("summary.md").exists());
+    }
+
+    #[test]
+    fn campaign_json_round_trips_the_resolved_variants() {
+        let c = crate::Campaign::from_toml(
+            "name = \"t\"\nseed = 7\n[[variants]]\nname = \"a\"\npreset = \"basic-0.05\"\n[[variants]]\nname = \"b\"\npreset = \"doublesky-0.02\"\n[regions]\ncount = 3\n",
+        )
+        .unwrap();
+        let rc = c.resolve().unwrap();
+        let d = tempfile::tempdir().unwrap();
+        write_outputs(d.path(), &summary(), &rc).unwrap();
+        let back: CampaignRecord =
+            serde_json::from_slice(&std::fs::read(d.path().join(CAMPAIGN_JSON)).unwrap()).unwrap();
+        assert_eq!(back, CampaignRecord::from_resolved(&rc));
+        assert_eq!(back.seed, 7);
+        assert_eq!(back.regions, rc.regions);
+        assert_eq!(back.variants[1].sim.sky_level, 11428.72);
+        assert_eq!(back.variants[0].sim.shear, 0.05);
+        assert!(d.path().join("summary.json").exists());
+        assert!(!d.path().join("campaign.tmp").exists());
     }
 }

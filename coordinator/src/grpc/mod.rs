@@ -374,8 +374,8 @@ impl Coordinator {
                 .collect(),
         };
         let dir = self.shared.out_dir.clone();
-        let s2 = summary.clone();
-        tokio::task::spawn_blocking(move || outputs::write_summary(&dir, &s2))
+        let (s2, rc) = (summary.clone(), self.shared.campaign.clone());
+        tokio::task::spawn_blocking(move || outputs::write_outputs(&dir, &s2, &rc))
             .await
             .map_err(|e| CoordinatorError::Task(e.to_string()))??;
         tracing::info!(dir = %self.shared.out_dir.display(), "wrote summary.json and summary.md");
