@@ -499,21 +499,74 @@ pub struct TemplateOptions {
     pub out: PathBuf,
 }
 
-/// A complete, commented campaign file for a preset; it parses back with [`Campaign::from_toml`].
+/// The five rows of the paper's Table 3, in its order: the variants of the `paper-simple`
+/// campaign preset.
+pub const PAPER_SIMPLE_VARIANTS: &[&str] = &[
+    "basic-0.02",
+    "basic-0.05",
+    "basic-0.1",
+    "doublesky-0.02",
+    "romanpsf-0.02",
+];
+
+/// Campaign presets: a name for several simulation presets run as the variants of one
+/// campaign (`shearfarm-coordinator campaign --preset paper-simple`).
+pub const CAMPAIGN_PRESETS: &[(&str, &[&str])] = &[("paper-simple", PAPER_SIMPLE_VARIANTS)];
+
+/// The simulation presets behind a template name: the variants of a campaign preset, or the
+/// one simulation preset. Second value: the members this build does not know (a campaign
+/// preset may name a simulation preset that is added later, e.g. `romanpsf-0.02`).
+fn template_variants(name: &str) -> Result<(Vec<&str>, Vec<&str>), CampaignError> {
+    let unknown = |what: &str| {
+        invalid(
+            "preset",
+            format!(
+                "unknown preset `{what}` (known: {}; campaign presets: {})",
+                shearfarm::sim::PRESETS.join(", "),
+                CAMPAIGN_PRESETS
+                    .iter()
+                    .map(|(n, _)| *n)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        )
+    };
+    match CAMPAIGN_PRESETS.iter().find(|(n, _)| *n == name) {
+        Some((_, members)) => {
+            let (known, missing): (Vec<&str>, Vec<&str>) = members
+                .iter()
+                .partition(|m| shearfarm::sim::preset(m).is_some());
+            if known.is_empty() {
+                return Err(unknown(members[0]));
+            }
+            Ok((known, missing))
+        }
+        None if shearfarm::sim::preset(name).is_some() => Ok((vec![name], Vec::new())),
+        None => Err(unknown(name)),
+    }
+}
+
+/// A complete, commented campaign file for a simulation preset (one variant) or a campaign
+/// preset such as `paper-simple` (one variant per member); it parses back with
+/// [`Campaign::from_toml`]. Members of a campaign preset this build does not know are left in
+/// as a commented-out block saying so.
 ///
 /// # Errors
 /// [`CampaignError::Invalid`] for an unknown preset.
 pub fn template(opt: &TemplateOptions) -> Result<String, CampaignError> {
-    let sim = shearfarm::sim::preset(&opt.preset).ok_or_else(|| {
-        invalid(
-            "preset",
-            format!(
-                "unknown preset `{}` (known: {})",
-                opt.preset,
-                shearfarm::sim::PRESETS.join(", ")
-            ),
-        )
-    })?;
+    let (members, missing) = template_variants(&opt.preset)?;
+    let sim = shearfarm::sim::preset(members[0]).expect("template_variants checked it");
+    let mut more_variants = String::new();
+    for m in &members[1..] {
+        more_variants.push_str(&format!(
+            "\n[[variants]]\n# Name shown in tables.\nname = \"{m}\"\n# Simulation preset.\npreset = \"{m}\"\n"
+        ));
+    }
+    for m in &missing {
+        more_variants.push_str(&format!(
+            "\n# Variant `{m}` (a row of the paper's Table 3) is left out: this build does not know the\n# preset `{m}`. Uncomment it once it does:\n# [[variants]]\n# name = \"{m}\"\n# preset = \"{m}\"\n"
+        ));
+    }
     let l = LeaseSettings::default();
     let o = OutputSettings::default();
     let m = MeasureConfig::default();
@@ -555,9 +608,9 @@ centre = [{lon:?}, {lat:?}]
 # simulation `preset` ({presets}) or gives a full `[variants.sim]` table, and a measurement.
 [[variants]]
 # Name shown in tables.
-name = "{preset}"
+name = "{first}"
 # Simulation preset.
-preset = "{preset}"
+preset = "{first}"
 # The preset expands to the following simulation spec (fields documented in
 # shearfarm::sim::SimSpec); uncomment and edit to override the preset entirely:
 # [variants.sim]
@@ -566,7 +619,7 @@ preset = "{preset}"
 # the paper's: metacal step 0.01, Gaussian target, noise symmetrisation, LM `gauss` fit with
 # priors). Uncomment and edit any of these defaults:
 # [variants.measure]
-{measure_commented}
+{measure_commented}{more_variants}
 [lease]
 # Lease time-to-live, seconds: a job whose worker stops heartbeating for this long is requeued.
 ttl_s = {ttl:?}
@@ -592,6 +645,8 @@ bootstrap_replicates = {boot}
 live_replicates = {live}
 "#,
         preset = opt.preset,
+        first = members[0],
+        more_variants = more_variants,
         seed = default_seed(),
         objects = opt.objects_per_region,
         regions = opt.regions,
@@ -651,6 +706,81 @@ mod tests {
                 );
             }
         }
+    }
+
+    fn paper_simple_opts() -> TemplateOptions {
+        TemplateOptions {
+            preset: "paper-simple".into(),
+            regions: 480,
+            objects_per_region: 200,
+            out: "paper-simple-out".into(),
+        }
+    }
+
+    #[test]
+    fn paper_simple_template_runs_the_table3_rows_as_variants() {
+        let text = template(&paper_simple_opts()).unwrap();
+        let c = Campaign::from_toml(&text).unwrap();
+        let r = c.resolve().unwrap();
+        assert_eq!(c.name, "paper-simple");
+        let known: Vec<&str> = PAPER_SIMPLE_VARIANTS
+            .iter()
+            .copied()
+            .filter(|p| shearfarm::sim::preset(p).is_some())
+            .collect();
+        // The four basic presets always; romanpsf-0.02 once the preset exists.
+        assert!(known.len() >= 4);
+        let names: Vec<&str> = r.variants.iter().map(|v| v.name.as_str()).collect();
+        assert_eq!(names, known);
+        for v in &r.variants {
+            assert_eq!(
+                v.sim,
+                shearfarm::sim::preset(&v.name).unwrap(),
+                "{}",
+                v.name
+            );
+            assert_eq!(v.measure, MeasureConfig::default());
+        }
+        let shears: Vec<f64> = r.variants[..4].iter().map(|v| v.sim.shear).collect();
+        assert_eq!(shears, [0.02, 0.05, 0.1, 0.02]);
+        assert_eq!(
+            r.variants[3].sim.sky_level,
+            2.0 * r.variants[0].sim.sky_level
+        );
+        // A member this build does not know is left in, commented out, saying why.
+        for m in PAPER_SIMPLE_VARIANTS.iter().filter(|p| !known.contains(p)) {
+            assert!(text.contains(&format!("# name = \"{m}\"")), "{m}");
+            assert!(text.contains("this build does not know"));
+        }
+        assert_eq!(r.job_keys().len(), 480 * 4);
+        assert_eq!(r.rows_per_job(), 200 * known.len() as u64);
+        // Comment rule of the template holds here too.
+        let lines: Vec<&str> = text.lines().collect();
+        for (i, l) in lines.iter().enumerate() {
+            if !l.trim().is_empty() && !l.starts_with('#') && !l.starts_with('[') {
+                assert!(
+                    lines[i - 1].starts_with('#') || lines[i - 1].starts_with('['),
+                    "uncommented: {l}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn committed_paper_simple_campaign_is_the_template_output() {
+        // campaigns/paper-simple.toml is `shearfarm-coordinator campaign --preset paper-simple
+        // --out paper-simple-out`; regenerate it with that command when the template (or the
+        // preset list, e.g. romanpsf-0.02 arriving) changes.
+        let committed = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../campaigns/paper-simple.toml"
+        ))
+        .unwrap();
+        assert_eq!(
+            committed,
+            template(&paper_simple_opts()).unwrap(),
+            "campaigns/paper-simple.toml is stale: regenerate it"
+        );
     }
 
     #[test]
