@@ -8,7 +8,9 @@
 //! - [`store`]: persistent state behind the [`store::JobStore`] trait (sled, memory).
 //! - [`rowfile`]: the binary row files, one per committed job.
 //! - [`grpc`]: the service handlers ([`grpc::Coordinator`]) and background tasks.
-//! - [`aggregate`], [`outputs`]: running estimators; `summary.json` / `summary.md`.
+//! - [`aggregate`], [`outputs`]: running estimators; `summary.json` / `summary.md` /
+//!   `campaign.json`.
+//! - [`report`]: the `report` (paper tables and figures) and `inspect` commands.
 //! - [`auth`]: bearer tokens. [`error`]: [`CoordinatorError`] and its one mapping to `Status`.
 //! - [`client`], [`local`]: the `status`/`summary`/`jobs` commands and the one-command local
 //!   campaign.
@@ -26,6 +28,7 @@ pub mod error;
 pub mod grpc;
 pub mod local;
 pub mod outputs;
+pub mod report;
 pub mod rowfile;
 mod startup;
 pub mod store;

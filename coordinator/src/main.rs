@@ -4,7 +4,7 @@
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use shearfarm_coordinator::{
-    Campaign, ServeConfig, StoreKind, TlsIdentity, auth, campaign, client, local,
+    Campaign, ServeConfig, StoreKind, TlsIdentity, auth, campaign, client, local, report,
 };
 use std::path::PathBuf;
 
@@ -36,6 +36,10 @@ enum Cmd {
     Jobs(client::JobsArgs),
     /// Run a whole campaign locally (coordinator + worker processes).
     Run(local::RunArgs),
+    /// Tables (Markdown, LaTeX, CSV) and figures (PNG, SVG) of a finished campaign.
+    Report(report::ReportArgs),
+    /// Re-render one object: stamp, PSF and the five metacal images, and its shapes.
+    Inspect(report::InspectArgs),
 }
 
 #[derive(clap::Args)]
@@ -168,5 +172,7 @@ async fn main() -> anyhow::Result<()> {
         Cmd::Summary(a) => client::summary(a).await,
         Cmd::Jobs(a) => client::jobs(a).await,
         Cmd::Run(a) => local::run(a).await,
+        Cmd::Report(a) => report::report_cmd(a).await,
+        Cmd::Inspect(a) => report::inspect_cmd(a),
     }
 }

@@ -1,0 +1,339 @@
+//! The paper's table layouts as Markdown, LaTeX and CSV.
+//!
+//! * Table 3 (simple simulations): variant, galaxy profile, PSF profile, shear, sky level,
+//!   m1 × 10², m2 × 10², c1 × 10⁴, c2 × 10⁴ with ± bootstrap errors.
+//! * Table 5 (realistic simulations): variant, sampling factor Q, m1 × 10², m2 × 10²,
+//!   c1 × 10⁴, c2 × 10⁴, for the variants with the Roman PSF or a band other than H158.
+
+use super::SamplingFactor;
+use super::load::{ReportData, ReportVariant};
+use shearfarm::sim::{Band, GalaxyModel, PsfModel, SimSpec};
+use std::fmt::Write as _;
+
+/// The band a variant is observed in (the Roman PSF's own band when it names one).
+pub fn variant_band(sim: &SimSpec) -> Band {
+    match &sim.psf {
+        PsfModel::Roman { band, .. } => band.unwrap_or(sim.band),
+        _ => sim.band,
+    }
+}
+
+/// Band name as the paper writes it (`H158`).
+pub fn band_name(b: Band) -> String {
+    format!("{b:?}")
+}
+
+/// The galaxy-profile column: `Gaussian`, `Exponential`, `de Vaucouleurs`,
+/// `bulge+disk+knots`.
+pub fn galaxy_label(g: &GalaxyModel) -> String {
+    match g {
+        GalaxyModel::Gaussian { .. } => "Gaussian".into(),
+        GalaxyModel::Exponential { .. } => "Exponential".into(),
+        GalaxyModel::DeVaucouleurs { .. } => "de Vaucouleurs".into(),
+        GalaxyModel::BulgeDiskKnots { .. } => "bulge+disk+knots".into(),
+    }
+}
+
+/// The PSF-profile column: `Gaussian`, `Moffat β=…`, `Roman H158`.
+pub fn psf_label(sim: &SimSpec) -> String {
+    match &sim.psf {
+        PsfModel::Gaussian { .. } => "Gaussian".into(),
+        PsfModel::Moffat { beta, .. } => format!("Moffat β={beta}"),
+        PsfModel::Roman { .. } => format!("Roman {}", band_name(variant_band(sim))),
+    }
+}
+
+/// Whether a variant belongs in the Table 5 layout: the Roman PSF, or a band other than the
+/// default (H158).
+pub fn is_realistic(sim: &SimSpec) -> bool {
+    matches!(sim.psf, PsfModel::Roman { .. }) || variant_band(sim) != SimSpec::default().band
+}
+
+/// Whether the report has a Table 5 (some variant [`is_realistic`]).
+pub fn has_table5(data: &ReportData) -> bool {
+    data.variants
+        .iter()
+        .any(|v| v.spec.as_ref().is_some_and(|s| is_realistic(&s.sim)))
+}
+
+/// One value with its error, scaled, as the paper prints it (`0.01 ± 0.10`); None without an
+/// estimate.
+fn scaled(x: f64, e: f64, k: f64) -> Option<(f64, f64)> {
+    (x.is_finite() && e.is_finite()).then_some((x * k, e * k))
+}
+
+/// The four bias columns of a variant (m × 10², c × 10⁴), None where there is no estimate.
+fn bias_cols(v: &ReportVariant) -> [Option<(f64, f64)>; 4] {
+    let s = &v.summary;
+    if !s.has_estimate {
+        return [None; 4];
+    }
+    [
+        scaled(s.m1, s.m1_err, 1e2),
+        scaled(s.m2, s.m2_err, 1e2),
+        scaled(s.c1, s.c1_err, 1e4),
+        scaled(s.c2, s.c2_err, 1e4),
+    ]
+}
+
+/// The descriptive columns of Table 3 for a variant: galaxy, PSF, shear, sky level (`?` when
+/// the campaign is unknown).
+fn describe(v: &ReportVariant) -> (String, String, f64, Option<f64>) {
+    match &v.spec {
+        Some(s) => (
+            galaxy_label(&s.sim.galaxy),
+            psf_label(&s.sim),
+            s.sim.shear,
+            Some(s.sim.sky_level),
+        ),
+        None => ("?".into(), "?".into(), v.summary.shear, None),
+    }
+}
+
+/// The Q column: `Some(q)` from the hook, None ("n/a") without it.
+fn q_of(v: &ReportVariant, q: Option<SamplingFactor>) -> Option<f64> {
+    let s = v.spec.as_ref()?;
+    q.map(|f| f(variant_band(&s.sim)))
+}
+
+fn md_pm(c: Option<(f64, f64)>) -> String {
+    c.map_or("–".into(), |(x, e)| format!("{x:.2} ± {e:.2}"))
+}
+
+fn tex_pm(c: Option<(f64, f64)>) -> String {
+    c.map_or("--".into(), |(x, e)| format!("${x:.2}\\pm{e:.2}$"))
+}
+
+/// LaTeX-escapes text for a table cell.
+pub fn tex_escape(s: &str) -> String {
+    let mut o = String::with_capacity(s.len());
+    for ch in s.chars() {
+        match ch {
+            '&' | '%' | '$' | '#' | '_' | '{' | '}' => {
+                o.push('\\');
+                o.push(ch);
+            }
+            '~' => o.push_str("\\textasciitilde{}"),
+            '^' => o.push_str("\\textasciicircum{}"),
+            '\\' => o.push_str("\\textbackslash{}"),
+            'β' => o.push_str("$\\beta$"),
+            _ => o.push(ch),
+        }
+    }
+    o
+}
+
+/// CSV-quotes a field when needed.
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+fn csv_pm(c: Option<(f64, f64)>) -> String {
+    c.map_or(",".into(), |(x, e)| format!("{x:.4},{e:.4}"))
+}
+
+fn footer(data: &ReportData) -> String {
+    let mut s = String::new();
+    if data.bootstrap_replicates > 0 {
+        let _ = write!(
+            s,
+            "Errors: {}-replicate paired bootstrap.",
+            data.bootstrap_replicates
+        );
+    }
+    if !data.is_final {
+        s.push_str(" Not final: the campaign is incomplete.");
+    }
+    s.trim().to_string()
+}
+
+/// Table 3 in Markdown.
+pub fn table3_markdown(data: &ReportData) -> String {
+    let mut o = format!("## Table 3 layout: {}\n\n", data.campaign);
+    o.push_str("| simulation variant | galaxy profile | PSF profile | shear | background noise level | objects | m1 × 10² | m2 × 10² | c1 × 10⁴ | c2 × 10⁴ |\n");
+    o.push_str("|---|---|---|---|---|---|---|---|---|---|\n");
+    for v in &data.variants {
+        let (g, p, shear, sky) = describe(v);
+        let [m1, m2, c1, c2] = bias_cols(v);
+        let _ = writeln!(
+            o,
+            "| {} | {g} | {p} | {shear} | {} | {} | {} | {} | {} | {} |",
+            v.name(),
+            sky.map_or("?".into(), |s| format!("{s} e⁻/arcsec²")),
+            v.summary.n_objects,
+            md_pm(m1),
+            md_pm(m2),
+            md_pm(c1),
+            md_pm(c2)
+        );
+    }
+    let f = footer(data);
+    if !f.is_empty() {
+        let _ = write!(o, "\n{f}\n");
+    }
+    o
+}
+
+/// Table 3 in LaTeX (a `table*` with the paper's column heads).
+pub fn table3_latex(data: &ReportData) -> String {
+    let mut o = String::from(
+        "\\begin{table*}\n\t\\centering\n\t\\begin{tabular}{c|c|c|c|c|c|c|c|c}\n\t\t\\hline\n",
+    );
+    o.push_str("\t\tsimulation variants & galaxy profile & PSF profile & shear & background noise level & $m_{1}\\times10^{2}$ & $m_{2}\\times10^{2}$ & $c_{1}\\times10^{4}$ & $c_{2}\\times10^{4}$\\\\\n\t\t\\hline\n");
+    for v in &data.variants {
+        let (g, p, shear, sky) = describe(v);
+        let [m1, m2, c1, c2] = bias_cols(v);
+        let _ = writeln!(
+            o,
+            "\t\t{} & {} & {} & {shear} & {} & {} & {} & {} & {}\\\\",
+            tex_escape(v.name()),
+            tex_escape(&g),
+            tex_escape(&p),
+            sky.map_or("?".into(), |s| format!("{s} e-/arcsec$^2$")),
+            tex_pm(m1),
+            tex_pm(m2),
+            tex_pm(c1),
+            tex_pm(c2)
+        );
+    }
+    let _ = write!(
+        o,
+        "\t\t\\hline\n\t\\end{{tabular}}\n\t\\caption{{Shear calibration bias of the campaign {}. {}}}\n\\end{{table*}}\n",
+        tex_escape(&data.campaign),
+        tex_escape(&footer(data))
+    );
+    o
+}
+
+/// Table 3 as CSV (values scaled as in the table: m × 10², c × 10⁴; sky level in
+/// e⁻/arcsec²; empty fields where unknown).
+pub fn table3_csv(data: &ReportData) -> String {
+    let mut o = String::from(
+        "variant,galaxy_profile,psf_profile,shear,sky_level_e_per_arcsec2,n_objects,m1_x1e2,m1_err_x1e2,m2_x1e2,m2_err_x1e2,c1_x1e4,c1_err_x1e4,c2_x1e4,c2_err_x1e4\n",
+    );
+    for v in &data.variants {
+        let (g, p, shear, sky) = describe(v);
+        let [m1, m2, c1, c2] = bias_cols(v);
+        let _ = writeln!(
+            o,
+            "{},{},{},{shear},{},{},{},{},{},{}",
+            csv_field(v.name()),
+            csv_field(&g),
+            csv_field(&p),
+            sky.map_or(String::new(), |s| s.to_string()),
+            v.summary.n_objects,
+            csv_pm(m1),
+            csv_pm(m2),
+            csv_pm(c1),
+            csv_pm(c2)
+        );
+    }
+    o
+}
+
+/// The variants of Table 5 (those that [`is_realistic`]).
+fn table5_variants(data: &ReportData) -> Vec<&ReportVariant> {
+    data.variants
+        .iter()
+        .filter(|v| v.spec.as_ref().is_some_and(|s| is_realistic(&s.sim)))
+        .collect()
+}
+
+const Q_NOTE: &str = "Q (sampling factor λ_min N_f / p) is not available in this build: the Roman sampling factor is not wired into the report yet.";
+
+/// Table 5 in Markdown (None without realistic variants). `q`: see [`super::SAMPLING_FACTOR`].
+pub fn table5_markdown(data: &ReportData, q: Option<SamplingFactor>) -> Option<String> {
+    let vs = table5_variants(data);
+    if vs.is_empty() {
+        return None;
+    }
+    let mut o = format!("## Table 5 layout: {}\n\n", data.campaign);
+    o.push_str("| simulation variant | sampling factor (Q) | objects | m1 × 10² | m2 × 10² | c1 × 10⁴ | c2 × 10⁴ |\n|---|---|---|---|---|---|---|\n");
+    for v in vs {
+        let [m1, m2, c1, c2] = bias_cols(v);
+        let _ = writeln!(
+            o,
+            "| {} ({}) | {} | {} | {} | {} | {} | {} |",
+            v.name(),
+            band_name(variant_band(&v.spec.as_ref().expect("filtered").sim)),
+            q_of(v, q).map_or("n/a".into(), |x| format!("{x:.2}")),
+            v.summary.n_objects,
+            md_pm(m1),
+            md_pm(m2),
+            md_pm(c1),
+            md_pm(c2)
+        );
+    }
+    if q.is_none() {
+        let _ = write!(o, "\n{Q_NOTE}\n");
+    }
+    Some(o)
+}
+
+/// Table 5 in LaTeX (None without realistic variants).
+pub fn table5_latex(data: &ReportData, q: Option<SamplingFactor>) -> Option<String> {
+    let vs = table5_variants(data);
+    if vs.is_empty() {
+        return None;
+    }
+    let mut o = String::from(
+        "\\begin{table*}\n\t\\centering\n\t\\begin{tabular}{c|c|c|c|c|c}\n\t\t\\hline\n\t\tsimulation variants & sampling factor ($Q$) & $m_{1}\\times10^{2}$ & $m_{2}\\times10^{2}$ & $c_{1}\\times10^{4}$ & $c_{2}\\times10^{4}$\\\\\n\t\t\\hline\n",
+    );
+    for v in vs {
+        let [m1, m2, c1, c2] = bias_cols(v);
+        let _ = writeln!(
+            o,
+            "\t\t{} ({}) & {} & {} & {} & {} & {}\\\\",
+            tex_escape(v.name()),
+            band_name(variant_band(&v.spec.as_ref().expect("filtered").sim)),
+            q_of(v, q).map_or("N/A".into(), |x| format!("{x:.2}")),
+            tex_pm(m1),
+            tex_pm(m2),
+            tex_pm(c1),
+            tex_pm(c2)
+        );
+    }
+    let note = if q.is_none() {
+        tex_escape(Q_NOTE).replace("λ", "$\\lambda$")
+    } else {
+        String::new()
+    };
+    let _ = write!(
+        o,
+        "\t\t\\hline\n\t\\end{{tabular}}\n\t\\caption{{Shear calibration bias of the Roman-PSF and single-band variants of {}. {}}}\n\\end{{table*}}\n",
+        tex_escape(&data.campaign),
+        note
+    );
+    Some(o)
+}
+
+/// Table 5 as CSV (None without realistic variants; Q empty when not available).
+pub fn table5_csv(data: &ReportData, q: Option<SamplingFactor>) -> Option<String> {
+    let vs = table5_variants(data);
+    if vs.is_empty() {
+        return None;
+    }
+    let mut o = String::from(
+        "variant,band,sampling_factor_q,n_objects,m1_x1e2,m1_err_x1e2,m2_x1e2,m2_err_x1e2,c1_x1e4,c1_err_x1e4,c2_x1e4,c2_err_x1e4\n",
+    );
+    for v in vs {
+        let [m1, m2, c1, c2] = bias_cols(v);
+        let _ = writeln!(
+            o,
+            "{},{},{},{},{},{},{},{}",
+            csv_field(v.name()),
+            band_name(variant_band(&v.spec.as_ref().expect("filtered").sim)),
+            q_of(v, q).map_or(String::new(), |x| format!("{x:.4}")),
+            v.summary.n_objects,
+            csv_pm(m1),
+            csv_pm(m2),
+            csv_pm(c1),
+            csv_pm(c2)
+        );
+    }
+    Some(o)
+}
