@@ -6,8 +6,8 @@
 use crate::jacobian::Jacobian;
 use crate::measure::MeasureConfig;
 use crate::observation::{MultiBandObsList, Observation, PsfObs};
-use crate::profile::Profile;
-use crate::render::{add_gaussian_noise, draw_fft_profiles};
+use crate::profile::{KValue, Profile};
+use crate::render::{add_gaussian_noise, draw_fft, draw_fft_profiles};
 use crate::rng::{Purpose, SfRng};
 use crate::row::{ShapeMeasurement, ShapeRow, Truth};
 use crate::sim::{GalaxyModel, ObjectTruth, PsfModel, SimSpec, object_truth};
@@ -104,21 +104,67 @@ fn galaxy_profile(spec: &SimSpec, t: &ObjectTruth, seed: u64) -> Profile {
     }
 }
 
-fn psf_profile(spec: &SimSpec) -> crate::Result<Profile> {
+/// Odd PSF stamp side for the Roman PSF: at least this (7.15″ at 0.11″; H158 holds ≈ 98 % of
+/// the flux, against ≈ 95 % on the 33-pixel stamp of the ±8σ rule with the adaptive σ).
+const ROMAN_PSF_STAMP_MIN: usize = 65;
+
+/// The PSF of a spec: an analytic profile or the Roman optical PSF.
+enum SimPsf {
+    Analytic(Profile),
+    Roman(crate::roman::RomanPsf),
+}
+
+impl SimPsf {
+    /// Draws `gal` (if any) ⊗ PSF ⊗ pixel on an `n × n` stamp.
+    fn draw(&self, gal: Option<&Profile>, n: usize, jac: &Jacobian) -> crate::Result<crate::Image> {
+        match self {
+            SimPsf::Analytic(p) => match gal {
+                Some(g) => draw_fft_profiles(&[g, p], n, n, jac, true),
+                None => draw_fft_profiles(&[p], n, n, jac, true),
+            },
+            SimPsf::Roman(r) => match gal {
+                Some(g) => draw_fft(&[g as &dyn KValue, r], n, n, jac, true),
+                None => draw_fft(&[r as &dyn KValue], n, n, jac, true),
+            },
+        }
+    }
+
+    /// PSF stamp side (pixels).
+    fn stamp_size(&self, spec: &SimSpec) -> crate::Result<usize> {
+        let n = psf_stamp_size(
+            crate::sim::stamp::psf_sigma2(&spec.psf, spec.band)?,
+            spec.pixel_scale,
+        );
+        Ok(match self {
+            SimPsf::Analytic(_) => n,
+            SimPsf::Roman(_) => n.max(ROMAN_PSF_STAMP_MIN),
+        })
+    }
+}
+
+fn psf_profile(spec: &SimSpec) -> crate::Result<SimPsf> {
     match &spec.psf {
-        PsfModel::Gaussian { hlr } => Ok(Profile::gaussian_hlr(*hlr, 1.0)),
-        PsfModel::Moffat { beta, fwhm } => Ok(Profile::moffat_fwhm(*beta, *fwhm, 1.0)),
-        PsfModel::Roman { .. } => Err(crate::sim::roman_not_implemented()),
+        PsfModel::Gaussian { hlr } => Ok(SimPsf::Analytic(Profile::gaussian_hlr(*hlr, 1.0))),
+        PsfModel::Moffat { beta, fwhm } => {
+            Ok(SimPsf::Analytic(Profile::moffat_fwhm(*beta, *fwhm, 1.0)))
+        }
+        PsfModel::Roman { .. } => {
+            let r = spec.psf.roman(spec.band)?;
+            r.map(SimPsf::Roman)
+                .ok_or_else(|| crate::Error::InvalidInput("Roman PSF".into()))
+        }
     }
 }
 
 /// Renders object `index` of `region` in realisation `realisation` as the sim model says
 /// (see [`crate::sim`], "How to render an object"): galaxy ⊗ PSF ⊗ pixel by FFT on its stamp,
 /// sky (and object Poisson) noise from the object's own stream, the PSF image drawn with the
-/// pixel on a PSF stamp centred on its true centre.
+/// pixel on a PSF stamp centred on its true centre. The Roman PSF (built once per process per
+/// band, SCA and position) is drawn from its OTF table by FFT like any profile; its PSF stamp
+/// is at least 65 pixels.
 ///
 /// # Errors
-/// An invalid spec (e.g. the Roman PSF, not implemented yet) or a rendering failure.
+/// An invalid spec (e.g. a Roman SCA outside 1..=18) or a rendering failure.
 pub fn render_object(
     spec: &SimSpec,
     seed: u64,
@@ -136,7 +182,7 @@ pub fn render_object(
     let n = t.stamp;
     let c = (n as f64 - 1.0) / 2.0;
     let jac = Jacobian::from_scale(c + t.offset[0], c + t.offset[1], spec.pixel_scale);
-    let mut image = draw_fft_profiles(&[&gal, &psf], n, n, &jac, true)?;
+    let mut image = psf.draw(Some(&gal), n, &jac)?;
     let sky_var = spec.sky_per_pixel();
     if spec.noise {
         let model = spec.poisson_object_noise.then(|| image.clone());
@@ -154,10 +200,10 @@ pub fn render_object(
     } else {
         1.0 / (sky_var * 1e-6)
     };
-    let np = psf_stamp_size(crate::sim::stamp::psf_sigma2(&spec.psf)?, spec.pixel_scale);
+    let np = psf.stamp_size(spec)?;
     let pc = (np as f64 - 1.0) / 2.0;
     let pjac = Jacobian::from_scale(pc, pc, spec.pixel_scale);
-    let psf_image = draw_fft_profiles(&[&psf], np, np, &pjac, true)?;
+    let psf_image = psf.draw(None, np, &pjac)?;
     let psf_obs = PsfObs::new(psf_image, 1.0, pjac);
     let obs = Observation::simple(image, weight, jac, psf_obs);
     Ok((obs, t))

@@ -42,6 +42,7 @@ pub mod observation;
 pub mod profile;
 pub mod render;
 pub mod rng;
+pub mod roman;
 pub mod row;
 pub mod shape;
 pub mod sim;

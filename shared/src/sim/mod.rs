@@ -112,15 +112,54 @@ pub enum PsfModel {
         /// FWHM, arcsec.
         fwhm: f64,
     },
-    /// NOT IMPLEMENTED YET: the Roman optical PSF (separate issue). Accepted by the parser so
-    /// a campaign can name it; [`SimSpec::validate`] rejects it with a clear message.
+    /// The Roman optical PSF ([`crate::roman::RomanPsf`]): achromatic at the band's effective
+    /// wavelength, the SCA's pupil mask and Cycle-9 Z4–Z22 at the field position, turned by
+    /// `rotation_deg` on the sky (0: aligned with the pixel axes, the paper's non-rotated PSF).
     Roman {
         /// Band (defaults to the spec's).
         #[serde(default)]
         band: Option<Band>,
         /// Sensor chip assembly, 1..=18.
         sca: u8,
+        /// Field position on the SCA, GalSim pixels (x, y), 1-based (default: the centre,
+        /// (2044, 2044)).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        sca_pos: Option<[f64; 2]>,
+        /// Position angle of the PSF on the sky, degrees counter-clockwise (default 0).
+        #[serde(default)]
+        rotation_deg: f64,
     },
+}
+
+impl PsfModel {
+    /// The Roman PSF of this model (`None` for an analytic PSF), `spec_band` filling in a
+    /// missing band; built once per process ([`crate::roman::optics_cached`]).
+    ///
+    /// # Errors
+    /// [`Error::Config`] for an SCA outside 1..=18 or a bad position.
+    pub fn roman(&self, spec_band: Band) -> Result<Option<crate::roman::RomanPsf>> {
+        let PsfModel::Roman {
+            band,
+            sca,
+            sca_pos,
+            rotation_deg,
+        } = self
+        else {
+            return Ok(None);
+        };
+        let pos = sca_pos.unwrap_or([crate::roman::SCA_CENTER, crate::roman::SCA_CENTER]);
+        let key = crate::roman::OpticsKey {
+            band: band.unwrap_or(spec_band),
+            sca: *sca,
+            sca_pos: pos,
+        };
+        let psf = crate::roman::RomanPsf::new(key)?;
+        Ok(Some(if *rotation_deg != 0.0 {
+            psf.rotated(rotation_deg.to_radians())
+        } else {
+            psf
+        }))
+    }
 }
 
 /// The magnitude distribution (AB, in the spec's band).
@@ -255,11 +294,30 @@ impl Default for SimSpec {
 }
 
 /// The named presets of the paper's Table 3.
-pub const PRESETS: &[&str] = &["basic-0.02", "basic-0.05", "basic-0.1", "doublesky-0.02"];
+pub const PRESETS: &[&str] = &[
+    "basic-0.02",
+    "basic-0.05",
+    "basic-0.1",
+    "doublesky-0.02",
+    "romanpsf-0.02",
+];
 
-/// A preset by name (`None` if unknown). All four: Gaussian galaxy hlr 1.0″, Gaussian PSF hlr
-/// 0.089″, 0.11″ pixels, H158, 139.8 s; they differ in shear and sky level.
+/// A preset by name (`None` if unknown). All: Gaussian galaxy hlr 1.0″, 0.11″ pixels, H158,
+/// 139.8 s. The `basic`/`doublesky` ones have the Gaussian PSF of hlr 0.089″ and differ in shear
+/// and sky level; `romanpsf-0.02` is `basic-0.02` with the Roman H158 optical PSF of SCA 1 at
+/// the SCA centre, not rotated (paper Table 3, last row).
 pub fn preset(name: &str) -> Option<SimSpec> {
+    if name == "romanpsf-0.02" {
+        return Some(SimSpec {
+            psf: PsfModel::Roman {
+                band: None,
+                sca: 1,
+                sca_pos: None,
+                rotation_deg: 0.0,
+            },
+            ..SimSpec::default()
+        });
+    }
     let (shear, sky_level) = match name {
         "basic-0.02" => (0.02, 5714.36),
         "basic-0.05" => (0.05, 5714.36),
@@ -272,15 +330,6 @@ pub fn preset(name: &str) -> Option<SimSpec> {
         sky_level,
         ..SimSpec::default()
     })
-}
-
-pub(crate) fn roman_not_implemented() -> Error {
-    Error::Config {
-        field: "sim.psf".into(),
-        message:
-            "the Roman PSF is not implemented yet (separate issue); use `gaussian` or `moffat`"
-                .into(),
-    }
 }
 
 fn cfg(field: &str, message: impl Into<String>) -> Error {
@@ -318,10 +367,11 @@ impl SimSpec {
     /// Optimal (matched-filter) S/N of a round object of `flux` electrons in sky noise only,
     /// treating the PSF-convolved object as the Gaussian of the stamp rule:
     /// `S/N = F / sqrt(4π σ² · sky_per_pixel / pixel_scale²)` (σ² per axis in arcsec²).
-    /// About 9.8 at the presets' faint limit (mag 23.5). `None` for the Roman PSF.
+    /// About 9.8 at the presets' faint limit (mag 23.5). For the Roman PSF σ² is that of its
+    /// adaptive second moments (the PSF is built, once per process); `None` if it cannot be.
     pub fn optimal_snr(&self, flux: f64) -> Option<f64> {
         let s2 = stamp::galaxy_sigma2(&self.galaxy)
-            + stamp::psf_sigma2(&self.psf).ok()?
+            + stamp::psf_sigma2(&self.psf, self.band).ok()?
             + self.pixel_scale * self.pixel_scale / 12.0;
         let area_pix = 4.0 * std::f64::consts::PI * s2 / (self.pixel_scale * self.pixel_scale);
         Some(flux / (area_pix * self.sky_per_pixel()).sqrt())
@@ -330,7 +380,7 @@ impl SimSpec {
     /// Checks every field; errors name the field as `sim.<path>`.
     ///
     /// # Errors
-    /// [`Error::Config`] for the first invalid field (the Roman PSF: "not implemented yet").
+    /// [`Error::Config`] for the first invalid field.
     pub fn validate(&self) -> Result<()> {
         if !(self.shear.is_finite() && self.shear > 0.0 && self.shear < 0.5) {
             return Err(cfg(
@@ -378,7 +428,27 @@ impl SimSpec {
                 }
                 positive("psf.fwhm", fwhm)?
             }
-            PsfModel::Roman { .. } => return Err(roman_not_implemented()),
+            PsfModel::Roman {
+                sca,
+                sca_pos,
+                rotation_deg,
+                ..
+            } => {
+                if !(1..=crate::roman::N_SCA).contains(&sca) {
+                    return Err(cfg("psf.sca", format!("must be in 1..=18, got {sca}")));
+                }
+                if let Some(p) = sca_pos
+                    && !p.iter().all(|x| x.is_finite() && (-1e4..=1e4).contains(x))
+                {
+                    return Err(cfg(
+                        "psf.sca_pos",
+                        format!("must be finite pixels within ±1e4, got {p:?}"),
+                    ));
+                }
+                if !rotation_deg.is_finite() {
+                    return Err(cfg("psf.rotation_deg", "must be finite"));
+                }
+            }
         }
         positive("pixel_scale", self.pixel_scale)?;
         positive("exptime", self.exptime)?;

@@ -11,7 +11,8 @@
 //! APPROXIMATION for the other models: they are replaced by the Gaussian of the same second
 //! moment (exponential: σ² = 3 h², h = hlr/1.678 347; de Vaucouleurs: σ² = 10.84 hlr², from
 //! ⟨r²⟩ = Γ(16)/(Γ(8) b⁸) hlr² with b = 7.669 25; a bulge + disk + knots sum: the flux-weighted
-//! σ², knots as a Gaussian of the disk's hlr), and a Moffat PSF by the Gaussian of the same FWHM.
+//! σ², knots as a Gaussian of the disk's hlr), a Moffat PSF by the Gaussian of the same FWHM,
+//! the Roman PSF by the Gaussian of its adaptive second moments.
 //! A heavy-tailed profile is not a Gaussian, so for those the 99.5 % is only indicative.
 
 use super::{GalaxyModel, PsfModel, SimSpec};
@@ -154,15 +155,22 @@ pub fn galaxy_sigma2(model: &GalaxyModel) -> f64 {
     }
 }
 
-/// Variance per axis (arcsec²) of the Gaussian standing in for the PSF.
+/// Variance per axis (arcsec²) of the Gaussian standing in for the PSF; `band` is the spec's
+/// (used by a Roman PSF without its own band).
+///
+/// The Roman optical PSF stands in as the Gaussian of its adaptive (Gaussian-weighted) second
+/// moments, `σ² = T_admom/2` (H158, SCA 1: σ = 0.052″), measured once per PSF on its oversampled image
+/// ([`crate::roman::RomanOptics`]). APPROXIMATION: its Airy wings and diffraction spikes hold
+/// more flux far out than that Gaussian (about 5 % beyond a 3.6″ box in H158); for the presets'
+/// 1″ galaxies the stamp is set by the galaxy.
 ///
 /// # Errors
-/// [`Error::Config`] for the (not yet implemented) Roman PSF.
-pub fn psf_sigma2(model: &PsfModel) -> Result<f64> {
+/// [`Error::Config`] for a Roman PSF with a bad SCA or position.
+pub fn psf_sigma2(model: &PsfModel, band: crate::render::Band) -> Result<f64> {
     match *model {
         PsfModel::Gaussian { hlr } => Ok((hlr / HLR_PER_SIGMA).powi(2)),
         PsfModel::Moffat { fwhm, .. } => Ok((fwhm / FWHM_PER_SIGMA).powi(2)),
-        PsfModel::Roman { .. } => Err(super::roman_not_implemented()),
+        PsfModel::Roman { .. } => Ok(model.roman(band)?.map(|p| p.sigma2()).unwrap_or(f64::NAN)),
     }
 }
 
@@ -170,7 +178,7 @@ pub fn psf_sigma2(model: &PsfModel) -> Result<f64> {
 /// ellipticity `g` under applied shear `applied`, convolved with the PSF and the pixel.
 ///
 /// # Errors
-/// [`Error::Config`] for the Roman PSF; [`Error::InvalidInput`] when the total |g| ≥ 1.
+/// [`Error::Config`] for a bad Roman PSF; [`Error::InvalidInput`] when the total |g| ≥ 1.
 pub fn object_covariance(
     spec: &SimSpec,
     g: [f64; 2],
@@ -184,7 +192,7 @@ pub fn object_covariance(
     }
     let s = shear_matrix(t1, t2);
     let sg = galaxy_sigma2(&spec.galaxy);
-    let extra = psf_sigma2(&spec.psf)? + spec.pixel_scale * spec.pixel_scale / 12.0;
+    let extra = psf_sigma2(&spec.psf, spec.band)? + spec.pixel_scale * spec.pixel_scale / 12.0;
     // S is symmetric, so S Sᵀ = S².
     let ss = [
         [

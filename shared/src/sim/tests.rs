@@ -13,7 +13,9 @@ fn presets_validate_and_differ_as_in_table_3() {
         let p = preset(name).unwrap_or_else(|| panic!("{name}"));
         p.validate().unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(p.galaxy, GalaxyModel::Gaussian { hlr: 1.0 });
-        assert_eq!(p.psf, PsfModel::Gaussian { hlr: 0.089 });
+        if *name != "romanpsf-0.02" {
+            assert_eq!(p.psf, PsfModel::Gaussian { hlr: 0.089 });
+        }
         assert_eq!(
             (p.pixel_scale, p.band, p.exptime),
             (0.11, Band::H158, 139.8)
@@ -97,19 +99,60 @@ fn validation_names_the_field() {
         }),
         "sim.galaxy.hlr"
     );
-    let roman = SimSpec {
-        psf: PsfModel::Roman { band: None, sca: 1 },
+    let roman = |sca: u8, sca_pos: Option<[f64; 2]>, rotation_deg: f64| SimSpec {
+        psf: PsfModel::Roman {
+            band: None,
+            sca,
+            sca_pos,
+            rotation_deg,
+        },
         ..b.clone()
     };
-    assert_eq!(field(roman.clone()), "sim.psf");
-    assert!(
-        roman
-            .validate()
-            .unwrap_err()
-            .to_string()
-            .contains("not implemented yet")
+    assert!(roman(1, None, 0.0).validate().is_ok());
+    assert_eq!(field(roman(0, None, 0.0)), "sim.psf.sca");
+    assert_eq!(field(roman(19, None, 0.0)), "sim.psf.sca");
+    assert_eq!(
+        field(roman(2, Some([f64::NAN, 1.0]), 0.0)),
+        "sim.psf.sca_pos"
     );
-    assert!(stamp::psf_sigma2(&roman.psf).is_err());
+    assert_eq!(field(roman(2, None, f64::INFINITY)), "sim.psf.rotation_deg");
+    // An unvalidated bad SCA is an error, not a panic, where the PSF is built.
+    assert!(stamp::psf_sigma2(&roman(0, None, 0.0).psf, Band::H158).is_err());
+}
+
+#[test]
+fn romanpsf_preset_is_basic_with_the_roman_psf() {
+    // Paper Table 3, last row: basic-0.02 with the Roman H158 PSF (SCA 1, centre, not rotated).
+    let r = preset("romanpsf-0.02").unwrap();
+    let b = preset("basic-0.02").unwrap();
+    assert_eq!(
+        r.psf,
+        PsfModel::Roman {
+            band: None,
+            sca: 1,
+            sca_pos: None,
+            rotation_deg: 0.0
+        }
+    );
+    assert_eq!(
+        SimSpec {
+            psf: b.psf.clone(),
+            ..r.clone()
+        },
+        b
+    );
+    r.validate().unwrap();
+    // The stamp rule's PSF σ² is the Roman PSF's adaptive one (H158 σ ≈ 0.052″), and the
+    // optimal S/N is then slightly above basic-0.02's (σ_PSF 0.0756″ there).
+    let s2 = stamp::psf_sigma2(&r.psf, r.band).unwrap();
+    assert!(
+        (0.045f64.powi(2)..0.06f64.powi(2)).contains(&s2),
+        "{}",
+        s2.sqrt()
+    );
+    let f = r.flux_of(22.0);
+    let ratio = r.optimal_snr(f).unwrap() / b.optimal_snr(f).unwrap();
+    assert!((ratio - 1.0).abs() < 0.01, "{ratio}");
 }
 
 #[test]
@@ -120,12 +163,14 @@ fn toml_round_trip_and_override() {
         let back: SimSpec = toml::from_str(&text).unwrap();
         assert_eq!(p, back, "{name}:\n{text}");
     }
-    // Optional fields and the placeholder Roman variant survive a round trip too.
+    // Optional fields and the Roman variant survive a round trip too.
     let odd = SimSpec {
         stamp_override: Some(48),
         psf: PsfModel::Roman {
             band: Some(Band::J129),
             sca: 7,
+            sca_pos: Some([100.5, 3000.0]),
+            rotation_deg: 30.0,
         },
         galaxy: GalaxyModel::BulgeDiskKnots {
             disk_hlr: 0.5,
