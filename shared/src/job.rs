@@ -203,7 +203,11 @@ pub fn render_object(
     let np = psf.stamp_size(spec)?;
     let pc = (np as f64 - 1.0) / 2.0;
     let pjac = Jacobian::from_scale(pc, pc, spec.pixel_scale);
-    let psf_image = psf.draw(None, np, &pjac)?;
+    let psf_image = match &psf {
+        // The same image for every object: drawn once per process.
+        SimPsf::Roman(r) => (*r.psf_stamp(np, spec.pixel_scale)?).clone(),
+        SimPsf::Analytic(_) => psf.draw(None, np, &pjac)?,
+    };
     let psf_obs = PsfObs::new(psf_image, 1.0, pjac);
     let obs = Observation::simple(image, weight, jac, psf_obs);
     Ok((obs, t))

@@ -198,3 +198,87 @@ fn drawing_at_a_subpixel_offset_moves_the_centroid() {
         a.sum()
     );
 }
+
+/// Issue 4, quick science check (the lead runs the 20,000-object campaign): a noiseless ring
+/// run of `romanpsf-0.02` (200 objects = 100 ring pairs, four realisations, the default stamp
+/// rule), and the same with the PSF turned by 30°. Noiseless metacal has m ≈ g² = 4e-4 at
+/// g = 0.02 from the nonlinear response (basic-0.02: 0.038–0.042 %). Measured (seed 11,
+/// 2026-12-12): m1 = 0.063 % ± 0.002 %, m2 = 0.053 % ± 0.002 %, c1, c2 ≈ 1e-6 ± 5e-7 with the
+/// default stamps; with 160² stamps m1 = 0.067 %, m2 = 0.046 %: ~2.5e-4 of m1 beyond g² is not
+/// galaxy-stamp truncation (candidates: the 65² PSF stamp holding 97.9 % of the PSF flux, the
+/// undersampling). The check is a loose sanity band, |m − g²| < 5e-4 (half the paper's
+/// noisy σ_m); the figures are printed.
+///
+/// `cargo test -p shearfarm --release --test roman_psf -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn romanpsf_ring_bias() {
+    use rayon::prelude::*;
+    use shearfarm::job::{JobSpec, VariantSpec, measure_object};
+    use shearfarm::measure::MeasureConfig;
+    use shearfarm::sim;
+    use shearfarm::stats::BiasAccumulator;
+
+    let objects = 200u32;
+    // ROMAN_RING_STAMP=N forces N×N galaxy stamps (truncation diagnostics).
+    let stamp = std::env::var("ROMAN_RING_STAMP")
+        .ok()
+        .and_then(|v| v.parse().ok());
+    for rotation in [0.0, 30.0] {
+        let mut spec = sim::preset("romanpsf-0.02").unwrap();
+        spec.noise = false;
+        spec.ring = true;
+        spec.stamp_override = stamp;
+        if let sim::PsfModel::Roman { rotation_deg, .. } = &mut spec.psf {
+            *rotation_deg = rotation;
+        }
+        let mut m = MeasureConfig::default();
+        m.metacal.fixnoise = false;
+        let variant = VariantSpec {
+            name: "romanpsf-0.02".into(),
+            sim: spec.clone(),
+            measure: m.clone(),
+        };
+        let region = sim::regions_near(0.0, -30.0, 1)[0];
+        let jobs: Vec<JobSpec> = (0..4u8)
+            .map(|realisation| JobSpec {
+                campaign_seed: 11,
+                region,
+                realisation,
+                n_objects: objects,
+                variants: vec![variant.clone()],
+            })
+            .collect();
+        let pairs: Vec<(usize, u32)> = (0..4)
+            .flat_map(|j| (0..objects).map(move |i| (j, i)))
+            .collect();
+        let rows: Vec<_> = pairs
+            .par_iter()
+            .map(|&(j, i)| measure_object(&jobs[j], 0, i))
+            .collect();
+        let mut acc = BiasAccumulator::with_step(spec.shear, m.step());
+        rows.iter().for_each(|r| acc.add(r));
+        let s = acc.bootstrap(200, 11).expect("objects kept");
+        println!(
+            "ROMAN-RING rotation {rotation}°: n={} m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}%, \
+             c1 = {:.2e} ± {:.2e}, c2 = {:.2e} ± {:.2e}, R11 {:.4} R22 {:.4}",
+            objects,
+            s.m1 * 100.0,
+            s.m1_err * 100.0,
+            s.m2 * 100.0,
+            s.m2_err * 100.0,
+            s.c1,
+            s.c1_err,
+            s.c2,
+            s.c2_err,
+            s.r11,
+            s.r22
+        );
+        if rotation == 0.0 {
+            assert!(
+                (s.m1 - 4e-4).abs() < 5e-4 && (s.m2 - 4e-4).abs() < 5e-4,
+                "{s:?}"
+            );
+        }
+    }
+}

@@ -11,10 +11,10 @@
 //!    `dk = 2π dx/λ` rad⁻¹. It is band-limited (zero beyond the lag of the pupil's extent).
 //!
 //! [`RomanOptics::otf`] interpolates this table bicubically (Catmull–Rom) between lags. In
-//! real space that is the PSF seen through a window of width ~λ/dx (69″ in H158), far beyond
-//! any stamp: the window changes the profile by < 1e-3 of its value within 3″
-//! (`tests::bicubic_otf_matches_exact_dft`). The [`KValue`](crate::profile::KValue) built on
-//! it is [`RomanPsf`](super::RomanPsf).
+//! real space that is the PSF seen through a smooth window of width ~λ/dx (69″ in H158), far
+//! beyond any stamp; drawn images agree with GalSim's (which interpolate the image instead) to
+//! ≤ 1e-4 of the peak (`shared/tests/roman_psf.rs`). The
+//! [`KValue`](crate::profile::KValue) built on it is [`RomanPsf`](super::RomanPsf).
 //!
 //! Also measured on the PSF image: stepk (from the radius holding 99.5 % of the flux, GalSim's
 //! `folding_threshold`), maxk (the largest |k| where |OTF| > [`OTF_MAXK_THRESHOLD`]) and the
@@ -76,7 +76,7 @@ impl OpticsKey {
 
 /// The OTF table of one optical PSF with its measured properties. All k in rad/arcsec,
 /// lengths in arcsec; the frame is the SCA's (u along pixel columns, v along rows).
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct RomanOptics {
     /// Wavelength, nm.
     pub wavelength_nm: f64,
@@ -98,7 +98,14 @@ pub struct RomanOptics {
     side: usize,
     inv_dk: f64,
     table: Vec<Complex32>,
+    /// Drawn PSF stamps (see `RomanPsf::psf_stamp`), at most [`STAMP_CACHE`].
+    pub(crate) stamps: Mutex<Vec<(StampKey, Arc<Image>)>>,
 }
+
+/// Identifies one drawn, centred PSF stamp: side, pixel scale bits, map bits, GalSim mode.
+pub(crate) type StampKey = (usize, u64, [u64; 4], bool);
+/// Drawn stamps kept per PSF.
+pub(crate) const STAMP_CACHE: usize = 8;
 
 /// 2-d FFT in place (rows then columns), `inverse` = the e^{+2πi} sign, unnormalised.
 fn fft2(data: &mut [Complex64], n: usize, inverse: bool) {
@@ -249,6 +256,7 @@ impl RomanOptics {
             side,
             inv_dk: 1.0 / dk,
             table,
+            stamps: Mutex::new(Vec::new()),
         })
     }
 

@@ -1,7 +1,7 @@
 //! [`RomanPsf`]: the Roman optical PSF as a [`KValue`]/[`Psf`], optionally rotated.
 
 use super::PIXEL_SCALE;
-use super::optics::{OpticsKey, RomanOptics, optics_cached};
+use super::optics::{OpticsKey, RomanOptics, STAMP_CACHE, optics_cached};
 use crate::error::{Error, Result};
 use crate::image::Image;
 use crate::jacobian::Jacobian;
@@ -187,6 +187,40 @@ impl RomanPsf {
     /// moments, `T/2` (no pixel; rotation does not change T).
     pub fn sigma2(&self) -> f64 {
         0.5 * self.optics.admom_t
+    }
+
+    /// The PSF ⊗ pixel drawn on an `n × n` stamp of `scale` arcsec pixels centred on its true
+    /// centre (the image metacal gets), drawn once per (PSF, map, n, scale) and then shared:
+    /// every object of a simulation has the same one.
+    ///
+    /// # Errors
+    /// As [`draw_fft`].
+    pub fn psf_stamp(&self, n: usize, scale: f64) -> Result<Arc<Image>> {
+        let at = self.at.unwrap_or([[1.0, 0.0], [0.0, 1.0]]);
+        let key = (
+            n,
+            scale.to_bits(),
+            [
+                at[0][0].to_bits(),
+                at[0][1].to_bits(),
+                at[1][0].to_bits(),
+                at[1][1].to_bits(),
+            ],
+            self.quintic.is_some(),
+        );
+        let lock = || self.optics.stamps.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some((_, im)) = lock().iter().find(|(k, _)| *k == key) {
+            return Ok(im.clone());
+        }
+        let im = Arc::new(self.draw(n, scale, [0.0, 0.0], true)?);
+        let mut st = lock();
+        if !st.iter().any(|(k, _)| *k == key) {
+            if st.len() >= STAMP_CACHE {
+                st.remove(0);
+            }
+            st.push((key, im.clone()));
+        }
+        Ok(im)
     }
 
     /// Draws the PSF on an `n × n` stamp of `scale` arcsec pixels (u along columns), centred

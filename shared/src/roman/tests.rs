@@ -230,3 +230,21 @@ fn cache_builds_once_and_rotation_keeps_flux() {
     assert!((0.045..0.06).contains(&s2), "{s2}");
     assert!(RomanPsf::centre(Band::H158, 0).is_err());
 }
+
+#[test]
+fn quintic_transform_known_values() {
+    // Q̂(0) = 1; Q̂(1/2) = (2/π)⁶ (55 − 19π²/4) = 0.540510; Q̂(1) = 0 (sinc zero); to 1e-12.
+    assert!((quintic_ft(0.0) - 1.0).abs() < 1e-12);
+    let s: f64 = 2.0 / PI;
+    let want = s.powi(6) * (55.0 - 19.0 * PI * PI / 4.0);
+    assert!((quintic_ft(0.5) - want).abs() < 1e-12 && (want - 0.540510).abs() < 1e-6);
+    assert!(quintic_ft(1.0).abs() < 1e-12);
+    assert_eq!(quintic_ft(-0.3), quintic_ft(0.3));
+    // The default (GalSim-equivalent) PSF is the exact OTF times Q̂(u)Q̂(v), u = k Δθ/2π.
+    let p = RomanPsf::centre(Band::H158, 1).unwrap();
+    let e = p.exact();
+    let (ku, kv) = (20.0, -11.0);
+    let s = p.optics().image_scale / (2.0 * PI);
+    let want = e.kvalue(ku, kv) * quintic_ft(ku * s) * quintic_ft(kv * s);
+    assert!((p.kvalue(ku, kv) - want).norm() < 1e-7);
+}
