@@ -24,8 +24,8 @@ use std::sync::Arc;
 /// GalSim equivalence: GalSim wraps the PSF image (pixel Δθ = λ/L) in an `InterpolatedImage`
 /// with the Quintic interpolant, whose k-values are the OTF times the Quintic kernel's
 /// transform, `OTF_per(k) Q̂(k_u Δθ/2π) Q̂(k_v Δθ/2π)` in the SCA frame, where `OTF_per` is
-/// the OTF repeated with the period 2π/Δθ of the sampled image: Q̂ is 0.975 at half the band
-/// limit and 0.54 at the cutoff (GalSim's PSF is slightly softer than the optics), and the
+/// the OTF repeated with the period 2π/Δθ of the sampled image: Q̂ is 0.98 at half the band
+/// limit and 0.57 at the cutoff (GalSim's PSF is slightly softer than the optics), and the
 /// repeats, weighted by Q̂'s side lobes, add ripples on the Δθ grid that show when the PSF is
 /// drawn finer than Δθ. By default this is what [`KValue::kvalue`] returns (the PSF as GalSim
 /// draws it, which the paper used; `tests/roman_psf.rs` measures the agreement);

@@ -47,23 +47,17 @@ fn zernikes_are_orthonormal_on_the_unit_disk() {
             let th = 2.0 * PI * t as f64 / nth as f64;
             let vals: Vec<f64> = z.iter().map(|z| z.eval_polar(rho, th)).collect();
             let dw = 0.5 * wi * rho * 2.0 * PI / nth as f64;
-            for i in 0..J_MAX {
-                for j in 0..J_MAX {
-                    g[i][j] += dw * vals[i] * vals[j];
+            for (gi, vi) in g.iter_mut().zip(&vals) {
+                for (gij, vj) in gi.iter_mut().zip(&vals) {
+                    *gij += dw * vi * vj;
                 }
             }
         }
     }
-    for i in 0..J_MAX {
-        for j in 0..J_MAX {
+    for (i, gi) in g.iter().enumerate() {
+        for (j, gij) in gi.iter().enumerate() {
             let want = if i == j { PI } else { 0.0 };
-            assert!(
-                (g[i][j] - want).abs() < 1e-10,
-                "Z{} Z{}: {}",
-                i + 1,
-                j + 1,
-                g[i][j]
-            );
+            assert!((gij - want).abs() < 1e-10, "Z{} Z{}: {gij}", i + 1, j + 1);
         }
     }
     // Orientation: Z5 ∝ sin 2θ, Z6 ∝ cos 2θ, Z8 (coma x) odd in u.

@@ -164,7 +164,7 @@ impl AberrationTable {
                     5 + J_MAX
                 )));
             }
-            let flip = if sca % 3 != 0 { -1.0 } else { 1.0 };
+            let flip = if !sca.is_multiple_of(3) { -1.0 } else { 1.0 };
             let half = (N_PIX / 2) as f64;
             pos[r] = [
                 flip * v[1] / PIXEL_PITCH_MM + half,
