@@ -7,6 +7,12 @@
 //! Prints the median and mean time per call of: rendering the stamp and PSF (`render`),
 //! metacal with noise symmetrisation (`metacal`, five types), the PSF + galaxy fits of the five
 //! types (`fits` = full measurement − metacal), and the full object (`total` = render + measure).
+//!
+//! `-- --warm-start-ab [objects]` instead measures the noiseless ring m ≈ g² case of the
+//! validation suite (basic-0.02, 128×128 stamps, no fixnoise, seed 11; default 400 objects × 4
+//! realisations) twice on the same objects, with the sheared fits started at the noshear
+//! solution (`warm_start`, the default) and from their own randomised guesses (ngmix), and
+//! prints m1, m2 of both and their difference.
 
 use shearfarm::job::render_object;
 use shearfarm::measure::{MeasureConfig, measure_object};
@@ -44,12 +50,71 @@ fn time<F: FnMut(u32)>(iters: u32, mut f: F) -> (f64, f64, f64) {
     (median(t), mean, cpu)
 }
 
+/// m1, m2 of the noiseless ring case (as `tests/validation.rs::nonlinear_response_is_g_squared`).
+fn ring_bias(objects: u32, warm_start: bool) -> (f64, f64) {
+    use rayon::prelude::*;
+    use shearfarm::job::{JobSpec, VariantSpec};
+    use shearfarm::stats::BiasAccumulator;
+    let mut spec = sim::preset("basic-0.02").expect("preset");
+    spec.noise = false;
+    spec.ring = true;
+    spec.stamp_override = Some(128);
+    let mut measure = MeasureConfig::default();
+    measure.metacal.fixnoise = false;
+    measure.warm_start = warm_start;
+    let seed = 11;
+    let region = sim::regions_near(0.0, -30.0, 1)[0];
+    let variant = VariantSpec {
+        name: "v".into(),
+        sim: spec.clone(),
+        measure: measure.clone(),
+    };
+    let jobs: Vec<JobSpec> = (0..4u8)
+        .map(|realisation| JobSpec {
+            campaign_seed: seed,
+            region,
+            realisation,
+            n_objects: objects,
+            variants: vec![variant.clone()],
+        })
+        .collect();
+    let pairs: Vec<(usize, u32)> = (0..4)
+        .flat_map(|j| (0..objects).map(move |i| (j, i)))
+        .collect();
+    let rows: Vec<_> = pairs
+        .par_iter()
+        .map(|&(j, i)| shearfarm::job::measure_object(&jobs[j], 0, i))
+        .collect();
+    let mut acc = BiasAccumulator::with_step(spec.shear, measure.step());
+    rows.iter().for_each(|r| acc.add(r));
+    let s = acc.bootstrap(200, seed).expect("objects kept");
+    (s.m1, s.m2)
+}
+
 fn main() {
     let mut stamp = 64usize;
     let mut iters = 300u32;
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
         match a.as_str() {
+            "--warm-start-ab" => {
+                let n = it.next().and_then(|v| v.parse().ok()).unwrap_or(400);
+                let (w1, w2) = ring_bias(n, true);
+                let (r1, r2) = ring_bias(n, false);
+                println!("noiseless ring basic-0.02, 128x128, {n} objects x 4 realisations");
+                println!(
+                    "warm start:   m1 = {:.6}%  m2 = {:.6}%",
+                    w1 * 100.0,
+                    w2 * 100.0
+                );
+                println!(
+                    "random start: m1 = {:.6}%  m2 = {:.6}%",
+                    r1 * 100.0,
+                    r2 * 100.0
+                );
+                println!("difference:   dm1 = {:.2e}  dm2 = {:.2e}", w1 - r1, w2 - r2);
+                return;
+            }
             "--stamp" => stamp = it.next().and_then(|v| v.parse().ok()).expect("--stamp N"),
             "--iters" => iters = it.next().and_then(|v| v.parse().ok()).expect("--iters N"),
             _ => {} // cargo bench passes --bench
@@ -80,9 +145,13 @@ fn main() {
         black_box(metacal(&objs[i as usize], &cfg.metacal, &mut rng).unwrap());
     });
     let mbs: Vec<_> = objs.into_iter().map(MultiBandObsList::single).collect();
+    let mut nfev = [0u64; 5];
     let (a_med, a_mean, a_cpu) = time(iters, |i| {
         let mut rng = SfRng::for_key(seed, Purpose::MetacalNoise, &[i as u64]);
-        black_box(measure_object(&mbs[i as usize], &cfg, &mut rng));
+        let m = black_box(measure_object(&mbs[i as usize], &cfg, &mut rng));
+        for (n, x) in nfev.iter_mut().zip(&m) {
+            *n += x.n_iter as u64;
+        }
     });
     println!(
         "basic-0.02 object-realisation, {stamp}x{stamp} stamp, 5 types, fixnoise, one thread, {iters} objects"
@@ -107,6 +176,10 @@ fn main() {
         a_cpu - m_cpu
     );
     let total_cpu = r_cpu + a_cpu;
+    println!(
+        "LM evaluations per galaxy fit (noshear, 1p, 1m, 2p, 2m): {:?}",
+        nfev.map(|n| n as f64 / iters as f64)
+    );
     println!(
         "{:<10} {:>10.3} {:>10.3} {:>10.3}",
         "total",

@@ -60,6 +60,11 @@ pub struct MeasureConfig {
     pub use_priors: bool,
     /// Fit attempts with fresh guesses.
     pub ntry: u32,
+    /// Start the galaxy fits of the four sheared types at the noshear solution (default
+    /// true; about half the LM evaluations). `false` gives every type its own randomised
+    /// guess, as ngmix's bootstrapper does; both converge to the same minimum within the LM
+    /// tolerance (the noiseless m ≈ g² validation agrees to < 1e-5 in m).
+    pub warm_start: bool,
 }
 
 impl Default for MeasureConfig {
@@ -71,6 +76,7 @@ impl Default for MeasureConfig {
             priors: Priors::default(),
             use_priors: true,
             ntry: 2,
+            warm_start: true,
         }
     }
 }
@@ -134,9 +140,18 @@ pub fn measure_object(
     // Guesses from the noshear images, shared by every type.
     let guess = initial_guess(&types[0]);
     let mut out = [ShapeMeasurement::default(); 5];
+    // The sheared types start their galaxy fit at the noshear solution (see
+    // `fit::fit_gauss_from`); noshear is fitted first from the randomised guesses.
+    let mut start: Option<Vec<f64>> = None;
     for (t, mb) in types.iter().enumerate() {
         out[t] = match cfg.method {
-            Method::LmGauss => measure_lm(mb, &sigmas, cfg, &guess, rng),
+            Method::LmGauss => {
+                let (m, pars) = measure_lm(mb, &sigmas, cfg, &guess, start.as_deref(), rng);
+                if t == 0 && m.flags == 0 && cfg.warm_start {
+                    start = pars;
+                }
+                m
+            }
             Method::Admom => measure_admom(mb, &guess, rng),
         };
     }
@@ -251,13 +266,15 @@ fn psf_t_of(obs: &Observation) -> f64 {
     }
 }
 
+/// The LM measurement of one metacal type, and the galaxy fit's parameters when it ran.
 fn measure_lm(
     mb: &MultiBandObsList,
     sigmas: &[Vec<f64>],
     cfg: &MeasureConfig,
     guess: &Guess,
+    start: Option<&[f64]>,
     rng: &mut SfRng,
-) -> ShapeMeasurement {
+) -> (ShapeMeasurement, Option<Vec<f64>>) {
     let mut m = ShapeMeasurement::default();
     // PSF models, band × epoch.
     let mut psfs: Vec<Vec<GMix>> = Vec::with_capacity(mb.nband());
@@ -272,14 +289,14 @@ fn measure_lm(
                         Ok(gm) => (gm, [0.0, 0.0], t),
                         Err(_) => {
                             m.flags |= flags::PSF_FAILURE;
-                            return nan_measure(m.flags);
+                            return (nan_measure(m.flags), None);
                         }
                     }
                 }
                 PsfModel::Fit => {
                     let pf = fit::fit_psf(&o.psf, rng, cfg.ntry);
                     if pf.flags != 0 {
-                        return nan_measure(pf.flags | flags::PSF_FAILURE);
+                        return (nan_measure(pf.flags | flags::PSF_FAILURE), None);
                     }
                     (pf.gmix, pf.g, pf.t)
                 }
@@ -295,7 +312,16 @@ fn measure_lm(
     m.psf_g = [pg1 / npsf, pg2 / npsf];
     m.psf_t = pt / npsf;
     let priors = cfg.use_priors.then_some(&cfg.priors);
-    let fit = fit::fit_gauss(mb, &psfs, priors, guess.t, &guess.flux, rng, cfg.ntry);
+    let fit = fit::fit_gauss_from(
+        mb,
+        &psfs,
+        priors,
+        start,
+        guess.t,
+        &guess.flux,
+        rng,
+        cfg.ntry,
+    );
     m.g = fit.g;
     m.g_cov = fit.g_cov;
     m.t = fit.t;
@@ -305,7 +331,7 @@ fn measure_lm(
     m.s2n = fit.s2n;
     m.n_iter = fit.nfev;
     m.flags |= fit.flags;
-    m
+    (m, Some(fit.pars))
 }
 
 fn nan_measure(f: u32) -> ShapeMeasurement {

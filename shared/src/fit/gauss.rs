@@ -155,6 +155,29 @@ pub fn fit_gauss(
     rng: &mut SfRng,
     ntry: u32,
 ) -> GaussFit {
+    fit_gauss_from(obs, psfs, priors, None, guess_t, guess_flux, rng, ntry)
+}
+
+/// [`fit_gauss`] with an optional exact starting point `start` (`[v, u, g1, g2, T, F…]`, e.g.
+/// the noshear solution for the sheared metacal images). The first try starts at `start`
+/// without drawing from `rng`; if it fails (or `start` is `None`, has the wrong length or is
+/// not finite) the usual randomised guesses follow, up to `ntry` of them.
+///
+/// Starting a sheared type at the noshear solution (a distance of about one metacal step in
+/// g) halves the LM evaluations; the converged point is the same minimum to the LM tolerance,
+/// and since 1p and 1m start at the same point their residual convergence errors are common
+/// mode and cancel in the response.
+#[allow(clippy::too_many_arguments)]
+pub fn fit_gauss_from(
+    obs: &MultiBandObsList,
+    psfs: &[Vec<GMix>],
+    priors: Option<&Priors>,
+    start: Option<&[f64]>,
+    guess_t: f64,
+    guess_flux: &[f64],
+    rng: &mut SfRng,
+    ntry: u32,
+) -> GaussFit {
     let nband = obs.nband();
     let mut sums = vec![0.0; nband];
     let mut epochs = Vec::new();
@@ -205,6 +228,14 @@ pub fn fit_gauss(
     let mut model = GaussModel::new(epochs, nband, priors);
     let cfg = LmConfig::default();
     let mut last = None;
+    if let Some(x0) = start.filter(|x| x.len() == 5 + nband && x.iter().all(|v| v.is_finite())) {
+        let out = levmar(&mut model, x0, &cfg);
+        let res = finish(&mut model, out, flags::GAL_FAILURE);
+        if res.flags == 0 {
+            return res;
+        }
+        last = Some(res);
+    }
     for _ in 0..ntry.max(1) {
         let mut x0 = vec![
             rng.uniform_range(-0.01, 0.01),

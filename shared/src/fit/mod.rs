@@ -32,6 +32,7 @@ pub mod fastexp;
 pub mod gmix;
 pub(crate) mod lm;
 pub(crate) mod model;
+pub(crate) mod pixels;
 pub mod prior;
 
 pub use gmix::{GMix, Gauss2D};
@@ -39,7 +40,7 @@ pub use prior::Priors;
 mod gauss;
 mod psf;
 
-pub use gauss::{GaussFit, fit_gauss};
+pub use gauss::{GaussFit, fit_gauss, fit_gauss_from};
 pub use psf::{PsfFit, fit_psf};
 mod admom;
 

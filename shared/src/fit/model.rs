@@ -9,214 +9,12 @@
 use super::fastexp::FastExp;
 use super::gmix::{GMix, Gauss2D};
 use super::lm::NormalProblem;
+pub(crate) use super::pixels::{PixBox, Pixels};
 use super::prior::{Priors, ba_row, in_flat};
-use crate::image::Image;
-use crate::jacobian::Jacobian;
 use crate::row::flags;
 
 /// χ² beyond which a Gaussian's contribution is dropped in the fast model.
 pub(crate) const CHI2_MAX: f64 = 25.0;
-
-/// Kept pixels of one observation (row-major order): sky position, value and `sqrt(weight)`,
-/// with a row index so loops can be restricted to the box where a model is nonzero.
-#[derive(Clone, Debug, Default)]
-pub(crate) struct Pixels {
-    pub v: Vec<f64>,
-    pub u: Vec<f64>,
-    pub d: Vec<f64>,
-    pub ierr: Vec<f64>,
-    /// Column of each kept pixel.
-    pub col: Vec<u32>,
-    /// `row_start[r]..row_start[r + 1]` are the kept pixels of image row r.
-    pub row_start: Vec<usize>,
-    pub nrow: usize,
-    pub ncol: usize,
-    /// Pixel area in arcsec².
-    pub area: f64,
-    /// `Σ (d·sqrt(w))²`: the χ² of a zero model.
-    pub dsq: f64,
-    /// Inverse Jacobian `[[drow/dv, drow/du], [dcol/dv, dcol/du]]` and the reference pixel.
-    jinv: [[f64; 2]; 2],
-    row0: f64,
-    col0: f64,
-}
-
-/// A half-open pixel box `rows r0..r1, cols c0..c1`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) struct PixBox {
-    pub r0: usize,
-    pub r1: usize,
-    pub c0: usize,
-    pub c1: usize,
-}
-
-impl Pixels {
-    /// Keeps the pixels with weight > 0. Errors with flags: `NONFINITE_INPUT` if a kept pixel
-    /// (value or weight) is not finite or the Jacobian is degenerate, `ZERO_WEIGHT` if none is kept.
-    pub fn new(image: &Image, weight: &Image, jac: &Jacobian) -> Result<Pixels, u32> {
-        if image.shape() != weight.shape() {
-            return Err(flags::BAD_INPUT);
-        }
-        let area = jac.area();
-        if !(area > 0.0) || !area.is_finite() {
-            return Err(flags::NONFINITE_INPUT);
-        }
-        let (nr, nc) = image.shape();
-        let idet = 1.0 / jac.det();
-        let jinv = [
-            [jac.dudcol * idet, -jac.dvdcol * idet],
-            [-jac.dudrow * idet, jac.dvdrow * idet],
-        ];
-        let mut p = Pixels {
-            area,
-            nrow: nr,
-            ncol: nc,
-            jinv,
-            row0: jac.row0,
-            col0: jac.col0,
-            ..Default::default()
-        };
-        p.row_start.reserve(nr + 1);
-        for vec in [&mut p.v, &mut p.u, &mut p.d, &mut p.ierr] {
-            vec.reserve(nr * nc);
-        }
-        p.col.reserve(nr * nc);
-        let (id, wd) = (image.data(), weight.data());
-        for r in 0..nr {
-            p.row_start.push(p.d.len());
-            for c in 0..nc {
-                let k = r * nc + c;
-                let w = wd[k];
-                if w.is_nan() || w == f64::INFINITY {
-                    return Err(flags::NONFINITE_INPUT);
-                }
-                if w <= 0.0 {
-                    continue;
-                }
-                if !id[k].is_finite() {
-                    return Err(flags::NONFINITE_INPUT);
-                }
-                let (v, u) = jac.vu(r as f64, c as f64);
-                p.v.push(v);
-                p.u.push(u);
-                p.d.push(id[k]);
-                p.ierr.push(w.sqrt());
-                p.col.push(c as u32);
-                p.dsq += id[k] * id[k] * w;
-            }
-        }
-        p.row_start.push(p.d.len());
-        if p.d.is_empty() {
-            return Err(flags::ZERO_WEIGHT);
-        }
-        Ok(p)
-    }
-
-    pub fn len(&self) -> usize {
-        self.d.len()
-    }
-
-    pub fn sum(&self) -> f64 {
-        self.d.iter().sum()
-    }
-
-    /// The pixel box containing `χ² < chi2max` of every Gaussian `(v, u, irr, irc, icc)` (sky
-    /// units), with one pixel of margin, clipped to the image.
-    pub fn box_of(
-        &self,
-        gs: impl Iterator<Item = (f64, f64, f64, f64, f64)>,
-        chi2max: f64,
-    ) -> PixBox {
-        let (mut rlo, mut rhi, mut clo, mut chi) = (
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-        );
-        let k = chi2max.sqrt();
-        let j = &self.jinv;
-        for (v, u, irr, irc, icc) in gs {
-            let rc = self.row0 + j[0][0] * v + j[0][1] * u;
-            let cc = self.col0 + j[1][0] * v + j[1][1] * u;
-            // pixel-space variances: (J⁻¹ Σ J⁻ᵀ) diagonal
-            let crr =
-                j[0][0] * j[0][0] * irr + 2.0 * j[0][0] * j[0][1] * irc + j[0][1] * j[0][1] * icc;
-            let ccc =
-                j[1][0] * j[1][0] * irr + 2.0 * j[1][0] * j[1][1] * irc + j[1][1] * j[1][1] * icc;
-            let (er, ec) = (k * crr.max(0.0).sqrt() + 1.0, k * ccc.max(0.0).sqrt() + 1.0);
-            rlo = rlo.min(rc - er);
-            rhi = rhi.max(rc + er);
-            clo = clo.min(cc - ec);
-            chi = chi.max(cc + ec);
-        }
-        let clip = |x: f64, n: usize| -> usize {
-            if !(x > 0.0) {
-                0
-            } else if x >= n as f64 {
-                n
-            } else {
-                x as usize
-            }
-        };
-        let (r0, c0) = (clip(rlo.floor(), self.nrow), clip(clo.floor(), self.ncol));
-        let (r1, c1) = (
-            clip(rhi.ceil() + 1.0, self.nrow),
-            clip(chi.ceil() + 1.0, self.ncol),
-        );
-        PixBox {
-            r0,
-            r1: r1.max(r0),
-            c0,
-            c1: c1.max(c0),
-        }
-    }
-
-    /// Calls `f(v, u, d, ierr)` for every kept pixel inside `b`, in row-major order (full rows
-    /// as contiguous slices, without per-pixel bounds checks).
-    #[inline(always)]
-    pub fn for_each_value_in(&self, b: PixBox, mut f: impl FnMut(f64, f64, f64, f64)) {
-        for r in b.r0..b.r1 {
-            let (s, e) = (self.row_start[r], self.row_start[r + 1]);
-            if e - s == self.ncol {
-                let (i0, i1) = (s + b.c0, s + b.c1);
-                let v = &self.v[i0..i1];
-                let u = &self.u[i0..i1];
-                let d = &self.d[i0..i1];
-                let ie = &self.ierr[i0..i1];
-                for (((&v, &u), &d), &ie) in v.iter().zip(u).zip(d).zip(ie) {
-                    f(v, u, d, ie);
-                }
-            } else {
-                for i in s..e {
-                    let c = self.col[i] as usize;
-                    if c >= b.c0 && c < b.c1 {
-                        f(self.v[i], self.u[i], self.d[i], self.ierr[i]);
-                    }
-                }
-            }
-        }
-    }
-
-    /// Calls `f(i)` for every kept pixel index inside `b`, in row-major order.
-    #[inline(always)]
-    pub fn for_each_in(&self, b: PixBox, mut f: impl FnMut(usize)) {
-        for r in b.r0..b.r1 {
-            let (s, e) = (self.row_start[r], self.row_start[r + 1]);
-            if e - s == self.ncol {
-                for i in s + b.c0..s + b.c1 {
-                    f(i);
-                }
-            } else {
-                for i in s..e {
-                    let c = self.col[i] as usize;
-                    if c >= b.c0 && c < b.c1 {
-                        f(i);
-                    }
-                }
-            }
-        }
-    }
-}
 
 /// One epoch: its pixels, its PSF (unit flux, centroid removed) and its band.
 #[derive(Clone, Debug)]
@@ -475,30 +273,22 @@ impl NormalProblem for GaussModel<'_> {
             chi2 += pix.dsq;
             let fe = self.fe;
             let mut acc = NormalAcc {
-                la: [0.0; 21],
-                lb: [0.0; 6],
+                full: [[0.0; 8]; 6],
                 chi2,
-                rows: [[0.0; 7]; BLOCK],
+                rows: [[0.0; 8]; BLOCK],
                 nrows: 0,
             };
-            if let [c] = self.comps[..] {
-                acc.pixels(pix, self.pbox, &[c], dc, fe, flux);
-            } else {
-                acc.pixels(pix, self.pbox, &self.comps[..], dc, fe, flux);
-            }
-            acc.flush();
+            acc.run(pix, self.pbox, &self.comps[..], dc, fe, flux);
             chi2 = acc.chi2;
-            let (la, lb) = (acc.la, acc.lb);
+            let full = acc.full;
             let idx = [0, 1, 2, 3, 4, 5 + ep.band];
-            let mut k = 0;
             for p in 0..6 {
-                b[idx[p]] += lb[p];
+                b[idx[p]] += full[p][6];
                 for q in p..6 {
-                    a[idx[p] * n + idx[q]] += la[k];
+                    a[idx[p] * n + idx[q]] += full[p][q];
                     if p != q {
-                        a[idx[q] * n + idx[p]] += la[k];
+                        a[idx[q] * n + idx[p]] += full[p][q];
                     }
-                    k += 1;
                 }
             }
         }
@@ -509,11 +299,12 @@ impl NormalProblem for GaussModel<'_> {
 /// Running sums of one epoch's pixel loop in [`GaussModel`]'s `eval`: the local normal
 /// equations over columns `[v, u, g1, g2, T, F_band]` (upper triangle of `JᵀJ`, `Jᵀr`) and χ².
 struct NormalAcc {
-    la: [f64; 21],
-    lb: [f64; 6],
+    /// `full[p][q] = Σ J_p J_q` for `q < 6` (only `q ≥ p` is used), `full[p][6] = Σ J_p r`;
+    /// column 7 is padding so that every row has a fixed, vector-friendly length.
+    full: [[f64; 8]; 6],
     chi2: f64,
-    /// Buffered scaled Jacobian rows `[J_v, J_u, J_g1, J_g2, J_T, J_F, r]` not yet in `la`, `lb`.
-    rows: [[f64; 7]; BLOCK],
+    /// Buffered scaled Jacobian rows `[J_v, J_u, J_g1, J_g2, J_T, J_F, r, 0]` not yet in `full`.
+    rows: [[f64; 8]; BLOCK],
     nrows: usize,
 }
 
@@ -536,6 +327,59 @@ impl Comps for [Comp] {
 }
 
 impl NormalAcc {
+    /// All pixels of one epoch, then the final flush. On x86-64 with AVX (detected at run
+    /// time) the same code is compiled with 256-bit vectors; there is no FMA and no
+    /// reassociation in either build, so the sums are bit-identical on every machine.
+    fn run(
+        &mut self,
+        pix: &Pixels,
+        b: PixBox,
+        comps: &[Comp],
+        dc: &[[f64; 3]; 3],
+        fe: FastExp,
+        flux: f64,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX (checked just above).
+            unsafe { self.run_avx(pix, b, comps, dc, fe, flux) };
+            return;
+        }
+        self.run_generic(pix, b, comps, dc, fe, flux);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    fn run_avx(
+        &mut self,
+        pix: &Pixels,
+        b: PixBox,
+        comps: &[Comp],
+        dc: &[[f64; 3]; 3],
+        fe: FastExp,
+        flux: f64,
+    ) {
+        self.run_generic(pix, b, comps, dc, fe, flux);
+    }
+
+    #[inline(always)]
+    fn run_generic(
+        &mut self,
+        pix: &Pixels,
+        b: PixBox,
+        comps: &[Comp],
+        dc: &[[f64; 3]; 3],
+        fe: FastExp,
+        flux: f64,
+    ) {
+        if let [c] = comps {
+            self.pixels(pix, b, &[*c], dc, fe, flux);
+        } else {
+            self.pixels(pix, b, comps, dc, fe, flux);
+        }
+        self.flush();
+    }
+
     /// Adds every kept pixel of `pix` inside `b`, in row-major order (full rows as contiguous
     /// slices, so the loop carries no bounds checks). The arithmetic per pixel and the order
     /// of the sums are those of the plain per-index loop.
@@ -622,35 +466,28 @@ impl NormalAcc {
             *item *= fi;
         }
         jr[5] *= ierr;
-        self.rows[self.nrows] = [jr[0], jr[1], jr[2], jr[3], jr[4], jr[5], r];
+        self.rows[self.nrows] = [jr[0], jr[1], jr[2], jr[3], jr[4], jr[5], r, 0.0];
         self.nrows += 1;
         if self.nrows == BLOCK {
             self.flush();
         }
     }
 
-    /// Adds the buffered Jacobian rows into `la`, `lb`. Every accumulator still receives its
-    /// terms in pixel order (the loops only interleave different accumulators), so the sums
-    /// are bit-identical to a per-pixel update.
+    /// Adds the buffered Jacobian rows into `full`. Every accumulator receives its terms in
+    /// pixel order (the loops only interleave different accumulators), so the sums are
+    /// bit-identical to a per-pixel update; the fixed 8-wide rows vectorise.
     #[inline(always)]
     fn flush(&mut self) {
         let rows = &self.rows[..self.nrows];
-        let mut k = 0;
         for p in 0..6 {
-            let m = 6 - p;
-            let mut acc = [0.0f64; 7];
-            acc[..m].copy_from_slice(&self.la[k..k + m]);
-            acc[6] = self.lb[p];
+            let mut acc = self.full[p];
             for row in rows {
                 let jp = row[p];
-                for (q, a) in acc[..m].iter_mut().enumerate() {
-                    *a += jp * row[p + q];
+                for q in 0..8 {
+                    acc[q] += jp * row[q];
                 }
-                acc[6] += jp * row[6];
             }
-            self.la[k..k + m].copy_from_slice(&acc[..m]);
-            self.lb[p] = acc[6];
-            k += m;
+            self.full[p] = acc;
         }
         self.nrows = 0;
     }
@@ -662,6 +499,8 @@ const BLOCK: usize = 64;
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::image::Image;
+    use crate::jacobian::Jacobian;
 
     /// The analytic Jᵀr equals ½∇χ² by central differences (noisy data, 2-Gaussian PSF, prior).
     #[test]
@@ -715,6 +554,8 @@ mod tests {
 #[cfg(test)]
 mod box_tests {
     use super::*;
+    use crate::image::Image;
+    use crate::jacobian::Jacobian;
 
     /// The box holds every pixel where a Gaussian has χ² < 25 and is much smaller than the stamp.
     #[test]

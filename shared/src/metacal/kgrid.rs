@@ -132,6 +132,7 @@ impl<T: KVal> ExtGrid<T> {
 /// the real-space image by exactly that factor (1 − 4e-4 at the edge of a 4×-padded stamp), so
 /// the interpolated k-values then correspond to the undistorted image (standard NUFFT gridding
 /// correction; GalSim does not do this).
+#[inline(always)]
 pub(crate) fn padded_dft(
     img: &[C64],
     nrow: usize,
@@ -141,9 +142,12 @@ pub(crate) fn padded_dft(
 ) -> Vec<C64> {
     assert!(nrow <= n && ncol <= n);
     // Row transforms of the nonzero rows only.
-    let mut rows = vec![C64::new(0.0, 0.0); nrow * n];
+    // Each buffer is written once, zero padding included (no separate zero-fill pass).
+    let zero = C64::new(0.0, 0.0);
+    let mut rows = Vec::with_capacity(nrow * n);
     for r in 0..nrow {
-        rows[r * n..r * n + ncol].copy_from_slice(&img[r * ncol..(r + 1) * ncol]);
+        rows.extend_from_slice(&img[r * ncol..(r + 1) * ncol]);
+        rows.resize((r + 1) * n, zero);
     }
     if deapodize {
         let fr: Vec<f64> = (0..nrow)
@@ -160,11 +164,10 @@ pub(crate) fn padded_dft(
     }
     with_fft(n, FftDirection::Forward, |f| f.process(&mut rows));
     // Transpose into column-major, then transform each column (contiguous).
-    let mut out = vec![C64::new(0.0, 0.0); n * n];
-    for r in 0..nrow {
-        for c in 0..n {
-            out[c * n + r] = rows[r * n + c];
-        }
+    let mut out = Vec::with_capacity(n * n);
+    for c in 0..n {
+        out.extend((0..nrow).map(|r| rows[r * n + c]));
+        out.resize((c + 1) * n, zero);
     }
     with_fft(n, FftDirection::Forward, |f| f.process(&mut out));
     out
@@ -178,24 +181,59 @@ pub(crate) fn ext_grid(
     n: usize,
     e: usize,
     center: (f64, f64),
+    post: impl FnMut(i64, i64, C64) -> C64,
+) -> ExtGrid {
+    let f = ExtFactors::new(n, e, center);
+    ext_grid_with(dft, &f, post)
+}
+
+/// The separable per-axis factors `e^{i q·c} · L̂(q/2π)` of [`ext_grid`] for one grid geometry
+/// `(n, e)` and image centre: data-independent, so callers that build many grids of one
+/// geometry compute them once (the Lanczos FT is a few thousand instructions per value).
+#[derive(Clone, Debug)]
+pub(crate) struct ExtFactors {
+    n: usize,
+    e: usize,
+    fc: Vec<C64>,
+    fr: Vec<C64>,
+}
+
+impl ExtFactors {
+    /// Factors for padded size `n`, margin `e` and image true centre `(c_col, c_row)`.
+    pub(crate) fn new(n: usize, e: usize, center: (f64, f64)) -> ExtFactors {
+        let len = n + 2 * e;
+        let off = (n / 2 + e) as i64;
+        let h = 2.0 * PI / n as f64;
+        let (c_col, c_row) = center;
+        let fac = |cent: f64| -> Vec<C64> {
+            (0..len as i64)
+                .map(|i| {
+                    let a = i - off;
+                    let q = h * a as f64;
+                    C64::from_polar(lanczos15_uval(a as f64 / n as f64), q * cent)
+                })
+                .collect()
+        };
+        ExtFactors {
+            n,
+            e,
+            fc: fac(c_col),
+            fr: fac(c_row),
+        }
+    }
+}
+
+/// [`ext_grid`] with precomputed factors (bit-identical to it).
+#[inline(always)]
+pub(crate) fn ext_grid_with(
+    dft: &[C64],
+    f: &ExtFactors,
     mut post: impl FnMut(i64, i64, C64) -> C64,
 ) -> ExtGrid {
+    let (n, e) = (f.n, f.e);
     let len = n + 2 * e;
     let off = (n / 2 + e) as i64;
-    let h = 2.0 * PI / n as f64;
-    let (c_col, c_row) = center;
-    // Separable factors per axis.
-    let fac = |cent: f64| -> Vec<C64> {
-        (0..len as i64)
-            .map(|i| {
-                let a = i - off;
-                let q = h * a as f64;
-                C64::from_polar(lanczos15_uval(a as f64 / n as f64), q * cent)
-            })
-            .collect()
-    };
-    let fc = fac(c_col);
-    let fr = fac(c_row);
+    let (fc, fr) = (&f.fc, &f.fr);
     // Row-major fill in storage order (no zero-initialisation; the column-major DFT is read
     // with stride n, and consecutive rows reuse the same cache lines).
     let wcol: Vec<usize> = (0..len as i64)
@@ -206,7 +244,7 @@ pub(crate) fn ext_grid(
     let mut wr = (-off).rem_euclid(n as i64) as usize;
     for (ir, &frr) in fr.iter().enumerate() {
         let ar = ir as i64 - off;
-        for (ic, (&wc, &fcc)) in wcol.iter().zip(&fc).enumerate() {
+        for (ic, (&wc, &fcc)) in wcol.iter().zip(fc).enumerate() {
             let v = dft[wc + wr] * fcc * frr;
             data.push(post(ic as i64 - off, ar, v));
         }
@@ -215,6 +253,50 @@ pub(crate) fn ext_grid(
             wr = 0;
         }
     }
+    ExtGrid { n, e, len, data }
+}
+
+/// `ext_grid_with(&padded_dft(img, nrow, ncol, f.n, false), f, |_, _, v| v)` without the
+/// `n × n` intermediate: after the row transforms, each DFT column is transformed in a small
+/// buffer and written straight into the extended grid (1–2 grid columns per DFT column).
+/// The same transforms and products in the same order, so the grid is bit-identical, with
+/// about 3 MB less memory traffic for a 256-point grid.
+#[inline(always)]
+pub(crate) fn padded_ext_grid(img: &[C64], nrow: usize, ncol: usize, f: &ExtFactors) -> ExtGrid {
+    let (n, e) = (f.n, f.e);
+    assert!(nrow <= n && ncol <= n && img.len() == nrow * ncol);
+    let len = n + 2 * e;
+    let off = (n / 2 + e) as i64;
+    let zero = C64::new(0.0, 0.0);
+    let mut rows = Vec::with_capacity(nrow * n);
+    for r in 0..nrow {
+        rows.extend_from_slice(&img[r * ncol..(r + 1) * ncol]);
+        rows.resize((r + 1) * n, zero);
+    }
+    with_fft(n, FftDirection::Forward, |p| p.process(&mut rows));
+    let wrow: Vec<usize> = (0..len as i64)
+        .map(|ir| (ir - off).rem_euclid(n as i64) as usize)
+        .collect();
+    let mut data = vec![zero; len * len];
+    let mut col = vec![zero; n];
+    with_fft(n, FftDirection::Forward, |p| {
+        let mut scratch = vec![zero; p.get_inplace_scratch_len()];
+        for wc in 0..n {
+            for (r, c) in col.iter_mut().enumerate() {
+                *c = if r < nrow { rows[r * n + wc] } else { zero };
+            }
+            p.process_with_scratch(&mut col, &mut scratch);
+            // grid columns ic with (ic − off) mod n = wc
+            let mut ic = (wc as i64 + off).rem_euclid(n as i64) as usize;
+            while ic < len {
+                let fcc = f.fc[ic];
+                for (ir, (&wr, &frr)) in wrow.iter().zip(&f.fr).enumerate() {
+                    data[ir * len + ic] = col[wr] * fcc * frr;
+                }
+                ic += n;
+            }
+        }
+    });
     ExtGrid { n, e, len, data }
 }
 
@@ -433,6 +515,7 @@ impl MappedPlan {
 
     /// Like [`MappedPlan::eval`], but calls `sink(k, v)` with the ordinal `k` of the point in
     /// [`MappedPlan::points`] order.
+    #[inline(always)]
     pub(crate) fn eval_indexed<T: KVal>(&self, grid: &ExtGrid<T>, mut sink: impl FnMut(usize, T)) {
         let mut k = 0usize;
         self.eval(grid, |_, _, v| {
@@ -443,6 +526,7 @@ impl MappedPlan {
 
     /// Evaluates `grid` (which must have the planned geometry) at the planned points, calling
     /// `sink(m_col, m_row, v)` in the order of [`eval_mapped`].
+    #[inline(always)]
     pub(crate) fn eval<T: KVal>(&self, grid: &ExtGrid<T>, mut sink: impl FnMut(i64, i64, T)) {
         assert!(
             grid.n == self.n && grid.e == self.e && grid.len == self.len,
@@ -453,8 +537,12 @@ impl MappedPlan {
         let mut line: Vec<T> = vec![T::default(); self.max_cols];
         for ln in &self.lines {
             let line = &mut line[..ln.ncols];
-            line.fill(T::default());
+            // Runs are in increasing column order and cover the line except where their tap
+            // rows leave the grid: only those gaps are zeroed.
+            let mut filled = 0usize;
             for run in &self.runs[ln.runs.0..ln.runs.1] {
+                line[filled..run.c].fill(T::default());
+                filled = run.e;
                 let m = run.e - run.c;
                 let seg = &mut line[run.c..run.e];
                 // six row segments of length m starting at base + k·len
@@ -479,6 +567,7 @@ impl MappedPlan {
                     }
                 }
             }
+            line[filled..].fill(T::default());
             let mo = ln.mo;
             for p in &self.pts[ln.pts.0..ln.pts.1] {
                 let acc = dot6(&line[p.b..p.b + 6], &p.w);
@@ -574,6 +663,28 @@ mod tests {
         // Measured 6.5e-6 (Quintic k-interpolation at 4× padding; GalSim quotes ~1e-5).
         assert!(maxerr < 1e-5, "max error {maxerr}");
     }
+    /// The fused padded-DFT + extended grid is bit-identical to the two-step path
+    /// (square and non-square stamps, odd and even sizes).
+    #[test]
+    fn padded_ext_grid_is_bit_identical() {
+        let mut rng = crate::SfRng::from_seed(9);
+        for (nr, nc, n) in [(20usize, 20usize, 64usize), (13, 17, 48), (32, 32, 128)] {
+            let img: Vec<C64> = (0..nr * nc)
+                .map(|_| C64::new(rng.normal(), rng.normal()))
+                .collect();
+            let cent = ((nc as f64 - 1.0) / 2.0, (nr as f64 - 1.0) / 2.0);
+            let f = ExtFactors::new(n, 6, cent);
+            let a = ext_grid_with(&padded_dft(&img, nr, nc, n, false), &f, |_, _, v| v);
+            let b = padded_ext_grid(&img, nr, nc, &f);
+            assert_eq!((a.n, a.e, a.len), (b.n, b.e, b.len));
+            assert_eq!(a.data.len(), b.data.len());
+            for (x, y) in a.data.iter().zip(&b.data) {
+                assert_eq!(x.re.to_bits(), y.re.to_bits());
+                assert_eq!(x.im.to_bits(), y.im.to_bits());
+            }
+        }
+    }
+
     /// A kept plan evaluates any grid of its geometry exactly as the one-shot path does:
     /// same points, same order, bit-identical values; `points()` lists them in `eval` order.
     #[test]

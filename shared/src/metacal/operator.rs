@@ -19,8 +19,8 @@
 use super::TargetPsf;
 use super::interp_sizes::{galsim_pad_size, interpolated_maxk_pixel, interpolated_stepk};
 use super::kgrid::{
-    ExtGrid, MappedPlan, eval_mapped, ext_grid, good_fft_size, matinv, matmul, padded_dft,
-    singular_values, with_fft,
+    ExtFactors, ExtGrid, MappedPlan, eval_mapped, ext_grid, good_fft_size, matinv, matmul,
+    padded_dft, padded_ext_grid, singular_values, with_fft,
 };
 use super::target::{KImage, azgauss_sigma, gauss_sigma};
 use crate::error::{Error, Result};
@@ -147,6 +147,8 @@ pub(crate) fn build_psf(
 /// per sheared type and one inverse FFT per type.
 pub(crate) struct Reconvolver {
     pub n_out: usize,
+    /// Size of the stamp's padded grid (also held by `factors`).
+    #[allow(dead_code)]
     pub n_pad: usize,
     nrow: usize,
     ncol: usize,
@@ -166,6 +168,8 @@ pub(crate) struct Reconvolver {
     /// For the unplanned (noshear) type: the grid points read directly, as
     /// (stamp-grid data index, `H_t`, wrapped output index), in output order.
     direct: [Vec<(usize, C64, usize)>; 5],
+    /// The stamp grid's per-axis centring-phase × Lanczos factors.
+    factors: ExtFactors,
 }
 
 /// Cache key: exact bits of everything a [`Reconvolver`] depends on.
@@ -391,7 +395,9 @@ fn build_reconvolver(
         }
         v
     });
+    let factors = ExtFactors::new(n_pad, MARGIN, (cc, cr));
     Reconvolver {
+        factors,
         plans,
         slots,
         direct,
@@ -434,15 +440,32 @@ fn inside_cut(ji: [[f64; 2]; 2], h_pad: f64, maxk2: f64, x: f64, y: f64) -> bool
 impl Reconvolver {
     /// Applies the five metacal operators to the complex stamp `z` (row-major `nrow × ncol`),
     /// returning the five complex output stamps in `MetacalType` order.
+    ///
+    /// On x86-64 with AVX (detected at run time) the same code is compiled with 256-bit
+    /// vectors: no FMA, no reassociation, so the output is bit-identical on every machine.
     pub fn apply(&self, z: &[C64]) -> [Vec<C64>; 5] {
-        let dft = padded_dft(z, self.nrow, self.ncol, self.n_pad, false);
-        let cent = (
-            (self.ncol as f64 - 1.0) / 2.0,
-            (self.nrow as f64 - 1.0) / 2.0,
-        );
-        let zg = ext_grid(&dft, self.n_pad, MARGIN, cent, |_, _, v| v);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX (checked just above).
+            return unsafe { self.apply_avx(z) };
+        }
+        self.apply_generic(z)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    fn apply_avx(&self, z: &[C64]) -> [Vec<C64>; 5] {
+        self.apply_generic(z)
+    }
+
+    #[inline(always)]
+    fn apply_generic(&self, z: &[C64]) -> [Vec<C64>; 5] {
+        let zg = padded_ext_grid(z, self.nrow, self.ncol, &self.factors);
         let n = self.n_out;
-        std::array::from_fn(|t| {
+        // A plain loop rather than `array::from_fn`: the per-type work stays inside this
+        // function (and its target features) instead of a closure called through core.
+        let mut outs: [Vec<C64>; 5] = Default::default();
+        for (t, out) in outs.iter_mut().enumerate() {
             let mut acc = vec![C64::new(0.0, 0.0); n * n]; // row-major [m_row][m_col], wrapped
             if let Some(plan) = &self.plans[t] {
                 let slots = &self.slots[t];
@@ -455,29 +478,28 @@ impl Reconvolver {
                     acc[i] += zg.data[gi] * hv;
                 }
             }
-            inverse_to_stamp(acc, n, self.nrow, self.ncol)
-        })
+            *out = inverse_to_stamp(acc, n, self.nrow, self.ncol);
+        }
+        outs
     }
 }
 
 /// `out(r, c) = (1/n²) Σ acc[m] e^{+2πi m·(r, c)/n}` for the first `nrow × ncol` pixels.
+#[inline(always)]
 fn inverse_to_stamp(mut acc: Vec<C64>, n: usize, nrow: usize, ncol: usize) -> Vec<C64> {
     // Along columns index (rows of acc are m_row lines): transform each line over m_col.
     with_fft(n, FftDirection::Inverse, |f| f.process(&mut acc));
     // acc[m_row][c]; now transform over m_row for the needed c.
-    let mut t = vec![C64::new(0.0, 0.0); ncol * n];
-    for mr in 0..n {
-        for c in 0..ncol {
-            t[c * n + mr] = acc[mr * n + c];
-        }
+    // (every element is written: no zero-initialisation)
+    let mut t = Vec::with_capacity(ncol * n);
+    for c in 0..ncol {
+        t.extend((0..n).map(|mr| acc[mr * n + c]));
     }
     with_fft(n, FftDirection::Inverse, |f| f.process(&mut t));
     let norm = 1.0 / (n * n) as f64;
-    let mut out = vec![C64::new(0.0, 0.0); nrow * ncol];
+    let mut out = Vec::with_capacity(nrow * ncol);
     for r in 0..nrow {
-        for c in 0..ncol {
-            out[r * ncol + c] = t[c * n + r] * norm;
-        }
+        out.extend((0..ncol).map(|c| t[c * n + r] * norm));
     }
     out
 }

@@ -1,0 +1,280 @@
+//! The kept pixels of one observation for the fits, with a per-thread cache of their
+//! geometry (the five metacal images of one object share weight map and Jacobian).
+
+use crate::image::Image;
+use crate::jacobian::Jacobian;
+use crate::row::flags;
+
+/// Kept pixels of one observation (row-major order): sky position, value and `sqrt(weight)`,
+/// with a row index so loops can be restricted to the box where a model is nonzero.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Pixels {
+    pub v: Vec<f64>,
+    pub u: Vec<f64>,
+    pub d: Vec<f64>,
+    pub ierr: Vec<f64>,
+    /// Column of each kept pixel.
+    pub col: Vec<u32>,
+    /// `row_start[r]..row_start[r + 1]` are the kept pixels of image row r.
+    pub row_start: Vec<usize>,
+    pub nrow: usize,
+    pub ncol: usize,
+    /// Pixel area in arcsec².
+    pub area: f64,
+    /// `Σ (d·sqrt(w))²`: the χ² of a zero model.
+    pub dsq: f64,
+    /// Inverse Jacobian `[[drow/dv, drow/du], [dcol/dv, dcol/du]]` and the reference pixel.
+    jinv: [[f64; 2]; 2],
+    row0: f64,
+    col0: f64,
+}
+
+/// Key (Jacobian bits, weight map) and geometry of the last [`Pixels`] built on this thread.
+type GeometryCache = Option<(([u64; 6], Vec<f64>), Pixels)>;
+
+thread_local! {
+    static GEOMETRY: std::cell::RefCell<GeometryCache> = const { std::cell::RefCell::new(None) };
+}
+
+/// A half-open pixel box `rows r0..r1, cols c0..c1`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct PixBox {
+    pub r0: usize,
+    pub r1: usize,
+    pub c0: usize,
+    pub c1: usize,
+}
+
+impl Pixels {
+    /// Keeps the pixels with weight > 0. Errors with flags: `NONFINITE_INPUT` if a kept pixel
+    /// (value or weight) is not finite or the Jacobian is degenerate, `ZERO_WEIGHT` if none is kept.
+    ///
+    /// The geometry (positions, `sqrt(w)`, kept set) of the last successful call on this
+    /// thread is cached: the five metacal images of one object share weight map and
+    /// Jacobian, so only the pixel values are read again (bit-identical to a fresh build).
+    pub fn new(image: &Image, weight: &Image, jac: &Jacobian) -> Result<Pixels, u32> {
+        if image.shape() != weight.shape() {
+            return Err(flags::BAD_INPUT);
+        }
+        let jbits = [
+            jac.row0, jac.col0, jac.dvdrow, jac.dvdcol, jac.dudrow, jac.dudcol,
+        ]
+        .map(f64::to_bits);
+        let hit = GEOMETRY.with(|g| {
+            let g = g.borrow();
+            let (key, geo) = g.as_ref()?;
+            let same = key.0 == jbits
+                && geo.nrow == image.nrow()
+                && geo.ncol == image.ncol()
+                && key.1.len() == weight.data().len()
+                && key
+                    .1
+                    .iter()
+                    .zip(weight.data())
+                    .all(|(a, b)| a.to_bits() == b.to_bits());
+            same.then(|| geo.with_values(image, weight))
+        });
+        if let Some(p) = hit {
+            return p;
+        }
+        let p = Self::build(image, weight, jac)?;
+        GEOMETRY.with(|g| {
+            let mut geo = p.clone();
+            geo.d = Vec::new();
+            geo.dsq = 0.0;
+            *g.borrow_mut() = Some(((jbits, weight.data().to_vec()), geo));
+        });
+        Ok(p)
+    }
+
+    /// A copy of this geometry with the values of `image` (same shape and weights as the
+    /// build that made it): the kept pixels' values and `Σ d² w`, in pixel order.
+    fn with_values(&self, image: &Image, weight: &Image) -> Result<Pixels, u32> {
+        let (id, wd) = (image.data(), weight.data());
+        let nc = self.ncol;
+        let mut d = Vec::with_capacity(self.v.len());
+        let mut dsq = 0.0;
+        for r in 0..self.nrow {
+            for &c in &self.col[self.row_start[r]..self.row_start[r + 1]] {
+                let k = r * nc + c as usize;
+                let x = id[k];
+                if !x.is_finite() {
+                    return Err(flags::NONFINITE_INPUT);
+                }
+                d.push(x);
+                dsq += x * x * wd[k];
+            }
+        }
+        Ok(Pixels {
+            v: self.v.clone(),
+            u: self.u.clone(),
+            d,
+            ierr: self.ierr.clone(),
+            col: self.col.clone(),
+            row_start: self.row_start.clone(),
+            dsq,
+            ..*self
+        })
+    }
+
+    fn build(image: &Image, weight: &Image, jac: &Jacobian) -> Result<Pixels, u32> {
+        let area = jac.area();
+        if !(area > 0.0) || !area.is_finite() {
+            return Err(flags::NONFINITE_INPUT);
+        }
+        let (nr, nc) = image.shape();
+        let idet = 1.0 / jac.det();
+        let jinv = [
+            [jac.dudcol * idet, -jac.dvdcol * idet],
+            [-jac.dudrow * idet, jac.dvdrow * idet],
+        ];
+        let mut p = Pixels {
+            area,
+            nrow: nr,
+            ncol: nc,
+            jinv,
+            row0: jac.row0,
+            col0: jac.col0,
+            ..Default::default()
+        };
+        p.row_start.reserve(nr + 1);
+        for vec in [&mut p.v, &mut p.u, &mut p.d, &mut p.ierr] {
+            vec.reserve(nr * nc);
+        }
+        p.col.reserve(nr * nc);
+        let (id, wd) = (image.data(), weight.data());
+        for r in 0..nr {
+            p.row_start.push(p.d.len());
+            for c in 0..nc {
+                let k = r * nc + c;
+                let w = wd[k];
+                if w.is_nan() || w == f64::INFINITY {
+                    return Err(flags::NONFINITE_INPUT);
+                }
+                if w <= 0.0 {
+                    continue;
+                }
+                if !id[k].is_finite() {
+                    return Err(flags::NONFINITE_INPUT);
+                }
+                let (v, u) = jac.vu(r as f64, c as f64);
+                p.v.push(v);
+                p.u.push(u);
+                p.d.push(id[k]);
+                p.ierr.push(w.sqrt());
+                p.col.push(c as u32);
+                p.dsq += id[k] * id[k] * w;
+            }
+        }
+        p.row_start.push(p.d.len());
+        if p.d.is_empty() {
+            return Err(flags::ZERO_WEIGHT);
+        }
+        Ok(p)
+    }
+
+    pub fn len(&self) -> usize {
+        self.d.len()
+    }
+
+    pub fn sum(&self) -> f64 {
+        self.d.iter().sum()
+    }
+
+    /// The pixel box containing `χ² < chi2max` of every Gaussian `(v, u, irr, irc, icc)` (sky
+    /// units), with one pixel of margin, clipped to the image.
+    pub fn box_of(
+        &self,
+        gs: impl Iterator<Item = (f64, f64, f64, f64, f64)>,
+        chi2max: f64,
+    ) -> PixBox {
+        let (mut rlo, mut rhi, mut clo, mut chi) = (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        );
+        let k = chi2max.sqrt();
+        let j = &self.jinv;
+        for (v, u, irr, irc, icc) in gs {
+            let rc = self.row0 + j[0][0] * v + j[0][1] * u;
+            let cc = self.col0 + j[1][0] * v + j[1][1] * u;
+            // pixel-space variances: (J⁻¹ Σ J⁻ᵀ) diagonal
+            let crr =
+                j[0][0] * j[0][0] * irr + 2.0 * j[0][0] * j[0][1] * irc + j[0][1] * j[0][1] * icc;
+            let ccc =
+                j[1][0] * j[1][0] * irr + 2.0 * j[1][0] * j[1][1] * irc + j[1][1] * j[1][1] * icc;
+            let (er, ec) = (k * crr.max(0.0).sqrt() + 1.0, k * ccc.max(0.0).sqrt() + 1.0);
+            rlo = rlo.min(rc - er);
+            rhi = rhi.max(rc + er);
+            clo = clo.min(cc - ec);
+            chi = chi.max(cc + ec);
+        }
+        let clip = |x: f64, n: usize| -> usize {
+            if !(x > 0.0) {
+                0
+            } else if x >= n as f64 {
+                n
+            } else {
+                x as usize
+            }
+        };
+        let (r0, c0) = (clip(rlo.floor(), self.nrow), clip(clo.floor(), self.ncol));
+        let (r1, c1) = (
+            clip(rhi.ceil() + 1.0, self.nrow),
+            clip(chi.ceil() + 1.0, self.ncol),
+        );
+        PixBox {
+            r0,
+            r1: r1.max(r0),
+            c0,
+            c1: c1.max(c0),
+        }
+    }
+
+    /// Calls `f(v, u, d, ierr)` for every kept pixel inside `b`, in row-major order (full rows
+    /// as contiguous slices, without per-pixel bounds checks).
+    #[inline(always)]
+    pub fn for_each_value_in(&self, b: PixBox, mut f: impl FnMut(f64, f64, f64, f64)) {
+        for r in b.r0..b.r1 {
+            let (s, e) = (self.row_start[r], self.row_start[r + 1]);
+            if e - s == self.ncol {
+                let (i0, i1) = (s + b.c0, s + b.c1);
+                let v = &self.v[i0..i1];
+                let u = &self.u[i0..i1];
+                let d = &self.d[i0..i1];
+                let ie = &self.ierr[i0..i1];
+                for (((&v, &u), &d), &ie) in v.iter().zip(u).zip(d).zip(ie) {
+                    f(v, u, d, ie);
+                }
+            } else {
+                for i in s..e {
+                    let c = self.col[i] as usize;
+                    if c >= b.c0 && c < b.c1 {
+                        f(self.v[i], self.u[i], self.d[i], self.ierr[i]);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Calls `f(i)` for every kept pixel index inside `b`, in row-major order.
+    #[inline(always)]
+    pub fn for_each_in(&self, b: PixBox, mut f: impl FnMut(usize)) {
+        for r in b.r0..b.r1 {
+            let (s, e) = (self.row_start[r], self.row_start[r + 1]);
+            if e - s == self.ncol {
+                for i in s + b.c0..s + b.c1 {
+                    f(i);
+                }
+            } else {
+                for i in s..e {
+                    let c = self.col[i] as usize;
+                    if c >= b.c0 && c < b.c1 {
+                        f(i);
+                    }
+                }
+            }
+        }
+    }
+}
