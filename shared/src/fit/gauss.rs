@@ -89,7 +89,7 @@ pub(crate) fn finish(model: &mut GaussModel<'_>, out: LmOutcome, fail_flag: u32)
         LmStatus::Converged => {}
     }
     let x = out.x;
-    let Some((pixchi2, dmw, mmw)) = model.pixel_sums(&x) else {
+    let Some((pixchi2, dmw, mmw)) = model.pixel_sums_at(&x) else {
         return GaussFit::failed(x, nband, fail_flag | flags::RANGE_ERROR, out.nfev);
     };
     let npix = model.npix();
@@ -229,6 +229,7 @@ pub fn fit_gauss_from(
     let cfg = LmConfig::default();
     let mut last = None;
     if let Some(x0) = start.filter(|x| x.len() == 5 + nband && x.iter().all(|v| v.is_finite())) {
+        model.clear_sums();
         let out = levmar(&mut model, x0, &cfg);
         let res = finish(&mut model, out, flags::GAL_FAILURE);
         if res.flags == 0 {
@@ -247,6 +248,7 @@ pub fn fit_gauss_from(
         for f in &fguess {
             x0.push(f * rng.uniform_range(0.9, 1.1));
         }
+        model.clear_sums();
         let out = levmar(&mut model, &x0, &cfg);
         let res = finish(&mut model, out, flags::GAL_FAILURE);
         if res.flags == 0 {

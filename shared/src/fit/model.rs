@@ -79,6 +79,9 @@ struct Comp {
     tr: [f64; 3],
 }
 
+/// `(x, χ², (pixel χ², Σ d m w, Σ m² w))` of one evaluation.
+type BestEval = (Vec<f64>, f64, (f64, f64, f64));
+
 /// The joint fit problem.
 pub(crate) struct GaussModel<'a> {
     pub epochs: Vec<Epoch>,
@@ -87,6 +90,10 @@ pub(crate) struct GaussModel<'a> {
     fe: FastExp,
     comps: Vec<Comp>,
     pbox: PixBox,
+    /// `(x, χ², pixel_sums(x))` of the lowest-χ² successful `eval` since the last
+    /// [`GaussModel::clear_sums`]: LM only accepts improvements, so that is its final point
+    /// and [`GaussModel::pixel_sums`] need not run again there.
+    best: Option<BestEval>,
 }
 
 /// Object covariance and its derivatives for parameters (g1, g2, T): `(Σ, [∂Σ/∂θ])` as
@@ -125,7 +132,25 @@ impl<'a> GaussModel<'a> {
                 c0: 0,
                 c1: 0,
             },
+            best: None,
         }
+    }
+
+    /// Forgets the sums kept by `eval` (call before each LM run).
+    pub fn clear_sums(&mut self) {
+        self.best = None;
+    }
+
+    /// [`GaussModel::pixel_sums`] at `x`, taken from the `eval` there when it was the best
+    /// one (bit-identical: the same per-pixel terms in the same order), else computed.
+    pub fn pixel_sums_at(&mut self, x: &[f64]) -> Option<(f64, f64, f64)> {
+        if let Some((bx, _, sums)) = &self.best
+            && bx.len() == x.len()
+            && bx.iter().zip(x).all(|(a, b)| a.to_bits() == b.to_bits())
+        {
+            return Some(*sums);
+        }
+        self.pixel_sums(x)
     }
 
     pub fn npix(&self) -> usize {
@@ -260,6 +285,8 @@ impl NormalProblem for GaussModel<'_> {
         }
         let (cov, dcov) = object_cov(x[2], x[3], x[4])?;
         let mut chi2 = self.priors_eval(x, Some((&mut *a, &mut *b)))?;
+        // pixel-only sums, accumulated exactly as `pixel_sums` does
+        let (mut pchi2, mut dmw, mut mmw) = (0.0, 0.0, 0.0);
         for ie in 0..self.epochs.len() {
             if !self.prepare(ie, x, &cov, &dcov) {
                 return None;
@@ -271,15 +298,20 @@ impl NormalProblem for GaussModel<'_> {
             // local normal equations over columns [v, u, g1, g2, T, F_band]
             // outside the box the model is 0 and the residual is −d·sqrt(w)
             chi2 += pix.dsq;
+            pchi2 += pix.dsq;
             let fe = self.fe;
             let mut acc = NormalAcc {
                 full: [[0.0; 8]; 6],
                 chi2,
+                pchi2,
+                dmw,
+                mmw,
                 rows: [[0.0; 8]; BLOCK],
                 nrows: 0,
             };
             acc.run(pix, self.pbox, &self.comps[..], dc, fe, flux);
             chi2 = acc.chi2;
+            (pchi2, dmw, mmw) = (acc.pchi2, acc.dmw, acc.mmw);
             let full = acc.full;
             let idx = [0, 1, 2, 3, 4, 5 + ep.band];
             for p in 0..6 {
@@ -292,7 +324,13 @@ impl NormalProblem for GaussModel<'_> {
                 }
             }
         }
-        if chi2.is_finite() { Some(chi2) } else { None }
+        if !chi2.is_finite() {
+            return None;
+        }
+        if self.best.as_ref().is_none_or(|b| chi2 < b.1) {
+            self.best = Some((x.to_vec(), chi2, (pchi2, dmw, mmw)));
+        }
+        Some(chi2)
     }
 }
 
@@ -303,6 +341,10 @@ struct NormalAcc {
     /// column 7 is padding so that every row has a fixed, vector-friendly length.
     full: [[f64; 8]; 6],
     chi2: f64,
+    /// The sums of [`GaussModel::pixel_sums`]: pixel χ², `Σ d m w`, `Σ m² w`.
+    pchi2: f64,
+    dmw: f64,
+    mmw: f64,
     /// Buffered scaled Jacobian rows `[J_v, J_u, J_g1, J_g2, J_T, J_F, r, 0]` not yet in `full`.
     rows: [[f64; 8]; BLOCK],
     nrows: usize,
@@ -455,9 +497,15 @@ impl NormalAcc {
                 jr[5] += val;
             }
         }
-        let r = (flux * jr[5] - d) * ierr;
+        let m = flux * jr[5];
+        let r = (m - d) * ierr;
         let r0 = d * ierr;
-        self.chi2 += r * r - r0 * r0;
+        let dchi2 = r * r - r0 * r0;
+        self.chi2 += dchi2;
+        self.pchi2 += dchi2;
+        let w = ierr * ierr;
+        self.dmw += d * m * w;
+        self.mmw += m * m * w;
         if jr[5] == 0.0 {
             return;
         }
@@ -548,6 +596,56 @@ mod tests {
                 b[p]
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod sums_tests {
+    use super::*;
+    use crate::image::Image;
+    use crate::jacobian::Jacobian;
+
+    /// The sums `eval` keeps at its best point are bit-identical to a fresh `pixel_sums`
+    /// (two epochs, a two-Gaussian PSF, noisy data), and another point is recomputed.
+    #[test]
+    fn kept_sums_equal_pixel_sums() {
+        let jac = Jacobian::new(12.0, 12.5, 0.2, 0.02, -0.01, 0.21);
+        let mut psf = GMix::gauss(0.01, -0.02, 0.03, -0.02, 0.12, 1.0).unwrap();
+        psf.gauss.push(Gauss2D {
+            p: 0.4,
+            v: -0.03,
+            u: 0.02,
+            irr: 0.2,
+            irc: 0.01,
+            icc: 0.25,
+        });
+        let truth = GMix::gauss(0.03, -0.05, 0.15, -0.1, 0.3, 100.0)
+            .unwrap()
+            .convolve(&psf);
+        let mut rng = crate::SfRng::from_seed(8);
+        let mut eps = Vec::new();
+        for _ in 0..2 {
+            let mut im = truth.render(25, 26, &jac);
+            im.data_mut()
+                .iter_mut()
+                .for_each(|x| *x += 0.5 * rng.normal());
+            let pix = Pixels::new(&im, &Image::filled(25, 26, 4.0), &jac).unwrap();
+            eps.push(Epoch::new(pix, Some(&psf), 0).unwrap());
+        }
+        let priors = Priors::default();
+        let mut m = GaussModel::new(eps, 1, Some(&priors));
+        let (mut a, mut b) = (vec![0.0; 36], vec![0.0; 6]);
+        let x = [0.01, -0.03, 0.1, -0.05, 0.35, 90.0];
+        let y = [0.0, -0.02, 0.1, -0.04, 0.3, 95.0];
+        m.clear_sums();
+        m.eval(&x, &mut a, &mut b).unwrap();
+        let kept = m.pixel_sums_at(&x).unwrap();
+        let fresh = m.pixel_sums(&x).unwrap();
+        for (k, f) in [(kept.0, fresh.0), (kept.1, fresh.1), (kept.2, fresh.2)] {
+            assert_eq!(k.to_bits(), f.to_bits(), "{k} vs {f}");
+        }
+        assert_eq!(m.pixel_sums_at(&y), m.pixel_sums(&y));
+        assert_ne!(m.pixel_sums(&y), Some(kept));
     }
 }
 

@@ -277,7 +277,10 @@ pub(crate) fn padded_ext_grid(img: &[C64], nrow: usize, ncol: usize, f: &ExtFact
     let wrow: Vec<usize> = (0..len as i64)
         .map(|ir| (ir - off).rem_euclid(n as i64) as usize)
         .collect();
-    let mut data = vec![zero; len * len];
+    // Every element is written exactly once below (each grid column ic in 0..len gets one DFT
+    // column, all len rows), so the grid is not zero-filled first.
+    let mut data: Vec<C64> = Vec::with_capacity(len * len);
+    let spare = &mut data.spare_capacity_mut()[..len * len];
     let mut col = vec![zero; n];
     with_fft(n, FftDirection::Forward, |p| {
         let mut scratch = vec![zero; p.get_inplace_scratch_len()];
@@ -291,12 +294,16 @@ pub(crate) fn padded_ext_grid(img: &[C64], nrow: usize, ncol: usize, f: &ExtFact
             while ic < len {
                 let fcc = f.fc[ic];
                 for (ir, (&wr, &frr)) in wrow.iter().zip(&f.fr).enumerate() {
-                    data[ir * len + ic] = col[wr] * fcc * frr;
+                    spare[ir * len + ic].write(col[wr] * fcc * frr);
                 }
                 ic += n;
             }
         }
     });
+    // SAFETY: the loop above initialised all len·len elements: for every wc in 0..n it writes
+    // the grid columns ic ≡ wc + off (mod n) in 0..len — every ic exactly once, since n ≥ 1
+    // and the residues of 0..n cover 0..n — and all len rows of each.
+    unsafe { data.set_len(len * len) };
     ExtGrid { n, e, len, data }
 }
 
@@ -348,12 +355,14 @@ struct PlanRun {
     wstep: usize,
 }
 
-/// A second-pass point: output inner index, first tap offset in the line, weights.
+/// A second-pass point: output inner index, first tap offset in the line, and the index of
+/// its weights in `MappedPlan::w2` (12 bytes: the plans are streamed once per stamp and type,
+/// so their size is memory traffic).
 #[derive(Clone, Copy, Debug)]
 struct PlanPt {
-    mi: i64,
-    b: usize,
-    w: [f64; 6],
+    mi: i32,
+    b: u32,
+    w: u32,
 }
 
 /// The data-independent part of [`eval_mapped`] for one grid geometry `(n, e)`, map `A`,
@@ -370,6 +379,9 @@ pub(crate) struct MappedPlan {
     lines: Vec<PlanLine>,
     runs: Vec<PlanRun>,
     w1: Vec<[f64; 6]>,
+    /// Second-pass weights: one set per inner index when they do not depend on the line
+    /// (e.g. the g1 shears), else one per point.
+    w2: Vec<[f64; 6]>,
     pts: Vec<PlanPt>,
 }
 
@@ -406,6 +418,7 @@ impl MappedPlan {
             lines: Vec::new(),
             runs: Vec::new(),
             w1: Vec::new(),
+            w2: Vec::new(),
             pts: Vec::new(),
         };
         let mut wbuf: Vec<(i64, [f64; 6])> = Vec::with_capacity(len);
@@ -416,6 +429,9 @@ impl MappedPlan {
                 .map(|mi| quintic_weights(a[0][ai] * mi as f64))
                 .collect()
         });
+        if let Some(v) = &x_fixed {
+            plan.w2.extend(v.iter().map(|x| x.1));
+        }
         for mo in or.0..=or.1 {
             let t = (a[1][ao] - s * a[0][ao]) * mo as f64;
             pts.clear();
@@ -482,12 +498,21 @@ impl MappedPlan {
             let p0 = plan.pts.len();
             for &(mi, x) in &pts {
                 let (i0, w) = match &x_fixed {
-                    Some(v) => v[(mi - ir.0) as usize],
-                    None => quintic_weights(x),
+                    Some(v) => (v[(mi - ir.0) as usize].0, (mi - ir.0) as usize),
+                    None => {
+                        let (i0, w) = quintic_weights(x);
+                        plan.w2.push(w);
+                        (i0, plan.w2.len() - 1)
+                    }
                 };
                 let b = (i0 - c0) as usize;
                 assert!(b + 6 <= ncols, "stencil inside the line");
-                plan.pts.push(PlanPt { mi, b, w });
+                let small = |v: i64| u32::try_from(v).expect("plan index fits in u32");
+                plan.pts.push(PlanPt {
+                    mi: i32::try_from(mi).expect("output index fits in i32"),
+                    b: small(b as i64),
+                    w: small(w as i64),
+                });
             }
             plan.max_cols = plan.max_cols.max(ncols);
             plan.lines.push(PlanLine {
@@ -504,10 +529,11 @@ impl MappedPlan {
     pub(crate) fn points(&self) -> impl Iterator<Item = (i64, i64)> + '_ {
         self.lines.iter().flat_map(move |ln| {
             self.pts[ln.pts.0..ln.pts.1].iter().map(move |p| {
+                let mi = p.mi as i64;
                 if self.inner_is_col {
-                    (p.mi, ln.mo)
+                    (mi, ln.mo)
                 } else {
-                    (ln.mo, p.mi)
+                    (ln.mo, mi)
                 }
             })
         })
@@ -570,11 +596,13 @@ impl MappedPlan {
             line[filled..].fill(T::default());
             let mo = ln.mo;
             for p in &self.pts[ln.pts.0..ln.pts.1] {
-                let acc = dot6(&line[p.b..p.b + 6], &p.w);
+                let b = p.b as usize;
+                let acc = dot6(&line[b..b + 6], &self.w2[p.w as usize]);
+                let mi = p.mi as i64;
                 if self.inner_is_col {
-                    sink(p.mi, mo, acc)
+                    sink(mi, mo, acc)
                 } else {
-                    sink(mo, p.mi, acc)
+                    sink(mo, mi, acc)
                 }
             }
         }

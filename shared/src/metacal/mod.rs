@@ -72,6 +72,13 @@
 //! (PSF model and target ≈ 0.7–1.2 ms, the PSF tables of the four sheared types the rest), i.e.
 //! ≈ 6 ms/object without cache hits. Most of the time is the
 //! scalar two-pass Quintic interpolation; FFTs are < 10%.
+//! Later (`cargo bench -p shearfarm --bench object`, 64×64 basic-0.02, cached PSF): 18 M
+//! instructions per object under callgrind (22 M before the stamp DFT was fused with the
+//! extended grid, the Lanczos grid factors cached and the operator compiled for AVX) and
+//! 1.6–2.3 ms thread CPU on the loaded VM where the old code took 3.3–4.8 ms: the stamp
+//! path is bound by memory traffic (1 MB grids, multi-MB interpolation plans) more than by
+//! instructions. AVX is chosen at run time without FMA, so results are bit-identical on
+//! every x86-64 machine.
 
 pub mod lanczos;
 
