@@ -11,12 +11,14 @@
 //! - [`aggregate`], [`outputs`]: running estimators; `summary.json` / `summary.md`.
 //! - [`auth`]: bearer tokens. [`error`]: [`CoordinatorError`] and its one mapping to `Status`.
 //! - [`client`], [`local`]: the `status`/`summary`/`jobs` commands and the one-command local
-//!   campaign.
+//!   campaign. [`health`]: the `health` probe command.
+//! - [`metrics`]: Prometheus `/metrics`; [`address`]: the address file and run epoch.
 //!
 //! [`serve`] runs a coordinator on a listener until a shutdown future resolves (or, with
 //! [`ServeConfig::exit_when_finished`], until the campaign is finished and summarised).
 #![warn(missing_docs)]
 
+pub mod address;
 pub mod aggregate;
 pub mod auth;
 pub mod book;
@@ -24,7 +26,9 @@ pub mod campaign;
 pub mod client;
 pub mod error;
 pub mod grpc;
+pub mod health;
 pub mod local;
+pub mod metrics;
 pub mod outputs;
 pub mod rowfile;
 mod startup;
@@ -86,7 +90,19 @@ pub struct ServeConfig {
     pub linger: Duration,
     /// After the shutdown signal, how long in-flight calls get before `serve` returns anyway.
     pub shutdown_grace: Duration,
+    /// Serve Prometheus metrics at `http://ADDR/metrics` (e.g. `0.0.0.0:9464`).
+    pub metrics_listen: Option<String>,
+    /// Write the address file here after binding (see [`address`]).
+    pub address_file: Option<PathBuf>,
+    /// `HOST` or `HOST:PORT` to put in the address file instead of the bound address.
+    pub advertise: Option<String>,
+    /// Most uploads streaming at once; beyond it uploads get RESOURCE_EXHAUSTED with a retry
+    /// hint (0: unlimited). Every running job holds one upload stream.
+    pub max_concurrent_uploads: usize,
 }
+
+/// Default of [`ServeConfig::max_concurrent_uploads`].
+pub const DEFAULT_MAX_CONCURRENT_UPLOADS: usize = 256;
 
 impl ServeConfig {
     /// A configuration with sled state in `state_dir` and defaults elsewhere.
@@ -105,6 +121,10 @@ impl ServeConfig {
             exit_when_finished: false,
             linger: Duration::from_secs(2),
             shutdown_grace: Duration::from_secs(5),
+            metrics_listen: None,
+            address_file: None,
+            advertise: None,
+            max_concurrent_uploads: DEFAULT_MAX_CONCURRENT_UPLOADS,
         }
     }
 }
@@ -166,6 +186,38 @@ pub async fn serve_coordinator(
 
     coord.spawn_background();
     let addr = listener.local_addr().ok();
+    let m = &coord.shared.metrics;
+    m.upload_limit.store(
+        config.max_concurrent_uploads,
+        std::sync::atomic::Ordering::Relaxed,
+    );
+    if let Some(ml) = &config.metrics_listen {
+        let l = tokio::net::TcpListener::bind(ml)
+            .await
+            .map_err(|source| CoordinatorError::Io {
+                what: format!("binding the metrics address {ml}"),
+                source,
+            })?;
+        tracing::info!(addr = ?l.local_addr().ok(), "metrics at http://ADDR/metrics");
+        tokio::spawn(metrics::serve_http(coord.clone(), l));
+    }
+    if let Some(path) = &config.address_file {
+        let epoch = address::next_run_epoch(&config.state_dir)?;
+        m.run_epoch
+            .store(epoch, std::sync::atomic::Ordering::Relaxed);
+        let bound = addr.ok_or_else(|| CoordinatorError::Invalid {
+            what: "listener",
+            reason: "no local address".into(),
+        })?;
+        let rec = address::AddressRecord {
+            url: address::advertised_url(bound, config.advertise.as_deref(), config.tls.is_some()),
+            epoch,
+            pid: std::process::id(),
+            started: address::rfc3339_utc(grpc::now_ms()),
+        };
+        address::write_address_file(path, &rec)?;
+        tracing::info!(file = %path.display(), url = %rec.url, epoch, "wrote the address file");
+    }
     let (reporter, health) = tonic_health::server::health_reporter();
     reporter.set_serving::<WorkerServer<Coordinator>>().await;
     reporter.set_serving::<CampaignServer<Coordinator>>().await;
@@ -223,6 +275,9 @@ pub async fn serve_coordinator(
             _ = shutdown => tracing::info!("shutdown requested"),
             _ = finished => tracing::info!("campaign finished"),
         }
+        reporter
+            .set_service_status("", tonic_health::ServingStatus::NotServing)
+            .await;
         shared.shutting_down.send_replace(true);
         let _ = started_tx.send(());
     };

@@ -4,7 +4,7 @@
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use shearfarm_coordinator::{
-    Campaign, ServeConfig, StoreKind, TlsIdentity, auth, campaign, client, local,
+    Campaign, ServeConfig, StoreKind, TlsIdentity, auth, campaign, client, health, local,
 };
 use std::path::PathBuf;
 
@@ -36,6 +36,8 @@ enum Cmd {
     Jobs(client::JobsArgs),
     /// Run a whole campaign locally (coordinator + worker processes).
     Run(local::RunArgs),
+    /// Probe grpc.health.v1: exit 0 when SERVING, 1 when not serving or unreachable.
+    Health(health::HealthArgs),
 }
 
 #[derive(clap::Args)]
@@ -70,6 +72,21 @@ struct ServeArgs {
     /// Exit once the campaign is finished and its summary written.
     #[arg(long)]
     exit_when_finished: bool,
+    /// Serve Prometheus metrics at http://ADDR/metrics (e.g. 0.0.0.0:9464).
+    #[arg(long, value_name = "ADDR")]
+    metrics_listen: Option<String>,
+    /// After binding, write {"url","epoch","pid","started"} here atomically (shared file
+    /// system); workers find the coordinator with --coordinator-file.
+    #[arg(long, value_name = "PATH")]
+    address_file: Option<PathBuf>,
+    /// HOST or HOST:PORT for the address file [default: the bound address, or this machine's
+    /// hostname when bound to 0.0.0.0].
+    #[arg(long, value_name = "HOST[:PORT]")]
+    advertise: Option<String>,
+    /// Most uploads streaming at once (one per running job); more get RESOURCE_EXHAUSTED and
+    /// the worker retries after a pause. 0: unlimited.
+    #[arg(long, default_value_t = shearfarm_coordinator::DEFAULT_MAX_CONCURRENT_UPLOADS)]
+    max_concurrent_uploads: usize,
 }
 
 #[derive(clap::Args)]
@@ -124,6 +141,10 @@ async fn serve(a: ServeArgs) -> anyhow::Result<()> {
     cfg.rebuild_state = a.rebuild_state;
     cfg.out_dir = a.out;
     cfg.exit_when_finished = a.exit_when_finished;
+    cfg.metrics_listen = a.metrics_listen;
+    cfg.address_file = a.address_file;
+    cfg.advertise = a.advertise;
+    cfg.max_concurrent_uploads = a.max_concurrent_uploads;
     cfg.token = auth::load_token(a.token_file.as_deref())?;
     if let (Some(c), Some(k)) = (a.tls_cert, a.tls_key) {
         cfg.tls = Some(TlsIdentity {
@@ -168,5 +189,12 @@ async fn main() -> anyhow::Result<()> {
         Cmd::Summary(a) => client::summary(a).await,
         Cmd::Jobs(a) => client::jobs(a).await,
         Cmd::Run(a) => local::run(a).await,
+        Cmd::Health(a) => {
+            if health::health(a).await? {
+                Ok(())
+            } else {
+                std::process::exit(1)
+            }
+        }
     }
 }

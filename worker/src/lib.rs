@@ -31,6 +31,9 @@
 pub mod backoff;
 pub mod compute;
 pub mod conn;
+pub mod cpus;
+pub mod deadline;
+pub mod discovery;
 pub mod run_loop;
 pub mod signals;
 pub mod upload;

@@ -1,7 +1,7 @@
 //! `shearfarm-worker`: command-line arguments and logging; everything else is in the library.
 
 use anyhow::Context;
-use clap::Parser;
+use clap::{Parser, Subcommand};
 use shearfarm_worker::compute::FaultInjection;
 use shearfarm_worker::conn::TlsSettings;
 use shearfarm_worker::{WorkerConfig, signals};
@@ -9,20 +9,61 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+const EXIT_CODES: &str = "\
+Exit codes:
+  0    done: campaign finished (--exit-when-idle), --max-jobs reached, drained after
+       SIGTERM/SIGINT (current job finished or given back), or --deadline / Slurm end time
+       too close for another job
+  1    runtime failure: coordinator unreachable longer than --give-up-after, address file
+       never appeared, unexpected coordinator error (retrying later may help)
+  2    configuration error: invalid flags or files, token refused (UNAUTHENTICATED),
+       protocol version mismatch (retrying will not help)
+  130  a second SIGTERM/SIGINT during the drain: exited at once (the lease expires)";
+
 /// The stateless shearfarm worker: leases jobs from a coordinator, measures their objects in
 /// parallel and streams the shape rows back.
 ///
 /// SIGTERM or SIGINT: stop leasing, finish the current job within --drain-grace or give it back,
 /// exit 0. A second signal exits at once.
 #[derive(Parser, Debug)]
-#[command(name = "shearfarm-worker", version)]
+#[command(
+    name = "shearfarm-worker",
+    version,
+    after_help = EXIT_CODES,
+    args_conflicts_with_subcommands = true,
+    subcommand_negates_reqs = true
+)]
 struct Args {
+    #[command(subcommand)]
+    cmd: Option<Cmd>,
     /// Coordinator URL, e.g. http://127.0.0.1:50051 (https:// needs --tls-ca).
-    #[arg(long, env = "SHEARFARM_COORDINATOR")]
-    coordinator: String,
-    /// Compute threads [default: the CPUs available to this process].
+    #[arg(
+        long,
+        env = "SHEARFARM_COORDINATOR",
+        required_unless_present = "coordinator_file",
+        conflicts_with = "coordinator_file"
+    )]
+    coordinator: Option<String>,
+    /// Read the coordinator URL from this address file (written by `shearfarm-coordinator
+    /// serve --address-file`); waits for it to appear (up to --give-up-after) and re-reads it
+    /// whenever the coordinator is unreachable.
+    #[arg(long, value_name = "PATH", env = "SHEARFARM_COORDINATOR_FILE")]
+    coordinator_file: Option<PathBuf>,
+    /// Compute threads [default: the CPUs this process may use: affinity mask and cgroup CPU
+    /// quota].
     #[arg(long)]
     threads: Option<usize>,
+    /// Lease no job that would end after this time: seconds from now, or an RFC 3339 time
+    /// (2026-12-12T18:00:00Z) [default: $SLURM_JOB_END_TIME when set].
+    #[arg(long, value_name = "SECONDS|RFC3339")]
+    deadline: Option<String>,
+    /// Ignore $SLURM_JOB_END_TIME.
+    #[arg(long)]
+    no_slurm_deadline: bool,
+    /// Expected seconds per job for the deadline check [default: 1.25 × the longest of this
+    /// worker's last 8 jobs].
+    #[arg(long, value_name = "SECONDS")]
+    job_time_estimate: Option<f64>,
     /// File holding the bearer token (else $SHEARFARM_TOKEN, else no token).
     #[arg(long, env = "SHEARFARM_TOKEN_FILE")]
     token_file: Option<PathBuf>,
@@ -58,6 +99,11 @@ struct Args {
     fault_panic_at: Option<String>,
 }
 
+/// Other tasks of the worker binary (the default, without a subcommand, is to work for a
+/// coordinator).
+#[derive(Subcommand, Debug)]
+enum Cmd {}
+
 fn init_logging(json: bool) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
@@ -72,8 +118,29 @@ fn init_logging(json: bool) {
 }
 
 fn config(args: &Args) -> anyhow::Result<WorkerConfig> {
-    let mut cfg = WorkerConfig::new(args.coordinator.clone());
+    let mut cfg = WorkerConfig::new(args.coordinator.clone().unwrap_or_default());
+    cfg.coordinator_file = args.coordinator_file.clone();
+    anyhow::ensure!(args.threads != Some(0), "--threads must be at least 1");
     cfg.threads = args.threads;
+    let now = shearfarm_worker::deadline::now_unix();
+    cfg.deadline_unix = match &args.deadline {
+        Some(d) => {
+            Some(shearfarm_worker::deadline::parse_deadline(d, now).map_err(anyhow::Error::msg)?)
+        }
+        None if args.no_slurm_deadline => None,
+        None => shearfarm_worker::deadline::slurm_end_time(
+            std::env::var(shearfarm_worker::deadline::SLURM_END_ENV)
+                .ok()
+                .as_deref(),
+        ),
+    };
+    if let Some(e) = args.job_time_estimate {
+        anyhow::ensure!(
+            e.is_finite() && e >= 0.0,
+            "--job-time-estimate must be a non-negative number of seconds"
+        );
+        cfg.job_time_estimate = Some(Duration::from_secs_f64(e));
+    }
     cfg.token = match &args.token_file {
         Some(f) => Some(
             std::fs::read_to_string(f)
@@ -122,6 +189,9 @@ fn config(args: &Args) -> anyhow::Result<WorkerConfig> {
 fn main() -> ExitCode {
     let args = Args::parse();
     init_logging(args.log_json);
+    if let Some(cmd) = &args.cmd {
+        match *cmd {}
+    }
     let cfg = match config(&args) {
         Ok(c) => c,
         Err(e) => {
@@ -147,11 +217,25 @@ fn main() -> ExitCode {
             .map_err(anyhow::Error::from)
     });
     match result {
-        Ok(_) => ExitCode::SUCCESS,
+        Ok(stats) => {
+            if stats.stopped_for_deadline {
+                eprintln!(
+                    "shearfarm-worker: stopped leasing: the deadline leaves no time for another job"
+                );
+            }
+            ExitCode::SUCCESS
+        }
         Err(e) => {
             tracing::error!("{e:#}");
             eprintln!("shearfarm-worker: {e:#}");
-            ExitCode::FAILURE
+            let config = e
+                .downcast_ref::<shearfarm_worker::WorkerError>()
+                .is_some_and(|w| w.is_configuration());
+            if config {
+                ExitCode::from(2)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }

@@ -10,12 +10,15 @@
 use crate::backoff::{Backoff, BackoffConfig};
 use crate::compute::{self, ComputeError, FaultInjection, JobProgress};
 use crate::conn::{self, Client, TlsSettings, is_transient};
+use crate::deadline::{self, JobTimer};
+use crate::discovery::{self, AddressError};
 use crate::signals::{Shutdown, ShutdownLevel};
 use crate::upload::{self, Committed, UploadError, UploadPlan};
 use shearfarm::job::JobSpec;
 use shearfarm_proto::JobKey;
 use shearfarm_proto::convert::job::key_from_opt;
 use shearfarm_proto::pb;
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
@@ -53,6 +56,13 @@ pub struct WorkerConfig {
     pub hostname: String,
     /// Test knobs (slow objects, injected panics). Default: none.
     pub faults: FaultInjection,
+    /// Read the coordinator URL from this address file (written by `serve --address-file`)
+    /// instead of [`coordinator`](Self::coordinator); re-read after every failed call.
+    pub coordinator_file: Option<PathBuf>,
+    /// Do not lease a job that would end after this time (Unix seconds).
+    pub deadline_unix: Option<f64>,
+    /// Expected wall time of one job (default: measured from this worker's jobs).
+    pub job_time_estimate: Option<Duration>,
 }
 
 impl WorkerConfig {
@@ -73,6 +83,9 @@ impl WorkerConfig {
             max_upload_tries: 5,
             hostname: hostname(),
             faults: FaultInjection::default(),
+            coordinator_file: None,
+            deadline_unix: None,
+            job_time_estimate: None,
         }
     }
 }
@@ -89,11 +102,10 @@ fn hostname() -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
-/// The number of CPUs available to this process (affinity and cgroup quotas respected).
+/// The number of CPUs available to this process (affinity and cgroup quotas respected; see
+/// [`crate::cpus`]).
 pub fn available_threads() -> usize {
-    std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
+    crate::cpus::available_cpus()
 }
 
 /// What a worker did, returned by [`run`].
@@ -115,6 +127,10 @@ pub struct WorkerStats {
     pub rows_committed: u64,
     /// Calls that failed transiently and were retried.
     pub transient_errors: u64,
+    /// Uploads deferred because the coordinator was at its upload limit (retried later).
+    pub uploads_deferred: u64,
+    /// Whether the worker stopped leasing because of its deadline.
+    pub stopped_for_deadline: bool,
 }
 
 impl WorkerStats {
@@ -144,6 +160,58 @@ pub enum WorkerError {
     /// No call reached the coordinator for too long.
     #[error("coordinator unreachable for {0:?}")]
     CoordinatorGone(Duration),
+    /// The address file did not appear, or is unusable.
+    #[error("address file: {0}")]
+    Address(String),
+}
+
+impl WorkerError {
+    /// Whether retrying cannot help (bad settings, wrong token or protocol): the process exits
+    /// with code 2 for these, 1 for the others.
+    pub fn is_configuration(&self) -> bool {
+        matches!(
+            self,
+            WorkerError::Config(_) | WorkerError::Protocol(_) | WorkerError::Unauthenticated(_)
+        )
+    }
+}
+
+/// Waits for the address file to appear and hold a usable URL; an error after `give_up`
+/// (forever without it) or at a drain request.
+async fn wait_for_address(
+    path: &std::path::Path,
+    give_up: Option<Duration>,
+    shutdown: &Shutdown,
+) -> Result<Option<discovery::Address>, WorkerError> {
+    let start = Instant::now();
+    let mut last_log: Option<Instant> = None;
+    loop {
+        match discovery::read_address(path) {
+            Ok(a) => return Ok(Some(a)),
+            Err(e) => {
+                if give_up.is_some_and(|g| start.elapsed() > g) {
+                    return Err(WorkerError::Address(format!(
+                        "{e}; gave up after {:?}",
+                        start.elapsed()
+                    )));
+                }
+                if last_log.is_none_or(|t| t.elapsed() > Duration::from_secs(30)) {
+                    match &e {
+                        AddressError::Missing(_) => {
+                            info!(file = %path.display(), "waiting for the coordinator's address file")
+                        }
+                        other => warn!(cause = %other, "address file unusable; waiting"),
+                    }
+                    last_log = Some(Instant::now());
+                }
+            }
+        }
+        let mut sd = shutdown.clone();
+        tokio::select! {
+            _ = tokio::time::sleep(Duration::from_millis(500)) => {}
+            _ = sd.reached(ShutdownLevel::Drain) => return Ok(None),
+        }
+    }
 }
 
 /// Runs a worker until the campaign finishes (with `exit_when_idle`), `max_jobs` is reached or
@@ -160,6 +228,18 @@ pub async fn run(config: WorkerConfig, shutdown: Shutdown) -> Result<WorkerStats
         .num_threads(threads)
         .thread_name(|i| format!("sf-compute-{i}"))
         .build()?;
+    let mut config = config;
+    let mut address = None;
+    if let Some(path) = config.coordinator_file.clone() {
+        match wait_for_address(&path, config.give_up_after, &shutdown).await? {
+            Some(a) => {
+                info!(url = %a.url, epoch = a.epoch, file = %path.display(), "coordinator address read");
+                config.coordinator = a.url.clone();
+                address = Some(a);
+            }
+            None => return Ok(WorkerStats::default()),
+        }
+    }
     let client = conn::client(
         &config.coordinator,
         config.token.as_deref(),
@@ -167,7 +247,17 @@ pub async fn run(config: WorkerConfig, shutdown: Shutdown) -> Result<WorkerStats
     )
     .map_err(WorkerError::Config)?;
     let backoff = Backoff::new(config.backoff);
+    let timer = JobTimer::new(config.job_time_estimate);
+    if let Some(d) = config.deadline_unix {
+        info!(
+            seconds_left = d - deadline::now_unix(),
+            estimate_s = config.job_time_estimate.map(|e| e.as_secs_f64()),
+            "deadline set: no job is leased that would end after it"
+        );
+    }
     let mut worker = Worker {
+        address,
+        timer,
         config,
         threads,
         pool,
@@ -192,6 +282,9 @@ struct Session {
 }
 
 struct Worker {
+    /// The address file's last contents (with `coordinator_file`).
+    address: Option<discovery::Address>,
+    timer: JobTimer,
     config: WorkerConfig,
     threads: usize,
     pool: rayon::ThreadPool,
@@ -223,6 +316,18 @@ impl Worker {
                 .is_some_and(|m| self.stats.jobs_finished() + self.stats.jobs_abandoned >= m)
             {
                 info!("max jobs reached");
+                return Ok(());
+            }
+            if let Some(d) = self.config.deadline_unix
+                && self.timer.too_late(deadline::now_unix(), d)
+            {
+                let est = self.timer.estimate().map_or(0.0, |e| e.as_secs_f64());
+                info!(
+                    seconds_left = d - deadline::now_unix(),
+                    job_estimate_s = est,
+                    "deadline: not enough time for another job; exiting"
+                );
+                self.stats.stopped_for_deadline = true;
                 return Ok(());
             }
             let session = match &self.session {
@@ -309,7 +414,40 @@ impl Worker {
         } else {
             debug!(code = ?status.code(), "{what} failed; retrying");
         }
-        Ok(self.sleep(d).await)
+        let slept = self.sleep(d).await;
+        self.refresh_address();
+        Ok(slept)
+    }
+
+    /// With an address file: re-reads it and reconnects if the URL or the run epoch changed
+    /// (a resubmitted coordinator). Unreadable or missing files keep the current address.
+    fn refresh_address(&mut self) {
+        let (Some(path), Some(cur)) = (&self.config.coordinator_file, &self.address) else {
+            return;
+        };
+        let new = match discovery::read_address(path) {
+            Ok(a) => a,
+            Err(e) => {
+                debug!(cause = %e, "address file not readable; keeping {}", cur.url);
+                return;
+            }
+        };
+        if &new == cur {
+            return;
+        }
+        match conn::client(
+            &new.url,
+            self.config.token.as_deref(),
+            self.config.tls.as_ref(),
+        ) {
+            Ok(c) => {
+                info!(url = %new.url, epoch = new.epoch, old_url = %cur.url, old_epoch = cur.epoch, "coordinator moved or restarted: reconnecting");
+                self.client = c;
+                self.config.coordinator = new.url.clone();
+                self.address = Some(new);
+            }
+            Err(e) => warn!(cause = %e, "address file names an unusable URL; keeping the old one"),
+        }
     }
 
     async fn lease_error(&mut self, status: tonic::Status) -> Result<(), WorkerError> {
@@ -421,7 +559,11 @@ impl Worker {
             };
             info!(rows = spec.n_rows(), "job started");
             let started = Instant::now();
+            let committed_before = self.stats.jobs_committed + self.stats.jobs_duplicate;
             self.run_job(session, key, epoch, spec).await;
+            if self.stats.jobs_committed + self.stats.jobs_duplicate > committed_before {
+                self.timer.record(started.elapsed());
+            }
             debug!(
                 elapsed_ms = started.elapsed().as_millis() as u64,
                 "job ended"
@@ -536,6 +678,31 @@ impl Worker {
                 JobEnd::Upload(Err(UploadError::Rejected(status))) => {
                     warn!(code = ?status.code(), message = status.message(), "upload rejected; dropping the job");
                     self.stats.jobs_lost += 1;
+                }
+                JobEnd::Upload(Err(UploadError::Transient(status)))
+                    if drain_deadline.is_none() && upload::retry_hint(&status).is_some() =>
+                {
+                    // The coordinator is at its upload limit: wait as hinted (jittered), then
+                    // start over; this does not count as a failed try.
+                    let hint = upload::retry_hint(&status).unwrap_or(Duration::from_secs(1));
+                    let wait = hint.mul_f64(0.5) + self.backoff.next_delay().min(hint);
+                    self.stats.uploads_deferred += 1;
+                    debug!(
+                        wait_ms = wait.as_millis() as u64,
+                        "coordinator busy; upload deferred"
+                    );
+                    tries -= 1;
+                    if self.sleep(wait).await {
+                        continue;
+                    }
+                    self.abandon(
+                        session,
+                        key,
+                        epoch,
+                        "worker shutting down",
+                        Duration::from_secs(5),
+                    )
+                    .await;
                 }
                 JobEnd::Upload(Err(UploadError::Transient(status))) => {
                     if tries < self.config.max_upload_tries

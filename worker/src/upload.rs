@@ -64,6 +64,27 @@ pub enum UploadError {
     Transient(tonic::Status),
 }
 
+/// Metadata key of the coordinator's retry hint on a RESOURCE_EXHAUSTED upload (ms).
+pub const RETRY_AFTER_MS: &str = "retry-after-ms";
+
+/// The retry hint of a "coordinator busy" answer: RESOURCE_EXHAUSTED carrying
+/// `retry-after-ms` (capped at 60 s). Other statuses (including a RESOURCE_EXHAUSTED without
+/// the hint, e.g. a message-size limit) give `None`.
+pub fn retry_hint(status: &tonic::Status) -> Option<std::time::Duration> {
+    if status.code() != tonic::Code::ResourceExhausted {
+        return None;
+    }
+    let ms: u64 = status
+        .metadata()
+        .get(RETRY_AFTER_MS)?
+        .to_str()
+        .ok()?
+        .trim()
+        .parse()
+        .ok()?;
+    Some(std::time::Duration::from_millis(ms.clamp(10, 60_000)))
+}
+
 enum ProduceEnd {
     /// All rows and the trailer were handed to the stream.
     Done,

@@ -101,6 +101,8 @@ pub struct Shared {
     rate: Mutex<VecDeque<(Instant, u64)>>,
     /// When this coordinator started.
     pub started: Instant,
+    /// Event counters and the upload gate (`/metrics`).
+    pub metrics: crate::metrics::Metrics,
     boot_tag: u32,
     worker_seq: AtomicU64,
 }
@@ -150,6 +152,7 @@ impl Coordinator {
             rows_committed: AtomicU64::new(rows_committed),
             rate: Mutex::new(VecDeque::new()),
             started: Instant::now(),
+            metrics: Default::default(),
             boot_tag,
             worker_seq: AtomicU64::new(0),
         };
@@ -208,6 +211,10 @@ impl Coordinator {
             (expired.len(), book.is_finished())
         };
         if n > 0 {
+            self.shared
+                .metrics
+                .lease_expired
+                .fetch_add(n as u64, Ordering::Relaxed);
             self.wake_leasers();
             self.bump();
             if finished {

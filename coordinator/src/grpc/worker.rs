@@ -3,12 +3,14 @@
 use super::{AggMsg, Coordinator, WorkerInfo, lock, now_ms};
 use crate::book::{FailureKind, HeartbeatOutcome, UploadCheck};
 use crate::error::{CoordinatorError, Result};
+use crate::metrics::RejectReason;
 use crate::rowfile::{self, RowFileWriter};
 use crate::store::ResultEntry;
 use shearfarm_proto::convert::job::key_from_opt;
 use shearfarm_proto::convert::rows::{batch_to_rows, first_nonfinite};
 use shearfarm_proto::pb::{self, upload_message::Msg};
 use shearfarm_proto::{JobKey, MAX_MESSAGE_BYTES, PROTOCOL_VERSION};
+use std::sync::atomic::Ordering::Relaxed;
 use std::time::{Duration, Instant};
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status};
@@ -88,10 +90,13 @@ impl Coordinator {
         let deadline =
             tokio::time::Instant::now() + Duration::from_millis(r.wait_ms.min(MAX_LEASE_WAIT_MS));
         let mut stop = self.shared.shutting_down.subscribe();
-        let none = |finished| pb::LeaseJobResponse {
-            grant: None,
-            campaign_finished: finished,
-            retry_after_ms: 1000,
+        let none = |finished| {
+            self.shared.metrics.lease_empty.fetch_add(1, Relaxed);
+            pb::LeaseJobResponse {
+                grant: None,
+                campaign_finished: finished,
+                retry_after_ms: 1000,
+            }
         };
         loop {
             let notified = self.shared.jobs_changed.notified();
@@ -100,6 +105,7 @@ impl Coordinator {
             let (grant, finished) = self.try_lease(&r.worker_id)?;
             if let Some(g) = grant {
                 tracing::info!(worker = %r.worker_id, job = %g.key, epoch = g.epoch, attempt = g.attempt, "lease granted");
+                self.shared.metrics.lease_granted.fetch_add(1, Relaxed);
                 self.bump();
                 let spec = self.shared.campaign.job_spec(g.key);
                 return Ok(pb::LeaseJobResponse {
@@ -129,6 +135,7 @@ impl Coordinator {
 
     fn do_heartbeat(&self, r: pb::HeartbeatRequest) -> Result<pb::HeartbeatResponse> {
         self.touch(&r.worker_id);
+        self.shared.metrics.heartbeats.fetch_add(1, Relaxed);
         let Some(k) = r.key else {
             return Ok(pb::HeartbeatResponse {
                 status: pb::LeaseStatus::Unspecified as i32,
@@ -161,6 +168,7 @@ impl Coordinator {
             self.persist(&[rec])?;
         }
         tracing::info!(worker = %r.worker_id, job = %key, epoch = r.epoch, reason = %r.reason, "job abandoned");
+        self.shared.metrics.abandoned.fetch_add(1, Relaxed);
         self.wake_leasers();
         self.bump();
         Ok(pb::AbandonResponse {})
@@ -180,6 +188,7 @@ impl Coordinator {
                 .into());
             }
         };
+        self.shared.metrics.failed_reports.fetch_add(1, Relaxed);
         let (rec, finished) = {
             let mut book = lock(&self.shared.book);
             let rec = book.fail(&r.worker_id, key, r.epoch, kind, &r.message)?;
@@ -212,27 +221,51 @@ impl Coordinator {
     where
         S: Stream<Item = std::result::Result<pb::UploadMessage, Status>> + Unpin + Send,
     {
+        let metrics = &self.shared.metrics;
+        let Some(_slot) = metrics.try_upload_slot() else {
+            metrics.reject(RejectReason::Busy);
+            return Err(busy_status(metrics.upload_limit.load(Relaxed)));
+        };
         let mut stream = req.into_inner();
         let header = match stream.next().await {
             Some(Ok(pb::UploadMessage {
                 msg: Some(Msg::Header(h)),
             })) => h,
-            Some(Err(s)) => return Err(s),
-            None => return Err(CoordinatorError::upload("empty stream").into()),
+            Some(Err(s)) => {
+                metrics.reject(RejectReason::Stream);
+                return Err(s);
+            }
+            None => {
+                metrics.reject(RejectReason::Stream);
+                return Err(CoordinatorError::upload("empty stream").into());
+            }
             Some(Ok(_)) => {
+                metrics.reject(RejectReason::Invalid);
                 return Err(
                     CoordinatorError::upload("the first message must be the header").into(),
                 );
             }
         };
-        let key = key_from_opt(header.key).map_err(CoordinatorError::from)?;
+        let key = key_from_opt(header.key).map_err(|e| {
+            metrics.reject(RejectReason::Invalid);
+            CoordinatorError::from(e)
+        })?;
         let span = tracing::info_span!("upload", job = %key, worker = %header.worker_id, epoch = header.epoch);
         self.ingest(key, header.worker_id, header.epoch, header.n_rows, stream)
             .instrument(span)
             .await
-            .map(Response::new)
+            .map(|r| {
+                let counter = if r.outcome == pb::UploadOutcome::Committed as i32 {
+                    &metrics.uploads_committed
+                } else {
+                    &metrics.uploads_duplicate
+                };
+                counter.fetch_add(1, Relaxed);
+                Response::new(r)
+            })
             .map_err(|e| {
                 tracing::warn!(cause = %e, "upload rejected");
+                metrics.reject(RejectReason::of(&e));
                 Status::from(e)
             })
     }
@@ -440,6 +473,22 @@ impl Coordinator {
         self.bump();
         Ok(())
     }
+}
+
+/// Metadata key of the retry hint on a RESOURCE_EXHAUSTED upload (milliseconds).
+pub const RETRY_AFTER_MS: &str = "retry-after-ms";
+
+/// The answer to an upload beyond the concurrency limit: RESOURCE_EXHAUSTED with a retry hint.
+fn busy_status(limit: usize) -> Status {
+    let hint_ms = 1000u64;
+    let mut s = Status::resource_exhausted(format!(
+        "upload limit reached ({limit} concurrent uploads); retry in about {hint_ms} ms"
+    ));
+    s.metadata_mut().insert(
+        RETRY_AFTER_MS,
+        hint_ms.to_string().parse().expect("ascii digits"),
+    );
+    s
 }
 
 #[tonic::async_trait]

@@ -6,12 +6,16 @@
 //! * [`rejections`]: stale and foreign uploads store nothing; missing tokens are refused.
 //! * [`worker_behaviour`]: drain on SIGTERM, job errors reported with Fail, reconnection.
 //! * [`local_run`]: the one-command local campaign.
+//! * [`tls`]: a campaign over TLS; plaintext and untrusting clients refused.
+//! * [`worker_ops`]: address file discovery, deadlines, the upload concurrency limit.
 
 mod harness;
 
 mod coordinator_restart;
 mod local_run;
 mod rejections;
+mod tls;
 mod two_workers;
 mod worker_behaviour;
 mod worker_killed;
+mod worker_ops;
