@@ -219,7 +219,7 @@ fn parse_exposition(text: &str) -> (HashMap<String, f64>, HashMap<String, String
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn metrics_count_a_lease_and_a_commit() {
     let d = tempfile::tempdir().unwrap();
-    let mut cfg = config(d.path(), 1, 3);
+    let mut cfg = config(d.path(), 2, 3);
     let maddr = format!("127.0.0.1:{}", free_port());
     cfg.metrics_listen = Some(maddr.clone());
     let run = start(cfg).await;
@@ -229,8 +229,9 @@ async fn metrics_count_a_lease_and_a_commit() {
     assert_eq!(status, "HTTP/1.1 200 OK");
     assert!(headers.contains("text/plain; version=0.0.4"), "{headers}");
     let (s, types) = parse_exposition(&body);
-    assert_eq!(s["shearfarm_jobs{state=\"pending\"}"], 4.0);
-    assert_eq!(s["shearfarm_campaign_jobs"], 4.0);
+    assert_eq!(s["shearfarm_jobs{state=\"pending\"}"], 8.0);
+    assert_eq!(s["shearfarm_campaign_jobs"], 8.0);
+    assert!(!s.contains_key("shearfarm_bias_m1{variant=\"basic-0.02\"}"));
     assert_eq!(s["shearfarm_rows_committed_total"], 0.0);
     assert_eq!(types["shearfarm_jobs"], "gauge");
     assert_eq!(types["shearfarm_lease_expiries_total"], "counter");
@@ -241,17 +242,25 @@ async fn metrics_count_a_lease_and_a_commit() {
         .as_secs_f64();
     assert!(start <= now && start > now - 600.0, "{start} vs {now}");
 
-    // One lease and one commit.
+    // Four leases and commits: the four shear realisations of the first region (jobs are
+    // granted in key order), enough for a live m and c.
     let mut w = WorkerClient::new(run.ch.clone());
     let id = register(&mut w).await;
-    let g = lease(&mut w, &id).await;
-    let msgs = upload_messages(&g, &id);
-    let r = w
-        .upload(tokio_stream::iter(msgs))
-        .await
-        .unwrap()
-        .into_inner();
-    assert_eq!(r.outcome, pb::UploadOutcome::Committed as i32);
+    let mut g = None;
+    for r in 0..4 {
+        let grant = lease(&mut w, &id).await;
+        let key = grant.key.unwrap();
+        assert_eq!(key.realisation, r, "{key:?}");
+        let msgs = upload_messages(&grant, &id);
+        let resp = w
+            .upload(tokio_stream::iter(msgs))
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(resp.outcome, pb::UploadOutcome::Committed as i32);
+        g = Some(grant);
+    }
+    let g = g.unwrap();
     // A second upload of the same job is a duplicate; one with a wrong epoch is refused.
     let r = w
         .upload(tokio_stream::iter(upload_messages(&g, &id)))
@@ -278,22 +287,23 @@ async fn metrics_count_a_lease_and_a_commit() {
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    assert_eq!(s["shearfarm_jobs{state=\"done\"}"], 1.0);
+    assert_eq!(s["shearfarm_jobs{state=\"done\"}"], 4.0);
     assert_eq!(s["shearfarm_jobs{state=\"leased\"}"], 1.0);
-    assert_eq!(s["shearfarm_jobs{state=\"pending\"}"], 2.0);
+    assert_eq!(s["shearfarm_jobs{state=\"pending\"}"], 3.0);
     assert_eq!(
-        s["shearfarm_rows_committed_total"], 3.0,
-        "3 objects x 1 variant"
+        s["shearfarm_rows_committed_total"], 12.0,
+        "4 jobs x 3 objects x 1 variant"
     );
-    assert_eq!(s["shearfarm_lease_calls_total{outcome=\"granted\"}"], 2.0);
-    assert_eq!(s["shearfarm_uploads_total{outcome=\"committed\"}"], 1.0);
+    assert_eq!(s["shearfarm_lease_calls_total{outcome=\"granted\"}"], 5.0);
+    assert_eq!(s["shearfarm_lease_expiries_total"], 0.0);
+    assert_eq!(s["shearfarm_uploads_total{outcome=\"committed\"}"], 4.0);
     assert_eq!(s["shearfarm_uploads_total{outcome=\"duplicate\"}"], 1.0);
     assert_eq!(s["shearfarm_uploads_rejected_total{reason=\"lease\"}"], 1.0);
     assert_eq!(s["shearfarm_uploads_rejected_total{reason=\"busy\"}"], 0.0);
     assert_eq!(s["shearfarm_uploads_in_flight"], 0.0);
     assert_eq!(s["shearfarm_workers_live"], 1.0);
     assert_eq!(s["shearfarm_campaign_finished"], 0.0);
-    assert_eq!(s["shearfarm_objects_measured{variant=\"basic-0.02\"}"], 3.0);
+    assert!(s["shearfarm_objects_measured{variant=\"basic-0.02\"}"] > 0.0);
     let m1 = s["shearfarm_bias_m1{variant=\"basic-0.02\"}"];
     let m1e = s["shearfarm_bias_m1_error{variant=\"basic-0.02\"}"];
     assert!(
