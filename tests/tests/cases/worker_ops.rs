@@ -41,11 +41,13 @@ async fn workers_find_the_coordinator_through_the_address_file() {
     let mut second = serve_config(&shape, dir.path());
     second.address_file = Some(file.clone());
     let co = InProc::start(second).await;
-    assert!(
-        std::fs::read_to_string(&file)
-            .unwrap()
-            .contains("\"epoch\":2")
-    );
+    // serve writes the file right after it starts (asynchronously to this task).
+    let f2 = file.clone();
+    wait_until(Duration::from_secs(10), "address file epoch 2", move || {
+        let f = f2.clone();
+        async move { std::fs::read_to_string(&f).is_ok_and(|t| t.contains("\"epoch\":2")) }
+    })
+    .await;
     co.wait_finished(Duration::from_secs(60)).await;
     let s2 = within(Duration::from_secs(30), "second worker", w2)
         .await
