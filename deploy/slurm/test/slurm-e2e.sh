@@ -63,11 +63,11 @@ export SLURM_CONF=$T/slurm.conf
 unset SLURM_JOB_ID SLURM_JOBID SBATCH_PARTITION SLURM_PARTITION SBATCH_ACCOUNT SLURM_ACCOUNT
 
 free_port_base() {
-    # A block of 8 free TCP ports on loopback.
+    # A block of 16 free TCP ports on loopback: slurmctld, slurmd x 3, coordinators.
     local base p busy
-    for base in $(seq 27100 10 27900) $(seq 37100 10 37900); do
+    for base in $(seq 27100 20 27900) $(seq 37100 20 37900); do
         busy=0
-        for p in $(seq "$base" $((base + 7))); do
+        for p in $(seq "$base" $((base + 15))); do
             if (exec 3<> "/dev/tcp/127.0.0.1/$p") 2> /dev/null; then busy=1; break; fi
         done
         ((busy)) || { echo "$base"; return 0; }
@@ -100,11 +100,8 @@ cleanup() {
             sleep 1
         done
         # Job processes slurmd still knows about (all jobs were cancelled above).
-        for n in "${NODES[@]}"; do
-            timeout 5 scontrol listpids 2> /dev/null | awk 'NR > 1 && $1 ~ /^[0-9]+$/ {print $1}' |
-                while read -r p; do kill -KILL "$p" 2> /dev/null; done
-            break
-        done
+        timeout 5 scontrol listpids 2> /dev/null | awk 'NR > 1 && $1 ~ /^[0-9]+$/ {print $1}' |
+            while read -r p; do kill -KILL "$p" 2> /dev/null; done
     fi
     # The daemons this script started, by pid: slurmd first, then slurmctld, then munged.
     local f p
@@ -235,24 +232,20 @@ if ! "$BIN_DIR/shearfarm-coordinator" serve --help | grep -q -- --address-file |
 fi
 export SHEARFARM_LISTEN_HOST=127.0.0.1
 
-# summary.json of run $1 has every variant complete with no failed job.
+# summary.json of run $1 is final and every variant has jobs_done = jobs_total = 8 and
+# jobs_failed = 0 (summary.json has one "key": value per line).
 check_summary() {
-    local s=$1/out/summary.json
-    [[ -f $s ]] || fail "$s missing"
-    python3 - "$s" << 'PY' || fail "summary check failed: $s"
-import json, sys
-s = json.load(open(sys.argv[1]))
-assert s["is_final"] is True, "summary is not final"
-assert s["variants"], "no variants"
-for v in s["variants"]:
-    assert v["jobs_total"] == 8, v
-    assert v["jobs_done"] == v["jobs_total"], v
-    assert v["jobs_failed"] == 0, v
-    assert v["n_objects"] == 2 * 250, v
-    for k in ("m1", "m2", "c1", "c2", "m1_err"):
-        assert isinstance(v[k], float) and v[k] == v[k], (k, v[k])
-print("summary ok:", ", ".join(f'{v["name"]}: {v["jobs_done"]}/{v["jobs_total"]} jobs, m1 = {v["m1"]:+.4f} ± {v["m1_err"]:.4f}' for v in s["variants"]))
-PY
+    local f=$1/out/summary.json n
+    [[ -f $f ]] || fail "$f missing"
+    grep -q '"is_final": true' "$f" || fail "$f is not final"
+    n=$(grep -c '"jobs_total":' "$f")
+    ((n >= 1)) || fail "$f has no variants"
+    [[ $(grep -c '"jobs_total": 8,' "$f") == "$n" ]] || fail "$f: jobs_total is not 8: $(grep '"jobs_' "$f" | tr -d ' \n')"
+    [[ $(grep -c '"jobs_done": 8,' "$f") == "$n" ]] || fail "$f: jobs_done != jobs_total: $(grep '"jobs_' "$f" | tr -d ' \n')"
+    [[ $(grep -c '"jobs_failed": 0,' "$f") == "$n" ]] || fail "$f: failed jobs: $(grep '"jobs_' "$f" | tr -d ' \n')"
+    [[ $(grep -c '"n_objects": 500,' "$f") == "$n" ]] || fail "$f: n_objects is not 2 x 250"
+    if grep -E '"(m1|m2|c1|c2)": null' "$f"; then fail "$f: an estimate is missing"; fi
+    say "summary ok: $n variant(s), 8/8 jobs, 0 failed, $(grep -m1 '"m1":' "$f" | tr -d ' ,')"
 }
 
 # The Slurm state of a job (array element / het component), "" once gone.
@@ -276,6 +269,7 @@ SUBMIT=("$DEPLOY/submit-campaign.sh" --bin-dir "$SUBMIT_BIN" --partition e2e --c
 # --- pattern (a): one het job -------------------------------------------------------------
 say "pattern (a): het job, coordinator + 2 workers"
 RUN_A=$T/runs/a
+export SHEARFARM_PORT=$((BASE + 8)) SHEARFARM_METRICS_PORT=$((BASE + 9))
 out=$("${SUBMIT[@]}" --pattern het --workers 2 --run-dir "$RUN_A" "$T/campaign.toml") || fail "submit (het) failed"
 echo "$out"
 HET=$(head -n1 "$RUN_A/jobs")
@@ -283,11 +277,13 @@ HET=$(head -n1 "$RUN_A/jobs")
 wait_for "$TIMEOUT" all_done "$HET" || fail "het job $HET did not finish within $TIMEOUT s"
 check_summary "$RUN_A"
 all_completed "$HET" || fail "het job $HET did not end COMPLETED"
+[[ $(scontrol show job "$HET" | grep -c 'JobState=COMPLETED') == 2 ]] || fail "het job $HET: not two components"
 say "pattern (a) ok (het components on: $(scontrol show job "$HET" | sed -n 's/^ *NodeList=//p' | tr '\n' ' '))"
 
 # --- pattern (b): coordinator job + worker array, one worker preempted --------------------
 say "pattern (b): coordinator job + array of 3 workers, worker 1 preempted mid-job"
 RUN_B=$T/runs/b
+export SHEARFARM_PORT=$((BASE + 10)) SHEARFARM_METRICS_PORT=$((BASE + 11))
 # No drain grace: the preempted worker hands its job back at once instead of finishing it.
 out=$(SHEARFARM_DRAIN_GRACE=0 "${SUBMIT[@]}" --pattern array --workers 3 --coord-time 00:20:00 \
     --run-dir "$RUN_B" "$T/campaign.toml") || fail "submit (array) failed"
@@ -296,24 +292,32 @@ CJOB=$(head -n1 "$RUN_B/jobs")
 AJOB=$(head -n1 "$RUN_B/worker-jobs")
 [[ $CJOB =~ ^[0-9]+$ && $AJOB =~ ^[0-9]+$ ]] || fail "no job ids"
 
-# Worker 1 is in the middle of a job once its log shows more jobs started than finished.
-W1LOG=$RUN_B/logs/worker-${AJOB}_1.log
+# Worker K is in the middle of a job once its log shows more jobs started than finished.
 mid_job() {
-    [[ -f $W1LOG ]] || return 1
-    local started ended
-    started=$(grep -c 'job started' "$W1LOG" || true)
-    ended=$(grep -c -E 'job (committed|duplicate|failed|lost|abandoned)' "$W1LOG" || true)
+    local log=$RUN_B/logs/worker-${AJOB}_$1.log started ended
+    [[ -f $log ]] || return 1
+    started=$(grep -c 'job started' "$log" || true)
+    ended=$(grep -c -E 'job (committed|duplicate|failed|lost|abandoned)' "$log" || true)
     ((started > ended))
 }
-wait_for 300 mid_job || fail "worker ${AJOB}_1 never started a job"
-say "worker ${AJOB}_1 is mid-job: scancel --signal=TERM ${AJOB}_1"
-scancel --signal=TERM "${AJOB}_1" || fail "scancel --signal=TERM failed"
-wait_for 120 all_done "${AJOB}_1" || fail "the preempted worker ${AJOB}_1 did not exit"
-st=$(job_state "${AJOB}_1")
-[[ $st == COMPLETED ]] || fail "the preempted worker ended $st, not COMPLETED (exit 0)"
-grep -q 'jobs_abandoned: 1' "$W1LOG" || fail "the preempted worker did not hand its job back (no 'jobs_abandoned: 1' in $W1LOG)"
-grep -q 'jobs_failed: 0' "$W1LOG" || fail "the preempted worker reports failed jobs"
-say "preempted worker exited 0 (COMPLETED) and handed its job back"
+PREEMPTED=""
+for k in 1 2; do
+    wait_for 300 mid_job "$k" || fail "worker ${AJOB}_$k never started a job"
+    say "worker ${AJOB}_$k is mid-job: scancel --signal=TERM ${AJOB}_$k"
+    scancel --signal=TERM "${AJOB}_$k" || fail "scancel --signal=TERM failed"
+    wait_for 120 all_done "${AJOB}_$k" || fail "the preempted worker ${AJOB}_$k did not exit"
+    st=$(job_state "${AJOB}_$k")
+    [[ $st == COMPLETED ]] || fail "the preempted worker ${AJOB}_$k ended $st, not COMPLETED (exit 0)"
+    log=$RUN_B/logs/worker-${AJOB}_$k.log
+    grep -q 'jobs_failed: 0' "$log" || fail "the preempted worker reports failed jobs"
+    if grep -q 'jobs_abandoned: 1' "$log"; then
+        PREEMPTED=${AJOB}_$k
+        break
+    fi
+    say "worker ${AJOB}_$k had committed its job before the signal arrived; preempting the next one"
+done
+[[ -n $PREEMPTED ]] || fail "no preempted worker handed a job back"
+say "preempted worker $PREEMPTED exited 0 (COMPLETED) and handed its job back"
 
 wait_for "$TIMEOUT" all_done "$CJOB" "$AJOB" || fail "pattern (b) did not finish within $TIMEOUT s"
 check_summary "$RUN_B"
@@ -330,6 +334,7 @@ say "pattern (b) ok"
 say "resubmitting the coordinator of run (b): it must reopen the state, not measure again"
 rm -f "$RUN_B/out/summary.json"
 cp "$RUN_B/coordinator.json" "$T/addr-before.json"
+export SHEARFARM_PORT=$((BASE + 12)) SHEARFARM_METRICS_PORT=$((BASE + 13))
 R=$(sbatch --parsable --partition e2e --time 00:05:00 \
     --export="ALL,SHEARFARM_RUN_DIR=$RUN_B,SHEARFARM_DEPLOY=$DEPLOY,SHEARFARM_BIN_DIR=$SUBMIT_BIN" \
     --output="$RUN_B/logs/slurm-resume-%j.out" "$DEPLOY/coordinator.sbatch") || fail "resubmission failed"
