@@ -66,16 +66,23 @@ NAME=${NAME:-campaign}
 if [[ -z $RUN_DIR ]]; then
     if [[ -n ${SCRATCH:-} ]]; then RUN_DIR=$SCRATCH/shearfarm/$NAME; else RUN_DIR=$PWD/shearfarm-$NAME; fi
 fi
-mkdir -p "$RUN_DIR/logs"
-RUN_DIR=$(cd "$RUN_DIR" && pwd)
-if [[ -f $RUN_DIR/campaign.toml ]]; then
+if ((DRY)); then
+    [[ $RUN_DIR == /* ]] || RUN_DIR=$PWD/$RUN_DIR
+    echo "dry run: nothing is written or submitted"
+else
+    mkdir -p "$RUN_DIR/logs"
+    RUN_DIR=$(cd "$RUN_DIR" && pwd)
+fi
+if ((DRY)); then
+    :
+elif [[ -f $RUN_DIR/campaign.toml ]]; then
     cmp -s "$CAMPAIGN" "$RUN_DIR/campaign.toml" ||
         die "$RUN_DIR/campaign.toml differs from $CAMPAIGN: a run directory belongs to one campaign (use another --run-dir)"
     echo "resuming the campaign in $RUN_DIR"
 else
     cp "$CAMPAIGN" "$RUN_DIR/campaign.toml"
 fi
-if [[ ! -s $RUN_DIR/token ]]; then
+if ((!DRY)) && [[ ! -s $RUN_DIR/token ]]; then
     (umask 077 && head -c 32 /dev/urandom | base64 > "$RUN_DIR/token")
 fi
 
@@ -86,6 +93,8 @@ COMMON=(--export="$EXPORT" "${EXTRA[@]}")
 WORKER_RES=(--cpus-per-task="$CPUS")
 [[ -z $MEM_PER_CPU ]] || WORKER_RES+=(--mem-per-cpu="$MEM_PER_CPU")
 
+VERB=submitted
+((!DRY)) || VERB="would submit"
 run() {
     echo "+ $*" >&2
     if ((DRY)); then echo "DRY$RANDOM"; else "$@"; fi
@@ -98,8 +107,8 @@ if [[ $PATTERN == het ]]; then
     [[ -z $PARTITION ]] || WORK_OPTS+=(--partition="$PARTITION")
     JOB=$(run sbatch --parsable "${COORD_OPTS[@]}" : "${WORK_OPTS[@]}" "$HERE/farm-hetjob.sbatch")
     JOB=${JOB%%;*}
-    echo "$JOB" >> "$RUN_DIR/jobs"
-    echo "submitted het job $JOB: coordinator (group 0) + $WORKERS workers × $CPUS CPUs (group 1)"
+    ((DRY)) || echo "$JOB" >> "$RUN_DIR/jobs"
+    echo "$VERB het job $JOB: coordinator (group 0) + $WORKERS workers × $CPUS CPUs (group 1)"
     WATCH="squeue -j $JOB"
 else
     COORD_JOB=$(run sbatch --parsable "${COMMON[@]}" --time="$COORD_TIME" \
@@ -111,9 +120,11 @@ else
         --array="$ARRAY" --dependency="after:$COORD_JOB" \
         --output="$RUN_DIR/logs/slurm-worker-%A_%a.out" "$HERE/workers-array.sbatch")
     ARRAY_JOB=${ARRAY_JOB%%;*}
-    echo "$COORD_JOB" >> "$RUN_DIR/jobs"
-    echo "$ARRAY_JOB" >> "$RUN_DIR/worker-jobs"
-    echo "submitted coordinator job $COORD_JOB and worker array $ARRAY_JOB ($ARRAY, $CPUS CPUs each)"
+    if ((!DRY)); then
+        echo "$COORD_JOB" >> "$RUN_DIR/jobs"
+        echo "$ARRAY_JOB" >> "$RUN_DIR/worker-jobs"
+    fi
+    echo "$VERB coordinator job $COORD_JOB and worker array $ARRAY_JOB ($ARRAY, $CPUS CPUs each)"
     WATCH="squeue -j $COORD_JOB,$ARRAY_JOB"
 fi
 cat <<MSG
