@@ -18,7 +18,7 @@
 #   SHEARFARM_BIN_DIR      directory of shearfarm-coordinator / shearfarm-worker (else $PATH)
 #   SHEARFARM_PORT         coordinator port (default 20000 + job id mod 20000)
 #   SHEARFARM_LISTEN_HOST  address the coordinator binds (default 0.0.0.0)
-#   SHEARFARM_METRICS_PORT Prometheus port (default coordinator port + 1; 0 disables)
+#   SHEARFARM_METRICS_PORT Prometheus port (default coordinator port + 20000, else + 1; 0: off)
 #   SHEARFARM_DRAIN_GRACE  seconds a worker may finish its job after SIGTERM (default 60)
 #   SHEARFARM_THREADS      compute threads per worker (default: the CPUs Slurm gave the task)
 #   SHEARFARM_WAIT_ADDR    seconds a worker waits for the address file (default 600)
@@ -67,7 +67,7 @@ sf_finished() {
 sf_serve_cmd() {
     local port mport
     port=$(sf_port)
-    mport=${SHEARFARM_METRICS_PORT:-$((port + 1))}
+    mport=${SHEARFARM_METRICS_PORT:-$((port + 20000 <= 65535 ? port + 20000 : port + 1))}
     SF_SERVE_CMD=("$SF_COORD" serve
         --campaign "$SF_RUN/campaign.toml"
         --state "$SF_RUN/state"
