@@ -14,7 +14,9 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+#[path = "deploy/cli.rs"]
 mod cli;
+#[path = "deploy/k8s.rs"]
 mod k8s;
 
 const COORDINATOR_BIN: &str = env!("CARGO_BIN_EXE_e2e-coordinator");
