@@ -18,6 +18,7 @@
 #   SHEARFARM_BIN_DIR      directory of shearfarm-coordinator / shearfarm-worker (else $PATH)
 #   SHEARFARM_PORT         coordinator port (default 20000 + job id mod 20000)
 #   SHEARFARM_LISTEN_HOST  address the coordinator binds (default 0.0.0.0)
+#   SHEARFARM_ADVERTISE    HOST[:PORT] workers should use (default: the node's hostname)
 #   SHEARFARM_METRICS_PORT Prometheus port (default coordinator port + 20000, else + 1; 0: off)
 #   SHEARFARM_DRAIN_GRACE  seconds a worker may finish its job after SIGTERM (default 60)
 #   SHEARFARM_THREADS      compute threads per worker (default: the CPUs Slurm gave the task)
@@ -76,6 +77,8 @@ sf_serve_cmd() {
         --token-file "$SF_TOKEN"
         --address-file "$SF_ADDR_FILE"
         --exit-when-finished)
+    # The host written into the address file (default: this node's hostname).
+    if [[ -n ${SHEARFARM_ADVERTISE:-} ]]; then SF_SERVE_CMD+=(--advertise "$SHEARFARM_ADVERTISE"); fi
     if [[ $mport != 0 ]]; then
         SF_SERVE_CMD+=(--metrics-listen "${SHEARFARM_LISTEN_HOST:-0.0.0.0}:$mport")
     fi
