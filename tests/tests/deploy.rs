@@ -30,6 +30,7 @@ const OPS_CLI: &[(&str, &str, &str)] = &[
     ("shearfarm-coordinator", "health", "--wait"),
     ("shearfarm-coordinator", "serve", "--address-file"),
     ("shearfarm-coordinator", "serve", "--metrics-listen"),
+    ("shearfarm-coordinator", "serve", "--advertise"),
     ("shearfarm-worker", "", "--coordinator-file"),
     ("shearfarm-worker", "", "--deadline"),
 ];
