@@ -40,12 +40,10 @@ use std::path::PathBuf;
 /// Table 5 layout.
 pub type SamplingFactor = fn(Band) -> f64;
 
-/// HOOK, NOT WIRED ON THIS BRANCH: the source of the Q column. The Roman PSF module provides
-/// `shearfarm::roman::sampling_factor(band)`; once it is merged this becomes
-/// `Some(shearfarm::roman::sampling_factor)` (or a non-capturing closure adapting its return
-/// type). While it is `None` the Q column says "n/a" and the tables carry a note saying why;
-/// no number is made up.
-pub const SAMPLING_FACTOR: Option<SamplingFactor> = None;
+/// The source of the Q column: [`shearfarm::roman::sampling_factor`] (λ_min at the blue
+/// half-maximum edge of the band's effective area). A report built with `None` says "n/a"
+/// in the Q column with a note; no number is made up.
+pub const SAMPLING_FACTOR: Option<SamplingFactor> = Some(shearfarm::roman::sampling_factor);
 
 /// Errors of the report and inspect commands; each names the file or the plot concerned.
 #[derive(Debug, thiserror::Error)]

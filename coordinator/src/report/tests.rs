@@ -325,7 +325,12 @@ fn table5_appears_for_roman_and_other_bands_and_q_comes_from_the_hook() {
         4,
     );
     rec.variants[1].sim.band = shearfarm::sim::Band::J129;
-    rec.variants[2].sim.psf = shearfarm::sim::PsfModel::Roman { band: None, sca: 1 };
+    rec.variants[2].sim.psf = shearfarm::sim::PsfModel::Roman {
+        band: None,
+        sca: 1,
+        sca_pos: None,
+        rotation_deg: 0.0,
+    };
     let d = data_with(
         &rec,
         vec![
@@ -359,10 +364,11 @@ fn table5_appears_for_roman_and_other_bands_and_q_comes_from_the_hook() {
     );
     let csv = tables::table5_csv(&d, None).unwrap();
     assert!(csv.contains("\nroman,H158,,1000,"), "{csv}");
-    assert!(
-        SAMPLING_FACTOR.is_none(),
-        "wired: extend this test with the paper's Q values"
-    );
+    // Wired: the paper's Q for J129 (0.88) and H158 (1.08) in the default options' table.
+    let q = SAMPLING_FACTOR.expect("wired");
+    let real = tables::table5_markdown(&d, Some(q)).unwrap();
+    assert!(real.contains("| j-band (J129) | 0.88 |"), "{real}");
+    assert!(real.contains("| roman (H158) | 1.08 |"), "{real}");
 }
 
 // ---------------------------------------------------------------- figures and errors
