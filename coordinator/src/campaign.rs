@@ -10,6 +10,9 @@ use shearfarm::sim::SimSpec;
 use shearfarm_proto::JobKey;
 use std::path::PathBuf;
 
+pub mod source;
+pub use source::{MedsLayout, SourceKind, SourceSettings};
+
 /// HEALPix depth of a region: nside = 512 = 2^9.
 pub const REGION_DEPTH: u8 = 9;
 /// Number of nside-512 pixels on the sphere (12 · 512²).
@@ -58,6 +61,10 @@ pub struct Campaign {
     /// Outputs and the final bootstrap.
     #[serde(default)]
     pub output: OutputSettings,
+    /// Measure existing MEDS files instead of simulating (see [`source`]); regions and
+    /// objects then come from the files.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<SourceSettings>,
 }
 
 /// One measurement variant of a campaign file.
@@ -189,6 +196,8 @@ pub struct ResolvedCampaign {
     pub regions: Vec<u64>,
     /// Variants in index order (the `variant` column of the rows).
     pub variants: Vec<VariantSpec>,
+    /// The MEDS files of a `[source] kind = "meds"` campaign.
+    pub meds: Option<MedsLayout>,
 }
 
 impl ResolvedCampaign {
@@ -214,6 +223,7 @@ impl ResolvedCampaign {
             realisation: key.realisation,
             n_objects: self.campaign.objects_per_region,
             variants: self.variants.clone(),
+            meds: self.meds.as_ref().and_then(|m| m.job(key)),
         }
     }
 
@@ -249,7 +259,7 @@ fn shared_err(prefix: &str, what: &str, e: shearfarm::Error) -> CampaignError {
     }
 }
 
-fn invalid(field: impl Into<String>, reason: impl Into<String>) -> CampaignError {
+pub(crate) fn invalid(field: impl Into<String>, reason: impl Into<String>) -> CampaignError {
     CampaignError::Invalid {
         field: field.into(),
         reason: reason.into(),
@@ -303,7 +313,15 @@ impl Campaign {
         if self.name.trim().is_empty() {
             return Err(invalid("name", "must not be empty"));
         }
-        let default_sim = resolve_sim("", self.preset.as_deref(), self.sim.as_ref())?;
+        let meds = match &self.source {
+            Some(s) => Some(s.resolve(self.realisations.clamp(1, 4))?),
+            None => None,
+        };
+        let mut default_sim = resolve_sim("", self.preset.as_deref(), self.sim.as_ref())?;
+        if meds.is_some() && default_sim.is_none() {
+            // Only `shear` of the simulation spec is used for MEDS input (set below).
+            default_sim = shearfarm::sim::preset("basic-0.02");
+        }
         let mut variants = Vec::new();
         if self.variants.is_empty() {
             let sim = default_sim.clone().ok_or_else(|| {
@@ -346,6 +364,13 @@ impl Campaign {
                 measure: v.measure.clone(),
             });
         }
+        let mut resolved_self = self.clone();
+        if let (Some(src), Some(m)) = (&self.source, &meds) {
+            for v in &mut variants {
+                v.sim.shear = src.shear;
+            }
+            resolved_self.objects_per_region = m.n_objects;
+        }
         if variants.len() > u16::MAX as usize {
             return Err(invalid("variants", "more than 65535 variants"));
         }
@@ -355,8 +380,7 @@ impl Campaign {
                 format!("{} not in 1..=4", self.realisations),
             ));
         }
-        let mut resolved_self = self.clone();
-        if let Some(d) = self.density_per_arcmin2 {
+        if let Some(d) = self.density_per_arcmin2.filter(|_| meds.is_none()) {
             if !(d.is_finite() && d > 0.0) {
                 return Err(invalid(
                     "density_per_arcmin2",
@@ -375,8 +399,9 @@ impl Campaign {
         if resolved_self.objects_per_region == 0 {
             return Err(invalid("objects_per_region", "must be at least 1"));
         }
-        let regions = match &self.regions.pixels {
-            Some(p) => {
+        let regions = match (&meds, &self.regions.pixels) {
+            (Some(m), _) => m.regions(),
+            (None, Some(p)) => {
                 if p.is_empty() {
                     return Err(invalid(
                         "regions.pixels",
@@ -400,7 +425,7 @@ impl Campaign {
                 }
                 p.clone()
             }
-            None => {
+            (None, None) => {
                 let [lon, lat] = self.regions.centre;
                 if !(lon.is_finite() && (0.0..360.0).contains(&lon)) {
                     return Err(invalid(
@@ -457,6 +482,7 @@ impl Campaign {
             campaign: resolved_self,
             regions,
             variants,
+            meds,
         })
     }
 

@@ -23,6 +23,7 @@ pub mod book;
 pub mod campaign;
 pub mod client;
 pub mod error;
+pub mod export;
 pub mod grpc;
 pub mod local;
 pub mod outputs;

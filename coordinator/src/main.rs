@@ -36,6 +36,8 @@ enum Cmd {
     Jobs(client::JobsArgs),
     /// Run a whole campaign locally (coordinator + worker processes).
     Run(local::RunArgs),
+    /// Write shape catalogs (FITS or CSV) from the committed row files of an output directory.
+    Export(shearfarm_coordinator::export::ExportArgs),
 }
 
 #[derive(clap::Args)]
@@ -168,5 +170,15 @@ async fn main() -> anyhow::Result<()> {
         Cmd::Summary(a) => client::summary(a).await,
         Cmd::Jobs(a) => client::jobs(a).await,
         Cmd::Run(a) => local::run(a).await,
+        Cmd::Export(a) => {
+            let r = shearfarm_coordinator::export::export(&a)?;
+            println!(
+                "wrote {} rows from {} jobs to {}",
+                r.rows,
+                r.jobs,
+                r.dest.display()
+            );
+            Ok(())
+        }
     }
 }

@@ -52,5 +52,6 @@ pub fn sample_spec(region: u64, realisation: u8, n_objects: u32) -> JobSpec {
             sim: shearfarm::sim::preset("basic-0.02").expect("preset exists"),
             measure: Default::default(),
         }],
+        meds: None,
     }
 }

@@ -134,6 +134,7 @@ fn main() {
                 realisation,
                 n_objects: per_region,
                 variants: vec![variant.clone()],
+                meds: None,
             })
         })
         .collect();

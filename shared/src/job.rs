@@ -54,6 +54,10 @@ pub struct JobSpec {
     pub n_objects: u32,
     /// The campaign's variants.
     pub variants: Vec<VariantSpec>,
+    /// When set, the objects are read from MEDS files instead of simulated
+    /// (see [`crate::job_meds`]); `None` for simulated jobs.
+    #[serde(default)]
+    pub meds: Option<crate::job_meds::MedsJob>,
 }
 
 impl JobSpec {

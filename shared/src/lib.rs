@@ -31,11 +31,13 @@
 //! * fluxes are in electrons unless a field says otherwise; magnitudes are AB.
 #![warn(missing_docs)]
 
+pub mod catalog;
 pub mod error;
 pub mod fit;
 pub mod image;
 pub mod jacobian;
 pub mod job;
+pub mod job_meds;
 pub mod measure;
 pub mod meds;
 pub mod metacal;

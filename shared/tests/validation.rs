@@ -28,6 +28,7 @@ fn run(spec: &SimSpec, measure: &MeasureConfig, objects: u32, seed: u64) -> Bias
             realisation,
             n_objects: objects,
             variants: vec![variant.clone()],
+            meds: None,
         })
         .collect();
     let pairs: Vec<(usize, u32)> = (0..4)

@@ -9,6 +9,7 @@
 
 use shearfarm::ShapeRow;
 use shearfarm::job::JobSpec;
+use shearfarm::job_meds::MedsJobReader;
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -86,11 +87,43 @@ pub fn measure_one(
     object: u32,
     faults: &FaultInjection,
 ) -> Result<ShapeRow, ComputeError> {
+    measure_one_from(spec, None, variant, object, faults)
+}
+
+/// Opens the MEDS files of a job (`None` for a simulated job).
+///
+/// # Errors
+/// A file that cannot be opened or indexed: a job error naming the file.
+pub fn open_meds(spec: &JobSpec) -> Result<Option<MedsJobReader>, ComputeError> {
+    match &spec.meds {
+        None => Ok(None),
+        Some(m) => MedsJobReader::open(m)
+            .map(Some)
+            .map_err(|e| ComputeError::Measurement {
+                variant: 0,
+                object: 0,
+                message: format!("opening the job's MEDS files: {e}"),
+            }),
+    }
+}
+
+/// [`measure_one`] for a job whose MEDS files (if any) are already open in `meds`: dispatches
+/// to `shearfarm::job_meds` when `spec.meds` is set, else to the simulation.
+pub fn measure_one_from(
+    spec: &JobSpec,
+    meds: Option<&MedsJobReader>,
+    variant: usize,
+    object: u32,
+    faults: &FaultInjection,
+) -> Result<ShapeRow, ComputeError> {
     let result = catch_unwind(AssertUnwindSafe(|| {
         if faults.panic_at == Some((variant, object)) {
             panic!("injected fault at variant {variant} object {object}");
         }
-        shearfarm::job::measure_object(spec, variant, object)
+        match meds {
+            Some(m) => m.measure(spec, variant, object),
+            None => shearfarm::job::measure_object(spec, variant, object),
+        }
     }));
     if !faults.delay_per_row.is_zero() {
         std::thread::sleep(faults.delay_per_row);
@@ -150,6 +183,7 @@ pub fn measure_all(
     if nv == 0 || spec.n_objects == 0 {
         return Ok(());
     }
+    let meds = open_meds(spec)?;
     // The first measurement error wins over the `Cancelled` of the threads it stopped.
     let first_error = std::sync::Mutex::new(None);
     let result = (0..spec.n_rows()).into_par_iter().try_for_each(|i| {
@@ -157,7 +191,7 @@ pub fn measure_all(
             return Err(ComputeError::Cancelled);
         }
         let (variant, object) = row_item(i, nv);
-        let row = match measure_one(spec, variant, object, faults) {
+        let row = match measure_one_from(spec, meds.as_ref(), variant, object, faults) {
             Ok(row) => row,
             Err(e) => {
                 // Stop the other threads quickly: the job has failed.
@@ -181,16 +215,30 @@ pub fn measure_all(
 }
 
 /// Measures every row of `spec` sequentially into a vector, in row-index order (reference
-/// runner for tests and benchmarks).
+/// runner for tests and benchmarks). MEDS files that cannot be opened give rows flagged
+/// `BAD_INPUT`.
 pub fn measure_all_vec(spec: &JobSpec) -> Vec<ShapeRow> {
     let nv = spec.variants.len();
     if nv == 0 {
         return Vec::new();
     }
+    let meds = open_meds(spec);
     (0..spec.n_rows())
         .map(|i| {
             let (v, o) = row_item(i, nv);
-            shearfarm::job::measure_object(spec, v, o)
+            match &meds {
+                Ok(Some(m)) => m.measure(spec, v, o),
+                Ok(None) => shearfarm::job::measure_object(spec, v, o),
+                Err(_) => shearfarm::job_meds::measure_read_object(
+                    Err(shearfarm::row::flags::BAD_INPUT),
+                    &spec.variants[v].measure,
+                    spec.campaign_seed,
+                    spec.region,
+                    spec.realisation,
+                    o,
+                    v,
+                ),
+            }
         })
         .collect()
 }
@@ -216,7 +264,31 @@ mod tests {
             realisation: 1,
             n_objects,
             variants: (0..n_variants).map(variant).collect(),
+            meds: None,
         }
+    }
+
+    #[test]
+    fn meds_part_travels_over_the_wire_and_a_missing_file_is_a_job_error() {
+        let mut s = spec(3, 1);
+        s.meds = Some(shearfarm::job_meds::MedsJob {
+            files: vec!["/nonexistent/g1002/f_12.fits".into()],
+            psf: shearfarm::job_meds::MedsPsf::Roman,
+            use_coadd: true,
+        });
+        let wire = shearfarm_proto::pb::JobSpec::from(&s);
+        assert!(wire.meds_json.contains("g1002"));
+        let back = JobSpec::try_from(wire).unwrap();
+        assert_eq!(back, s);
+        assert!(shearfarm_proto::pb::JobSpec::from(&spec(1, 1)).meds_json.is_empty());
+        let (tx, _rx) = mpsc::channel(4);
+        let e = measure_all(&s, &tx, &JobProgress::default(), &FaultInjection::default())
+            .unwrap_err();
+        assert!(e.to_string().contains("/nonexistent/g1002/f_12.fits"), "{e}");
+        // The reference runner flags every row instead.
+        let rows = measure_all_vec(&s);
+        assert_eq!(rows.len(), 3);
+        assert!(rows.iter().all(|r| r.flags() == shearfarm::row::flags::BAD_INPUT));
     }
 
     fn pool(n: usize) -> rayon::ThreadPool {

@@ -31,6 +31,7 @@
 pub mod backoff;
 pub mod compute;
 pub mod conn;
+pub mod meds_cmd;
 pub mod run_loop;
 pub mod signals;
 pub mod upload;

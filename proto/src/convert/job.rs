@@ -97,6 +97,9 @@ impl From<&JobSpec> for pb::JobSpec {
             realisation: s.realisation as u32,
             n_objects: s.n_objects,
             variants: s.variants.iter().map(Into::into).collect(),
+            meds_json: s.meds.as_ref().map_or_else(String::new, |m| {
+                serde_json::to_string(m).expect("MedsJob serialises")
+            }),
         }
     }
 }
@@ -121,6 +124,13 @@ impl TryFrom<pb::JobSpec> for JobSpec {
                 .into_iter()
                 .map(TryInto::try_into)
                 .collect::<Result<_, _>>()?,
+            meds: match s.meds_json.as_str() {
+                "" => None,
+                j => Some(serde_json::from_str(j).map_err(|source| ProtoError::Json {
+                    field: "spec.meds_json",
+                    source,
+                })?),
+            },
         })
     }
 }

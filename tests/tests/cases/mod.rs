@@ -11,6 +11,7 @@ mod harness;
 
 mod coordinator_restart;
 mod local_run;
+mod meds_source;
 mod rejections;
 mod two_workers;
 mod worker_behaviour;
