@@ -576,8 +576,18 @@ fn fuzzed_files_never_panic() {
     for trial in 0..200 {
         let src = &sources[trial % sources.len()];
         let mut bytes = src.clone();
-        if rng.uniform() < 0.4 {
+        let u = rng.uniform();
+        if u < 0.3 {
             bytes.truncate(rng.below(src.len() as u64) as usize);
+        } else if u < 0.6 {
+            // Plausible but wrong header values: change digits in the first header blocks
+            // (NAXISn, TFORMn, repeats, PCOUNT...).
+            let head = bytes.len().min(8 * 2880);
+            let digits: Vec<usize> = (0..head).filter(|&k| bytes[k].is_ascii_digit()).collect();
+            for _ in 0..1 + rng.below(3) {
+                let at = digits[rng.below(digits.len() as u64) as usize];
+                bytes[at] = b'0' + rng.below(10) as u8;
+            }
         } else {
             for _ in 0..1 + rng.below(16) {
                 let at = rng.below(bytes.len() as u64) as usize;
@@ -618,5 +628,169 @@ fn fuzzed_files_never_panic() {
         opened > 10 && failed_open > 10,
         "opened {opened}, failed {failed_open}"
     );
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// `MedsFile` is `Send + Sync`: concurrent reads from threads give the sequential results.
+#[test]
+fn concurrent_reads_equal_sequential() {
+    fn send_sync<T: Send + Sync>(_: &T) {}
+    let m = MedsFile::open(&data("standard.fits.fz")).unwrap();
+    send_sync(&m);
+    let o = ReadOptions::default();
+    let seq: Vec<_> = (0..m.n_objects())
+        .map(|i| m.read_object(i, &o).unwrap().obs)
+        .collect();
+    std::thread::scope(|s| {
+        let hs: Vec<_> = (0..4)
+            .map(|t| {
+                let (m, o) = (&m, &o);
+                s.spawn(move || {
+                    (0..12)
+                        .map(|k| (k + t) % m.n_objects())
+                        .map(|i| (i, m.read_object(i, o).unwrap().obs))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        for h in hs {
+            for (i, obs) in h.join().unwrap() {
+                assert_eq!(obs, seq[i]);
+            }
+        }
+    });
+}
+
+/// A file from `write_meds` read back by Python `fitsio` following the MEDS conventions
+/// (start_row slices of the 1-d cutout HDUs, psf_row_size/psf_col_size/psf_start_row, index 0 =
+/// coadd), plain and tile-compressed. Skipped, with a note, when `python3` with `fitsio` is not
+/// available.
+#[test]
+fn written_file_reads_in_python_fitsio() {
+    let mut rng = SfRng::from_seed(8);
+    let objs = random_objects(&mut rng);
+    let dir = scratch_dir("python");
+    let paths: Vec<String> = [("py.fits", false), ("py.fits.fz", true)]
+        .iter()
+        .map(|&(name, compress)| {
+            let path = dir.join(name);
+            let opts = WriteOptions {
+                compress,
+                ..WriteOptions::default()
+            };
+            write_meds(&path, &objs, &opts).unwrap();
+            path.to_str().unwrap().to_string()
+        })
+        .collect();
+    let (i, j) = (2, 1);
+    let c = &objs[i].cutouts[j];
+    let script = format!(
+        r#"
+try:
+    import fitsio
+except ImportError:
+    print("skip")
+    raise SystemExit(0)
+def check(path):
+    with fitsio.FITS(path) as f:
+        od = f["object_data"].read()
+        assert list(od["id"]) == {ids:?}, od["id"]
+        i, j = {i}, {j}
+        b = od["box_size"][i]
+        s = od["start_row"][i, j]
+        im = f["image_cutouts"][s:s + b * b].reshape(b, b)
+        assert im[1, 2] == {p12:?}, im[1, 2]
+        assert od["cutout_row"][i, j] == {row0:?} and od["dudcol"][i, j] == {dudcol:?}
+        pr, pc, ps = od["psf_row_size"][i, j], od["psf_col_size"][i, j], od["psf_start_row"][i, j]
+        psf = f["psf"][ps:ps + pr * pc].reshape(pr, pc)
+        assert (pr, pc) == {pshape:?} and psf[0, 1] == {psf01:?}
+        assert f["metadata"].read()["meds_fmt_version"][0].strip() in (b"0.9.1", "0.9.1")
+for p in {paths:?}:
+    check(p)
+print("ok")
+"#,
+        ids = objs.iter().map(|o| o.id).collect::<Vec<_>>(),
+        p12 = c.image.get(1, 2),
+        row0 = c.jacobian.row0,
+        dudcol = c.jacobian.dudcol,
+        pshape = c.psf.as_ref().unwrap().image.shape(),
+        psf01 = c.psf.as_ref().unwrap().image.get(0, 1),
+    );
+    let Ok(out) = std::process::Command::new("python3")
+        .args(["-c", &script])
+        .output()
+    else {
+        eprintln!("skipped: python3 not available");
+        return;
+    };
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    if stdout.contains("skip") {
+        eprintln!("skipped: Python fitsio not installed");
+    } else {
+        assert!(
+            out.status.success() && stdout.contains("ok"),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// Each per-cutout problem gives its flag (and only its flag), the good cutout survives.
+#[test]
+fn each_cutout_problem_has_its_flag() {
+    let mut rng = SfRng::from_seed(9);
+    let base = random_objects(&mut rng)[2].cutouts[0].clone(); // 12×12, PSF 5×7
+    let with = |f: &dyn Fn(&mut CutoutIn)| {
+        let mut c = base.clone();
+        f(&mut c);
+        c
+    };
+    let cutouts = vec![
+        base.clone(), // coadd slot
+        base.clone(), // good
+        with(&|c| c.weight.set(2, 3, -1.0)),
+        with(&|c| c.noise.as_mut().unwrap().set(0, 0, f64::NAN)),
+        with(&|c| c.psf.as_mut().unwrap().image = Image::zeros(5, 7)),
+        with(&|c| c.psf = None),
+        with(&|c| {
+            c.jacobian = Jacobian::new(4.0, 4.0, 0.0, 0.0, 0.0, 0.0);
+            c.psf.as_mut().unwrap().jacobian = c.jacobian.with_center(2.0, 3.0);
+        }),
+    ];
+    let want = [
+        0,
+        flags::NEGATIVE_WEIGHT,
+        flags::NONFINITE_PIXELS,
+        flags::PSF_BAD,
+        flags::PSF_MISSING,
+        flags::BAD_JACOBIAN,
+    ];
+    let obj = MedsObjectIn {
+        id: 1,
+        ra: 0.0,
+        dec: 0.0,
+        cutouts,
+    };
+    let dir = scratch_dir("flags");
+    let path = dir.join("flags.fits");
+    write_meds(&path, &[obj], &WriteOptions::default()).unwrap();
+    let m = MedsFile::open(&path).unwrap();
+    let r = m.read_object(0, &ReadOptions::default()).unwrap();
+    let got: Vec<u32> = r.cutouts.iter().map(|c| c.flags).collect();
+    assert_eq!(got, want);
+    assert_eq!(r.obs.len(), 1);
+    assert_eq!(r.cutouts[0].obs_index, Some(0));
+    assert_eq!(r.flags, want.iter().fold(0, |a, b| a | b));
+    // A failing PSF model flags every cutout it is asked for.
+    let failing = ReadOptions {
+        psf: PsfSource::Model(Arc::new(|_: &shearfarm::meds::CutoutInfo| {
+            Err(shearfarm::Error::InvalidInput("no PSF here".into()))
+        })),
+        ..ReadOptions::default()
+    };
+    let r = m.read_object(0, &failing).unwrap();
+    assert_eq!(r.cutouts[0].flags, flags::PSF_MODEL_FAILED);
+    assert!(r.obs.is_empty() && r.flags & flags::NO_CUTOUTS != 0);
     std::fs::remove_dir_all(dir).unwrap();
 }
