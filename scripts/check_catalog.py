@@ -53,7 +53,8 @@ COLUMNS += [
     ("true_offset", 2, "pix"),
     ("true_flux", 1, "electron"),
 ]
-KEYWORDS = ["CREATOR", "CATVERS", "CAMPAIGN", "SOURCE", "SEED", "MCALSTEP", "NVARIANT"]
+# MCALSTEP and VSHEARk are written only when known (FITS keywords cannot hold NaN).
+KEYWORDS = ["CREATOR", "CATVERS", "CAMPAIGN", "SOURCE", "SEED", "NVARIANT"]
 
 
 def fail(msg):
@@ -103,8 +104,8 @@ def main():
         if k not in hdr_f:
             fail(f"fitsio: keyword {k} missing")
     for v in range(int(hdr_f["NVARIANT"])):
-        if f"VNAME{v}" not in hdr_f or f"VSHEAR{v}" not in hdr_f:
-            fail(f"fitsio: VNAME{v}/VSHEAR{v} missing")
+        if f"VNAME{v}" not in hdr_f:
+            fail(f"fitsio: VNAME{v} missing")
     ok(f"fitsio: {len(data_f)} rows, {len(names)} documented columns, units and keywords")
 
     # astropy

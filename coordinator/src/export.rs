@@ -97,7 +97,11 @@ fn meta_from_summary(path: &Path) -> anyhow::Result<CatalogMeta> {
         seed: s.seed,
         shear_step: 0.01,
         source: "unknown".into(),
-        variants: s.variants.iter().map(|v| (v.name.clone(), v.shear)).collect(),
+        variants: s
+            .variants
+            .iter()
+            .map(|v| (v.name.clone(), v.shear))
+            .collect(),
     })
 }
 

@@ -11,8 +11,17 @@ pub(crate) fn fixture(dir: &Path, n: u32) -> Vec<ShapeRow> {
     let rows_dir = dir.join("rows");
     let mut all = Vec::new();
     for (region, r) in [(11u64, 0u8), (11, 1), (12, 0)] {
-        let mut w =
-            RowFileWriter::create(&rows_dir, JobKey { region, realisation: r }, 1, 1, 5).unwrap();
+        let mut w = RowFileWriter::create(
+            &rows_dir,
+            JobKey {
+                region,
+                realisation: r,
+            },
+            1,
+            1,
+            5,
+        )
+        .unwrap();
         for o in 0..n {
             for v in 0..2 {
                 let row = sample_row(region, r, o, v);
@@ -53,8 +62,8 @@ fn merged_and_per_job_fits_round_trip() {
     assert_eq!(r.dest, d.path().join("catalog.fits"));
     let back = shearfarm::catalog::read_catalog(&r.dest).unwrap();
     assert_eq!(back, rows);
-    let one = shearfarm::catalog::read_catalog(&d.path().join("per-job/job-0000011-1.fits"))
-        .unwrap();
+    let one =
+        shearfarm::catalog::read_catalog(&d.path().join("per-job/job-0000011-1.fits")).unwrap();
     assert_eq!(one.len(), 14);
     assert!(one.iter().all(|x| (x.region, x.realisation) == (11, 1)));
 }

@@ -19,7 +19,9 @@ fn python_has_fitsio_and_astropy() -> bool {
 #[test]
 fn python_fitsio_and_astropy_read_the_documented_columns() {
     if !python_has_fitsio_and_astropy() {
-        println!("SKIP: python3 with fitsio and astropy not available; scripts/check_catalog.py not run");
+        println!(
+            "SKIP: python3 with fitsio and astropy not available; scripts/check_catalog.py not run"
+        );
         return;
     }
     let d = tempfile::tempdir().unwrap();

@@ -16,6 +16,8 @@
 //! `1p`/`1m`/`2p`/`2m` images are sheared by ±`MCALSTEP`), `NVARIANT`, and per variant `k`
 //! (0-based, the `variant` column) `VNAMEk` (name) and `VSHEARk` (applied shear magnitude |g|
 //! of the realisations), and `FLAGBITb` = name of flag bit `b` (see [`crate::row::flags`]).
+//! `MCALSTEP` and `VSHEARk` are absent when unknown (e.g. `measure-meds` knows no applied
+//! shear; FITS keywords cannot hold NaN).
 //!
 //! # Columns
 //! `{t}` is each metacal type in turn: `noshear`, `1p`, `1m`, `2p`, `2m`. Types: K = int64,
@@ -180,34 +182,69 @@ fn col(
 pub fn columns() -> Vec<Column> {
     use Kind::*;
     let mut c = vec![
-        col("region", I64, 1, "", "HEALPix nside-512 nested pixel", |r, _, o| {
-            o.push(r.region as f64)
-        }),
-        col("realisation", I16, 1, "", "shear realisation 0..3", |r, _, o| {
-            o.push(r.realisation as f64)
-        }),
-        col("object", I64, 1, "", "object id within the region", |r, _, o| {
-            o.push(r.object as f64)
-        }),
-        col("variant", I32, 1, "", "variant index (VNAMEk)", |r, _, o| {
-            o.push(r.variant as f64)
-        }),
-        col("ring_twin", U8, 1, "", "1: ring twin of object-1", |r, _, o| {
-            o.push(r.ring_twin as u8 as f64)
-        }),
+        col(
+            "region",
+            I64,
+            1,
+            "",
+            "HEALPix nside-512 nested pixel",
+            |r, _, o| o.push(r.region as f64),
+        ),
+        col(
+            "realisation",
+            I16,
+            1,
+            "",
+            "shear realisation 0..3",
+            |r, _, o| o.push(r.realisation as f64),
+        ),
+        col(
+            "object",
+            I64,
+            1,
+            "",
+            "object id within the region",
+            |r, _, o| o.push(r.object as f64),
+        ),
+        col(
+            "variant",
+            I32,
+            1,
+            "",
+            "variant index (VNAMEk)",
+            |r, _, o| o.push(r.variant as f64),
+        ),
+        col(
+            "ring_twin",
+            U8,
+            1,
+            "",
+            "1: ring twin of object-1",
+            |r, _, o| o.push(r.ring_twin as u8 as f64),
+        ),
         col("stamp", I32, 1, "pix", "stamp side", |r, _, o| {
             o.push(r.stamp as f64)
         }),
-        col("flags", I32, 1, "", "object flags (OR of types)", |r, _, o| {
-            o.push(r.flags() as f64)
-        }),
-        col("mcal_flags", I32, 1, "", "OR of mcal_flags_{t}", |r, _, o| {
-            o.push(r.flags() as f64)
-        }),
+        col(
+            "flags",
+            I32,
+            1,
+            "",
+            "object flags (OR of types)",
+            |r, _, o| o.push(r.flags() as f64),
+        ),
+        col(
+            "mcal_flags",
+            I32,
+            1,
+            "",
+            "OR of mcal_flags_{t}",
+            |r, _, o| o.push(r.flags() as f64),
+        ),
         col("shear", F64, 2, "", "applied shear (g1, g2)", |r, m, o| {
             let g = m.variants.get(r.variant as usize).map(|v| v.1);
             match g {
-                Some(g) if r.realisation < crate::job::N_REALISATIONS => {
+                Some(g) if g.is_finite() && r.realisation < crate::job::N_REALISATIONS => {
                     let s = realisation_shear(r.realisation, g);
                     o.extend([s.0, s.1]);
                 }
@@ -281,18 +318,33 @@ pub fn columns() -> Vec<Column> {
         col("true_mag", F64, 1, "mag", "true AB magnitude", |r, _, o| {
             o.push(r.truth.mag)
         }),
-        col("true_hlr", F64, 1, "arcsec", "true half-light radius", |r, _, o| {
-            o.push(r.truth.hlr)
-        }),
+        col(
+            "true_hlr",
+            F64,
+            1,
+            "arcsec",
+            "true half-light radius",
+            |r, _, o| o.push(r.truth.hlr),
+        ),
         col("true_g", F64, 2, "", "intrinsic g (g1, g2)", |r, _, o| {
             o.extend(r.truth.g)
         }),
-        col("true_offset", F64, 2, "pix", "centre offset (row, col)", |r, _, o| {
-            o.extend(r.truth.offset)
-        }),
-        col("true_flux", F64, 1, "electron", "true total flux", |r, _, o| {
-            o.push(r.truth.flux)
-        }),
+        col(
+            "true_offset",
+            F64,
+            2,
+            "pix",
+            "centre offset (row, col)",
+            |r, _, o| o.extend(r.truth.offset),
+        ),
+        col(
+            "true_flux",
+            F64,
+            1,
+            "electron",
+            "true total flux",
+            |r, _, o| o.push(r.truth.flux),
+        ),
     ]);
     c
 }
@@ -321,7 +373,10 @@ impl std::fmt::Debug for CatalogWriter {
     }
 }
 
-fn fits_err(path: &Path, what: impl Into<String>) -> impl FnOnce(fitsio::errors::Error) -> CatalogError {
+fn fits_err(
+    path: &Path,
+    what: impl Into<String>,
+) -> impl FnOnce(fitsio::errors::Error) -> CatalogError {
     let (path, what) = (path.to_owned(), what.into());
     move |e| CatalogError::Fits {
         path,
@@ -358,20 +413,55 @@ fn write_meta(
     check_ascii(path, &meta.campaign)?;
     check_ascii(path, &meta.source)?;
     let creator = format!("shearfarm {}", env!("CARGO_PKG_VERSION"));
-    key!("CREATOR", (creator.as_str(), "program that wrote the catalog"));
-    key!("CATVERS", (CATALOG_VERSION, "shearfarm catalog format version"));
+    key!(
+        "CREATOR",
+        (creator.as_str(), "program that wrote the catalog")
+    );
+    key!(
+        "CATVERS",
+        (CATALOG_VERSION, "shearfarm catalog format version")
+    );
     key!("CAMPAIGN", (meta.campaign.as_str(), "campaign name"));
-    key!("SOURCE", (meta.source.as_str(), "objects from: simulation or meds"));
-    key!("SEED", (meta.seed.to_string().as_str(), "campaign seed (u64, decimal)"));
-    key!("MCALSTEP", (meta.shear_step, "metacal shear step (1p/1m/2p/2m)"));
-    key!("NVARIANT", (meta.variants.len() as i64, "number of variants"));
+    key!(
+        "SOURCE",
+        (meta.source.as_str(), "objects from: simulation or meds")
+    );
+    key!(
+        "SEED",
+        (
+            meta.seed.to_string().as_str(),
+            "campaign seed (u64, decimal)"
+        )
+    );
+    // FITS has no NaN keyword values: unknown numbers are left out.
+    if meta.shear_step.is_finite() {
+        key!(
+            "MCALSTEP",
+            (meta.shear_step, "metacal shear step (1p/1m/2p/2m)")
+        );
+    }
+    key!(
+        "NVARIANT",
+        (meta.variants.len() as i64, "number of variants")
+    );
     for (k, (name, shear)) in meta.variants.iter().enumerate() {
         check_ascii(path, name)?;
-        key!(format!("VNAME{k}"), (name.as_str(), "name of variant (column variant)"));
-        key!(format!("VSHEAR{k}"), (*shear, "applied shear magnitude |g| of variant"));
+        key!(
+            format!("VNAME{k}"),
+            (name.as_str(), "name of variant (column variant)")
+        );
+        if shear.is_finite() {
+            key!(
+                format!("VSHEAR{k}"),
+                (*shear, "applied shear magnitude |g| of variant")
+            );
+        }
     }
     for (b, name) in flags::NAMES {
-        key!(format!("FLAGBIT{}", b.trailing_zeros()), (*name, "flag bit name"));
+        key!(
+            format!("FLAGBIT{}", b.trailing_zeros()),
+            (*name, "flag bit name")
+        );
     }
     Ok(())
 }
@@ -560,7 +650,12 @@ impl Drop for CatalogWriter {
 }
 
 /// Sets the comment of an existing keyword (cfitsio `ffmcom`).
-fn update_comment(f: &mut FitsFile, path: &Path, key: &str, comment: &str) -> Result<(), CatalogError> {
+fn update_comment(
+    f: &mut FitsFile,
+    path: &Path,
+    key: &str,
+    comment: &str,
+) -> Result<(), CatalogError> {
     let k = std::ffi::CString::new(key).expect("keyword has no NUL");
     let c = std::ffi::CString::new(comment).map_err(|_| CatalogError::Invalid {
         path: path.to_owned(),
@@ -604,7 +699,9 @@ pub fn write_catalog<'a>(
 /// [`CatalogError`] naming the file, HDU or column that cannot be read.
 pub fn read_catalog(path: &Path) -> Result<Vec<ShapeRow>, CatalogError> {
     let mut f = FitsFile::open(path).map_err(fits_err(path, "open"))?;
-    let hdu = f.hdu(EXTNAME).map_err(fits_err(path, format!("HDU {EXTNAME}")))?;
+    let hdu = f
+        .hdu(EXTNAME)
+        .map_err(fits_err(path, format!("HDU {EXTNAME}")))?;
     let mut cols = std::collections::HashMap::new();
     for c in columns() {
         let v: Vec<f64> = hdu

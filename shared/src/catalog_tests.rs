@@ -92,7 +92,11 @@ fn round_trip_every_column_exact_across_chunks() {
         };
         assert_eq!(got.len(), expect.len(), "{}", c.name);
         for (i, (g, e)) in got.iter().zip(&expect).enumerate() {
-            assert!(g == e || (g.is_nan() && e.is_nan()), "{} elem {i}: {g} vs {e}", c.name);
+            assert!(
+                g == e || (g.is_nan() && e.is_nan()),
+                "{} elem {i}: {g} vs {e}",
+                c.name
+            );
         }
     }
     // Spot checks against the row fields themselves (not only the getters).
@@ -100,12 +104,15 @@ fn round_trip_every_column_exact_across_chunks() {
     assert_eq!(g1p[2 * 5], rows[5].mcal[1].g[0]);
     assert_eq!(g1p[2 * 5 + 1], rows[5].mcal[1].g[1]);
     let cov: Vec<f64> = hdu.read_col(&mut f, "mcal_g_cov_2m").unwrap();
-    assert_eq!(&cov[4 * 9..4 * 9 + 4], &[
-        rows[9].mcal[4].g_cov[0],
-        rows[9].mcal[4].g_cov[1],
-        rows[9].mcal[4].g_cov[1],
-        rows[9].mcal[4].g_cov[2]
-    ]);
+    assert_eq!(
+        &cov[4 * 9..4 * 9 + 4],
+        &[
+            rows[9].mcal[4].g_cov[0],
+            rows[9].mcal[4].g_cov[1],
+            rows[9].mcal[4].g_cov[1],
+            rows[9].mcal[4].g_cov[2]
+        ]
+    );
     let obj: Vec<i64> = hdu.read_col(&mut f, "object").unwrap();
     assert_eq!(obj[8000], (u32::MAX - 8000) as i64);
     let shear: Vec<f64> = hdu.read_col(&mut f, "shear").unwrap();
@@ -128,12 +135,21 @@ fn round_trip_every_column_exact_across_chunks() {
         assert_eq!(ttype.value, c.name);
         assert_eq!(ttype.comment.as_deref(), Some(c.doc.as_str()));
     }
-    assert_eq!(hdu.read_key::<String>(&mut f, "SEED").unwrap(), (u64::MAX - 3).to_string());
+    assert_eq!(
+        hdu.read_key::<String>(&mut f, "SEED").unwrap(),
+        (u64::MAX - 3).to_string()
+    );
     assert_eq!(hdu.read_key::<f64>(&mut f, "MCALSTEP").unwrap(), 0.01);
     assert_eq!(hdu.read_key::<String>(&mut f, "VNAME1").unwrap(), "other");
     assert_eq!(hdu.read_key::<f64>(&mut f, "VSHEAR0").unwrap(), 0.02);
-    assert_eq!(hdu.read_key::<String>(&mut f, "FLAGBIT11").unwrap(), "BAD_INPUT");
-    assert_eq!(hdu.read_key::<i64>(&mut f, "NAXIS2").unwrap(), rows.len() as i64);
+    assert_eq!(
+        hdu.read_key::<String>(&mut f, "FLAGBIT11").unwrap(),
+        "BAD_INPUT"
+    );
+    assert_eq!(
+        hdu.read_key::<i64>(&mut f, "NAXIS2").unwrap(),
+        rows.len() as i64
+    );
     drop(f);
     // And the whole rows back through the reader.
     let back = read_catalog(&path).unwrap();
@@ -157,15 +173,42 @@ fn unfinished_writer_leaves_nothing_and_finish_replaces_atomically() {
         // dropped without finish
     }
     assert_eq!(std::fs::read(&path).unwrap(), b"old");
-    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1, "temporary left behind");
+    assert_eq!(
+        std::fs::read_dir(&dir).unwrap().count(),
+        1,
+        "temporary left behind"
+    );
     let n = write_catalog(&path, &meta(), &[row(1), row(2)]).unwrap();
     assert_eq!(n, 2);
     assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
     let mut f = FitsFile::open(&path).unwrap();
     let hdu = f.hdu(EXTNAME).unwrap();
-    assert_eq!(hdu.read_col::<i64>(&mut f, "region").unwrap(), vec![3_000_001, 3_000_002]);
+    assert_eq!(
+        hdu.read_col::<i64>(&mut f, "region").unwrap(),
+        vec![3_000_001, 3_000_002]
+    );
     drop(f);
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn unknown_numbers_leave_their_keywords_out() {
+    let path = scratch("u.fits");
+    let mut m = meta();
+    m.shear_step = f64::NAN;
+    m.variants[1].1 = f64::NAN;
+    write_catalog(&path, &m, &[row(3)]).unwrap();
+    let mut f = FitsFile::open(&path).unwrap();
+    let hdu = f.hdu(EXTNAME).unwrap();
+    assert!(hdu.read_key::<f64>(&mut f, "MCALSTEP").is_err());
+    assert!(hdu.read_key::<f64>(&mut f, "VSHEAR1").is_err());
+    assert_eq!(hdu.read_key::<f64>(&mut f, "VSHEAR0").unwrap(), 0.02);
+    assert_eq!(hdu.read_key::<String>(&mut f, "VNAME1").unwrap(), "other");
+    // row 3 is variant 1: its applied shear is unknown.
+    let shear: Vec<f64> = hdu.read_col(&mut f, "shear").unwrap();
+    assert!(shear[0].is_nan() && shear[1].is_nan());
+    drop(f);
+    std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
 }
 
 #[test]
@@ -188,7 +231,10 @@ fn bad_metadata_is_an_error_naming_the_file() {
     m.variants[0].0 = "it's".into();
     let e = CatalogWriter::create(&path, &m).unwrap_err();
     assert!(e.to_string().contains("it's"), "{e}");
-    assert_eq!(std::fs::read_dir(path.parent().unwrap()).unwrap().count(), 0);
+    assert_eq!(
+        std::fs::read_dir(path.parent().unwrap()).unwrap().count(),
+        0
+    );
     std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
 }
 
@@ -201,16 +247,25 @@ fn module_docs_list_every_column() {
         .collect::<Vec<_>>()
         .join("\n");
     for c in columns() {
-        let generic = MetacalType::ALL
-            .iter()
-            .fold(c.name.clone(), |n, t| n.replace(&format!("_{}", t.name()), "_{t}"));
-        assert!(doc.contains(&format!("`{generic}`")), "{} not documented", c.name);
+        let generic = MetacalType::ALL.iter().fold(c.name.clone(), |n, t| {
+            n.replace(&format!("_{}", t.name()), "_{t}")
+        });
+        assert!(
+            doc.contains(&format!("`{generic}`")),
+            "{} not documented",
+            c.name
+        );
         if !c.unit.is_empty() {
             let line = doc
                 .lines()
                 .find(|l| l.contains(&format!("| `{generic}` |")))
                 .unwrap();
-            assert!(line.contains(c.unit), "{}: unit {} not in docs", c.name, c.unit);
+            assert!(
+                line.contains(c.unit),
+                "{}: unit {} not in docs",
+                c.name,
+                c.unit
+            );
         }
     }
 }

@@ -174,7 +174,6 @@ pub fn measure_config_from_toml(text: &str) -> crate::Result<crate::measure::Mea
     Ok(cfg)
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;

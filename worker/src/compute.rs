@@ -280,15 +280,25 @@ mod tests {
         assert!(wire.meds_json.contains("g1002"));
         let back = JobSpec::try_from(wire).unwrap();
         assert_eq!(back, s);
-        assert!(shearfarm_proto::pb::JobSpec::from(&spec(1, 1)).meds_json.is_empty());
+        assert!(
+            shearfarm_proto::pb::JobSpec::from(&spec(1, 1))
+                .meds_json
+                .is_empty()
+        );
         let (tx, _rx) = mpsc::channel(4);
-        let e = measure_all(&s, &tx, &JobProgress::default(), &FaultInjection::default())
-            .unwrap_err();
-        assert!(e.to_string().contains("/nonexistent/g1002/f_12.fits"), "{e}");
+        let e =
+            measure_all(&s, &tx, &JobProgress::default(), &FaultInjection::default()).unwrap_err();
+        assert!(
+            e.to_string().contains("/nonexistent/g1002/f_12.fits"),
+            "{e}"
+        );
         // The reference runner flags every row instead.
         let rows = measure_all_vec(&s);
         assert_eq!(rows.len(), 3);
-        assert!(rows.iter().all(|r| r.flags() == shearfarm::row::flags::BAD_INPUT));
+        assert!(
+            rows.iter()
+                .all(|r| r.flags() == shearfarm::row::flags::BAD_INPUT)
+        );
     }
 
     fn pool(n: usize) -> rayon::ThreadPool {

@@ -215,8 +215,14 @@ pub fn measure_file(a: &MeasureMedsArgs) -> anyhow::Result<MeasureSummary> {
             if r.flags() != 0 {
                 flagged += 1;
             } else {
-                let (p, m) = (r.get(shearfarm::MetacalType::P1), r.get(shearfarm::MetacalType::M1));
-                let (p2, m2) = (r.get(shearfarm::MetacalType::P2), r.get(shearfarm::MetacalType::M2));
+                let (p, m) = (
+                    r.get(shearfarm::MetacalType::P1),
+                    r.get(shearfarm::MetacalType::M1),
+                );
+                let (p2, m2) = (
+                    r.get(shearfarm::MetacalType::P2),
+                    r.get(shearfarm::MetacalType::M2),
+                );
                 r11 += (p.g[0] - m.g[0]) / (2.0 * step);
                 r22 += (p2.g[1] - m2.g[1]) / (2.0 * step);
                 n_ok += 1;
@@ -284,7 +290,13 @@ mod tests {
 
     #[test]
     fn default_output_names() {
-        assert_eq!(default_out(Path::new("/d/f_123.fits.fz")), PathBuf::from("f_123_shapes.fits"));
-        assert_eq!(default_out(Path::new("g.fits.gz")), PathBuf::from("g_shapes.fits"));
+        assert_eq!(
+            default_out(Path::new("/d/f_123.fits.fz")),
+            PathBuf::from("f_123_shapes.fits")
+        );
+        assert_eq!(
+            default_out(Path::new("g.fits.gz")),
+            PathBuf::from("g_shapes.fits")
+        );
     }
 }

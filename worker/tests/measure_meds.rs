@@ -107,12 +107,22 @@ fn measures_a_file_like_the_in_process_simulation() {
     }
     // A sub-range, and the admom preset.
     let out2 = d.path().join("cat2.fits");
-    let s2 = measure_file(&args(&file, &out2, &["--objects", "2..4", "--variant-preset", "admom"]))
-        .unwrap();
+    let s2 = measure_file(&args(
+        &file,
+        &out2,
+        &["--objects", "2..4", "--variant-preset", "admom"],
+    ))
+    .unwrap();
     assert_eq!(s2.objects, 2);
     let rows2 = shearfarm::catalog::read_catalog(&out2).unwrap();
-    assert_eq!(rows2.iter().map(|r| r.object).collect::<Vec<_>>(), vec![2, 3]);
-    assert_ne!(rows2[0].mcal[0].g, rows[2].mcal[0].g, "admom differs from the LM fit");
+    assert_eq!(
+        rows2.iter().map(|r| r.object).collect::<Vec<_>>(),
+        vec![2, 3]
+    );
+    assert_ne!(
+        rows2[0].mcal[0].g, rows[2].mcal[0].g,
+        "admom differs from the LM fit"
+    );
     assert!(measure_file(&args(&file, &out2, &["--objects", "3..9"])).is_err());
     assert!(measure_file(&args(&file, &out2, &["--variant-preset", "nope"])).is_err());
 }
@@ -133,7 +143,12 @@ fn noise_cutouts_are_used_for_noise_symmetrisation() {
     obs.noise = Some(noise);
     write_meds(
         &file,
-        &[MedsObjectIn::from_epochs(0, 0.0, 0.0, std::slice::from_ref(&obs))],
+        &[MedsObjectIn::from_epochs(
+            0,
+            0.0,
+            0.0,
+            std::slice::from_ref(&obs),
+        )],
         &WriteOptions::default(),
     )
     .unwrap();

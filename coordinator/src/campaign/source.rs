@@ -172,7 +172,10 @@ impl SourceSettings {
         if self.sets.len() != 4 {
             return Err(invalid(
                 "source.sets",
-                format!("needs 4 directories (realisations 0..3), got {}", self.sets.len()),
+                format!(
+                    "needs 4 directories (realisations 0..3), got {}",
+                    self.sets.len()
+                ),
             ));
         }
         for (i, s) in self.sets.iter().enumerate() {
@@ -221,9 +224,8 @@ impl SourceSettings {
                     ));
                 }
                 let dir = self.root.join(&self.sets[0]);
-                let entries = std::fs::read_dir(&dir).map_err(|e| {
-                    invalid("source.sets[0]", format!("{}: {e}", dir.display()))
-                })?;
+                let entries = std::fs::read_dir(&dir)
+                    .map_err(|e| invalid("source.sets[0]", format!("{}: {e}", dir.display())))?;
                 let listed: Vec<String> = entries
                     .flatten()
                     .map(|e| e.file_name().to_string_lossy().into_owned())
@@ -399,7 +401,13 @@ mod tests {
         .resolve()
         .unwrap();
         assert_eq!(r.regions, vec![7]);
-        let m = r.job_spec(JobKey { region: 7, realisation: 0 }).meds.unwrap();
+        let m = r
+            .job_spec(JobKey {
+                region: 7,
+                realisation: 0,
+            })
+            .meds
+            .unwrap();
         assert_eq!((m.psf, m.use_coadd), (MedsPsf::Roman, true));
     }
 
@@ -468,11 +476,20 @@ mod tests {
 
     #[test]
     fn patterns() {
-        assert_eq!(match_pattern("f_{region}.fits*", "f_2285117.fits.gz"), Some(Some(2285117)));
+        assert_eq!(
+            match_pattern("f_{region}.fits*", "f_2285117.fits.gz"),
+            Some(Some(2285117))
+        );
         assert_eq!(match_pattern("f_{region}.fits", "f_.fits"), None);
         assert_eq!(match_pattern("f_{region}.fits", "f_12a.fits"), None);
-        assert_eq!(match_pattern("f_H158_{region}.fits", "f_H158_7.fits"), Some(Some(7)));
-        assert_eq!(match_pattern("?_{region}9.fits", "a_1239.fits"), Some(Some(123)));
+        assert_eq!(
+            match_pattern("f_H158_{region}.fits", "f_H158_7.fits"),
+            Some(Some(7))
+        );
+        assert_eq!(
+            match_pattern("?_{region}9.fits", "a_1239.fits"),
+            Some(Some(123))
+        );
         assert_eq!(match_pattern("*.fits", "x.fits"), Some(None));
         assert_eq!(last_digits("fiducial__2285117.fits.gz"), Some(2285117));
         assert_eq!(last_digits("a12b34c"), Some(34));

@@ -20,7 +20,9 @@ struct BandFile {
 impl std::fmt::Debug for MedsJobReader {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let paths: Vec<_> = self.bands.iter().map(|b| &b.path).collect();
-        f.debug_struct("MedsJobReader").field("files", &paths).finish()
+        f.debug_struct("MedsJobReader")
+            .field("files", &paths)
+            .finish()
     }
 }
 
@@ -99,7 +101,12 @@ impl MedsJobReader {
     }
 
     /// Measures object `object` (= MEDS id) of a MEDS job for one variant.
-    pub fn measure(&self, spec: &crate::job::JobSpec, variant: usize, object: u32) -> crate::ShapeRow {
+    pub fn measure(
+        &self,
+        spec: &crate::job::JobSpec,
+        variant: usize,
+        object: u32,
+    ) -> crate::ShapeRow {
         measure_read_object(
             self.read_id(object),
             &spec.variants[variant].measure,

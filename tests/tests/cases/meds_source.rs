@@ -174,7 +174,10 @@ async fn meds_campaign_through_the_farm_equals_the_in_process_simulation() {
     // The rows: the MEDS id is the row's object; truth is unknown (NaN).
     let rows = read_rows(&out);
     assert_eq!(rows.len(), REGIONS.len() * 4 * OBJECTS as usize);
-    assert!(rows.iter().all(|r| r.object < OBJECTS && r.truth.mag.is_nan()));
+    assert!(
+        rows.iter()
+            .all(|r| r.object < OBJECTS && r.truth.mag.is_nan())
+    );
 
     // Export the merged catalog and read it back.
     let a = shearfarm_coordinator::export::ExportArgs {
