@@ -40,7 +40,7 @@ pub(crate) fn row(k: u32) -> ShapeRow {
             psf_g: [b + 6.0, b + 7.0],
             psf_t: b + 8.0,
             n_iter: k + t as u32,
-            flags: if k % 3 == 0 { 1 << t } else { 0 },
+            flags: if k.is_multiple_of(3) { 1 << t } else { 0 },
         };
     }
     ShapeRow {
