@@ -273,6 +273,7 @@ mod tests {
                 sim,
                 measure: Default::default(),
             }],
+            meds: None,
         }
     }
 

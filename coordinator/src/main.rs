@@ -4,8 +4,7 @@
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use shearfarm_coordinator::{
-    Campaign, ServeConfig, StoreKind, TlsIdentity, auth, campaign, client, health, local,
-    report,
+    Campaign, ServeConfig, StoreKind, TlsIdentity, auth, campaign, client, health, local, report,
 };
 use std::path::PathBuf;
 
@@ -43,6 +42,8 @@ enum Cmd {
     Inspect(report::InspectArgs),
     /// Probe grpc.health.v1: exit 0 when SERVING, 1 when not serving or unreachable.
     Health(health::HealthArgs),
+    /// Write shape catalogs (FITS or CSV) from the committed row files of an output directory.
+    Export(shearfarm_coordinator::export::ExportArgs),
 }
 
 #[derive(clap::Args)]
@@ -202,6 +203,16 @@ async fn main() -> anyhow::Result<()> {
             } else {
                 std::process::exit(1)
             }
+        }
+        Cmd::Export(a) => {
+            let r = shearfarm_coordinator::export::export(&a)?;
+            println!(
+                "wrote {} rows from {} jobs to {}",
+                r.rows,
+                r.jobs,
+                r.dest.display()
+            );
+            Ok(())
         }
     }
 }

@@ -76,6 +76,7 @@ fn ring_bias(objects: u32, warm_start: bool) -> (f64, f64) {
             realisation,
             n_objects: objects,
             variants: vec![variant.clone()],
+            meds: None,
         })
         .collect();
     let pairs: Vec<(usize, u32)> = (0..4)

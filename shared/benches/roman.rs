@@ -60,6 +60,7 @@ fn job(spec: &sim::SimSpec, realisation: u8, n: u32) -> JobSpec {
             sim: spec.clone(),
             measure: MeasureConfig::default(),
         }],
+        meds: None,
     }
 }
 

@@ -247,6 +247,7 @@ fn romanpsf_ring_bias() {
                 realisation,
                 n_objects: objects,
                 variants: vec![variant.clone()],
+                meds: None,
             })
             .collect();
         let pairs: Vec<(usize, u32)> = (0..4)

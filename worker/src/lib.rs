@@ -34,6 +34,7 @@ pub mod conn;
 pub mod cpus;
 pub mod deadline;
 pub mod discovery;
+pub mod meds_cmd;
 pub mod run_loop;
 pub mod signals;
 pub mod upload;

@@ -102,7 +102,10 @@ struct Args {
 /// Other tasks of the worker binary (the default, without a subcommand, is to work for a
 /// coordinator).
 #[derive(Subcommand, Debug)]
-enum Cmd {}
+enum Cmd {
+    /// Measure every object of one MEDS file into a FITS shape catalog (no coordinator).
+    MeasureMeds(shearfarm_worker::meds_cmd::MeasureMedsArgs),
+}
 
 fn init_logging(json: bool) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
@@ -189,8 +192,14 @@ fn config(args: &Args) -> anyhow::Result<WorkerConfig> {
 fn main() -> ExitCode {
     let args = Args::parse();
     init_logging(args.log_json);
-    if let Some(cmd) = &args.cmd {
-        match *cmd {}
+    if let Some(Cmd::MeasureMeds(a)) = args.cmd {
+        return match shearfarm_worker::meds_cmd::run(a) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("shearfarm-worker measure-meds: {e:#}");
+                ExitCode::FAILURE
+            }
+        };
     }
     let cfg = match config(&args) {
         Ok(c) => c,

@@ -156,6 +156,7 @@ pub fn inspect_object(
         realisation: what.realisation,
         n_objects: record.objects_per_region,
         variants: record.variants.clone(),
+        meds: None,
     };
     let row = shearfarm::job::measure_object(&spec, vi, what.object);
     let mut stored = None;

@@ -23,6 +23,7 @@ mod psf;
 pub mod pupil;
 pub mod zernike;
 
+pub mod meds_model;
 pub use bandpass::{BandInfo, band_info, sampling_factor};
 pub use optics::{OpticsKey, RomanOptics, optics_cached};
 pub use psf::{RomanPsf, quintic_ft};

@@ -13,6 +13,7 @@ mod harness;
 
 mod coordinator_restart;
 mod local_run;
+mod meds_source;
 mod rejections;
 mod tls;
 mod two_workers;
