@@ -216,19 +216,13 @@ make_campaign() {
 }
 make_campaign "$T/campaign.toml"
 
-# Binaries without the ops CLI (health, --address-file, --metrics-listen, --coordinator-file)
-# get a compatibility shim, so the deploy scripts run unchanged; with them it is not used.
+# The deploy scripts need the batch CLI (health, --address-file, --metrics-listen,
+# --coordinator-file): binaries without it are an error, not something to work around.
 SUBMIT_BIN=$BIN_DIR
 if ! "$BIN_DIR/shearfarm-coordinator" serve --help | grep -q -- --address-file ||
     ! "$BIN_DIR/shearfarm-worker" --help | grep -q -- --coordinator-file ||
     ! "$BIN_DIR/shearfarm-coordinator" health --help > /dev/null 2>&1; then
-    say "NOTE: the binaries lack the health/--address-file/--coordinator-file CLI: using test/compat-shim.sh"
-    mkdir -p "$T/shim"
-    for b in shearfarm-coordinator shearfarm-worker; do
-        printf '#!/usr/bin/env bash\nexec %q %q %q "$@"\n' "$DEPLOY/test/compat-shim.sh" "$BIN_DIR" "$b" > "$T/shim/$b"
-        chmod +x "$T/shim/$b"
-    done
-    SUBMIT_BIN=$T/shim
+    fail "the binaries in $BIN_DIR lack health/--address-file/--coordinator-file"
 fi
 export SHEARFARM_LISTEN_HOST=127.0.0.1
 
