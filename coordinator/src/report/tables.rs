@@ -77,14 +77,14 @@ fn bias_cols(v: &ReportVariant) -> [Option<(f64, f64)>; 4] {
 }
 
 /// The descriptive columns of Table 3 for a variant: galaxy, PSF, shear, sky level (`?` when
-/// the campaign is unknown).
+/// the campaign is unknown; 0 for a noiseless simulation, whose sky level sets only the weight).
 fn describe(v: &ReportVariant) -> (String, String, f64, Option<f64>) {
     match &v.spec {
         Some(s) => (
             galaxy_label(&s.sim.galaxy),
             psf_label(&s.sim),
             s.sim.shear,
-            Some(s.sim.sky_level),
+            Some(if s.sim.noise { s.sim.sky_level } else { 0.0 }),
         ),
         None => ("?".into(), "?".into(), v.summary.shear, None),
     }
@@ -163,7 +163,11 @@ pub fn table3_markdown(data: &ReportData) -> String {
             o,
             "| {} | {g} | {p} | {shear} | {} | {} | {} | {} | {} | {} |",
             v.name(),
-            sky.map_or("?".into(), |s| format!("{s} e⁻/arcsec²")),
+            sky.map_or("?".into(), |s| if s == 0.0 {
+                "none (noiseless)".into()
+            } else {
+                format!("{s} e⁻/arcsec²")
+            }),
             v.summary.n_objects,
             md_pm(m1),
             md_pm(m2),
@@ -193,7 +197,11 @@ pub fn table3_latex(data: &ReportData) -> String {
             tex_escape(v.name()),
             tex_escape(&g),
             tex_escape(&p),
-            sky.map_or("?".into(), |s| format!("{s} e-/arcsec$^2$")),
+            sky.map_or("?".into(), |s| if s == 0.0 {
+                "none".into()
+            } else {
+                format!("{s} e-/arcsec$^2$")
+            }),
             tex_pm(m1),
             tex_pm(m2),
             tex_pm(c1),

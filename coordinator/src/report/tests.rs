@@ -752,3 +752,26 @@ fn inspect_rerenders_the_stored_row_and_draws_seven_panels() {
             .contains("basic-0.02")
     );
 }
+
+/// A noiseless variant's sky column says so (its sky level only sets the weight).
+#[test]
+fn noiseless_variant_has_no_background_level() {
+    let (mut rec, _) = record(&[("quiet", "basic-0.02"), ("noisy", "basic-0.02")], 1, 4);
+    rec.variants[0].sim.noise = false;
+    let d = data_with(
+        &rec,
+        vec![
+            report_line("quiet", 0.02, 1e-4, 1e-4, true),
+            report_line("noisy", 0.02, 1e-4, 1e-4, true),
+        ],
+    );
+    let t3 = tables::table3_markdown(&d);
+    assert!(
+        t3.contains("| quiet | Gaussian | Gaussian | 0.02 | none (noiseless) |"),
+        "{t3}"
+    );
+    assert!(
+        t3.contains("| noisy | Gaussian | Gaussian | 0.02 | 5714.36 e⁻/arcsec² |"),
+        "{t3}"
+    );
+}
