@@ -64,6 +64,11 @@ struct Args {
     /// worker's last 8 jobs].
     #[arg(long, value_name = "SECONDS")]
     job_time_estimate: Option<f64>,
+    /// Also write each committed simulated job's region as MEDS files
+    /// DIR/<variant>/<shear set>/<region>.fits (sets named g1002, g1n002, g2002, g2n002 at
+    /// shear 0.02), readable back by a `[source] kind = "meds"` campaign.
+    #[arg(long, value_name = "DIR")]
+    write_meds: Option<PathBuf>,
     /// File holding the bearer token (else $SHEARFARM_TOKEN, else no token).
     #[arg(long, env = "SHEARFARM_TOKEN_FILE")]
     token_file: Option<PathBuf>,
@@ -137,6 +142,7 @@ fn config(args: &Args) -> anyhow::Result<WorkerConfig> {
                 .as_deref(),
         ),
     };
+    cfg.write_meds = args.write_meds.clone();
     if let Some(e) = args.job_time_estimate {
         anyhow::ensure!(
             e.is_finite() && e >= 0.0,

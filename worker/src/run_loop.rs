@@ -63,6 +63,9 @@ pub struct WorkerConfig {
     pub deadline_unix: Option<f64>,
     /// Expected wall time of one job (default: measured from this worker's jobs).
     pub job_time_estimate: Option<Duration>,
+    /// Write each committed simulated job's region as MEDS files under this directory
+    /// (`shearfarm::meds::region`).
+    pub write_meds: Option<PathBuf>,
 }
 
 impl WorkerConfig {
@@ -86,6 +89,7 @@ impl WorkerConfig {
             coordinator_file: None,
             deadline_unix: None,
             job_time_estimate: None,
+            write_meds: None,
         }
     }
 }
@@ -656,6 +660,9 @@ impl Worker {
                     info!(rows, "job committed");
                     self.stats.jobs_committed += 1;
                     self.stats.rows_committed += rows;
+                    if let Some(dir) = &self.config.write_meds {
+                        self.write_meds(&spec, dir).await;
+                    }
                 }
                 JobEnd::Upload(Ok(Committed::Duplicate)) => {
                     info!("job was already committed (duplicate upload)");
@@ -743,6 +750,33 @@ impl Worker {
             break;
         }
         heartbeat.abort();
+    }
+
+    /// `--write-meds`: writes the committed job's region as MEDS files, one per variant, on
+    /// the compute pool. A failure is logged and changes nothing else (the rows are committed).
+    async fn write_meds(&self, spec: &Arc<JobSpec>, dir: &std::path::Path) {
+        if spec.meds.is_some() {
+            return; // the job read MEDS files: nothing simulated to write
+        }
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let (spec, dir) = (spec.clone(), dir.to_path_buf());
+        self.pool.spawn(move || {
+            let out: Vec<_> = (0..spec.variants.len())
+                .map(|v| shearfarm::meds::region::write_region(&spec, v, &dir))
+                .collect();
+            let _ = tx.send(out);
+        });
+        match rx.await {
+            Ok(results) => {
+                for r in results {
+                    match r {
+                        Ok(p) => info!(file = %p.display(), "wrote MEDS file"),
+                        Err(e) => warn!(cause = %e, "writing the MEDS file failed"),
+                    }
+                }
+            }
+            Err(_) => warn!("writing the MEDS files was interrupted"),
+        }
     }
 
     async fn fail(&mut self, session: &Session, key: JobKey, epoch: u64, message: String) {

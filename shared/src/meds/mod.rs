@@ -72,6 +72,7 @@
 
 mod fits;
 mod read;
+pub mod region;
 mod tables;
 mod write;
 

@@ -20,3 +20,4 @@ mod two_workers;
 mod worker_behaviour;
 mod worker_killed;
 mod worker_ops;
+mod write_meds;

@@ -1,0 +1,117 @@
+//! Writing a simulated job's region as MEDS files (the worker's `--write-meds DIR`): one
+//! standard MEDS file per (variant, shear set, region), laid out so that a MEDS campaign
+//! (`[source] kind = "meds"`) can read the directory back:
+//! `DIR/<variant>/<set>/<region>.fits`, with `<set>` named like the paper's shear sets —
+//! `g1002`, `g1n002`, `g2002`, `g2n002` for realisations 0–3 at shear 0.02 (`g1005`… at 0.05,
+//! `g1010`… at 0.1). Object `i` of the region has MEDS `id` = i; the cutouts are exactly what
+//! [`crate::job::render_object`] rendered (image with its noise, weight, PSF image, Jacobian),
+//! written as float64 so the round trip is exact.
+
+use super::{MedsObjectIn, WriteOptions, write_meds};
+use crate::error::Result;
+use crate::job::{JobSpec, render_object};
+use std::path::{Path, PathBuf};
+
+/// The paper-style name of the shear set of `realisation` (0..4) at shear `g`: `g1002` is
+/// g1 = +0.02, `g1n002` g1 = −0.02, `g2002`, `g2n002` likewise for g2.
+pub fn shear_set_name(realisation: u8, g: f64) -> String {
+    let (comp, neg) = match realisation {
+        0 => (1, false),
+        1 => (1, true),
+        2 => (2, false),
+        _ => (2, true),
+    };
+    let code = (g * 100.0).round() as i64;
+    format!("g{comp}{}{code:03}", if neg { "n" } else { "" })
+}
+
+/// The file [`write_region`] writes for `variant` of `spec`.
+pub fn region_path(dir: &Path, spec: &JobSpec, variant: usize) -> PathBuf {
+    let v = &spec.variants[variant];
+    dir.join(&v.name)
+        .join(shear_set_name(spec.realisation, v.sim.shear))
+        .join(format!("{}.fits", spec.region))
+}
+
+/// Renders every object of `variant` of a simulated job and writes them as one MEDS file
+/// (atomically: temporary file + rename); returns its path. Objects that fail to render are
+/// left out (their ids are then missing, which a MEDS campaign flags).
+///
+/// # Errors
+/// Creating the directory or writing the file (the error names the file).
+pub fn write_region(spec: &JobSpec, variant: usize, dir: &Path) -> Result<PathBuf> {
+    let v = &spec.variants[variant];
+    let path = region_path(dir, spec, variant);
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent).map_err(|e| crate::Error::File {
+            path: parent.to_owned(),
+            hdu: None,
+            row: None,
+            message: format!("cannot create the directory: {e}"),
+        })?;
+    }
+    let (ra, dec) = crate::sim::regions::pixel_center(spec.region);
+    let objects: Vec<MedsObjectIn> = (0..spec.n_objects)
+        .filter_map(|i| {
+            render_object(&v.sim, spec.campaign_seed, spec.region, spec.realisation, i)
+                .ok()
+                .map(|(obs, _)| MedsObjectIn::from_epochs(i as i64, ra, dec, &[obs]))
+        })
+        .collect();
+    write_meds(&path, &objects, &WriteOptions::default())?;
+    Ok(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::job::VariantSpec;
+    use crate::meds::{CutoutKind, MedsFile};
+
+    #[test]
+    fn set_names_follow_the_paper() {
+        assert_eq!(shear_set_name(0, 0.02), "g1002");
+        assert_eq!(shear_set_name(1, 0.02), "g1n002");
+        assert_eq!(shear_set_name(2, 0.02), "g2002");
+        assert_eq!(shear_set_name(3, 0.02), "g2n002");
+        assert_eq!(shear_set_name(0, 0.1), "g1010");
+    }
+
+    /// The written file holds exactly the rendered pixels (float64), with ids 0..n.
+    #[test]
+    fn written_region_reads_back_exactly() {
+        let mut sim = crate::sim::preset("basic-0.02").unwrap();
+        sim.stamp_override = Some(32);
+        let spec = JobSpec {
+            campaign_seed: 5,
+            region: 1234,
+            realisation: 3,
+            n_objects: 3,
+            variants: vec![VariantSpec {
+                name: "b".into(),
+                sim: sim.clone(),
+                measure: Default::default(),
+            }],
+            meds: None,
+        };
+        let d = tempfile_dir();
+        let p = write_region(&spec, 0, &d).unwrap();
+        assert!(p.ends_with("b/g2n002/1234.fits"), "{}", p.display());
+        let f = MedsFile::open(&p).unwrap();
+        assert_eq!(f.n_objects(), 3);
+        for i in 0..3 {
+            assert_eq!(f.id(i), i as i64);
+            let (obs, _) = render_object(&sim, 5, 1234, 3, i as u32).unwrap();
+            let im = f.read_cutout(i, 1, CutoutKind::Image).unwrap();
+            assert_eq!(im.data(), obs.image.data());
+        }
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    fn tempfile_dir() -> PathBuf {
+        // No brackets or parentheses: cfitsio reads them as extended-filename syntax.
+        let d = std::env::temp_dir().join(format!("sf-meds-region-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+}
