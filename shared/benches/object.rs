@@ -11,7 +11,7 @@
 //! `-- --warm-start-ab [objects]` instead measures the noiseless ring m ≈ g² case of the
 //! validation suite (basic-0.02, 128×128 stamps, no fixnoise, seed 11; default 400 objects × 4
 //! realisations) twice on the same objects, with the sheared fits started at the noshear
-//! solution (`warm_start`, the default) and from their own randomised guesses (ngmix), and
+//! solution (`warm_start`; the default is off) and from their own randomised guesses (ngmix), and
 //! prints m1, m2 of both and their difference.
 
 use shearfarm::job::render_object;

@@ -60,10 +60,13 @@ pub struct MeasureConfig {
     pub use_priors: bool,
     /// Fit attempts with fresh guesses.
     pub ntry: u32,
-    /// Start the galaxy fits of the four sheared types at the noshear solution (default
-    /// true; about half the LM evaluations). `false` gives every type its own randomised
-    /// guess, as ngmix's bootstrapper does; both converge to the same minimum within the LM
-    /// tolerance (the noiseless m ≈ g² validation agrees to < 1e-5 in m).
+    /// Start the galaxy fits of the four sheared types at the noshear solution (about half
+    /// the LM evaluations). Default **false**: every type gets its own randomised guess, as
+    /// ngmix's bootstrapper does. Noiseless, both agree to < 1e-9 in m; with noise they do
+    /// not: on the same 2000 noisy basic-0.02 objects the warm start moved m1 from
+    /// (−1.25 ± 1.64) % to (2.64 ± 0.60) %, i.e. the sheared fits stop near their start at the
+    /// precision that matters for the response. Kept as an experiment until the LM
+    /// convergence is tight enough that the start does not matter.
     pub warm_start: bool,
 }
 
@@ -76,7 +79,7 @@ impl Default for MeasureConfig {
             priors: Priors::default(),
             use_priors: true,
             ntry: 2,
-            warm_start: true,
+            warm_start: false,
         }
     }
 }
