@@ -550,12 +550,11 @@ mod tests {
     use crate::image::Image;
     use crate::jacobian::Jacobian;
 
-    /// The analytic Jᵀr equals ½∇χ² by central differences (noisy data, 2-Gaussian PSF, prior).
-    #[test]
-    fn analytic_gradient_matches_numeric() {
+    /// A sheared Jacobian, a two-Gaussian PSF (the second component offset and wider, for the
+    /// multi-component path) and a galaxy convolved with it.
+    pub(super) fn fixture() -> (Jacobian, GMix, GMix) {
         let jac = Jacobian::new(12.0, 12.5, 0.2, 0.02, -0.01, 0.21);
         let mut psf = GMix::gauss(0.01, -0.02, 0.03, -0.02, 0.12, 1.0).unwrap();
-        // a second, offset and wider PSF component exercises the multi-component path
         psf.gauss.push(Gauss2D {
             p: 0.4,
             v: -0.03,
@@ -567,6 +566,13 @@ mod tests {
         let truth = GMix::gauss(0.03, -0.05, 0.15, -0.1, 0.3, 100.0)
             .unwrap()
             .convolve(&psf);
+        (jac, psf, truth)
+    }
+
+    /// The analytic Jᵀr equals ½∇χ² by central differences (noisy data, 2-Gaussian PSF, prior).
+    #[test]
+    fn analytic_gradient_matches_numeric() {
+        let (jac, psf, truth) = fixture();
         let mut im = truth.render(25, 26, &jac);
         let mut rng = crate::SfRng::from_seed(5);
         im.data_mut()
@@ -609,19 +615,7 @@ mod sums_tests {
     /// (two epochs, a two-Gaussian PSF, noisy data), and another point is recomputed.
     #[test]
     fn kept_sums_equal_pixel_sums() {
-        let jac = Jacobian::new(12.0, 12.5, 0.2, 0.02, -0.01, 0.21);
-        let mut psf = GMix::gauss(0.01, -0.02, 0.03, -0.02, 0.12, 1.0).unwrap();
-        psf.gauss.push(Gauss2D {
-            p: 0.4,
-            v: -0.03,
-            u: 0.02,
-            irr: 0.2,
-            irc: 0.01,
-            icc: 0.25,
-        });
-        let truth = GMix::gauss(0.03, -0.05, 0.15, -0.1, 0.3, 100.0)
-            .unwrap()
-            .convolve(&psf);
+        let (jac, psf, truth) = super::tests::fixture();
         let mut rng = crate::SfRng::from_seed(8);
         let mut eps = Vec::new();
         for _ in 0..2 {
