@@ -68,6 +68,8 @@ pub struct MeasureConfig {
     /// precision that matters for the response. Kept as an experiment until the LM
     /// convergence is tight enough that the start does not matter.
     pub warm_start: bool,
+    /// When the galaxy fit's LM stops (`ngmix` tolerances by default, or `tight`).
+    pub convergence: fit::Convergence,
 }
 
 impl Default for MeasureConfig {
@@ -80,6 +82,7 @@ impl Default for MeasureConfig {
             use_priors: true,
             ntry: 2,
             warm_start: false,
+            convergence: fit::Convergence::Ngmix,
         }
     }
 }
@@ -324,6 +327,7 @@ fn measure_lm(
         &guess.flux,
         rng,
         cfg.ntry,
+        cfg.convergence,
     );
     m.g = fit.g;
     m.g_cov = fit.g_cov;

@@ -62,6 +62,20 @@ impl FastExp {
             1.0 - f * (1.0 - f * (0.5 - f * (1.0 / 6.0 - f * (1.0 / 24.0 - f * (1.0 / 120.0)))));
         self.tab[k] * p
     }
+
+    /// [`FastExp::exp_neg`] without its range branches, for vectorised loops: the same bits for
+    /// `0 ≤ x < 32` (the callers guarantee the range; outside it the result is meaningless but
+    /// the table index stays in bounds).
+    #[inline(always)]
+    pub fn exp_neg_in_range(&self, x: f64) -> f64 {
+        let t = x * STEP_INV;
+        let k = t as i64;
+        let f = (t - k as f64) * (1.0 / STEP_INV);
+        let k = (k as usize) & (NTAB - 1);
+        let p =
+            1.0 - f * (1.0 - f * (0.5 - f * (1.0 / 6.0 - f * (1.0 / 24.0 - f * (1.0 / 120.0)))));
+        self.tab[k] * p
+    }
 }
 
 #[cfg(test)]
@@ -85,6 +99,14 @@ mod tests {
             "expected ~5e-9 from the degree-5 remainder, got {worst}"
         );
         assert_eq!(fe.exp_neg(0.0), 1.0);
+        for i in 0..=10_000 {
+            let x = 31.99 * i as f64 / 10_000.0;
+            assert_eq!(
+                fe.exp_neg(x).to_bits(),
+                fe.exp_neg_in_range(x).to_bits(),
+                "{x}"
+            );
+        }
         assert_eq!(fe.exp_neg(40.0), 0.0);
     }
 }

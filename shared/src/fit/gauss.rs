@@ -2,12 +2,37 @@
 //! Levenberg–Marquardt (`metacal-ngmix.md` §4.4–4.7).
 
 use super::gmix::GMix;
-use super::lm::{LmConfig, LmOutcome, LmStatus, levmar, spd_inverse};
+use super::lm::{LmConfig, LmOutcome, LmStatus, NormalProblem, levmar, spd_inverse};
 use super::model::{Epoch, GaussModel, Pixels};
 use super::prior::Priors;
 use crate::observation::MultiBandObsList;
 use crate::rng::SfRng;
 use crate::row::flags;
+
+/// When the galaxy fit's Levenberg–Marquardt stops.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Convergence {
+    /// ngmix's MINPACK tolerances (ftol = xtol = 1e-5; default). With noise they stop up to
+    /// ~0.2 σ from the minimum in g, so results depend on the starting point (unbiased with
+    /// independent starts per metacal type, biased with a shared warm start).
+    #[default]
+    Ngmix,
+    /// At a Newton decrement ≤ 1e-14: within ~1e-7 σ of the minimum whatever the start, so
+    /// warm-started sheared fits give the same shapes as cold ones. Gauss–Newton converges
+    /// only linearly on noisy data (the decrement falls by ~20× per step at S/N ≈ 15), so this
+    /// costs about 3× the evaluations of `ngmix`.
+    Tight,
+}
+
+impl Convergence {
+    fn lm(self) -> LmConfig {
+        match self {
+            Convergence::Tight => LmConfig::tight(),
+            Convergence::Ngmix => LmConfig::ngmix(),
+        }
+    }
+}
 
 /// Result of [`fit_gauss`].
 ///
@@ -89,6 +114,20 @@ pub(crate) fn finish(model: &mut GaussModel<'_>, out: LmOutcome, fail_flag: u32)
         LmStatus::Converged => {}
     }
     let x = out.x;
+    // The closed-form JᵀJ near a stamp edge steers steps but is not used for the covariance.
+    let a = if model.normal_is_cov_grade(&x) {
+        out.a
+    } else {
+        let mut a = vec![0.0; npar * npar];
+        let mut b = vec![0.0; npar];
+        model.fast = false;
+        let ok = model.eval(&x, &mut a, &mut b).is_some();
+        model.fast = true;
+        if !ok {
+            return GaussFit::failed(x, nband, fail_flag | flags::RANGE_ERROR, out.nfev);
+        }
+        a
+    };
     let Some((pixchi2, dmw, mmw)) = model.pixel_sums_at(&x) else {
         return GaussFit::failed(x, nband, fail_flag | flags::RANGE_ERROR, out.nfev);
     };
@@ -103,7 +142,7 @@ pub(crate) fn finish(model: &mut GaussModel<'_>, out: LmOutcome, fail_flag: u32)
         vec![f64::NAN; npar * npar]
     } else {
         let s2 = pixchi2 / dof;
-        match spd_inverse(&out.a, npar) {
+        match spd_inverse(&a, npar) {
             Some(c) if (0..npar).all(|i| c[i * npar + i] > 0.0) => {
                 c.into_iter().map(|v| v * s2).collect()
             }
@@ -142,7 +181,7 @@ pub(crate) fn finish(model: &mut GaussModel<'_>, out: LmOutcome, fail_flag: u32)
 /// * Guesses as ngmix `TFluxGuesser`: centre `U(±0.01)`″, g `U(±0.02)`, `guess_t × U(0.9, 1.1)`,
 ///   `guess_flux[b] × U(0.9, 1.1)`, redrawn for each of up to `ntry` tries (stopping at the first
 ///   success). A missing band flux guess defaults to the band's pixel sum.
-/// * LM settings: ngmix defaults (ftol = xtol = 1e-5, maxfev 4000).
+/// * LM: [`Convergence::Ngmix`] (ngmix defaults: ftol = xtol = 1e-5, maxfev 4000).
 ///
 /// Failures are flags (`GAL_FAILURE` plus a reason; `ZERO_WEIGHT`, `NONFINITE_INPUT` for bad
 /// input, `PSF_FAILURE` for an unusable PSF mixture), never panics.
@@ -155,7 +194,17 @@ pub fn fit_gauss(
     rng: &mut SfRng,
     ntry: u32,
 ) -> GaussFit {
-    fit_gauss_from(obs, psfs, priors, None, guess_t, guess_flux, rng, ntry)
+    fit_gauss_from(
+        obs,
+        psfs,
+        priors,
+        None,
+        guess_t,
+        guess_flux,
+        rng,
+        ntry,
+        Convergence::Ngmix,
+    )
 }
 
 /// [`fit_gauss`] with an optional exact starting point `start` (`[v, u, g1, g2, T, F…]`, e.g.
@@ -164,9 +213,12 @@ pub fn fit_gauss(
 /// not finite) the usual randomised guesses follow, up to `ntry` of them.
 ///
 /// Starting a sheared type at the noshear solution (a distance of about one metacal step in
-/// g) halves the LM evaluations; the converged point is the same minimum to the LM tolerance,
-/// and since 1p and 1m start at the same point their residual convergence errors are common
-/// mode and cancel in the response.
+/// g) saves LM evaluations. It is only safe with [`Convergence::Tight`]: a fit that stops
+/// short of its minimum stops on the side of its start, so 1p and 1m (started at the same
+/// point, minima on opposite sides) both fall short and the response is biased low. With the
+/// ngmix tolerances that bias was +4 % in m on noisy basic-0.02 objects.
+///
+/// `convergence`: the LM stopping rule (see [`Convergence`]).
 #[allow(clippy::too_many_arguments)]
 pub fn fit_gauss_from(
     obs: &MultiBandObsList,
@@ -177,6 +229,7 @@ pub fn fit_gauss_from(
     guess_flux: &[f64],
     rng: &mut SfRng,
     ntry: u32,
+    convergence: Convergence,
 ) -> GaussFit {
     let nband = obs.nband();
     let mut sums = vec![0.0; nband];
@@ -226,7 +279,8 @@ pub fn fit_gauss_from(
         .map(|b| guess_flux.get(b).copied().unwrap_or(sums[b]))
         .collect();
     let mut model = GaussModel::new(epochs, nband, priors);
-    let cfg = LmConfig::default();
+    model.fast = true;
+    let cfg = convergence.lm();
     let mut last = None;
     if let Some(x0) = start.filter(|x| x.len() == 5 + nband && x.iter().all(|v| v.is_finite())) {
         model.clear_sums();

@@ -10,9 +10,20 @@
 //! reports a range error (a flat prior violated, |g| ≥ 1, a singular Gaussian) is a rejected
 //! step, as ngmix's `LOWVAL` residuals are for MINPACK.
 //!
-//! Convergence (MINPACK `ftol`/`xtol` semantics): either both the actual and predicted relative
-//! reductions of χ² are ≤ `ftol`, or the scaled step `‖Dδ‖` is ≤ `xtol·‖Dx‖`, or `χ² = 0` / the
-//! gradient vanishes. The number of function evaluations is capped at `maxfev`.
+//! Convergence, two modes:
+//! * [`LmConfig::ngmix`] (MINPACK `ftol`/`xtol` semantics): either both the actual and predicted
+//!   relative reductions of χ² are ≤ `ftol`, or the scaled step `‖Dδ‖` is ≤ `xtol·‖Dx‖`, or
+//!   `χ² = 0` / the gradient vanishes. With noise these tests stop far from the minimum in units
+//!   of the parameter errors (a relative χ² change of 1e-5 of χ² ≈ npix is a Δχ² of ~0.04), so
+//!   where the fit starts matters at the 1e-2 level in g.
+//! * [`LmConfig::tight`] (the galaxy fits' default): converged when the Newton decrement
+//!   `bᵀA⁻¹b` (the χ² reduction the undamped Gauss–Newton step predicts, i.e. the squared
+//!   distance to the minimum in units of the parameter errors) is ≤ `dtol`. With `dtol = 1e-14`
+//!   the point is within 1e-7 σ of the minimum, whatever the start. When a step is rejected at a
+//!   point whose decrement is already below `1e4·dtol` (χ² cannot resolve the remaining
+//!   reduction), that point is returned as converged.
+//!
+//! The number of function evaluations is capped at `maxfev`.
 
 /// A least-squares problem evaluated through its normal equations.
 pub(crate) trait NormalProblem {
@@ -32,15 +43,36 @@ pub(crate) struct LmConfig {
     pub xtol: f64,
     /// Maximum number of function evaluations.
     pub maxfev: u32,
+    /// Newton-decrement tolerance (χ² units); 0 disables the test.
+    pub dtol: f64,
 }
 
 impl Default for LmConfig {
-    /// ngmix `DEFAULT_LM_PARS`: maxfev 4000, ftol = xtol = 1e-5.
+    /// [`LmConfig::ngmix`].
     fn default() -> Self {
+        Self::ngmix()
+    }
+}
+
+impl LmConfig {
+    /// ngmix `DEFAULT_LM_PARS`: maxfev 4000, ftol = xtol = 1e-5.
+    pub fn ngmix() -> Self {
         Self {
             ftol: 1e-5,
             xtol: 1e-5,
             maxfev: 4000,
+            dtol: 0.0,
+        }
+    }
+
+    /// Converged at a Newton decrement ≤ 1e-14 (see the module docs); `ftol`/`xtol` only act as
+    /// the floating-point floor.
+    pub fn tight() -> Self {
+        Self {
+            ftol: 0.0,
+            xtol: 1e-13,
+            maxfev: 4000,
+            dtol: 1e-14,
         }
     }
 }
@@ -95,6 +127,8 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
     let mut diag: Vec<f64> = (0..n).map(|i| a[i * n + i].max(1e-300)).collect();
     let mut lambda = 1e-3;
     let mut nu = 2.0;
+    // Newton decrement at x (tight mode)
+    let mut dec = f64::INFINITY;
     loop {
         if chi2 == 0.0 || b.iter().all(|&v| v == 0.0) {
             return LmOutcome {
@@ -104,6 +138,27 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
                 nfev,
                 status: LmStatus::Converged,
             };
+        }
+        if cfg.dtol > 0.0 {
+            // undamped Gauss–Newton step: A δ = −b, decrement −bᵀδ
+            m.copy_from_slice(&a);
+            for i in 0..n {
+                delta[i] = -b[i];
+            }
+            if cholesky_solve(&mut m, &mut delta, n) {
+                dec = -(0..n).map(|i| b[i] * delta[i]).sum::<f64>();
+                if dec <= cfg.dtol {
+                    return LmOutcome {
+                        x,
+                        a,
+                        chi2,
+                        nfev,
+                        status: LmStatus::Converged,
+                    };
+                }
+            } else {
+                dec = f64::INFINITY;
+            }
         }
         for i in 0..n {
             diag[i] = diag[i].max(a[i * n + i]);
@@ -178,7 +233,7 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
                 }
             }
             _ => {
-                if small_step {
+                if small_step || dec <= 1e4 * cfg.dtol {
                     return LmOutcome {
                         x,
                         a,

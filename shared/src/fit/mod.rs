@@ -29,6 +29,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod fastexp;
+pub(crate) mod fastgrad;
 pub mod gmix;
 pub(crate) mod lm;
 pub(crate) mod model;
@@ -40,7 +41,7 @@ pub use prior::Priors;
 mod gauss;
 mod psf;
 
-pub use gauss::{GaussFit, fit_gauss, fit_gauss_from};
+pub use gauss::{Convergence, GaussFit, fit_gauss, fit_gauss_from};
 pub use psf::{PsfFit, fit_psf};
 mod admom;
 

@@ -7,6 +7,7 @@
 //! uses the fast exp and is zero where `χ² ≥ 25` (ngmix v2.4.1 hard cut).
 
 use super::fastexp::FastExp;
+use super::fastgrad;
 use super::gmix::{GMix, Gauss2D};
 use super::lm::NormalProblem;
 pub(crate) use super::pixels::{PixBox, Pixels};
@@ -66,17 +67,17 @@ impl Epoch {
 
 /// One convolved component prepared for the pixel loop.
 #[derive(Clone, Copy, Debug, Default)]
-struct Comp {
-    cv: f64,
-    cu: f64,
+pub(crate) struct Comp {
+    pub cv: f64,
+    pub cu: f64,
     /// Σ⁻¹ entries: ivv = icc/det, ivu = −irc/det, iuu = irr/det.
-    ivv: f64,
-    ivu: f64,
-    iuu: f64,
+    pub ivv: f64,
+    pub ivu: f64,
+    pub iuu: f64,
     /// Unit-flux normalisation × pixel area.
-    norm: f64,
+    pub norm: f64,
     /// tr(Σ⁻¹ ∂Σ/∂θ) for θ = g1, g2, T.
-    tr: [f64; 3],
+    pub tr: [f64; 3],
 }
 
 /// `(x, χ², (pixel χ², Σ d m w, Σ m² w))` of one evaluation.
@@ -94,6 +95,11 @@ pub(crate) struct GaussModel<'a> {
     /// [`GaussModel::clear_sums`]: LM only accepts improvements, so that is its final point
     /// and [`GaussModel::pixel_sums`] need not run again there.
     best: Option<BestEval>,
+    /// Use the cheap pass and closed-form `JᵀJ` of [`super::fastgrad`] where they apply (the
+    /// galaxy fit; also for its covariance, to ~1e-8 relative there).
+    pub fast: bool,
+    /// Epoch evaluations that used the closed form (diagnostics and tests).
+    pub fast_evals: u32,
 }
 
 /// Object covariance and its derivatives for parameters (g1, g2, T): `(Σ, [∂Σ/∂θ])` as
@@ -133,6 +139,8 @@ impl<'a> GaussModel<'a> {
                 c1: 0,
             },
             best: None,
+            fast: false,
+            fast_evals: 0,
         }
     }
 
@@ -151,6 +159,25 @@ impl<'a> GaussModel<'a> {
             return Some(*sums);
         }
         self.pixel_sums(x)
+    }
+
+    /// Whether an `eval` at `x` gives a `JᵀJ` fit for the covariance: the full pixel sum in
+    /// every epoch, or the closed form far enough from the stamp edges
+    /// ([`fastgrad::EDGE_MIN_COV`]) where it was used.
+    pub fn normal_is_cov_grade(&mut self, x: &[f64]) -> bool {
+        if !self.fast {
+            return true;
+        }
+        let Some((cov, dcov)) = object_cov(x[2], x[3], x[4]) else {
+            return false;
+        };
+        (0..self.epochs.len()).all(|ie| {
+            self.prepare(ie, x, &cov, &dcov)
+                && (self.fast_epoch(ie, &cov).is_none()
+                    || self
+                        .fast_epoch_at(ie, &cov, fastgrad::EDGE_MIN_COV)
+                        .is_some())
+        })
     }
 
     pub fn npix(&self) -> usize {
@@ -198,6 +225,24 @@ impl<'a> GaussModel<'a> {
             CHI2_MAX,
         );
         true
+    }
+
+    /// The prepared component and uniform weight of epoch `ie` when `fast` is on and the
+    /// closed form applies there (see [`fastgrad::fast_ok`]); call after `prepare`.
+    fn fast_epoch(&self, ie: usize, cov: &[f64; 3]) -> Option<(Comp, f64)> {
+        self.fast_epoch_at(ie, cov, fastgrad::EDGE_MIN_STEP)
+    }
+
+    fn fast_epoch_at(&self, ie: usize, cov: &[f64; 3], edge: f64) -> Option<(Comp, f64)> {
+        let ep = &self.epochs[ie];
+        let ([c], [p]) = (&self.comps[..], &ep.psf[..]) else {
+            return None;
+        };
+        if !self.fast {
+            return None;
+        }
+        let conv = [cov[0] + p.irr, cov[1] + p.irc, cov[2] + p.icc];
+        fastgrad::fast_ok(&ep.pix, conv, c.cv, c.cu, edge).map(|w| (*c, w))
     }
 
     /// Unit-flux model value of pixel (v, u) of the prepared epoch (fast exp, truncated).
@@ -255,6 +300,15 @@ impl<'a> GaussModel<'a> {
             let ep = &self.epochs[ie];
             let flux = x[5 + ep.band];
             let pix = &ep.pix;
+            if let Some((c, w)) = self.fast_epoch(ie, &cov) {
+                let s = fastgrad::grad_sums(pix, self.pbox, &c, self.fe, flux, w);
+                let (d, mm) = s.dmw_mmw(flux);
+                chi2 += pix.dsq + s.dchi2;
+                dmw += d;
+                mmw += mm;
+                self.fast_evals += 1;
+                continue;
+            }
             // outside the box the model is 0 and the residual is −d·sqrt(w)
             chi2 += pix.dsq;
             pix.for_each_value_in(self.pbox, |v, u, d, ierr| {
@@ -295,6 +349,36 @@ impl NormalProblem for GaussModel<'_> {
             let flux = x[5 + ep.band];
             let pix = &ep.pix;
             let dc = &dcov;
+            if let Some((c, w)) = self.fast_epoch(ie, &cov) {
+                let c = &c;
+                let s = fastgrad::grad_sums(pix, self.pbox, c, self.fe, flux, w);
+                chi2 += pix.dsq + s.dchi2;
+                let (d, mm) = s.dmw_mmw(flux);
+                pchi2 += pix.dsq + s.dchi2;
+                dmw += d;
+                mmw += mm;
+                let s = s.s;
+                let mut bl = [0.0; 6];
+                bl[0] = flux * s[1];
+                bl[1] = flux * s[2];
+                for k in 0..3 {
+                    bl[2 + k] = 0.5
+                        * flux
+                        * (dc[k][0] * s[3] + 2.0 * dc[k][1] * s[4] + dc[k][2] * s[5]
+                            - c.tr[k] * s[0]);
+                }
+                bl[5] = s[0];
+                let al = fastgrad::closed_form_normal(c, dc, w, flux, pix.area);
+                let idx = [0, 1, 2, 3, 4, 5 + ep.band];
+                for p in 0..6 {
+                    b[idx[p]] += bl[p];
+                    for q in 0..6 {
+                        a[idx[p] * n + idx[q]] += al[p][q];
+                    }
+                }
+                self.fast_evals += 1;
+                continue;
+            }
             // local normal equations over columns [v, u, g1, g2, T, F_band]
             // outside the box the model is 0 and the residual is −d·sqrt(w)
             chi2 += pix.dsq;
@@ -609,7 +693,6 @@ mod tests {
 mod sums_tests {
     use super::*;
     use crate::image::Image;
-    use crate::jacobian::Jacobian;
 
     /// The sums `eval` keeps at its best point are bit-identical to a fresh `pixel_sums`
     /// (two epochs, a two-Gaussian PSF, noisy data), and another point is recomputed.

@@ -23,6 +23,9 @@ pub(crate) struct Pixels {
     pub area: f64,
     /// `Σ (d·sqrt(w))²`: the χ² of a zero model.
     pub dsq: f64,
+    /// `sqrt(w)` when every pixel of the stamp is kept with the same weight (the closed-form
+    /// normal matrix of `fastgrad` needs it), else `None`.
+    pub uniform_ierr: Option<f64>,
     /// Inverse Jacobian `[[drow/dv, drow/du], [dcol/dv, dcol/du]]` and the reference pixel.
     jinv: [[f64; 2]; 2],
     row0: f64,
@@ -170,7 +173,25 @@ impl Pixels {
         if p.d.is_empty() {
             return Err(flags::ZERO_WEIGHT);
         }
+        let e0 = p.ierr[0];
+        p.uniform_ierr = (p.ierr.len() == nr * nc
+            && p.ierr.iter().all(|e| e.to_bits() == e0.to_bits()))
+        .then_some(e0);
         Ok(p)
+    }
+
+    /// The inverse Jacobian `[[drow/dv, drow/du], [dcol/dv, dcol/du]]`.
+    pub fn jinv(&self) -> [[f64; 2]; 2] {
+        self.jinv
+    }
+
+    /// Pixel coordinates `(row, col)` of the sky point `(v, u)`.
+    pub fn pixel_of(&self, v: f64, u: f64) -> (f64, f64) {
+        let j = &self.jinv;
+        (
+            self.row0 + j[0][0] * v + j[0][1] * u,
+            self.col0 + j[1][0] * v + j[1][1] * u,
+        )
     }
 
     pub fn len(&self) -> usize {
