@@ -13,7 +13,16 @@
 //! realisations) twice on the same objects, with the sheared fits started at the noshear
 //! solution (`warm_start`; the default is off) and from their own randomised guesses (ngmix), and
 //! prints m1, m2 of both and their difference.
+//!
+//! `-- --dump-objects FILE.json [--dump-n N]` (default N = 20) also writes, for the first N
+//! objects it times, what a GalSim + ngmix script needs to render exactly those objects
+//! (`scripts/bench_galsim_ngmix.py --objects FILE.json`): hlr and σ (arcsec), intrinsic g and
+//! the applied shear, flux (e⁻), sub-pixel offset (row, col, pixels), stamp side, sky noise σ
+//! per pixel (e⁻), pixel scale, PSF hlr and PSF stamp side; plus our own metacal measurement of
+//! each object rendered *noiseless* (fixnoise off: g of the five types, R11, R22) and of the
+//! first object made round (intrinsic g = 0), so a script can compare its g and R with ours.
 
+use serde_json::json;
 use shearfarm::job::render_object;
 use shearfarm::measure::{MeasureConfig, measure_object};
 use shearfarm::metacal::metacal;
@@ -92,9 +101,96 @@ fn ring_bias(objects: u32, warm_start: bool) -> (f64, f64) {
     (s.m1, s.m2)
 }
 
+/// Our noiseless measurement of object `i` (fixnoise off): g of the five types, R11, R22, flags.
+fn noiseless_measurement(
+    spec: &sim::SimSpec,
+    cfg: &MeasureConfig,
+    seed: u64,
+    i: u32,
+) -> serde_json::Value {
+    let mut spec = spec.clone();
+    spec.noise = false;
+    let mut cfg = cfg.clone();
+    cfg.metacal.fixnoise = false;
+    let (obs, _) = render_object(&spec, seed, 1000, 0, i).expect("render");
+    let mut rng = SfRng::for_key(seed, Purpose::MetacalNoise, &[i as u64]);
+    let m = measure_object(&MultiBandObsList::single(obs), &cfg, &mut rng);
+    let step = cfg.step();
+    json!({
+        "g": m.iter().map(|x| x.g).collect::<Vec<_>>(),
+        "flags": m.iter().map(|x| x.flags).collect::<Vec<_>>(),
+        "R11": (m[1].g[0] - m[2].g[0]) / (2.0 * step),
+        "R22": (m[3].g[1] - m[4].g[1]) / (2.0 * step),
+    })
+}
+
+/// Writes the first `n` timed objects (see the module docs) to `path` as JSON.
+fn dump_objects(path: &str, spec: &sim::SimSpec, cfg: &MeasureConfig, seed: u64, n: u32) {
+    let psf_hlr = match spec.psf {
+        sim::PsfModel::Gaussian { hlr } => hlr,
+        _ => panic!("--dump-objects needs the Gaussian PSF of the basic presets"),
+    };
+    let hlr_to_sigma = 1.0 / (2.0 * std::f64::consts::LN_2).sqrt();
+    let objects: Vec<_> = (0..n)
+        .map(|i| {
+            let (obs, t) = render_object(spec, seed, 1000, 0, i).expect("render");
+            let shear = shearfarm::job::realisation_shear(0, spec.shear);
+            json!({
+                "index": i,
+                "mag": t.mag,
+                "flux": t.flux,
+                "hlr": t.hlr,
+                "sigma": t.hlr * hlr_to_sigma,
+                "g_int": t.g,
+                "shear": [shear.0, shear.1],
+                "offset_row": t.offset[0],
+                "offset_col": t.offset[1],
+                "stamp": t.stamp,
+                "psf_stamp": obs.psf.image.shape().0,
+                "ours_noiseless": noiseless_measurement(spec, cfg, seed, i),
+            })
+        })
+        .collect();
+    let mut round = spec.clone();
+    round.ellipticity.sigma = 0.0;
+    let (_, rt) = render_object(&round, seed, 1000, 0, 0).expect("render");
+    let doc = json!({
+        "what": "shearfarm bench object.rs --dump-objects: the first timed objects",
+        "preset": "basic-0.02",
+        "seed": seed,
+        "region": 1000,
+        "realisation": 0,
+        "pixel_scale": spec.pixel_scale,
+        "psf_hlr": psf_hlr,
+        "sky_sigma": spec.sky_per_pixel().sqrt(),
+        "noiseless_weight_factor": 1e-6,
+        "metacal_step": cfg.step(),
+        "objects": objects,
+        "round_noiseless": {
+            "object": {
+                "index": 0,
+                "flux": rt.flux,
+                "hlr": rt.hlr,
+                "sigma": rt.hlr * hlr_to_sigma,
+                "g_int": rt.g,
+                "shear": [spec.shear, 0.0],
+                "offset_row": rt.offset[0],
+                "offset_col": rt.offset[1],
+                "stamp": rt.stamp,
+            },
+            "ours": noiseless_measurement(&round, cfg, seed, 0),
+        },
+    });
+    std::fs::write(path, serde_json::to_string_pretty(&doc).expect("json"))
+        .unwrap_or_else(|e| panic!("--dump-objects {path}: {e}"));
+    eprintln!("wrote {n} objects to {path}");
+}
+
 fn main() {
     let mut stamp = 64usize;
     let mut iters = 300u32;
+    let mut dump: Option<String> = None;
+    let mut dump_n = 20u32;
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
         match a.as_str() {
@@ -118,6 +214,8 @@ fn main() {
             }
             "--stamp" => stamp = it.next().and_then(|v| v.parse().ok()).expect("--stamp N"),
             "--iters" => iters = it.next().and_then(|v| v.parse().ok()).expect("--iters N"),
+            "--dump-objects" => dump = Some(it.next().expect("--dump-objects FILE")),
+            "--dump-n" => dump_n = it.next().and_then(|v| v.parse().ok()).expect("--dump-n N"),
             _ => {} // cargo bench passes --bench
         }
     }
@@ -125,6 +223,9 @@ fn main() {
     spec.stamp_override = Some(stamp);
     let cfg = MeasureConfig::default();
     let seed = 7;
+    if let Some(path) = &dump {
+        dump_objects(path, &spec, &cfg, seed, dump_n.min(iters));
+    }
     // warm-up (FFT plans, tables)
     for i in 0..5 {
         let (obs, _) = render_object(&spec, seed, 1000, 0, i).unwrap();
@@ -189,7 +290,8 @@ fn main() {
         total_cpu
     );
     // The GalSim + ngmix figures are quoted from issue 2 (measured on these 2-core machines:
-    // MetacalBootstrapper with fixnoise, admom PSF + LM gauss galaxy), not re-measured here.
+    // MetacalBootstrapper with fixnoise, admom PSF + LM gauss galaxy), not re-measured here;
+    // `scripts/bench_ratio.sh` measures GalSim + ngmix in the same run as this bench.
     let (lo, hi) = if stamp <= 64 {
         (110.0, 135.0)
     } else {
