@@ -296,10 +296,18 @@ def main():
     if a.objects:
         with open(a.objects) as f:
             meta = json.load(f)
+        # "ours" in the dump was measured on the dump's stamp: compare only on the same one
+        meta["dump_stamp"] = meta["objects"][0]["stamp"]
+        if meta["dump_stamp"] != a.stamp:
+            sys.stderr.write(
+                f"note: {a.objects} was written for {meta['dump_stamp']}x{meta['dump_stamp']} "
+                f"stamps; rendering on {a.stamp}x{a.stamp} (--check will not compare with ours)\n"
+            )
+            for o in meta["objects"]:
+                o.pop("ours_noiseless", None)
+            meta.pop("round_noiseless", None)
         for o in meta["objects"]:
             o["stamp"] = a.stamp
-        if meta.get("round_noiseless"):
-            meta["round_noiseless"]["object"]["stamp"] = a.stamp
     else:
         meta = draw_objects(max(a.iters, 1), a.stamp, a.seed)
     objs = meta["objects"]
@@ -312,6 +320,7 @@ def main():
         measure(render(o, meta, rng), rng, psf_runner, runner)
 
     wr, cr, wm, cm, wf, cf, nflag = [], [], [], [], [], [], 0
+    p0, t0 = time.process_time(), time.thread_time()
     for i in range(a.iters):
         o = objs[i % len(objs)]
         psf_runner, runner = make_runners(rng, t_guess_of(o))
@@ -337,6 +346,10 @@ def main():
             cf.append(fc)
         nflag += any(res[k].get("flags", 1) != 0 for k in TYPES)
 
+    # all threads of the process against this thread, over the timed loop (runner set-up
+    # included in both): equal when nothing runs on another thread
+    proc_ms = 1e3 * (time.process_time() - p0) / a.iters
+    thread_ms = 1e3 * (time.thread_time() - t0) / a.iters
     parts = {"render": summary(wr, cr)}
     if a.whole:
         parts["bootstrap"] = summary(wm, cm)
@@ -357,6 +370,7 @@ def main():
     print(f"{'part':<10} {'median ms':>10} {'mean ms':>10} {'cpu ms':>10}")
     for k, v in parts.items():
         print(f"{k:<10} {v['median_ms']:>10.3f} {v['mean_ms']:>10.3f} {v['cpu_ms']:>10.3f}")
+    print(f"process CPU {proc_ms:.3f} ms/object against this thread's {thread_ms:.3f} ms/object")
 
     checks = check(meta, rng, a.check) if a.check else None
     if a.json:
@@ -371,6 +385,8 @@ def main():
             "objects_file": a.objects,
             "failed": nflag,
             "parts": parts,
+            "process_cpu_ms": proc_ms,
+            "thread_cpu_ms": thread_ms,
             "load_average": os.getloadavg(),
             "check": checks,
         }

@@ -4,8 +4,8 @@
 # (`cargo bench -p shearfarm --bench object -- --stamp N`) and scripts/bench_galsim_ngmix.py
 # (ours, python, ours, python, ... ROUNDS times each), then prints the thread-CPU ms of each
 # part (render / metacal / fits / total) and the ratio python/ours, per round and pooled.
-# The python side renders the objects our bench timed first (`--dump-objects`), so both time
-# the same galaxies (noise fields differ).
+# The python side renders the objects our bench timed first (`--dump-objects`, written on the
+# first round of each stamp), so both time the same galaxies (noise fields differ).
 #
 # Usage: scripts/bench_ratio.sh [--rounds R] [--stamps "64 128"] [--iters N] [--py-iters N]
 #                              [--check K] [--out DIR]
@@ -67,11 +67,12 @@ cargo bench -q -p shearfarm --bench object --no-run 2>&1 | grep -v '^ *Executabl
 ngmix_ver=$("$PY" -c 'import ngmix; print(ngmix.__version__)')
 echo "== $(date -u +%FT%TZ) $(nproc) cores, ngmix $ngmix_ver, python $PY"
 
-OBJECTS="$OUT/objects.json"
 for stamp in $STAMPS; do
+    # the objects (and our noiseless g, R on them) as our first round on this stamp saw them
+    OBJECTS="$OUT/objects_$stamp.json"
     for r in $(seq 1 "$ROUNDS"); do
         dump=()
-        if [ ! -f "$OBJECTS" ]; then dump=(--dump-objects "$OBJECTS" --dump-n 20); fi
+        if [ "$r" = 1 ]; then dump=(--dump-objects "$OBJECTS" --dump-n 20); fi
         echo "== stamp $stamp round $r: ours   (load $(cut -d' ' -f1-3 /proc/loadavg))"
         cargo bench -q -p shearfarm --bench object -- --stamp "$stamp" --iters "$ITERS" \
             "${dump[@]}" >"$OUT/ours_${stamp}_$r.txt"
