@@ -19,7 +19,7 @@
 //! (`scripts/bench_galsim_ngmix.py --objects FILE.json`): hlr and σ (arcsec), intrinsic g and
 //! the applied shear, flux (e⁻), sub-pixel offset (row, col, pixels), stamp side, sky noise σ
 //! per pixel (e⁻), pixel scale, PSF hlr and PSF stamp side; plus our own metacal measurement of
-//! each object rendered *noiseless* (fixnoise off: g of the five types, R11, R22) and of the
+//! each object rendered *noiseless* (fixnoise off: g, T and PSF T of the five types, R11, R22) and of the
 //! first object made round (intrinsic g = 0), so a script can compare its g and R with ours.
 
 use serde_json::json;
@@ -119,6 +119,8 @@ fn noiseless_measurement(
     json!({
         "g": m.iter().map(|x| x.g).collect::<Vec<_>>(),
         "flags": m.iter().map(|x| x.flags).collect::<Vec<_>>(),
+        "psf_t": m.iter().map(|x| x.psf_t).collect::<Vec<_>>(),
+        "t": m.iter().map(|x| x.t).collect::<Vec<_>>(),
         "R11": (m[1].g[0] - m[2].g[0]) / (2.0 * step),
         "R22": (m[3].g[1] - m[4].g[1]) / (2.0 * step),
     })
