@@ -187,8 +187,8 @@ def t_guess_of(o):
 
 
 def measure(obs, rng, psf_runner, runner, fixnoise=True):
-    """get_all_metacal + bootstrap per type; returns (resdict, t_metacal, t_fits) with times
-    as (wall s, cpu s)."""
+    """get_all_metacal + bootstrap per type; returns (resdict, t_metacal, t_fits, obsdict) with
+    times as (wall s, cpu s)."""
     w0, c0 = time.perf_counter(), time.thread_time()
     obsdict = get_all_metacal(
         obs, psf="gauss", step=STEP, fixnoise=fixnoise, rng=rng, types=TYPES
@@ -201,7 +201,7 @@ def measure(obs, rng, psf_runner, runner, fixnoise=True):
         except ngmix.gexceptions.BootPSFFailure:
             res[k] = {"flags": -1}
     w2, c2 = time.perf_counter(), time.thread_time()
-    return res, (w1 - w0, c1 - c0), (w2 - w1, c2 - c1)
+    return res, (w1 - w0, c1 - c0), (w2 - w1, c2 - c1), obsdict
 
 
 def summary(ws, cs):
@@ -235,7 +235,22 @@ def check(meta, rng, ncheck):
     )
     psf_runner, runner = make_runners(rng, t_guess_of(o))
     obs = render(o, meta, rng, noise=False)
-    r = response(measure(obs, rng, psf_runner, runner, fixnoise=False)[0])
+    res, _, _, od = measure(obs, rng, psf_runner, runner, fixnoise=False)
+    r = response(res)
+    p = od["noshear"].psf
+    # unweighted moments of the target image made without the small PSF noise (rng=None)
+    clean = get_all_metacal(obs, psf="gauss", step=STEP, fixnoise=False, rng=None,
+                            types=["noshear"])["noshear"].psf
+    rr, cc = np.mgrid[0 : clean.image.shape[0], 0 : clean.image.shape[1]]
+    v, u = clean.jacobian.get_vu(rr, cc)
+    t_img = ((u**2 + v**2) * clean.image).sum() / clean.image.sum()
+    msg = (
+        f"  metacal target PSF T (arcsec^2): image moments {t_img:.6f}, ngmix admom fit "
+        f"{p.meta['result']['T']:.6f}"
+    )
+    if rd and "psf_t" in rd["ours"]:
+        msg += f", ours {rd['ours']['psf_t'][0]:.6f}"
+    print(msg)
     if r is None:
         print("  round object: a fit failed")
     else:
@@ -339,7 +354,7 @@ def main():
             wm.append(w2 - w1)
             cm.append(c2 - c1)
         else:
-            res, (mw, mc), (fw, fc) = measure(obs, rng, psf_runner, runner)
+            res, (mw, mc), (fw, fc), _ = measure(obs, rng, psf_runner, runner)
             wm.append(mw)
             cm.append(mc)
             wf.append(fw)
