@@ -79,6 +79,97 @@ fn dot6<T: KVal>(v: &[T], w: &[f64; 6]) -> T {
     (v[0] * w[0] + v[1] * w[1]) + (v[2] * w[2] + v[3] * w[3]) + (v[4] * w[4] + v[5] * w[5])
 }
 
+/// The first pass of a run whose six tap weights change from column to column: for each of
+/// the `m` complex columns j, `seg[j] = ((((0 + r₀w₀) + r₁w₁) + …) + r₅w₅)` with `r_k` the
+/// value in tap row k (`rows[k·stride + 2j..]`, interleaved) and `w_k = ws[k·m + j]`: the same
+/// operations in the same order as the portable loop, two columns per 256-bit vector.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+fn taps_per_column_avx(seg: &mut [f64], rows: &[f64], stride: usize, ws: &[f64], m: usize) {
+    use std::arch::x86_64::*;
+    assert!(seg.len() >= 2 * m && ws.len() >= 6 * m && rows.len() >= 5 * stride + 2 * m);
+    let pairs = m / 2;
+    for p in 0..pairs {
+        let j = 2 * p;
+        // SAFETY: every index below is < 2m (seg, rows within a tap row) or < 6m (ws),
+        // checked by the assertion above; unaligned loads and stores.
+        unsafe {
+            let mut acc = _mm256_setzero_pd();
+            for k in 0..6 {
+                let r = _mm256_loadu_pd(rows.as_ptr().add(k * stride + 2 * j));
+                let w0 = _mm256_broadcast_sd(&*ws.as_ptr().add(k * m + j));
+                let w1 = _mm256_broadcast_sd(&*ws.as_ptr().add(k * m + j + 1));
+                let w = _mm256_blend_pd::<0b1100>(w0, w1);
+                acc = _mm256_add_pd(acc, _mm256_mul_pd(r, w));
+            }
+            _mm256_storeu_pd(seg.as_mut_ptr().add(2 * j), acc);
+        }
+    }
+    if m % 2 == 1 {
+        let j = m - 1;
+        for t in 0..2 {
+            let mut acc = 0.0;
+            for k in 0..6 {
+                acc += rows[k * stride + 2 * j + t] * ws[k * m + j];
+            }
+            seg[2 * j + t] = acc;
+        }
+    }
+}
+
+/// The second pass of one line: for each point, [`dot6`] of its six line values with its
+/// weights, `(v₀w₀ + v₁w₁) + (v₂w₂ + v₃w₃) + (v₄w₄ + v₅w₅)` in exactly that order (so the
+/// result is bit-identical to `dot6`), three 256-bit products per point; `sink(k0 + i, value)`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn pass2_avx2(
+    line: &[C64],
+    pts: &[PlanPt],
+    w2: &[[f64; 6]],
+    k0: usize,
+    sink: &mut impl FnMut(usize, C64),
+) {
+    use std::arch::x86_64::*;
+    let lf = as_f64(line);
+    for (i, p) in pts.iter().enumerate() {
+        let b = p.b as usize;
+        let w = &w2[p.w as usize];
+        assert!(2 * (b + 6) <= lf.len());
+        // SAFETY: 2(b + 6) ≤ lf.len() (asserted) and w has six entries; unaligned loads.
+        let (re, im) = unsafe {
+            let v = lf.as_ptr().add(2 * b);
+            let w03 = _mm256_loadu_pd(w.as_ptr());
+            let wa = _mm256_permute4x64_pd::<0b01_01_00_00>(w03); // w0 w0 w1 w1
+            let wb = _mm256_permute4x64_pd::<0b11_11_10_10>(w03); // w2 w2 w3 w3
+            let w45 = _mm_loadu_pd(w.as_ptr().add(4));
+            let wc = _mm256_permute4x64_pd::<0b01_01_00_00>(_mm256_castpd128_pd256(w45));
+            let pa = _mm256_mul_pd(_mm256_loadu_pd(v), wa);
+            let pb = _mm256_mul_pd(_mm256_loadu_pd(v.add(4)), wb);
+            let pc = _mm256_mul_pd(_mm256_loadu_pd(v.add(8)), wc);
+            // (lo + hi) of each: v0w0 + v1w1, v2w2 + v3w3, v4w4 + v5w5 (re and im lanes)
+            let sa = _mm_add_pd(_mm256_castpd256_pd128(pa), _mm256_extractf128_pd::<1>(pa));
+            let sb = _mm_add_pd(_mm256_castpd256_pd128(pb), _mm256_extractf128_pd::<1>(pb));
+            let sc = _mm_add_pd(_mm256_castpd256_pd128(pc), _mm256_extractf128_pd::<1>(pc));
+            let t = _mm_add_pd(_mm_add_pd(sa, sb), sc);
+            (_mm_cvtsd_f64(t), _mm_cvtsd_f64(_mm_unpackhi_pd(t, t)))
+        };
+        sink(k0 + i, C64::new(re, im));
+    }
+}
+
+/// The interleaved `[re, im, re, im, …]` view of complex values.
+fn as_f64(v: &[C64]) -> &[f64] {
+    // SAFETY: `num_complex::Complex<f64>` is `#[repr(C)]` with fields `re, im`: a slice of n
+    // of them is 2n contiguous, aligned f64 with the same lifetime.
+    unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<f64>(), 2 * v.len()) }
+}
+
+/// Mutable [`as_f64`].
+fn as_f64_mut(v: &mut [C64]) -> &mut [f64] {
+    // SAFETY: as in `as_f64`; the borrow is exclusive for the returned lifetime.
+    unsafe { std::slice::from_raw_parts_mut(v.as_mut_ptr().cast::<f64>(), 2 * v.len()) }
+}
+
 /// Element types a grid can hold and interpolate.
 pub(crate) trait KVal:
     Copy + Default + std::ops::Add<Output = Self> + std::ops::Mul<f64, Output = Self>
@@ -350,7 +441,8 @@ struct PlanRun {
     /// Line offsets `c..e` of the run.
     c: usize,
     e: usize,
-    /// First weight in `MappedPlan::w1`; `wstep` 0 (one weight set for the run) or 1.
+    /// First weight in `MappedPlan::w1`; `wstep` 0 (one weight set for the run) or 1 (one
+    /// set per column, stored tap-major).
     w: usize,
     wstep: usize,
 }
@@ -378,7 +470,9 @@ pub(crate) struct MappedPlan {
     max_cols: usize,
     lines: Vec<PlanLine>,
     runs: Vec<PlanRun>,
-    w1: Vec<[f64; 6]>,
+    /// First-pass weights: six per run (`wstep` 0) or, tap-major, six arrays of the run's
+    /// length (`wstep` 1).
+    w1: Vec<f64>,
     /// Second-pass weights: one set per inner index when they do not depend on the line
     /// (e.g. the g1 shears), else one per point.
     w2: Vec<[f64; 6]>,
@@ -478,10 +572,13 @@ impl MappedPlan {
                     let start = (c0 + c as i64 + off) as usize;
                     let w = plan.w1.len();
                     let wstep = if s == 0.0 {
-                        plan.w1.push(wbuf[c].1);
+                        plan.w1.extend(wbuf[c].1);
                         0
                     } else {
-                        plan.w1.extend(wbuf[c..e].iter().map(|x| x.1));
+                        // tap-major: six arrays of e − c weights
+                        for k in 0..6 {
+                            plan.w1.extend(wbuf[c..e].iter().map(|x| x.1[k]));
+                        }
                         1
                     };
                     plan.runs.push(PlanRun {
@@ -542,12 +639,87 @@ impl MappedPlan {
     /// Like [`MappedPlan::eval`], but calls `sink(k, v)` with the ordinal `k` of the point in
     /// [`MappedPlan::points`] order.
     #[inline(always)]
+    #[cfg_attr(not(test), allow(dead_code))]
     pub(crate) fn eval_indexed<T: KVal>(&self, grid: &ExtGrid<T>, mut sink: impl FnMut(usize, T)) {
         let mut k = 0usize;
         self.eval(grid, |_, _, v| {
             sink(k, v);
             k += 1;
         });
+    }
+
+    /// [`MappedPlan::eval_indexed`] for complex grids, with the first pass run on the
+    /// interleaved `[re, im, …]` view so that it vectorises over columns (bit-identical: every
+    /// element gets the same products added in the same order).
+    #[inline(always)]
+    pub(crate) fn eval_indexed_c64(&self, grid: &ExtGrid<C64>, mut sink: impl FnMut(usize, C64)) {
+        assert!(
+            grid.n == self.n && grid.e == self.e && grid.len == self.len,
+            "grid geometry differs from the plan"
+        );
+        let len = self.len;
+        let data = as_f64(&grid.data[..]);
+        let mut line: Vec<C64> = vec![C64::default(); self.max_cols];
+        let mut k = 0usize;
+        for ln in &self.lines {
+            let line = &mut line[..ln.ncols];
+            let mut filled = 0usize;
+            for run in &self.runs[ln.runs.0..ln.runs.1] {
+                line[filled..run.c].fill(C64::default());
+                filled = run.e;
+                let m = run.e - run.c;
+                let seg = as_f64_mut(&mut line[run.c..run.e]);
+                let rows = &data[2 * run.base..2 * (run.base + 5 * len + m)];
+                let row = |k: usize| &rows[2 * k * len..2 * (k * len + m)];
+                if run.wstep == 0 {
+                    let w = &self.w1[run.w..run.w + 6];
+                    for (l, &r) in seg.iter_mut().zip(row(0)) {
+                        *l = 0.0 + r * w[0];
+                    }
+                    for (kk, &wk) in w.iter().enumerate().skip(1) {
+                        for (l, &r) in seg.iter_mut().zip(row(kk)) {
+                            *l += r * wk;
+                        }
+                    }
+                } else {
+                    let ws = &self.w1[run.w..run.w + 6 * m];
+                    #[cfg(target_arch = "x86_64")]
+                    if std::arch::is_x86_feature_detected!("avx") {
+                        // SAFETY: the CPU supports AVX (checked just above).
+                        unsafe { taps_per_column_avx(seg, rows, 2 * len, ws, m) };
+                        continue;
+                    }
+                    let r = row(0);
+                    for ((l, r), &w) in seg.chunks_exact_mut(2).zip(r.chunks_exact(2)).zip(&ws[..m])
+                    {
+                        l[0] = 0.0 + r[0] * w;
+                        l[1] = 0.0 + r[1] * w;
+                    }
+                    for kk in 1..6 {
+                        let wk = &ws[kk * m..(kk + 1) * m];
+                        let r = row(kk);
+                        for ((l, r), &w) in seg.chunks_exact_mut(2).zip(r.chunks_exact(2)).zip(wk) {
+                            l[0] += r[0] * w;
+                            l[1] += r[1] * w;
+                        }
+                    }
+                }
+            }
+            line[filled..].fill(C64::default());
+            let pts = &self.pts[ln.pts.0..ln.pts.1];
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2 (checked just above).
+                unsafe { pass2_avx2(line, pts, &self.w2, k, &mut sink) };
+                k += pts.len();
+                continue;
+            }
+            for p in pts {
+                let b = p.b as usize;
+                sink(k, dot6(&line[b..b + 6], &self.w2[p.w as usize]));
+                k += 1;
+            }
+        }
     }
 
     /// Evaluates `grid` (which must have the planned geometry) at the planned points, calling
@@ -573,23 +745,29 @@ impl MappedPlan {
                 let seg = &mut line[run.c..run.e];
                 // six row segments of length m starting at base + k·len
                 let rows = &data[run.base..run.base + 5 * len + m];
+                // Tap-major loops, contiguous over the columns j so they vectorise; per element
+                // the taps are still added in the order k = 0..5, starting from zero.
                 if run.wstep == 0 {
-                    let w = &self.w1[run.w];
-                    for (j, l) in seg.iter_mut().enumerate() {
-                        let mut acc = T::default();
-                        for (k, wk) in w.iter().enumerate() {
-                            acc = acc + rows[k * len + j] * *wk;
+                    let w = &self.w1[run.w..run.w + 6];
+                    for (l, &r) in seg.iter_mut().zip(&rows[..m]) {
+                        *l = T::default() + r * w[0];
+                    }
+                    for (k, &wk) in w.iter().enumerate().skip(1) {
+                        for (l, &r) in seg.iter_mut().zip(&rows[k * len..k * len + m]) {
+                            *l = *l + r * wk;
                         }
-                        *l = acc;
                     }
                 } else {
-                    let ws = &self.w1[run.w..run.w + m];
-                    for (j, (l, w)) in seg.iter_mut().zip(ws).enumerate() {
-                        let mut acc = T::default();
-                        for (k, wk) in w.iter().enumerate() {
-                            acc = acc + rows[k * len + j] * *wk;
+                    let ws = &self.w1[run.w..run.w + 6 * m];
+                    for ((l, &r), &w) in seg.iter_mut().zip(&rows[..m]).zip(&ws[..m]) {
+                        *l = T::default() + r * w;
+                    }
+                    for k in 1..6 {
+                        let wk = &ws[k * m..(k + 1) * m];
+                        for ((l, &r), &w) in seg.iter_mut().zip(&rows[k * len..k * len + m]).zip(wk)
+                        {
+                            *l = *l + r * w;
                         }
-                        *l = acc;
                     }
                 }
             }
@@ -737,13 +915,20 @@ mod tests {
             eval_mapped(&g, a, (-8, 8), (-8, 8), inside, |c, r, v| {
                 direct.push((c, r, v))
             });
-            let mut planned = Vec::new();
-            plan.eval_indexed(&g, |k, v| planned.push((pts[k].0, pts[k].1, v)));
-            assert_eq!(direct.len(), planned.len());
-            for (d, p) in direct.iter().zip(&planned) {
-                assert_eq!((d.0, d.1), (p.0, p.1));
-                assert_eq!(d.2.re.to_bits(), p.2.re.to_bits());
-                assert_eq!(d.2.im.to_bits(), p.2.im.to_bits());
+            for c64 in [false, true] {
+                let mut planned = Vec::new();
+                let push = |k: usize, v: C64| planned.push((pts[k].0, pts[k].1, v));
+                if c64 {
+                    plan.eval_indexed_c64(&g, push);
+                } else {
+                    plan.eval_indexed(&g, push);
+                }
+                assert_eq!(direct.len(), planned.len());
+                for (d, p) in direct.iter().zip(&planned) {
+                    assert_eq!((d.0, d.1), (p.0, p.1));
+                    assert_eq!(d.2.re.to_bits(), p.2.re.to_bits(), "c64 view {c64}");
+                    assert_eq!(d.2.im.to_bits(), p.2.im.to_bits(), "c64 view {c64}");
+                }
             }
         }
     }
