@@ -433,6 +433,74 @@ mod tests {
         );
     }
 
+    /// Seeded paired test on noisy basic-0.02 objects (the paper's noise, 48×48 stamps): with
+    /// the tight LM convergence the shapes hardly depend on the start: warm-started sheared fits
+    /// give the cold ones' g to 1e-6 (a 1e-4 relative bound on a response, the metacal step
+    /// being 1e-2) for at least 95 % of the (object, type, component) entries and to 1 % of σ_g
+    /// for all; with ngmix's tolerances the same entries move by more than 5 % of σ_g (that is
+    /// the warm-start bias described at `warm_start`).
+    #[test]
+    fn tight_convergence_makes_the_start_irrelevant() {
+        let mut spec = crate::sim::preset("basic-0.02").expect("preset");
+        spec.stamp_override = Some(48);
+        // (|Δg|, |Δg|/σ_g) per entry, tight and ngmix
+        let (mut tight, mut ngmix) = (Vec::new(), Vec::new());
+        for i in 0..12u32 {
+            let (obs, _) = crate::job::render_object(&spec, 3, 1000, 0, i).unwrap();
+            let mb = MultiBandObsList::single(obs);
+            for (conv, out) in [
+                (fit::Convergence::Tight, &mut tight),
+                (fit::Convergence::Ngmix, &mut ngmix),
+            ] {
+                let run = |warm: bool| {
+                    let cfg = MeasureConfig {
+                        warm_start: warm,
+                        convergence: conv,
+                        ..MeasureConfig::default()
+                    };
+                    measure_object(&mb, &cfg, &mut SfRng::from_seed(100 + i as u64))
+                };
+                let (cold, warm) = (run(false), run(true));
+                if cold.iter().chain(&warm).any(|m| m.flags != 0) {
+                    continue;
+                }
+                for (c, w) in cold.iter().zip(&warm) {
+                    for k in 0..2 {
+                        let d = (c.g[k] - w.g[k]).abs();
+                        out.push((d, d / c.g_cov[2 * k].sqrt()));
+                    }
+                }
+            }
+        }
+        assert!(
+            tight.len() >= 80 && ngmix.len() >= 80,
+            "too few unflagged objects"
+        );
+        let close = tight.iter().filter(|e| e.0 < 1e-6).count();
+        let worst_sig = |v: &[(f64, f64)]| v.iter().map(|e| e.1).fold(0.0, f64::max);
+        eprintln!(
+            "tight: {close}/{} entries within 1e-6, worst {:.2e} σ; ngmix: worst {:.2e} σ",
+            tight.len(),
+            worst_sig(&tight),
+            worst_sig(&ngmix)
+        );
+        assert!(
+            close * 100 >= 95 * tight.len(),
+            "tight: only {close}/{}",
+            tight.len()
+        );
+        assert!(
+            worst_sig(&tight) < 0.01,
+            "tight: worst {} σ",
+            worst_sig(&tight)
+        );
+        assert!(
+            worst_sig(&ngmix) > 0.05,
+            "ngmix: worst {} σ",
+            worst_sig(&ngmix)
+        );
+    }
+
     #[test]
     fn psf_target_equals_fit() {
         let mb = oracle_obs((0.02, -0.01));
