@@ -28,7 +28,8 @@ pub const WORKER_BIN_ENV: &str = "SHEARFARM_WORKER_BIN";
 /// Arguments of `shearfarm-coordinator run`.
 #[derive(Clone, Debug, clap::Args)]
 pub struct RunArgs {
-    /// Simulation preset (basic-0.02, basic-0.05, basic-0.1, doublesky-0.02).
+    /// Simulation preset: basic-0.02, basic-0.05, basic-0.1, doublesky-0.02, romanpsf-0.02 (one
+    /// variant), or paper-simple (all five rows of the paper's Table 3 as variants).
     #[arg(long, default_value = "basic-0.02")]
     pub preset: String,
     /// Regions (HEALPix nside-512 pixels); 480 is the paper's full layout.
@@ -389,6 +390,22 @@ mod tests {
         assert_eq!(Campaign::from_toml(&text).unwrap(), c);
         a.preset = "nope".into();
         assert!(local_campaign(&a).is_err());
+    }
+
+    /// `run --help` names every preset `run --preset` accepts, and each one builds a campaign.
+    #[test]
+    fn help_lists_every_preset() {
+        use clap::Args;
+        let help = RunArgs::augment_args(clap::Command::new("run"))
+            .render_long_help()
+            .to_string();
+        let campaign_presets = crate::campaign::CAMPAIGN_PRESETS.iter().map(|p| p.0);
+        for name in shearfarm::sim::PRESETS.iter().copied().chain(campaign_presets) {
+            assert!(help.contains(name), "`run --help` does not mention {name}");
+            let mut a = RunArgs::new("/tmp/x");
+            a.preset = name.into();
+            assert!(local_campaign(&a).is_ok(), "{name}");
+        }
     }
 
     #[test]
