@@ -168,8 +168,20 @@ async fn serve(a: ServeArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Errors are printed as their cause chain on one line (`shearfarm-coordinator: a: b: c`), not
+/// as anyhow's debug form, which adds a backtrace whenever `RUST_BACKTRACE` is set.
 #[tokio::main]
-async fn main() -> anyhow::Result<()> {
+async fn main() -> std::process::ExitCode {
+    match run_cli().await {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("shearfarm-coordinator: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+async fn run_cli() -> anyhow::Result<()> {
     let cli = Cli::parse();
     // `run` draws a progress line on the terminal: keep its log quiet unless RUST_LOG says
     // otherwise (the coordinator's full log is `RUST_LOG=info`).
