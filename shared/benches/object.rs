@@ -300,7 +300,8 @@ fn main() {
         (175.0, 215.0)
     };
     println!(
-        "ratio to GalSim+ngmix ({lo:.0}-{hi:.0} ms quoted in issue 2) on thread-CPU time: {:.0}x-{:.0}x",
+        "ratio to the {lo:.0}-{hi:.0} ms QUOTED in issue 2 for GalSim+ngmix (not measured here): {:.0}x-{:.0}x; \
+         scripts/bench_ratio.sh measures GalSim+ngmix in the same run",
         lo / total_cpu,
         hi / total_cpu
     );

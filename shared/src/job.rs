@@ -160,6 +160,32 @@ fn psf_profile(spec: &SimSpec) -> crate::Result<SimPsf> {
     }
 }
 
+/// The analytic PSF's stamp, from a one-entry per-thread cache keyed by the PSF model, the
+/// stamp size and the pixel scale (all the drawing depends on).
+fn analytic_psf_stamp(
+    spec: &SimSpec,
+    psf: &SimPsf,
+    np: usize,
+    pjac: &Jacobian,
+) -> crate::Result<crate::image::Image> {
+    use std::cell::RefCell;
+    type Key = (PsfModel, usize, u64);
+    thread_local! {
+        static LAST: RefCell<Option<(Key, crate::image::Image)>> = const { RefCell::new(None) };
+    }
+    let key: Key = (spec.psf.clone(), np, spec.pixel_scale.to_bits());
+    if let Some(im) = LAST.with(|l| {
+        l.borrow()
+            .as_ref()
+            .and_then(|(k, im)| (*k == key).then(|| im.clone()))
+    }) {
+        return Ok(im);
+    }
+    let im = psf.draw(None, np, pjac)?;
+    LAST.with(|l| *l.borrow_mut() = Some((key, im.clone())));
+    Ok(im)
+}
+
 /// Renders object `index` of `region` in realisation `realisation` as the sim model says
 /// (see [`crate::sim`], "How to render an object"): galaxy ⊗ PSF ⊗ pixel by FFT on its stamp,
 /// sky (and object Poisson) noise from the object's own stream, the PSF image drawn with the
@@ -210,7 +236,8 @@ pub fn render_object(
     let psf_image = match &psf {
         // The same image for every object: drawn once per process.
         SimPsf::Roman(r) => (*r.psf_stamp(np, spec.pixel_scale)?).clone(),
-        SimPsf::Analytic(_) => psf.draw(None, np, &pjac)?,
+        // The same for every object of a spec too: drawn once per thread (bit-identical).
+        SimPsf::Analytic(_) => analytic_psf_stamp(spec, &psf, np, &pjac)?,
     };
     let psf_obs = PsfObs::new(psf_image, 1.0, pjac);
     let obs = Observation::simple(image, weight, jac, psf_obs);
@@ -259,5 +286,39 @@ pub fn measure_object(spec: &JobSpec, variant: usize, object: u32) -> ShapeRow {
         stamp: stamp as u16,
         mcal,
         truth,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The per-thread PSF stamp cache gives the image a fresh draw gives, bit for bit, also
+    /// after another PSF was drawn in between.
+    #[test]
+    fn cached_psf_stamp_equals_a_fresh_draw() {
+        let a = crate::sim::preset("basic-0.02").unwrap();
+        let mut b = a.clone();
+        b.psf = PsfModel::Gaussian { hlr: 0.3 };
+        let fresh = |spec: &SimSpec| {
+            let psf = psf_profile(spec).unwrap();
+            let np = psf.stamp_size(spec).unwrap();
+            let pc = (np as f64 - 1.0) / 2.0;
+            psf.draw(None, np, &Jacobian::from_scale(pc, pc, spec.pixel_scale))
+                .unwrap()
+        };
+        for spec in [&a, &b, &a, &a] {
+            let (obs, _) = render_object(spec, 1, 2, 0, 3).unwrap();
+            let want = fresh(spec);
+            assert_eq!(obs.psf.image.shape(), want.shape());
+            assert!(
+                obs.psf
+                    .image
+                    .data()
+                    .iter()
+                    .zip(want.data())
+                    .all(|(x, y)| x.to_bits() == y.to_bits())
+            );
+        }
     }
 }
