@@ -400,7 +400,11 @@ mod tests {
             .render_long_help()
             .to_string();
         let campaign_presets = crate::campaign::CAMPAIGN_PRESETS.iter().map(|p| p.0);
-        for name in shearfarm::sim::PRESETS.iter().copied().chain(campaign_presets) {
+        for name in shearfarm::sim::PRESETS
+            .iter()
+            .copied()
+            .chain(campaign_presets)
+        {
             assert!(help.contains(name), "`run --help` does not mention {name}");
             let mut a = RunArgs::new("/tmp/x");
             a.preset = name.into();
