@@ -13,6 +13,13 @@
 //! * LM is our own normal-equation Levenberg–Marquardt (private module `lm`) with MINPACK-like
 //!   `ftol`/`xtol` tests, not MINPACK's QR/trust-region `lmder`; it reaches the same minimum
 //!   (the noiseless tests recover g to 1e-5 and better), with a different path and `nfev`.
+//! * For an epoch with one convolved Gaussian and uniform weights (metacal's `gauss` target
+//!   PSF on a simulated stamp), each LM step takes one cheap pixel pass for the exact χ²,
+//!   gradient and S/N sums and the closed-form continuum `JᵀJ` (module `fastgrad`, ~2e-9
+//!   relative to the pixel sum; the full sum is used near stamp edges and for a covariance
+//!   there). ngmix sums `JᵀJ` over pixels.
+//! * [`Convergence::Tight`] (optional) stops on the Newton decrement instead of MINPACK's
+//!   relative tolerances, making the result independent of the start.
 //! * The prior rows use analytic derivatives (ngmix forward-differences them).
 //! * The fast model uses the v2.4.1 hard `χ² < 25` cut, not HEAD's apodised window, and our
 //!   own table+polynomial exp (relative error ~5e-9, below ngmix's 2e-6).
