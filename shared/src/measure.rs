@@ -221,11 +221,13 @@ fn weighted_t(image: &Image, jac: &Jacobian, t_w: f64) -> Option<f64> {
     let (nr, nc) = image.shape();
     let (mut s, mut srr) = (0.0, 0.0);
     let d = image.data();
+    // the fits' fast exp (relative error < 1e-8, 0 beyond e^-32): this is only a guess
+    let fe = fit::fastexp::FastExp::new();
     for r in 0..nr {
         for c in 0..nc {
             let (v, u) = jac.vu(r as f64, c as f64);
             let r2 = u * u + v * v;
-            let w = (-0.5 * r2 * 2.0 / t_w).exp() * d[r * nc + c];
+            let w = fe.exp_neg(r2 / t_w) * d[r * nc + c];
             s += w;
             srr += w * r2;
         }

@@ -4,19 +4,22 @@
 use crate::image::Image;
 use crate::jacobian::Jacobian;
 use crate::row::flags;
+use std::rc::Rc;
 
 /// Kept pixels of one observation (row-major order): sky position, value and `sqrt(weight)`,
 /// with a row index so loops can be restricted to the box where a model is nonzero.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Pixels {
-    pub v: Vec<f64>,
-    pub u: Vec<f64>,
+    /// Geometry (sky position, `sqrt(w)`, column, row index) is shared (`Rc`) between the
+    /// metacal images of one object; only `d` is per image.
+    pub v: Rc<[f64]>,
+    pub u: Rc<[f64]>,
     pub d: Vec<f64>,
-    pub ierr: Vec<f64>,
+    pub ierr: Rc<[f64]>,
     /// Column of each kept pixel.
-    pub col: Vec<u32>,
+    pub col: Rc<[u32]>,
     /// `row_start[r]..row_start[r + 1]` are the kept pixels of image row r.
-    pub row_start: Vec<usize>,
+    pub row_start: Rc<[usize]>,
     pub nrow: usize,
     pub ncol: usize,
     /// Pixel area in arcsec².
@@ -140,14 +143,17 @@ impl Pixels {
             col0: jac.col0,
             ..Default::default()
         };
-        p.row_start.reserve(nr + 1);
-        for vec in [&mut p.v, &mut p.u, &mut p.d, &mut p.ierr] {
-            vec.reserve(nr * nc);
-        }
-        p.col.reserve(nr * nc);
+        let mut row_start = Vec::with_capacity(nr + 1);
+        let (mut pv, mut pu, mut pierr) = (
+            Vec::with_capacity(nr * nc),
+            Vec::with_capacity(nr * nc),
+            Vec::with_capacity(nr * nc),
+        );
+        let mut pcol = Vec::with_capacity(nr * nc);
+        p.d.reserve(nr * nc);
         let (id, wd) = (image.data(), weight.data());
         for r in 0..nr {
-            p.row_start.push(p.d.len());
+            row_start.push(p.d.len());
             for c in 0..nc {
                 let k = r * nc + c;
                 let w = wd[k];
@@ -161,22 +167,29 @@ impl Pixels {
                     return Err(flags::NONFINITE_INPUT);
                 }
                 let (v, u) = jac.vu(r as f64, c as f64);
-                p.v.push(v);
-                p.u.push(u);
+                pv.push(v);
+                pu.push(u);
                 p.d.push(id[k]);
-                p.ierr.push(w.sqrt());
-                p.col.push(c as u32);
+                pierr.push(w.sqrt());
+                pcol.push(c as u32);
                 p.dsq += id[k] * id[k] * w;
             }
         }
-        p.row_start.push(p.d.len());
+        row_start.push(p.d.len());
         if p.d.is_empty() {
             return Err(flags::ZERO_WEIGHT);
         }
-        let e0 = p.ierr[0];
-        p.uniform_ierr = (p.ierr.len() == nr * nc
-            && p.ierr.iter().all(|e| e.to_bits() == e0.to_bits()))
+        let e0 = pierr[0];
+        p.uniform_ierr = (pierr.len() == nr * nc
+            && pierr.iter().all(|e: &f64| e.to_bits() == e0.to_bits()))
         .then_some(e0);
+        (p.v, p.u, p.ierr, p.col, p.row_start) = (
+            pv.into(),
+            pu.into(),
+            pierr.into(),
+            pcol.into(),
+            row_start.into(),
+        );
         Ok(p)
     }
 
