@@ -16,12 +16,12 @@
 //!   `χ² = 0` / the gradient vanishes. With noise these tests stop far from the minimum in units
 //!   of the parameter errors (a relative χ² change of 1e-5 of χ² ≈ npix is a Δχ² of ~0.04), so
 //!   where the fit starts matters at the 1e-2 level in g.
-//! * [`LmConfig::tight`] (the galaxy fits' default): converged when the Newton decrement
-//!   `bᵀA⁻¹b` (the χ² reduction the undamped Gauss–Newton step predicts, i.e. the squared
-//!   distance to the minimum in units of the parameter errors) is ≤ `dtol`. With `dtol = 1e-14`
-//!   the point is within 1e-7 σ of the minimum, whatever the start. When a step is rejected at a
-//!   point whose decrement is already below `1e4·dtol` (χ² cannot resolve the remaining
-//!   reduction), that point is returned as converged.
+//! * [`LmConfig::tight`] (galaxy fits with `measure.convergence = "tight"`): converged when the
+//!   Newton decrement `bᵀA⁻¹b` (the χ² reduction the undamped Gauss–Newton step predicts, i.e.
+//!   the squared distance to the minimum in units of the parameter errors) is ≤ `dtol`. With
+//!   `dtol = 1e-14` the point is within 1e-7 σ of the minimum, whatever the start. When a step
+//!   is rejected at a point whose decrement is already below `1e4·dtol` (χ² cannot resolve the
+//!   remaining reduction), that point (within 1e-5 σ) is returned as converged.
 //!
 //! The number of function evaluations is capped at `maxfev`.
 
@@ -366,6 +366,18 @@ mod tests {
         assert_eq!(out.status, LmStatus::Converged);
         assert!(
             (out.x[0] - 1.0).abs() < 1e-6 && (out.x[1] - 1.0).abs() < 1e-6,
+            "{:?}",
+            out.x
+        );
+    }
+
+    /// The tight mode lands on the known minimum to 1e-9 and stops on the decrement.
+    #[test]
+    fn tight_mode_solves_rosenbrock() {
+        let out = levmar(&mut Rosen, &[-1.2, 1.0], &LmConfig::tight());
+        assert_eq!(out.status, LmStatus::Converged);
+        assert!(
+            (out.x[0] - 1.0).abs() < 1e-9 && (out.x[1] - 1.0).abs() < 1e-9,
             "{:?}",
             out.x
         );
