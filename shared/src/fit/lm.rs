@@ -371,13 +371,14 @@ mod tests {
         );
     }
 
-    /// The tight mode lands on the known minimum to 1e-9 and stops on the decrement.
+    /// The tight mode lands on the known minimum: a decrement ≤ 1e-14 with the smallest
+    /// eigenvalue of JᵀJ at (1, 1) ≈ 0.2 bounds the distance by sqrt(1e-14 / 0.2) ≈ 2.2e-7.
     #[test]
     fn tight_mode_solves_rosenbrock() {
         let out = levmar(&mut Rosen, &[-1.2, 1.0], &LmConfig::tight());
         assert_eq!(out.status, LmStatus::Converged);
         assert!(
-            (out.x[0] - 1.0).abs() < 1e-9 && (out.x[1] - 1.0).abs() < 1e-9,
+            (out.x[0] - 1.0).abs() < 3e-7 && (out.x[1] - 1.0).abs() < 3e-7,
             "{:?}",
             out.x
         );
