@@ -526,10 +526,20 @@ impl Figure for ResidualFigure {
         for (k, (prop, series)) in self.panels.iter().enumerate() {
             for comp in 0..2 {
                 let area = &cells[comp * 3 + k];
-                let pts = series
-                    .iter()
-                    .flat_map(|s| s.bins.iter().map(move |b| (b.x, 0.0)));
+                // S/N spans decades: a log axis when every bin centre is positive.
+                let log_x = *prop == Property::Snr
+                    && series.iter().all(|s| s.bins.iter().all(|b| b.x > 0.0));
+                let pts = series.iter().flat_map(|s| {
+                    s.bins
+                        .iter()
+                        .map(move |b| (if log_x { b.x.log10() } else { b.x }, 0.0))
+                });
                 let (xlo, xhi) = padded_range(pts, &[]);
+                let (xlo, xhi) = if log_x {
+                    (10f64.powf(xlo), 10f64.powf(xhi))
+                } else {
+                    (xlo, xhi)
+                };
                 // Range from the points and their errors, an error counted at most 3× the
                 // median error of the panel (one unstable bin does not flatten the rest; its
                 // bar is clipped).
@@ -560,62 +570,130 @@ impl Figure for ResidualFigure {
                 let (scale, suffix) = power_scale(max_abs);
                 let (ylo, yhi) =
                     padded_range(vals.iter().map(|(v, e)| (v * scale, e * scale)), &[0.0]);
-                let ydesc = format!("⟨Δe{}⟩{suffix}", comp + 1);
-                let mut chart = ChartBuilder::on(area)
-                    .margin(10)
-                    .x_label_area_size(45)
-                    .y_label_area_size(70)
-                    .build_cartesian_2d(xlo..xhi, ylo..yhi)?;
-                chart
-                    .configure_mesh()
-                    .x_desc(prop.label())
-                    .y_desc(ydesc)
-                    .label_style(text(13))
-                    .axis_desc_style(text(16))
-                    .y_label_formatter(&|y| fmt_sig(*y))
-                    .x_label_formatter(&|x| fmt_sig(*x))
-                    .x_labels(6)
-                    .draw()?;
-                chart.draw_series(std::iter::once(PathElement::new(
-                    vec![(xlo, 0.0), (xhi, 0.0)],
-                    BLACK.mix(0.6),
-                )))?;
-                if series.is_empty() {
-                    chart.draw_series(std::iter::once(Text::new(
-                        "no bin with enough rows",
-                        (xlo + 0.05 * (xhi - xlo), 0.5 * (ylo + yhi)),
-                        text(15),
-                    )))?;
-                }
-                let ns = series.len();
-                for (j, s) in series.iter().enumerate() {
-                    let c = colour(s.slot);
-                    let dx = jitter(j, ns, xhi - xlo, 0.008);
-                    chart.draw_series(s.bins.iter().filter(|b| b.err[comp].is_finite()).map(
-                        |b| {
-                            let (y, e) = (scale * b.delta[comp], scale * b.err[comp]);
-                            ErrorBar::new_vertical(b.x + dx, y - e, y, y + e, c.stroke_width(2), 8)
-                        },
-                    ))?;
-                    let ann =
-                        chart.draw_series(s.bins.iter().map(|b| {
-                            Circle::new((b.x + dx, scale * b.delta[comp]), 4, c.filled())
-                        }))?;
-                    if k == 0 && comp == 0 {
-                        ann.label(s.name.clone())
-                            .legend(move |(x, y)| Circle::new((x + 9, y), 5, c.filled()));
-                    }
-                }
-                if k == 0 && comp == 0 && !series.is_empty() {
-                    chart
-                        .configure_series_labels()
-                        .position(SeriesLabelPosition::UpperRight)
-                        .background_style(WHITE.mix(0.85))
-                        .border_style(BLACK)
-                        .label_font(text(13))
-                        .draw()?;
+                let p = ResidualPanel {
+                    x: (xlo, xhi),
+                    log_x,
+                    y: (ylo, yhi),
+                    label: prop.label(),
+                    ydesc: format!("⟨Δe{}⟩{suffix}", comp + 1),
+                    comp,
+                    legend: k == 0 && comp == 0,
+                    scale,
+                };
+                if log_x {
+                    p.draw(area, (xlo..xhi).log_scale(), series)?;
+                } else {
+                    p.draw(area, xlo..xhi, series)?;
                 }
             }
+        }
+        Ok(())
+    }
+}
+
+/// One Fig. 7 panel's geometry and labels (drawn on a linear or a log x axis).
+struct ResidualPanel {
+    x: (f64, f64),
+    log_x: bool,
+    y: (f64, f64),
+    label: &'static str,
+    ydesc: String,
+    comp: usize,
+    legend: bool,
+    scale: f64,
+}
+
+impl ResidualPanel {
+    /// `x` at fraction `t` of the axis (in log units on a log axis).
+    fn at(&self, t: f64) -> f64 {
+        let (lo, hi) = self.x;
+        if self.log_x {
+            lo * (hi / lo).powf(t)
+        } else {
+            lo + t * (hi - lo)
+        }
+    }
+
+    /// `x` moved by the slot's jitter (multiplicative on a log axis).
+    fn jittered(&self, x: f64, j: usize, n: usize) -> f64 {
+        let (lo, hi) = self.x;
+        if self.log_x {
+            x * 10f64.powf(jitter(j, n, (hi / lo).log10(), 0.008))
+        } else {
+            x + jitter(j, n, hi - lo, 0.008)
+        }
+    }
+
+    fn draw<DB: DrawingBackend, XR>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+        xr: XR,
+        series: &[ResidualSeries],
+    ) -> DrawResult<DB>
+    where
+        XR: plotters::coord::ranged1d::AsRangedCoord<Value = f64>,
+        XR::CoordDescType: plotters::coord::ranged1d::ValueFormatter<f64>,
+    {
+        let ((xlo, xhi), (ylo, yhi), comp, scale) = (self.x, self.y, self.comp, self.scale);
+        let mut chart = ChartBuilder::on(area)
+            .margin(10)
+            .x_label_area_size(45)
+            .y_label_area_size(70)
+            .build_cartesian_2d(xr, ylo..yhi)?;
+        let xdesc = if self.log_x {
+            format!("{} (log scale)", self.label)
+        } else {
+            self.label.to_string()
+        };
+        chart
+            .configure_mesh()
+            .x_desc(xdesc)
+            .y_desc(self.ydesc.as_str())
+            .label_style(text(13))
+            .axis_desc_style(text(16))
+            .y_label_formatter(&|y| fmt_sig(*y))
+            .x_label_formatter(&|x| fmt_sig(*x))
+            .x_labels(6)
+            .draw()?;
+        chart.draw_series(std::iter::once(PathElement::new(
+            vec![(xlo, 0.0), (xhi, 0.0)],
+            BLACK.mix(0.6),
+        )))?;
+        if series.is_empty() {
+            chart.draw_series(std::iter::once(Text::new(
+                "no bin with enough rows",
+                (self.at(0.05), 0.5 * (ylo + yhi)),
+                text(15),
+            )))?;
+        }
+        let ns = series.len();
+        for (j, s) in series.iter().enumerate() {
+            let c = colour(s.slot);
+            chart.draw_series(s.bins.iter().filter(|b| b.err[comp].is_finite()).map(|b| {
+                let (y, e) = (scale * b.delta[comp], scale * b.err[comp]);
+                let x = self.jittered(b.x, j, ns);
+                ErrorBar::new_vertical(x, y - e, y, y + e, c.stroke_width(2), 8)
+            }))?;
+            let ann = chart.draw_series(s.bins.iter().map(|b| {
+                Circle::new(
+                    (self.jittered(b.x, j, ns), scale * b.delta[comp]),
+                    4,
+                    c.filled(),
+                )
+            }))?;
+            if self.legend {
+                ann.label(s.name.clone())
+                    .legend(move |(x, y)| Circle::new((x + 9, y), 5, c.filled()));
+            }
+        }
+        if self.legend && !series.is_empty() {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font(text(13))
+                .draw()?;
         }
         Ok(())
     }

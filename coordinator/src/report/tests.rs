@@ -480,7 +480,7 @@ fn every_figure_and_table_is_written_and_readable() {
         (
             "fig7_residuals",
             &[
-                "S/N (noshear)",
+                "S/N (noshear) (log scale)",
                 "⟨Δe1⟩",
                 "⟨Δe2⟩",
                 "measured T_gal [arcsec²]",
