@@ -61,8 +61,7 @@ fn time<F: FnMut(u32)>(iters: u32, mut f: F) -> (f64, f64, f64) {
 
 /// m1, m2 of the noiseless ring case (as `tests/validation.rs::nonlinear_response_is_g_squared`).
 fn ring_bias(objects: u32, warm_start: bool) -> (f64, f64) {
-    use rayon::prelude::*;
-    use shearfarm::job::{JobSpec, VariantSpec};
+    use shearfarm::job::{VariantSpec, measure_jobs, shear_jobs};
     use shearfarm::stats::BiasAccumulator;
     let mut spec = sim::preset("basic-0.02").expect("preset");
     spec.noise = false;
@@ -78,23 +77,8 @@ fn ring_bias(objects: u32, warm_start: bool) -> (f64, f64) {
         sim: spec.clone(),
         measure: measure.clone(),
     };
-    let jobs: Vec<JobSpec> = (0..4u8)
-        .map(|realisation| JobSpec {
-            campaign_seed: seed,
-            region,
-            realisation,
-            n_objects: objects,
-            variants: vec![variant.clone()],
-            meds: None,
-        })
-        .collect();
-    let pairs: Vec<(usize, u32)> = (0..4)
-        .flat_map(|j| (0..objects).map(move |i| (j, i)))
-        .collect();
-    let rows: Vec<_> = pairs
-        .par_iter()
-        .map(|&(j, i)| shearfarm::job::measure_object(&jobs[j], 0, i))
-        .collect();
+    let jobs = shear_jobs(seed, &[region], objects, &variant);
+    let rows = measure_jobs(&jobs);
     let mut acc = BiasAccumulator::with_step(spec.shear, measure.step());
     rows.iter().for_each(|r| acc.add(r));
     let s = acc.bootstrap(200, seed).expect("objects kept");

@@ -8,8 +8,7 @@
 //! `ms_per_object_realisation` is wall time × threads / (objects × 4): the cost of one
 //! object-realisation on one thread.
 
-use rayon::prelude::*;
-use shearfarm::job::{JobSpec, VariantSpec, measure_object};
+use shearfarm::job::{VariantSpec, measure_jobs, shear_jobs};
 use shearfarm::measure::{MeasureConfig, Method};
 use shearfarm::sim;
 use shearfarm::stats::BiasAccumulator;
@@ -124,33 +123,13 @@ fn main() {
         sim: spec.clone(),
         measure,
     };
-    let jobs: Vec<JobSpec> = regions
-        .iter()
-        .flat_map(|&region| {
-            let variant = variant.clone();
-            (0..4u8).map(move |realisation| JobSpec {
-                campaign_seed: args.seed,
-                region,
-                realisation,
-                n_objects: per_region,
-                variants: vec![variant.clone()],
-                meds: None,
-            })
-        })
-        .collect();
+    let jobs = shear_jobs(args.seed, &regions, per_region, &variant);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.threads)
         .build()
         .expect("thread pool");
     let t0 = Instant::now();
-    let rows: Vec<_> = pool.install(|| {
-        jobs.par_iter()
-            .flat_map_iter(|j| (0..j.n_objects).map(move |i| (j, i)))
-            .collect::<Vec<_>>()
-            .into_par_iter()
-            .map(|(j, i)| measure_object(j, 0, i))
-            .collect()
-    });
+    let rows = pool.install(|| measure_jobs(&jobs));
     let wall = t0.elapsed().as_secs_f64();
     let n_or = rows.len() as f64;
     let mut acc = BiasAccumulator::with_step(spec.shear, variant.measure.step());

@@ -289,9 +289,79 @@ pub fn measure_object(spec: &JobSpec, variant: usize, object: u32) -> ShapeRow {
     }
 }
 
+/// The four shear-realisation jobs of every region in `regions` for one variant: the layout of
+/// a campaign, for in-process runs (examples, validation, benchmarks).
+pub fn shear_jobs(
+    campaign_seed: u64,
+    regions: &[u64],
+    n_objects: u32,
+    variant: &VariantSpec,
+) -> Vec<JobSpec> {
+    regions
+        .iter()
+        .flat_map(|&region| {
+            (0..4u8).map(move |realisation| JobSpec {
+                campaign_seed,
+                region,
+                realisation,
+                n_objects,
+                variants: vec![variant.clone()],
+                meds: None,
+            })
+        })
+        .collect()
+}
+
+/// Every object of every job, variant 0, measured in parallel on the current rayon pool; rows
+/// in job order, then object order (the same rows, bit for bit, whatever the thread count).
+pub fn measure_jobs(jobs: &[JobSpec]) -> Vec<ShapeRow> {
+    use rayon::prelude::*;
+    let pairs: Vec<(&JobSpec, u32)> = jobs
+        .iter()
+        .flat_map(|j| (0..j.n_objects).map(move |i| (j, i)))
+        .collect();
+    pairs
+        .into_par_iter()
+        .map(|(j, i)| measure_object(j, 0, i))
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `shear_jobs` lays out four realisations per region; `measure_jobs` returns, in job then
+    /// object order, exactly the rows of one-by-one `measure_object` calls.
+    #[test]
+    fn in_process_jobs_equal_one_by_one_measurement() {
+        let mut sim = crate::sim::preset("basic-0.02").unwrap();
+        sim.stamp_override = Some(32);
+        let variant = VariantSpec {
+            name: "v".into(),
+            sim,
+            measure: MeasureConfig::default(),
+        };
+        let regions = crate::sim::regions_near(0.0, -30.0, 2);
+        let jobs = shear_jobs(5, &regions, 3, &variant);
+        assert_eq!(jobs.len(), 8);
+        for (k, j) in jobs.iter().enumerate() {
+            assert_eq!((j.region, j.realisation), (regions[k / 4], (k % 4) as u8));
+        }
+        let rows = measure_jobs(&jobs);
+        let want: Vec<ShapeRow> = jobs
+            .iter()
+            .flat_map(|j| (0..3).map(move |i| measure_object(j, 0, i)))
+            .collect();
+        assert_eq!(rows.len(), 24);
+        for (a, b) in rows.iter().zip(&want) {
+            assert_eq!(
+                (a.region, a.realisation, a.object),
+                (b.region, b.realisation, b.object)
+            );
+            assert_eq!(a.mcal[0].g[0].to_bits(), b.mcal[0].g[0].to_bits());
+            assert_eq!(a.mcal[4].g[1].to_bits(), b.mcal[4].g[1].to_bits());
+        }
+    }
 
     /// The per-thread PSF stamp cache gives the image a fresh draw gives, bit for bit, also
     /// after another PSF was drawn in between.

@@ -213,8 +213,7 @@ fn drawing_at_a_subpixel_offset_moves_the_centroid() {
 #[test]
 #[ignore]
 fn romanpsf_ring_bias() {
-    use rayon::prelude::*;
-    use shearfarm::job::{JobSpec, VariantSpec, measure_object};
+    use shearfarm::job::{VariantSpec, measure_jobs, shear_jobs};
     use shearfarm::measure::MeasureConfig;
     use shearfarm::sim;
     use shearfarm::stats::BiasAccumulator;
@@ -240,23 +239,8 @@ fn romanpsf_ring_bias() {
             measure: m.clone(),
         };
         let region = sim::regions_near(0.0, -30.0, 1)[0];
-        let jobs: Vec<JobSpec> = (0..4u8)
-            .map(|realisation| JobSpec {
-                campaign_seed: 11,
-                region,
-                realisation,
-                n_objects: objects,
-                variants: vec![variant.clone()],
-                meds: None,
-            })
-            .collect();
-        let pairs: Vec<(usize, u32)> = (0..4)
-            .flat_map(|j| (0..objects).map(move |i| (j, i)))
-            .collect();
-        let rows: Vec<_> = pairs
-            .par_iter()
-            .map(|&(j, i)| measure_object(&jobs[j], 0, i))
-            .collect();
+        let jobs = shear_jobs(11, &[region], objects, &variant);
+        let rows = measure_jobs(&jobs);
         let mut acc = BiasAccumulator::with_step(spec.shear, m.step());
         rows.iter().for_each(|r| acc.add(r));
         let s = acc.bootstrap(200, 11).expect("objects kept");

@@ -6,8 +6,7 @@
 //! ```
 //! (one at a time: each uses every core through rayon). Each prints the figures it checks.
 
-use rayon::prelude::*;
-use shearfarm::job::{JobSpec, VariantSpec, measure_object};
+use shearfarm::job::{VariantSpec, measure_jobs, shear_jobs};
 use shearfarm::measure::MeasureConfig;
 use shearfarm::sim::{self, SimSpec};
 use shearfarm::stats::{BiasAccumulator, BiasSummary};
@@ -21,23 +20,8 @@ fn run(spec: &SimSpec, measure: &MeasureConfig, objects: u32, seed: u64) -> Bias
         sim: spec.clone(),
         measure: measure.clone(),
     };
-    let jobs: Vec<JobSpec> = (0..4u8)
-        .map(|realisation| JobSpec {
-            campaign_seed: seed,
-            region,
-            realisation,
-            n_objects: objects,
-            variants: vec![variant.clone()],
-            meds: None,
-        })
-        .collect();
-    let pairs: Vec<(usize, u32)> = (0..4)
-        .flat_map(|j| (0..objects).map(move |i| (j, i)))
-        .collect();
-    let rows: Vec<_> = pairs
-        .par_iter()
-        .map(|&(j, i)| measure_object(&jobs[j], 0, i))
-        .collect();
+    let jobs = shear_jobs(seed, &[region], objects, &variant);
+    let rows = measure_jobs(&jobs);
     let mut acc = BiasAccumulator::with_step(spec.shear, measure.step());
     rows.iter().for_each(|r| acc.add(r));
     acc.bootstrap(200, seed).expect("objects kept")
