@@ -115,6 +115,52 @@ pub struct VariantReport {
 }
 
 impl VariantReport {
+    /// The wire form (`GetSummary`); the inverse of [`VariantReport::from_pb`] except for the
+    /// shear, which the wire form does not carry.
+    pub fn to_pb(&self) -> shearfarm_proto::pb::VariantSummary {
+        shearfarm_proto::pb::VariantSummary {
+            name: self.name.clone(),
+            n_objects: self.n_objects,
+            r11: self.r11,
+            r22: self.r22,
+            m1: self.m1,
+            m1_err: self.m1_err,
+            m2: self.m2,
+            m2_err: self.m2_err,
+            c1: self.c1,
+            c1_err: self.c1_err,
+            c2: self.c2,
+            c2_err: self.c2_err,
+            jobs_total: self.jobs_total,
+            jobs_done: self.jobs_done,
+            jobs_failed: self.jobs_failed,
+            has_estimate: self.has_estimate,
+        }
+    }
+
+    /// From the wire form, with the variant's applied `shear` (from the campaign file).
+    pub fn from_pb(v: &shearfarm_proto::pb::VariantSummary, shear: f64) -> VariantReport {
+        VariantReport {
+            name: v.name.clone(),
+            shear,
+            n_objects: v.n_objects,
+            r11: v.r11,
+            r22: v.r22,
+            m1: v.m1,
+            m1_err: v.m1_err,
+            m2: v.m2,
+            m2_err: v.m2_err,
+            c1: v.c1,
+            c1_err: v.c1_err,
+            c2: v.c2,
+            c2_err: v.c2_err,
+            jobs_total: v.jobs_total,
+            jobs_done: v.jobs_done,
+            jobs_failed: v.jobs_failed,
+            has_estimate: v.has_estimate,
+        }
+    }
+
     /// A report line from an estimate (None: no estimate, NaN numbers).
     pub fn new(name: &str, shear: f64, s: Option<&BiasSummary>, jobs: (u64, u64, u64)) -> Self {
         let nan = f64::NAN;
@@ -288,6 +334,21 @@ mod tests {
                 VariantReport::new("empty", 0.05, None, (32, 31, 1)),
             ],
         }
+    }
+
+    /// The wire form round-trips every field but the shear, which `from_pb` takes separately.
+    #[test]
+    fn variant_report_wire_round_trip() {
+        // Debug text compares NaN fields (no estimate) as equal, unlike `==`.
+        for v in &summary().variants {
+            let back = VariantReport::from_pb(&v.to_pb(), v.shear);
+            assert_eq!(format!("{back:?}"), format!("{v:?}"));
+        }
+        let mut v = summary().variants[0].clone();
+        v.jobs_failed = 3;
+        v.has_estimate = false;
+        let w = v.to_pb();
+        assert_eq!((w.jobs_failed, w.has_estimate), (3, false));
     }
 
     #[test]

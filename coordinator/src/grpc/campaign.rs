@@ -40,27 +40,6 @@ fn job_info(r: &JobRecord) -> pb::JobInfo {
     }
 }
 
-fn variant_pb(v: &VariantReport) -> pb::VariantSummary {
-    pb::VariantSummary {
-        name: v.name.clone(),
-        n_objects: v.n_objects,
-        r11: v.r11,
-        r22: v.r22,
-        m1: v.m1,
-        m1_err: v.m1_err,
-        m2: v.m2,
-        m2_err: v.m2_err,
-        c1: v.c1,
-        c1_err: v.c1_err,
-        c2: v.c2,
-        c2_err: v.c2_err,
-        jobs_total: v.jobs_total,
-        jobs_done: v.jobs_done,
-        jobs_failed: v.jobs_failed,
-        has_estimate: v.has_estimate,
-    }
-}
-
 impl Coordinator {
     /// The final summary if written, else a live one from the latest live estimates.
     pub fn current_summary(&self) -> Summary {
@@ -188,7 +167,7 @@ impl pb::campaign_server::Campaign for Coordinator {
     ) -> Result<Response<pb::GetSummaryResponse>, Status> {
         let s = self.current_summary();
         Ok(Response::new(pb::GetSummaryResponse {
-            variants: s.variants.iter().map(variant_pb).collect(),
+            variants: s.variants.iter().map(VariantReport::to_pb).collect(),
             is_final: s.is_final,
             table_markdown: outputs::table_markdown(&s),
         }))

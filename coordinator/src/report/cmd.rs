@@ -248,28 +248,6 @@ pub fn report_dir(out_dir: &Path, dest: &Path, opts: &ReportOptions) -> Result<R
     write_report(&data, dest, opts)
 }
 
-fn from_pb(v: &pb::VariantSummary, shear: f64) -> VariantReport {
-    VariantReport {
-        name: v.name.clone(),
-        shear,
-        n_objects: v.n_objects,
-        r11: v.r11,
-        r22: v.r22,
-        m1: v.m1,
-        m1_err: v.m1_err,
-        m2: v.m2,
-        m2_err: v.m2_err,
-        c1: v.c1,
-        c1_err: v.c1_err,
-        c2: v.c2,
-        c2_err: v.c2_err,
-        jobs_total: v.jobs_total,
-        jobs_done: v.jobs_done,
-        jobs_failed: v.jobs_failed,
-        has_estimate: v.has_estimate,
-    }
-}
-
 /// A report from a running coordinator (GetCampaign + GetSummary): tables and the summary
 /// figures; the row figures are skipped with a note.
 ///
@@ -322,7 +300,7 @@ pub async fn report_addr(
         variants: s
             .variants
             .iter()
-            .map(|v| from_pb(v, shear_of(&v.name)))
+            .map(|v| VariantReport::from_pb(v, shear_of(&v.name)))
             .collect(),
     };
     let mut data = ReportData::new(
