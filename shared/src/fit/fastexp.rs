@@ -63,6 +63,11 @@ impl FastExp {
         self.tab[k] * p
     }
 
+    /// The table `exp(−k/8)`, `k = 0..256` (for vectorised copies of [`FastExp::exp_neg_in_range`]).
+    pub(crate) fn table(&self) -> &'static [f64; NTAB] {
+        self.tab
+    }
+
     /// [`FastExp::exp_neg`] without its range branches, for vectorised loops: the same bits for
     /// `0 ≤ x < 32` (the callers guarantee the range; outside it the result is meaningless but
     /// the table index stays in bounds).

@@ -148,10 +148,123 @@ pub(crate) fn grad_sums(
     grad_generic(pix, b, c, fe, flux, w)
 }
 
+/// [`grad_generic`] in AVX2 intrinsics: the same lane layout (lane = column offset mod `L`
+/// within each row, the row's tail in lanes `0..rem`) and the same operations in the same order
+/// (no FMA; the table exp as [`FastExp::exp_neg_in_range`], indices by truncation), so the
+/// sums are bit-identical (test `avx2_sums_equal_portable_sums`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn grad_avx2(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f64) -> GradSums {
-    grad_generic(pix, b, c, fe, flux, w)
+    use std::arch::x86_64::*;
+    let tab = fe.table();
+    let s = _mm256_set1_pd;
+    let (cv, cu, ivv, ivu, iuu) = (s(c.cv), s(c.cu), s(c.ivv), s(c.ivu), s(c.iuu));
+    let (norm, fl, wv, chimax) = (s(c.norm), s(flux), s(w), s(CHI2_MAX));
+    let (half, eight, eighth, zero) = (s(0.5), s(8.0), s(1.0 / 8.0), _mm256_setzero_pd());
+    let (one, c2, c6, c24, c120) = (s(1.0), s(0.5), s(1.0 / 6.0), s(1.0 / 24.0), s(1.0 / 120.0));
+    let mut acc = [zero; 7];
+    let mut step = |v: __m256d, u: __m256d, d: __m256d, valid: __m256d| {
+        let dv = _mm256_sub_pd(v, cv);
+        let du = _mm256_sub_pd(u, cu);
+        let av = _mm256_add_pd(_mm256_mul_pd(ivv, dv), _mm256_mul_pd(ivu, du));
+        let au = _mm256_add_pd(_mm256_mul_pd(ivu, dv), _mm256_mul_pd(iuu, du));
+        let chi2 = _mm256_add_pd(_mm256_mul_pd(dv, av), _mm256_mul_pd(du, au));
+        let keep = _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(chi2, chimax), valid);
+        let x = _mm256_and_pd(_mm256_mul_pd(half, chi2), keep);
+        // exp(−x) = tab[k]·p(f), k = trunc(8x), f = (8x − k)/8
+        let t = _mm256_mul_pd(x, eight);
+        let k = _mm256_cvttpd_epi32(t);
+        let f = _mm256_mul_pd(_mm256_sub_pd(t, _mm256_cvtepi32_pd(k)), eighth);
+        let k = _mm_and_si128(k, _mm_set1_epi32(255));
+        // SAFETY (inside the unsafe block below): k ∈ 0..256 indexes the 256-entry table.
+        let tk = unsafe { _mm256_i32gather_pd::<8>(tab.as_ptr(), k) };
+        let p = _mm256_sub_pd(
+            one,
+            _mm256_mul_pd(
+                f,
+                _mm256_sub_pd(
+                    one,
+                    _mm256_mul_pd(
+                        f,
+                        _mm256_sub_pd(
+                            c2,
+                            _mm256_mul_pd(
+                                f,
+                                _mm256_sub_pd(
+                                    c6,
+                                    _mm256_mul_pd(f, _mm256_sub_pd(c24, _mm256_mul_pd(f, c120))),
+                                ),
+                            ),
+                        ),
+                    ),
+                ),
+            ),
+        );
+        let e = _mm256_and_pd(_mm256_mul_pd(norm, _mm256_mul_pd(tk, p)), keep);
+        let m = _mm256_mul_pd(fl, e);
+        let diff = _mm256_sub_pd(m, d);
+        acc[0] = _mm256_add_pd(
+            acc[0],
+            _mm256_mul_pd(_mm256_mul_pd(wv, m), _mm256_sub_pd(diff, d)),
+        );
+        let rho = _mm256_mul_pd(_mm256_mul_pd(wv, diff), e);
+        let ra = _mm256_mul_pd(rho, av);
+        let rau = _mm256_mul_pd(rho, au);
+        acc[1] = _mm256_add_pd(acc[1], rho);
+        acc[2] = _mm256_add_pd(acc[2], ra);
+        acc[3] = _mm256_add_pd(acc[3], rau);
+        acc[4] = _mm256_add_pd(acc[4], _mm256_mul_pd(ra, av));
+        acc[5] = _mm256_add_pd(acc[5], _mm256_mul_pd(ra, au));
+        acc[6] = _mm256_add_pd(acc[6], _mm256_mul_pd(rau, au));
+    };
+    let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+    for r in b.r0..b.r1 {
+        let st = pix.row_start[r];
+        let (i0, i1) = (st + b.c0, st + b.c1);
+        let (v, u, d) = (&pix.v[i0..i1], &pix.u[i0..i1], &pix.d[i0..i1]);
+        let n = v.len();
+        let full = n / L * L;
+        for j in (0..full).step_by(L) {
+            // SAFETY: j + 4 ≤ full ≤ n = len of v, u, d; unaligned loads.
+            let (vv, uu, dd) = unsafe {
+                (
+                    _mm256_loadu_pd(v.as_ptr().add(j)),
+                    _mm256_loadu_pd(u.as_ptr().add(j)),
+                    _mm256_loadu_pd(d.as_ptr().add(j)),
+                )
+            };
+            step(vv, uu, dd, all);
+        }
+        let rem = n - full;
+        if rem > 0 {
+            let mut t = [[0.0; L]; 3];
+            t[0][..rem].copy_from_slice(&v[full..]);
+            t[1][..rem].copy_from_slice(&u[full..]);
+            t[2][..rem].copy_from_slice(&d[full..]);
+            let lane = |l: usize| if l < rem { -1i64 } else { 0 };
+            let valid = _mm256_castsi256_pd(_mm256_set_epi64x(lane(3), lane(2), lane(1), lane(0)));
+            // SAFETY: t rows have L = 4 entries.
+            let (vv, uu, dd) = unsafe {
+                (
+                    _mm256_loadu_pd(t[0].as_ptr()),
+                    _mm256_loadu_pd(t[1].as_ptr()),
+                    _mm256_loadu_pd(t[2].as_ptr()),
+                )
+            };
+            step(vv, uu, dd, valid);
+        }
+    }
+    let lanes: [[f64; L]; 7] = std::array::from_fn(|k| {
+        let mut o = [0.0; L];
+        // SAFETY: o has four f64.
+        unsafe { _mm256_storeu_pd(o.as_mut_ptr(), acc[k]) };
+        o
+    });
+    let sum = |a: &[f64; L]| (a[0] + a[1]) + (a[2] + a[3]);
+    GradSums {
+        dchi2: sum(&lanes[0]),
+        s: std::array::from_fn(|k| sum(&lanes[k + 1])),
+    }
 }
 
 /// `L` pixels at once (lane-wise arithmetic the compiler vectorises; no FMA, so every
@@ -332,6 +445,60 @@ mod tests {
             }
         }
         assert!((e.s2n - f.s2n).abs() < 1e-9 * e.s2n, "{} {}", e.s2n, f.s2n);
+    }
+
+    /// The AVX2 kernel gives the portable kernel's sums bit for bit (full rows, odd-width boxes
+    /// with tails, pixels beyond the χ² cut).
+    #[test]
+    fn avx2_sums_equal_portable_sums() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !std::arch::is_x86_feature_detected!("avx2") {
+                eprintln!("SKIPPED: no AVX2 on this CPU");
+                return;
+            }
+            let (m, _) = setup(0.5);
+            let pix = &m.epochs[0].pix;
+            let c = Comp {
+                cv: 0.03,
+                cu: -0.02,
+                ivv: 5.1,
+                ivu: -0.7,
+                iuu: 4.3,
+                norm: 0.02,
+                tr: [0.1, -0.2, 2.0],
+            };
+            let fe = FastExp::new();
+            for b in [
+                PixBox {
+                    r0: 0,
+                    r1: 48,
+                    c0: 0,
+                    c1: 50,
+                },
+                PixBox {
+                    r0: 3,
+                    r1: 41,
+                    c0: 5,
+                    c1: 44,
+                },
+                PixBox {
+                    r0: 10,
+                    r1: 12,
+                    c0: 7,
+                    c1: 10,
+                },
+            ] {
+                let g = grad_generic(pix, b, &c, fe, 800.0, 0.7);
+                // SAFETY: AVX2 checked above.
+                let a = unsafe { grad_avx2(pix, b, &c, fe, 800.0, 0.7) };
+                assert_eq!(g.dchi2.to_bits(), a.dchi2.to_bits(), "{b:?}");
+                for k in 0..6 {
+                    assert_eq!(g.s[k].to_bits(), a.s[k].to_bits(), "{b:?} s[{k}]");
+                }
+                assert!(g.s[0] != 0.0);
+            }
+        }
     }
 
     /// Between 2σ and 3σ from an edge the closed form steers steps but is not used for the
