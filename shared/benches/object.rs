@@ -61,8 +61,7 @@ fn time<F: FnMut(u32)>(iters: u32, mut f: F) -> (f64, f64, f64) {
 
 /// m1, m2 of the noiseless ring case (as `tests/validation.rs::nonlinear_response_is_g_squared`).
 fn ring_bias(objects: u32, warm_start: bool) -> (f64, f64) {
-    use shearfarm::job::{VariantSpec, measure_jobs, shear_jobs};
-    use shearfarm::stats::BiasAccumulator;
+    use shearfarm::job::{VariantSpec, run_in_process};
     let mut spec = sim::preset("basic-0.02").expect("preset");
     spec.noise = false;
     spec.ring = true;
@@ -77,11 +76,7 @@ fn ring_bias(objects: u32, warm_start: bool) -> (f64, f64) {
         sim: spec.clone(),
         measure: measure.clone(),
     };
-    let jobs = shear_jobs(seed, &[region], objects, &variant);
-    let rows = measure_jobs(&jobs);
-    let mut acc = BiasAccumulator::with_step(spec.shear, measure.step());
-    rows.iter().for_each(|r| acc.add(r));
-    let s = acc.bootstrap(200, seed).expect("objects kept");
+    let s = run_in_process(&variant, seed, &[region], objects).expect("objects kept");
     (s.m1, s.m2)
 }
 

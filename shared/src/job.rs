@@ -312,6 +312,22 @@ pub fn shear_jobs(
         .collect()
 }
 
+/// A one-variant campaign run in process: [`shear_jobs`], [`measure_jobs`], then the paired
+/// bootstrap of the estimator (200 replicates seeded with `campaign_seed`); `None` when no
+/// object is kept in all four realisations.
+pub fn run_in_process(
+    variant: &VariantSpec,
+    campaign_seed: u64,
+    regions: &[u64],
+    n_objects: u32,
+) -> Option<crate::stats::BiasSummary> {
+    let rows = measure_jobs(&shear_jobs(campaign_seed, regions, n_objects, variant));
+    let mut acc =
+        crate::stats::BiasAccumulator::with_step(variant.sim.shear, variant.measure.step());
+    rows.iter().for_each(|r| acc.add(r));
+    acc.bootstrap(200, campaign_seed)
+}
+
 /// Every object of every job, variant 0, measured in parallel on the current rayon pool; rows
 /// in job order, then object order (the same rows, bit for bit, whatever the thread count).
 pub fn measure_jobs(jobs: &[JobSpec]) -> Vec<ShapeRow> {

@@ -213,10 +213,9 @@ fn drawing_at_a_subpixel_offset_moves_the_centroid() {
 #[test]
 #[ignore]
 fn romanpsf_ring_bias() {
-    use shearfarm::job::{VariantSpec, measure_jobs, shear_jobs};
+    use shearfarm::job::{VariantSpec, run_in_process};
     use shearfarm::measure::MeasureConfig;
     use shearfarm::sim;
-    use shearfarm::stats::BiasAccumulator;
 
     let objects = 200u32;
     // ROMAN_RING_STAMP=N forces N×N galaxy stamps (truncation diagnostics).
@@ -239,11 +238,7 @@ fn romanpsf_ring_bias() {
             measure: m.clone(),
         };
         let region = sim::regions_near(0.0, -30.0, 1)[0];
-        let jobs = shear_jobs(11, &[region], objects, &variant);
-        let rows = measure_jobs(&jobs);
-        let mut acc = BiasAccumulator::with_step(spec.shear, m.step());
-        rows.iter().for_each(|r| acc.add(r));
-        let s = acc.bootstrap(200, 11).expect("objects kept");
+        let s = run_in_process(&variant, 11, &[region], objects).expect("objects kept");
         println!(
             "ROMAN-RING rotation {rotation}°: n={} m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}%, \
              c1 = {:.2e} ± {:.2e}, c2 = {:.2e} ± {:.2e}, R11 {:.4} R22 {:.4}",

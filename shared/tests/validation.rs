@@ -6,10 +6,10 @@
 //! ```
 //! (one at a time: each uses every core through rayon). Each prints the figures it checks.
 
-use shearfarm::job::{VariantSpec, measure_jobs, shear_jobs};
+use shearfarm::job::{VariantSpec, run_in_process};
 use shearfarm::measure::MeasureConfig;
 use shearfarm::sim::{self, SimSpec};
-use shearfarm::stats::{BiasAccumulator, BiasSummary};
+use shearfarm::stats::BiasSummary;
 
 /// Runs `objects` objects (in one region) through the four realisations and returns the
 /// paired-bootstrap summary (200 replicates).
@@ -20,11 +20,7 @@ fn run(spec: &SimSpec, measure: &MeasureConfig, objects: u32, seed: u64) -> Bias
         sim: spec.clone(),
         measure: measure.clone(),
     };
-    let jobs = shear_jobs(seed, &[region], objects, &variant);
-    let rows = measure_jobs(&jobs);
-    let mut acc = BiasAccumulator::with_step(spec.shear, measure.step());
-    rows.iter().for_each(|r| acc.add(r));
-    acc.bootstrap(200, seed).expect("objects kept")
+    run_in_process(&variant, seed, &[region], objects).expect("objects kept")
 }
 
 fn noiseless(preset: &str, stamp: Option<usize>) -> (SimSpec, MeasureConfig) {

@@ -43,6 +43,23 @@ fn read(p: &Path) -> String {
     std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 
+/// Every file under deploy/ (recursively).
+fn deploy_files() -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![repo().join("deploy")];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push(p);
+            }
+        }
+    }
+    out
+}
+
 // ---------------------------------------------------------------------------------------------
 // YAML helpers
 
@@ -277,36 +294,28 @@ fn dockerfile_and_compose_are_consistent() {
 #[test]
 fn every_deploy_script_passes_bash_n() {
     let mut n = 0;
-    let mut stack = vec![repo().join("deploy")];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-                continue;
-            }
-            let text = read(&p);
-            let name = p.file_name().unwrap().to_string_lossy();
-            let shell = name.ends_with(".sh")
-                || name.ends_with(".sbatch")
-                || text.starts_with("#!/bin/bash")
-                || text.starts_with("#!/usr/bin/env bash");
-            if !shell {
-                continue;
-            }
-            let o = Command::new("bash")
-                .arg("-n")
-                .arg(&p)
-                .output()
-                .expect("bash");
-            assert!(
-                o.status.success(),
-                "bash -n {}: {}",
-                p.display(),
-                String::from_utf8_lossy(&o.stderr)
-            );
-            n += 1;
+    for p in deploy_files() {
+        let text = read(&p);
+        let name = p.file_name().unwrap().to_string_lossy();
+        let shell = name.ends_with(".sh")
+            || name.ends_with(".sbatch")
+            || text.starts_with("#!/bin/bash")
+            || text.starts_with("#!/usr/bin/env bash");
+        if !shell {
+            continue;
         }
+        let o = Command::new("bash")
+            .arg("-n")
+            .arg(&p)
+            .output()
+            .expect("bash");
+        assert!(
+            o.status.success(),
+            "bash -n {}: {}",
+            p.display(),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        n += 1;
     }
     assert!(n >= 7, "found only {n} scripts under deploy/");
 }

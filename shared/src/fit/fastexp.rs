@@ -48,19 +48,10 @@ impl FastExp {
         if !(x > 0.0) {
             return 1.0;
         }
-        let t = x * STEP_INV;
-        if t >= NTAB as f64 {
+        if x * STEP_INV >= NTAB as f64 {
             return 0.0;
         }
-        // 0 < t < NTAB here: a signed conversion is one instruction (unsigned ones are not on
-        // x86-64), and the mask only tells the compiler that the index is in range.
-        let k = t as i64;
-        let f = (t - k as f64) * (1.0 / STEP_INV);
-        let k = (k as usize) & (NTAB - 1);
-        // exp(−f) ≈ Σ_{n≤5} (−f)ⁿ/n!, Horner form.
-        let p =
-            1.0 - f * (1.0 - f * (0.5 - f * (1.0 / 6.0 - f * (1.0 / 24.0 - f * (1.0 / 120.0)))));
-        self.tab[k] * p
+        self.exp_neg_in_range(x)
     }
 
     /// The table `exp(−k/8)`, `k = 0..256` (for vectorised copies of [`FastExp::exp_neg_in_range`]).
@@ -74,9 +65,12 @@ impl FastExp {
     #[inline(always)]
     pub fn exp_neg_in_range(&self, x: f64) -> f64 {
         let t = x * STEP_INV;
+        // A signed conversion is one instruction (unsigned ones are not on x86-64); the mask
+        // keeps the index in range.
         let k = t as i64;
         let f = (t - k as f64) * (1.0 / STEP_INV);
         let k = (k as usize) & (NTAB - 1);
+        // exp(−f) ≈ Σ_{n≤5} (−f)ⁿ/n!, Horner form.
         let p =
             1.0 - f * (1.0 - f * (0.5 - f * (1.0 / 6.0 - f * (1.0 / 24.0 - f * (1.0 / 120.0)))));
         self.tab[k] * p

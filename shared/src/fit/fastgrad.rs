@@ -65,14 +65,7 @@ impl GradSums {
 /// `cov` is the convolved covariance `(irr, irc, icc)` and `(cv, cu)` its centre (sky units).
 pub(crate) fn fast_ok(pix: &Pixels, cov: [f64; 3], cv: f64, cu: f64, edge_min: f64) -> Option<f64> {
     let ie = pix.uniform_ierr?;
-    // Σ in pixel coordinates (row, col): J⁻¹ Σ J⁻ᵀ.
-    let j = pix.jinv();
-    let [irr, irc, icc] = cov;
-    let srr = j[0][0] * j[0][0] * irr + 2.0 * j[0][0] * j[0][1] * irc + j[0][1] * j[0][1] * icc;
-    let scc = j[1][0] * j[1][0] * irr + 2.0 * j[1][0] * j[1][1] * irc + j[1][1] * j[1][1] * icc;
-    let src = j[0][0] * j[1][0] * irr
-        + (j[0][0] * j[1][1] + j[0][1] * j[1][0]) * irc
-        + j[0][1] * j[1][1] * icc;
+    let [srr, src, scc] = pix.pixel_cov(cov);
     let half_tr = 0.5 * (srr + scc);
     let disc = (0.25 * (srr - scc) * (srr - scc) + src * src).sqrt();
     let lmin = half_tr - disc;

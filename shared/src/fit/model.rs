@@ -508,7 +508,9 @@ impl NormalAcc {
 
     /// Adds every kept pixel of `pix` inside `b`, in row-major order (full rows as contiguous
     /// slices, so the loop carries no bounds checks). The arithmetic per pixel and the order
-    /// of the sums are those of the plain per-index loop.
+    /// of the sums are those of the plain per-index loop. (The same walk as
+    /// [`Pixels::for_each_value_in`], written out: through that closure this loop costs about
+    /// twice the instructions under callgrind.)
     #[inline(always)]
     fn pixels<C: Comps + ?Sized>(
         &mut self,

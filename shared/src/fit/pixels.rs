@@ -193,11 +193,6 @@ impl Pixels {
         Ok(p)
     }
 
-    /// The inverse Jacobian `[[drow/dv, drow/du], [dcol/dv, dcol/du]]`.
-    pub fn jinv(&self) -> [[f64; 2]; 2] {
-        self.jinv
-    }
-
     /// Pixel coordinates `(row, col)` of the sky point `(v, u)`.
     pub fn pixel_of(&self, v: f64, u: f64) -> (f64, f64) {
         let j = &self.jinv;
@@ -205,6 +200,19 @@ impl Pixels {
             self.row0 + j[0][0] * v + j[0][1] * u,
             self.col0 + j[1][0] * v + j[1][1] * u,
         )
+    }
+
+    /// A sky covariance `(irr, irc, icc)` in pixel coordinates, `J⁻¹ Σ J⁻ᵀ`, as
+    /// `[σ²_row, cov(row, col), σ²_col]`.
+    pub fn pixel_cov(&self, [irr, irc, icc]: [f64; 3]) -> [f64; 3] {
+        let j = &self.jinv;
+        [
+            j[0][0] * j[0][0] * irr + 2.0 * j[0][0] * j[0][1] * irc + j[0][1] * j[0][1] * icc,
+            j[0][0] * j[1][0] * irr
+                + (j[0][0] * j[1][1] + j[0][1] * j[1][0]) * irc
+                + j[0][1] * j[1][1] * icc,
+            j[1][0] * j[1][0] * irr + 2.0 * j[1][0] * j[1][1] * irc + j[1][1] * j[1][1] * icc,
+        ]
     }
 
     pub fn len(&self) -> usize {
@@ -229,15 +237,9 @@ impl Pixels {
             f64::NEG_INFINITY,
         );
         let k = chi2max.sqrt();
-        let j = &self.jinv;
         for (v, u, irr, irc, icc) in gs {
-            let rc = self.row0 + j[0][0] * v + j[0][1] * u;
-            let cc = self.col0 + j[1][0] * v + j[1][1] * u;
-            // pixel-space variances: (J⁻¹ Σ J⁻ᵀ) diagonal
-            let crr =
-                j[0][0] * j[0][0] * irr + 2.0 * j[0][0] * j[0][1] * irc + j[0][1] * j[0][1] * icc;
-            let ccc =
-                j[1][0] * j[1][0] * irr + 2.0 * j[1][0] * j[1][1] * irc + j[1][1] * j[1][1] * icc;
+            let (rc, cc) = self.pixel_of(v, u);
+            let [crr, _, ccc] = self.pixel_cov([irr, irc, icc]);
             let (er, ec) = (k * crr.max(0.0).sqrt() + 1.0, k * ccc.max(0.0).sqrt() + 1.0);
             rlo = rlo.min(rc - er);
             rhi = rhi.max(rc + er);

@@ -409,13 +409,13 @@ pub(crate) fn padded_ext_grid(img: &[C64], nrow: usize, ncol: usize, f: &ExtFact
 /// Equivalent to [`MappedPlan::new`] followed by [`MappedPlan::eval`]; callers that evaluate
 /// many grids of one geometry at the same points should keep the plan.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn eval_mapped<T: KVal>(
-    grid: &ExtGrid<T>,
+pub(crate) fn eval_mapped(
+    grid: &ExtGrid<C64>,
     a: [[f64; 2]; 2],
     mc: (i64, i64),
     mr: (i64, i64),
     inside: impl Fn(f64, f64) -> bool,
-    sink: impl FnMut(i64, i64, T),
+    sink: impl FnMut(i64, i64, C64),
 ) {
     MappedPlan::new(grid.n, grid.e, a, mc, mr, inside).eval(grid, sink)
 }
@@ -636,23 +636,18 @@ impl MappedPlan {
         })
     }
 
-    /// Like [`MappedPlan::eval`], but calls `sink(k, v)` with the ordinal `k` of the point in
-    /// [`MappedPlan::points`] order.
+    /// Evaluates `grid` (which must have the planned geometry) at the planned points, calling
+    /// `sink(k, v)` with the ordinal `k` of the point in [`MappedPlan::points`] order.
     #[inline(always)]
-    #[cfg_attr(not(test), allow(dead_code))]
-    pub(crate) fn eval_indexed<T: KVal>(&self, grid: &ExtGrid<T>, mut sink: impl FnMut(usize, T)) {
-        let mut k = 0usize;
-        self.eval(grid, |_, _, v| {
-            sink(k, v);
-            k += 1;
-        });
+    pub(crate) fn eval_indexed(&self, grid: &ExtGrid<C64>, sink: impl FnMut(usize, C64)) {
+        self.eval_indexed_with(grid, true, sink)
     }
 
-    /// [`MappedPlan::eval_indexed`] for complex grids, with the first pass run on the
-    /// interleaved `[re, im, …]` view so that it vectorises over columns (bit-identical: every
-    /// element gets the same products added in the same order).
+    /// [`MappedPlan::eval_indexed`], with the AVX/AVX2 kernels used where the CPU has them
+    /// (`simd`) or the portable loops only. Both work on the interleaved `[re, im, …]` view and
+    /// give the same bits: every element gets the same products added in the same order.
     #[inline(always)]
-    pub(crate) fn eval_indexed_c64(&self, grid: &ExtGrid<C64>, mut sink: impl FnMut(usize, C64)) {
+    fn eval_indexed_with(&self, grid: &ExtGrid<C64>, simd: bool, mut sink: impl FnMut(usize, C64)) {
         assert!(
             grid.n == self.n && grid.e == self.e && grid.len == self.len,
             "grid geometry differs from the plan"
@@ -684,7 +679,7 @@ impl MappedPlan {
                 } else {
                     let ws = &self.w1[run.w..run.w + 6 * m];
                     #[cfg(target_arch = "x86_64")]
-                    if std::arch::is_x86_feature_detected!("avx") {
+                    if simd && std::arch::is_x86_feature_detected!("avx") {
                         // SAFETY: the CPU supports AVX (checked just above).
                         unsafe { taps_per_column_avx(seg, rows, 2 * len, ws, m) };
                         continue;
@@ -708,7 +703,7 @@ impl MappedPlan {
             line[filled..].fill(C64::default());
             let pts = &self.pts[ln.pts.0..ln.pts.1];
             #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2") {
+            if simd && std::arch::is_x86_feature_detected!("avx2") {
                 // SAFETY: the CPU supports AVX2 (checked just above).
                 unsafe { pass2_avx2(line, pts, &self.w2, k, &mut sink) };
                 k += pts.len();
@@ -722,68 +717,11 @@ impl MappedPlan {
         }
     }
 
-    /// Evaluates `grid` (which must have the planned geometry) at the planned points, calling
-    /// `sink(m_col, m_row, v)` in the order of [`eval_mapped`].
-    #[inline(always)]
-    pub(crate) fn eval<T: KVal>(&self, grid: &ExtGrid<T>, mut sink: impl FnMut(i64, i64, T)) {
-        assert!(
-            grid.n == self.n && grid.e == self.e && grid.len == self.len,
-            "grid geometry differs from the plan"
-        );
-        let len = self.len;
-        let data = &grid.data[..];
-        let mut line: Vec<T> = vec![T::default(); self.max_cols];
-        for ln in &self.lines {
-            let line = &mut line[..ln.ncols];
-            // Runs are in increasing column order and cover the line except where their tap
-            // rows leave the grid: only those gaps are zeroed.
-            let mut filled = 0usize;
-            for run in &self.runs[ln.runs.0..ln.runs.1] {
-                line[filled..run.c].fill(T::default());
-                filled = run.e;
-                let m = run.e - run.c;
-                let seg = &mut line[run.c..run.e];
-                // six row segments of length m starting at base + k·len
-                let rows = &data[run.base..run.base + 5 * len + m];
-                // Tap-major loops, contiguous over the columns j so they vectorise; per element
-                // the taps are still added in the order k = 0..5, starting from zero.
-                if run.wstep == 0 {
-                    let w = &self.w1[run.w..run.w + 6];
-                    for (l, &r) in seg.iter_mut().zip(&rows[..m]) {
-                        *l = T::default() + r * w[0];
-                    }
-                    for (k, &wk) in w.iter().enumerate().skip(1) {
-                        for (l, &r) in seg.iter_mut().zip(&rows[k * len..k * len + m]) {
-                            *l = *l + r * wk;
-                        }
-                    }
-                } else {
-                    let ws = &self.w1[run.w..run.w + 6 * m];
-                    for ((l, &r), &w) in seg.iter_mut().zip(&rows[..m]).zip(&ws[..m]) {
-                        *l = T::default() + r * w;
-                    }
-                    for k in 1..6 {
-                        let wk = &ws[k * m..(k + 1) * m];
-                        for ((l, &r), &w) in seg.iter_mut().zip(&rows[k * len..k * len + m]).zip(wk)
-                        {
-                            *l = *l + r * w;
-                        }
-                    }
-                }
-            }
-            line[filled..].fill(T::default());
-            let mo = ln.mo;
-            for p in &self.pts[ln.pts.0..ln.pts.1] {
-                let b = p.b as usize;
-                let acc = dot6(&line[b..b + 6], &self.w2[p.w as usize]);
-                let mi = p.mi as i64;
-                if self.inner_is_col {
-                    sink(mi, mo, acc)
-                } else {
-                    sink(mo, mi, acc)
-                }
-            }
-        }
+    /// [`MappedPlan::eval_indexed`] with the output indices: `sink(m_col, m_row, v)` in the
+    /// order of [`eval_mapped`].
+    pub(crate) fn eval(&self, grid: &ExtGrid<C64>, mut sink: impl FnMut(i64, i64, C64)) {
+        let pts: Vec<(i64, i64)> = self.points().collect();
+        self.eval_indexed(grid, |k, v| sink(pts[k].0, pts[k].1, v));
     }
 }
 
@@ -915,19 +853,17 @@ mod tests {
             eval_mapped(&g, a, (-8, 8), (-8, 8), inside, |c, r, v| {
                 direct.push((c, r, v))
             });
-            for c64 in [false, true] {
+            // the direct path uses the SIMD kernels where the CPU has them; the portable loops
+            // must give the same bits
+            for simd in [false, true] {
                 let mut planned = Vec::new();
                 let push = |k: usize, v: C64| planned.push((pts[k].0, pts[k].1, v));
-                if c64 {
-                    plan.eval_indexed_c64(&g, push);
-                } else {
-                    plan.eval_indexed(&g, push);
-                }
+                plan.eval_indexed_with(&g, simd, push);
                 assert_eq!(direct.len(), planned.len());
                 for (d, p) in direct.iter().zip(&planned) {
                     assert_eq!((d.0, d.1), (p.0, p.1));
-                    assert_eq!(d.2.re.to_bits(), p.2.re.to_bits(), "c64 view {c64}");
-                    assert_eq!(d.2.im.to_bits(), p.2.im.to_bits(), "c64 view {c64}");
+                    assert_eq!(d.2.re.to_bits(), p.2.re.to_bits(), "simd {simd}");
+                    assert_eq!(d.2.im.to_bits(), p.2.im.to_bits(), "simd {simd}");
                 }
             }
         }

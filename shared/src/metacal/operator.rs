@@ -469,7 +469,7 @@ impl Reconvolver {
             let mut acc = vec![C64::new(0.0, 0.0); n * n]; // row-major [m_row][m_col], wrapped
             if let Some(plan) = &self.plans[t] {
                 let slots = &self.slots[t];
-                plan.eval_indexed_c64(&zg, |k, v| {
+                plan.eval_indexed(&zg, |k, v| {
                     let (hv, i) = slots[k];
                     acc[i] += v * hv;
                 });

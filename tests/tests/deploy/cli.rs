@@ -136,51 +136,42 @@ fn uses_in_shell(file: &str, text: &str, out: &mut Vec<Use>) {
 
 /// Every program invocation in deploy/ (scripts, manifests, compose, Dockerfile, README).
 fn deploy_uses() -> Vec<Use> {
-    let root = repo().join("deploy");
     let mut out = Vec::new();
-    let mut stack = vec![root.clone()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-                continue;
+    for p in deploy_files() {
+        let rel = p.strip_prefix(repo()).unwrap().display().to_string();
+        let name = p.file_name().unwrap().to_string_lossy().into_owned();
+        let text = read(&p);
+        if name.ends_with(".sh") || name.ends_with(".sbatch") {
+            uses_in_shell(&rel, &text, &mut out);
+        } else if name.ends_with(".yaml") {
+            for d in yaml_docs(&p) {
+                yaml_commands(&rel, &d, &mut out);
             }
-            let rel = p.strip_prefix(repo()).unwrap().display().to_string();
-            let name = p.file_name().unwrap().to_string_lossy().into_owned();
-            let text = read(&p);
-            if name.ends_with(".sh") || name.ends_with(".sbatch") {
-                uses_in_shell(&rel, &text, &mut out);
-            } else if name.ends_with(".yaml") {
-                for d in yaml_docs(&p) {
-                    yaml_commands(&rel, &d, &mut out);
-                }
-            } else if name == "Dockerfile" {
-                for l in text.lines().filter(|l| l.contains("CMD")) {
-                    let toks: Vec<String> = l
-                        .split(|c: char| {
-                            c == '"' || c == ',' || c == '[' || c == ']' || c.is_whitespace()
-                        })
-                        .filter(|t| !t.is_empty())
-                        .map(str::to_owned)
-                        .collect();
-                    uses_in_tokens(&rel, &toks, &mut out);
-                }
-            } else if name.ends_with(".md") {
-                let mut in_code = false;
-                let mut code = String::new();
-                for l in text.lines() {
-                    if l.trim_start().starts_with("```") {
-                        in_code = !in_code;
-                        continue;
-                    }
-                    if in_code {
-                        code.push_str(l);
-                        code.push('\n');
-                    }
-                }
-                uses_in_shell(&rel, &code, &mut out);
+        } else if name == "Dockerfile" {
+            for l in text.lines().filter(|l| l.contains("CMD")) {
+                let toks: Vec<String> = l
+                    .split(|c: char| {
+                        c == '"' || c == ',' || c == '[' || c == ']' || c.is_whitespace()
+                    })
+                    .filter(|t| !t.is_empty())
+                    .map(str::to_owned)
+                    .collect();
+                uses_in_tokens(&rel, &toks, &mut out);
             }
+        } else if name.ends_with(".md") {
+            let mut in_code = false;
+            let mut code = String::new();
+            for l in text.lines() {
+                if l.trim_start().starts_with("```") {
+                    in_code = !in_code;
+                    continue;
+                }
+                if in_code {
+                    code.push_str(l);
+                    code.push('\n');
+                }
+            }
+            uses_in_shell(&rel, &code, &mut out);
         }
     }
     out
