@@ -479,7 +479,8 @@ fn split_points(p: &Profile) -> (Option<Profile>, Points) {
 /// agree with [`draw_fft`] to rounding:
 /// * every component a (sheared, shifted, rotated, dilated) Gaussian: their convolution is one
 ///   anisotropic Gaussian, whose k-values factor into per-axis tables and one cross-term
-///   exponential (none for a diagonal pixel-frame covariance);
+///   exponential (none for a diagonal pixel-frame covariance); k-values below 1e-18 of the
+///   flux are dropped, and with them every k-column that holds no larger value;
 /// * components holding point sources (knots): each point's phase `e^{−i q·p}` factors into
 ///   per-axis tables, so a knot costs one complex product per k-point instead of a sine and a
 ///   cosine (25 knots: ~10× faster).
@@ -553,25 +554,34 @@ pub fn draw_fft_profiles(
     // correlated form that maximum is e^{−qx² (cxx − cxy²/cyy)/2}, not e^{−cxx qx²/2}.
     let cond = if diag { cxx } else { cxx - cxy * cxy / cyy };
     let col_max: Vec<f64> = (-jk..=jk)
-        .map(|j| flux * (-0.5 * cond * (j as f64 * dq).powi(2)).exp())
+        .map(|j| -0.5 * cond * (j as f64 * dq).powi(2))
         .collect();
+    // k-values below NEGLIGIBLE_K of the flux are dropped (columns whose largest value is
+    // below it are skipped with their FFTs, other points without their exponential): together
+    // they change no pixel by more than ~1e-20 of the flux, far below rounding at the peak.
+    let cut = NEGLIGIBLE_K.ln();
     render_grid(
         &g,
         nrow,
         ncol,
         add_pixel,
         p0,
-        |ix| col_max[ix] == 0.0,
+        |ix| col_max[ix] < cut,
         |ix, iy, qx, qy| {
             let v = if diag {
                 ex[ix] * ey[iy]
             } else {
-                flux * (ax[ix] + ay[iy] - cxy * qx * qy).exp()
+                let e = ax[ix] + ay[iy] - cxy * qx * qy;
+                if e < cut { 0.0 } else { flux * e.exp() }
             };
             Complex64::new(v, 0.0)
         },
     )
 }
+
+/// Relative size (to the k = 0 value, the flux) below which the Gaussian fast path drops
+/// k-values.
+const NEGLIGIBLE_K: f64 = 1e-18;
 
 /// Amplitudes and per-axis phase tables `[point][j + jk]` of one component's point sources.
 type PointTables = (Vec<f64>, Vec<Vec<Complex64>>, Vec<Vec<Complex64>>);
