@@ -14,7 +14,7 @@
 //! interpolant factors). Storage is row-major (`[a_row][a_col]`): the first interpolation pass
 //! runs along rows of constant tap index, which is contiguous and vectorises.
 
-use super::lanczos::{lanczos15_uval, quintic_uval, quintic_weights};
+use super::lanczos::{lanczos15_uval, quintic_uval, quintic_weights, quintic_weights_frac};
 use num_complex::Complex64 as C64;
 use rustfft::{FftDirection, FftPlanner};
 use std::cell::RefCell;
@@ -115,6 +115,28 @@ fn taps_per_column_avx(seg: &mut [f64], rows: &[f64], stride: usize, ws: &[f64],
             seg[2 * j + t] = acc;
         }
     }
+}
+
+/// The Quintic weights of the `m` grid columns `ac0..ac0 + m` on the line `y = s·x + t`,
+/// tap-major (`ws[k·m + j]` for column `ac0 + j`): exactly [`quintic_weights`]`(s·ac + t)`
+/// (the floor is the same value, so every operation and its result is the same).
+#[inline(always)]
+fn line_weights(ws: &mut [f64], s: f64, t: f64, ac0: i64, m: usize) {
+    assert!(ws.len() >= 6 * m);
+    for j in 0..m {
+        let x = s * (ac0 + j as i64) as f64 + t;
+        let w = quintic_weights_frac(x - x.floor());
+        for (k, &wk) in w.iter().enumerate() {
+            ws[k * m + j] = wk;
+        }
+    }
+}
+
+/// [`line_weights`] compiled with AVX (the loop vectorises; no FMA, so the same bits).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+fn line_weights_avx(ws: &mut [f64], s: f64, t: f64, ac0: i64, m: usize) {
+    line_weights(ws, s, t, ac0, m)
 }
 
 /// The second pass of one line: for each point, [`dot6`] of its six line values with its
@@ -420,11 +442,20 @@ pub(crate) fn eval_mapped(
     MappedPlan::new(grid.n, grid.e, a, mc, mr, inside).eval(grid, sink)
 }
 
+/// Largest first-pass weight table (bytes) a [`MappedPlan`] stores; larger ones (the sheared
+/// g2 types of 128-pixel stamps: 6 MB) are recomputed on every evaluation, which measured
+/// faster there (thread CPU, alternating runs) and slower for 64-pixel stamps (1.5 MB).
+/// Both give the same bits.
+const STORED_WEIGHTS_MAX: usize = 3 << 20;
+
 /// One output line of a [`MappedPlan`].
 #[derive(Clone, Debug)]
 struct PlanLine {
     /// Outer output index.
     mo: i64,
+    /// The line `y = s·x + t` in the grid and its first grid column `c0` (index space).
+    t: f64,
+    c0: i64,
     /// Number of grid columns `c0..=c1` the first pass fills.
     ncols: usize,
     /// Range of this line's runs in `MappedPlan::runs`.
@@ -441,8 +472,9 @@ struct PlanRun {
     /// Line offsets `c..e` of the run.
     c: usize,
     e: usize,
-    /// First weight in `MappedPlan::w1`; `wstep` 0 (one weight set for the run) or 1 (one
-    /// set per column, stored tap-major).
+    /// `wstep` 0: one weight set for the run, at `MappedPlan::w1[w..w + 6]`; 1: one set per
+    /// column, stored tap-major at `w1[w..w + 6·(e − c)]`; 2: one set per column, computed when
+    /// the plan is evaluated (plans whose stored weights would exceed [`STORED_WEIGHTS_MAX`]).
     w: usize,
     wstep: usize,
 }
@@ -470,9 +502,11 @@ pub(crate) struct MappedPlan {
     max_cols: usize,
     lines: Vec<PlanLine>,
     runs: Vec<PlanRun>,
-    /// First-pass weights: six per run (`wstep` 0) or, tap-major, six arrays of the run's
-    /// length (`wstep` 1).
+    /// First-pass weights: six per `wstep` 0 run, six arrays of the run's length per
+    /// `wstep` 1 run.
     w1: Vec<f64>,
+    /// Slope `s` of the first-pass lines `y = s·x + t`.
+    s: f64,
     /// Second-pass weights: one set per inner index when they do not depend on the line
     /// (e.g. the g1 shears), else one per point.
     w2: Vec<[f64; 6]>,
@@ -512,6 +546,7 @@ impl MappedPlan {
             lines: Vec::new(),
             runs: Vec::new(),
             w1: Vec::new(),
+            s,
             w2: Vec::new(),
             pts: Vec::new(),
         };
@@ -614,12 +649,30 @@ impl MappedPlan {
             plan.max_cols = plan.max_cols.max(ncols);
             plan.lines.push(PlanLine {
                 mo,
+                t,
+                c0,
                 ncols,
                 runs: (r0, plan.runs.len()),
                 pts: (p0, plan.pts.len()),
             });
         }
+        if plan.w1.len() * 8 > STORED_WEIGHTS_MAX {
+            // Streaming this many weights per evaluation costs more than recomputing them.
+            plan.recompute_weights();
+        }
         plan
+    }
+
+    /// Drops the stored per-column first-pass weights (`wstep` 1 runs become 2).
+    fn recompute_weights(&mut self) {
+        if self.s == 0.0 {
+            return;
+        }
+        self.w1 = Vec::new();
+        for r in &mut self.runs {
+            r.wstep = 2;
+            r.w = 0;
+        }
     }
 
     /// The planned output points `(m_col, m_row)`, in evaluation order.
@@ -655,6 +708,7 @@ impl MappedPlan {
         let len = self.len;
         let data = as_f64(&grid.data[..]);
         let mut line: Vec<C64> = vec![C64::default(); self.max_cols];
+        let mut wbuf: Vec<f64> = vec![0.0; 6 * self.max_cols];
         let mut k = 0usize;
         for ln in &self.lines {
             let line = &mut line[..ln.ncols];
@@ -677,7 +731,23 @@ impl MappedPlan {
                         }
                     }
                 } else {
-                    let ws = &self.w1[run.w..run.w + 6 * m];
+                    let ws: &[f64] = if run.wstep == 1 {
+                        &self.w1[run.w..run.w + 6 * m]
+                    } else {
+                        // the weights of quintic_weights(s·ac + t), tap-major
+                        let ws = &mut wbuf[..6 * m];
+                        let ac0 = ln.c0 + run.c as i64;
+                        #[cfg(target_arch = "x86_64")]
+                        if simd && std::arch::is_x86_feature_detected!("avx") {
+                            // SAFETY: the CPU supports AVX (checked just above).
+                            unsafe { line_weights_avx(ws, self.s, ln.t, ac0, m) };
+                        } else {
+                            line_weights(ws, self.s, ln.t, ac0, m);
+                        }
+                        #[cfg(not(target_arch = "x86_64"))]
+                        line_weights(ws, self.s, ln.t, ac0, m);
+                        ws
+                    };
                     #[cfg(target_arch = "x86_64")]
                     if simd && std::arch::is_x86_feature_detected!("avx") {
                         // SAFETY: the CPU supports AVX (checked just above).
@@ -847,6 +917,11 @@ mod tests {
         let plan = MappedPlan::new(n, 6, a, (-8, 8), (-8, 8), inside);
         let pts: Vec<(i64, i64)> = plan.points().collect();
         assert!(pts.len() > 100);
+        // the same plan with its first-pass weights recomputed at each evaluation (what plans
+        // above STORED_WEIGHTS_MAX do)
+        let mut recomputed = plan.clone();
+        recomputed.recompute_weights();
+        assert!(recomputed.runs.iter().all(|r| r.wstep == 2) && recomputed.w1.is_empty());
         for seed in [1, 2] {
             let g = mk(seed);
             let mut direct = Vec::new();
@@ -855,10 +930,15 @@ mod tests {
             });
             // the direct path uses the SIMD kernels where the CPU has them; the portable loops
             // must give the same bits
-            for simd in [false, true] {
+            for (simd, p) in [
+                (false, &plan),
+                (true, &plan),
+                (false, &recomputed),
+                (true, &recomputed),
+            ] {
                 let mut planned = Vec::new();
                 let push = |k: usize, v: C64| planned.push((pts[k].0, pts[k].1, v));
-                plan.eval_indexed_with(&g, simd, push);
+                p.eval_indexed_with(&g, simd, push);
                 assert_eq!(direct.len(), planned.len());
                 for (d, p) in direct.iter().zip(&planned) {
                     assert_eq!((d.0, d.1), (p.0, p.1));

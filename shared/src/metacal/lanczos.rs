@@ -213,16 +213,20 @@ pub fn quintic_weights(x: f64) -> (i64, [f64; 6]) {
     let t = x as i64;
     let fl = if (t as f64) > x { t - 1 } else { t };
     let f = x - fl as f64;
-    let i0 = fl - 2;
-    let w = [
+    (fl - 2, quintic_weights_frac(f))
+}
+
+/// The six Quintic weights of [`quintic_weights`] for the fractional part `f = x − floor(x)`.
+#[inline(always)]
+pub fn quintic_weights_frac(f: f64) -> [f64; 6] {
+    [
         q_p3(f + 2.0),
         q_p2(f + 1.0),
         q_p1(f),
         q_p1(1.0 - f),
         q_p2(2.0 - f),
         q_p3(3.0 - f),
-    ];
-    (i0, w)
+    ]
 }
 
 #[cfg(test)]
