@@ -3,8 +3,8 @@
 //! Every random number in shearfarm comes from [`SfRng`], a ChaCha8 stream keyed by a tuple
 //! `(campaign seed, purpose, a, b, ...)`. The key is hashed with SplitMix64 into the ChaCha
 //! seed and the 64-bit stream id, so any object's draws can be regenerated on their own and
-//! retried jobs reproduce their rows bit for bit. Normal deviates use the Marsaglia polar method
-//! implemented here (not `rand_distr`), so the streams do not change with dependency upgrades;
+//! retried jobs reproduce their rows bit for bit. Normal deviates use a ziggurat implemented
+//! here (not `rand_distr`), so the streams do not change with dependency upgrades;
 //! `golden_values` pins the first draws.
 
 use rand_chacha::ChaCha8Rng;
@@ -42,7 +42,6 @@ fn splitmix64(mut z: u64) -> u64 {
 #[derive(Clone, Debug)]
 pub struct SfRng {
     inner: ChaCha8Rng,
-    spare_normal: Option<f64>,
 }
 
 impl SfRng {
@@ -61,10 +60,7 @@ impl SfRng {
         }
         let mut inner = ChaCha8Rng::from_seed(seed_bytes);
         inner.set_stream(stream);
-        Self {
-            inner,
-            spare_normal: None,
-        }
+        Self { inner }
     }
 
     /// A stream from a single seed (tests and examples).
@@ -97,19 +93,42 @@ impl SfRng {
         ((self.inner.next_u64() as u128 * n as u128) >> 64) as u64
     }
 
-    /// Standard normal deviate (Marsaglia polar method).
+    /// Standard normal deviate: the ziggurat method (Marsaglia & Tsang 2000) in Doornik's
+    /// 2005 formulation with 128 layers. One 64-bit draw gives the layer (its low 7 bits) and
+    /// the signed abscissa (its top 53 bits), which are disjoint; 98.8 % of deviates need
+    /// nothing else (no logarithm), the rest are the wedge test or the tail beyond
+    /// `ZIG_R` (Marsaglia's exponential method).
+    #[inline]
     pub fn normal(&mut self) -> f64 {
-        if let Some(s) = self.spare_normal.take() {
-            return s;
-        }
+        let z = ziggurat();
         loop {
-            let x = 2.0 * self.uniform() - 1.0;
-            let y = 2.0 * self.uniform() - 1.0;
-            let s = x * x + y * y;
-            if s > 0.0 && s < 1.0 {
-                let f = (-2.0 * s.ln() / s).sqrt();
-                self.spare_normal = Some(y * f);
-                return x * f;
+            let b = self.inner.next_u64();
+            let i = (b & 0x7f) as usize;
+            let u = 2.0 * ((b >> 11) as f64 * (1.0 / (1u64 << 53) as f64)) - 1.0;
+            if u.abs() < z.ratio[i] {
+                return u * z.x[i];
+            }
+            if i == 0 {
+                return self.normal_tail(u < 0.0);
+            }
+            let x = u * z.x[i];
+            let f0 = (-0.5 * (z.x[i] * z.x[i] - x * x)).exp();
+            let f1 = (-0.5 * (z.x[i + 1] * z.x[i + 1] - x * x)).exp();
+            if f1 + self.uniform() * (f0 - f1) < 1.0 {
+                return x;
+            }
+        }
+    }
+
+    /// A deviate from the normal tail beyond `ZIG_R`, with the given sign.
+    #[cold]
+    fn normal_tail(&mut self, negative: bool) -> f64 {
+        loop {
+            // 1 − U ∈ (0, 1]: finite logarithms
+            let x = (1.0 - self.uniform()).ln() / ZIG_R;
+            let y = (1.0 - self.uniform()).ln();
+            if -2.0 * y >= x * x {
+                return if negative { x - ZIG_R } else { ZIG_R - x };
             }
         }
     }
@@ -141,6 +160,35 @@ impl SfRng {
             k += 1.0;
         }
     }
+}
+
+/// Start of the ziggurat's tail (Doornik 2005, 128 layers).
+const ZIG_R: f64 = 3.442_619_855_899;
+/// Area of each ziggurat layer.
+const ZIG_V: f64 = 9.912_563_035_262_17e-3;
+
+/// The ziggurat's layer edges `x[0..=128]` (`x[0] = V/f(R)` for the base layer with its tail,
+/// `x[1] = R`, `x[128] = 0`) and `ratio[i] = x[i+1]/x[i]`, for `f(x) = e^{−x²/2}`.
+struct Ziggurat {
+    x: [f64; 129],
+    ratio: [f64; 128],
+}
+
+fn ziggurat() -> &'static Ziggurat {
+    static Z: std::sync::OnceLock<Ziggurat> = std::sync::OnceLock::new();
+    Z.get_or_init(|| {
+        let mut x = [0.0; 129];
+        let mut f = (-0.5 * ZIG_R * ZIG_R).exp();
+        x[0] = ZIG_V / f;
+        x[1] = ZIG_R;
+        for i in 2..128 {
+            x[i] = (-2.0 * (ZIG_V / x[i - 1] + f).ln()).sqrt();
+            f = (-0.5 * x[i] * x[i]).exp();
+        }
+        x[128] = 0.0;
+        let ratio = std::array::from_fn(|i| x[i + 1] / x[i]);
+        Ziggurat { x, ratio }
+    })
 }
 
 #[cfg(test)]
@@ -177,6 +225,43 @@ mod tests {
         // 5 sigma bounds: sd(mean) = 1/sqrt(n) = 0.0022, sd(var) = sqrt(2/n) = 0.0032
         assert!(mean.abs() < 0.011, "mean {mean}");
         assert!((var - 1.0).abs() < 0.016, "var {var}");
+    }
+
+    /// The normal deviates against the exact distribution: Kolmogorov–Smirnov distance of
+    /// 400 000 draws from Φ (the 0.1 % critical value is 1.95/√n), the fractions beyond 2, 3
+    /// and 3.442 (the ziggurat's tail start, where its base layer hands over to the tail
+    /// method) and 4 within 5σ of their binomial errors, and the kurtosis within 5σ of 3.
+    #[test]
+    fn normal_distribution_matches_phi() {
+        let n = 400_000;
+        let mut r = SfRng::for_key(11, Purpose::Other, &[5]);
+        let mut x: Vec<f64> = (0..n).map(|_| r.normal()).collect();
+        assert!(x.iter().all(|v| v.is_finite()));
+        let nf = n as f64;
+        let m4 = x.iter().map(|v| v.powi(4)).sum::<f64>() / nf;
+        // var(x⁴) = E x⁸ − 9 = 105 − 9 = 96
+        assert!((m4 - 3.0).abs() < 5.0 * (96.0 / nf).sqrt(), "E x⁴ = {m4}");
+        for (t, p) in [
+            (2.0, 0.045_500_263_896_358_41),
+            (3.0, 0.002_699_796_063_260_19),
+            (ZIG_R, 5.761_085_123_916_405e-4),
+            (4.0, 6.334_248_366_623_996e-5),
+        ] {
+            let k = x.iter().filter(|v| v.abs() > t).count() as f64;
+            let sd = (nf * p * (1.0 - p)).sqrt();
+            assert!((k - nf * p).abs() < 5.0 * sd, "|x| > {t}: {k} vs {}", nf * p);
+        }
+        x.sort_by(f64::total_cmp);
+        let phi = |z: f64| 0.5 * crate::sim::stamp::erfc(-z / std::f64::consts::SQRT_2);
+        let d = x
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| {
+                let c = phi(v);
+                (c - i as f64 / nf).abs().max(((i + 1) as f64 / nf - c).abs())
+            })
+            .fold(0.0, f64::max);
+        assert!(d < 1.95 / nf.sqrt(), "KS distance {d}");
     }
 
     #[test]
