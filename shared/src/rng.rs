@@ -249,7 +249,11 @@ mod tests {
         ] {
             let k = x.iter().filter(|v| v.abs() > t).count() as f64;
             let sd = (nf * p * (1.0 - p)).sqrt();
-            assert!((k - nf * p).abs() < 5.0 * sd, "|x| > {t}: {k} vs {}", nf * p);
+            assert!(
+                (k - nf * p).abs() < 5.0 * sd,
+                "|x| > {t}: {k} vs {}",
+                nf * p
+            );
         }
         x.sort_by(f64::total_cmp);
         let phi = |z: f64| 0.5 * crate::sim::stamp::erfc(-z / std::f64::consts::SQRT_2);
@@ -258,7 +262,9 @@ mod tests {
             .enumerate()
             .map(|(i, &v)| {
                 let c = phi(v);
-                (c - i as f64 / nf).abs().max(((i + 1) as f64 / nf - c).abs())
+                (c - i as f64 / nf)
+                    .abs()
+                    .max(((i + 1) as f64 / nf - c).abs())
             })
             .fold(0.0, f64::max);
         assert!(d < 1.95 / nf.sqrt(), "KS distance {d}");

@@ -4,7 +4,12 @@
 //!
 //! Why this is allowed: the minimum LM converges to is where the gradient vanishes, and the
 //! gradient and χ² here are the exact pixel sums of the truncated fast model (the same model as
-//! [`super::model`]'s full evaluation); so are `Σ d m w` and `Σ m² w` (the S/N). `JᵀJ` steers
+//! [`super::model`]'s full evaluation); so are `Σ d m w` and `Σ m² w` (the S/N). The pass does
+//! not read the pixel positions: along each row it advances the quadratic form `½yᵀΣ⁻¹y` and
+//! `Σ⁻¹y` by constant increments (the Jacobian is affine), which changes them by rounding only
+//! (~1e-14 relative over a 64-pixel row) and leaves about 38 vector operations per four pixels
+//! instead of 47: 2.21 against 2.95 ns per pixel for the previous kernel (64×64 stamp, both
+//! kernels alternating in one process, best of 8). `JᵀJ` steers
 //! the steps and gives the reported covariance `s²(JᵀJ)⁻¹`; where the closed form is used it
 //! agrees with the pixel sum to ~2e-9 relative (test below), far below what a covariance
 //! estimate means. One pass costs about 1/15 of the full pixel sum (`cargo bench -p shearfarm
@@ -134,15 +139,70 @@ pub(crate) fn grad_sums(
     w: f64,
 ) -> GradSums {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2 (checked just above).
-        return unsafe { grad_avx2(pix, b, c, fe, flux, w) };
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { grad_avx2(pix, b, c, fe, flux, w) };
+        }
     }
     grad_generic(pix, b, c, fe, flux, w)
 }
 
+/// The per-row start of the incremental quadratic form, lane `l` at column `c0 + l`:
+/// `y = (dv, du)` from the row's first pixel plus `l` column steps, `a = Σ⁻¹y`, `h = ½ yᵀa`;
+/// and the per-step (`L` columns) increments `Δa = Σ⁻¹Δy`, `D = Δyᵀa + c₂`, `2c₂` with
+/// `c₂ = ½ ΔyᵀΣ⁻¹Δy`, so that `h ← h + D; D ← D + 2c₂; a ← a + Δa` advance a lane by `L`
+/// columns exactly in exact arithmetic (`h(y + Δy) − h(y) = Δyᵀa + c₂`).
+#[derive(Clone, Copy)]
+struct RowStart {
+    av: [f64; L],
+    au: [f64; L],
+    h: [f64; L],
+    dd: [f64; L],
+}
+
+/// Step constants of [`RowStart`]: `(Δa_v, Δa_u, 2c₂, Δdv, Δdu)`.
+#[inline(always)]
+fn step_consts(c: &Comp, step: (f64, f64)) -> (f64, f64, f64, f64, f64) {
+    let (sv, su) = (L as f64 * step.0, L as f64 * step.1);
+    let dav = c.ivv * sv + c.ivu * su;
+    let dau = c.ivu * sv + c.iuu * su;
+    let c2 = 0.5 * (sv * dav + su * dau);
+    (dav, dau, c2 + c2, sv, su)
+}
+
+#[inline(always)]
+fn row_start(
+    c: &Comp,
+    v0: f64,
+    u0: f64,
+    step: (f64, f64),
+    k: (f64, f64, f64, f64, f64),
+) -> RowStart {
+    let (dv0, du0) = (v0 - c.cv, u0 - c.cu);
+    let c2 = 0.5 * k.2;
+    let mut r = RowStart {
+        av: [0.0; L],
+        au: [0.0; L],
+        h: [0.0; L],
+        dd: [0.0; L],
+    };
+    for l in 0..L {
+        let dv = dv0 + l as f64 * step.0;
+        let du = du0 + l as f64 * step.1;
+        let av = c.ivv * dv + c.ivu * du;
+        let au = c.ivu * dv + c.iuu * du;
+        r.av[l] = av;
+        r.au[l] = au;
+        r.h[l] = 0.5 * (dv * av + du * au);
+        r.dd[l] = (k.3 * av + k.4 * au) + c2;
+    }
+    r
+}
+
 /// [`grad_generic`] in AVX2 intrinsics: the same lane layout (lane = column offset mod `L`
-/// within each row, the row's tail in lanes `0..rem`) and the same operations in the same order
+/// within each row, the row's tail in lanes `0..rem`, each lane advanced as [`RowStart`]
+/// describes) and the same operations in the same order
 /// (no FMA; the table exp as [`FastExp::exp_neg_in_range`], indices by truncation), so the
 /// sums are bit-identical (test `avx2_sums_equal_portable_sums`).
 #[cfg(target_arch = "x86_64")]
@@ -151,26 +211,36 @@ fn grad_avx2(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f64) 
     use std::arch::x86_64::*;
     let tab = fe.table();
     let s = _mm256_set1_pd;
-    let (cv, cu, ivv, ivu, iuu) = (s(c.cv), s(c.cu), s(c.ivv), s(c.ivu), s(c.iuu));
-    let (norm, fl, wv, chimax) = (s(c.norm), s(flux), s(w), s(CHI2_MAX));
-    let (half, eight, eighth, zero) = (s(0.5), s(8.0), s(1.0 / 8.0), _mm256_setzero_pd());
+    let ld = |a: &[f64; L]| {
+        // SAFETY: a has L = 4 entries.
+        unsafe { _mm256_loadu_pd(a.as_ptr()) }
+    };
+    let k = step_consts(c, pix.col_step);
+    let (dav, dau, c2x2) = (s(k.0), s(k.1), s(k.2));
+    let (fnorm, hmax) = (s(flux * c.norm), s(0.5 * CHI2_MAX));
+    let (eight, eighth, zero) = (s(8.0), s(1.0 / 8.0), _mm256_setzero_pd());
     let (one, c2, c6, c24, c120) = (s(1.0), s(0.5), s(1.0 / 6.0), s(1.0 / 24.0), s(1.0 / 120.0));
     let mut acc = [zero; 7];
-    let mut step = |v: __m256d, u: __m256d, d: __m256d, valid: __m256d| {
-        let dv = _mm256_sub_pd(v, cv);
-        let du = _mm256_sub_pd(u, cu);
-        let av = _mm256_add_pd(_mm256_mul_pd(ivv, dv), _mm256_mul_pd(ivu, du));
-        let au = _mm256_add_pd(_mm256_mul_pd(ivu, dv), _mm256_mul_pd(iuu, du));
-        let chi2 = _mm256_add_pd(_mm256_mul_pd(dv, av), _mm256_mul_pd(du, au));
-        let keep = _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(chi2, chimax), valid);
-        let x = _mm256_and_pd(_mm256_mul_pd(half, chi2), keep);
+    let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+    let n = b.c1 - b.c0;
+    let full = n / L * L;
+    let rem = n - full;
+    let tail_valid = {
+        let lane = |l: usize| if l < rem { -1i64 } else { 0 };
+        _mm256_castsi256_pd(_mm256_set_epi64x(lane(3), lane(2), lane(1), lane(0)))
+    };
+    // one step of four pixels: data `dv`, lanes `valid`, state (a_v, a_u, h, D) advanced
+    let step = |acc: &mut [__m256d; 7], st: &mut [__m256d; 4], dv: __m256d, valid: __m256d| {
+        let [av, au, h, dd] = *st;
+        let keep = _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(h, hmax), valid);
+        let x = _mm256_and_pd(h, keep);
         // exp(−x) = tab[k]·p(f), k = trunc(8x), f = (8x − k)/8
         let t = _mm256_mul_pd(x, eight);
-        let k = _mm256_cvttpd_epi32(t);
-        let f = _mm256_mul_pd(_mm256_sub_pd(t, _mm256_cvtepi32_pd(k)), eighth);
-        let k = _mm_and_si128(k, _mm_set1_epi32(255));
-        // SAFETY (inside the unsafe block below): k ∈ 0..256 indexes the 256-entry table.
-        let tk = unsafe { _mm256_i32gather_pd::<8>(tab.as_ptr(), k) };
+        let ki = _mm256_cvttpd_epi32(t);
+        let f = _mm256_mul_pd(_mm256_sub_pd(t, _mm256_cvtepi32_pd(ki)), eighth);
+        let ki = _mm_and_si128(ki, _mm_set1_epi32(255));
+        // SAFETY: ki ∈ 0..256 indexes the 256-entry table.
+        let tk = unsafe { _mm256_i32gather_pd::<8>(tab.as_ptr(), ki) };
         let p = _mm256_sub_pd(
             one,
             _mm256_mul_pd(
@@ -193,14 +263,11 @@ fn grad_avx2(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f64) 
                 ),
             ),
         );
-        let e = _mm256_and_pd(_mm256_mul_pd(norm, _mm256_mul_pd(tk, p)), keep);
-        let m = _mm256_mul_pd(fl, e);
-        let diff = _mm256_sub_pd(m, d);
-        acc[0] = _mm256_add_pd(
-            acc[0],
-            _mm256_mul_pd(_mm256_mul_pd(wv, m), _mm256_sub_pd(diff, d)),
-        );
-        let rho = _mm256_mul_pd(_mm256_mul_pd(wv, diff), e);
+        let e = _mm256_and_pd(_mm256_mul_pd(tk, p), keep);
+        let m = _mm256_mul_pd(fnorm, e);
+        let diff = _mm256_sub_pd(m, dv);
+        acc[0] = _mm256_add_pd(acc[0], _mm256_mul_pd(m, _mm256_sub_pd(diff, dv)));
+        let rho = _mm256_mul_pd(diff, e);
         let ra = _mm256_mul_pd(rho, av);
         let rau = _mm256_mul_pd(rho, au);
         acc[1] = _mm256_add_pd(acc[1], rho);
@@ -209,42 +276,27 @@ fn grad_avx2(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f64) 
         acc[4] = _mm256_add_pd(acc[4], _mm256_mul_pd(ra, av));
         acc[5] = _mm256_add_pd(acc[5], _mm256_mul_pd(ra, au));
         acc[6] = _mm256_add_pd(acc[6], _mm256_mul_pd(rau, au));
+        *st = [
+            _mm256_add_pd(av, dav),
+            _mm256_add_pd(au, dau),
+            _mm256_add_pd(h, dd),
+            _mm256_add_pd(dd, c2x2),
+        ];
     };
-    let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
     for r in b.r0..b.r1 {
-        let st = pix.row_start[r];
-        let (i0, i1) = (st + b.c0, st + b.c1);
-        let (v, u, d) = (&pix.v[i0..i1], &pix.u[i0..i1], &pix.d[i0..i1]);
-        let n = v.len();
-        let full = n / L * L;
+        let i0 = pix.row_start[r] + b.c0;
+        let rs = row_start(c, pix.v[i0], pix.u[i0], pix.col_step, k);
+        let mut st = [ld(&rs.av), ld(&rs.au), ld(&rs.h), ld(&rs.dd)];
+        let d = &pix.d[i0..i0 + n];
         for j in (0..full).step_by(L) {
-            // SAFETY: j + 4 ≤ full ≤ n = len of v, u, d; unaligned loads.
-            let (vv, uu, dd) = unsafe {
-                (
-                    _mm256_loadu_pd(v.as_ptr().add(j)),
-                    _mm256_loadu_pd(u.as_ptr().add(j)),
-                    _mm256_loadu_pd(d.as_ptr().add(j)),
-                )
-            };
-            step(vv, uu, dd, all);
+            // SAFETY: j + 4 ≤ full ≤ n = d.len(); unaligned load.
+            let dv = unsafe { _mm256_loadu_pd(d.as_ptr().add(j)) };
+            step(&mut acc, &mut st, dv, all);
         }
-        let rem = n - full;
         if rem > 0 {
-            let mut t = [[0.0; L]; 3];
-            t[0][..rem].copy_from_slice(&v[full..]);
-            t[1][..rem].copy_from_slice(&u[full..]);
-            t[2][..rem].copy_from_slice(&d[full..]);
-            let lane = |l: usize| if l < rem { -1i64 } else { 0 };
-            let valid = _mm256_castsi256_pd(_mm256_set_epi64x(lane(3), lane(2), lane(1), lane(0)));
-            // SAFETY: t rows have L = 4 entries.
-            let (vv, uu, dd) = unsafe {
-                (
-                    _mm256_loadu_pd(t[0].as_ptr()),
-                    _mm256_loadu_pd(t[1].as_ptr()),
-                    _mm256_loadu_pd(t[2].as_ptr()),
-                )
-            };
-            step(vv, uu, dd, valid);
+            let mut t = [0.0; L];
+            t[..rem].copy_from_slice(&d[full..]);
+            step(&mut acc, &mut st, ld(&t), tail_valid);
         }
     }
     let lanes: [[f64; L]; 7] = std::array::from_fn(|k| {
@@ -253,82 +305,88 @@ fn grad_avx2(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f64) 
         unsafe { _mm256_storeu_pd(o.as_mut_ptr(), acc[k]) };
         o
     });
+    finish_sums(&lanes, w, c.norm)
+}
+
+/// `dchi2 = w·Σ acc₀` and `s_k = (w·norm)·Σ acc_{k+1}` (the kernels leave the uniform weight
+/// and the unit-flux normalisation out of the per-pixel products).
+#[inline(always)]
+fn finish_sums(acc: &[[f64; L]; 7], w: f64, norm: f64) -> GradSums {
     let sum = |a: &[f64; L]| (a[0] + a[1]) + (a[2] + a[3]);
+    let wn = w * norm;
     GradSums {
-        dchi2: sum(&lanes[0]),
-        s: std::array::from_fn(|k| sum(&lanes[k + 1])),
+        dchi2: w * sum(&acc[0]),
+        s: std::array::from_fn(|k| wn * sum(&acc[k + 1])),
     }
 }
 
-/// `L` pixels at once (lane-wise arithmetic the compiler vectorises; no FMA, so every
-/// instruction set gives the same bits). Lanes past `n` are masked out.
+/// One step of `L` lanes (lane-wise arithmetic the compiler vectorises; no FMA, so every
+/// instruction set gives the same bits). Lanes `≥ n` are masked out.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn lanes(
     acc: &mut [[f64; L]; 7],
-    v: &[f64; L],
-    u: &[f64; L],
+    st: &mut RowStart,
     d: &[f64; L],
     n: usize,
-    c: &Comp,
+    k: (f64, f64, f64, f64, f64),
     fe: &FastExp,
-    flux: f64,
-    w: f64,
+    fnorm: f64,
 ) {
     for l in 0..L {
-        let (dv, du) = (v[l] - c.cv, u[l] - c.cu);
-        let av = c.ivv * dv + c.ivu * du;
-        let au = c.ivu * dv + c.iuu * du;
-        let chi2 = dv * av + du * au;
-        let keep = chi2 < CHI2_MAX && l < n;
-        let e = c.norm * fe.exp_neg_in_range(if keep { 0.5 * chi2 } else { 0.0 });
+        let (av, au, h) = (st.av[l], st.au[l], st.h[l]);
+        let keep = h < 0.5 * CHI2_MAX && l < n;
+        let e = fe.exp_neg_in_range(if keep { h } else { 0.0 });
         let e = if keep { e } else { 0.0 };
-        let m = flux * e;
+        let m = fnorm * e;
         let diff = m - d[l];
-        acc[0][l] += w * m * (diff - d[l]);
-        let rho = w * diff * e;
+        acc[0][l] += m * (diff - d[l]);
+        let rho = diff * e;
         let ra = rho * av;
+        let rau = rho * au;
         acc[1][l] += rho;
         acc[2][l] += ra;
-        acc[3][l] += rho * au;
+        acc[3][l] += rau;
         acc[4][l] += ra * av;
         acc[5][l] += ra * au;
-        acc[6][l] += rho * au * au;
+        acc[6][l] += rau * au;
+        st.h[l] = h + st.dd[l];
+        st.dd[l] += k.2;
+        st.av[l] = av + k.0;
+        st.au[l] = au + k.1;
     }
 }
 
 #[inline(always)]
 fn grad_generic(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f64) -> GradSums {
     let mut acc = [[0.0f64; L]; 7];
+    let k = step_consts(c, pix.col_step);
+    let fnorm = flux * c.norm;
+    let n = b.c1 - b.c0;
     for r in b.r0..b.r1 {
-        let s = pix.row_start[r];
-        let (i0, i1) = (s + b.c0, s + b.c1);
-        let (v, u, d) = (&pix.v[i0..i1], &pix.u[i0..i1], &pix.d[i0..i1]);
-        let mut vc = v.chunks_exact(L);
-        let mut uc = u.chunks_exact(L);
+        let i0 = pix.row_start[r] + b.c0;
+        let mut st = row_start(c, pix.v[i0], pix.u[i0], pix.col_step, k);
+        let d = &pix.d[i0..i0 + n];
         let mut dc = d.chunks_exact(L);
-        for ((v, u), d) in (&mut vc).zip(&mut uc).zip(&mut dc) {
-            let (v, u, d) = (
-                v.try_into().expect("L"),
-                u.try_into().expect("L"),
+        for d in &mut dc {
+            lanes(
+                &mut acc,
+                &mut st,
                 d.try_into().expect("L"),
+                L,
+                k,
+                &fe,
+                fnorm,
             );
-            lanes(&mut acc, v, u, d, L, c, &fe, flux, w);
         }
-        let rem = vc.remainder().len();
+        let rem = dc.remainder().len();
         if rem > 0 {
-            let mut t = [[0.0; L]; 3];
-            t[0][..rem].copy_from_slice(vc.remainder());
-            t[1][..rem].copy_from_slice(uc.remainder());
-            t[2][..rem].copy_from_slice(dc.remainder());
-            lanes(&mut acc, &t[0], &t[1], &t[2], rem, c, &fe, flux, w);
+            let mut t = [0.0; L];
+            t[..rem].copy_from_slice(dc.remainder());
+            lanes(&mut acc, &mut st, &t, rem, k, &fe, fnorm);
         }
     }
-    let sum = |a: &[f64; L]| (a[0] + a[1]) + (a[2] + a[3]);
-    GradSums {
-        dchi2: sum(&acc[0]),
-        s: std::array::from_fn(|k| sum(&acc[k + 1])),
-    }
+    finish_sums(&acc, w, c.norm)
 }
 
 #[cfg(test)]

@@ -29,6 +29,8 @@ pub(crate) struct Pixels {
     /// `sqrt(w)` when every pixel of the stamp is kept with the same weight (the closed-form
     /// normal matrix of `fastgrad` needs it), else `None`.
     pub uniform_ierr: Option<f64>,
+    /// `(dv/dcol, du/dcol)`: the sky step of one column (the cheap pass advances along rows).
+    pub col_step: (f64, f64),
     /// Inverse Jacobian `[[drow/dv, drow/du], [dcol/dv, dcol/du]]` and the reference pixel.
     jinv: [[f64; 2]; 2],
     row0: f64,
@@ -139,6 +141,7 @@ impl Pixels {
             nrow: nr,
             ncol: nc,
             jinv,
+            col_step: (jac.dvdcol, jac.dudcol),
             row0: jac.row0,
             col0: jac.col0,
             ..Default::default()
