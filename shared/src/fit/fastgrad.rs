@@ -128,6 +128,125 @@ pub(crate) fn closed_form_normal(
     a
 }
 
+/// The exact pixel-sum `JᵀJ` block of one epoch (columns `[v, u, g1, g2, T, F]`, as
+/// [`closed_form_normal`]) for the same one-Gaussian, uniform-weight epochs, at any distance
+/// from the stamp edges: every Jacobian column is the unit model `E` times a polynomial of
+/// degree ≤ 2 in `a = Σ⁻¹y` (`∂_μ m = F E a`, `∂_θk m = F E (aᵀΣ_k a − t_k)/2`, `∂_F m = E`),
+/// so `JᵀJ` is a linear combination of the fifteen moments `M_ij = Σ E² a_vⁱ a_uʲ`
+/// (`i + j ≤ 4`), which one pass sums (the quadratic form advanced along rows as in
+/// [`grad_sums`]). About four times cheaper than the full sum of 21 products per pixel;
+/// test `exact_normal_matches_full_sum`.
+pub(crate) fn exact_normal(
+    pix: &Pixels,
+    b: PixBox,
+    c: &Comp,
+    dc: &[[f64; 3]; 3],
+    fe: FastExp,
+    w: f64,
+    flux: f64,
+) -> [[f64; 6]; 6] {
+    // M[idx(i, j)], lane-wise sums
+    let mut mm = [[0.0f64; L]; 15];
+    let k = step_consts(c, pix.col_step);
+    let n = b.c1 - b.c0;
+    for r in b.r0..b.r1 {
+        let i0 = pix.row_start[r] + b.c0;
+        let mut st = row_start(c, pix.v[i0], pix.u[i0], pix.col_step, k);
+        let mut j = 0;
+        while j < n {
+            for l in 0..L {
+                let (av, au, h) = (st.av[l], st.au[l], st.h[l]);
+                let keep = h < 0.5 * CHI2_MAX && j + l < n;
+                let e = fe.exp_neg_in_range(if keep { h } else { 0.0 });
+                let e = if keep { e } else { 0.0 };
+                let e2 = e * e;
+                let (p1, q1) = (e2 * av, e2 * au);
+                let (p2, p11, q2) = (p1 * av, p1 * au, q1 * au);
+                let (p3, p21, p12, q3) = (p2 * av, p2 * au, p11 * au, q2 * au);
+                let terms = [
+                    e2,
+                    p1,
+                    q1,
+                    p2,
+                    p11,
+                    q2,
+                    p3,
+                    p21,
+                    p12,
+                    q3,
+                    p3 * av,
+                    p3 * au,
+                    p21 * au,
+                    p12 * au,
+                    q3 * au,
+                ];
+                for (acc, t) in mm.iter_mut().zip(terms) {
+                    acc[l] += t;
+                }
+                st.h[l] = h + st.dd[l];
+                st.dd[l] += k.2;
+                st.av[l] = av + k.0;
+                st.au[l] = au + k.1;
+            }
+            j += L;
+        }
+    }
+    let m: [f64; 15] = std::array::from_fn(|i| (mm[i][0] + mm[i][1]) + (mm[i][2] + mm[i][3]));
+    // order: 00, 10, 01, 20, 11, 02, 30, 21, 12, 03, 40, 31, 22, 13, 04
+    let [
+        m00,
+        m10,
+        m01,
+        m20,
+        m11,
+        m02,
+        m30,
+        m21,
+        m12,
+        m03,
+        m40,
+        m31,
+        m22,
+        m13,
+        m04,
+    ] = m;
+    let kk = w * c.norm * c.norm;
+    let kf = kk * flux;
+    let kff = kf * flux;
+    let mut a = [[0.0; 6]; 6];
+    a[0][0] = kff * m20;
+    a[0][1] = kff * m11;
+    a[1][1] = kff * m02;
+    let t = &c.tr;
+    // S_k = Σ E² aᵀΣ_k a
+    let sk: [f64; 3] =
+        std::array::from_fn(|q| dc[q][0] * m20 + 2.0 * dc[q][1] * m11 + dc[q][2] * m02);
+    for q in 0..3 {
+        let [d0, d1, d2] = dc[q];
+        a[0][2 + q] = 0.5 * kff * (d0 * m30 + 2.0 * d1 * m21 + d2 * m12 - t[q] * m10);
+        a[1][2 + q] = 0.5 * kff * (d0 * m21 + 2.0 * d1 * m12 + d2 * m03 - t[q] * m01);
+        for l in q..3 {
+            let [e0, e1, e2] = dc[l];
+            let qkl = d0 * e0 * m40
+                + 2.0 * (d0 * e1 + d1 * e0) * m31
+                + (d0 * e2 + 4.0 * d1 * e1 + d2 * e0) * m22
+                + 2.0 * (d1 * e2 + d2 * e1) * m13
+                + d2 * e2 * m04;
+            a[2 + q][2 + l] = 0.25 * kff * (qkl - t[l] * sk[q] - t[q] * sk[l] + t[q] * t[l] * m00);
+        }
+        a[2 + q][5] = 0.5 * kf * (sk[q] - t[q] * m00);
+    }
+    a[0][5] = kf * m10;
+    a[1][5] = kf * m01;
+    a[5][5] = kk * m00;
+    for p in 0..6 {
+        for q in 0..p {
+            a[p][q] = a[q][p];
+        }
+    }
+    a
+}
+
 /// The gradient sums of one epoch inside the box (full-row pixel layout and uniform weight `w`,
 /// as `fast_ok` requires).
 pub(crate) fn grad_sums(
@@ -574,6 +693,52 @@ mod tests {
         m.eval(&xe, &mut a, &mut b).unwrap();
         assert_eq!(m.fast_evals, 1);
         assert!(!m.normal_is_cov_grade(&xe));
+    }
+
+    /// Known answer: the moment-based exact `JᵀJ` ([`exact_normal`], through `eval` with
+    /// `exact_normal` on) equals the full pixel sum (21 products per pixel, positions read from
+    /// the pixel arrays) to 1e-10 of each entry's scale, in the interior and 2.5σ and 1.5σ from
+    /// an edge; at 2.5σ the closed form that steers the steps there is off by more than 1e-5.
+    #[test]
+    fn exact_normal_matches_full_sum() {
+        let (mut m, x) = setup(0.5);
+        let (rc, _) = m.epochs[0].pix.pixel_of(x[0], x[1]);
+        let at = |k: f64| {
+            let mut xe = x;
+            xe[0] = x[0] - (rc + 0.5 - k * 4.5) * 0.11 * 1.02;
+            xe
+        };
+        for (xx, edge) in [(x, None), (at(2.5), Some(2.5)), (at(1.5), Some(1.5))] {
+            let eval = |m: &mut GaussModel, fast: bool, exact: bool| {
+                let (mut a, mut b) = (vec![0.0; 36], vec![0.0; 6]);
+                m.fast = fast;
+                m.exact_normal = exact;
+                m.fast_evals = 0;
+                m.eval(&xx, &mut a, &mut b).unwrap();
+                (a, m.fast_evals)
+            };
+            let (full, _) = eval(&mut m, false, false);
+            let (ex, n_ex) = eval(&mut m, true, true);
+            let (cf, n_cf) = eval(&mut m, true, false);
+            assert_eq!(n_ex, 1, "the moment pass ran");
+            let scale = |p: usize, q: usize| (full[p * 6 + p] * full[q * 6 + q]).sqrt();
+            let mut worst_cf: f64 = 0.0;
+            for p in 0..6 {
+                for q in 0..6 {
+                    let f = full[p * 6 + q];
+                    assert!(
+                        (ex[p * 6 + q] - f).abs() < 1e-10 * scale(p, q),
+                        "edge {edge:?} [{p}][{q}]: {} vs {f}",
+                        ex[p * 6 + q]
+                    );
+                    worst_cf = worst_cf.max((cf[p * 6 + q] - f).abs() / scale(p, q));
+                }
+            }
+            if edge == Some(2.5) {
+                assert_eq!(n_cf, 1);
+                assert!(worst_cf > 1e-5, "closed form off by only {worst_cf:e}");
+            }
+        }
     }
 
     /// A stamp edge within 2σ or an undersampled Gaussian falls back to the full sum.

@@ -114,15 +114,16 @@ pub(crate) fn finish(model: &mut GaussModel<'_>, out: LmOutcome, fail_flag: u32)
         LmStatus::Converged => {}
     }
     let x = out.x;
-    // The closed-form JᵀJ near a stamp edge steers steps but is not used for the covariance.
+    // The closed-form JᵀJ near a stamp edge steers steps but is not used for the covariance:
+    // there it is summed exactly (the moment pass where it applies, else the full sum).
     let a = if model.normal_is_cov_grade(&x) {
         out.a
     } else {
         let mut a = vec![0.0; npar * npar];
         let mut b = vec![0.0; npar];
-        model.fast = false;
+        model.exact_normal = true;
         let ok = model.eval(&x, &mut a, &mut b).is_some();
-        model.fast = true;
+        model.exact_normal = false;
         if !ok {
             return GaussFit::failed(x, nband, fail_flag | flags::RANGE_ERROR, out.nfev);
         }

@@ -98,7 +98,10 @@ pub(crate) struct GaussModel<'a> {
     /// Use the cheap pass and closed-form `JᵀJ` of [`super::fastgrad`] where they apply (the
     /// galaxy fit; also for its covariance, to ~1e-8 relative there).
     pub fast: bool,
-    /// Epoch evaluations that used the closed form (diagnostics and tests).
+    /// With `fast`: take `JᵀJ` from the exact moment pass ([`fastgrad::exact_normal`]) instead
+    /// of the closed form, at any distance from the stamp edges (for a covariance).
+    pub exact_normal: bool,
+    /// Epoch evaluations that used the cheap pass (diagnostics and tests).
     pub fast_evals: u32,
 }
 
@@ -140,6 +143,7 @@ impl<'a> GaussModel<'a> {
             },
             best: None,
             fast: false,
+            exact_normal: false,
             fast_evals: 0,
         }
     }
@@ -349,7 +353,12 @@ impl NormalProblem for GaussModel<'_> {
             let flux = x[5 + ep.band];
             let pix = &ep.pix;
             let dc = &dcov;
-            if let Some((c, w)) = self.fast_epoch(ie, &cov) {
+            let fast = if self.exact_normal {
+                self.fast_epoch_at(ie, &cov, 0.0)
+            } else {
+                self.fast_epoch(ie, &cov)
+            };
+            if let Some((c, w)) = fast {
                 let c = &c;
                 let s = fastgrad::grad_sums(pix, self.pbox, c, self.fe, flux, w);
                 chi2 += pix.dsq + s.dchi2;
@@ -368,7 +377,11 @@ impl NormalProblem for GaussModel<'_> {
                             - c.tr[k] * s[0]);
                 }
                 bl[5] = s[0];
-                let al = fastgrad::closed_form_normal(c, dc, w, flux, pix.area);
+                let al = if self.exact_normal {
+                    fastgrad::exact_normal(pix, self.pbox, c, dc, self.fe, w, flux)
+                } else {
+                    fastgrad::closed_form_normal(c, dc, w, flux, pix.area)
+                };
                 let idx = [0, 1, 2, 3, 4, 5 + ep.band];
                 for p in 0..6 {
                     b[idx[p]] += bl[p];
