@@ -239,12 +239,8 @@ pub(crate) fn exact_normal(
     a[0][5] = kf * m10;
     a[1][5] = kf * m01;
     a[5][5] = kk * m00;
-    for p in 0..6 {
-        for q in 0..p {
-            a[p][q] = a[q][p];
-        }
-    }
-    a
+    // the lower triangle from the upper one
+    std::array::from_fn(|p| std::array::from_fn(|q| if q < p { a[q][p] } else { a[p][q] }))
 }
 
 /// The gradient sums of one epoch inside the box (full-row pixel layout and uniform weight `w`,
