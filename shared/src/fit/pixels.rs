@@ -44,6 +44,22 @@ thread_local! {
     static GEOMETRY: std::cell::RefCell<GeometryCache> = const { std::cell::RefCell::new(None) };
 }
 
+/// `Σ d²w` in four interleaved partial sums (vectorisable; one fixed order).
+fn sum_d2w(d: &[f64], w: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let mut dc = d.chunks_exact(4);
+    let mut wc = w.chunks_exact(4);
+    for (d4, w4) in (&mut dc).zip(&mut wc) {
+        for l in 0..4 {
+            acc[l] += d4[l] * d4[l] * w4[l];
+        }
+    }
+    for (l, (x, y)) in dc.remainder().iter().zip(wc.remainder()).enumerate() {
+        acc[l] += x * x * y;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3])
+}
+
 /// A half-open pixel box `rows r0..r1, cols c0..c1`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) struct PixBox {
@@ -99,6 +115,22 @@ impl Pixels {
     /// build that made it): the kept pixels' values and `Σ d² w`, in pixel order.
     fn with_values(&self, image: &Image, weight: &Image) -> Result<Pixels, u32> {
         let (id, wd) = (image.data(), weight.data());
+        if self.v.len() == id.len() {
+            // every pixel kept (the usual case): the values in storage order
+            if !id.iter().fold(true, |ok, x| ok & x.is_finite()) {
+                return Err(flags::NONFINITE_INPUT);
+            }
+            return Ok(Pixels {
+                v: self.v.clone(),
+                u: self.u.clone(),
+                d: id.to_vec(),
+                ierr: self.ierr.clone(),
+                col: self.col.clone(),
+                row_start: self.row_start.clone(),
+                dsq: sum_d2w(id, wd),
+                ..*self
+            });
+        }
         let nc = self.ncol;
         let mut d = Vec::with_capacity(self.v.len());
         let mut dsq = 0.0;
@@ -181,6 +213,10 @@ impl Pixels {
         row_start.push(p.d.len());
         if p.d.is_empty() {
             return Err(flags::ZERO_WEIGHT);
+        }
+        if p.d.len() == nr * nc {
+            // the sum of `with_values`' full-layout path (bit-identical cache hits)
+            p.dsq = sum_d2w(id, wd);
         }
         let e0 = pierr[0];
         p.uniform_ierr = (pierr.len() == nr * nc
@@ -314,6 +350,63 @@ impl Pixels {
                     }
                 }
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn stamp(seed: u64, n: usize) -> Image {
+        let mut rng = crate::SfRng::from_seed(seed);
+        Image::from_fn(n, n, |_, _| rng.normal())
+    }
+
+    /// A geometry-cache hit gives the same pixels and `Σ d²w`, bit for bit, as a fresh build
+    /// (on another thread, whose cache is empty), for a full layout and for one with a
+    /// zero-weight pixel; a non-finite value is still refused on a hit.
+    #[test]
+    fn cache_hit_equals_fresh_build() {
+        let jac = Jacobian::new(9.7, 10.2, 0.11, 0.01, -0.02, 0.12);
+        for masked in [false, true] {
+            let mut wt = Image::filled(21, 21, 0.7);
+            if masked {
+                wt.data_mut()[37] = 0.0;
+            }
+            let (a, b) = (stamp(1, 21), stamp(2, 21));
+            Pixels::new(&a, &wt, &jac).unwrap();
+            let hit = Pixels::new(&b, &wt, &jac).unwrap();
+            let (b2, wt2) = (b.clone(), wt.clone());
+            // (plain data back: Pixels shares its geometry through Rc)
+            let (dsq, d, v) = std::thread::spawn(move || {
+                let p = Pixels::new(&b2, &wt2, &jac).unwrap();
+                (p.dsq, p.d.clone(), p.v.to_vec())
+            })
+            .join()
+            .unwrap();
+            assert_eq!(hit.d.len(), if masked { 440 } else { 441 });
+            assert_eq!(hit.dsq.to_bits(), dsq.to_bits(), "masked {masked}");
+            assert!(
+                hit.d
+                    .iter()
+                    .zip(&d)
+                    .all(|(x, y)| x.to_bits() == y.to_bits())
+            );
+            assert!(
+                hit.v
+                    .iter()
+                    .zip(&v)
+                    .all(|(x, y)| x.to_bits() == y.to_bits())
+            );
+            let want: f64 = b.data().iter().zip(wt.data()).map(|(x, w)| x * x * w).sum();
+            assert!((hit.dsq - want).abs() < 1e-12 * want);
+            let mut bad = b.clone();
+            bad.data_mut()[5] = f64::NAN;
+            assert_eq!(
+                Pixels::new(&bad, &wt, &jac).unwrap_err(),
+                flags::NONFINITE_INPUT
+            );
         }
     }
 }
