@@ -425,11 +425,14 @@ pub(crate) fn metacal_with(
 
     let mut outs: Vec<Observation> = Vec::with_capacity(5);
     for out in outs_c {
-        let mut image = Image::from_vec(nr, nc, out.iter().map(|v| v.re).collect())?;
-        if cfg.fixnoise {
-            let im = Image::from_vec(nr, nc, out.iter().map(|v| v.im).collect())?;
-            image.add_assign(&im.rot90(3));
-        }
+        // Re(out) + rot90(Im(out), 3) (numpy k=3: rot[i][j] = a[nr−1−j][i]; square stamps)
+        let image = if cfg.fixnoise {
+            Image::from_fn(nr, nc, |i, j| {
+                out[i * nc + j].re + out[(nr - 1 - j) * nc + i].im
+            })
+        } else {
+            Image::from_vec(nr, nc, out.iter().map(|v| v.re).collect())?
+        };
         outs.push(Observation {
             image,
             weight: weight.clone(),

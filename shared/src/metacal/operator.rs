@@ -465,8 +465,13 @@ impl Reconvolver {
         // A plain loop rather than `array::from_fn`: the per-type work stays inside this
         // function (and its target features) instead of a closure called through core.
         let mut outs: [Vec<C64>; 5] = Default::default();
+        // one accumulator and one transpose buffer for the five types
+        let mut acc = vec![C64::new(0.0, 0.0); n * n]; // row-major [m_row][m_col], wrapped
+        let mut tbuf = Vec::with_capacity(self.ncol * n);
         for (t, out) in outs.iter_mut().enumerate() {
-            let mut acc = vec![C64::new(0.0, 0.0); n * n]; // row-major [m_row][m_col], wrapped
+            if t > 0 {
+                acc.fill(C64::new(0.0, 0.0));
+            }
             if let Some(plan) = &self.plans[t] {
                 let slots = &self.slots[t];
                 plan.eval_indexed(&zg, |k, v| {
@@ -478,24 +483,30 @@ impl Reconvolver {
                     acc[i] += zg.data[gi] * hv;
                 }
             }
-            *out = inverse_to_stamp(acc, n, self.nrow, self.ncol);
+            *out = inverse_to_stamp(&mut acc, &mut tbuf, n, self.nrow, self.ncol);
         }
         outs
     }
 }
 
-/// `out(r, c) = (1/n²) Σ acc[m] e^{+2πi m·(r, c)/n}` for the first `nrow × ncol` pixels.
+/// `out(r, c) = (1/n²) Σ acc[m] e^{+2πi m·(r, c)/n}` for the first `nrow × ncol` pixels
+/// (`acc` is transformed in place; `t` is scratch).
 #[inline(always)]
-fn inverse_to_stamp(mut acc: Vec<C64>, n: usize, nrow: usize, ncol: usize) -> Vec<C64> {
+fn inverse_to_stamp(
+    acc: &mut [C64],
+    t: &mut Vec<C64>,
+    n: usize,
+    nrow: usize,
+    ncol: usize,
+) -> Vec<C64> {
     // Along columns index (rows of acc are m_row lines): transform each line over m_col.
-    with_fft(n, FftDirection::Inverse, |f| f.process(&mut acc));
+    with_fft(n, FftDirection::Inverse, |f| f.process(acc));
     // acc[m_row][c]; now transform over m_row for the needed c.
-    // (every element is written: no zero-initialisation)
-    let mut t = Vec::with_capacity(ncol * n);
+    t.clear();
     for c in 0..ncol {
         t.extend((0..n).map(|mr| acc[mr * n + c]));
     }
-    with_fft(n, FftDirection::Inverse, |f| f.process(&mut t));
+    with_fft(n, FftDirection::Inverse, |f| f.process(t));
     let norm = 1.0 / (n * n) as f64;
     let mut out = Vec::with_capacity(nrow * ncol);
     for r in 0..nrow {
