@@ -78,7 +78,11 @@
 //! 1.6–2.3 ms thread CPU on the loaded VM where the old code took 3.3–4.8 ms: the stamp
 //! path is bound by memory traffic (1 MB grids, multi-MB interpolation plans) more than by
 //! instructions. AVX is chosen at run time without FMA, so results are bit-identical on
-//! every x86-64 machine.
+//! every x86-64 machine. Session 4 (same bench): 14.1 M instructions and 1.0–1.2 ms thread CPU
+//! per object at 64×64 (AVX first pass for the g1 shears, no per-type allocations; the g2
+//! plans of 128-pixel stamps recompute their first-pass weights instead of streaming 6 MB).
+//! Against GalSim + ngmix's metacal in the same run (`scripts/bench_ratio.sh`): 30× at 64×64,
+//! 8× at 128×128.
 
 pub mod lanczos;
 
