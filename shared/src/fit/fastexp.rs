@@ -81,31 +81,29 @@ impl FastExp {
 mod tests {
     use super::*;
 
-    /// Known answer: f64::exp. Budget 2e-6 relative (ngmix fastexp); we reach ~1e-8.
+    /// Known answer: f64::exp. Budget 2e-6 relative (ngmix fastexp); we reach ~1e-8, over the
+    /// whole table (0 ≤ x < 32, the last entry included) and for both entry points (the
+    /// vectorised kernels call `exp_neg_in_range` directly); 1 at 0 and 0 beyond the table.
     #[test]
     fn fast_exp_matches_std_exp() {
         let fe = FastExp::new();
-        let mut worst = 0.0f64;
-        let n = 200_000;
-        for i in 0..=n {
-            let x = 12.5 * i as f64 / n as f64 + 1e-9;
-            let rel = (fe.exp_neg(x) / (-x).exp() - 1.0).abs();
-            worst = worst.max(rel);
+        let (mut worst, mut worst_in) = (0.0f64, 0.0f64);
+        let n = 400_000;
+        let top = NTAB as f64 / STEP_INV;
+        for i in 0..n {
+            let x = top * i as f64 / n as f64 + 1e-9;
+            let e = (-x).exp();
+            worst = worst.max((fe.exp_neg(x) / e - 1.0).abs());
+            worst_in = worst_in.max((fe.exp_neg_in_range(x) / e - 1.0).abs());
         }
         assert!(worst < 2e-6, "worst relative error {worst}");
         assert!(
-            worst < 1e-8,
-            "expected ~5e-9 from the degree-5 remainder, got {worst}"
+            worst < 1e-8 && worst_in < 1e-8,
+            "expected ~5e-9 from the degree-5 remainder, got {worst}, {worst_in}"
         );
         assert_eq!(fe.exp_neg(0.0), 1.0);
-        for i in 0..=10_000 {
-            let x = 31.99 * i as f64 / 10_000.0;
-            assert_eq!(
-                fe.exp_neg(x).to_bits(),
-                fe.exp_neg_in_range(x).to_bits(),
-                "{x}"
-            );
-        }
+        assert_eq!(fe.exp_neg_in_range(0.0), 1.0);
+        assert_eq!(fe.exp_neg(top), 0.0);
         assert_eq!(fe.exp_neg(40.0), 0.0);
     }
 }
