@@ -29,7 +29,10 @@
 //! part of `G²` beyond the stamp edges, so the closed form is used only when the epoch has
 //! uniform weights on every pixel, one Gaussian, `σ_min ≥` [`SIGMA_MIN_PIX`] pixels and every
 //! stamp edge at least [`EDGE_MIN_STEP`] σ from the centre (`fast_ok`); otherwise the full pixel
-//! sum runs. A covariance needs [`EDGE_MIN_COV`], else it is recomputed by the full sum. The test `closed_form_matches_pixel_sum` checks the closed form against the pixel sum.
+//! sum runs. A covariance needs [`EDGE_MIN_COV`], else `JᵀJ` is summed exactly over the pixels:
+//! by the moment pass [`exact_normal`] for these epochs (any distance from the edges), by the
+//! full sum otherwise. The test `closed_form_matches_pixel_sum` checks the closed form against
+//! the pixel sum.
 
 use super::fastexp::FastExp;
 use super::model::{CHI2_MAX, Comp};
@@ -40,8 +43,8 @@ pub(crate) const SIGMA_MIN_PIX: f64 = 1.0;
 /// Smallest distance (in σ along the edge normal) from the centre to every stamp edge for the
 /// LM steps: the part of `G²` cut off is then ≤ 2e-3 per edge, which only slows a step.
 pub(crate) const EDGE_MIN_STEP: f64 = 2.0;
-/// The same for a `JᵀJ` that gives the reported covariance: ≤ 1e-5 of `G²` per edge (the
-/// covariance is recomputed from the full pixel sum at a solution nearer an edge).
+/// The same for a `JᵀJ` that gives the reported covariance: ≤ 1e-5 of `G²` per edge (at a
+/// solution nearer an edge the covariance's `JᵀJ` is summed exactly, [`exact_normal`]).
 pub(crate) const EDGE_MIN_COV: f64 = 3.0;
 
 /// Lanes of the pixel loop (fixed, so the sums do not depend on the instruction set).

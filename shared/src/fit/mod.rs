@@ -16,8 +16,9 @@
 //! * For an epoch with one convolved Gaussian and uniform weights (metacal's `gauss` target
 //!   PSF on a simulated stamp), each LM step takes one cheap pixel pass for the exact χ²,
 //!   gradient and S/N sums and the closed-form continuum `JᵀJ` (module `fastgrad`, ~2e-9
-//!   relative to the pixel sum; the full sum is used near stamp edges and for a covariance
-//!   there). ngmix sums `JᵀJ` over pixels.
+//!   relative to the pixel sum; the full sum is used within 2σ of a stamp edge, and a
+//!   covariance within 3σ takes the exact pixel-sum `JᵀJ` from fifteen moments). ngmix sums
+//!   `JᵀJ` over pixels.
 //! * [`Convergence::Tight`] (optional) stops on the Newton decrement instead of MINPACK's
 //!   relative tolerances, making the result independent of the start.
 //! * The prior rows use analytic derivatives (ngmix forward-differences them).
