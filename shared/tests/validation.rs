@@ -155,13 +155,34 @@ fn basic_with_noise_is_unbiased() {
 #[test]
 #[ignore]
 fn bootstrap_errors_are_honest() {
-    let spec = sim::preset("basic-0.02").unwrap();
+    honest_errors(false);
+}
+
+/// The same with ring twins, for m and c: with rings the intrinsic shapes cancel in pairs, so
+/// σ_c is small and set by pixel noise alone (c2 came out at 2σ and 2.6σ in the 20,000-object
+/// runs of two sessions; this checks whether σ_c is honest there).
+#[test]
+#[ignore]
+fn bootstrap_errors_are_honest_with_rings() {
+    honest_errors(true);
+}
+
+/// Scatter over 40 seeds of 600 objects against the mean bootstrap σ, for m1, m2, c1, c2;
+/// each ratio within 30 % of 1.
+fn honest_errors(ring: bool) {
+    let mut spec = sim::preset("basic-0.02").unwrap();
+    spec.ring = ring;
     let nseed = 40;
     let runs: Vec<BiasSummary> = (0..nseed)
         .map(|s| run(&spec, &MeasureConfig::default(), 600, 100 + s))
         .collect();
     type Pick = fn(&BiasSummary) -> (f64, f64);
-    let pick: [(&str, Pick); 2] = [("m1", |s| (s.m1, s.m1_err)), ("m2", |s| (s.m2, s.m2_err))];
+    let pick: [(&str, Pick); 4] = [
+        ("m1", |s| (s.m1, s.m1_err)),
+        ("m2", |s| (s.m2, s.m2_err)),
+        ("c1", |s| (s.c1, s.c1_err)),
+        ("c2", |s| (s.c2, s.c2_err)),
+    ];
     // sample sd of the values and mean bootstrap σ over a set of runs
     let ratio = |v: &[(f64, f64)]| {
         let n = v.len() as f64;
@@ -170,13 +191,17 @@ fn bootstrap_errors_are_honest() {
         let boot = v.iter().map(|x| x.1).sum::<f64>() / n;
         (sd, boot, sd / boot)
     };
+    let mut bad = Vec::new();
     for (name, f) in pick {
         let v: Vec<(f64, f64)> = runs.iter().map(f).collect();
         let (sd, boot, r) = ratio(&v);
         let (_, _, r10) = ratio(&v[..10]);
         println!(
-            "{name}: scatter over {nseed} seeds {sd:.5}, mean bootstrap sigma {boot:.5}, ratio {r:.3} (first 10 seeds: {r10:.3})"
+            "ring={ring} {name}: scatter over {nseed} seeds {sd:.5}, mean bootstrap sigma {boot:.5}, ratio {r:.3} (first 10 seeds: {r10:.3})"
         );
-        assert!((r - 1.0).abs() < 0.3, "{name}: ratio {r}");
+        if (r - 1.0).abs() >= 0.3 {
+            bad.push(format!("{name}: ratio {r:.3}"));
+        }
     }
+    assert!(bad.is_empty(), "ring={ring}: {bad:?}");
 }
