@@ -53,6 +53,22 @@ pub fn text(px: u32) -> TextStyle<'static> {
 
 const REQ_GREY: RGBColor = RGBColor(215, 215, 215);
 
+/// The series legend in the figures' style (translucent white box, black border) at `pos`,
+/// with `px`-pixel labels.
+fn draw_legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    pos: SeriesLabelPosition,
+    px: u32,
+) -> DrawResult<DB> {
+    chart
+        .configure_series_labels()
+        .position(pos)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(text(px))
+        .draw()
+}
+
 /// A tick label with about three significant figures (`0.0123`, `117`, `1.2e-5`; below 1e-9
 /// in magnitude it is `0`).
 pub fn fmt_sig(x: f64) -> String {
@@ -282,13 +298,7 @@ impl Figure for MShearFigure {
                 .label(p.name.clone())
                 .legend(move |(x, y)| Circle::new((x + 9, y), 5, c.filled()));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(text(15))
-            .draw()?;
+        draw_legend(&mut chart, SeriesLabelPosition::LowerRight, 15)?;
         Ok(())
     }
 }
@@ -400,13 +410,7 @@ impl BiasFigure {
                 .label(label.to_string())
                 .legend(move |(x, y)| Circle::new((x + 9, y), 5, c.filled()));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(text(15))
-            .draw()?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight, 15)?;
         // Variant names under the axis (category ticks).
         let (_, ybot) = chart.backend_coord(&(0.0, ylo));
         for (i, name) in self.names.iter().enumerate() {
@@ -687,13 +691,7 @@ impl ResidualPanel {
             }
         }
         if self.legend && !series.is_empty() {
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font(text(13))
-                .draw()?;
+            draw_legend(&mut chart, SeriesLabelPosition::UpperRight, 13)?;
         }
         Ok(())
     }
@@ -782,13 +780,7 @@ impl Figure for HistogramFigure {
                 }
             }
             if xlabel.starts_with("true magnitude") {
-                chart
-                    .configure_series_labels()
-                    .position(SeriesLabelPosition::UpperLeft)
-                    .background_style(WHITE.mix(0.85))
-                    .border_style(BLACK)
-                    .label_font(text(13))
-                    .draw()?;
+                draw_legend(&mut chart, SeriesLabelPosition::UpperLeft, 13)?;
             }
         }
         Ok(())

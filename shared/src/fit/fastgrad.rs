@@ -9,7 +9,7 @@
 //! `Σ⁻¹y` by constant increments (the Jacobian is affine), which changes them by rounding only
 //! (~1e-14 relative over a 64-pixel row) and leaves about 38 vector operations per four pixels
 //! instead of 47: 2.21 against 2.95 ns per pixel for the previous kernel (64×64 stamp, both
-//! kernels alternating in one process, best of 8). `JᵀJ` steers
+//! kernels alternating in one process, best of 8; a scratch harness, not kept in the tree). `JᵀJ` steers
 //! the steps and gives the reported covariance `s²(JᵀJ)⁻¹`; where the closed form is used it
 //! agrees with the pixel sum to ~2e-9 relative (test below), far below what a covariance
 //! estimate means. One pass costs about 1/15 of the full pixel sum (`cargo bench -p shearfarm
@@ -137,8 +137,8 @@ pub(crate) fn closed_form_normal(
 /// degree ≤ 2 in `a = Σ⁻¹y` (`∂_μ m = F E a`, `∂_θk m = F E (aᵀΣ_k a − t_k)/2`, `∂_F m = E`),
 /// so `JᵀJ` is a linear combination of the fifteen moments `M_ij = Σ E² a_vⁱ a_uʲ`
 /// (`i + j ≤ 4`), which one pass sums (the quadratic form advanced along rows as in
-/// [`grad_sums`]). About four times cheaper than the full sum of 21 products per pixel;
-/// test `exact_normal_matches_full_sum`.
+/// [`grad_sums`]). 296 k instructions per 64×64 pass against 543 k for the full sum of 21
+/// products per pixel (callgrind over the object bench); test `exact_normal_matches_full_sum`.
 pub(crate) fn exact_normal(
     pix: &Pixels,
     b: PixBox,
@@ -150,18 +150,15 @@ pub(crate) fn exact_normal(
 ) -> [[f64; 6]; 6] {
     // M[idx(i, j)], lane-wise sums
     let mut mm = [[0.0f64; L]; 15];
-    let k = step_consts(c, pix.col_step);
+    let k = RowStep::new(c, pix.col_step);
     let n = b.c1 - b.c0;
     for r in b.r0..b.r1 {
         let i0 = pix.row_start[r] + b.c0;
-        let mut st = row_start(c, pix.v[i0], pix.u[i0], pix.col_step, k);
+        let mut st = RowStart::new(c, pix.v[i0], pix.u[i0], &k);
         let mut j = 0;
         while j < n {
             for l in 0..L {
-                let (av, au, h) = (st.av[l], st.au[l], st.h[l]);
-                let keep = h < 0.5 * CHI2_MAX && j + l < n;
-                let e = fe.exp_neg_in_range(if keep { h } else { 0.0 });
-                let e = if keep { e } else { 0.0 };
+                let (e, av, au) = st.take(l, j + l < n, &k, &fe);
                 let e2 = e * e;
                 let (p1, q1) = (e2 * av, e2 * au);
                 let (p2, p11, q2) = (p1 * av, p1 * au, q1 * au);
@@ -186,10 +183,6 @@ pub(crate) fn exact_normal(
                 for (acc, t) in mm.iter_mut().zip(terms) {
                     acc[l] += t;
                 }
-                st.h[l] = h + st.dd[l];
-                st.dd[l] += k.2;
-                st.av[l] = av + k.0;
-                st.au[l] = au + k.1;
             }
             j += L;
         }
@@ -279,43 +272,76 @@ struct RowStart {
     dd: [f64; L],
 }
 
-/// Step constants of [`RowStart`]: `(Δa_v, Δa_u, 2c₂, Δdv, Δdu)`.
-#[inline(always)]
-fn step_consts(c: &Comp, step: (f64, f64)) -> (f64, f64, f64, f64, f64) {
-    let (sv, su) = (L as f64 * step.0, L as f64 * step.1);
-    let dav = c.ivv * sv + c.ivu * su;
-    let dau = c.ivu * sv + c.iuu * su;
-    let c2 = 0.5 * (sv * dav + su * dau);
-    (dav, dau, c2 + c2, sv, su)
+/// The constants of [`RowStart`]: the sky step of one column and, per step of `L` columns,
+/// `Δy = (sv, su)`, `Δa = (dav, dau)` and `2c₂`.
+#[derive(Clone, Copy)]
+struct RowStep {
+    col: (f64, f64),
+    sv: f64,
+    su: f64,
+    dav: f64,
+    dau: f64,
+    c2x2: f64,
 }
 
-#[inline(always)]
-fn row_start(
-    c: &Comp,
-    v0: f64,
-    u0: f64,
-    step: (f64, f64),
-    k: (f64, f64, f64, f64, f64),
-) -> RowStart {
-    let (dv0, du0) = (v0 - c.cv, u0 - c.cu);
-    let c2 = 0.5 * k.2;
-    let mut r = RowStart {
-        av: [0.0; L],
-        au: [0.0; L],
-        h: [0.0; L],
-        dd: [0.0; L],
-    };
-    for l in 0..L {
-        let dv = dv0 + l as f64 * step.0;
-        let du = du0 + l as f64 * step.1;
-        let av = c.ivv * dv + c.ivu * du;
-        let au = c.ivu * dv + c.iuu * du;
-        r.av[l] = av;
-        r.au[l] = au;
-        r.h[l] = 0.5 * (dv * av + du * au);
-        r.dd[l] = (k.3 * av + k.4 * au) + c2;
+impl RowStep {
+    #[inline(always)]
+    fn new(c: &Comp, col: (f64, f64)) -> RowStep {
+        let (sv, su) = (L as f64 * col.0, L as f64 * col.1);
+        let dav = c.ivv * sv + c.ivu * su;
+        let dau = c.ivu * sv + c.iuu * su;
+        let c2 = 0.5 * (sv * dav + su * dau);
+        RowStep {
+            col,
+            sv,
+            su,
+            dav,
+            dau,
+            c2x2: c2 + c2,
+        }
     }
-    r
+}
+
+impl RowStart {
+    /// The lanes of a row whose first pixel in the box is at sky position `(v0, u0)`.
+    #[inline(always)]
+    fn new(c: &Comp, v0: f64, u0: f64, k: &RowStep) -> RowStart {
+        let (dv0, du0) = (v0 - c.cv, u0 - c.cu);
+        let c2 = 0.5 * k.c2x2;
+        let mut r = RowStart {
+            av: [0.0; L],
+            au: [0.0; L],
+            h: [0.0; L],
+            dd: [0.0; L],
+        };
+        for l in 0..L {
+            let dv = dv0 + l as f64 * k.col.0;
+            let du = du0 + l as f64 * k.col.1;
+            let av = c.ivv * dv + c.ivu * du;
+            let au = c.ivu * dv + c.iuu * du;
+            r.av[l] = av;
+            r.au[l] = au;
+            r.h[l] = 0.5 * (dv * av + du * au);
+            r.dd[l] = (k.sv * av + k.su * au) + c2;
+        }
+        r
+    }
+
+    /// Lane `l` of the portable kernels: the unit model `E` at its pixel (the fast exp of `h`;
+    /// 0 beyond the χ² cut or for an invalid lane) and `a = Σ⁻¹y` there; then the lane
+    /// advances by `L` columns.
+    #[inline(always)]
+    fn take(&mut self, l: usize, valid: bool, k: &RowStep, fe: &FastExp) -> (f64, f64, f64) {
+        let (av, au, h) = (self.av[l], self.au[l], self.h[l]);
+        let keep = h < 0.5 * CHI2_MAX && valid;
+        let e = fe.exp_neg_in_range(if keep { h } else { 0.0 });
+        let e = if keep { e } else { 0.0 };
+        self.h[l] = h + self.dd[l];
+        self.dd[l] += k.c2x2;
+        self.av[l] = av + k.dav;
+        self.au[l] = au + k.dau;
+        (e, av, au)
+    }
 }
 
 /// [`grad_generic`] in AVX2 intrinsics: the same lane layout (lane = column offset mod `L`
@@ -333,8 +359,8 @@ fn grad_avx2(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f64) 
         // SAFETY: a has L = 4 entries.
         unsafe { _mm256_loadu_pd(a.as_ptr()) }
     };
-    let k = step_consts(c, pix.col_step);
-    let (dav, dau, c2x2) = (s(k.0), s(k.1), s(k.2));
+    let k = RowStep::new(c, pix.col_step);
+    let (dav, dau, c2x2) = (s(k.dav), s(k.dau), s(k.c2x2));
     let (fnorm, hmax) = (s(flux * c.norm), s(0.5 * CHI2_MAX));
     let (eight, eighth, zero) = (s(8.0), s(1.0 / 8.0), _mm256_setzero_pd());
     let (one, c2, c6, c24, c120) = (s(1.0), s(0.5), s(1.0 / 6.0), s(1.0 / 24.0), s(1.0 / 120.0));
@@ -403,7 +429,7 @@ fn grad_avx2(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f64) 
     };
     for r in b.r0..b.r1 {
         let i0 = pix.row_start[r] + b.c0;
-        let rs = row_start(c, pix.v[i0], pix.u[i0], pix.col_step, k);
+        let rs = RowStart::new(c, pix.v[i0], pix.u[i0], &k);
         let mut st = [ld(&rs.av), ld(&rs.au), ld(&rs.h), ld(&rs.dd)];
         let d = &pix.d[i0..i0 + n];
         for j in (0..full).step_by(L) {
@@ -447,15 +473,12 @@ fn lanes(
     st: &mut RowStart,
     d: &[f64; L],
     n: usize,
-    k: (f64, f64, f64, f64, f64),
+    k: &RowStep,
     fe: &FastExp,
     fnorm: f64,
 ) {
     for l in 0..L {
-        let (av, au, h) = (st.av[l], st.au[l], st.h[l]);
-        let keep = h < 0.5 * CHI2_MAX && l < n;
-        let e = fe.exp_neg_in_range(if keep { h } else { 0.0 });
-        let e = if keep { e } else { 0.0 };
+        let (e, av, au) = st.take(l, l < n, k, fe);
         let m = fnorm * e;
         let diff = m - d[l];
         acc[0][l] += m * (diff - d[l]);
@@ -468,22 +491,18 @@ fn lanes(
         acc[4][l] += ra * av;
         acc[5][l] += ra * au;
         acc[6][l] += rau * au;
-        st.h[l] = h + st.dd[l];
-        st.dd[l] += k.2;
-        st.av[l] = av + k.0;
-        st.au[l] = au + k.1;
     }
 }
 
 #[inline(always)]
 fn grad_generic(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f64) -> GradSums {
     let mut acc = [[0.0f64; L]; 7];
-    let k = step_consts(c, pix.col_step);
+    let k = RowStep::new(c, pix.col_step);
     let fnorm = flux * c.norm;
     let n = b.c1 - b.c0;
     for r in b.r0..b.r1 {
         let i0 = pix.row_start[r] + b.c0;
-        let mut st = row_start(c, pix.v[i0], pix.u[i0], pix.col_step, k);
+        let mut st = RowStart::new(c, pix.v[i0], pix.u[i0], &k);
         let d = &pix.d[i0..i0 + n];
         let mut dc = d.chunks_exact(L);
         for d in &mut dc {
@@ -492,7 +511,7 @@ fn grad_generic(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f6
                 &mut st,
                 d.try_into().expect("L"),
                 L,
-                k,
+                &k,
                 &fe,
                 fnorm,
             );
@@ -501,7 +520,7 @@ fn grad_generic(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f6
         if rem > 0 {
             let mut t = [0.0; L];
             t[..rem].copy_from_slice(dc.remainder());
-            lanes(&mut acc, &mut st, &t, rem, k, &fe, fnorm);
+            lanes(&mut acc, &mut st, &t, rem, &k, &fe, fnorm);
         }
     }
     finish_sums(&acc, w, c.norm)

@@ -115,36 +115,29 @@ impl Pixels {
     /// build that made it): the kept pixels' values and `Σ d² w`, in pixel order.
     fn with_values(&self, image: &Image, weight: &Image) -> Result<Pixels, u32> {
         let (id, wd) = (image.data(), weight.data());
-        if self.v.len() == id.len() {
+        let (d, dsq) = if self.v.len() == id.len() {
             // every pixel kept (the usual case): the values in storage order
             if !id.iter().fold(true, |ok, x| ok & x.is_finite()) {
                 return Err(flags::NONFINITE_INPUT);
             }
-            return Ok(Pixels {
-                v: self.v.clone(),
-                u: self.u.clone(),
-                d: id.to_vec(),
-                ierr: self.ierr.clone(),
-                col: self.col.clone(),
-                row_start: self.row_start.clone(),
-                dsq: sum_d2w(id, wd),
-                ..*self
-            });
-        }
-        let nc = self.ncol;
-        let mut d = Vec::with_capacity(self.v.len());
-        let mut dsq = 0.0;
-        for r in 0..self.nrow {
-            for &c in &self.col[self.row_start[r]..self.row_start[r + 1]] {
-                let k = r * nc + c as usize;
-                let x = id[k];
-                if !x.is_finite() {
-                    return Err(flags::NONFINITE_INPUT);
+            (id.to_vec(), sum_d2w(id, wd))
+        } else {
+            let nc = self.ncol;
+            let mut d = Vec::with_capacity(self.v.len());
+            let mut dsq = 0.0;
+            for r in 0..self.nrow {
+                for &c in &self.col[self.row_start[r]..self.row_start[r + 1]] {
+                    let k = r * nc + c as usize;
+                    let x = id[k];
+                    if !x.is_finite() {
+                        return Err(flags::NONFINITE_INPUT);
+                    }
+                    d.push(x);
+                    dsq += x * x * wd[k];
                 }
-                d.push(x);
-                dsq += x * x * wd[k];
             }
-        }
+            (d, dsq)
+        };
         Ok(Pixels {
             v: self.v.clone(),
             u: self.u.clone(),

@@ -143,7 +143,8 @@ fn line_weights_avx(ws: &mut [f64], s: f64, t: f64, ac0: i64, m: usize) {
 /// of the `seg.len()` interleaved values `seg[i] = ((((0 + r₀w₀) + r₁w₁) + …) + r₅w₅)` with `r_k`
 /// the value in tap row k (`rows[k·stride + i]`): the portable loop's operations in the same
 /// order, accumulated in registers four values at a time instead of six passes over `seg`
-/// (Reconvolver::apply 4.5 % faster, in-process alternating timing).
+/// (Reconvolver::apply 4.5 % faster: old and new path alternating in one process, a scratch
+/// harness not kept in the tree).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
 fn taps_fixed_avx(seg: &mut [f64], rows: &[f64], stride: usize, w: &[f64]) {
@@ -747,6 +748,12 @@ impl MappedPlan {
         let data = as_f64(&grid.data[..]);
         let mut line: Vec<C64> = vec![C64::default(); self.max_cols];
         let mut wbuf: Vec<f64> = vec![0.0; 6 * self.max_cols];
+        // which kernels this CPU runs, decided once for the whole evaluation
+        #[cfg(target_arch = "x86_64")]
+        let (avx, avx2) = (
+            simd && std::arch::is_x86_feature_detected!("avx"),
+            simd && std::arch::is_x86_feature_detected!("avx2"),
+        );
         let mut k = 0usize;
         for ln in &self.lines {
             let line = &mut line[..ln.ncols];
@@ -761,8 +768,8 @@ impl MappedPlan {
                 if run.wstep == 0 {
                     let w = &self.w1[run.w..run.w + 6];
                     #[cfg(target_arch = "x86_64")]
-                    if simd && std::arch::is_x86_feature_detected!("avx") {
-                        // SAFETY: the CPU supports AVX (checked just above).
+                    if avx {
+                        // SAFETY: `avx`: the CPU supports AVX (checked at the top).
                         unsafe { taps_fixed_avx(seg, rows, 2 * len, w) };
                         continue;
                     }
@@ -782,8 +789,8 @@ impl MappedPlan {
                         let ws = &mut wbuf[..6 * m];
                         let ac0 = ln.c0 + run.c as i64;
                         #[cfg(target_arch = "x86_64")]
-                        if simd && std::arch::is_x86_feature_detected!("avx") {
-                            // SAFETY: the CPU supports AVX (checked just above).
+                        if avx {
+                            // SAFETY: `avx`: the CPU supports AVX (checked at the top).
                             unsafe { line_weights_avx(ws, self.s, ln.t, ac0, m) };
                         } else {
                             line_weights(ws, self.s, ln.t, ac0, m);
@@ -793,8 +800,8 @@ impl MappedPlan {
                         ws
                     };
                     #[cfg(target_arch = "x86_64")]
-                    if simd && std::arch::is_x86_feature_detected!("avx") {
-                        // SAFETY: the CPU supports AVX (checked just above).
+                    if avx {
+                        // SAFETY: `avx`: the CPU supports AVX (checked at the top).
                         unsafe { taps_per_column_avx(seg, rows, 2 * len, ws, m) };
                         continue;
                     }
@@ -817,8 +824,8 @@ impl MappedPlan {
             line[filled..].fill(C64::default());
             let pts = &self.pts[ln.pts.0..ln.pts.1];
             #[cfg(target_arch = "x86_64")]
-            if simd && std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU supports AVX2 (checked just above).
+            if avx2 {
+                // SAFETY: `avx2`: the CPU supports AVX2 (checked at the top).
                 unsafe { pass2_avx2(line, pts, &self.w2, k, &mut sink) };
                 k += pts.len();
                 continue;

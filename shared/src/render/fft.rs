@@ -550,10 +550,10 @@ pub fn draw_fft_profiles(
         .collect();
     let ex: Vec<f64> = ax.iter().map(|a| flux * a.exp()).collect();
     let ey: Vec<f64> = ay.iter().map(|a| a.exp()).collect();
-    // A column can be skipped when even its largest value (over qy) underflows: for the
-    // correlated form that maximum is e^{−qx² (cxx − cxy²/cyy)/2}, not e^{−cxx qx²/2}.
+    // A column can be skipped when even its largest value (over qy) is negligible: for the
+    // correlated form that maximum's exponent is −qx² (cxx − cxy²/cyy)/2, not −cxx qx²/2.
     let cond = if diag { cxx } else { cxx - cxy * cxy / cyy };
-    let col_max: Vec<f64> = (-jk..=jk)
+    let col_max_exp: Vec<f64> = (-jk..=jk)
         .map(|j| -0.5 * cond * (j as f64 * dq).powi(2))
         .collect();
     // k-values below NEGLIGIBLE_K of the flux are dropped (columns whose largest value is
@@ -566,7 +566,7 @@ pub fn draw_fft_profiles(
         ncol,
         add_pixel,
         p0,
-        |ix| col_max[ix] < cut,
+        |ix| col_max_exp[ix] < cut,
         |ix, iy, qx, qy| {
             let v = if diag {
                 ex[ix] * ey[iy]
