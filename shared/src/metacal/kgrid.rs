@@ -406,55 +406,71 @@ pub(crate) fn ext_grid_with(
     ExtGrid { n, e, len, data }
 }
 
-/// `ext_grid_with(&padded_dft(img, nrow, ncol, f.n, false), f, |_, _, v| v)` without the
-/// `n × n` intermediate: after the row transforms, each DFT column is transformed in a small
-/// buffer and written straight into the extended grid (1–2 grid columns per DFT column).
-/// The same transforms and products in the same order, so the grid is bit-identical, with
-/// about 3 MB less memory traffic for a 256-point grid.
+/// The extended grid of a stamp's plain DFT about an integer origin pixel: for integer
+/// `a = (a_col, a_row)`, `Σ_p img_p e^{-2πi a·(p − o)/n}` with `o = origin = (o_col, o_row)`,
+/// the stamp zero-padded to `n × n` (periodic in `a`, so the margin is a copy). No phase or
+/// interpolant factor is applied: the metacal operator multiplies the residual sub-pixel phase
+/// `e^{i q·(c − o)}` and the Lanczos FT in at the exact (sheared) frequencies after the Quintic
+/// interpolation, as GalSim's `InterpolatedImage` does.
+///
+/// The image's columns are transformed first (over rows), then each frequency row is
+/// transformed along the columns and copied into its (one or two) grid rows, so every write is
+/// contiguous.
 #[inline(always)]
-pub(crate) fn padded_ext_grid(img: &[C64], nrow: usize, ncol: usize, f: &ExtFactors) -> ExtGrid {
-    let (n, e) = (f.n, f.e);
-    assert!(nrow <= n && ncol <= n && img.len() == nrow * ncol);
+pub(crate) fn padded_ext_grid(
+    img: &[C64],
+    nrow: usize,
+    ncol: usize,
+    n: usize,
+    e: usize,
+    origin: (usize, usize),
+) -> ExtGrid {
+    assert!(nrow <= n && ncol <= n && img.len() == nrow * ncol && e <= n / 2);
+    let (o_col, o_row) = origin;
     let len = n + 2 * e;
-    let off = (n / 2 + e) as i64;
+    let off = n / 2 + e;
     let zero = C64::new(0.0, 0.0);
-    let mut rows = Vec::with_capacity(nrow * n);
-    for r in 0..nrow {
-        rows.extend_from_slice(&img[r * ncol..(r + 1) * ncol]);
-        rows.resize((r + 1) * n, zero);
+    // stage 1: t1[c·n + a_row] = Σ_r img[r][c] e^{-2πi a_row (r − o_row)/n}; pixel row r sits
+    // at (r − o_row) mod n
+    let wrap = |p: usize, o: usize| if p >= o { p - o } else { p + n - o };
+    let mut t1 = vec![zero; ncol * n];
+    for (r, row) in img.chunks_exact(ncol).enumerate() {
+        let wr = wrap(r, o_row);
+        for (c, &v) in row.iter().enumerate() {
+            t1[c * n + wr] = v;
+        }
     }
-    with_fft(n, FftDirection::Forward, |p| p.process(&mut rows));
-    let wrow: Vec<usize> = (0..len as i64)
-        .map(|ir| (ir - off).rem_euclid(n as i64) as usize)
-        .collect();
-    // Every element is written exactly once below (each grid column ic in 0..len gets one DFT
-    // column, all len rows), so the grid is not zero-filled first.
+    with_fft(n, FftDirection::Forward, |p| p.process(&mut t1));
+    let wcol: Vec<usize> = (0..ncol).map(|c| wrap(c, o_col)).collect();
     let mut data: Vec<C64> = Vec::with_capacity(len * len);
     let spare = &mut data.spare_capacity_mut()[..len * len];
-    let mut col = vec![zero; n];
+    let mut buf = vec![zero; n];
     with_fft(n, FftDirection::Forward, |p| {
         let mut scratch = vec![zero; p.get_inplace_scratch_len()];
-        for wc in 0..n {
-            let (top, bottom) = col.split_at_mut(nrow);
-            for (c, row) in top.iter_mut().zip(rows.chunks_exact(n)) {
-                *c = row[wc];
+        for wr in 0..n {
+            buf.fill(zero);
+            for (c, &wc) in wcol.iter().enumerate() {
+                buf[wc] = t1[c * n + wr];
             }
-            bottom.fill(zero);
-            p.process_with_scratch(&mut col, &mut scratch);
-            // grid columns ic with (ic − off) mod n = wc
-            let mut ic = (wc as i64 + off).rem_euclid(n as i64) as usize;
-            while ic < len {
-                let fcc = f.fc[ic];
-                for (ir, (&wr, &frr)) in wrow.iter().zip(&f.fr).enumerate() {
-                    spare[ir * len + ic].write(col[wr] * fcc * frr);
+            p.process_with_scratch(&mut buf, &mut scratch);
+            // grid row ir holds a_row = ir − off ≡ wr (mod n); its columns a_col = −off.. are
+            // buf[n/2 − e..n] followed by buf[0..n/2 + e]
+            let mut ir = (wr + off) % n;
+            while ir < len {
+                let row = &mut spare[ir * len..(ir + 1) * len];
+                let (left, right) = row.split_at_mut(n - (n / 2 - e));
+                for (o, &v) in left.iter_mut().zip(&buf[n / 2 - e..]) {
+                    o.write(v);
                 }
-                ic += n;
+                for (o, &v) in right.iter_mut().zip(&buf[..off]) {
+                    o.write(v);
+                }
+                ir += n;
             }
         }
     });
-    // SAFETY: the loop above initialised all len·len elements: for every wc in 0..n it writes
-    // the grid columns ic ≡ wc + off (mod n) in 0..len — every ic exactly once, since n ≥ 1
-    // and the residues of 0..n cover 0..n — and all len rows of each.
+    // SAFETY: every grid row ir in 0..len is ≡ wr + off (mod n) for exactly one wr in 0..n,
+    // and each such row is written in full above ((n/2 + e) + (n/2 + e) = len elements).
     unsafe { data.set_len(len * len) };
     ExtGrid { n, e, len, data }
 }
@@ -928,24 +944,39 @@ mod tests {
         // Measured 6.5e-6 (Quintic k-interpolation at 4× padding; GalSim quotes ~1e-5).
         assert!(maxerr < 1e-5, "max error {maxerr}");
     }
-    /// The fused padded-DFT + extended grid is bit-identical to the two-step path
-    /// (square and non-square stamps, odd and even sizes).
+    /// The stamp grid equals the direct sum `Σ_p z_p e^{-2πi a·(p − o)/n}` at every grid
+    /// point, margin included (square and non-square stamps, odd and even sizes, origins at
+    /// the centre and off it), to 1e-12 of `Σ|z|`.
     #[test]
-    fn padded_ext_grid_is_bit_identical() {
+    fn padded_ext_grid_is_the_shifted_dft() {
         let mut rng = crate::SfRng::from_seed(9);
-        for (nr, nc, n) in [(20usize, 20usize, 64usize), (13, 17, 48), (32, 32, 128)] {
+        for (nr, nc, n, o) in [
+            (20usize, 20usize, 64usize, (10usize, 10usize)),
+            (13, 17, 48, (8, 6)),
+            (9, 9, 32, (0, 0)),
+            (8, 8, 32, (7, 3)),
+        ] {
             let img: Vec<C64> = (0..nr * nc)
                 .map(|_| C64::new(rng.normal(), rng.normal()))
                 .collect();
-            let cent = ((nc as f64 - 1.0) / 2.0, (nr as f64 - 1.0) / 2.0);
-            let f = ExtFactors::new(n, 6, cent);
-            let a = ext_grid_with(&padded_dft(&img, nr, nc, n, false), &f, |_, _, v| v);
-            let b = padded_ext_grid(&img, nr, nc, &f);
-            assert_eq!((a.n, a.e, a.len), (b.n, b.e, b.len));
-            assert_eq!(a.data.len(), b.data.len());
-            for (x, y) in a.data.iter().zip(&b.data) {
-                assert_eq!(x.re.to_bits(), y.re.to_bits());
-                assert_eq!(x.im.to_bits(), y.im.to_bits());
+            let g = padded_ext_grid(&img, nr, nc, n, 6, o);
+            assert_eq!((g.n, g.e, g.len), (n, 6, n + 12));
+            let norm: f64 = img.iter().map(|v| v.norm()).sum();
+            let h = 2.0 * PI / n as f64;
+            for ar in g.lo()..=g.hi() {
+                for ac in g.lo()..=g.hi() {
+                    let mut want = C64::new(0.0, 0.0);
+                    for r in 0..nr {
+                        for c in 0..nc {
+                            let ph = -h
+                                * (ac as f64 * (c as f64 - o.0 as f64)
+                                    + ar as f64 * (r as f64 - o.1 as f64));
+                            want += img[r * nc + c] * C64::from_polar(1.0, ph);
+                        }
+                    }
+                    let d = (g.get(ac, ar) - want).norm();
+                    assert!(d < 1e-12 * norm, "({ac}, {ar}): {d:e}");
+                }
             }
         }
     }

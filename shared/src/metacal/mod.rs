@@ -32,10 +32,13 @@
 //! deconvolution rule: `1/P` when `|P| ≥ 1e-5·flux`, else `1/(1e-5·flux)`; zero for
 //! `|S k| ≥ maxk_psf`). A small per-thread cache (4 entries, keyed on the exact PSF pixels,
 //! Jacobians, sizes and config) reuses it, so simulations with one PSF pay for it once per
-//! thread. Per stamp: one forward FFT of `image + i·noise` zero-padded to `n_pad`, then per
-//! sheared type one Quintic interpolation of that grid at `Jᵀ S J⁻ᵀ q` (two 1-D passes along
-//! straight lines, ~18 taps per output frequency), multiplication by `H`, folding beyond
-//! Nyquist and one inverse FFT; noshear reads the grid directly.
+//! thread. Per stamp: one forward FFT of `image + i·noise` zero-padded to `n_pad`, about the
+//! integer pixel `(ncol/2, nrow/2)` and with no other factor, then per sheared type one Quintic
+//! interpolation of that grid at `Jᵀ S J⁻ᵀ q` (two 1-D passes along straight lines, ~18 taps
+//! per output frequency), multiplication by `H` times the Lanczos FT and the residual
+//! sub-pixel centring phase at the sheared frequency (precomputed per point, as GalSim applies
+//! its x-interpolant and offset after the k-interpolation), folding beyond Nyquist and one
+//! inverse FFT; noshear reads the grid directly.
 //!
 //! **Sizes and accuracy.** `n_out = good(2·max(stamp, PSF stamp, 64))` (128 for 44–64-pixel
 //! stamps, as GalSim's minimum_fft_size gives), `n_pad = 2·n_out` (4× a 64-pixel stamp, as
@@ -59,11 +62,12 @@
 //! exactly (`interp_sizes`: the flux box about pixel `(nrow/2, ncol/2)`, the maxk ring scan
 //! with its stopping counter), so the target σ is GalSim's own: measured against GalSim 2.8.5
 //! (`shared/tests/galsim_reference.rs`) to ≤ 3e-8 relative ('azgauss'; 'gauss' to 1e-10), and
-//! the five images to ≤ 5e-7 of the peak. What remains different: the Lanczos FT is tabulated
-//! differently, the Lanczos factor and the stamp-centre phase are applied on the grid before
-//! Quintic interpolation (GalSim applies them after), sheared frequencies are read by two 1-D
-//! Quintic passes instead of GalSim's 2-D Quintic, and the galaxy grid is `2·n_out` (GalSim
-//! pads the galaxy stamp 4×, e.g. 192 instead of 256 for 48-pixel stamps).
+//! the five images to ≤ 5e-7 of the peak (≤ 1e-9 for the basic-0.11 g1 types and 8e-8 for
+//! its g2 types since the Lanczos factor and the sub-pixel phase are applied after the
+//! interpolation, as in GalSim; before, on the grid, they were 4–5e-7). What remains different:
+//! the Lanczos FT is tabulated differently, sheared frequencies are read by two 1-D Quintic
+//! passes instead of GalSim's 2-D Quintic, and the galaxy grid is `2·n_out` (GalSim pads the
+//! galaxy stamp 4×, e.g. 192 instead of 256 for 48-pixel stamps).
 //!
 //! **Speed** (`cargo test -p shearfarm --release --lib metacal::tests_grid:: -- --ignored
 //! --nocapture --test-threads 1`; thread CPU time on the shared 2-core VM under load ~7, where a

@@ -19,9 +19,10 @@
 use super::TargetPsf;
 use super::interp_sizes::{galsim_pad_size, interpolated_maxk_pixel, interpolated_stepk};
 use super::kgrid::{
-    ExtFactors, ExtGrid, MappedPlan, eval_mapped, ext_grid, good_fft_size, matinv, matmul,
-    padded_dft, padded_ext_grid, singular_values, with_fft,
+    ExtGrid, MappedPlan, eval_mapped, ext_grid, good_fft_size, matinv, matmul, padded_dft,
+    padded_ext_grid, singular_values, with_fft,
 };
+use super::lanczos::lanczos15_uval;
 use super::target::{KImage, azgauss_sigma, gauss_sigma};
 use crate::error::{Error, Result};
 use crate::jacobian::Jacobian;
@@ -147,8 +148,7 @@ pub(crate) fn build_psf(
 /// per sheared type and one inverse FFT per type.
 pub(crate) struct Reconvolver {
     pub n_out: usize,
-    /// Size of the stamp's padded grid (also held by `factors`).
-    #[allow(dead_code)]
+    /// Size of the stamp's padded grid.
     pub n_pad: usize,
     nrow: usize,
     ncol: usize,
@@ -162,14 +162,27 @@ pub(crate) struct Reconvolver {
     /// Interpolation plans (points, weights) of the stamp grid per sheared type (`None` for
     /// noshear, which reads grid points directly).
     plans: [Option<MappedPlan>; 5],
-    /// Per planned point (in plan order): `H_t` there and the wrapped output index
-    /// `ir·n_out + ic`.
+    /// Per planned point (in plan order): `H_t` there times the stamp's interpolant and
+    /// residual-phase factor at the sheared frequency (see [`stamp_factor`]), and the wrapped
+    /// output index `ir·n_out + ic`.
     slots: [Vec<(C64, usize)>; 5],
     /// For the unplanned (noshear) type: the grid points read directly, as
-    /// (stamp-grid data index, `H_t`, wrapped output index), in output order.
+    /// (stamp-grid data index, `H_t` × stamp factor, wrapped output index), in output order.
     direct: [Vec<(usize, C64, usize)>; 5],
-    /// The stamp grid's per-axis centring-phase × Lanczos factors.
-    factors: ExtFactors,
+    /// The integer pixel `(col, row)` the stamp's DFT is taken about (see [`padded_ext_grid`]).
+    origin: (usize, usize),
+}
+
+/// The factor that turns the stamp grid (the plain DFT about the integer `origin`) into the
+/// FT of the stamp's Lanczos-15 interpolant about its true centre `c`, at the padded-grid
+/// index-space frequency `a` (`q = 2π a / n_pad`): `L̂(a_col/n)·L̂(a_row/n)·e^{i q·(c − o)}`.
+/// Applied at the exact sheared frequency after the Quintic interpolation of the grid, as
+/// GalSim's `InterpolatedImage` applies its x-interpolant and offset.
+fn stamp_factor(n_pad: usize, delta: (f64, f64), a_col: f64, a_row: f64) -> C64 {
+    let n = n_pad as f64;
+    let h = 2.0 * PI / n;
+    let l = lanczos15_uval(a_col / n) * lanczos15_uval(a_row / n);
+    C64::from_polar(l, h * (a_col * delta.0 + a_row * delta.1))
 }
 
 /// Cache key: exact bits of everything a [`Reconvolver`] depends on.
@@ -365,13 +378,25 @@ fn build_reconvolver(
             .then(|| MappedPlan::new(n_pad, MARGIN, maps[t], (-mext, mext), (-mext, mext), inside))
     });
     let nn = n_out as i64;
+    // The stamp's DFT is taken about the pixel (ncol/2, nrow/2); the rest of the shift to the
+    // true centre (half a pixel for even sizes) and the Lanczos FT enter with H.
+    let origin = (ncol / 2, nrow / 2);
+    let delta = (cc - origin.0 as f64, cr - origin.1 as f64);
     let slots: [Vec<(C64, usize)>; 5] = std::array::from_fn(|t| match &plans[t] {
         None => Vec::new(),
         Some(plan) => plan
             .points()
             .map(|(mc, mr)| {
                 let hv = h[t][(mr + mext) as usize * side + (mc + mext) as usize];
-                (hv, wrap(mr, nn) * n_out + wrap(mc, nn))
+                let a = maps[t];
+                let (ac, ar) = (mc as f64, mr as f64);
+                let fz = stamp_factor(
+                    n_pad,
+                    delta,
+                    a[0][0] * ac + a[0][1] * ar,
+                    a[1][0] * ac + a[1][1] * ar,
+                );
+                (hv * fz, wrap(mr, nn) * n_out + wrap(mc, nn))
             })
             .collect(),
     });
@@ -388,16 +413,16 @@ fn build_reconvolver(
                     if x.abs() <= lim && y.abs() <= lim && inside(x as f64, y as f64) {
                         let gi = ((y + zoff) as usize) * zlen + (x + zoff) as usize;
                         let hv = h[t][(mr + mext) as usize * side + (mc + mext) as usize];
-                        v.push((gi, hv, wrap(mr, nn) * n_out + wrap(mc, nn)));
+                        let fz = stamp_factor(n_pad, delta, x as f64, y as f64);
+                        v.push((gi, hv * fz, wrap(mr, nn) * n_out + wrap(mc, nn)));
                     }
                 }
             }
         }
         v
     });
-    let factors = ExtFactors::new(n_pad, MARGIN, (cc, cr));
     Reconvolver {
-        factors,
+        origin,
         plans,
         slots,
         direct,
@@ -460,7 +485,7 @@ impl Reconvolver {
 
     #[inline(always)]
     fn apply_generic(&self, z: &[C64]) -> [Vec<C64>; 5] {
-        let zg = padded_ext_grid(z, self.nrow, self.ncol, &self.factors);
+        let zg = padded_ext_grid(z, self.nrow, self.ncol, self.n_pad, MARGIN, self.origin);
         let n = self.n_out;
         // A plain loop rather than `array::from_fn`: the per-type work stays inside this
         // function (and its target features) instead of a closure called through core.
