@@ -117,6 +117,46 @@ fn taps_per_column_avx(seg: &mut [f64], rows: &[f64], stride: usize, ws: &[f64],
     }
 }
 
+/// [`taps_per_column_avx`] four columns at a time: one 256-bit load of four consecutive weights
+/// per tap, spread to `[w₀ w₀ w₁ w₁]` and `[w₂ w₂ w₃ w₃]` instead of four broadcasts and two
+/// blends (the same products added in the same order, so the same bits).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn taps_per_column_avx2(seg: &mut [f64], rows: &[f64], stride: usize, ws: &[f64], m: usize) {
+    use std::arch::x86_64::*;
+    assert!(seg.len() >= 2 * m && ws.len() >= 6 * m && rows.len() >= 5 * stride + 2 * m);
+    let quads = m / 4;
+    for p in 0..quads {
+        let j = 4 * p;
+        // SAFETY: j + 4 ≤ m, so every index below is < 2m within a tap row (seg, rows) or
+        // < 6m (ws), checked by the assertion above; unaligned loads and stores.
+        unsafe {
+            let mut a0 = _mm256_setzero_pd();
+            let mut a1 = _mm256_setzero_pd();
+            for k in 0..6 {
+                let w = _mm256_loadu_pd(ws.as_ptr().add(k * m + j));
+                let wa = _mm256_permute4x64_pd::<0b01_01_00_00>(w);
+                let wb = _mm256_permute4x64_pd::<0b11_11_10_10>(w);
+                let r0 = _mm256_loadu_pd(rows.as_ptr().add(k * stride + 2 * j));
+                let r1 = _mm256_loadu_pd(rows.as_ptr().add(k * stride + 2 * j + 4));
+                a0 = _mm256_add_pd(a0, _mm256_mul_pd(r0, wa));
+                a1 = _mm256_add_pd(a1, _mm256_mul_pd(r1, wb));
+            }
+            _mm256_storeu_pd(seg.as_mut_ptr().add(2 * j), a0);
+            _mm256_storeu_pd(seg.as_mut_ptr().add(2 * j + 4), a1);
+        }
+    }
+    for j in 4 * quads..m {
+        for t in 0..2 {
+            let mut acc = 0.0;
+            for k in 0..6 {
+                acc += rows[k * stride + 2 * j + t] * ws[k * m + j];
+            }
+            seg[2 * j + t] = acc;
+        }
+    }
+}
+
 /// The Quintic weights of the `m` grid columns `ac0..ac0 + m` on the line `y = s·x + t`,
 /// tap-major (`ws[k·m + j]` for column `ac0 + j`): exactly [`quintic_weights`]`(s·ac + t)`
 /// (the floor is the same value, so every operation and its result is the same).
@@ -503,6 +543,15 @@ pub(crate) fn eval_mapped(
 /// Both give the same bits.
 const STORED_WEIGHTS_MAX: usize = 3 << 20;
 
+/// The highest instruction-set level the plan evaluation may use (the tests run every level).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub(crate) enum Simd {
+    None,
+    #[allow(dead_code)]
+    Avx,
+    Avx2,
+}
+
 /// One output line of a [`MappedPlan`].
 #[derive(Clone, Debug)]
 struct PlanLine {
@@ -748,14 +797,15 @@ impl MappedPlan {
     /// `sink(k, v)` with the ordinal `k` of the point in [`MappedPlan::points`] order.
     #[inline(always)]
     pub(crate) fn eval_indexed(&self, grid: &ExtGrid<C64>, sink: impl FnMut(usize, C64)) {
-        self.eval_indexed_with(grid, true, sink)
+        self.eval_indexed_with(grid, Simd::Avx2, sink)
     }
 
-    /// [`MappedPlan::eval_indexed`], with the AVX/AVX2 kernels used where the CPU has them
-    /// (`simd`) or the portable loops only. Both work on the interleaved `[re, im, …]` view and
-    /// give the same bits: every element gets the same products added in the same order.
+    /// [`MappedPlan::eval_indexed`], with the AVX/AVX2 kernels up to the level `simd` used
+    /// where the CPU has them (`Simd::None`: the portable loops only). All work on the
+    /// interleaved `[re, im, …]` view and give the same bits: every element gets the same
+    /// products added in the same order.
     #[inline(always)]
-    fn eval_indexed_with(&self, grid: &ExtGrid<C64>, simd: bool, mut sink: impl FnMut(usize, C64)) {
+    fn eval_indexed_with(&self, grid: &ExtGrid<C64>, simd: Simd, mut sink: impl FnMut(usize, C64)) {
         assert!(
             grid.n == self.n && grid.e == self.e && grid.len == self.len,
             "grid geometry differs from the plan"
@@ -767,8 +817,8 @@ impl MappedPlan {
         // which kernels this CPU runs, decided once for the whole evaluation
         #[cfg(target_arch = "x86_64")]
         let (avx, avx2) = (
-            simd && std::arch::is_x86_feature_detected!("avx"),
-            simd && std::arch::is_x86_feature_detected!("avx2"),
+            simd >= Simd::Avx && std::arch::is_x86_feature_detected!("avx"),
+            simd >= Simd::Avx2 && std::arch::is_x86_feature_detected!("avx2"),
         );
         let mut k = 0usize;
         for ln in &self.lines {
@@ -815,6 +865,12 @@ impl MappedPlan {
                         line_weights(ws, self.s, ln.t, ac0, m);
                         ws
                     };
+                    #[cfg(target_arch = "x86_64")]
+                    if avx2 {
+                        // SAFETY: `avx2`: the CPU supports AVX2 (checked at the top).
+                        unsafe { taps_per_column_avx2(seg, rows, 2 * len, ws, m) };
+                        continue;
+                    }
                     #[cfg(target_arch = "x86_64")]
                     if avx {
                         // SAFETY: `avx`: the CPU supports AVX (checked at the top).
@@ -1020,20 +1076,18 @@ mod tests {
                 });
                 // the direct path uses the SIMD kernels where the CPU has them; the portable loops
                 // must give the same bits
-                for (simd, p) in [
-                    (false, &plan),
-                    (true, &plan),
-                    (false, &recomputed),
-                    (true, &recomputed),
-                ] {
+                for (simd, p) in [Simd::None, Simd::Avx, Simd::Avx2]
+                    .into_iter()
+                    .flat_map(|l| [(l, &plan), (l, &recomputed)])
+                {
                     let mut planned = Vec::new();
                     let push = |k: usize, v: C64| planned.push((pts[k].0, pts[k].1, v));
                     p.eval_indexed_with(&g, simd, push);
                     assert_eq!(direct.len(), planned.len());
                     for (d, p) in direct.iter().zip(&planned) {
                         assert_eq!((d.0, d.1), (p.0, p.1));
-                        assert_eq!(d.2.re.to_bits(), p.2.re.to_bits(), "simd {simd}");
-                        assert_eq!(d.2.im.to_bits(), p.2.im.to_bits(), "simd {simd}");
+                        assert_eq!(d.2.re.to_bits(), p.2.re.to_bits(), "simd {simd:?}");
+                        assert_eq!(d.2.im.to_bits(), p.2.im.to_bits(), "simd {simd:?}");
                     }
                 }
             }
