@@ -72,11 +72,13 @@ pub fn matinv(a: [[f64; 2]; 2]) -> [[f64; 2]; 2] {
     [[a[1][1] / d, -a[0][1] / d], [-a[1][0] / d, a[0][0] / d]]
 }
 
-/// `Σ_k v[k]·w[k]` over six taps, written out so that it compiles to straight-line code.
+/// `Σ_k v[k]·w[k]` over six taps, written out so that it compiles to straight-line code, in
+/// the order `((v₀w₀ + v₂w₂) + v₄w₄) + ((v₁w₁ + v₃w₃) + v₅w₅)`: the even and odd taps are the
+/// two halves of three 256-bit products in the AVX2 second pass, summed vertically first.
 #[inline(always)]
 fn dot6<T: KVal>(v: &[T], w: &[f64; 6]) -> T {
     let v: &[T; 6] = v.try_into().expect("six taps");
-    (v[0] * w[0] + v[1] * w[1]) + (v[2] * w[2] + v[3] * w[3]) + (v[4] * w[4] + v[5] * w[5])
+    ((v[0] * w[0] + v[2] * w[2]) + v[4] * w[4]) + ((v[1] * w[1] + v[3] * w[3]) + v[5] * w[5])
 }
 
 /// The first pass of a run whose six tap weights change from column to column: for each of
@@ -216,9 +218,34 @@ fn taps_fixed_avx(seg: &mut [f64], rows: &[f64], stride: usize, w: &[f64]) {
     }
 }
 
+/// [`dot6`] of the six complex line values at `v` (interleaved) with weights `w`, in dot6's
+/// order: three 256-bit products `[v₀w₀ v₁w₁]`, `[v₂w₂ v₃w₃]`, `[v₄w₄ v₅w₅]` summed vertically,
+/// then the two halves; returns `[re, im]`.
+///
+/// # Safety
+/// AVX2; `v` must be valid for 12 reads and `w` for 6.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn dot6_avx2(v: *const f64, w: *const f64) -> std::arch::x86_64::__m128d {
+    use std::arch::x86_64::*;
+    // SAFETY: the caller guarantees 12 readable values at v and 6 at w; unaligned loads.
+    unsafe {
+        let w03 = _mm256_loadu_pd(w);
+        let wa = _mm256_permute4x64_pd::<0b01_01_00_00>(w03); // w0 w0 w1 w1
+        let wb = _mm256_permute4x64_pd::<0b11_11_10_10>(w03); // w2 w2 w3 w3
+        let w45 = _mm_loadu_pd(w.add(4));
+        let wc = _mm256_permute4x64_pd::<0b01_01_00_00>(_mm256_castpd128_pd256(w45));
+        let pa = _mm256_mul_pd(_mm256_loadu_pd(v), wa);
+        let pb = _mm256_mul_pd(_mm256_loadu_pd(v.add(4)), wb);
+        let pc = _mm256_mul_pd(_mm256_loadu_pd(v.add(8)), wc);
+        let u = _mm256_add_pd(_mm256_add_pd(pa, pb), pc);
+        _mm_add_pd(_mm256_castpd256_pd128(u), _mm256_extractf128_pd::<1>(u))
+    }
+}
+
 /// The second pass of one line: for each point, [`dot6`] of its six line values with its
-/// weights, `(v₀w₀ + v₁w₁) + (v₂w₂ + v₃w₃) + (v₄w₄ + v₅w₅)` in exactly that order (so the
-/// result is bit-identical to `dot6`), three 256-bit products per point; `sink(k0 + i, value)`.
+/// weights (bit-identical to `dot6`); `sink(k0 + i, value)`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn pass2_avx2(
@@ -234,25 +261,47 @@ fn pass2_avx2(
         let b = p.b as usize;
         let w = &w2[p.w as usize];
         assert!(2 * (b + 6) <= lf.len());
-        // SAFETY: 2(b + 6) ≤ lf.len() (asserted) and w has six entries; unaligned loads.
-        let (re, im) = unsafe {
-            let v = lf.as_ptr().add(2 * b);
-            let w03 = _mm256_loadu_pd(w.as_ptr());
-            let wa = _mm256_permute4x64_pd::<0b01_01_00_00>(w03); // w0 w0 w1 w1
-            let wb = _mm256_permute4x64_pd::<0b11_11_10_10>(w03); // w2 w2 w3 w3
-            let w45 = _mm_loadu_pd(w.as_ptr().add(4));
-            let wc = _mm256_permute4x64_pd::<0b01_01_00_00>(_mm256_castpd128_pd256(w45));
-            let pa = _mm256_mul_pd(_mm256_loadu_pd(v), wa);
-            let pb = _mm256_mul_pd(_mm256_loadu_pd(v.add(4)), wb);
-            let pc = _mm256_mul_pd(_mm256_loadu_pd(v.add(8)), wc);
-            // (lo + hi) of each: v0w0 + v1w1, v2w2 + v3w3, v4w4 + v5w5 (re and im lanes)
-            let sa = _mm_add_pd(_mm256_castpd256_pd128(pa), _mm256_extractf128_pd::<1>(pa));
-            let sb = _mm_add_pd(_mm256_castpd256_pd128(pb), _mm256_extractf128_pd::<1>(pb));
-            let sc = _mm_add_pd(_mm256_castpd256_pd128(pc), _mm256_extractf128_pd::<1>(pc));
-            let t = _mm_add_pd(_mm_add_pd(sa, sb), sc);
-            (_mm_cvtsd_f64(t), _mm_cvtsd_f64(_mm_unpackhi_pd(t, t)))
-        };
+        // SAFETY: AVX2 (this function's feature); 2(b + 6) ≤ lf.len() (asserted) and w has six
+        // entries.
+        let t = unsafe { dot6_avx2(lf.as_ptr().add(2 * b), w.as_ptr()) };
+        let (re, im) = (_mm_cvtsd_f64(t), _mm_cvtsd_f64(_mm_unpackhi_pd(t, t)));
         sink(k0 + i, C64::new(re, im));
+    }
+}
+
+/// [`pass2_avx2`] with the metacal sink fused: for point i, `acc[idx_i] += v_i · h_i` with
+/// `(h_i, idx_i) = slots[i]`, the product formed as num_complex does
+/// (`re = vr·hr − vi·hi`, `im = vr·hi + vi·hr`), so the bits equal the portable
+/// `acc[idx] += dot6(..) * h`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn pass2_scatter_avx2(
+    line: &[C64],
+    pts: &[PlanPt],
+    w2: &[[f64; 6]],
+    slots: &[(C64, usize)],
+    acc: &mut [C64],
+) {
+    use std::arch::x86_64::*;
+    assert_eq!(pts.len(), slots.len());
+    let lf = as_f64(line);
+    let af = as_f64_mut(acc);
+    for (p, &(h, idx)) in pts.iter().zip(slots) {
+        let b = p.b as usize;
+        let w = &w2[p.w as usize];
+        assert!(2 * (b + 6) <= lf.len() && 2 * idx + 2 <= af.len());
+        // SAFETY: AVX2 (this function's feature); 2(b + 6) ≤ lf.len() and 2·idx + 2 ≤ af.len()
+        // (asserted), w has six entries; unaligned loads and stores.
+        unsafe {
+            let v = dot6_avx2(lf.as_ptr().add(2 * b), w.as_ptr()); // [vr, vi]
+            let vs = _mm_shuffle_pd::<0b01>(v, v); // [vi, vr]
+            let hr = _mm_set1_pd(h.re);
+            let hi = _mm_set1_pd(h.im);
+            // [vr·hr − vi·hi, vi·hr + vr·hi]
+            let prod = _mm_addsub_pd(_mm_mul_pd(v, hr), _mm_mul_pd(vs, hi));
+            let a = af.as_mut_ptr().add(2 * idx);
+            _mm_storeu_pd(a, _mm_add_pd(_mm_loadu_pd(a), prod));
+        }
     }
 }
 
@@ -546,6 +595,7 @@ const STORED_WEIGHTS_MAX: usize = 3 << 20;
 /// The highest instruction-set level the plan evaluation may use (the tests run every level).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub(crate) enum Simd {
+    #[allow(dead_code)]
     None,
     #[allow(dead_code)]
     Avx,
@@ -806,6 +856,69 @@ impl MappedPlan {
     /// products added in the same order.
     #[inline(always)]
     fn eval_indexed_with(&self, grid: &ExtGrid<C64>, simd: Simd, mut sink: impl FnMut(usize, C64)) {
+        self.eval_lines(grid, simd, |line, pts, k0, avx2| {
+            #[cfg(target_arch = "x86_64")]
+            if avx2 {
+                // SAFETY: `avx2`: the CPU supports AVX2 (checked by eval_lines).
+                unsafe { pass2_avx2(line, pts, &self.w2, k0, &mut sink) };
+                return;
+            }
+            let _ = avx2;
+            for (i, p) in pts.iter().enumerate() {
+                let b = p.b as usize;
+                sink(k0 + i, dot6(&line[b..b + 6], &self.w2[p.w as usize]));
+            }
+        });
+    }
+
+    /// [`MappedPlan::eval_indexed`] for the metacal operator: `acc[idx_k] += v_k · h_k` with
+    /// `(h_k, idx_k) = slots[k]` for the k-th planned point, the scatter fused into the second
+    /// pass (bit-identical to `eval_indexed` with that sink).
+    #[inline(always)]
+    pub(crate) fn eval_scatter(
+        &self,
+        grid: &ExtGrid<C64>,
+        slots: &[(C64, usize)],
+        acc: &mut [C64],
+    ) {
+        self.eval_scatter_with(grid, Simd::Avx2, slots, acc)
+    }
+
+    /// [`MappedPlan::eval_scatter`] with the kernels up to level `simd`.
+    #[inline(always)]
+    fn eval_scatter_with(
+        &self,
+        grid: &ExtGrid<C64>,
+        simd: Simd,
+        slots: &[(C64, usize)],
+        acc: &mut [C64],
+    ) {
+        assert_eq!(slots.len(), self.pts.len(), "one slot per planned point");
+        self.eval_lines(grid, simd, |line, pts, k0, avx2| {
+            let sl = &slots[k0..k0 + pts.len()];
+            #[cfg(target_arch = "x86_64")]
+            if avx2 {
+                // SAFETY: `avx2`: the CPU supports AVX2 (checked by eval_lines).
+                unsafe { pass2_scatter_avx2(line, pts, &self.w2, sl, acc) };
+                return;
+            }
+            let _ = avx2;
+            for (p, &(h, idx)) in pts.iter().zip(sl) {
+                let b = p.b as usize;
+                acc[idx] += dot6(&line[b..b + 6], &self.w2[p.w as usize]) * h;
+            }
+        });
+    }
+
+    /// The first pass of every line (kernels up to level `simd`), each line handed to
+    /// `pass2(line values, its points, ordinal of its first point, avx2 available)`.
+    #[inline(always)]
+    fn eval_lines(
+        &self,
+        grid: &ExtGrid<C64>,
+        simd: Simd,
+        mut pass2: impl FnMut(&[C64], &[PlanPt], usize, bool),
+    ) {
         assert!(
             grid.n == self.n && grid.e == self.e && grid.len == self.len,
             "grid geometry differs from the plan"
@@ -896,17 +1009,10 @@ impl MappedPlan {
             line[filled..].fill(C64::default());
             let pts = &self.pts[ln.pts.0..ln.pts.1];
             #[cfg(target_arch = "x86_64")]
-            if avx2 {
-                // SAFETY: `avx2`: the CPU supports AVX2 (checked at the top).
-                unsafe { pass2_avx2(line, pts, &self.w2, k, &mut sink) };
-                k += pts.len();
-                continue;
-            }
-            for p in pts {
-                let b = p.b as usize;
-                sink(k, dot6(&line[b..b + 6], &self.w2[p.w as usize]));
-                k += 1;
-            }
+            pass2(line, pts, k, avx2);
+            #[cfg(not(target_arch = "x86_64"))]
+            pass2(line, pts, k, false);
+            k += pts.len();
         }
     }
 
@@ -1084,6 +1190,20 @@ mod tests {
                     let push = |k: usize, v: C64| planned.push((pts[k].0, pts[k].1, v));
                     p.eval_indexed_with(&g, simd, push);
                     assert_eq!(direct.len(), planned.len());
+                    // the fused scatter equals the indexed evaluation with the same sink
+                    let slots: Vec<(C64, usize)> = (0..pts.len())
+                        .map(|k| (C64::new(0.3 + 0.01 * k as f64, -0.7), k % 37))
+                        .collect();
+                    let mut want = vec![C64::new(0.5, 0.25); 37];
+                    p.eval_indexed_with(&g, Simd::None, |k, v| {
+                        want[slots[k].1] += v * slots[k].0;
+                    });
+                    let mut got = vec![C64::new(0.5, 0.25); 37];
+                    p.eval_scatter_with(&g, simd, &slots, &mut got);
+                    for (x, y) in want.iter().zip(&got) {
+                        assert_eq!(x.re.to_bits(), y.re.to_bits(), "scatter, simd {simd:?}");
+                        assert_eq!(x.im.to_bits(), y.im.to_bits(), "scatter, simd {simd:?}");
+                    }
                     for (d, p) in direct.iter().zip(&planned) {
                         assert_eq!((d.0, d.1), (p.0, p.1));
                         assert_eq!(d.2.re.to_bits(), p.2.re.to_bits(), "simd {simd:?}");

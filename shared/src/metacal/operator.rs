@@ -498,11 +498,7 @@ impl Reconvolver {
                 acc.fill(C64::new(0.0, 0.0));
             }
             if let Some(plan) = &self.plans[t] {
-                let slots = &self.slots[t];
-                plan.eval_indexed(&zg, |k, v| {
-                    let (hv, i) = slots[k];
-                    acc[i] += v * hv;
-                });
+                plan.eval_scatter(&zg, &self.slots[t], &mut acc);
             } else {
                 for &(gi, hv, i) in &self.direct[t] {
                     acc[i] += zg.data[gi] * hv;
