@@ -333,19 +333,24 @@ pub(crate) fn fill_bad(obs: &Observation) -> Vec<f64> {
 /// ngmix's simulated noise: `N(0,1)·sqrt(1/w)`, the median error of the positive-weight pixels
 /// where `w ≤ 0`. Draws one deviate per pixel in row-major order.
 pub(crate) fn simulate_noise(weight: &Image, rng: &mut SfRng) -> Image {
-    let mut errs: Vec<f64> = weight
-        .data()
-        .iter()
-        .filter(|&&w| w > 0.0)
-        .map(|&w| (1.0 / w).sqrt())
-        .collect();
-    errs.sort_by(|a, b| a.total_cmp(b));
-    let med = if errs.is_empty() {
-        1e15
-    } else if errs.len() % 2 == 1 {
-        errs[errs.len() / 2]
+    // the median is needed only where some weight is ≤ 0 (it costs a sort of the stamp)
+    let med = if weight.data().iter().all(|&w| w > 0.0) {
+        f64::NAN
     } else {
-        0.5 * (errs[errs.len() / 2 - 1] + errs[errs.len() / 2])
+        let mut errs: Vec<f64> = weight
+            .data()
+            .iter()
+            .filter(|&&w| w > 0.0)
+            .map(|&w| (1.0 / w).sqrt())
+            .collect();
+        errs.sort_by(|a, b| a.total_cmp(b));
+        if errs.is_empty() {
+            1e15
+        } else if errs.len() % 2 == 1 {
+            errs[errs.len() / 2]
+        } else {
+            0.5 * (errs[errs.len() / 2 - 1] + errs[errs.len() / 2])
+        }
     };
     let (nr, nc) = weight.shape();
     let mut out = Image::zeros(nr, nc);
@@ -408,7 +413,9 @@ pub(crate) fn metacal_with(
     // Output PSF.
     let psf_max = obs.psf.image.max();
     let psf_err = psf_max / 5e4;
-    let mut psf_img = gaussian_stamp(pr, pc, &obs.psf.jacobian, sigma, rec.psf_flux);
+    // the dilated target on the PSF stamp, drawn once per cached reconvolver
+    let mut psf_img =
+        rec.psf_image(|| gaussian_stamp(pr, pc, &obs.psf.jacobian, sigma, rec.psf_flux));
     if cfg.psf_noise {
         for v in psf_img.data_mut() {
             *v += psf_err * rng.normal();

@@ -171,6 +171,8 @@ pub(crate) struct Reconvolver {
     direct: [Vec<(usize, C64, usize)>; 5],
     /// The integer pixel `(col, row)` the stamp's DFT is taken about (see [`padded_ext_grid`]).
     origin: (usize, usize),
+    /// The output PSF image (the dilated target on the PSF stamp), drawn on first use.
+    psf_image: std::cell::OnceCell<crate::image::Image>,
 }
 
 /// The factor that turns the stamp grid (the plain DFT about the integer `origin`) into the
@@ -423,6 +425,7 @@ fn build_reconvolver(
     });
     Reconvolver {
         origin,
+        psf_image: std::cell::OnceCell::new(),
         plans,
         slots,
         direct,
@@ -463,6 +466,12 @@ fn inside_cut(ji: [[f64; 2]; 2], h_pad: f64, maxk2: f64, x: f64, y: f64) -> bool
 }
 
 impl Reconvolver {
+    /// The output PSF image, drawn by `draw` the first time (it depends only on what the
+    /// reconvolver is keyed on: PSF stamp, its Jacobian, the target), then cloned.
+    pub fn psf_image(&self, draw: impl FnOnce() -> crate::image::Image) -> crate::image::Image {
+        self.psf_image.get_or_init(draw).clone()
+    }
+
     /// Applies the five metacal operators to the complex stamp `z` (row-major `nrow × ncol`),
     /// returning the five complex output stamps in `MetacalType` order.
     ///
