@@ -83,22 +83,22 @@ fn dot6<T: KVal>(v: &[T], w: &[f64; 6]) -> T {
 
 /// The first pass of a run whose six tap weights change from column to column: for each of
 /// the `m` complex columns j, `seg[j] = ((((0 + r₀w₀) + r₁w₁) + …) + r₅w₅)` with `r_k` the
-/// value in tap row k (`rows[k·stride + 2j..]`, interleaved) and `w_k = ws[k·m + j]`: the same
+/// value in tap row k (`rows[k][2j..]`, interleaved) and `w_k = ws[k·m + j]`: the same
 /// operations in the same order as the portable loop, two columns per 256-bit vector.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
-fn taps_per_column_avx(seg: &mut [f64], rows: &[f64], stride: usize, ws: &[f64], m: usize) {
+fn taps_per_column_avx(seg: &mut [f64], rows: &[&[f64]; 6], ws: &[f64], m: usize) {
     use std::arch::x86_64::*;
-    assert!(seg.len() >= 2 * m && ws.len() >= 6 * m && rows.len() >= 5 * stride + 2 * m);
+    assert!(seg.len() >= 2 * m && ws.len() >= 6 * m && rows.iter().all(|r| r.len() >= 2 * m));
     let pairs = m / 2;
     for p in 0..pairs {
         let j = 2 * p;
-        // SAFETY: every index below is < 2m (seg, rows within a tap row) or < 6m (ws),
-        // checked by the assertion above; unaligned loads and stores.
+        // SAFETY: every index below is < 2m (seg, each tap row) or < 6m (ws), checked by the
+        // assertion above; unaligned loads and stores.
         unsafe {
             let mut acc = _mm256_setzero_pd();
-            for k in 0..6 {
-                let r = _mm256_loadu_pd(rows.as_ptr().add(k * stride + 2 * j));
+            for (k, row) in rows.iter().enumerate() {
+                let r = _mm256_loadu_pd(row.as_ptr().add(2 * j));
                 let w0 = _mm256_broadcast_sd(&*ws.as_ptr().add(k * m + j));
                 let w1 = _mm256_broadcast_sd(&*ws.as_ptr().add(k * m + j + 1));
                 let w = _mm256_blend_pd::<0b1100>(w0, w1);
@@ -108,11 +108,18 @@ fn taps_per_column_avx(seg: &mut [f64], rows: &[f64], stride: usize, ws: &[f64],
         }
     }
     if m % 2 == 1 {
-        let j = m - 1;
+        taps_per_column_tail(seg, rows, ws, m, m - 1);
+    }
+}
+
+/// The portable per-column first pass for columns `j0..m` (the tail of the SIMD kernels).
+#[inline(always)]
+fn taps_per_column_tail(seg: &mut [f64], rows: &[&[f64]; 6], ws: &[f64], m: usize, j0: usize) {
+    for j in j0..m {
         for t in 0..2 {
             let mut acc = 0.0;
-            for k in 0..6 {
-                acc += rows[k * stride + 2 * j + t] * ws[k * m + j];
+            for (k, row) in rows.iter().enumerate() {
+                acc += row[2 * j + t] * ws[k * m + j];
             }
             seg[2 * j + t] = acc;
         }
@@ -124,23 +131,23 @@ fn taps_per_column_avx(seg: &mut [f64], rows: &[f64], stride: usize, ws: &[f64],
 /// blends (the same products added in the same order, so the same bits).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn taps_per_column_avx2(seg: &mut [f64], rows: &[f64], stride: usize, ws: &[f64], m: usize) {
+fn taps_per_column_avx2(seg: &mut [f64], rows: &[&[f64]; 6], ws: &[f64], m: usize) {
     use std::arch::x86_64::*;
-    assert!(seg.len() >= 2 * m && ws.len() >= 6 * m && rows.len() >= 5 * stride + 2 * m);
+    assert!(seg.len() >= 2 * m && ws.len() >= 6 * m && rows.iter().all(|r| r.len() >= 2 * m));
     let quads = m / 4;
     for p in 0..quads {
         let j = 4 * p;
-        // SAFETY: j + 4 ≤ m, so every index below is < 2m within a tap row (seg, rows) or
-        // < 6m (ws), checked by the assertion above; unaligned loads and stores.
+        // SAFETY: j + 4 ≤ m, so every index below is < 2m (seg, each tap row) or < 6m (ws),
+        // checked by the assertion above; unaligned loads and stores.
         unsafe {
             let mut a0 = _mm256_setzero_pd();
             let mut a1 = _mm256_setzero_pd();
-            for k in 0..6 {
+            for (k, row) in rows.iter().enumerate() {
                 let w = _mm256_loadu_pd(ws.as_ptr().add(k * m + j));
                 let wa = _mm256_permute4x64_pd::<0b01_01_00_00>(w);
                 let wb = _mm256_permute4x64_pd::<0b11_11_10_10>(w);
-                let r0 = _mm256_loadu_pd(rows.as_ptr().add(k * stride + 2 * j));
-                let r1 = _mm256_loadu_pd(rows.as_ptr().add(k * stride + 2 * j + 4));
+                let r0 = _mm256_loadu_pd(row.as_ptr().add(2 * j));
+                let r1 = _mm256_loadu_pd(row.as_ptr().add(2 * j + 4));
                 a0 = _mm256_add_pd(a0, _mm256_mul_pd(r0, wa));
                 a1 = _mm256_add_pd(a1, _mm256_mul_pd(r1, wb));
             }
@@ -148,15 +155,7 @@ fn taps_per_column_avx2(seg: &mut [f64], rows: &[f64], stride: usize, ws: &[f64]
             _mm256_storeu_pd(seg.as_mut_ptr().add(2 * j + 4), a1);
         }
     }
-    for j in 4 * quads..m {
-        for t in 0..2 {
-            let mut acc = 0.0;
-            for k in 0..6 {
-                acc += rows[k * stride + 2 * j + t] * ws[k * m + j];
-            }
-            seg[2 * j + t] = acc;
-        }
-    }
+    taps_per_column_tail(seg, rows, ws, m, 4 * quads);
 }
 
 /// The Quintic weights of the `m` grid columns `ac0..ac0 + m` on the line `y = s·x + t`,
@@ -183,25 +182,25 @@ fn line_weights_avx(ws: &mut [f64], s: f64, t: f64, ac0: i64, m: usize) {
 
 /// The first pass of a run whose six tap weights `w` are the same for every column: for each
 /// of the `seg.len()` interleaved values `seg[i] = ((((0 + r₀w₀) + r₁w₁) + …) + r₅w₅)` with `r_k`
-/// the value in tap row k (`rows[k·stride + i]`): the portable loop's operations in the same
+/// the value in tap row k (`rows[k][i]`): the portable loop's operations in the same
 /// order, accumulated in registers four values at a time instead of six passes over `seg`
 /// (Reconvolver::apply 4.5 % faster: old and new path alternating in one process, a scratch
 /// harness not kept in the tree).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
-fn taps_fixed_avx(seg: &mut [f64], rows: &[f64], stride: usize, w: &[f64]) {
+fn taps_fixed_avx(seg: &mut [f64], rows: &[&[f64]; 6], w: &[f64]) {
     use std::arch::x86_64::*;
     let n = seg.len();
-    assert!(w.len() >= 6 && rows.len() >= 5 * stride + n);
+    assert!(w.len() >= 6 && rows.iter().all(|r| r.len() >= n));
     let full = n / 4 * 4;
     // SAFETY: w has at least six entries (asserted).
     let wv: [__m256d; 6] =
         std::array::from_fn(|k| unsafe { _mm256_broadcast_sd(&*w.as_ptr().add(k)) });
     for i in (0..full).step_by(4) {
-        // SAFETY: i + 4 ≤ n, so every load stays inside tap row k (k·stride + n ≤ rows.len(),
-        // asserted) and the store inside seg; unaligned loads and stores.
+        // SAFETY: i + 4 ≤ n, so every load stays inside its tap row (each ≥ n long, asserted)
+        // and the store inside seg; unaligned loads and stores.
         unsafe {
-            let r = |k: usize| _mm256_loadu_pd(rows.as_ptr().add(k * stride + i));
+            let r = |k: usize| _mm256_loadu_pd(rows[k].as_ptr().add(i));
             let mut acc = _mm256_add_pd(_mm256_setzero_pd(), _mm256_mul_pd(r(0), wv[0]));
             for (k, &wk) in wv.iter().enumerate().skip(1) {
                 acc = _mm256_add_pd(acc, _mm256_mul_pd(r(k), wk));
@@ -210,11 +209,68 @@ fn taps_fixed_avx(seg: &mut [f64], rows: &[f64], stride: usize, w: &[f64]) {
         }
     }
     for i in full..n {
-        let mut acc = 0.0 + rows[i] * w[0];
+        let mut acc = 0.0 + rows[0][i] * w[0];
         for (k, &wk) in w.iter().enumerate().take(6).skip(1) {
-            acc += rows[k * stride + i] * wk;
+            acc += rows[k][i] * wk;
         }
         seg[i] = acc;
+    }
+}
+
+/// One run of the first pass: the AVX/AVX2 kernel where available, else the portable loops
+/// (the same products in the same order). `fixed`: one weight set `ws[0..6]` for the run,
+/// else six tap-major arrays of `m` weights.
+#[inline(always)]
+fn first_pass(
+    seg: &mut [f64],
+    rows: &[&[f64]; 6],
+    ws: &[f64],
+    fixed: bool,
+    m: usize,
+    avx: bool,
+    avx2: bool,
+) {
+    if fixed {
+        #[cfg(target_arch = "x86_64")]
+        if avx {
+            // SAFETY: `avx`: the caller checked that the CPU supports AVX.
+            unsafe { taps_fixed_avx(seg, rows, ws) };
+            return;
+        }
+        for (l, &r) in seg.iter_mut().zip(rows[0]) {
+            *l = 0.0 + r * ws[0];
+        }
+        for (row, &wk) in rows.iter().zip(ws).skip(1) {
+            for (l, &r) in seg.iter_mut().zip(*row) {
+                *l += r * wk;
+            }
+        }
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2`: the caller checked that the CPU supports AVX2.
+        unsafe { taps_per_column_avx2(seg, rows, ws, m) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if avx {
+        // SAFETY: `avx`: the caller checked that the CPU supports AVX.
+        unsafe { taps_per_column_avx(seg, rows, ws, m) };
+        return;
+    }
+    let _ = (avx, avx2);
+    let w0 = &ws[..m];
+    for ((l, r), &w) in seg.chunks_exact_mut(2).zip(rows[0].chunks_exact(2)).zip(w0) {
+        l[0] = 0.0 + r[0] * w;
+        l[1] = 0.0 + r[1] * w;
+    }
+    for (kk, row) in rows.iter().enumerate().skip(1) {
+        let wk = &ws[kk * m..(kk + 1) * m];
+        for ((l, r), &w) in seg.chunks_exact_mut(2).zip(row.chunks_exact(2)).zip(wk) {
+            l[0] += r[0] * w;
+            l[1] += r[1] * w;
+        }
     }
 }
 
@@ -334,7 +390,9 @@ pub(crate) struct ExtGrid<T = C64> {
     pub e: usize,
     /// Side length `n + 2e`.
     pub len: usize,
-    /// `data[(a_row + off) * len + (a_col + off)]`, `off = n/2 + e`.
+    /// `data[(a_row + off) * len + (a_col + off)]`, `off = n/2 + e`; grids from
+    /// [`padded_ext_grid`] hold one more row, `a_row = off`, so that their rows are symmetric
+    /// about 0.
     pub data: Vec<T>,
 }
 
@@ -497,7 +555,8 @@ pub(crate) fn ext_grid_with(
 
 /// The extended grid of a stamp's plain DFT about an integer origin pixel: for integer
 /// `a = (a_col, a_row)`, `Σ_p img_p e^{-2πi a·(p − o)/n}` with `o = origin = (o_col, o_row)`,
-/// the stamp zero-padded to `n × n` (periodic in `a`, so the margin is a copy). No phase or
+/// the stamp zero-padded to `n × n` (periodic in `a`, so the margin is a copy), for
+/// `a_col ∈ [−off, off)` and `a_row ∈ [−off, off]` (one extra row, see [`ExtGrid::data`]). No phase or
 /// interpolant factor is applied: the metacal operator multiplies the residual sub-pixel phase
 /// `e^{i q·(c − o)}` and the Lanczos FT in at the exact (sheared) frequencies after the Quintic
 /// interpolation, as GalSim's `InterpolatedImage` does.
@@ -531,8 +590,10 @@ pub(crate) fn padded_ext_grid(
     }
     with_fft(n, FftDirection::Forward, |p| p.process(&mut t1));
     let wcol: Vec<usize> = (0..ncol).map(|c| wrap(c, o_col)).collect();
-    let mut data: Vec<C64> = Vec::with_capacity(len * len);
-    let spare = &mut data.spare_capacity_mut()[..len * len];
+    // len + 1 rows: a_row = −off..=off, symmetric about 0 (mirrored plan evaluation)
+    let nrows = len + 1;
+    let mut data: Vec<C64> = Vec::with_capacity(nrows * len);
+    let spare = &mut data.spare_capacity_mut()[..nrows * len];
     let mut buf = vec![zero; n];
     with_fft(n, FftDirection::Forward, |p| {
         let mut scratch = vec![zero; p.get_inplace_scratch_len()];
@@ -545,7 +606,7 @@ pub(crate) fn padded_ext_grid(
             // grid row ir holds a_row = ir − off ≡ wr (mod n); its columns a_col = −off.. are
             // buf[n/2 − e..n] followed by buf[0..n/2 + e]
             let mut ir = (wr + off) % n;
-            while ir < len {
+            while ir < nrows {
                 let row = &mut spare[ir * len..(ir + 1) * len];
                 let (left, right) = row.split_at_mut(n - (n / 2 - e));
                 for (o, &v) in left.iter_mut().zip(&buf[n / 2 - e..]) {
@@ -558,9 +619,9 @@ pub(crate) fn padded_ext_grid(
             }
         }
     });
-    // SAFETY: every grid row ir in 0..len is ≡ wr + off (mod n) for exactly one wr in 0..n,
+    // SAFETY: every grid row ir in 0..nrows is ≡ wr + off (mod n) for exactly one wr in 0..n,
     // and each such row is written in full above ((n/2 + e) + (n/2 + e) = len elements).
-    unsafe { data.set_len(len * len) };
+    unsafe { data.set_len(nrows * len) };
     ExtGrid { n, e, len, data }
 }
 
@@ -591,6 +652,10 @@ pub(crate) fn eval_mapped(
 /// faster there (thread CPU, alternating runs) and slower for 64-pixel stamps (1.5 MB).
 /// Both give the same bits.
 const STORED_WEIGHTS_MAX: usize = 3 << 20;
+
+/// The second output of a mirrored [`MappedPlan::eval_scatter`]: its slots `(h, index)` (one
+/// per planned point) and the grid it accumulates into.
+pub(crate) type Mirror<'a> = (&'a [(C64, usize)], &'a mut [C64]);
 
 /// The highest instruction-set level the plan evaluation may use (the tests run every level).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -856,7 +921,7 @@ impl MappedPlan {
     /// products added in the same order.
     #[inline(always)]
     fn eval_indexed_with(&self, grid: &ExtGrid<C64>, simd: Simd, mut sink: impl FnMut(usize, C64)) {
-        self.eval_lines(grid, simd, |line, pts, k0, avx2| {
+        self.eval_lines(grid, simd, false, |line, _, pts, k0, avx2| {
             #[cfg(target_arch = "x86_64")]
             if avx2 {
                 // SAFETY: `avx2`: the CPU supports AVX2 (checked by eval_lines).
@@ -873,15 +938,20 @@ impl MappedPlan {
 
     /// [`MappedPlan::eval_indexed`] for the metacal operator: `acc[idx_k] += v_k · h_k` with
     /// `(h_k, idx_k) = slots[k]` for the k-th planned point, the scatter fused into the second
-    /// pass (bit-identical to `eval_indexed` with that sink).
+    /// pass (bit-identical to `eval_indexed` with that sink). With `mirror = Some((slots_b,
+    /// acc_b))` the plan is also evaluated, with the same weights, on the grid reflected in its
+    /// row index, scattering into `acc_b` (see [`MappedPlan::eval_lines`]): for a diagonal map
+    /// `A`, that is the evaluation at `F·A·F·m'` with `F = diag(1, −1)` and `m' = F·m`, i.e.
+    /// the 2m shear from the 2p plan, sharing its weight traffic.
     #[inline(always)]
     pub(crate) fn eval_scatter(
         &self,
         grid: &ExtGrid<C64>,
         slots: &[(C64, usize)],
         acc: &mut [C64],
+        mirror: Option<Mirror<'_>>,
     ) {
-        self.eval_scatter_with(grid, Simd::Avx2, slots, acc)
+        self.eval_scatter_with(grid, Simd::Avx2, slots, acc, mirror)
     }
 
     /// [`MappedPlan::eval_scatter`] with the kernels up to level `simd`.
@@ -892,40 +962,69 @@ impl MappedPlan {
         simd: Simd,
         slots: &[(C64, usize)],
         acc: &mut [C64],
+        mut mirror: Option<Mirror<'_>>,
     ) {
         assert_eq!(slots.len(), self.pts.len(), "one slot per planned point");
-        self.eval_lines(grid, simd, |line, pts, k0, avx2| {
-            let sl = &slots[k0..k0 + pts.len()];
+        if let Some((sb, _)) = &mirror {
+            assert_eq!(
+                sb.len(),
+                self.pts.len(),
+                "one mirrored slot per planned point"
+            );
+        }
+        let w2 = &self.w2;
+        let scatter = |line: &[C64], pts: &[PlanPt], sl: &[(C64, usize)], acc: &mut [C64], avx2| {
             #[cfg(target_arch = "x86_64")]
             if avx2 {
                 // SAFETY: `avx2`: the CPU supports AVX2 (checked by eval_lines).
-                unsafe { pass2_scatter_avx2(line, pts, &self.w2, sl, acc) };
+                unsafe { pass2_scatter_avx2(line, pts, w2, sl, acc) };
                 return;
             }
             let _ = avx2;
             for (p, &(h, idx)) in pts.iter().zip(sl) {
                 let b = p.b as usize;
-                acc[idx] += dot6(&line[b..b + 6], &self.w2[p.w as usize]) * h;
+                acc[idx] += dot6(&line[b..b + 6], &w2[p.w as usize]) * h;
             }
-        });
+        };
+        self.eval_lines(
+            grid,
+            simd,
+            mirror.is_some(),
+            |line, line_b, pts, k0, avx2| {
+                scatter(line, pts, &slots[k0..k0 + pts.len()], acc, avx2);
+                if let Some((sb, ab)) = &mut mirror {
+                    scatter(line_b, pts, &sb[k0..k0 + pts.len()], ab, avx2);
+                }
+            },
+        );
     }
 
     /// The first pass of every line (kernels up to level `simd`), each line handed to
-    /// `pass2(line values, its points, ordinal of its first point, avx2 available)`.
+    /// `pass2(line values, mirrored line values, its points, ordinal of its first point, avx2
+    /// available)`. With `mirror` the same first pass (same weights, same order) also runs on
+    /// the grid reflected in its row index, `a_row → −a_row` (the grid must then hold the extra
+    /// row `a_row = off` that [`padded_ext_grid`] adds); otherwise the mirrored line is empty.
     #[inline(always)]
     fn eval_lines(
         &self,
         grid: &ExtGrid<C64>,
         simd: Simd,
-        mut pass2: impl FnMut(&[C64], &[PlanPt], usize, bool),
+        mirror: bool,
+        mut pass2: impl FnMut(&[C64], &[C64], &[PlanPt], usize, bool),
     ) {
         assert!(
             grid.n == self.n && grid.e == self.e && grid.len == self.len,
             "grid geometry differs from the plan"
         );
         let len = self.len;
+        let off = self.n / 2 + self.e;
+        assert!(
+            !mirror || grid.data.len() >= (len + 1) * len,
+            "a mirrored evaluation needs the grid row a_row = off"
+        );
         let data = as_f64(&grid.data[..]);
         let mut line: Vec<C64> = vec![C64::default(); self.max_cols];
+        let mut line_b: Vec<C64> = vec![C64::default(); if mirror { self.max_cols } else { 0 }];
         let mut wbuf: Vec<f64> = vec![0.0; 6 * self.max_cols];
         // which kernels this CPU runs, decided once for the whole evaluation
         #[cfg(target_arch = "x86_64")]
@@ -933,37 +1032,27 @@ impl MappedPlan {
             simd >= Simd::Avx && std::arch::is_x86_feature_detected!("avx"),
             simd >= Simd::Avx2 && std::arch::is_x86_feature_detected!("avx2"),
         );
+        #[cfg(not(target_arch = "x86_64"))]
+        let (avx, avx2) = (false, false);
         let mut k = 0usize;
         for ln in &self.lines {
             let line = &mut line[..ln.ncols];
+            let line_b = &mut line_b[..if mirror { ln.ncols } else { 0 }];
             let mut filled = 0usize;
             for run in &self.runs[ln.runs.0..ln.runs.1] {
                 line[filled..run.c].fill(C64::default());
+                if mirror {
+                    line_b[filled..run.c].fill(C64::default());
+                }
                 filled = run.e;
                 let m = run.e - run.c;
-                let seg = as_f64_mut(&mut line[run.c..run.e]);
-                let rows = &data[2 * run.base..2 * (run.base + 5 * len + m)];
-                let row = |k: usize| &rows[2 * k * len..2 * (k * len + m)];
-                if run.wstep == 0 {
-                    let w = &self.w1[run.w..run.w + 6];
-                    #[cfg(target_arch = "x86_64")]
-                    if avx {
-                        // SAFETY: `avx`: the CPU supports AVX (checked at the top).
-                        unsafe { taps_fixed_avx(seg, rows, 2 * len, w) };
-                        continue;
-                    }
-                    for (l, &r) in seg.iter_mut().zip(row(0)) {
-                        *l = 0.0 + r * w[0];
-                    }
-                    for (kk, &wk) in w.iter().enumerate().skip(1) {
-                        for (l, &r) in seg.iter_mut().zip(row(kk)) {
-                            *l += r * wk;
-                        }
-                    }
-                } else {
-                    let ws: &[f64] = if run.wstep == 1 {
-                        &self.w1[run.w..run.w + 6 * m]
-                    } else {
+                // tap row k is grid storage row r0 + k; its reflection is row 2·off − r0 − k
+                let (r0, col) = (run.base / len, run.base % len);
+                let at = |r: usize| &data[2 * (r * len + col)..2 * (r * len + col + m)];
+                let ws: &[f64] = match run.wstep {
+                    0 => &self.w1[run.w..run.w + 6],
+                    1 => &self.w1[run.w..run.w + 6 * m],
+                    _ => {
                         // the weights of quintic_weights(s·ac + t), tap-major
                         let ws = &mut wbuf[..6 * m];
                         let ac0 = ln.c0 + run.c as i64;
@@ -977,41 +1066,23 @@ impl MappedPlan {
                         #[cfg(not(target_arch = "x86_64"))]
                         line_weights(ws, self.s, ln.t, ac0, m);
                         ws
-                    };
-                    #[cfg(target_arch = "x86_64")]
-                    if avx2 {
-                        // SAFETY: `avx2`: the CPU supports AVX2 (checked at the top).
-                        unsafe { taps_per_column_avx2(seg, rows, 2 * len, ws, m) };
-                        continue;
                     }
-                    #[cfg(target_arch = "x86_64")]
-                    if avx {
-                        // SAFETY: `avx`: the CPU supports AVX (checked at the top).
-                        unsafe { taps_per_column_avx(seg, rows, 2 * len, ws, m) };
-                        continue;
-                    }
-                    let r = row(0);
-                    for ((l, r), &w) in seg.chunks_exact_mut(2).zip(r.chunks_exact(2)).zip(&ws[..m])
-                    {
-                        l[0] = 0.0 + r[0] * w;
-                        l[1] = 0.0 + r[1] * w;
-                    }
-                    for kk in 1..6 {
-                        let wk = &ws[kk * m..(kk + 1) * m];
-                        let r = row(kk);
-                        for ((l, r), &w) in seg.chunks_exact_mut(2).zip(r.chunks_exact(2)).zip(wk) {
-                            l[0] += r[0] * w;
-                            l[1] += r[1] * w;
-                        }
-                    }
+                };
+                let rows: [&[f64]; 6] = std::array::from_fn(|kk| at(r0 + kk));
+                let seg = as_f64_mut(&mut line[run.c..run.e]);
+                first_pass(seg, &rows, ws, run.wstep == 0, m, avx, avx2);
+                if mirror {
+                    let rows: [&[f64]; 6] = std::array::from_fn(|kk| at(2 * off - r0 - kk));
+                    let seg = as_f64_mut(&mut line_b[run.c..run.e]);
+                    first_pass(seg, &rows, ws, run.wstep == 0, m, avx, avx2);
                 }
             }
             line[filled..].fill(C64::default());
+            if mirror {
+                line_b[filled..].fill(C64::default());
+            }
             let pts = &self.pts[ln.pts.0..ln.pts.1];
-            #[cfg(target_arch = "x86_64")]
-            pass2(line, pts, k, avx2);
-            #[cfg(not(target_arch = "x86_64"))]
-            pass2(line, pts, k, false);
+            pass2(line, line_b, pts, k, avx2);
             k += pts.len();
         }
     }
@@ -1125,7 +1196,8 @@ mod tests {
             assert_eq!((g.n, g.e, g.len), (n, 6, n + 12));
             let norm: f64 = img.iter().map(|v| v.norm()).sum();
             let h = 2.0 * PI / n as f64;
-            for ar in g.lo()..=g.hi() {
+            assert_eq!(g.data.len(), (g.len + 1) * g.len);
+            for ar in g.lo()..=g.hi() + 1 {
                 for ac in g.lo()..=g.hi() {
                     let mut want = C64::new(0.0, 0.0);
                     for r in 0..nr {
@@ -1136,7 +1208,8 @@ mod tests {
                             want += img[r * nc + c] * C64::from_polar(1.0, ph);
                         }
                     }
-                    let d = (g.get(ac, ar) - want).norm();
+                    let o = g.off();
+                    let d = (g.data[((ar + o) as usize) * g.len + (ac + o) as usize] - want).norm();
                     assert!(d < 1e-12 * norm, "({ac}, {ar}): {d:e}");
                 }
             }
@@ -1199,7 +1272,7 @@ mod tests {
                         want[slots[k].1] += v * slots[k].0;
                     });
                     let mut got = vec![C64::new(0.5, 0.25); 37];
-                    p.eval_scatter_with(&g, simd, &slots, &mut got);
+                    p.eval_scatter_with(&g, simd, &slots, &mut got, None);
                     for (x, y) in want.iter().zip(&got) {
                         assert_eq!(x.re.to_bits(), y.re.to_bits(), "scatter, simd {simd:?}");
                         assert_eq!(x.im.to_bits(), y.im.to_bits(), "scatter, simd {simd:?}");
@@ -1208,6 +1281,63 @@ mod tests {
                         assert_eq!((d.0, d.1), (p.0, p.1));
                         assert_eq!(d.2.re.to_bits(), p.2.re.to_bits(), "simd {simd:?}");
                         assert_eq!(d.2.im.to_bits(), p.2.im.to_bits(), "simd {simd:?}");
+                    }
+                }
+            }
+        }
+    }
+
+    /// A plan evaluated on the row-reflected grid (the mirror of `eval_scatter`) gives the
+    /// evaluation at the reflected map `F·A·F`, F = diag(1, −1), at the reflected points:
+    /// equal to a plan of `F·A·F` to rounding, and bit-identical across SIMD levels.
+    #[test]
+    fn mirrored_plan_is_the_reflected_map() {
+        let n = 32;
+        let mut rng = crate::SfRng::from_seed(4);
+        let img: Vec<C64> = (0..64)
+            .map(|_| C64::new(rng.normal(), rng.normal()))
+            .collect();
+        let g = padded_ext_grid(&img, 8, 8, n, 6, (4, 4));
+        let a = [[2.02, 0.03], [0.03, 1.97]];
+        let faf = [[2.02, -0.03], [-0.03, 1.97]];
+        let inside = |x: f64, y: f64| x * x + y * y < 15.0 * 15.0;
+        let pa = MappedPlan::new(n, 6, a, (-8, 8), (-8, 8), inside);
+        let pb = MappedPlan::new(n, 6, faf, (-8, 8), (-8, 8), inside);
+        let pts: Vec<(i64, i64)> = pa.points().collect();
+        let np = pts.len();
+        let unit: Vec<(C64, usize)> = (0..np).map(|k| (C64::new(1.0, 0.0), k)).collect();
+        let mut want = std::collections::HashMap::new();
+        pb.eval(&g, |c, r, v| {
+            want.insert((c, r), v);
+        });
+        let mut first: Option<Vec<C64>> = None;
+        for simd in [Simd::None, Simd::Avx, Simd::Avx2] {
+            let (mut acc, mut acc_b) = (vec![C64::default(); np], vec![C64::default(); np]);
+            pa.eval_scatter_with(&g, simd, &unit, &mut acc, Some((&unit, &mut acc_b)));
+            // the unmirrored half is the plain evaluation
+            let mut plain = vec![C64::default(); np];
+            pa.eval_scatter_with(&g, simd, &unit, &mut plain, None);
+            assert!(acc.iter().zip(&plain).all(|(x, y)| x == y));
+            let scale = acc_b.iter().map(|v| v.norm()).fold(0.0, f64::max);
+            let mut common = 0;
+            for (k, &(c, r)) in pts.iter().enumerate() {
+                if let Some(w) = want.get(&(c, -r)) {
+                    common += 1;
+                    let d = (acc_b[k] - w).norm();
+                    assert!(d < 1e-12 * scale, "point ({c}, {r}): {d:e}");
+                }
+            }
+            assert_eq!(
+                common,
+                want.len().min(np),
+                "{common} of {np} points in common"
+            );
+            match &first {
+                None => first = Some(acc_b),
+                Some(f) => {
+                    for (x, y) in f.iter().zip(&acc_b) {
+                        assert_eq!(x.re.to_bits(), y.re.to_bits(), "simd {simd:?}");
+                        assert_eq!(x.im.to_bits(), y.im.to_bits(), "simd {simd:?}");
                     }
                 }
             }

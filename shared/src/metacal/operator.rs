@@ -171,6 +171,9 @@ pub(crate) struct Reconvolver {
     direct: [Vec<(usize, C64, usize)>; 5],
     /// The integer pixel `(col, row)` the stamp's DFT is taken about (see [`padded_ext_grid`]).
     origin: (usize, usize),
+    /// `mirror_of[b] = Some(a)`: type b has no plan of its own and is evaluated with type a's
+    /// plan on the row-reflected grid (2m from 2p when the Jacobian is diagonal).
+    pub(crate) mirror_of: [Option<usize>; 5],
     /// The output PSF image (the dilated target on the PSF stamp), drawn on first use.
     psf_image: std::cell::OnceCell<crate::image::Image>,
 }
@@ -374,9 +377,27 @@ fn build_reconvolver(
         hv
     });
     let inside = |x: f64, y: f64| inside_cut(ji, h_pad, maxk2, x, y);
+    // A type whose map is F·A·F (F = diag(1, −1)) for another type's map A, with a cut that is
+    // even in the row frequency (a diagonal Jacobian: 2m against 2p), is evaluated with that
+    // type's plan on the row-reflected grid (`MappedPlan::eval_scatter`'s mirror), so the two
+    // share one set of weights.
+    let even_cut = ji[0][1] == 0.0 && ji[1][0] == 0.0;
+    let mirror_of: [Option<usize>; 5] = std::array::from_fn(|b| {
+        let sheared = |t: usize| shears[t] != (0.0, 0.0);
+        let (mb, ok) = (maps[b], sheared(b) && even_cut);
+        (0..b).find(|&a| {
+            let ma = maps[a];
+            ok && sheared(a)
+                && ma[0][1] != 0.0
+                && mb[0][0] == ma[0][0]
+                && mb[1][1] == ma[1][1]
+                && mb[0][1] == -ma[0][1]
+                && mb[1][0] == -ma[1][0]
+        })
+    });
     let plans: [Option<MappedPlan>; 5] = std::array::from_fn(|t| {
         let (g1, g2) = shears[t];
-        (g1 != 0.0 || g2 != 0.0)
+        ((g1 != 0.0 || g2 != 0.0) && mirror_of[t].is_none())
             .then(|| MappedPlan::new(n_pad, MARGIN, maps[t], (-mext, mext), (-mext, mext), inside))
     });
     let nn = n_out as i64;
@@ -384,11 +405,18 @@ fn build_reconvolver(
     // true centre (half a pixel for even sizes) and the Lanczos FT enter with H.
     let origin = (ncol / 2, nrow / 2);
     let delta = (cc - origin.0 as f64, cr - origin.1 as f64);
-    let slots: [Vec<(C64, usize)>; 5] = std::array::from_fn(|t| match &plans[t] {
-        None => Vec::new(),
-        Some(plan) => plan
-            .points()
+    // a mirrored type's slots follow its source plan's points (m_col, m_row) ↦ (m_col, −m_row)
+    let slots: [Vec<(C64, usize)>; 5] = std::array::from_fn(|t| {
+        let (src, flip) = match mirror_of[t] {
+            Some(a) => (a, -1),
+            None => (t, 1),
+        };
+        let Some(plan) = &plans[src] else {
+            return Vec::new();
+        };
+        plan.points()
             .map(|(mc, mr)| {
+                let mr = flip * mr;
                 let hv = h[t][(mr + mext) as usize * side + (mc + mext) as usize];
                 let a = maps[t];
                 let (ac, ar) = (mc as f64, mr as f64);
@@ -400,7 +428,7 @@ fn build_reconvolver(
                 );
                 (hv * fz, wrap(mr, nn) * n_out + wrap(mc, nn))
             })
-            .collect(),
+            .collect()
     });
     // Noshear: the output frequencies are every other tabulated point of the stamp grid.
     let (zoff, zlen) = ((n_pad / 2 + MARGIN) as i64, n_pad + 2 * MARGIN);
@@ -408,7 +436,7 @@ fn build_reconvolver(
     let rr = (n_pad / n_out) as i64;
     let direct: [Vec<(usize, C64, usize)>; 5] = std::array::from_fn(|t| {
         let mut v = Vec::new();
-        if plans[t].is_none() {
+        if shears[t] == (0.0, 0.0) {
             for mr in -mext..=mext {
                 for mc in -mext..=mext {
                     let (x, y) = (rr * mc, rr * mr);
@@ -424,6 +452,7 @@ fn build_reconvolver(
         v
     });
     Reconvolver {
+        mirror_of,
         origin,
         psf_image: std::cell::OnceCell::new(),
         plans,
@@ -501,19 +530,32 @@ impl Reconvolver {
         let mut outs: [Vec<C64>; 5] = Default::default();
         // one accumulator and one transpose buffer for the five types
         let mut acc = vec![C64::new(0.0, 0.0); n * n]; // row-major [m_row][m_col], wrapped
+        let mut acc_b = Vec::new(); // for a type evaluated as another's mirror
         let mut tbuf = Vec::with_capacity(self.ncol * n);
-        for (t, out) in outs.iter_mut().enumerate() {
+        for t in 0..5 {
+            if self.mirror_of[t].is_some() {
+                continue; // done with its source type
+            }
             if t > 0 {
                 acc.fill(C64::new(0.0, 0.0));
             }
+            let mirrored = (t + 1..5).find(|&b| self.mirror_of[b] == Some(t));
             if let Some(plan) = &self.plans[t] {
-                plan.eval_scatter(&zg, &self.slots[t], &mut acc);
+                let mirror = mirrored.map(|b| {
+                    acc_b.clear();
+                    acc_b.resize(n * n, C64::new(0.0, 0.0));
+                    (&self.slots[b][..], &mut acc_b[..])
+                });
+                plan.eval_scatter(&zg, &self.slots[t], &mut acc, mirror);
             } else {
                 for &(gi, hv, i) in &self.direct[t] {
                     acc[i] += zg.data[gi] * hv;
                 }
             }
-            *out = inverse_to_stamp(&mut acc, &mut tbuf, n, self.nrow, self.ncol);
+            outs[t] = inverse_to_stamp(&mut acc, &mut tbuf, n, self.nrow, self.ncol);
+            if let Some(b) = mirrored {
+                outs[b] = inverse_to_stamp(&mut acc_b, &mut tbuf, n, self.nrow, self.ncol);
+            }
         }
         outs
     }

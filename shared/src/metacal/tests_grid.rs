@@ -396,3 +396,38 @@ fn fixnoise_cancels_noise_anisotropy() {
     assert!(mn.abs() > 5.0 * sn, "no-fixnoise anisotropy not detected");
     assert!(mf.abs() < 3.0 * sf, "fixnoise anisotropy {mf} ± {sf}");
 }
+
+/// With a diagonal Jacobian the 2m type is evaluated as the mirror of 2p's plan (one set of
+/// weights for both); with a rotated one every sheared type has its own plan. Both give the
+/// analytic-equivalent images checked elsewhere; here the dispatch itself is checked.
+#[test]
+fn two_m_mirrors_two_p_only_for_a_diagonal_jacobian() {
+    use super::operator::reconvolver;
+    let obs = basic_obs(1.0, 3);
+    let (nr, nc) = obs.image.shape();
+    let (pr, pc) = obs.psf.image.shape();
+    let psf = obs.psf.image.data();
+    let rec = |jac: &Jacobian| {
+        reconvolver(
+            nr,
+            nc,
+            jac,
+            psf,
+            pr,
+            pc,
+            &obs.psf.jacobian,
+            0.01,
+            TargetPsf::Gauss,
+            2.0,
+            true,
+        )
+        .unwrap()
+    };
+    assert_eq!(
+        rec(&obs.jacobian).mirror_of,
+        [None, None, None, None, Some(3)]
+    );
+    let (s, c) = (0.3f64.sin(), 0.3f64.cos());
+    let rot = Jacobian::new(31.5, 31.5, 0.11 * c, -0.11 * s, 0.11 * s, 0.11 * c);
+    assert_eq!(rec(&rot).mirror_of, [None; 5]);
+}
