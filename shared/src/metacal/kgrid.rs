@@ -325,26 +325,29 @@ fn pass2_avx2(
     }
 }
 
-/// [`pass2_avx2`] with the metacal sink fused: for point i, `acc[idx_i] += v_i · h_i` with
-/// `(h_i, idx_i) = slots[i]`, the product formed as num_complex does
-/// (`re = vr·hr − vi·hi`, `im = vr·hi + vi·hr`), so the bits equal the portable
-/// `acc[idx] += dot6(..) * h`.
+/// [`pass2_avx2`] with the metacal sink fused: for point i, `acc[idx_i] += v_i · h[i]` with
+/// `idx_i = base + wrap(mi_i)·step` (its place in the wrapped output grid), the product formed
+/// as num_complex does (`re = vr·hr − vi·hi`, `im = vr·hi + vi·hr`), so the bits equal the
+/// portable `acc[idx] += dot6(..) * h`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
 fn pass2_scatter_avx2(
     line: &[C64],
     pts: &[PlanPt],
     w2: &[[f64; 6]],
-    slots: &[(C64, usize)],
+    h: &[C64],
+    (base, step, n): (usize, usize, i64),
     acc: &mut [C64],
 ) {
     use std::arch::x86_64::*;
-    assert_eq!(pts.len(), slots.len());
+    assert_eq!(pts.len(), h.len());
     let lf = as_f64(line);
     let af = as_f64_mut(acc);
-    for (p, &(h, idx)) in pts.iter().zip(slots) {
+    for (p, &h) in pts.iter().zip(h) {
         let b = p.b as usize;
         let w = &w2[p.w as usize];
+        let idx = base + wrap_index(p.mi as i64, n) * step;
         assert!(2 * (b + 6) <= lf.len() && 2 * idx + 2 <= af.len());
         // SAFETY: AVX2 (this function's feature); 2(b + 6) ≤ lf.len() and 2·idx + 2 ≤ af.len()
         // (asserted), w has six entries; unaligned loads and stores.
@@ -359,6 +362,26 @@ fn pass2_scatter_avx2(
             _mm_storeu_pd(a, _mm_add_pd(_mm_loadu_pd(a), prod));
         }
     }
+}
+
+/// `m mod n` for `|m| < 2n` without an integer division (the wrapped index of output
+/// frequency `m` on an `n`-point grid).
+#[inline(always)]
+pub(crate) fn wrap_index(m: i64, n: i64) -> usize {
+    let mut v = m;
+    if v < 0 {
+        v += n;
+        if v < 0 {
+            v += n;
+        }
+    } else if v >= n {
+        v -= n;
+        if v >= n {
+            v -= n;
+        }
+    }
+    debug_assert!((0..n).contains(&v), "{m} not within two periods of {n}");
+    v as usize
 }
 
 /// The interleaved `[re, im, re, im, …]` view of complex values.
@@ -563,7 +586,7 @@ pub(crate) fn ext_grid_with(
 ///
 /// The image's columns are transformed first (over rows), then each frequency row is
 /// transformed along the columns and copied into its (one or two) grid rows, so every write is
-/// contiguous.
+/// contiguous. `data` is the storage to reuse (its contents are discarded).
 #[inline(always)]
 pub(crate) fn padded_ext_grid(
     img: &[C64],
@@ -572,6 +595,7 @@ pub(crate) fn padded_ext_grid(
     n: usize,
     e: usize,
     origin: (usize, usize),
+    mut data: Vec<C64>,
 ) -> ExtGrid {
     assert!(nrow <= n && ncol <= n && img.len() == nrow * ncol && e <= n / 2);
     let (o_col, o_row) = origin;
@@ -592,7 +616,8 @@ pub(crate) fn padded_ext_grid(
     let wcol: Vec<usize> = (0..ncol).map(|c| wrap(c, o_col)).collect();
     // len + 1 rows: a_row = −off..=off, symmetric about 0 (mirrored plan evaluation)
     let nrows = len + 1;
-    let mut data: Vec<C64> = Vec::with_capacity(nrows * len);
+    data.clear();
+    data.reserve(nrows * len);
     let spare = &mut data.spare_capacity_mut()[..nrows * len];
     let mut buf = vec![zero; n];
     with_fft(n, FftDirection::Forward, |p| {
@@ -653,9 +678,9 @@ pub(crate) fn eval_mapped(
 /// Both give the same bits.
 const STORED_WEIGHTS_MAX: usize = 3 << 20;
 
-/// The second output of a mirrored [`MappedPlan::eval_scatter`]: its slots `(h, index)` (one
-/// per planned point) and the grid it accumulates into.
-pub(crate) type Mirror<'a> = (&'a [(C64, usize)], &'a mut [C64]);
+/// The second output of a mirrored [`MappedPlan::eval_scatter`]: its factors `h` (one per
+/// planned point) and the wrapped output grid it accumulates into.
+pub(crate) type Mirror<'a> = (&'a [C64], &'a mut [C64]);
 
 /// The highest instruction-set level the plan evaluation may use (the tests run every level).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -921,7 +946,7 @@ impl MappedPlan {
     /// products added in the same order.
     #[inline(always)]
     fn eval_indexed_with(&self, grid: &ExtGrid<C64>, simd: Simd, mut sink: impl FnMut(usize, C64)) {
-        self.eval_lines(grid, simd, false, |line, _, pts, k0, avx2| {
+        self.eval_lines(grid, simd, false, |line, _, _, pts, k0, avx2| {
             #[cfg(target_arch = "x86_64")]
             if avx2 {
                 // SAFETY: `avx2`: the CPU supports AVX2 (checked by eval_lines).
@@ -936,22 +961,24 @@ impl MappedPlan {
         });
     }
 
-    /// [`MappedPlan::eval_indexed`] for the metacal operator: `acc[idx_k] += v_k · h_k` with
-    /// `(h_k, idx_k) = slots[k]` for the k-th planned point, the scatter fused into the second
-    /// pass (bit-identical to `eval_indexed` with that sink). With `mirror = Some((slots_b,
-    /// acc_b))` the plan is also evaluated, with the same weights, on the grid reflected in its
-    /// row index, scattering into `acc_b` (see [`MappedPlan::eval_lines`]): for a diagonal map
-    /// `A`, that is the evaluation at `F·A·F·m'` with `F = diag(1, −1)` and `m' = F·m`, i.e.
-    /// the 2m shear from the 2p plan, sharing its weight traffic.
+    /// [`MappedPlan::eval_indexed`] for the metacal operator: `acc[idx_k] += v_k · h[k]` for
+    /// the k-th planned point `m_k`, `idx_k = wrap(m_row)·n_out + wrap(m_col)` its place in the
+    /// wrapped row-major `n_out × n_out` grid `acc`, the scatter fused into the second pass
+    /// (bit-identical to `eval_indexed` with that sink). With `mirror = Some((h_b, acc_b))` the
+    /// plan is also evaluated, with the same weights, on the grid reflected in its row index,
+    /// scattering into `acc_b` at the reflected points `(m_col, −m_row)` (see
+    /// [`MappedPlan::eval_lines`]): for a diagonal map `A`, that is the evaluation of the map
+    /// `F·A·F`, `F = diag(1, −1)`, i.e. the 2m shear from the 2p plan, sharing its weights.
     #[inline(always)]
     pub(crate) fn eval_scatter(
         &self,
         grid: &ExtGrid<C64>,
-        slots: &[(C64, usize)],
+        h: &[C64],
+        n_out: usize,
         acc: &mut [C64],
         mirror: Option<Mirror<'_>>,
     ) {
-        self.eval_scatter_with(grid, Simd::Avx2, slots, acc, mirror)
+        self.eval_scatter_with(grid, Simd::Avx2, h, n_out, acc, mirror)
     }
 
     /// [`MappedPlan::eval_scatter`] with the kernels up to level `simd`.
@@ -960,29 +987,44 @@ impl MappedPlan {
         &self,
         grid: &ExtGrid<C64>,
         simd: Simd,
-        slots: &[(C64, usize)],
+        h: &[C64],
+        n_out: usize,
         acc: &mut [C64],
         mut mirror: Option<Mirror<'_>>,
     ) {
-        assert_eq!(slots.len(), self.pts.len(), "one slot per planned point");
-        if let Some((sb, _)) = &mirror {
+        assert_eq!(h.len(), self.pts.len(), "one factor per planned point");
+        assert!(acc.len() >= n_out * n_out);
+        if let Some((hb, ab)) = &mirror {
             assert_eq!(
-                sb.len(),
+                hb.len(),
                 self.pts.len(),
-                "one mirrored slot per planned point"
+                "one mirrored factor per planned point"
             );
+            assert!(ab.len() >= n_out * n_out);
+            assert!(self.inner_is_col, "mirrored lines are output rows");
         }
         let w2 = &self.w2;
-        let scatter = |line: &[C64], pts: &[PlanPt], sl: &[(C64, usize)], acc: &mut [C64], avx2| {
+        let n = n_out as i64;
+        // idx = base + wrap(m_inner)·step for a line at outer index mo
+        let geom = |mo: i64| {
+            if self.inner_is_col {
+                (wrap_index(mo, n) * n_out, 1, n)
+            } else {
+                (wrap_index(mo, n), n_out, n)
+            }
+        };
+        let scatter = |line: &[C64], pts: &[PlanPt], h: &[C64], g, acc: &mut [C64], avx2| {
             #[cfg(target_arch = "x86_64")]
             if avx2 {
                 // SAFETY: `avx2`: the CPU supports AVX2 (checked by eval_lines).
-                unsafe { pass2_scatter_avx2(line, pts, w2, sl, acc) };
+                unsafe { pass2_scatter_avx2(line, pts, w2, h, g, acc) };
                 return;
             }
             let _ = avx2;
-            for (p, &(h, idx)) in pts.iter().zip(sl) {
+            let (base, step, n) = g;
+            for (p, &h) in pts.iter().zip(h) {
                 let b = p.b as usize;
+                let idx = base + wrap_index(p.mi as i64, n) * step;
                 acc[idx] += dot6(&line[b..b + 6], &w2[p.w as usize]) * h;
             }
         };
@@ -990,18 +1032,18 @@ impl MappedPlan {
             grid,
             simd,
             mirror.is_some(),
-            |line, line_b, pts, k0, avx2| {
-                scatter(line, pts, &slots[k0..k0 + pts.len()], acc, avx2);
-                if let Some((sb, ab)) = &mut mirror {
-                    scatter(line_b, pts, &sb[k0..k0 + pts.len()], ab, avx2);
+            |line, line_b, mo, pts, k0, avx2| {
+                scatter(line, pts, &h[k0..k0 + pts.len()], geom(mo), acc, avx2);
+                if let Some((hb, ab)) = &mut mirror {
+                    scatter(line_b, pts, &hb[k0..k0 + pts.len()], geom(-mo), ab, avx2);
                 }
             },
         );
     }
 
     /// The first pass of every line (kernels up to level `simd`), each line handed to
-    /// `pass2(line values, mirrored line values, its points, ordinal of its first point, avx2
-    /// available)`. With `mirror` the same first pass (same weights, same order) also runs on
+    /// `pass2(line values, mirrored line values, outer index, its points, ordinal of its first
+    /// point, avx2 available)`. With `mirror` the same first pass (same weights, same order) also runs on
     /// the grid reflected in its row index, `a_row → −a_row` (the grid must then hold the extra
     /// row `a_row = off` that [`padded_ext_grid`] adds); otherwise the mirrored line is empty.
     #[inline(always)]
@@ -1010,7 +1052,7 @@ impl MappedPlan {
         grid: &ExtGrid<C64>,
         simd: Simd,
         mirror: bool,
-        mut pass2: impl FnMut(&[C64], &[C64], &[PlanPt], usize, bool),
+        mut pass2: impl FnMut(&[C64], &[C64], i64, &[PlanPt], usize, bool),
     ) {
         assert!(
             grid.n == self.n && grid.e == self.e && grid.len == self.len,
@@ -1082,7 +1124,7 @@ impl MappedPlan {
                 line_b[filled..].fill(C64::default());
             }
             let pts = &self.pts[ln.pts.0..ln.pts.1];
-            pass2(line, line_b, pts, k, avx2);
+            pass2(line, line_b, ln.mo, pts, k, avx2);
             k += pts.len();
         }
     }
@@ -1192,7 +1234,7 @@ mod tests {
             let img: Vec<C64> = (0..nr * nc)
                 .map(|_| C64::new(rng.normal(), rng.normal()))
                 .collect();
-            let g = padded_ext_grid(&img, nr, nc, n, 6, o);
+            let g = padded_ext_grid(&img, nr, nc, n, 6, o, Vec::new());
             assert_eq!((g.n, g.e, g.len), (n, 6, n + 12));
             let norm: f64 = img.iter().map(|v| v.norm()).sum();
             let h = 2.0 * PI / n as f64;
@@ -1264,15 +1306,20 @@ mod tests {
                     p.eval_indexed_with(&g, simd, push);
                     assert_eq!(direct.len(), planned.len());
                     // the fused scatter equals the indexed evaluation with the same sink
-                    let slots: Vec<(C64, usize)> = (0..pts.len())
-                        .map(|k| (C64::new(0.3 + 0.01 * k as f64, -0.7), k % 37))
+                    let no = 16usize;
+                    let h: Vec<C64> = (0..pts.len())
+                        .map(|k| C64::new(0.3 + 0.01 * k as f64, -0.7))
                         .collect();
-                    let mut want = vec![C64::new(0.5, 0.25); 37];
+                    let at = |(c, r): (i64, i64)| {
+                        let w = |m: i64| wrap_index(m, no as i64);
+                        w(r) * no + w(c)
+                    };
+                    let mut want = vec![C64::new(0.5, 0.25); no * no];
                     p.eval_indexed_with(&g, Simd::None, |k, v| {
-                        want[slots[k].1] += v * slots[k].0;
+                        want[at(pts[k])] += v * h[k];
                     });
-                    let mut got = vec![C64::new(0.5, 0.25); 37];
-                    p.eval_scatter_with(&g, simd, &slots, &mut got, None);
+                    let mut got = vec![C64::new(0.5, 0.25); no * no];
+                    p.eval_scatter_with(&g, simd, &h, no, &mut got, None);
                     for (x, y) in want.iter().zip(&got) {
                         assert_eq!(x.re.to_bits(), y.re.to_bits(), "scatter, simd {simd:?}");
                         assert_eq!(x.im.to_bits(), y.im.to_bits(), "scatter, simd {simd:?}");
@@ -1297,7 +1344,7 @@ mod tests {
         let img: Vec<C64> = (0..64)
             .map(|_| C64::new(rng.normal(), rng.normal()))
             .collect();
-        let g = padded_ext_grid(&img, 8, 8, n, 6, (4, 4));
+        let g = padded_ext_grid(&img, 8, 8, n, 6, (4, 4), Vec::new());
         let a = [[2.02, 0.03], [0.03, 1.97]];
         let faf = [[2.02, -0.03], [-0.03, 1.97]];
         let inside = |x: f64, y: f64| x * x + y * y < 15.0 * 15.0;
@@ -1305,25 +1352,28 @@ mod tests {
         let pb = MappedPlan::new(n, 6, faf, (-8, 8), (-8, 8), inside);
         let pts: Vec<(i64, i64)> = pa.points().collect();
         let np = pts.len();
-        let unit: Vec<(C64, usize)> = (0..np).map(|k| (C64::new(1.0, 0.0), k)).collect();
+        let unit = vec![C64::new(1.0, 0.0); np];
+        let no = 32usize; // > 2·8 + 1: no two points share a wrapped slot
+        let at = |c: i64, r: i64| wrap_index(r, no as i64) * no + wrap_index(c, no as i64);
         let mut want = std::collections::HashMap::new();
         pb.eval(&g, |c, r, v| {
             want.insert((c, r), v);
         });
         let mut first: Option<Vec<C64>> = None;
         for simd in [Simd::None, Simd::Avx, Simd::Avx2] {
-            let (mut acc, mut acc_b) = (vec![C64::default(); np], vec![C64::default(); np]);
-            pa.eval_scatter_with(&g, simd, &unit, &mut acc, Some((&unit, &mut acc_b)));
+            let zero = vec![C64::default(); no * no];
+            let (mut acc, mut acc_b) = (zero.clone(), zero.clone());
+            pa.eval_scatter_with(&g, simd, &unit, no, &mut acc, Some((&unit, &mut acc_b)));
             // the unmirrored half is the plain evaluation
-            let mut plain = vec![C64::default(); np];
-            pa.eval_scatter_with(&g, simd, &unit, &mut plain, None);
+            let mut plain = zero.clone();
+            pa.eval_scatter_with(&g, simd, &unit, no, &mut plain, None);
             assert!(acc.iter().zip(&plain).all(|(x, y)| x == y));
             let scale = acc_b.iter().map(|v| v.norm()).fold(0.0, f64::max);
             let mut common = 0;
-            for (k, &(c, r)) in pts.iter().enumerate() {
+            for &(c, r) in &pts {
                 if let Some(w) = want.get(&(c, -r)) {
                     common += 1;
-                    let d = (acc_b[k] - w).norm();
+                    let d = (acc_b[at(c, -r)] - w).norm();
                     assert!(d < 1e-12 * scale, "point ({c}, {r}): {d:e}");
                 }
             }

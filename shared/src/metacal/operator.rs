@@ -20,7 +20,7 @@ use super::TargetPsf;
 use super::interp_sizes::{galsim_pad_size, interpolated_maxk_pixel, interpolated_stepk};
 use super::kgrid::{
     ExtGrid, MappedPlan, eval_mapped, ext_grid, good_fft_size, matinv, matmul, padded_dft,
-    padded_ext_grid, singular_values, with_fft,
+    padded_ext_grid, singular_values, with_fft, wrap_index,
 };
 use super::lanczos::lanczos15_uval;
 use super::target::{KImage, azgauss_sigma, gauss_sigma};
@@ -163,9 +163,8 @@ pub(crate) struct Reconvolver {
     /// noshear, which reads grid points directly).
     plans: [Option<MappedPlan>; 5],
     /// Per planned point (in plan order): `H_t` there times the stamp's interpolant and
-    /// residual-phase factor at the sheared frequency (see [`stamp_factor`]), and the wrapped
-    /// output index `ir·n_out + ic`.
-    slots: [Vec<(C64, usize)>; 5],
+    /// residual-phase factor at the sheared frequency (see [`stamp_factor`]).
+    slots: [Vec<C64>; 5],
     /// For the unplanned (noshear) type: the grid points read directly, as
     /// (stamp-grid data index, `H_t` × stamp factor, wrapped output index), in output order.
     direct: [Vec<(usize, C64, usize)>; 5],
@@ -405,8 +404,8 @@ fn build_reconvolver(
     // true centre (half a pixel for even sizes) and the Lanczos FT enter with H.
     let origin = (ncol / 2, nrow / 2);
     let delta = (cc - origin.0 as f64, cr - origin.1 as f64);
-    // a mirrored type's slots follow its source plan's points (m_col, m_row) ↦ (m_col, −m_row)
-    let slots: [Vec<(C64, usize)>; 5] = std::array::from_fn(|t| {
+    // a mirrored type's factors follow its source plan's points (m_col, m_row) ↦ (m_col, −m_row)
+    let slots: [Vec<C64>; 5] = std::array::from_fn(|t| {
         let (src, flip) = match mirror_of[t] {
             Some(a) => (a, -1),
             None => (t, 1),
@@ -426,7 +425,7 @@ fn build_reconvolver(
                     a[0][0] * ac + a[0][1] * ar,
                     a[1][0] * ac + a[1][1] * ar,
                 );
-                (hv * fz, wrap(mr, nn) * n_out + wrap(mc, nn))
+                hv * fz
             })
             .collect()
     });
@@ -444,7 +443,7 @@ fn build_reconvolver(
                         let gi = ((y + zoff) as usize) * zlen + (x + zoff) as usize;
                         let hv = h[t][(mr + mext) as usize * side + (mc + mext) as usize];
                         let fz = stamp_factor(n_pad, delta, x as f64, y as f64);
-                        v.push((gi, hv * fz, wrap(mr, nn) * n_out + wrap(mc, nn)));
+                        v.push((gi, hv * fz, wrap_index(mr, nn) * n_out + wrap_index(mc, nn)));
                     }
                 }
             }
@@ -466,24 +465,6 @@ fn build_reconvolver(
         sigma_t: psf.sigma_t,
         psf_flux: psf.flux,
     }
-}
-
-/// `m mod n` for `|m| < 2n` without an integer division.
-#[inline(always)]
-fn wrap(m: i64, n: i64) -> usize {
-    let mut v = m;
-    if v < 0 {
-        v += n;
-        if v < 0 {
-            v += n;
-        }
-    } else if v >= n {
-        v -= n;
-        if v >= n {
-            v -= n;
-        }
-    }
-    v as usize
 }
 
 #[inline]
@@ -523,42 +504,67 @@ impl Reconvolver {
 
     #[inline(always)]
     fn apply_generic(&self, z: &[C64]) -> [Vec<C64>; 5] {
-        let zg = padded_ext_grid(z, self.nrow, self.ncol, self.n_pad, MARGIN, self.origin);
+        // The large buffers (a 1 MB grid and two 256 kB accumulators for a 64-pixel stamp) are
+        // kept per thread: allocating and freeing them per stamp let the allocator return the
+        // memory to the system and page-fault it back in every call.
+        let mut s = SCRATCH.with(|c| c.take());
+        let zero = C64::new(0.0, 0.0);
+        let zg = padded_ext_grid(
+            z,
+            self.nrow,
+            self.ncol,
+            self.n_pad,
+            MARGIN,
+            self.origin,
+            std::mem::take(&mut s.grid),
+        );
         let n = self.n_out;
         // A plain loop rather than `array::from_fn`: the per-type work stays inside this
         // function (and its target features) instead of a closure called through core.
         let mut outs: [Vec<C64>; 5] = Default::default();
         // one accumulator and one transpose buffer for the five types
-        let mut acc = vec![C64::new(0.0, 0.0); n * n]; // row-major [m_row][m_col], wrapped
-        let mut acc_b = Vec::new(); // for a type evaluated as another's mirror
-        let mut tbuf = Vec::with_capacity(self.ncol * n);
+        let (acc, acc_b, tbuf) = (&mut s.acc, &mut s.acc_b, &mut s.tbuf);
         for t in 0..5 {
             if self.mirror_of[t].is_some() {
                 continue; // done with its source type
             }
-            if t > 0 {
-                acc.fill(C64::new(0.0, 0.0));
-            }
+            acc.clear();
+            acc.resize(n * n, zero); // row-major [m_row][m_col], wrapped
             let mirrored = (t + 1..5).find(|&b| self.mirror_of[b] == Some(t));
             if let Some(plan) = &self.plans[t] {
                 let mirror = mirrored.map(|b| {
                     acc_b.clear();
-                    acc_b.resize(n * n, C64::new(0.0, 0.0));
+                    acc_b.resize(n * n, zero);
                     (&self.slots[b][..], &mut acc_b[..])
                 });
-                plan.eval_scatter(&zg, &self.slots[t], &mut acc, mirror);
+                plan.eval_scatter(&zg, &self.slots[t], n, acc, mirror);
             } else {
                 for &(gi, hv, i) in &self.direct[t] {
                     acc[i] += zg.data[gi] * hv;
                 }
             }
-            outs[t] = inverse_to_stamp(&mut acc, &mut tbuf, n, self.nrow, self.ncol);
+            outs[t] = inverse_to_stamp(acc, tbuf, n, self.nrow, self.ncol);
             if let Some(b) = mirrored {
-                outs[b] = inverse_to_stamp(&mut acc_b, &mut tbuf, n, self.nrow, self.ncol);
+                outs[b] = inverse_to_stamp(acc_b, tbuf, n, self.nrow, self.ncol);
             }
         }
+        s.grid = zg.data;
+        SCRATCH.with(|c| c.set(s));
         outs
     }
+}
+
+/// Per-thread work buffers of [`Reconvolver::apply`].
+#[derive(Default)]
+struct Scratch {
+    grid: Vec<C64>,
+    acc: Vec<C64>,
+    acc_b: Vec<C64>,
+    tbuf: Vec<C64>,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::Cell<Scratch> = std::cell::Cell::new(Scratch::default());
 }
 
 /// `out(r, c) = (1/n²) Σ acc[m] e^{+2πi m·(r, c)/n}` for the first `nrow × ncol` pixels
