@@ -9,7 +9,11 @@
 //! `Σ⁻¹y` by constant increments (the Jacobian is affine), which changes them by rounding only
 //! (~1e-14 relative over a 64-pixel row) and leaves about 38 vector operations per four pixels
 //! instead of 47: 2.21 against 2.95 ns per pixel for the previous kernel (64×64 stamp, both
-//! kernels alternating in one process, best of 8; a scratch harness, not kept in the tree). `JᵀJ` steers
+//! kernels alternating in one process, best of 8; a scratch harness, not kept in the tree).
+//! The unit model `E = e^{−h}` itself is advanced multiplicatively along rows and from row to
+//! row ([`ExpRows`]: fifteen exps per pass, no table lookup per pixel), which took the five
+//! galaxy fits of a 64×64 basic-0.02 object from 0.44 to 0.285 ms (the same kind of harness,
+//! both kernels alternating, best of 6). `JᵀJ` steers
 //! the steps and gives the reported covariance `s²(JᵀJ)⁻¹`; where the closed form is used it
 //! agrees with the pixel sum to ~2e-9 relative (test below), far below what a covariance
 //! estimate means. One pass costs about 1/15 of the full pixel sum (`cargo bench -p shearfarm
@@ -249,14 +253,93 @@ pub(crate) fn grad_sums(
     flux: f64,
     w: f64,
 ) -> GradSums {
+    let rows = ExpRows::new(pix, b, c, &RowStep::new(c, pix.col_step));
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { grad_avx2(pix, b, c, fe, flux, w) };
+            return unsafe { grad_avx2(pix, b, c, fe, flux, w, rows) };
         }
     }
-    grad_generic(pix, b, c, fe, flux, w)
+    grad_generic(pix, b, c, fe, flux, w, rows)
+}
+
+/// Largest `h = ½χ²` at a box corner for the multiplicative evaluation of `E = e^{−h}`
+/// ([`ExpRows`]): `e^{−650}` is still a normal double, so no row-start value underflows.
+const H_MAX_REC: f64 = 650.0;
+
+/// `E = e^{−h}` without an exp per pixel. Along a row `h` is quadratic in the column, so with
+/// lanes `L` columns apart `E ← E·R`, `R ← R·Q` (`R = e^{−D}`, `Q = e^{−2c₂}`, D and `2c₂` of
+/// [`RowStart`]); from row to row the lanes' first values advance the same way:
+/// `E ← E·P`, `P ← P·e^{−G}` (`P = e^{−Δh}`, `Δh = ρᵀa + G/2`, `G = ρᵀΣ⁻¹ρ`, ρ the sky step
+/// of one row) and `R ← R·e^{−K}` (`K = ΔyᵀΣ⁻¹ρ`). Fifteen exps per pass instead of one per
+/// pixel, and no table lookup; relative rounding ~1e-12 after 64 rows (products only, no
+/// cancellation), against ~1e-9 for the table exp. `None` (the table-exp kernels run) when
+/// `h` exceeds [`H_MAX_REC`] at a corner of the box (`h` is convex, so that bounds it).
+#[derive(Clone, Copy, Debug)]
+struct ExpRows {
+    e: [f64; L],
+    r: [f64; L],
+    p: [f64; L],
+    eg: f64,
+    ek: f64,
+    q: f64,
+}
+
+impl ExpRows {
+    fn new(pix: &Pixels, b: PixBox, c: &Comp, k: &RowStep) -> Option<ExpRows> {
+        if b.r1 <= b.r0 || b.c1 <= b.c0 {
+            return None;
+        }
+        let at = |r: usize, col: usize| pix.row_start[r] + col;
+        let h_at = |i: usize| {
+            let (dv, du) = (pix.v[i] - c.cv, pix.u[i] - c.cu);
+            0.5 * (dv * (c.ivv * dv + c.ivu * du) + du * (c.ivu * dv + c.iuu * du))
+        };
+        let corners = [
+            (b.r0, b.c0),
+            (b.r0, b.c1 - 1),
+            (b.r1 - 1, b.c0),
+            (b.r1 - 1, b.c1 - 1),
+        ];
+        if !corners
+            .iter()
+            .all(|&(r, col)| h_at(at(r, col)) <= H_MAX_REC)
+        {
+            return None;
+        }
+        let i0 = at(b.r0, b.c0);
+        let rs = RowStart::new(c, pix.v[i0], pix.u[i0], k);
+        // the sky step of one row (unused for a one-row box)
+        let (rv, ru) = if b.r1 - b.r0 > 1 {
+            let i1 = at(b.r0 + 1, b.c0);
+            (pix.v[i1] - pix.v[i0], pix.u[i1] - pix.u[i0])
+        } else {
+            (0.0, 0.0)
+        };
+        let (arv, aru) = (c.ivv * rv + c.ivu * ru, c.ivu * rv + c.iuu * ru);
+        let g = rv * arv + ru * aru;
+        Some(ExpRows {
+            e: std::array::from_fn(|l| (-rs.h[l]).exp()),
+            r: std::array::from_fn(|l| (-rs.dd[l]).exp()),
+            p: std::array::from_fn(|l| (-((rv * rs.av[l] + ru * rs.au[l]) + 0.5 * g)).exp()),
+            eg: (-g).exp(),
+            ek: (-(k.sv * arv + k.su * aru)).exp(),
+            q: (-k.c2x2).exp(),
+        })
+    }
+
+    /// The current row's `(E, R)` per lane; then advances to the next row.
+    #[inline(always)]
+    fn next_row(&mut self) -> ([f64; L], [f64; L]) {
+        let out = (self.e, self.r);
+        for l in 0..L {
+            self.e[l] *= self.p[l];
+            self.p[l] *= self.eg;
+            self.r[l] *= self.ek;
+        }
+        out
+    }
 }
 
 /// The per-row start of the incremental quadratic form, lane `l` at column `c0 + l`:
@@ -342,6 +425,29 @@ impl RowStart {
         self.au[l] = au + k.dau;
         (e, av, au)
     }
+
+    /// [`RowStart::take`] with `E` from the multiplicative lane state `(e, r)` of
+    /// [`ExpRows`] (`e ← e·r`, `r ← r·q` per step) instead of the table exp; the same cut.
+    #[inline(always)]
+    fn take_rec(
+        &mut self,
+        l: usize,
+        valid: bool,
+        k: &RowStep,
+        er: &mut ([f64; L], [f64; L]),
+        q: f64,
+    ) -> (f64, f64, f64) {
+        let (av, au, h) = (self.av[l], self.au[l], self.h[l]);
+        let keep = h < 0.5 * CHI2_MAX && valid;
+        let e = if keep { er.0[l] } else { 0.0 };
+        er.0[l] *= er.1[l];
+        er.1[l] *= q;
+        self.h[l] = h + self.dd[l];
+        self.dd[l] += k.c2x2;
+        self.av[l] = av + k.dav;
+        self.au[l] = au + k.dau;
+        (e, av, au)
+    }
 }
 
 /// [`grad_generic`] in AVX2 intrinsics: the same lane layout (lane = column offset mod `L`
@@ -351,7 +457,15 @@ impl RowStart {
 /// sums are bit-identical (test `avx2_sums_equal_portable_sums`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn grad_avx2(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f64) -> GradSums {
+fn grad_avx2(
+    pix: &Pixels,
+    b: PixBox,
+    c: &Comp,
+    fe: FastExp,
+    flux: f64,
+    w: f64,
+    mut rows: Option<ExpRows>,
+) -> GradSums {
     use std::arch::x86_64::*;
     let tab = fe.table();
     let s = _mm256_set1_pd;
@@ -372,6 +486,43 @@ fn grad_avx2(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f64) 
     let tail_valid = {
         let lane = |l: usize| if l < rem { -1i64 } else { 0 };
         _mm256_castsi256_pd(_mm256_set_epi64x(lane(3), lane(2), lane(1), lane(0)))
+    };
+    // the sums of one step with unit model E (the same operations for both exps)
+    let accumulate = |acc: &mut [__m256d; 7], e: __m256d, dv: __m256d, av, au| {
+        let m = _mm256_mul_pd(fnorm, e);
+        let diff = _mm256_sub_pd(m, dv);
+        acc[0] = _mm256_add_pd(acc[0], _mm256_mul_pd(m, _mm256_sub_pd(diff, dv)));
+        let rho = _mm256_mul_pd(diff, e);
+        let ra = _mm256_mul_pd(rho, av);
+        let rau = _mm256_mul_pd(rho, au);
+        acc[1] = _mm256_add_pd(acc[1], rho);
+        acc[2] = _mm256_add_pd(acc[2], ra);
+        acc[3] = _mm256_add_pd(acc[3], rau);
+        acc[4] = _mm256_add_pd(acc[4], _mm256_mul_pd(ra, av));
+        acc[5] = _mm256_add_pd(acc[5], _mm256_mul_pd(ra, au));
+        acc[6] = _mm256_add_pd(acc[6], _mm256_mul_pd(rau, au));
+    };
+    let advance = |av, au, h, dd| {
+        [
+            _mm256_add_pd(av, dav),
+            _mm256_add_pd(au, dau),
+            _mm256_add_pd(h, dd),
+            _mm256_add_pd(dd, c2x2),
+        ]
+    };
+    let q = s(rows.map_or(0.0, |x| x.q));
+    // one step of four pixels with E from the multiplicative state `er` = (E, R) of ExpRows
+    let step_rec = |acc: &mut [__m256d; 7],
+                    st: &mut [__m256d; 4],
+                    er: &mut [__m256d; 2],
+                    dv: __m256d,
+                    valid: __m256d| {
+        let [av, au, h, dd] = *st;
+        let keep = _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(h, hmax), valid);
+        let e = _mm256_and_pd(er[0], keep);
+        *er = [_mm256_mul_pd(er[0], er[1]), _mm256_mul_pd(er[1], q)];
+        accumulate(acc, e, dv, av, au);
+        *st = advance(av, au, h, dd);
     };
     // one step of four pixels: data `dv`, lanes `valid`, state (a_v, a_u, h, D) advanced
     let step = |acc: &mut [__m256d; 7], st: &mut [__m256d; 4], dv: __m256d, valid: __m256d| {
@@ -408,30 +559,29 @@ fn grad_avx2(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f64) 
             ),
         );
         let e = _mm256_and_pd(_mm256_mul_pd(tk, p), keep);
-        let m = _mm256_mul_pd(fnorm, e);
-        let diff = _mm256_sub_pd(m, dv);
-        acc[0] = _mm256_add_pd(acc[0], _mm256_mul_pd(m, _mm256_sub_pd(diff, dv)));
-        let rho = _mm256_mul_pd(diff, e);
-        let ra = _mm256_mul_pd(rho, av);
-        let rau = _mm256_mul_pd(rho, au);
-        acc[1] = _mm256_add_pd(acc[1], rho);
-        acc[2] = _mm256_add_pd(acc[2], ra);
-        acc[3] = _mm256_add_pd(acc[3], rau);
-        acc[4] = _mm256_add_pd(acc[4], _mm256_mul_pd(ra, av));
-        acc[5] = _mm256_add_pd(acc[5], _mm256_mul_pd(ra, au));
-        acc[6] = _mm256_add_pd(acc[6], _mm256_mul_pd(rau, au));
-        *st = [
-            _mm256_add_pd(av, dav),
-            _mm256_add_pd(au, dau),
-            _mm256_add_pd(h, dd),
-            _mm256_add_pd(dd, c2x2),
-        ];
+        accumulate(acc, e, dv, av, au);
+        *st = advance(av, au, h, dd);
     };
     for r in b.r0..b.r1 {
         let i0 = pix.row_start[r] + b.c0;
         let rs = RowStart::new(c, pix.v[i0], pix.u[i0], &k);
         let mut st = [ld(&rs.av), ld(&rs.au), ld(&rs.h), ld(&rs.dd)];
         let d = &pix.d[i0..i0 + n];
+        if let Some(x) = &mut rows {
+            let (e0, r0) = x.next_row();
+            let mut er = [ld(&e0), ld(&r0)];
+            for j in (0..full).step_by(L) {
+                // SAFETY: j + 4 ≤ full ≤ n = d.len(); unaligned load.
+                let dv = unsafe { _mm256_loadu_pd(d.as_ptr().add(j)) };
+                step_rec(&mut acc, &mut st, &mut er, dv, all);
+            }
+            if rem > 0 {
+                let mut t = [0.0; L];
+                t[..rem].copy_from_slice(&d[full..]);
+                step_rec(&mut acc, &mut st, &mut er, ld(&t), tail_valid);
+            }
+            continue;
+        }
         for j in (0..full).step_by(L) {
             // SAFETY: j + 4 ≤ full ≤ n = d.len(); unaligned load.
             let dv = unsafe { _mm256_loadu_pd(d.as_ptr().add(j)) };
@@ -464,6 +614,13 @@ fn finish_sums(acc: &[[f64; L]; 7], w: f64, norm: f64) -> GradSums {
     }
 }
 
+/// Where the portable kernel takes `E` from: the table exp, or the multiplicative lane state
+/// `(E, R)` of [`ExpRows`] with its factor `Q`.
+enum Exp {
+    Table(FastExp),
+    Rec(([f64; L], [f64; L]), f64),
+}
+
 /// One step of `L` lanes (lane-wise arithmetic the compiler vectorises; no FMA, so every
 /// instruction set gives the same bits). Lanes `≥ n` are masked out.
 #[inline(always)]
@@ -474,11 +631,14 @@ fn lanes(
     d: &[f64; L],
     n: usize,
     k: &RowStep,
-    fe: &FastExp,
+    ex: &mut Exp,
     fnorm: f64,
 ) {
     for l in 0..L {
-        let (e, av, au) = st.take(l, l < n, k, fe);
+        let (e, av, au) = match ex {
+            Exp::Table(fe) => st.take(l, l < n, k, fe),
+            Exp::Rec(er, q) => st.take_rec(l, l < n, k, er, *q),
+        };
         let m = fnorm * e;
         let diff = m - d[l];
         acc[0][l] += m * (diff - d[l]);
@@ -495,7 +655,15 @@ fn lanes(
 }
 
 #[inline(always)]
-fn grad_generic(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f64) -> GradSums {
+fn grad_generic(
+    pix: &Pixels,
+    b: PixBox,
+    c: &Comp,
+    fe: FastExp,
+    flux: f64,
+    w: f64,
+    mut rows: Option<ExpRows>,
+) -> GradSums {
     let mut acc = [[0.0f64; L]; 7];
     let k = RowStep::new(c, pix.col_step);
     let fnorm = flux * c.norm;
@@ -503,6 +671,11 @@ fn grad_generic(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f6
     for r in b.r0..b.r1 {
         let i0 = pix.row_start[r] + b.c0;
         let mut st = RowStart::new(c, pix.v[i0], pix.u[i0], &k);
+        let mut ex = match &mut rows {
+            Some(x) => Exp::Rec(x.next_row(), x.q),
+            None => Exp::Table(fe),
+        };
+        let ex = &mut ex;
         let d = &pix.d[i0..i0 + n];
         let mut dc = d.chunks_exact(L);
         for d in &mut dc {
@@ -512,7 +685,7 @@ fn grad_generic(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f6
                 d.try_into().expect("L"),
                 L,
                 &k,
-                &fe,
+                ex,
                 fnorm,
             );
         }
@@ -520,7 +693,7 @@ fn grad_generic(pix: &Pixels, b: PixBox, c: &Comp, fe: FastExp, flux: f64, w: f6
         if rem > 0 {
             let mut t = [0.0; L];
             t[..rem].copy_from_slice(dc.remainder());
-            lanes(&mut acc, &mut st, &t, rem, &k, &fe, fnorm);
+            lanes(&mut acc, &mut st, &t, rem, &k, ex, fnorm);
         }
     }
     finish_sums(&acc, w, c.norm)
@@ -557,7 +730,10 @@ mod tests {
 
     /// Known answer: the exact pixel sums of the full evaluation. The closed-form `JᵀJ` agrees
     /// to 1e-6 of the diagonal scale (aliasing ~exp(−π²σ²) with σ ≈ 2.3 px here), and the fast
-    /// χ² and gradient equal the full ones to 1e-9 relative (only the summation order differs).
+    /// χ² and S/N sums equal the full ones to 1e-8 relative and the gradient to 1e-7 (a
+    /// difference of residual-weighted sums, so it magnifies the model's error): the cheap pass
+    /// takes `E` from the multiplicative recurrence (exact to ~1e-12), the full evaluation from
+    /// the table exp (relative error ≤ 5e-9 per pixel); measured 1.5e-9 and 4e-8.
     #[test]
     fn closed_form_matches_pixel_sum() {
         let (mut m, x0) = setup(0.5);
@@ -570,7 +746,7 @@ mod tests {
             let cc = m.eval(&x, &mut ac, &mut bc).unwrap();
             assert_eq!(m.fast_evals, 1, "the closed form was not used");
             m.fast_evals = 0;
-            assert!((cf - cc).abs() < 1e-9 * cf.abs(), "chi2 {cf} vs {cc}");
+            assert!((cf - cc).abs() < 1e-8 * cf.abs(), "chi2 {cf} vs {cc}");
             // the S/N sums from the cheap pass equal the full ones
             m.fast = false;
             let full = m.pixel_sums(&x).unwrap();
@@ -580,14 +756,14 @@ mod tests {
             m.fast_evals = 0;
             for (e, g) in [(full.0, fast.0), (full.1, fast.1), (full.2, fast.2)] {
                 assert!(
-                    (e - g).abs() < 1e-9 * e.abs(),
+                    (e - g).abs() < 1e-8 * e.abs(),
                     "pixel sums {full:?} vs {fast:?}"
                 );
             }
             for p in 0..6 {
                 let scale = (af[p * 6 + p] * af[p * 6 + p]).sqrt().max(1e-300);
                 assert!(
-                    (bf[p] - bc[p]).abs() < 1e-9 * (bf[p].abs() + scale.sqrt()),
+                    (bf[p] - bc[p]).abs() < 1e-7 * (bf[p].abs() + scale.sqrt()),
                     "b[{p}] {} vs {}",
                     bf[p],
                     bc[p]
@@ -677,16 +853,125 @@ mod tests {
                     c1: 10,
                 },
             ] {
-                let g = grad_generic(pix, b, &c, fe, 800.0, 0.7);
-                // SAFETY: AVX2 checked above.
-                let a = unsafe { grad_avx2(pix, b, &c, fe, 800.0, 0.7) };
-                assert_eq!(g.dchi2.to_bits(), a.dchi2.to_bits(), "{b:?}");
-                for k in 0..6 {
-                    assert_eq!(g.s[k].to_bits(), a.s[k].to_bits(), "{b:?} s[{k}]");
+                // table exp, and the multiplicative E
+                let rows = ExpRows::new(pix, b, &c, &RowStep::new(&c, pix.col_step));
+                assert!(rows.is_some());
+                for rows in [None, rows] {
+                    let g = grad_generic(pix, b, &c, fe, 800.0, 0.7, rows);
+                    // SAFETY: AVX2 checked above.
+                    let a = unsafe { grad_avx2(pix, b, &c, fe, 800.0, 0.7, rows) };
+                    assert_eq!(g.dchi2.to_bits(), a.dchi2.to_bits(), "{b:?}");
+                    for k in 0..6 {
+                        assert_eq!(g.s[k].to_bits(), a.s[k].to_bits(), "{b:?} s[{k}]");
+                    }
+                    assert!(g.s[0] != 0.0);
                 }
-                assert!(g.s[0] != 0.0);
             }
         }
+    }
+
+    /// The multiplicative `E` (ExpRows) gives the sums of a direct pixel loop with the exact
+    /// exp and the same χ² cut to 1e-11 relative, and the table-exp sums to 1e-8 (the table's
+    /// own accuracy); a box whose corner is beyond `H_MAX_REC` falls back to the table.
+    #[test]
+    fn multiplicative_exp_matches_direct_sums() {
+        let (m, _) = setup(0.5);
+        let pix = &m.epochs[0].pix;
+        let c = Comp {
+            cv: 0.03,
+            cu: -0.02,
+            ivv: 5.1,
+            ivu: -0.7,
+            iuu: 4.3,
+            norm: 0.02,
+            tr: [0.1, -0.2, 2.0],
+        };
+        let fe = FastExp::new();
+        let (flux, w) = (800.0, 0.7);
+        for b in [
+            PixBox {
+                r0: 0,
+                r1: 48,
+                c0: 0,
+                c1: 50,
+            },
+            PixBox {
+                r0: 3,
+                r1: 41,
+                c0: 5,
+                c1: 44,
+            },
+            PixBox {
+                r0: 10,
+                r1: 11,
+                c0: 7,
+                c1: 10,
+            },
+        ] {
+            let k = RowStep::new(&c, pix.col_step);
+            let rows = ExpRows::new(pix, b, &c, &k).expect("small h");
+            let rec = grad_generic(pix, b, &c, fe, flux, w, Some(rows));
+            let tab = grad_generic(pix, b, &c, fe, flux, w, None);
+            // direct: positions from the pixels, exact exp
+            let mut acc = [0.0f64; 7];
+            for r in b.r0..b.r1 {
+                for col in b.c0..b.c1 {
+                    let i = pix.row_start[r] + col;
+                    let (dv, du) = (pix.v[i] - c.cv, pix.u[i] - c.cu);
+                    let (av, au) = (c.ivv * dv + c.ivu * du, c.ivu * dv + c.iuu * du);
+                    let h = 0.5 * (dv * av + du * au);
+                    let e = if h < 0.5 * CHI2_MAX { (-h).exp() } else { 0.0 };
+                    let mm = flux * c.norm * e;
+                    let diff = mm - pix.d[i];
+                    acc[0] += mm * (diff - pix.d[i]);
+                    let rho = diff * e;
+                    let t = [
+                        rho,
+                        rho * av,
+                        rho * au,
+                        rho * av * av,
+                        rho * av * au,
+                        rho * au * au,
+                    ];
+                    for (a, v) in acc[1..].iter_mut().zip(t) {
+                        *a += v;
+                    }
+                }
+            }
+            let scale: f64 = acc.iter().map(|v| v.abs()).fold(0.0, f64::max);
+            let want_chi = w * acc[0];
+            let near = |x: f64, y: f64, tol: f64| (x - y).abs() <= tol * (w * scale).max(1e-300);
+            assert!(
+                near(rec.dchi2, want_chi, 1e-11),
+                "{b:?}: {} vs {want_chi}",
+                rec.dchi2
+            );
+            assert!(near(tab.dchi2, want_chi, 1e-8), "{b:?}");
+            for kk in 0..6 {
+                let want = w * c.norm * acc[kk + 1];
+                let sc = w * c.norm * scale;
+                assert!(
+                    (rec.s[kk] - want).abs() <= 1e-11 * sc,
+                    "{b:?} s[{kk}]: {} vs {want}",
+                    rec.s[kk]
+                );
+                assert!((tab.s[kk] - want).abs() <= 1e-8 * sc, "{b:?} s[{kk}]");
+            }
+        }
+        // a very narrow Gaussian: h at the corners far beyond H_MAX_REC
+        let narrow = Comp {
+            ivv: 5e4,
+            iuu: 5e4,
+            ivu: 0.0,
+            ..c
+        };
+        let b = PixBox {
+            r0: 0,
+            r1: 48,
+            c0: 0,
+            c1: 50,
+        };
+        assert!(ExpRows::new(pix, b, &narrow, &RowStep::new(&narrow, pix.col_step)).is_none());
     }
 
     /// Between 2σ and 3σ from an edge the closed form steers steps but is not used for the
