@@ -155,14 +155,19 @@ pub(crate) fn exact_normal(
     // M[idx(i, j)], lane-wise sums
     let mut mm = [[0.0f64; L]; 15];
     let k = RowStep::new(c, pix.col_step);
+    let mut rows = ExpRows::new(pix, b, c, &k);
     let n = b.c1 - b.c0;
     for r in b.r0..b.r1 {
         let i0 = pix.row_start[r] + b.c0;
         let mut st = RowStart::new(c, pix.v[i0], pix.u[i0], &k);
+        let mut ex = match &mut rows {
+            Some(x) => Exp::Rec(x.next_row(), x.q),
+            None => Exp::Table(fe),
+        };
         let mut j = 0;
         while j < n {
             for l in 0..L {
-                let (e, av, au) = st.take(l, j + l < n, &k, &fe);
+                let (e, av, au) = st.take_exp(l, j + l < n, &k, &mut ex);
                 let e2 = e * e;
                 let (p1, q1) = (e2 * av, e2 * au);
                 let (p2, p11, q2) = (p1 * av, p1 * au, q1 * au);
@@ -426,6 +431,15 @@ impl RowStart {
         (e, av, au)
     }
 
+    /// [`RowStart::take`] or [`RowStart::take_rec`], as `ex` says.
+    #[inline(always)]
+    fn take_exp(&mut self, l: usize, valid: bool, k: &RowStep, ex: &mut Exp) -> (f64, f64, f64) {
+        match ex {
+            Exp::Table(fe) => self.take(l, valid, k, fe),
+            Exp::Rec(er, q) => self.take_rec(l, valid, k, er, *q),
+        }
+    }
+
     /// [`RowStart::take`] with `E` from the multiplicative lane state `(e, r)` of
     /// [`ExpRows`] (`e ← e·r`, `r ← r·q` per step) instead of the table exp; the same cut.
     #[inline(always)]
@@ -635,10 +649,7 @@ fn lanes(
     fnorm: f64,
 ) {
     for l in 0..L {
-        let (e, av, au) = match ex {
-            Exp::Table(fe) => st.take(l, l < n, k, fe),
-            Exp::Rec(er, q) => st.take_rec(l, l < n, k, er, *q),
-        };
+        let (e, av, au) = st.take_exp(l, l < n, k, ex);
         let m = fnorm * e;
         let diff = m - d[l];
         acc[0][l] += m * (diff - d[l]);
@@ -1000,8 +1011,10 @@ mod tests {
 
     /// Known answer: the moment-based exact `JᵀJ` ([`exact_normal`], through `eval` with
     /// `exact_normal` on) equals the full pixel sum (21 products per pixel, positions read from
-    /// the pixel arrays) to 1e-10 of each entry's scale, in the interior and 2.5σ and 1.5σ from
-    /// an edge; at 2.5σ the closed form that steers the steps there is off by more than 1e-5.
+    /// the pixel arrays) to 1e-8 of each entry's scale (the moment pass takes `E` from the
+    /// multiplicative recurrence, the full sum from the table exp, whose relative error is
+    /// ≤ 5e-9: measured 1.7e-9), in the interior and 2.5σ and 1.5σ from an edge; at 2.5σ the
+    /// closed form that steers the steps there is off by more than 1e-5.
     #[test]
     fn exact_normal_matches_full_sum() {
         let (mut m, x) = setup(0.5);
@@ -1030,7 +1043,7 @@ mod tests {
                 for q in 0..6 {
                     let f = full[p * 6 + q];
                     assert!(
-                        (ex[p * 6 + q] - f).abs() < 1e-10 * scale(p, q),
+                        (ex[p * 6 + q] - f).abs() < 1e-8 * scale(p, q),
                         "edge {edge:?} [{p}][{q}]: {} vs {f}",
                         ex[p * 6 + q]
                     );
