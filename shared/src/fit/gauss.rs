@@ -249,8 +249,12 @@ pub fn fit_gauss_from(
                 bad |= flags::PSF_FAILURE;
                 continue;
             };
+            // the band's pixel sum is the flux guess only where none is given
+            let need_sum = guess_flux.get(b).is_none();
             match Pixels::new(&o.image, &o.weight, &o.jacobian).and_then(|p| {
-                sums[b] += p.sum();
+                if need_sum {
+                    sums[b] += p.sum();
+                }
                 Epoch::new(p, Some(psf), b)
             }) {
                 Ok(ep) => epochs.push(ep),

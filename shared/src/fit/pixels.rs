@@ -44,6 +44,16 @@ thread_local! {
     static GEOMETRY: std::cell::RefCell<GeometryCache> = const { std::cell::RefCell::new(None) };
 }
 
+/// Whether two slices hold the same bits (one `memcmp`).
+fn same_bits(a: &[f64], b: &[f64]) -> bool {
+    let bytes = |x: &[f64]| {
+        // SAFETY: f64 has no padding and no invalid byte patterns; the view covers exactly the
+        // slice's memory for the slice's lifetime.
+        unsafe { std::slice::from_raw_parts(x.as_ptr().cast::<u8>(), std::mem::size_of_val(x)) }
+    };
+    a.len() == b.len() && bytes(a) == bytes(b)
+}
+
 /// `Σ d²w` in four interleaved partial sums (vectorisable; one fixed order).
 fn sum_d2w(d: &[f64], w: &[f64]) -> f64 {
     let mut acc = [0.0f64; 4];
@@ -90,12 +100,7 @@ impl Pixels {
             let same = key.0 == jbits
                 && geo.nrow == image.nrow()
                 && geo.ncol == image.ncol()
-                && key.1.len() == weight.data().len()
-                && key
-                    .1
-                    .iter()
-                    .zip(weight.data())
-                    .all(|(a, b)| a.to_bits() == b.to_bits());
+                && same_bits(&key.1, weight.data());
             same.then(|| geo.with_values(image, weight))
         });
         if let Some(p) = hit {
@@ -117,10 +122,29 @@ impl Pixels {
         let (id, wd) = (image.data(), weight.data());
         let (d, dsq) = if self.v.len() == id.len() {
             // every pixel kept (the usual case): the values in storage order
-            if !id.iter().fold(true, |ok, x| ok & x.is_finite()) {
+            // one pass: the copy, the finiteness check and sum_d2w's four partial sums (the
+            // same operations in the same order, so the same bits as a fresh build)
+            let mut d = Vec::with_capacity(id.len());
+            let mut acc = [0.0f64; 4];
+            let mut ok = true;
+            let (ic, wc) = (id.chunks_exact(4), wd.chunks_exact(4));
+            let (ir, wr) = (ic.remainder(), wc.remainder());
+            for (d4, w4) in ic.zip(wc) {
+                for l in 0..4 {
+                    ok &= d4[l].is_finite();
+                    acc[l] += d4[l] * d4[l] * w4[l];
+                }
+                d.extend_from_slice(d4);
+            }
+            for (l, (x, y)) in ir.iter().zip(wr).enumerate() {
+                ok &= x.is_finite();
+                acc[l] += x * x * y;
+            }
+            d.extend_from_slice(ir);
+            if !ok {
                 return Err(flags::NONFINITE_INPUT);
             }
-            (id.to_vec(), sum_d2w(id, wd))
+            (d, (acc[0] + acc[1]) + (acc[2] + acc[3]))
         } else {
             let nc = self.ncol;
             let mut d = Vec::with_capacity(self.v.len());
