@@ -408,7 +408,7 @@ pub(crate) fn metacal_with(
         knobs.offset_grid,
     )?;
     let sigma = rec.sigma;
-    let outs_c = rec.apply(&z);
+    let outs_c = rec.apply(&z, cfg.fixnoise);
 
     // Output PSF.
     let psf_max = obs.psf.image.max();
@@ -440,14 +440,8 @@ pub(crate) fn metacal_with(
 
     let mut outs: Vec<Observation> = Vec::with_capacity(5);
     for out in outs_c {
-        // Re(out) + rot90(Im(out), 3) (numpy k=3: rot[i][j] = a[nr−1−j][i]; square stamps)
-        let image = if cfg.fixnoise {
-            Image::from_fn(nr, nc, |i, j| {
-                out[i * nc + j].re + out[(nr - 1 - j) * nc + i].im
-            })
-        } else {
-            Image::from_vec(nr, nc, out.iter().map(|v| v.re).collect())?
-        };
+        // Re(out) + rot90(Im(out), 3) with fixnoise (numpy k=3: rot[i][j] = a[nr−1−j][i])
+        let image = Image::from_vec(nr, nc, out)?;
         outs.push(Observation {
             image,
             weight: weight.clone(),

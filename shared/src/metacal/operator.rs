@@ -482,28 +482,31 @@ impl Reconvolver {
         self.psf_image.get_or_init(draw).clone()
     }
 
-    /// Applies the five metacal operators to the complex stamp `z` (row-major `nrow × ncol`),
-    /// returning the five complex output stamps in `MetacalType` order.
+    /// Applies the five metacal operators to the complex stamp `z = image + i·noise`
+    /// (row-major `nrow × ncol`) and returns the five real output images in `MetacalType`
+    /// order: `Re(out)` plus, with `fixnoise`, `Im(out)` rotated back by −90° (square stamps;
+    /// numpy's `rot90(k=3)`: `img[i][j] += Im(out)[nrow−1−j][i]`).
     ///
     /// On x86-64 with AVX (detected at run time) the same code is compiled with 256-bit
     /// vectors: no FMA, no reassociation, so the output is bit-identical on every machine.
-    pub fn apply(&self, z: &[C64]) -> [Vec<C64>; 5] {
+    pub fn apply(&self, z: &[C64], fixnoise: bool) -> [Vec<f64>; 5] {
+        assert!(!fixnoise || self.nrow == self.ncol, "fixnoise needs a square stamp");
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx") {
             // SAFETY: the CPU supports AVX (checked just above).
-            return unsafe { self.apply_avx(z) };
+            return unsafe { self.apply_avx(z, fixnoise) };
         }
-        self.apply_generic(z)
+        self.apply_generic(z, fixnoise)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx")]
-    fn apply_avx(&self, z: &[C64]) -> [Vec<C64>; 5] {
-        self.apply_generic(z)
+    fn apply_avx(&self, z: &[C64], fixnoise: bool) -> [Vec<f64>; 5] {
+        self.apply_generic(z, fixnoise)
     }
 
     #[inline(always)]
-    fn apply_generic(&self, z: &[C64]) -> [Vec<C64>; 5] {
+    fn apply_generic(&self, z: &[C64], fixnoise: bool) -> [Vec<f64>; 5] {
         // The large buffers (a 1 MB grid and two 256 kB accumulators for a 64-pixel stamp) are
         // kept per thread: allocating and freeing them per stamp let the allocator return the
         // memory to the system and page-fault it back in every call.
@@ -521,7 +524,7 @@ impl Reconvolver {
         let n = self.n_out;
         // A plain loop rather than `array::from_fn`: the per-type work stays inside this
         // function (and its target features) instead of a closure called through core.
-        let mut outs: [Vec<C64>; 5] = Default::default();
+        let mut outs: [Vec<f64>; 5] = Default::default();
         // one accumulator and one transpose buffer for the five types
         let (acc, acc_b, tbuf) = (&mut s.acc, &mut s.acc_b, &mut s.tbuf);
         for t in 0..5 {
@@ -543,9 +546,9 @@ impl Reconvolver {
                     acc[i] += zg.data[gi] * hv;
                 }
             }
-            outs[t] = inverse_to_stamp(acc, tbuf, n, self.nrow, self.ncol);
+            outs[t] = inverse_to_image(acc, tbuf, n, self.nrow, self.ncol, fixnoise);
             if let Some(b) = mirrored {
-                outs[b] = inverse_to_stamp(acc_b, tbuf, n, self.nrow, self.ncol);
+                outs[b] = inverse_to_image(acc_b, tbuf, n, self.nrow, self.ncol, fixnoise);
             }
         }
         s.grid = zg.data;
@@ -568,27 +571,47 @@ thread_local! {
 }
 
 /// `out(r, c) = (1/n²) Σ acc[m] e^{+2πi m·(r, c)/n}` for the first `nrow × ncol` pixels
-/// (`acc` is transformed in place; `t` is scratch).
+/// (`acc` is transformed in place; `t` is scratch), returned as the real image `Re(out)`, plus
+/// `Im(out)` rotated by −90° with `fixnoise` (`img[i][j] += Im(out)[nrow−1−j][i]`).
 #[inline(always)]
-fn inverse_to_stamp(
+fn inverse_to_image(
     acc: &mut [C64],
     t: &mut Vec<C64>,
     n: usize,
     nrow: usize,
     ncol: usize,
-) -> Vec<C64> {
+    fixnoise: bool,
+) -> Vec<f64> {
     // Along columns index (rows of acc are m_row lines): transform each line over m_col.
     with_fft(n, FftDirection::Inverse, |f| f.process(acc));
-    // acc[m_row][c]; now transform over m_row for the needed c.
+    // acc[m_row][c]; gather the needed columns c (four per sweep, so each cache line of acc
+    // is read once), then transform over m_row: t[c·n + r] = out(r, c)·n².
     t.clear();
-    for c in 0..ncol {
-        t.extend((0..n).map(|mr| acc[mr * n + c]));
+    t.resize(ncol * n, C64::new(0.0, 0.0));
+    for c0 in (0..ncol).step_by(4) {
+        let cw = (ncol - c0).min(4);
+        for (mr, row) in acc.chunks_exact(n).enumerate() {
+            for (q, &v) in row[c0..c0 + cw].iter().enumerate() {
+                t[(c0 + q) * n + mr] = v;
+            }
+        }
     }
     with_fft(n, FftDirection::Inverse, |f| f.process(t));
     let norm = 1.0 / (n * n) as f64;
-    let mut out = Vec::with_capacity(nrow * ncol);
-    for r in 0..nrow {
-        out.extend((0..ncol).map(|c| t[c * n + r] * norm));
+    let mut img = vec![0.0; nrow * ncol];
+    for (c, col) in t.chunks_exact(n).enumerate() {
+        for (r, v) in col[..nrow].iter().enumerate() {
+            img[r * ncol + c] = v.re * norm;
+        }
     }
-    out
+    if fixnoise {
+        // out(nrow−1−j, i) = t[i·n + nrow−1−j]/n²: row i of the image reads column i of t
+        for (i, row) in img.chunks_exact_mut(ncol).enumerate() {
+            let col = &t[i * n..i * n + nrow];
+            for (j, x) in row.iter_mut().enumerate() {
+                *x += col[nrow - 1 - j].im * norm;
+            }
+        }
+    }
+    img
 }

@@ -313,7 +313,7 @@ fn stages() {
     let r = rec(obs.psf.image.data());
     let t0 = cpu_s();
     for _ in 0..n {
-        std::hint::black_box(r.apply(&z));
+        std::hint::black_box(r.apply(&z, true));
     }
     let t3 = (cpu_s() - t0) / n as f64;
     // Reference workload to judge how loaded the machine is: 1000 complex FFTs of length 256.
