@@ -354,8 +354,18 @@ pub(crate) fn simulate_noise(weight: &Image, rng: &mut SfRng) -> Image {
     };
     let (nr, nc) = weight.shape();
     let mut out = Image::zeros(nr, nc);
+    // sqrt(1/w) of the previous pixel is reused while w repeats (a uniform weight map costs
+    // one square root; the same value either way)
+    let mut last = (f64::NAN, f64::NAN);
     for (o, &w) in out.data_mut().iter_mut().zip(weight.data()) {
-        let e = if w > 0.0 { (1.0 / w).sqrt() } else { med };
+        let e = if w > 0.0 {
+            if w.to_bits() != last.0.to_bits() {
+                last = (w, (1.0 / w).sqrt());
+            }
+            last.1
+        } else {
+            med
+        };
         *o = rng.normal() * e;
     }
     out
@@ -372,8 +382,17 @@ pub(crate) fn metacal_with(
     let (pr, pc) = obs.psf.image.shape();
 
     // The complex field: filled image + i·(noise rotated by +90°).
-    let img = fill_bad(obs);
+    let has_bad = obs.weight.data().iter().any(|&w| w <= 0.0)
+        || obs.bmask.as_ref().is_some_and(|m| m.iter().any(|&b| b != 0));
+    let filled;
+    let img: &[f64] = if has_bad {
+        filled = fill_bad(obs);
+        &filled
+    } else {
+        obs.image.data()
+    };
     let z: Vec<C64> = if cfg.fixnoise {
+        let simulated;
         let noise = match (&obs.noise, cfg.use_noise_image) {
             (Some(n), true) => {
                 if !n.all_finite() {
@@ -381,14 +400,22 @@ pub(crate) fn metacal_with(
                         "noise image has non-finite pixels".into(),
                     ));
                 }
-                n.clone()
+                n
             }
-            _ => simulate_noise(&obs.weight, rng),
+            _ => {
+                simulated = simulate_noise(&obs.weight, rng);
+                &simulated
+            }
         };
-        let rot = noise.rot90(1);
-        img.iter()
-            .zip(rot.data())
-            .map(|(&a, &b)| C64::new(a, b))
+        // numpy rot90 k=1 of the (square) noise: rot[i][j] = noise[j][nc−1−i]
+        let nd = noise.data();
+        img.chunks_exact(nc)
+            .enumerate()
+            .flat_map(|(i, row)| {
+                row.iter()
+                    .enumerate()
+                    .map(move |(j, &a)| C64::new(a, nd[j * nc + (nc - 1 - i)]))
+            })
             .collect()
     } else {
         img.iter().map(|&a| C64::new(a, 0.0)).collect()
@@ -431,9 +458,14 @@ pub(crate) fn metacal_with(
 
     let mut weight = obs.weight.clone();
     if cfg.fixnoise {
+        // halved, as ngmix computes it; the previous pixel's result is reused while w repeats
+        let mut last = (f64::NAN, f64::NAN);
         for w in weight.data_mut() {
             if *w > 0.0 {
-                *w = 1.0 / (1.0 / *w + 1.0 / *w);
+                if w.to_bits() != last.0.to_bits() {
+                    last = (*w, 1.0 / (1.0 / *w + 1.0 / *w));
+                }
+                *w = last.1;
             }
         }
     }
