@@ -383,7 +383,10 @@ pub(crate) fn metacal_with(
 
     // The complex field: filled image + i·(noise rotated by +90°).
     let has_bad = obs.weight.data().iter().any(|&w| w <= 0.0)
-        || obs.bmask.as_ref().is_some_and(|m| m.iter().any(|&b| b != 0));
+        || obs
+            .bmask
+            .as_ref()
+            .is_some_and(|m| m.iter().any(|&b| b != 0));
     let filled;
     let img: &[f64] = if has_bad {
         filled = fill_bad(obs);

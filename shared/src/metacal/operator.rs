@@ -490,7 +490,10 @@ impl Reconvolver {
     /// On x86-64 with AVX (detected at run time) the same code is compiled with 256-bit
     /// vectors: no FMA, no reassociation, so the output is bit-identical on every machine.
     pub fn apply(&self, z: &[C64], fixnoise: bool) -> [Vec<f64>; 5] {
-        assert!(!fixnoise || self.nrow == self.ncol, "fixnoise needs a square stamp");
+        assert!(
+            !fixnoise || self.nrow == self.ncol,
+            "fixnoise needs a square stamp"
+        );
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx") {
             // SAFETY: the CPU supports AVX (checked just above).
@@ -587,15 +590,20 @@ fn inverse_to_image(
     // acc[m_row][c]; gather the needed columns c (four per sweep, so each cache line of acc
     // is read once), then transform over m_row: t[c·n + r] = out(r, c)·n².
     t.clear();
-    t.resize(ncol * n, C64::new(0.0, 0.0));
+    t.reserve(ncol * n);
+    let spare = &mut t.spare_capacity_mut()[..ncol * n];
     for c0 in (0..ncol).step_by(4) {
         let cw = (ncol - c0).min(4);
         for (mr, row) in acc.chunks_exact(n).enumerate() {
             for (q, &v) in row[c0..c0 + cw].iter().enumerate() {
-                t[(c0 + q) * n + mr] = v;
+                spare[(c0 + q) * n + mr].write(v);
             }
         }
     }
+    assert!(acc.len() >= n * n);
+    // SAFETY: the loops above wrote t[c·n + mr] for every c < ncol and mr < n (acc has n full
+    // rows, asserted), i.e. all ncol·n elements.
+    unsafe { t.set_len(ncol * n) };
     with_fft(n, FftDirection::Inverse, |f| f.process(t));
     let norm = 1.0 / (n * n) as f64;
     let mut img = vec![0.0; nrow * ncol];
