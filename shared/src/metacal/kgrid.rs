@@ -11,8 +11,10 @@
 //!
 //! An [`ExtGrid`] stores such values for integer `a ∈ [−n_pad/2 − e, n_pad/2 + e)` in both axes
 //! (the margin `e` holds the periodic continuation of the DFT times the non-periodic phase and
-//! interpolant factors). Storage is row-major (`[a_row][a_col]`): the first interpolation pass
-//! runs along rows of constant tap index, which is contiguous and vectorises.
+//! interpolant factors). The metacal stamp grid ([`padded_ext_grid`]) holds the plain DFT
+//! instead, and its factors are applied after the interpolation. Storage is row-major
+//! (`[a_row][a_col]`): the first interpolation pass runs along rows of constant tap index,
+//! which is contiguous and vectorises.
 
 use super::lanczos::{lanczos15_uval, quintic_uval, quintic_weights, quintic_weights_frac};
 use num_complex::Complex64 as C64;

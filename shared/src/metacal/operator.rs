@@ -12,9 +12,11 @@
 //! images to real images, so real and imaginary parts of `z` go through independently.
 //!
 //! `Z` is tabulated on the `n_pad = 2·n_out` grid (for a 64-pixel stamp: 4× padding, like
-//! GalSim), `P` on GalSim's own padded PSF grid (`goodFFTSize(4·max side)`), and both are read
-//! at the sheared frequencies with the Quintic kernel; the `maxk` cut is applied exactly at
-//! each sheared frequency, not on the grid.
+//! GalSim) as the plain DFT about the integer pixel `(ncol/2, nrow/2)`, its Lanczos FT and the
+//! remaining sub-pixel centring phase applied at the exact sheared frequency (GalSim's order);
+//! `P` on GalSim's own padded PSF grid (`goodFFTSize(4·max side)`), factors included. Both are
+//! read at the sheared frequencies with the Quintic kernel; the `maxk` cut is applied exactly
+//! at each sheared frequency, not on the grid.
 
 use super::TargetPsf;
 use super::interp_sizes::{galsim_pad_size, interpolated_maxk_pixel, interpolated_stepk};
