@@ -297,10 +297,7 @@ impl ExpRows {
             return None;
         }
         let at = |r: usize, col: usize| pix.row_start[r] + col;
-        let h_at = |i: usize| {
-            let (dv, du) = (pix.v[i] - c.cv, pix.u[i] - c.cu);
-            0.5 * (dv * (c.ivv * dv + c.ivu * du) + du * (c.ivu * dv + c.iuu * du))
-        };
+        let h_at = |i: usize| RowStart::new(c, pix.v[i], pix.u[i], k).h[0];
         let corners = [
             (b.r0, b.c0),
             (b.r0, b.c1 - 1),
@@ -719,6 +716,23 @@ mod tests {
     use crate::image::Image;
     use crate::jacobian::Jacobian;
 
+    /// The sheared, off-centre component the kernel tests evaluate.
+    fn test_comp() -> Comp {
+        Comp {
+            cv: 0.03,
+            cu: -0.02,
+            ivv: 5.1,
+            ivu: -0.7,
+            iuu: 4.3,
+            norm: 0.02,
+            tr: [0.1, -0.2, 2.0],
+        }
+    }
+
+    fn pbox(r0: usize, r1: usize, c0: usize, c1: usize) -> PixBox {
+        PixBox { r0, r1, c0, c1 }
+    }
+
     /// A well-sampled sheared Gaussian on a 48×50 stamp with a non-square Jacobian and a
     /// Gaussian PSF; data = model + seeded noise; uniform weight.
     fn setup(noise: f64) -> (GaussModel<'static>, [f64; 6]) {
@@ -834,36 +848,9 @@ mod tests {
             }
             let (m, _) = setup(0.5);
             let pix = &m.epochs[0].pix;
-            let c = Comp {
-                cv: 0.03,
-                cu: -0.02,
-                ivv: 5.1,
-                ivu: -0.7,
-                iuu: 4.3,
-                norm: 0.02,
-                tr: [0.1, -0.2, 2.0],
-            };
+            let c = test_comp();
             let fe = FastExp::new();
-            for b in [
-                PixBox {
-                    r0: 0,
-                    r1: 48,
-                    c0: 0,
-                    c1: 50,
-                },
-                PixBox {
-                    r0: 3,
-                    r1: 41,
-                    c0: 5,
-                    c1: 44,
-                },
-                PixBox {
-                    r0: 10,
-                    r1: 12,
-                    c0: 7,
-                    c1: 10,
-                },
-            ] {
+            for b in [pbox(0, 48, 0, 50), pbox(3, 41, 5, 44), pbox(10, 12, 7, 10)] {
                 // table exp, and the multiplicative E
                 let rows = ExpRows::new(pix, b, &c, &RowStep::new(&c, pix.col_step));
                 assert!(rows.is_some());
@@ -888,37 +875,10 @@ mod tests {
     fn multiplicative_exp_matches_direct_sums() {
         let (m, _) = setup(0.5);
         let pix = &m.epochs[0].pix;
-        let c = Comp {
-            cv: 0.03,
-            cu: -0.02,
-            ivv: 5.1,
-            ivu: -0.7,
-            iuu: 4.3,
-            norm: 0.02,
-            tr: [0.1, -0.2, 2.0],
-        };
+        let c = test_comp();
         let fe = FastExp::new();
         let (flux, w) = (800.0, 0.7);
-        for b in [
-            PixBox {
-                r0: 0,
-                r1: 48,
-                c0: 0,
-                c1: 50,
-            },
-            PixBox {
-                r0: 3,
-                r1: 41,
-                c0: 5,
-                c1: 44,
-            },
-            PixBox {
-                r0: 10,
-                r1: 11,
-                c0: 7,
-                c1: 10,
-            },
-        ] {
+        for b in [pbox(0, 48, 0, 50), pbox(3, 41, 5, 44), pbox(10, 11, 7, 10)] {
             let k = RowStep::new(&c, pix.col_step);
             let rows = ExpRows::new(pix, b, &c, &k).expect("small h");
             let rec = grad_generic(pix, b, &c, fe, flux, w, Some(rows));
@@ -976,12 +936,7 @@ mod tests {
             ivu: 0.0,
             ..c
         };
-        let b = PixBox {
-            r0: 0,
-            r1: 48,
-            c0: 0,
-            c1: 50,
-        };
+        let b = pbox(0, 48, 0, 50);
         assert!(ExpRows::new(pix, b, &narrow, &RowStep::new(&narrow, pix.col_step)).is_none());
     }
 

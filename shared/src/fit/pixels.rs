@@ -54,20 +54,30 @@ fn same_bits(a: &[f64], b: &[f64]) -> bool {
     a.len() == b.len() && bytes(a) == bytes(b)
 }
 
-/// `Σ d²w` in four interleaved partial sums (vectorisable; one fixed order).
-fn sum_d2w(d: &[f64], w: &[f64]) -> f64 {
+/// `Σ d²w` in four interleaved partial sums (vectorisable; one fixed order) and whether every
+/// `d` is finite; with `copy`, the values are appended to it in the same pass.
+fn sum_d2w(d: &[f64], w: &[f64], mut copy: Option<&mut Vec<f64>>) -> (f64, bool) {
     let mut acc = [0.0f64; 4];
+    let mut ok = true;
     let mut dc = d.chunks_exact(4);
     let mut wc = w.chunks_exact(4);
     for (d4, w4) in (&mut dc).zip(&mut wc) {
         for l in 0..4 {
+            ok &= d4[l].is_finite();
             acc[l] += d4[l] * d4[l] * w4[l];
+        }
+        if let Some(c) = copy.as_mut() {
+            c.extend_from_slice(d4);
         }
     }
     for (l, (x, y)) in dc.remainder().iter().zip(wc.remainder()).enumerate() {
+        ok &= x.is_finite();
         acc[l] += x * x * y;
     }
-    (acc[0] + acc[1]) + (acc[2] + acc[3])
+    if let Some(c) = copy {
+        c.extend_from_slice(dc.remainder());
+    }
+    ((acc[0] + acc[1]) + (acc[2] + acc[3]), ok)
 }
 
 /// A half-open pixel box `rows r0..r1, cols c0..c1`.
@@ -122,29 +132,13 @@ impl Pixels {
         let (id, wd) = (image.data(), weight.data());
         let (d, dsq) = if self.v.len() == id.len() {
             // every pixel kept (the usual case): the values in storage order
-            // one pass: the copy, the finiteness check and sum_d2w's four partial sums (the
-            // same operations in the same order, so the same bits as a fresh build)
+            // one pass: the copy, the finiteness check and the build's Σd²w (same bits)
             let mut d = Vec::with_capacity(id.len());
-            let mut acc = [0.0f64; 4];
-            let mut ok = true;
-            let (ic, wc) = (id.chunks_exact(4), wd.chunks_exact(4));
-            let (ir, wr) = (ic.remainder(), wc.remainder());
-            for (d4, w4) in ic.zip(wc) {
-                for l in 0..4 {
-                    ok &= d4[l].is_finite();
-                    acc[l] += d4[l] * d4[l] * w4[l];
-                }
-                d.extend_from_slice(d4);
-            }
-            for (l, (x, y)) in ir.iter().zip(wr).enumerate() {
-                ok &= x.is_finite();
-                acc[l] += x * x * y;
-            }
-            d.extend_from_slice(ir);
+            let (dsq, ok) = sum_d2w(id, wd, Some(&mut d));
             if !ok {
                 return Err(flags::NONFINITE_INPUT);
             }
-            (d, (acc[0] + acc[1]) + (acc[2] + acc[3]))
+            (d, dsq)
         } else {
             let nc = self.ncol;
             let mut d = Vec::with_capacity(self.v.len());
@@ -233,7 +227,7 @@ impl Pixels {
         }
         if p.d.len() == nr * nc {
             // the sum of `with_values`' full-layout path (bit-identical cache hits)
-            p.dsq = sum_d2w(id, wd);
+            p.dsq = sum_d2w(id, wd, None).0;
         }
         let e0 = pierr[0];
         p.uniform_ierr = (pierr.len() == nr * nc

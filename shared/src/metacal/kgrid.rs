@@ -114,7 +114,8 @@ fn taps_per_column_avx(seg: &mut [f64], rows: &[&[f64]; 6], ws: &[f64], m: usize
     }
 }
 
-/// The portable per-column first pass for columns `j0..m` (the tail of the SIMD kernels).
+/// The portable per-column first pass for columns `j0..m` (the tail of the SIMD kernels, and
+/// the whole run without them).
 #[inline(always)]
 fn taps_per_column_tail(seg: &mut [f64], rows: &[&[f64]; 6], ws: &[f64], m: usize, j0: usize) {
     for j in j0..m {
@@ -210,7 +211,14 @@ fn taps_fixed_avx(seg: &mut [f64], rows: &[&[f64]; 6], w: &[f64]) {
             _mm256_storeu_pd(seg.as_mut_ptr().add(i), acc);
         }
     }
-    for i in full..n {
+    taps_fixed_tail(seg, rows, w, full);
+}
+
+/// The portable fixed-weight first pass for the values `i0..` of `seg` (the tail of
+/// [`taps_fixed_avx`], and the whole run without AVX).
+#[inline(always)]
+fn taps_fixed_tail(seg: &mut [f64], rows: &[&[f64]; 6], w: &[f64], i0: usize) {
+    for i in i0..seg.len() {
         let mut acc = 0.0 + rows[0][i] * w[0];
         for (k, &wk) in w.iter().enumerate().take(6).skip(1) {
             acc += rows[k][i] * wk;
@@ -239,14 +247,7 @@ fn first_pass(
             unsafe { taps_fixed_avx(seg, rows, ws) };
             return;
         }
-        for (l, &r) in seg.iter_mut().zip(rows[0]) {
-            *l = 0.0 + r * ws[0];
-        }
-        for (row, &wk) in rows.iter().zip(ws).skip(1) {
-            for (l, &r) in seg.iter_mut().zip(*row) {
-                *l += r * wk;
-            }
-        }
+        taps_fixed_tail(seg, rows, ws, 0);
         return;
     }
     #[cfg(target_arch = "x86_64")]
@@ -262,18 +263,7 @@ fn first_pass(
         return;
     }
     let _ = (avx, avx2);
-    let w0 = &ws[..m];
-    for ((l, r), &w) in seg.chunks_exact_mut(2).zip(rows[0].chunks_exact(2)).zip(w0) {
-        l[0] = 0.0 + r[0] * w;
-        l[1] = 0.0 + r[1] * w;
-    }
-    for (kk, row) in rows.iter().enumerate().skip(1) {
-        let wk = &ws[kk * m..(kk + 1) * m];
-        for ((l, r), &w) in seg.chunks_exact_mut(2).zip(row.chunks_exact(2)).zip(wk) {
-            l[0] += r[0] * w;
-            l[1] += r[1] * w;
-        }
-    }
+    taps_per_column_tail(seg, rows, ws, m, 0);
 }
 
 /// [`dot6`] of the six complex line values at `v` (interleaved) with weights `w`, in dot6's

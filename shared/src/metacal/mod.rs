@@ -318,12 +318,15 @@ fn check_obs(obs: &Observation, cfg: &MetacalConfig) -> Result<()> {
 }
 
 /// Image with bad pixels (weight ≤ 0 or bmask ≠ 0) replaced by their 180°-symmetric partner
-/// when good, else 0.
-pub(crate) fn fill_bad(obs: &Observation) -> Vec<f64> {
+/// when good, else 0; the image itself (not copied) when no pixel is bad.
+pub(crate) fn fill_bad(obs: &Observation) -> std::borrow::Cow<'_, [f64]> {
     let (nr, nc) = obs.image.shape();
     let w = obs.weight.data();
     let bad = |i: usize| w[i] <= 0.0 || obs.bmask.as_ref().is_some_and(|m| m[i] != 0);
     let src = obs.image.data();
+    if !(0..src.len()).any(bad) {
+        return std::borrow::Cow::Borrowed(src);
+    }
     let mut out = src.to_vec();
     for (i, o) in out.iter_mut().enumerate() {
         if bad(i) {
@@ -332,7 +335,19 @@ pub(crate) fn fill_bad(obs: &Observation) -> Vec<f64> {
             *o = if bad(j) { 0.0 } else { src[j] };
         }
     }
-    out
+    std::borrow::Cow::Owned(out)
+}
+
+/// `f(w)`, recomputed only when `w` differs (in its bits) from the previous call's: a uniform
+/// weight map costs one evaluation, and every value is the one `f` gives.
+fn per_distinct(f: impl Fn(f64) -> f64) -> impl FnMut(f64) -> f64 {
+    let mut last = (f64::NAN, f64::NAN);
+    move |w| {
+        if w.to_bits() != last.0.to_bits() {
+            last = (w, f(w));
+        }
+        last.1
+    }
 }
 
 /// ngmix's simulated noise: `N(0,1)·sqrt(1/w)`, the median error of the positive-weight pixels
@@ -359,18 +374,9 @@ pub(crate) fn simulate_noise(weight: &Image, rng: &mut SfRng) -> Image {
     };
     let (nr, nc) = weight.shape();
     let mut out = Image::zeros(nr, nc);
-    // sqrt(1/w) of the previous pixel is reused while w repeats (a uniform weight map costs
-    // one square root; the same value either way)
-    let mut last = (f64::NAN, f64::NAN);
+    let mut err = per_distinct(|w| (1.0 / w).sqrt());
     for (o, &w) in out.data_mut().iter_mut().zip(weight.data()) {
-        let e = if w > 0.0 {
-            if w.to_bits() != last.0.to_bits() {
-                last = (w, (1.0 / w).sqrt());
-            }
-            last.1
-        } else {
-            med
-        };
+        let e = if w > 0.0 { err(w) } else { med };
         *o = rng.normal() * e;
     }
     out
@@ -387,18 +393,7 @@ pub(crate) fn metacal_with(
     let (pr, pc) = obs.psf.image.shape();
 
     // The complex field: filled image + i·(noise rotated by +90°).
-    let has_bad = obs.weight.data().iter().any(|&w| w <= 0.0)
-        || obs
-            .bmask
-            .as_ref()
-            .is_some_and(|m| m.iter().any(|&b| b != 0));
-    let filled;
-    let img: &[f64] = if has_bad {
-        filled = fill_bad(obs);
-        &filled
-    } else {
-        obs.image.data()
-    };
+    let img = fill_bad(obs);
     let z: Vec<C64> = if cfg.fixnoise {
         let simulated;
         let noise = match (&obs.noise, cfg.use_noise_image) {
@@ -466,14 +461,11 @@ pub(crate) fn metacal_with(
 
     let mut weight = obs.weight.clone();
     if cfg.fixnoise {
-        // halved, as ngmix computes it; the previous pixel's result is reused while w repeats
-        let mut last = (f64::NAN, f64::NAN);
+        // halved, as ngmix computes it
+        let mut half = per_distinct(|w| 1.0 / (1.0 / w + 1.0 / w));
         for w in weight.data_mut() {
             if *w > 0.0 {
-                if w.to_bits() != last.0.to_bits() {
-                    last = (*w, 1.0 / (1.0 / *w + 1.0 / *w));
-                }
-                *w = last.1;
+                *w = half(*w);
             }
         }
     }

@@ -195,6 +195,31 @@ fn cpu_s() -> f64 {
         .map_or(0.0, |ns| ns * 1e-9)
 }
 
+/// The reconvolver of `obs`'s stamp and PSF stamp geometry for stamp Jacobian `jac` and PSF
+/// pixels `psf` (step 0.01, 'gauss' target, the default grids).
+fn basic_reconvolver(
+    obs: &Observation,
+    jac: &Jacobian,
+    psf: &[f64],
+) -> std::rc::Rc<super::operator::Reconvolver> {
+    let (nr, nc) = obs.image.shape();
+    let (pr, pc) = obs.psf.image.shape();
+    super::operator::reconvolver(
+        nr,
+        nc,
+        jac,
+        psf,
+        pr,
+        pc,
+        &obs.psf.jacobian,
+        0.01,
+        TargetPsf::Gauss,
+        2.0,
+        true,
+    )
+    .unwrap()
+}
+
 /// Per-object cost of the full operator (5 types, fixnoise) on a 64×64 `basic-0.02` stamp.
 /// Run in release: see the module docs.
 #[test]
@@ -260,7 +285,7 @@ fn timing() {
 #[test]
 #[ignore]
 fn stages() {
-    use super::operator::{build_psf, reconvolver};
+    use super::operator::build_psf;
     use num_complex::Complex64 as C64;
     let obs = basic_obs(1.0, 2);
     let (nr, nc) = obs.image.shape();
@@ -286,22 +311,7 @@ fn stages() {
         );
     }
     let t1 = (cpu_s() - t0) / n as f64;
-    let rec = |psf: &[f64]| {
-        reconvolver(
-            nr,
-            nc,
-            &obs.jacobian,
-            psf,
-            nr,
-            nc,
-            &obs.psf.jacobian,
-            0.01,
-            TargetPsf::Gauss,
-            2.0,
-            true,
-        )
-        .unwrap()
-    };
+    let rec = |psf: &[f64]| basic_reconvolver(&obs, &obs.jacobian, psf);
     let mut psf = obs.psf.image.data().to_vec();
     let t0 = cpu_s();
     for i in 0..n {
@@ -402,27 +412,8 @@ fn fixnoise_cancels_noise_anisotropy() {
 /// analytic-equivalent images checked elsewhere; here the dispatch itself is checked.
 #[test]
 fn two_m_mirrors_two_p_only_for_a_diagonal_jacobian() {
-    use super::operator::reconvolver;
     let obs = basic_obs(1.0, 3);
-    let (nr, nc) = obs.image.shape();
-    let (pr, pc) = obs.psf.image.shape();
-    let psf = obs.psf.image.data();
-    let rec = |jac: &Jacobian| {
-        reconvolver(
-            nr,
-            nc,
-            jac,
-            psf,
-            pr,
-            pc,
-            &obs.psf.jacobian,
-            0.01,
-            TargetPsf::Gauss,
-            2.0,
-            true,
-        )
-        .unwrap()
-    };
+    let rec = |jac: &Jacobian| basic_reconvolver(&obs, jac, obs.psf.image.data());
     assert_eq!(
         rec(&obs.jacobian).mirror_of,
         [None, None, None, None, Some(3)]
