@@ -89,9 +89,10 @@
 //! 8× at 128×128. Session 5: the stamp grid carries no factors (the Lanczos FT and the
 //! sub-pixel phase go into `H` at the sheared frequency), 2m is 2p's plan on the row-reflected
 //! grid, the second pass scatters into the output grid itself, the operator writes the real
-//! output images directly and keeps its buffers per thread: `Reconvolver::apply` 1.00 →
-//! 0.72–0.76 ms in one process (harness not kept), 11.3 M instructions per stamp; 46× GalSim +
-//! ngmix's metacal at 64×64 and 10× at 128×128 in the same run.
+//! output images directly and keeps its buffers per thread: `Reconvolver::apply` took 1.00 ms
+//! at the session's start and 0.72–0.76 ms at its end (separate runs of one in-process harness,
+//! not kept), 11.3 M instructions per stamp; 46× GalSim + ngmix's metacal at 64×64 and 10× at
+//! 128×128 in the same run.
 
 pub mod lanczos;
 
