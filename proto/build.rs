@@ -20,5 +20,45 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!("cargo:rerun-if-changed={p}");
     }
     println!("cargo:rerun-if-env-changed=PROTOC");
+    println!("cargo:rustc-env=SHEARFARM_BUILD={}", build_identity());
     Ok(())
+}
+
+/// `<version>+g<rev>` (release builds in a git checkout), `<version>+dev` (debug builds), or
+/// `<version>+<SHEARFARM_BUILD_REV>`. Only release builds watch the git HEAD, so that commits do
+/// not rebuild every dependent crate during development.
+fn build_identity() -> String {
+    let version = std::env::var("CARGO_PKG_VERSION").unwrap_or_default();
+    println!("cargo:rerun-if-env-changed=SHEARFARM_BUILD_REV");
+    if let Ok(rev) = std::env::var("SHEARFARM_BUILD_REV") {
+        return format!("{version}+{rev}");
+    }
+    if std::env::var("PROFILE").as_deref() != Ok("release") {
+        return format!("{version}+dev");
+    }
+    let git = |args: &[&str]| -> Option<String> {
+        let out = std::process::Command::new("git").args(args).output().ok()?;
+        out.status
+            .success()
+            .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
+            .filter(|s| !s.is_empty())
+    };
+    for path in ["HEAD", "packed-refs"] {
+        // A missing file would make cargo rerun this script on every build.
+        if let Some(p) = git(&["rev-parse", "--path-format=absolute", "--git-path", path])
+            .filter(|p| std::path::Path::new(p).exists())
+        {
+            println!("cargo:rerun-if-changed={p}");
+        }
+    }
+    if let Some(r) = git(&["symbolic-ref", "-q", "HEAD"])
+        .and_then(|r| git(&["rev-parse", "--path-format=absolute", "--git-path", &r]))
+        .filter(|p| std::path::Path::new(p).exists())
+    {
+        println!("cargo:rerun-if-changed={r}");
+    }
+    match git(&["rev-parse", "--short=12", "HEAD"]) {
+        Some(rev) => format!("{version}+g{rev}"),
+        None => format!("{version}+unknown"),
+    }
 }

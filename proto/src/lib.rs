@@ -8,6 +8,8 @@
 //!   [`convert::rows`]: shape rows ↔ columnar batches).
 //! - [`digest`]: the canonical fixed-size encoding of a row and the row digest (CRC-32) that
 //!   upload trailers and row files carry.
+//! - [`build_info`]: the build identity and job-spec schema version that `Register` checks and
+//!   row files carry.
 //! - [`ProtoError`]: why a wire message could not be decoded.
 //!
 //! # Changing the protocol
@@ -22,6 +24,7 @@ pub mod pb {
     tonic::include_proto!("shearfarm.v1");
 }
 
+pub mod build_info;
 pub mod convert;
 pub mod digest;
 mod error;
