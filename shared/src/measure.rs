@@ -61,15 +61,34 @@ pub struct MeasureConfig {
     /// Fit attempts with fresh guesses.
     pub ntry: u32,
     /// Start the galaxy fits of the four sheared types at the noshear solution (about half
-    /// the LM evaluations). Default **false**: every type gets its own randomised guess, as
-    /// ngmix's bootstrapper does. Noiseless, both agree to < 1e-9 in m; with noise they do
-    /// not: on the same 2000 noisy basic-0.02 objects the warm start moved m1 from
-    /// (−1.25 ± 1.64) % to (2.64 ± 0.60) %, i.e. the sheared fits stop near their start at the
-    /// precision that matters for the response. Kept as an experiment until the LM
-    /// convergence is tight enough that the start does not matter.
+    /// the LM evaluations). Default **false**. Only meaningful with `convergence = "tight"`,
+    /// where the start does not move the answer (test
+    /// `tight_convergence_makes_the_start_irrelevant`); with a tolerance rule a fit that stops
+    /// short stops on the side of its start, and on 2000 noisy basic-0.02 objects the warm
+    /// start moved m1 from (−1.25 ± 1.64) % to (2.64 ± 0.60) % under `ngmix` tolerances.
     pub warm_start: bool,
-    /// When the galaxy fit's LM stops (`ngmix` tolerances by default, or `tight`).
+    /// When the galaxy fit's LM stops: `tight` (default; the Newton-decrement rule, the fit's
+    /// own minimum whatever the start), `minpack` (MINPACK's `lmder`, what ngmix runs) or
+    /// `ngmix` (the first wave's MINPACK-like rule). See [`fit::Convergence`].
     pub convergence: fit::Convergence,
+    /// `ftol = xtol` of the `minpack` and `ngmix` rules (ngmix's default 1e-5; the paper's
+    /// code used 5e-5). Ignored by `tight`.
+    pub lm_tol: f64,
+    /// Where each metacal type's galaxy-fit guess (T and flux) comes from: `own` (default;
+    /// each type's own image, as ngmix's bootstrapper guesses each type afresh) or `noshear`
+    /// (all five from the noshear image: the first wave's rule, a partial warm start).
+    pub guess: GuessRule,
+}
+
+/// Source of the galaxy fit's T and flux guess per metacal type ([`MeasureConfig::guess`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GuessRule {
+    /// Each type from its own image (Gaussian-weighted moments and pixel sum).
+    #[default]
+    Own,
+    /// Every type from the noshear image.
+    Noshear,
 }
 
 impl Default for MeasureConfig {
@@ -82,7 +101,9 @@ impl Default for MeasureConfig {
             use_priors: true,
             ntry: 2,
             warm_start: false,
-            convergence: fit::Convergence::Ngmix,
+            convergence: fit::Convergence::Tight,
+            lm_tol: 1e-5,
+            guess: GuessRule::Own,
         }
     }
 }
@@ -109,6 +130,12 @@ impl MeasureConfig {
         }
         if self.ntry == 0 {
             return bad("measure.ntry", "must be at least 1");
+        }
+        if !(self.lm_tol > 0.0 && self.lm_tol < 1.0) {
+            return bad(
+                "measure.lm_tol",
+                "must be in (0, 1); ngmix uses 1e-5, the paper's code 5e-5",
+            );
         }
         if self.metacal.psf_noise && self.psf_model == PsfModel::Target {
             return bad(
@@ -143,25 +170,35 @@ pub fn measure_object(
         Err(e) => return flagged(metacal_error_flag(&e)),
     };
     let (types, sigmas) = mc;
-    // Guesses from the noshear images, shared by every type.
-    let guess = initial_guess(&types[0]);
+    let guesses = type_guesses(&types, cfg.guess);
     let mut out = [ShapeMeasurement::default(); 5];
-    // The sheared types start their galaxy fit at the noshear solution (see
+    // With `warm_start` the sheared types start their galaxy fit at the noshear solution (see
     // `fit::fit_gauss_from`); noshear is fitted first from the randomised guesses.
     let mut start: Option<Vec<f64>> = None;
     for (t, mb) in types.iter().enumerate() {
         out[t] = match cfg.method {
             Method::LmGauss => {
-                let (m, pars) = measure_lm(mb, &sigmas, cfg, &guess, start.as_deref(), rng);
+                let (m, pars) = measure_lm(mb, &sigmas, cfg, &guesses[t], start.as_deref(), rng);
                 if t == 0 && m.flags == 0 && cfg.warm_start {
                     start = pars;
                 }
                 m
             }
-            Method::Admom => measure_admom(mb, &guess, rng),
+            Method::Admom => measure_admom(mb, &guesses[t], rng),
         };
     }
     out
+}
+
+/// The galaxy-fit guess of each metacal type under `rule`.
+fn type_guesses(types: &[MultiBandObsList; 5], rule: GuessRule) -> [Guess; 5] {
+    match rule {
+        GuessRule::Own => std::array::from_fn(|t| initial_guess(&types[t])),
+        GuessRule::Noshear => {
+            let g = initial_guess(&types[0]);
+            std::array::from_fn(|_| g.clone())
+        }
+    }
 }
 
 fn metacal_error_flag(e: &crate::Error) -> u32 {
@@ -206,8 +243,8 @@ fn metacal_with_sigmas(
     Ok((out, sigmas))
 }
 
-/// Starting values for the galaxy fit, from the noshear images.
-#[derive(Clone, Debug)]
+/// Starting values for the galaxy fit (see [`GuessRule`]).
+#[derive(Clone, Debug, PartialEq)]
 struct Guess {
     /// Pre-PSF T guess (arcsec²).
     t: f64,
@@ -240,13 +277,13 @@ fn weighted_t(image: &Image, jac: &Jacobian, t_w: f64) -> Option<f64> {
     (inv > 0.0 && t_meas.is_finite()).then(|| 1.0 / inv)
 }
 
-fn initial_guess(noshear: &MultiBandObsList) -> Guess {
-    let first = noshear.iter().next().expect("checked non-empty");
+fn initial_guess(mb: &MultiBandObsList) -> Guess {
+    let first = mb.iter().next().expect("checked non-empty");
     let psf_t = psf_t_of(first);
     let t_w = 4.0 * psf_t.max(first.jacobian.area()) + 0.5;
     let t_obs = weighted_t(&first.image, &first.jacobian, t_w).unwrap_or(2.0 * psf_t);
     let t = (t_obs - psf_t).max(0.5 * psf_t).max(1e-3);
-    let flux = noshear
+    let flux = mb
         .bands
         .iter()
         .map(|b| b.first().map(|o| o.image.sum()).unwrap_or(1.0).max(1.0))
@@ -329,7 +366,10 @@ fn measure_lm(
         &guess.flux,
         rng,
         cfg.ntry,
-        cfg.convergence,
+        fit::Stopping {
+            convergence: cfg.convergence,
+            tol: cfg.lm_tol,
+        },
     );
     m.g = fit.g;
     m.g_cov = fit.g_cov;
@@ -424,11 +464,27 @@ mod tests {
         let r11 = (m[MetacalType::P1 as usize].g[0] - m[MetacalType::M1 as usize].g[0]) / 0.02;
         let r22 = (m[MetacalType::P2 as usize].g[1] - m[MetacalType::M2 as usize].g[1]) / 0.02;
         let g = m[0].g;
-        // Tolerances: issue 2 acceptance (g1/R11 within 1e-4 of 0.02; R11 within 1e-3 of ngmix).
-        assert!((g[0] / r11 - 0.02).abs() < 1e-4, "g1/R11 = {}", g[0] / r11);
-        assert!((r11 - 0.99958).abs() < 1e-3, "R11 = {r11}");
-        assert!((r22 - 1.00038).abs() < 1e-3, "R22 = {r22}");
-        assert!(g[1].abs() < 1e-4, "g2 = {}", g[1]);
+        // Known answer: a Gaussian galaxy and PSF with a round Gaussian target give exactly
+        // Gaussian metacal images, so each type's converged fit is the composition of the
+        // applied shear with the metacal step, g ⊕ s; R and m = (g1/R11)/g − 1 follow from
+        // shear_compose (m = g² = 4e-4 to first order). Measured: R11 0.9996001 against
+        // 0.99960008, R22 1.000398 against 1.00039996 (pixel integration of non-Gaussian
+        // pixels), g1 − 0.02 = −7e-11. Tolerances: 1e-5 in R, 2e-5 in m, 1e-7 in g1, 1e-9 in g2.
+        let comp = |s: (f64, f64)| crate::shape::shear_compose((0.02, 0.0), s);
+        let r11_exact = (comp((0.01, 0.0)).0 - comp((-0.01, 0.0)).0) / 0.02;
+        let r22_exact = (comp((0.0, 0.01)).1 - comp((0.0, -0.01)).1) / 0.02;
+        let m_exact = 1.0 / r11_exact - 1.0;
+        let m1 = g[0] / r11 / 0.02 - 1.0;
+        assert!((r11 - r11_exact).abs() < 1e-5, "R11 = {r11} vs {r11_exact}");
+        assert!((r22 - r22_exact).abs() < 1e-5, "R22 = {r22} vs {r22_exact}");
+        assert!((m1 - m_exact).abs() < 2e-5, "m1 = {m1:e} vs {m_exact:e}");
+        assert!((g[0] - 0.02).abs() < 1e-7, "g1 = {}", g[0]);
+        assert!(g[1].abs() < 1e-9, "g2 = {}", g[1]);
+        // ngmix 2.4.2 at its default tolerances gave R11 = 0.99958, R22 = 1.00038 and
+        // g2 = −3.6e-5 on this case (not converged: g2 must vanish by symmetry); agreement to
+        // 5e-5 is all its stopping rule resolves
+        assert!((r11 - 0.99958).abs() < 5e-5, "R11 = {r11}");
+        assert!((r22 - 1.00038).abs() < 5e-5, "R22 = {r22}");
         eprintln!(
             "oracle: g = {g:?}, R11 = {r11:.6}, R22 = {r22:.6}, g1/R11 = {:.6}",
             g[0] / r11
@@ -503,6 +559,37 @@ mod tests {
         );
     }
 
+    /// No type's fit shares a guess with another's: under the default rule each metacal
+    /// type's T and flux guess is computed from that type's own image (so the five differ),
+    /// and only `guess = "noshear"` reproduces the first wave's shared guess.
+    #[test]
+    fn each_type_guesses_from_its_own_image() {
+        let mut spec = crate::sim::preset("basic-0.02").expect("preset");
+        spec.stamp_override = Some(48);
+        let (obs, _) = crate::job::render_object(&spec, 3, 1000, 0, 1).unwrap();
+        let mb = MultiBandObsList::single(obs);
+        let mut rng = SfRng::from_seed(7);
+        let (types, _) = metacal_with_sigmas(&mb, &MetacalConfig::default(), &mut rng).unwrap();
+        let own = type_guesses(&types, GuessRule::Own);
+        for t in 0..5 {
+            assert_eq!(own[t], initial_guess(&types[t]), "type {t}");
+            for u in 0..t {
+                assert_ne!(own[t].t, own[u].t, "types {u} and {t} share a T guess");
+                assert_ne!(
+                    own[t].flux, own[u].flux,
+                    "types {u} and {t} share a flux guess"
+                );
+            }
+        }
+        let shared = type_guesses(&types, GuessRule::Noshear);
+        assert!(shared.iter().all(|g| *g == own[0]));
+        assert_eq!(MeasureConfig::default().guess, GuessRule::Own);
+        assert_eq!(
+            MeasureConfig::default().convergence,
+            fit::Convergence::Tight
+        );
+    }
+
     #[test]
     fn psf_target_equals_fit() {
         let mb = oracle_obs((0.02, -0.01));
@@ -551,14 +638,49 @@ mod tests {
         let m = measure_object(&mb, &cfg, &mut SfRng::from_seed(3));
         assert_eq!(m[0].flags, 0, "{}", flags::describe(m[0].flags));
         let r11 = (m[1].g[0] - m[2].g[0]) / 0.02;
-        // Post-PSF weighted moments: the response is well below 1 but positive, and the
-        // calibrated shear recovers the input to the admom accuracy (a few 1e-3 here).
+        let r22 = (m[3].g[1] - m[4].g[1]) / 0.02;
+        // Known answer: every metacal image is the galaxy sheared by γ = g ⊕ s convolved with
+        // the round Gaussian target (T_t = the PSF T that admom measures on the target image),
+        // a Gaussian whose adaptive moments are its covariance
+        // C = (T_gal/2)·A(γ)A(γ)ᵀ + (T_t/2)·I, A the reduced-shear matrix; admom's g is C's
+        // ellipticity e converted by e → g. Measured: g1 to 6e-10, R11 to 5e-7, R22 to 7e-6
+        // (the pixel grid breaks the 45° symmetry). Tolerances: g 1e-8, R11 2e-6, R22 2e-5
+        // (the old test allowed 10 % in g1/R11).
+        let t_gal = 2.0 * (0.7 / crate::shape::FWHM_PER_SIGMA).powi(2);
+        let t_t = m[0].psf_t;
+        let g_of = |gam: (f64, f64)| {
+            let (g1, g2) = gam;
+            let k = t_gal / 2.0 / (1.0 - g1 * g1 - g2 * g2);
+            let c11 = k * ((1.0 + g1).powi(2) + g2 * g2) + t_t / 2.0;
+            let c22 = k * ((1.0 - g1).powi(2) + g2 * g2) + t_t / 2.0;
+            let c12 = k * 2.0 * g2;
+            let (e1, e2) = ((c11 - c22) / (c11 + c22), 2.0 * c12 / (c11 + c22));
+            let e = (e1 * e1 + e2 * e2).sqrt();
+            let f = if e > 0.0 {
+                1.0 / (1.0 + (1.0 - e * e).sqrt())
+            } else {
+                0.5
+            };
+            (e1 * f, e2 * f)
+        };
+        let comp = |s: (f64, f64)| g_of(crate::shape::shear_compose((0.05, 0.0), s));
+        let r11_exact = (comp((0.01, 0.0)).0 - comp((-0.01, 0.0)).0) / 0.02;
+        let r22_exact = (comp((0.0, 0.01)).1 - comp((0.0, -0.01)).1) / 0.02;
+        let g0 = g_of((0.05, 0.0));
+        eprintln!(
+            "admom: g1 {} vs {}, R11 {r11} vs {r11_exact}, R22 {r22} vs {r22_exact}",
+            m[0].g[0], g0.0
+        );
         assert!(r11 > 0.1 && r11 < 1.0, "R11 = {r11}");
         assert!(
-            (m[0].g[0] / r11 - 0.05).abs() < 5e-3,
-            "g1/R11 = {}",
-            m[0].g[0] / r11
+            (m[0].g[0] - g0.0).abs() < 1e-8,
+            "g1 {} vs {}",
+            m[0].g[0],
+            g0.0
         );
+        assert!(m[0].g[1].abs() < 1e-8, "g2 {}", m[0].g[1]);
+        assert!((r11 - r11_exact).abs() < 2e-6, "R11 = {r11} vs {r11_exact}");
+        assert!((r22 - r22_exact).abs() < 2e-5, "R22 = {r22} vs {r22_exact}");
     }
 
     #[test]

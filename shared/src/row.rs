@@ -77,6 +77,13 @@ pub mod flags {
     pub const RENDER_FAILURE: u32 = 1 << 10;
     /// The input could not be read (MEDS cutout missing, dtype wrong...).
     pub const BAD_INPUT: u32 = 1 << 11;
+    /// The fit stopped without converging and without reaching its evaluation limit (the
+    /// damped normal equations unsolvable, the LM damping beyond 1e300, steps negligible only
+    /// because the damping grew, or MINPACK tolerances below machine precision).
+    pub const FIT_STALLED: u32 = 1 << 12;
+    /// The fit is pinned against a flat-prior bound (T, a flux) or |g| → 1: the undamped
+    /// Gauss–Newton step from its end point leaves the allowed range.
+    pub const AT_BOUND: u32 = 1 << 13;
 
     /// `(bit, name)` pairs, for reports and FITS headers.
     pub const NAMES: &[(u32, &str)] = &[
@@ -92,6 +99,8 @@ pub mod flags {
         (CEN_SHIFT, "CEN_SHIFT"),
         (RENDER_FAILURE, "RENDER_FAILURE"),
         (BAD_INPUT, "BAD_INPUT"),
+        (FIT_STALLED, "FIT_STALLED"),
+        (AT_BOUND, "AT_BOUND"),
     ];
 
     /// Human-readable names of the set bits, `|`-separated (`"0"` when none).

@@ -2,7 +2,10 @@
 //! Levenberg–Marquardt (`metacal-ngmix.md` §4.4–4.7).
 
 use super::gmix::GMix;
-use super::lm::{LmConfig, LmOutcome, LmStatus, NormalProblem, levmar, spd_inverse};
+use super::lm::{
+    LmConfig, LmOutcome, LmStatus, NormalProblem, cholesky_solve, levmar, spd_inverse,
+};
+use super::minpack;
 use super::model::{Epoch, GaussModel, Pixels};
 use super::prior::Priors;
 use crate::observation::MultiBandObsList;
@@ -10,26 +13,73 @@ use crate::rng::SfRng;
 use crate::row::flags;
 
 /// When the galaxy fit's Levenberg–Marquardt stops.
+///
+/// The default is [`Convergence::Tight`]: the only rule whose answer does not depend on where
+/// the fit starts, so that the five metacal types (and warm or cold starts) are measured at
+/// their own minima. The two tolerance rules are kept for experiments and comparisons
+/// (`campaigns/exp-convergence.toml`); their tolerance is [`Stopping::tol`].
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Convergence {
-    /// ngmix's MINPACK tolerances (ftol = xtol = 1e-5; default). With noise they stop up to
-    /// ~0.2 σ from the minimum in g, so results depend on the starting point (unbiased with
-    /// independent starts per metacal type, biased with a shared warm start).
-    #[default]
+    /// Our own normal-equation LM with MINPACK-like `ftol`/`xtol` tests on the χ² reduction
+    /// and the step (the rule of the first wave). With noise it stops up to ~0.2 σ from the
+    /// minimum in g, so results depend on the starting point.
     Ngmix,
-    /// At a Newton decrement ≤ 1e-14: within ~1e-7 σ of the minimum whatever the start, so
-    /// warm-started sheared fits give the same shapes as cold ones. Gauss–Newton converges
-    /// only linearly on noisy data (the decrement falls by ~20× per step at S/N ≈ 15), so this
-    /// costs about 3× the evaluations of `ngmix`.
+    /// MINPACK's `lmder` (scipy `leastsq`, what ngmix runs) on the normal equations: its trust
+    /// region, its `lmpar` and its return codes, `ftol = xtol = tol`, gtol = 0 (module
+    /// `minpack`; the mapping is documented there and tested against scipy). Return codes 5–8
+    /// are flagged, as ngmix does.
+    Minpack,
+    /// At a Newton decrement ≤ 1e-14 (default): within ~1e-7 σ of the minimum whatever the
+    /// start. Gauss–Newton converges only linearly on noisy data (the decrement falls by ~20×
+    /// per step at S/N ≈ 15), so this costs about 3× the evaluations of `ngmix`.
+    #[default]
     Tight,
 }
 
-impl Convergence {
-    fn lm(self) -> LmConfig {
-        match self {
-            Convergence::Tight => LmConfig::tight(),
-            Convergence::Ngmix => LmConfig::ngmix(),
+/// The stopping rule of a galaxy fit: [`Convergence`] and, for the two tolerance rules, their
+/// `ftol = xtol` (ngmix's default 1e-5; the paper's code used 5e-5). `tight` ignores `tol`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Stopping {
+    /// The rule.
+    pub convergence: Convergence,
+    /// `ftol = xtol` of `ngmix` and `minpack`.
+    pub tol: f64,
+}
+
+impl Default for Stopping {
+    fn default() -> Self {
+        Convergence::default().into()
+    }
+}
+
+impl From<Convergence> for Stopping {
+    /// With ngmix's tolerance 1e-5.
+    fn from(convergence: Convergence) -> Self {
+        Stopping {
+            convergence,
+            tol: 1e-5,
+        }
+    }
+}
+
+impl Stopping {
+    /// Maximum function evaluations per try (ngmix `DEFAULT_LM_PARS`).
+    pub const MAXFEV: u32 = 4000;
+
+    fn run<P: NormalProblem>(&self, prob: &mut P, x0: &[f64]) -> LmOutcome {
+        match self.convergence {
+            Convergence::Tight => levmar(prob, x0, &LmConfig::tight()),
+            Convergence::Ngmix => levmar(
+                prob,
+                x0,
+                &LmConfig {
+                    ftol: self.tol,
+                    xtol: self.tol,
+                    ..LmConfig::ngmix()
+                },
+            ),
+            Convergence::Minpack => minpack::lmder(prob, x0, self.tol, self.tol, Self::MAXFEV).0,
         }
     }
 }
@@ -61,7 +111,7 @@ pub struct GaussFit {
     pub s2n: f64,
     /// `χ²` (pixel and prior rows) over `npix − npar`.
     pub chi2per: f64,
-    /// Function evaluations of the last try.
+    /// Function evaluations, summed over every try (and the warm start, if any).
     pub nfev: u32,
     /// `shearfarm::row::flags` bits; 0 on success.
     pub flags: u32,
@@ -111,7 +161,18 @@ pub(crate) fn finish(model: &mut GaussModel<'_>, out: LmOutcome, fail_flag: u32)
         LmStatus::MaxFev => {
             return GaussFit::failed(out.x, nband, fail_flag | flags::MAXITER, out.nfev);
         }
-        LmStatus::Converged => {}
+        LmStatus::AtBound => {
+            return GaussFit::failed(out.x, nband, fail_flag | flags::AT_BOUND, out.nfev);
+        }
+        LmStatus::Stalled | LmStatus::Converged => {}
+    }
+    // a fit held against a bound reports that (whether its LM stalled there or met a
+    // tolerance test); a stall elsewhere is FIT_STALLED
+    if newton_point_leaves_bounds(model, &out) {
+        return GaussFit::failed(out.x, nband, fail_flag | flags::AT_BOUND, out.nfev);
+    }
+    if out.status == LmStatus::Stalled {
+        return GaussFit::failed(out.x, nband, fail_flag | flags::FIT_STALLED, out.nfev);
     }
     let x = out.x;
     // The closed-form JᵀJ near a stamp edge steers steps but is not used for the covariance:
@@ -174,6 +235,21 @@ pub(crate) fn finish(model: &mut GaussModel<'_>, out: LmOutcome, fail_flag: u32)
     }
 }
 
+/// Whether the undamped Gauss–Newton step from the final point leaves the parameter domain
+/// (|g| < 1 and the flat priors on T and the fluxes): the fit is then pinned against a bound
+/// rather than at an interior minimum (at an interior minimum that step is tiny). A singular
+/// `JᵀJ` is left to the covariance check.
+fn newton_point_leaves_bounds(model: &GaussModel<'_>, out: &LmOutcome) -> bool {
+    let n = out.x.len();
+    let mut m = out.a.clone();
+    let mut d: Vec<f64> = out.b.iter().map(|v| -v).collect();
+    if !cholesky_solve(&mut m, &mut d, n) {
+        return false;
+    }
+    let xn: Vec<f64> = out.x.iter().zip(&d).map(|(x, d)| x + d).collect();
+    !model.within_bounds(&xn)
+}
+
 /// Fits the PSF-convolved `gauss` model jointly to every band and epoch of `obs`.
 ///
 /// * `psfs[b][e]` is the PSF mixture of epoch `e` of band `b` (same layout as `obs.bands`), in
@@ -182,7 +258,7 @@ pub(crate) fn finish(model: &mut GaussModel<'_>, out: LmOutcome, fail_flag: u32)
 /// * Guesses as ngmix `TFluxGuesser`: centre `U(±0.01)`″, g `U(±0.02)`, `guess_t × U(0.9, 1.1)`,
 ///   `guess_flux[b] × U(0.9, 1.1)`, redrawn for each of up to `ntry` tries (stopping at the first
 ///   success). A missing band flux guess defaults to the band's pixel sum.
-/// * LM: [`Convergence::Ngmix`] (ngmix defaults: ftol = xtol = 1e-5, maxfev 4000).
+/// * LM: [`Stopping::default`] ([`Convergence::Tight`]).
 ///
 /// Failures are flags (`GAL_FAILURE` plus a reason; `ZERO_WEIGHT`, `NONFINITE_INPUT` for bad
 /// input, `PSF_FAILURE` for an unusable PSF mixture), never panics.
@@ -204,7 +280,7 @@ pub fn fit_gauss(
         guess_flux,
         rng,
         ntry,
-        Convergence::Ngmix,
+        Stopping::default(),
     )
 }
 
@@ -219,7 +295,11 @@ pub fn fit_gauss(
 /// point, minima on opposite sides) both fall short and the response is biased low. With the
 /// ngmix tolerances that bias was +4 % in m on noisy basic-0.02 objects.
 ///
-/// `convergence`: the LM stopping rule (see [`Convergence`]).
+/// `stop`: the LM stopping rule (see [`Convergence`], [`Stopping`]).
+///
+/// Failure flags beyond the input checks: `MAXITER` (maxfev), `FIT_STALLED` (see
+/// [`Convergence`]: no progress short of convergence), `AT_BOUND` (pinned against a flat-prior
+/// bound or |g| → 1), `RANGE_ERROR`, `BAD_COVARIANCE`, each with `GAL_FAILURE`.
 #[allow(clippy::too_many_arguments)]
 pub fn fit_gauss_from(
     obs: &MultiBandObsList,
@@ -230,7 +310,7 @@ pub fn fit_gauss_from(
     guess_flux: &[f64],
     rng: &mut SfRng,
     ntry: u32,
-    convergence: Convergence,
+    stop: Stopping,
 ) -> GaussFit {
     let nband = obs.nband();
     let mut sums = vec![0.0; nband];
@@ -285,12 +365,14 @@ pub fn fit_gauss_from(
         .collect();
     let mut model = GaussModel::new(epochs, nband, priors);
     model.fast = true;
-    let cfg = convergence.lm();
-    let mut last = None;
+    let mut last: Option<GaussFit> = None;
+    let mut nfev = 0;
     if let Some(x0) = start.filter(|x| x.len() == 5 + nband && x.iter().all(|v| v.is_finite())) {
         model.clear_sums();
-        let out = levmar(&mut model, x0, &cfg);
-        let res = finish(&mut model, out, flags::GAL_FAILURE);
+        let out = stop.run(&mut model, x0);
+        let mut res = finish(&mut model, out, flags::GAL_FAILURE);
+        nfev += res.nfev;
+        res.nfev = nfev;
         if res.flags == 0 {
             return res;
         }
@@ -308,8 +390,10 @@ pub fn fit_gauss_from(
             x0.push(f * rng.uniform_range(0.9, 1.1));
         }
         model.clear_sums();
-        let out = levmar(&mut model, &x0, &cfg);
-        let res = finish(&mut model, out, flags::GAL_FAILURE);
+        let out = stop.run(&mut model, &x0);
+        let mut res = finish(&mut model, out, flags::GAL_FAILURE);
+        nfev += res.nfev;
+        res.nfev = nfev;
         if res.flags == 0 {
             return res;
         }

@@ -84,6 +84,14 @@ pub(crate) enum LmStatus {
     Converged,
     /// `maxfev` evaluations without convergence.
     MaxFev,
+    /// No further progress possible short of convergence: the damped normal equations could
+    /// not be solved (λ → ∞), λ exceeded 1e300 after rejected steps, a step became negligible
+    /// only because rejections inflated λ, or (MINPACK) a tolerance fell below machine
+    /// precision (`info` 6–8, flagged by ngmix).
+    Stalled,
+    /// Stalled (as [`LmStatus::Stalled`]) because the steps that would make progress leave
+    /// the model's domain: the fit is held against a bound (a flat prior, |g| → 1).
+    AtBound,
     /// The starting point was outside the model's domain.
     BadStart,
 }
@@ -95,6 +103,8 @@ pub(crate) struct LmOutcome {
     pub x: Vec<f64>,
     /// `JᵀJ` at `x`.
     pub a: Vec<f64>,
+    /// `Jᵀr` at `x` (for the Newton-step bound check of the caller).
+    pub b: Vec<f64>,
     /// `Σ r²` at `x`.
     pub chi2: f64,
     /// Function evaluations.
@@ -104,20 +114,31 @@ pub(crate) struct LmOutcome {
 }
 
 /// Runs LM from `x0`.
+///
+/// Exits: [`LmStatus::Converged`] when a test of the module docs is met (or χ² = 0, or the
+/// gradient vanishes); [`LmStatus::MaxFev`] at `maxfev`; [`LmStatus::Stalled`] when the damped
+/// normal equations cannot be solved for any λ, when λ passes 1e300, or when a step is
+/// rejected and the next one would be negligible only because λ grew — in tolerance mode when
+/// the undamped Gauss–Newton step is not negligible too, in tight mode when the tiny trial
+/// point is outside the model's domain (a tiny step whose χ² is evaluable but not lower is the
+/// floating-point floor, and converged).
 pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig) -> LmOutcome {
     let n = prob.npar();
     let mut x = x0.to_vec();
     let mut a = vec![0.0; n * n];
     let mut b = vec![0.0; n];
     let mut nfev = 1u32;
-    let Some(mut chi2) = prob.eval(&x, &mut a, &mut b) else {
-        return LmOutcome {
+    let end =
+        |x: Vec<f64>, a: Vec<f64>, b: Vec<f64>, chi2: f64, nfev: u32, status: LmStatus| LmOutcome {
             x,
             a,
-            chi2: f64::NAN,
+            b,
+            chi2,
             nfev,
-            status: LmStatus::BadStart,
+            status,
         };
+    let Some(mut chi2) = prob.eval(&x, &mut a, &mut b) else {
+        return end(x, a, b, f64::NAN, nfev, LmStatus::BadStart);
     };
     let mut xt = vec![0.0; n];
     let mut at = vec![0.0; n * n];
@@ -131,13 +152,7 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
     let mut dec = f64::INFINITY;
     loop {
         if chi2 == 0.0 || b.iter().all(|&v| v == 0.0) {
-            return LmOutcome {
-                x,
-                a,
-                chi2,
-                nfev,
-                status: LmStatus::Converged,
-            };
+            return end(x, a, b, chi2, nfev, LmStatus::Converged);
         }
         if cfg.dtol > 0.0 {
             // undamped Gauss–Newton step: A δ = −b, decrement −bᵀδ
@@ -148,13 +163,7 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
             if cholesky_solve(&mut m, &mut delta, n) {
                 dec = -(0..n).map(|i| b[i] * delta[i]).sum::<f64>();
                 if dec <= cfg.dtol {
-                    return LmOutcome {
-                        x,
-                        a,
-                        chi2,
-                        nfev,
-                        status: LmStatus::Converged,
-                    };
+                    return end(x, a, b, chi2, nfev, LmStatus::Converged);
                 }
             } else {
                 dec = f64::INFINITY;
@@ -171,14 +180,8 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
         if !cholesky_solve(&mut m, &mut delta, n) {
             lambda *= nu;
             nu *= 2.0;
-            if !lambda.is_finite() {
-                return LmOutcome {
-                    x,
-                    a,
-                    chi2,
-                    nfev,
-                    status: LmStatus::Converged,
-                };
+            if !lambda.is_finite() || lambda > 1e300 {
+                return end(x, a, b, chi2, nfev, LmStatus::Stalled);
             }
             continue;
         }
@@ -191,13 +194,7 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
             xt[i] = x[i] + delta[i];
         }
         if nfev >= cfg.maxfev {
-            return LmOutcome {
-                x,
-                a,
-                chi2,
-                nfev,
-                status: LmStatus::MaxFev,
-            };
+            return end(x, a, b, chi2, nfev, LmStatus::MaxFev);
         }
         nfev += 1;
         let trial = prob.eval(&xt, &mut at, &mut bt);
@@ -223,35 +220,51 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
                 lambda *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
                 nu = 2.0;
                 if fconv || small_step {
-                    return LmOutcome {
-                        x,
-                        a,
-                        chi2,
-                        nfev,
-                        status: LmStatus::Converged,
-                    };
+                    return end(x, a, b, chi2, nfev, LmStatus::Converged);
                 }
             }
             _ => {
-                if small_step || dec <= 1e4 * cfg.dtol {
-                    return LmOutcome {
-                        x,
-                        a,
-                        chi2,
-                        nfev,
-                        status: LmStatus::Converged,
+                if dec <= 1e4 * cfg.dtol {
+                    return end(x, a, b, chi2, nfev, LmStatus::Converged);
+                }
+                if small_step {
+                    // Negligible because λ grew. Tight mode: a step of 1e-13 relative whose χ²
+                    // can be evaluated but does not fall is the floating-point floor (χ² is a
+                    // sum of large terms; it cannot resolve the remaining decrement), a step
+                    // out of the domain is a stall against a bound. Tolerance mode: converged
+                    // only if the undamped step would also pass the xtol test.
+                    let floor = if cfg.dtol > 0.0 {
+                        trial.is_some()
+                    } else {
+                        m.copy_from_slice(&a);
+                        for i in 0..n {
+                            delta[i] = -b[i];
+                        }
+                        cholesky_solve(&mut m, &mut delta, n)
+                            && (0..n)
+                                .map(|i| diag[i] * delta[i] * delta[i])
+                                .sum::<f64>()
+                                .sqrt()
+                                <= cfg.xtol * xnorm
                     };
+                    let status = if floor {
+                        LmStatus::Converged
+                    } else if trial.is_none() {
+                        LmStatus::AtBound
+                    } else {
+                        LmStatus::Stalled
+                    };
+                    return end(x, a, b, chi2, nfev, status);
                 }
                 lambda *= nu;
                 nu *= 2.0;
                 if !lambda.is_finite() || lambda > 1e300 {
-                    return LmOutcome {
-                        x,
-                        a,
-                        chi2,
-                        nfev,
-                        status: LmStatus::Converged,
+                    let status = if trial.is_none() {
+                        LmStatus::AtBound
+                    } else {
+                        LmStatus::Stalled
                     };
+                    return end(x, a, b, chi2, nfev, status);
                 }
             }
         }
@@ -382,6 +395,106 @@ mod tests {
             "{:?}",
             out.x
         );
+    }
+
+    /// Each exit of [`levmar`] provoked on a problem built for it.
+    #[test]
+    fn every_exit_is_reported() {
+        // maxfev: Rosenbrock needs ~20 evaluations
+        let cfg = LmConfig {
+            maxfev: 5,
+            ..LmConfig::ngmix()
+        };
+        let out = levmar(&mut Rosen, &[-1.2, 1.0], &cfg);
+        assert_eq!((out.status, out.nfev), (LmStatus::MaxFev, 5));
+        // a start outside the domain
+        struct Nowhere;
+        impl NormalProblem for Nowhere {
+            fn npar(&self) -> usize {
+                1
+            }
+            fn eval(&mut self, _: &[f64], _: &mut [f64], _: &mut [f64]) -> Option<f64> {
+                None
+            }
+        }
+        assert_eq!(
+            levmar(&mut Nowhere, &[0.0], &LmConfig::ngmix()).status,
+            LmStatus::BadStart
+        );
+        // normal equations that no λ makes solvable (NaN curvature): was "Converged"
+        struct NanCurvature;
+        impl NormalProblem for NanCurvature {
+            fn npar(&self) -> usize {
+                1
+            }
+            fn eval(&mut self, _: &[f64], a: &mut [f64], b: &mut [f64]) -> Option<f64> {
+                a[0] = f64::NAN;
+                b[0] = 1.0;
+                Some(1.0)
+            }
+        }
+        for cfg in [LmConfig::ngmix(), LmConfig::tight()] {
+            let out = levmar(&mut NanCurvature, &[0.0], &cfg);
+            assert_eq!(out.status, LmStatus::Stalled, "{cfg:?}");
+        }
+        // every trial point outside the domain (a wall at the start): λ grows until the step is
+        // negligible while the undamped step is not — held at a bound, not converged
+        struct Wall;
+        impl NormalProblem for Wall {
+            fn npar(&self) -> usize {
+                1
+            }
+            fn eval(&mut self, x: &[f64], a: &mut [f64], b: &mut [f64]) -> Option<f64> {
+                a[0] = 1.0;
+                b[0] = x[0] - 3.0;
+                (x[0] == 1.0).then_some((x[0] - 3.0) * (x[0] - 3.0))
+            }
+        }
+        for cfg in [LmConfig::ngmix(), LmConfig::tight()] {
+            let out = levmar(&mut Wall, &[1.0], &cfg);
+            assert_eq!(out.status, LmStatus::AtBound, "{cfg:?}");
+            assert_eq!(out.x, vec![1.0]);
+        }
+        // with xtol = 0 the same wall runs λ past 1e300 (by then the step has underflowed to
+        // x itself, whose χ² is evaluable: a plain stall)
+        let cfg = LmConfig {
+            xtol: 0.0,
+            ..LmConfig::ngmix()
+        };
+        let out = levmar(&mut Wall, &[1.0], &cfg);
+        assert_eq!(out.status, LmStatus::Stalled);
+        assert!(out.nfev > 30, "{}", out.nfev);
+        // a rough χ² (rejects every step although the domain allows it): stalled
+        struct Rough;
+        impl NormalProblem for Rough {
+            fn npar(&self) -> usize {
+                1
+            }
+            fn eval(&mut self, x: &[f64], a: &mut [f64], b: &mut [f64]) -> Option<f64> {
+                a[0] = 1.0;
+                b[0] = -2.0;
+                Some(if x[0] == 0.0 { 1.0 } else { 2.0 })
+            }
+        }
+        let out = levmar(&mut Rough, &[0.0], &LmConfig::ngmix());
+        assert_eq!(out.status, LmStatus::Stalled);
+        // a quadratic solved exactly converges (χ² = 0), also from a far start
+        struct Quad;
+        impl NormalProblem for Quad {
+            fn npar(&self) -> usize {
+                1
+            }
+            fn eval(&mut self, x: &[f64], a: &mut [f64], b: &mut [f64]) -> Option<f64> {
+                a[0] = 4.0;
+                b[0] = 2.0 * (2.0 * x[0] - 6.0);
+                Some((2.0 * x[0] - 6.0).powi(2))
+            }
+        }
+        for cfg in [LmConfig::ngmix(), LmConfig::tight()] {
+            let out = levmar(&mut Quad, &[-50.0], &cfg);
+            assert_eq!(out.status, LmStatus::Converged, "{cfg:?}");
+            assert!((out.x[0] - 3.0).abs() < 1e-6, "{:?}", out.x);
+        }
     }
 
     #[test]

@@ -10,17 +10,20 @@
 //! density at the pixel centre times the pixel area, pixels with weight ≤ 0 are dropped.
 //!
 //! ## Where this differs from ngmix, on purpose
-//! * LM is our own normal-equation Levenberg–Marquardt (private module `lm`) with MINPACK-like
-//!   `ftol`/`xtol` tests, not MINPACK's QR/trust-region `lmder`; it reaches the same minimum
-//!   (the noiseless tests recover g to 1e-5 and better), with a different path and `nfev`.
+//! * LM is our own normal-equation Levenberg–Marquardt (private module `lm`): Marquardt
+//!   damping with the Newton-decrement stop by default, or MINPACK's `lmder` logic (private
+//!   module `minpack`, same path and `nfev` as scipy up to rounding) on request; both solve
+//!   the normal equations instead of a QR factorisation.
 //! * For an epoch with one convolved Gaussian and uniform weights (metacal's `gauss` target
 //!   PSF on a simulated stamp), each LM step takes one cheap pixel pass for the exact χ²,
 //!   gradient and S/N sums and the closed-form continuum `JᵀJ` (module `fastgrad`, ~2e-9
 //!   relative to the pixel sum; the full sum is used within 2σ of a stamp edge, and a
 //!   covariance within 3σ takes the exact pixel-sum `JᵀJ` from fifteen moments). ngmix sums
 //!   `JᵀJ` over pixels.
-//! * [`Convergence::Tight`] (optional) stops on the Newton decrement instead of MINPACK's
-//!   relative tolerances, making the result independent of the start.
+//! * [`Convergence::Tight`] (the default) stops on the Newton decrement instead of MINPACK's
+//!   relative tolerances, making the result independent of the start;
+//!   [`Convergence::Minpack`] reproduces MINPACK's `lmder` (what ngmix runs) on the normal
+//!   equations, tested against scipy's `leastsq` (module `minpack`).
 //! * The prior rows use analytic derivatives (ngmix forward-differences them).
 //! * The fast model uses the v2.4.1 hard `χ² < 25` cut, not HEAD's apodised window, and our
 //!   own table+polynomial exp (relative error ~5e-9, below ngmix's 2e-6).
@@ -40,6 +43,7 @@ pub mod fastexp;
 pub(crate) mod fastgrad;
 pub mod gmix;
 pub(crate) mod lm;
+pub(crate) mod minpack;
 pub(crate) mod model;
 pub(crate) mod pixels;
 pub mod prior;
@@ -49,7 +53,7 @@ pub use prior::Priors;
 mod gauss;
 mod psf;
 
-pub use gauss::{Convergence, GaussFit, fit_gauss, fit_gauss_from};
+pub use gauss::{Convergence, GaussFit, Stopping, fit_gauss, fit_gauss_from};
 pub use psf::{PsfFit, fit_psf};
 mod admom;
 

@@ -263,6 +263,21 @@ impl<'a> GaussModel<'a> {
         m
     }
 
+    /// Whether `x` is inside the parameter domain's bounds: |g| < 1, finite, and (with priors)
+    /// T and every flux inside their flat priors. Cheap; no pixel is visited.
+    pub fn within_bounds(&self, x: &[f64]) -> bool {
+        if x.len() < 5 || !x.iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        if !(x[2] * x[2] + x[3] * x[3] < 1.0) {
+            return false;
+        }
+        match self.priors {
+            Some(p) => in_flat(x[4], p.t_range) && x[5..].iter().all(|&f| in_flat(f, p.flux_range)),
+            None => true,
+        }
+    }
+
     /// Prior rows' χ² (added into `a`, `b` when given); `None` if a flat prior is violated.
     fn priors_eval(&self, x: &[f64], ab: Option<(&mut [f64], &mut [f64])>) -> Option<f64> {
         let Some(p) = self.priors else {

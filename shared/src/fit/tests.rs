@@ -572,3 +572,96 @@ fn lm_recovers_gaussian_with_two_component_psf() {
     assert!(rel(fit.t, t) < 1e-5 && rel(fit.flux[0], f) < 1e-5);
     assert!((fit.pars[0] - 0.01).abs() < 1e-6 && fit.pars[1].abs() < 1e-6);
 }
+
+/// A galaxy whose data have negative flux, fitted with the paper's flat flux prior (F > 0):
+/// the fit is held at the bound, and every stopping rule reports `AT_BOUND` (before, the
+/// tolerance rules returned it as converged).
+#[test]
+fn fit_pinned_at_a_flat_prior_bound_is_flagged() {
+    let jac = Jacobian::from_scale(24.0, 24.0, 0.11);
+    let psf = GMix::gauss(0.0, 0.0, 0.0, 0.0, 0.012, 1.0).unwrap();
+    let truth = GMix::gauss(0.0, 0.0, 0.1, 0.05, 0.05, -300.0).unwrap();
+    let mut im = truth.convolve(&psf).render(48, 48, &jac);
+    let mut rng = SfRng::from_seed(19);
+    im.data_mut()
+        .iter_mut()
+        .for_each(|x| *x += 0.01 * rng.normal());
+    let obs = MultiBandObsList::single(obs_of(im, 1e4, jac));
+    let pri = Priors::default();
+    for conv in [
+        super::Convergence::Tight,
+        super::Convergence::Minpack,
+        super::Convergence::Ngmix,
+    ] {
+        let fit = super::fit_gauss_from(
+            &obs,
+            &[vec![psf.clone()]],
+            Some(&pri),
+            None,
+            0.04,
+            &[250.0],
+            &mut SfRng::from_seed(5),
+            2,
+            conv.into(),
+        );
+        assert!(
+            fit.flags & flags::AT_BOUND != 0 && fit.flags & flags::GAL_FAILURE != 0,
+            "{conv:?}: {}",
+            flags::describe(fit.flags)
+        );
+        assert!(fit.nfev > 2, "{conv:?}: nfev summed over tries");
+    }
+}
+
+/// The three stopping rules on one noisy galaxy: all converge unflagged; `tight` sits at the
+/// minimum (its χ² is the lowest, to rounding); the tolerance rules stop within a small
+/// fraction of σ_g of it, and `minpack` at ftol = xtol = 1e-10 lands on it.
+#[test]
+fn stopping_rules_agree_at_the_minimum() {
+    let jac = Jacobian::from_scale(24.0, 24.0, 0.11);
+    let psf = GMix::gauss(0.0, 0.0, 0.0, 0.0, 0.012, 1.0).unwrap();
+    let truth = GMix::gauss(0.0, 0.0, 0.1, 0.05, 0.05, 300.0).unwrap();
+    let mut im = truth.convolve(&psf).render(48, 48, &jac);
+    let mut rng = SfRng::from_seed(29);
+    im.data_mut()
+        .iter_mut()
+        .for_each(|x| *x += 1.0 * rng.normal());
+    let obs = MultiBandObsList::single(obs_of(im, 1.0, jac));
+    let pri = Priors::default();
+    let fit = |stop: super::Stopping| {
+        super::fit_gauss_from(
+            &obs,
+            &[vec![psf.clone()]],
+            Some(&pri),
+            None,
+            0.04,
+            &[250.0],
+            &mut SfRng::from_seed(6),
+            2,
+            stop,
+        )
+    };
+    let tight = fit(super::Convergence::Tight.into());
+    assert_eq!(tight.flags, 0, "{}", flags::describe(tight.flags));
+    let sigma = tight.g_cov[0].sqrt();
+    for (stop, within) in [
+        (super::Convergence::Minpack.into(), 0.3),
+        (super::Convergence::Ngmix.into(), 0.3),
+        (
+            super::Stopping {
+                convergence: super::Convergence::Minpack,
+                tol: 1e-10,
+            },
+            1e-4,
+        ),
+    ] {
+        let f = fit(stop);
+        assert_eq!(f.flags, 0, "{stop:?}: {}", flags::describe(f.flags));
+        let d = (f.g[0] - tight.g[0]).abs().max((f.g[1] - tight.g[1]).abs());
+        assert!(d < within * sigma, "{stop:?}: |Δg| = {d:e}, σ = {sigma:e}");
+        assert!(
+            f.chi2per >= tight.chi2per * (1.0 - 1e-12),
+            "{stop:?}: χ² below tight's"
+        );
+    }
+}
