@@ -10,8 +10,12 @@
 //! target_sigma}` with `MetacalResult { obs: [Observation; 5], target_sigma }` (dilated σ).
 //! This file was type-checked against a mock of exactly those signatures before they landed.
 //!
-//! Tolerance: every image comparison asserts `max |rust − galsim| ≤ 1e-4 × peak(galsim)`
-//! per pixel, the figure the issue sets ("agrees to 1e-4 of the peak"). Target-PSF sizes are
+//! Tolerance: every image comparison asserts `max |rust − galsim| ≤ tol × peak(galsim)` per
+//! pixel, at a level set by what is achieved (so a regression of a few times shows): metacal
+//! images and their PSFs `2e-6` (worst measured 7.2e-7, `metacal_gauss_oracle_0p263` 1m),
+//! rendered images `2e-5` (worst measured 9.6e-6 for sheared or WCS cases, where GalSim's own
+//! `kvalue_accuracy` 1e-5 and folding limit the reference). Issue 2 asked for 1e-4. Target-PSF
+//! sizes are
 //! compared to 1e-4 relative; analytic k-values to 1e-5 of the flux (GalSim's own
 //! `kvalue_accuracy`), the tabulated Sersic n=4 Hankel transform to 1e-4 of the flux.
 //!
@@ -33,8 +37,10 @@ use shearfarm::profile::{KValue, Profile};
 use shearfarm::render::{draw_fft, draw_no_pixel};
 use shearfarm::{Image, Jacobian, MetacalType, Observation, PsfObs, SfRng};
 
-/// Per-pixel tolerance as a fraction of the GalSim image peak (issue 2).
-const TOL_PEAK: f64 = 1e-4;
+/// Per-pixel tolerance of rendered images, as a fraction of the GalSim image peak.
+const TOL_RENDER: f64 = 2e-5;
+/// Per-pixel tolerance of metacal images and metacal PSF images, fraction of the peak.
+const TOL_METACAL: f64 = 2e-6;
 /// Relative tolerance on the target-PSF sigma.
 const TOL_SIGMA: f64 = 1e-4;
 /// Absolute tolerance on analytic k-values of unit-flux profiles (GalSim kvalue_accuracy).
@@ -127,13 +133,17 @@ fn max_rel_diff(case: &str, what: &str, got: &Image, want: &Image) -> f64 {
     rel
 }
 
-fn assert_image_close(case: &str, what: &str, got: &Image, want: &Image) {
+fn assert_image_close_to(case: &str, what: &str, got: &Image, want: &Image, tol: f64) {
     assert!(got.all_finite(), "{case} {what}: non-finite pixels");
     let rel = max_rel_diff(case, what, got, want);
     assert!(
-        rel <= TOL_PEAK,
-        "{case} {what}: max|diff|/peak = {rel:.3e} > {TOL_PEAK:e}"
+        rel <= tol,
+        "{case} {what}: max|diff|/peak = {rel:.3e} > {tol:e}"
     );
+}
+
+fn assert_image_close(case: &str, what: &str, got: &Image, want: &Image) {
+    assert_image_close_to(case, what, got, want, TOL_RENDER);
 }
 
 /// A profile from a JSON spec `{type, hlr|fwhm, flux, [beta], [g1, g2], [shift_u, shift_v]}`.
@@ -246,13 +256,10 @@ fn check_metacal(case: &str, name: &str) {
             count(&d, "nrow"),
             count(&d, "ncol"),
         );
-        assert_image_close(case, &format!("[{name}] {}", t.name()), &o.image, &want);
-        assert_image_close(
-            case,
-            &format!("[{name}] {} psf", t.name()),
-            &o.psf.image,
-            &want_psf,
-        );
+        let what = format!("[{name}] {}", t.name());
+        assert_image_close_to(case, &what, &o.image, &want, TOL_METACAL);
+        let what = format!("[{name}] {} psf", t.name());
+        assert_image_close_to(case, &what, &o.psf.image, &want_psf, TOL_METACAL);
         // ngmix: the output keeps the input Jacobian; the PSF Jacobian centre is the stamp centre.
         assert_eq!(
             o.jacobian, obs.jacobian,

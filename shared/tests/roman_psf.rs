@@ -6,9 +6,13 @@
 //! the PSF ⊗ 0.11″ pixel on a 33² stamp at 0.11″ (`method='auto'`) and the optical PSF alone
 //! on a 97² stamp at 0.0275″ (4× oversampled, `method='no_pixel'`), centred on the true centre.
 //!
-//! Tolerances (issue 4): second-moment T (the same fixed-Gaussian-weight moments on both
-//! images, σ_w = 0.25″) within 2 %,
-//! e1 and e2 within 0.005, every pixel within 1 % of the GalSim peak; the interpolated
+//! Tolerances: second-moment T (the same fixed-Gaussian-weight moments on both images,
+//! σ_w = 0.25″) within 1e-3 relative and e1, e2 within 1e-4 for the images drawn with the
+//! pixel (what metacal and the simulations use; worst measured 4.9e-5 in T, 2e-5 in e), every
+//! pixel of those within 1 % of the GalSim peak (worst measured 7.3e-5). The 4×-oversampled
+//! optical PSF without the pixel (`method='no_pixel'`, a point-sampled diffraction pattern)
+//! differs by up to 1.5 % of the peak, 1.9e-3 in T and 3.4e-4 in e (its sampling of the OTF;
+//! issue 14) and is held to the older 2 % / 0.005 until that is resolved. The interpolated
 //! aberrations equal GalSim's to 1e-12 waves; the effective wavelengths to 0.5 nm.
 //! Every comparison prints `ROMAN-REF ...`:
 //! `cargo test -p shearfarm --test roman_psf -- --nocapture 2>&1 | grep ROMAN-REF`.
@@ -21,8 +25,11 @@ use shearfarm::Image;
 use shearfarm::render::Band;
 use shearfarm::roman::{OpticsKey, RomanPsf, band_info};
 
-const TOL_T: f64 = 0.02;
-const TOL_E: f64 = 0.005;
+const TOL_T: f64 = 1e-3;
+const TOL_E: f64 = 1e-4;
+/// The no-pixel oversampled case (see the module docs).
+const TOL_T_NO_PIXEL: f64 = 0.02;
+const TOL_E_NO_PIXEL: f64 = 0.005;
 const TOL_PEAK: f64 = 0.01;
 
 fn reference() -> Value {
@@ -147,10 +154,15 @@ fn roman_psf_matches_galsim() {
             if what != "oversampled_no_pixel" && maxdiff > TOL_PEAK * peak {
                 failures.push(format!("{label} {what}: residual"));
             }
-            if (to / tg - 1.0).abs() > TOL_T {
+            let (tol_t, tol_e) = if add_pixel {
+                (TOL_T, TOL_E)
+            } else {
+                (TOL_T_NO_PIXEL, TOL_E_NO_PIXEL)
+            };
+            if (to / tg - 1.0).abs() > tol_t {
                 failures.push(format!("{label} {what}: T"));
             }
-            if (e1o - e1g).abs() > TOL_E || (e2o - e2g).abs() > TOL_E {
+            if (e1o - e1g).abs() > tol_e || (e2o - e2g).abs() > tol_e {
                 failures.push(format!("{label} {what}: e"));
             }
         }
