@@ -68,7 +68,7 @@ fn nonlinear_response_is_g_squared() {
 
 /// Issue 2: 64×64 stamps truncate galaxies stretched along a pixel axis and bias m1 (ngmix:
 /// −0.16 % at g = 0.02, m2 clean). The paper's rule (a multiple of 32 holding 99.5 % of the
-/// sheared object's flux) removes most of it but leaves ~5e-4; our default 99.99 % rule
+/// sheared object's flux) removes most of it but leaves Δm1 ≈ −5e-4; our default 99.99 % rule
 /// reproduces the 128×128 result of the same objects to 1e-4.
 #[test]
 #[ignore]
@@ -97,13 +97,19 @@ fn stamp_truncation_and_the_stamp_rule() {
         s64.m1 < 0.04e-2 - 0.1e-2 && s64.m1 < s64.m2 - 0.1e-2,
         "64x64: {s64:?}"
     );
-    // The paper's rule removes most of it (m1 within 0.1 % of g²).
-    assert!((spaper.m1 - 0.04e-2).abs() < 0.1e-2, "99.5%: {spaper:?}");
     // The default rule reproduces the untruncated (128×128) result on the same objects to
     // 1e-4 in m, a third of the Roman requirement (3.2e-4); the 128×128 result is at g².
     let (s128_spec, m) = noiseless("basic-0.02", Some(128));
     let s128 = run(&s128_spec, &m, 400, 12);
     show("128x128", &s128);
+    // The paper's rule removes most of the 64×64 bias but not all: paired against 128×128 on
+    // the same noiseless objects it leaves Δm1 = −4.8e-4 (measured with tight fits; the old
+    // bound, |m1 − g²| < 1e-3, could not see it). Required: −8e-4 < Δm1 < −2e-4.
+    let d_paper = spaper.m1 - s128.m1;
+    assert!(
+        d_paper < -2e-4 && d_paper > -8e-4,
+        "99.5%: Δm1 = {d_paper:e} ({spaper:?})"
+    );
     assert!(
         (s128.m1 - 0.04e-2).abs() < 0.006e-2 && (s128.m2 - 0.04e-2).abs() < 0.006e-2,
         "128x128: {s128:?}"
