@@ -257,10 +257,13 @@ pub fn measure_object(spec: &JobSpec, variant: usize, object: u32) -> ShapeRow {
     );
     let (mcal, truth, stamp, ring_twin) = match rendered {
         Ok((obs, t)) => {
+            // Keyed by object, not by variant: the variants of a campaign share the metacal
+            // noise field and the fit guesses, so a paired difference between two variants
+            // sees only the effect of their settings (ARCHITECTURE "Paired experiments").
             let mut rng = SfRng::for_key(
                 spec.campaign_seed,
                 Purpose::MetacalNoise,
-                &[spec.region, object as u64, variant as u64],
+                &[spec.region, object as u64],
             );
             let mb = MultiBandObsList::single(obs);
             (

@@ -98,14 +98,12 @@ pub fn read_ids(path: &Path) -> crate::Result<Vec<i64>> {
 }
 
 /// The metacal noise stream of one object: the same key as simulated jobs
-/// (campaign seed, region, object, variant), so a MEDS file written from in-process renders is
-/// measured with the same noise symmetrisation field as the simulation.
-pub fn metacal_rng(seed: u64, region: u64, object: u32, variant: usize) -> crate::SfRng {
-    crate::SfRng::for_key(
-        seed,
-        crate::Purpose::MetacalNoise,
-        &[region, object as u64, variant as u64],
-    )
+/// (campaign seed, region, object), so a MEDS file written from in-process renders is
+/// measured with the same noise symmetrisation field as the simulation. The variant is not
+/// part of the key (`_variant` is kept for the callers): a campaign's variants share the
+/// metacal noise and the fit guesses, so their paired difference sees only their settings.
+pub fn metacal_rng(seed: u64, region: u64, object: u32, _variant: usize) -> crate::SfRng {
+    crate::SfRng::for_key(seed, crate::Purpose::MetacalNoise, &[region, object as u64])
 }
 
 /// Truth of a MEDS object: unknown, all NaN.

@@ -28,8 +28,9 @@
 //!    `spec.poisson_object_noise`, the object's Poisson noise (variance = its expected counts
 //!    per pixel, Gaussian approximation, drawn from the same stream after the sky noise);
 //!    the weight map is `1/sky_per_pixel` (the object's variance is not in the weight, as in
-//!    the paper's simple sims). The metacal noise field uses `Purpose::MetacalNoise` with the
-//!    same key.
+//!    the paper's simple sims). The metacal noise field (and the fit guesses) use
+//!    `Purpose::MetacalNoise` with the same key — not the variant, so that a campaign's
+//!    variants are paired in every draw.
 //!
 //! Ring twins: with `spec.ring`, object 2k+1 is object 2k rotated by 90° on the sky (g → −g),
 //! same flux, offset and position, own pixel noise. A 180° rotation would cancel nothing
