@@ -20,6 +20,10 @@
 //! `output.final_estimator = "auto"` (default) takes the exact estimator up to
 //! `output.exact_max_objects` objects per variant (10 M ≈ 2.2 GB transient) and the Poisson
 //! bootstrap above.
+//!
+//! **Paired.** The same pass gives every variant's Δm1, Δm2, Δc1, Δc2 against the campaign's
+//! reference variant ([`FinalSettings::paired_reference`]) with joint-bootstrap errors, by the
+//! same estimator ([`paired`]).
 
 use crate::error::RowFileError;
 use crate::rowfile;
@@ -30,6 +34,9 @@ use shearfarm::stats::{BiasAccumulator, BiasSummary, PoissonBootstrap};
 use shearfarm_proto::JobKey;
 use std::collections::{BTreeMap, HashSet};
 use std::path::Path;
+
+pub mod paired;
+pub use paired::PairedEstimate;
 
 /// Which estimator the final summary uses.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -157,6 +164,9 @@ pub struct FinalReport {
     pub estimates: Vec<(Option<BiasSummary>, bool)>,
     /// Row files that could not be read (skipped; their objects are incomplete and dropped).
     pub unreadable: Vec<(JobKey, RowFileError)>,
+    /// Paired differences against the reference variant, in variant order (empty with fewer
+    /// than two variants).
+    pub paired: Vec<PairedEstimate>,
 }
 
 /// How the final estimate is made (from `[output]` of the campaign).
@@ -172,6 +182,23 @@ pub struct FinalSettings {
     pub exact_max_objects: u64,
     /// Objects per variant in the campaign (regions × objects per region).
     pub objects_per_variant: u64,
+    /// Reference variant of the paired differences (None: no paired differences).
+    pub paired_reference: Option<usize>,
+}
+
+impl FinalSettings {
+    /// The settings of a resolved campaign (its `[output]` and `paired_reference`).
+    pub fn for_campaign(rc: &crate::campaign::ResolvedCampaign) -> FinalSettings {
+        let c = &rc.campaign;
+        FinalSettings {
+            replicates: c.output.bootstrap_replicates,
+            seed: c.bootstrap_seed(),
+            estimator: c.output.final_estimator,
+            exact_max_objects: c.output.exact_max_objects,
+            objects_per_variant: rc.regions.len() as u64 * c.objects_per_region as u64,
+            paired_reference: rc.paired_reference,
+        }
+    }
 }
 
 /// The final estimate per variant from the committed row files of `keys` in `rows_dir`,
@@ -198,6 +225,7 @@ pub fn final_estimates(
         .iter()
         .map(|v| PoissonBootstrap::with_step(v.sim.shear, v.measure.step(), replicates, seed))
         .collect();
+    let mut pois_pairs = paired::PoissonPairs::new(variants, fs.paired_reference, replicates, seed);
     let mut unreadable = Vec::new();
     for (_, mut ks) in by_region {
         ks.sort();
@@ -225,6 +253,9 @@ pub fn final_estimates(
                 unreadable.push((k, e));
             }
         }
+        if !exact {
+            pois_pairs.fold_region(&objects);
+        }
         for ((v, _), rows) in objects {
             if let [Some(a), Some(b), Some(c), Some(d)] = rows {
                 // Cannot fail: the four rows are one object's four realisations.
@@ -248,9 +279,15 @@ pub fn final_estimates(
     } else {
         pois.iter().map(|p| (p.summary(), false)).collect()
     };
+    let paired = if exact {
+        paired::exact(variants, fs.paired_reference, &accs, replicates, seed)
+    } else {
+        pois_pairs.finish()
+    };
     FinalReport {
         estimates,
         unreadable,
+        paired,
     }
 }
 
@@ -284,6 +321,7 @@ mod tests {
             estimator: FinalEstimator::Auto,
             exact_max_objects: max,
             objects_per_variant: n,
+            paired_reference: None,
         }
     }
 

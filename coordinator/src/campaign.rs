@@ -10,6 +10,7 @@ use shearfarm::sim::SimSpec;
 use shearfarm_proto::JobKey;
 use std::path::PathBuf;
 
+pub mod paired;
 pub mod source;
 pub use source::{MedsLayout, SourceKind, SourceSettings};
 mod template;
@@ -32,6 +33,10 @@ pub struct Campaign {
     /// Campaign seed: every random draw of every job is keyed by it.
     #[serde(default = "default_seed")]
     pub seed: u64,
+    /// Reference variant of the paired differences (Δm, Δc of every other variant against it
+    /// in the summary; see [`paired`]). Default: the first variant.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub paired_reference: Option<String>,
     /// Default simulation preset for variants that name neither `preset` nor `sim`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub preset: Option<String>,
@@ -208,6 +213,9 @@ pub struct ResolvedCampaign {
     pub variants: Vec<VariantSpec>,
     /// The MEDS files of a `[source] kind = "meds"` campaign.
     pub meds: Option<MedsLayout>,
+    /// Index of the reference variant of the paired differences (None: fewer than two
+    /// variants).
+    pub paired_reference: Option<usize>,
 }
 
 impl ResolvedCampaign {
@@ -488,11 +496,14 @@ impl Campaign {
         if o.bootstrap_replicates < 2 {
             return Err(invalid("output.bootstrap_replicates", "must be at least 2"));
         }
+        let paired_reference =
+            paired::reference_index(self.paired_reference.as_deref(), &variants)?;
         Ok(ResolvedCampaign {
             campaign: resolved_self,
             regions,
             variants,
             meds,
+            paired_reference,
         })
     }
 

@@ -10,6 +10,9 @@ use shearfarm::job::VariantSpec;
 use shearfarm::stats::BiasSummary;
 use std::path::Path;
 
+mod paired;
+pub use paired::{PairedReport, paired_markdown, paired_reports};
+
 /// File name of the resolved campaign in the output directory.
 pub const CAMPAIGN_JSON: &str = "campaign.json";
 
@@ -216,6 +219,10 @@ pub struct Summary {
     pub is_final: bool,
     /// One entry per variant.
     pub variants: Vec<VariantReport>,
+    /// Paired differences of every variant against the reference variant (absent with fewer
+    /// than two variants; see [`PairedReport`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub paired: Vec<PairedReport>,
 }
 
 fn pm(x: f64, e: f64, scale: f64) -> String {
@@ -253,6 +260,7 @@ pub fn table_markdown(s: &Summary) -> String {
         v0.map_or(0, |v| v.jobs_total),
         if s.is_final { "" } else { " (not final: campaign incomplete)" },
     ));
+    out.push_str(&paired_markdown(&s.paired));
     out
 }
 
@@ -329,6 +337,7 @@ mod tests {
             bootstrap_replicates: 200,
             bootstrap_seed: 1,
             is_final: true,
+            paired: Vec::new(),
             variants: vec![
                 VariantReport::new("basic-0.02", 0.02, Some(&b), (32, 31, 1)),
                 VariantReport::new("empty", 0.05, None, (32, 31, 1)),

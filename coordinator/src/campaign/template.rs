@@ -131,6 +131,10 @@ realisations = 4
 objects_per_region = {objects}
 # Or give a density instead, in objects per arcmin² (an nside-512 pixel is 47.21 arcmin²):
 # density_per_arcmin2 = 40.0
+# Paired experiments: the summary gives every other variant's dm1, dm2, dc1, dc2 against this
+# reference variant, measured on the same objects and noise, with joint-bootstrap errors
+# (docs/science.md). Default: the first variant.
+# paired_reference = "{first}"
 
 [regions]
 # The `count` HEALPix nside-512 nested pixels nearest the field centre (one job per pixel and

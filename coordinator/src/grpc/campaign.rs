@@ -56,6 +56,7 @@ impl Coordinator {
             bootstrap_replicates: c.output.live_replicates,
             bootstrap_seed: super::live_seed(c.seed),
             is_final: false,
+            paired: Vec::new(),
             variants: agg
                 .variants
                 .iter()

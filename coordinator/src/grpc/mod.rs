@@ -356,13 +356,7 @@ impl Coordinator {
     async fn finalize(&self, counts: StateCounts) -> Result<()> {
         let rc = &self.shared.campaign;
         let c = &rc.campaign;
-        let fs = aggregate::FinalSettings {
-            replicates: c.output.bootstrap_replicates,
-            seed: c.bootstrap_seed(),
-            estimator: c.output.final_estimator,
-            exact_max_objects: c.output.exact_max_objects,
-            objects_per_variant: rc.regions.len() as u64 * rc.campaign.objects_per_region as u64,
-        };
+        let fs = aggregate::FinalSettings::for_campaign(rc);
         let keys: Vec<JobKey> = lock(&self.shared.book)
             .records()
             .filter(|r| r.state == crate::book::JobState::Done)
@@ -398,6 +392,7 @@ impl Coordinator {
                 .zip(&report.estimates)
                 .map(|((name, shear), (e, _))| VariantReport::new(name, *shear, e.as_ref(), jobs))
                 .collect(),
+            paired: outputs::paired_reports(&names, &report.paired),
         };
         let dir = self.shared.out_dir.clone();
         let (s2, rc) = (summary.clone(), self.shared.campaign.clone());

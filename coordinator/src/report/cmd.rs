@@ -3,6 +3,7 @@
 use super::bins::{self, ScanVariant};
 use super::inspect::{ObjectRef, format_inspection, inspect_object, write_inspection};
 use super::load::{self, CampaignSource, ReportData};
+use super::paired_fig::PairedFigure;
 use super::plots::{self, BiasFigure, HistogramFigure, MShearFigure, ResidualFigure};
 use super::{Formats, ReportError, ReportOptions, ReportOutcome, Result, tables};
 use crate::outputs::{Summary, VariantReport};
@@ -99,6 +100,15 @@ fn write_tables(
             write_file(dest.join("table5.csv"), &t, out)?;
         }
     }
+    if let (true, Some(t)) = (f.md, tables::paired_markdown(data)) {
+        write_file(dest.join("paired.md"), &t, out)?;
+    }
+    if let (true, Some(t)) = (f.tex, tables::paired_latex(data)) {
+        write_file(dest.join("paired.tex"), &t, out)?;
+    }
+    if let (true, Some(t)) = (f.csv, tables::paired_csv(data)) {
+        write_file(dest.join("paired.csv"), &t, out)?;
+    }
     Ok(())
 }
 
@@ -166,6 +176,21 @@ pub fn write_report(data: &ReportData, dest: &Path, opts: &ReportOptions) -> Res
             &mut out,
             &mut failed,
         )?;
+        if !data.paired.iter().any(|p| p.has_estimate) {
+            if !data.paired.is_empty() {
+                out.notes.push(
+                    "fig_paired_dm skipped: no paired difference has an estimate (see paired.md)"
+                        .into(),
+                );
+            }
+        } else {
+            figure(
+                PairedFigure::from_data(data)
+                    .and_then(|fig| plots::save(&fig, dest, "fig_paired_dm", f)),
+                &mut out,
+                &mut failed,
+            )?;
+        }
         if data.rows_dir.is_none() {
             out.notes.push("fig5_histograms and fig7_residuals skipped: they need the row files; run `report --out DIR` on the output directory".into());
         } else {
@@ -218,6 +243,10 @@ fn report_markdown(data: &ReportData, opts: &ReportOptions, out: &ReportOutcome)
     ));
     s.push_str(&tables::table3_markdown(data));
     if let Some(t) = tables::table5_markdown(data, opts.sampling_factor) {
+        s.push('\n');
+        s.push_str(&t);
+    }
+    if let Some(t) = tables::paired_markdown(data) {
         s.push('\n');
         s.push_str(&t);
     }
@@ -297,6 +326,7 @@ pub async fn report_addr(
         },
         bootstrap_seed: record.as_ref().map_or(0, |r| r.bootstrap_seed),
         is_final: s.is_final,
+        paired: Vec::new(),
         variants: s
             .variants
             .iter()

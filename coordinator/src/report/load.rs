@@ -3,7 +3,7 @@
 
 use super::{ReportError, Result};
 use crate::campaign::Campaign;
-use crate::outputs::{CAMPAIGN_JSON, CampaignRecord, Summary, VariantReport};
+use crate::outputs::{CAMPAIGN_JSON, CampaignRecord, PairedReport, Summary, VariantReport};
 use shearfarm::job::VariantSpec;
 use shearfarm::measure::MeasureConfig;
 use shearfarm::sim::SimSpec;
@@ -65,6 +65,9 @@ pub struct ReportData {
     pub rows_dir: Option<PathBuf>,
     /// Messages about fallbacks (shown by the command and in `report.md`).
     pub notes: Vec<String>,
+    /// Paired differences against the reference variant (`summary.json` `paired`; empty
+    /// from a live summary or with one variant).
+    pub paired: Vec<PairedReport>,
 }
 
 impl ReportData {
@@ -140,6 +143,7 @@ impl ReportData {
             record,
             rows_dir: None,
             notes,
+            paired: summary.paired,
         })
     }
 

@@ -15,7 +15,9 @@
 //! * `table5.{md,tex,csv}` when some variant is a "realistic" one (Roman PSF or a band other
 //!   than H158): variant, sampling factor Q, m and c — Q from [`SAMPLING_FACTOR`];
 //! * `fig1_m_vs_shear`, `fig6_bias_per_variant`, `fig7_residuals`, `fig5_histograms`
-//!   (`.png`/`.svg`), and `report.md` linking everything.
+//!   (`.png`/`.svg`), and `report.md` linking everything;
+//! * with two or more variants, `paired.{md,tex,csv}` (Δm, Δc of every variant against the
+//!   reference variant, from `summary.json` `paired`) and `fig_paired_dm`.
 //!
 //! [`inspect`] redraws one object (stamp, PSF and the five metacal images, paper Fig. 3).
 
@@ -24,6 +26,7 @@ mod cmd;
 pub mod font;
 pub mod inspect;
 pub mod load;
+pub mod paired_fig;
 pub mod plots;
 pub mod tables;
 #[cfg(test)]

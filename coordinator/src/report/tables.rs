@@ -345,3 +345,121 @@ pub fn table5_csv(data: &ReportData, q: Option<SamplingFactor>) -> Option<String
     }
     Some(o)
 }
+
+/// Δ columns of a paired entry: Δm1, Δm2 (× 10⁴), Δc1, Δc2 (× 10⁵); None without an estimate.
+fn paired_cols(p: &crate::outputs::PairedReport) -> [Option<(f64, f64)>; 4] {
+    if !p.has_estimate {
+        return [None; 4];
+    }
+    [
+        scaled(p.dm1, p.dm1_err, 1e4),
+        scaled(p.dm2, p.dm2_err, 1e4),
+        scaled(p.dc1, p.dc1_err, 1e5),
+        scaled(p.dc2, p.dc2_err, 1e5),
+    ]
+}
+
+const PAIRED_NOTE: &str = "Δ = variant − reference on the objects both measured without flags in all four realisations; errors from one joint bootstrap (the same resampled objects for both variants).";
+
+/// The paired-differences table in Markdown (None without pairs): variant, reference,
+/// objects, Δm1, Δm2 × 10⁴, Δc1, Δc2 × 10⁵, and the reference's own σ(m1) × 10⁴ on the same
+/// objects for comparison.
+pub fn paired_markdown(data: &ReportData) -> Option<String> {
+    if data.paired.is_empty() {
+        return None;
+    }
+    let mut o = format!("## Paired differences: {}\n\n", data.campaign);
+    o.push_str("| variant | reference | objects | Δm1 × 10⁴ | Δm2 × 10⁴ | Δc1 × 10⁵ | Δc2 × 10⁵ | σ(m1) × 10⁴ of the reference alone |\n|---|---|---|---|---|---|---|---|\n");
+    for p in &data.paired {
+        let [m1, m2, c1, c2] = paired_cols(p);
+        let _ = writeln!(
+            o,
+            "| {} | {} | {} | {} | {} | {} | {} | {} |",
+            p.variant,
+            p.reference,
+            p.n_objects,
+            md_pm(m1),
+            md_pm(m2),
+            md_pm(c1),
+            md_pm(c2),
+            if p.ref_m1_err.is_finite() {
+                format!("{:.2}", p.ref_m1_err * 1e4)
+            } else {
+                "–".into()
+            }
+        );
+    }
+    let _ = writeln!(o, "\n{PAIRED_NOTE}");
+    for p in data.paired.iter().filter(|p| p.note.is_some()) {
+        let _ = writeln!(o, "- `{}`: {}", p.variant, p.note.as_deref().unwrap_or(""));
+    }
+    Some(o)
+}
+
+/// The paired-differences table in LaTeX (None without pairs).
+pub fn paired_latex(data: &ReportData) -> Option<String> {
+    if data.paired.is_empty() {
+        return None;
+    }
+    let mut o = String::from(
+        "\\begin{table*}\n\t\\centering\n\t\\begin{tabular}{c|c|c|c|c|c|c}\n\t\t\\hline\n\t\tvariant & reference & objects & $\\Delta m_{1}\\times10^{4}$ & $\\Delta m_{2}\\times10^{4}$ & $\\Delta c_{1}\\times10^{5}$ & $\\Delta c_{2}\\times10^{5}$\\\\\n\t\t\\hline\n",
+    );
+    for p in &data.paired {
+        let [m1, m2, c1, c2] = paired_cols(p);
+        let _ = writeln!(
+            o,
+            "\t\t{} & {} & {} & {} & {} & {} & {}\\\\",
+            tex_escape(&p.variant),
+            tex_escape(&p.reference),
+            p.n_objects,
+            tex_pm(m1),
+            tex_pm(m2),
+            tex_pm(c1),
+            tex_pm(c2)
+        );
+    }
+    let note = PAIRED_NOTE.replace('Δ', "$\\Delta$").replace('−', "$-$");
+    let _ = write!(
+        o,
+        "\t\t\\hline\n\t\\end{{tabular}}\n\t\\caption{{Paired differences of the campaign {}. {}}}\n\\end{{table*}}\n",
+        tex_escape(&data.campaign),
+        note
+    );
+    Some(o)
+}
+
+/// The paired-differences table as CSV (None without pairs; values scaled as in the table,
+/// empty fields without an estimate).
+pub fn paired_csv(data: &ReportData) -> Option<String> {
+    if data.paired.is_empty() {
+        return None;
+    }
+    let mut o = String::from(
+        "variant,reference,n_objects,dm1_x1e4,dm1_err_x1e4,dm2_x1e4,dm2_err_x1e4,dc1_x1e5,dc1_err_x1e5,dc2_x1e5,dc2_err_x1e5,ref_m1_err_x1e4,ref_m2_err_x1e4,estimator\n",
+    );
+    for p in &data.paired {
+        let [m1, m2, c1, c2] = paired_cols(p);
+        let e = |x: f64| {
+            if x.is_finite() {
+                format!("{:.4}", x * 1e4)
+            } else {
+                String::new()
+            }
+        };
+        let _ = writeln!(
+            o,
+            "{},{},{},{},{},{},{},{},{},{}",
+            csv_field(&p.variant),
+            csv_field(&p.reference),
+            p.n_objects,
+            csv_pm(m1),
+            csv_pm(m2),
+            csv_pm(c1),
+            csv_pm(c2),
+            e(p.ref_m1_err),
+            e(p.ref_m2_err),
+            csv_field(&p.estimator)
+        );
+    }
+    Some(o)
+}

@@ -256,6 +256,7 @@ fn data_with(rec: &CampaignRecord, lines: Vec<VariantReport>) -> ReportData {
         bootstrap_replicates: 200,
         bootstrap_seed: 1,
         is_final: true,
+        paired: Vec::new(),
         variants: lines,
     };
     ReportData::new(
@@ -387,6 +388,7 @@ fn synthetic_out(dir: &Path, objects: u32) -> CampaignRecord {
         bootstrap_replicates: 200,
         bootstrap_seed: 1,
         is_final: true,
+        paired: Vec::new(),
         variants: vec![
             report_line("basic-0.02", 0.02, 1e-4, 1.06e-4, true),
             report_line("basic-0.05", 0.05, 2.3e-3, 1.08e-4, true),
@@ -576,6 +578,7 @@ fn error_paths_name_the_file_and_the_reason() {
         bootstrap_replicates: 200,
         bootstrap_seed: 1,
         is_final: true,
+        paired: Vec::new(),
         variants: vec![report_line("basic-0.02", 0.02, f64::NAN, f64::NAN, false)],
     };
     write_outputs(d.path(), &s, &rc).unwrap();

@@ -27,7 +27,7 @@ pub enum Resampling {
 /// Values kept per object and realisation: `[g1, g2, Δ11, Δ22, Δ12, Δ21]` of the row, with
 /// `Δ11 = g1[1p] − g1[1m]`, `Δ22 = g2[2p] − g2[2m]`, `Δ12 = g1[2p] − g1[2m]`,
 /// `Δ21 = g2[1p] − g2[1m]` (not divided by `2·step`).
-type RowVals = [f64; 6];
+pub(crate) type RowVals = [f64; 6];
 
 #[derive(Clone, Debug, Default)]
 struct ObjEntry {
@@ -234,6 +234,15 @@ impl BiasAccumulator {
         sum.r12 = off.iter().map(|o| o[0]).sum::<f64>() * norm;
         sum.r21 = off.iter().map(|o| o[1]).sum::<f64>() * norm;
         Some(sum)
+    }
+
+    /// The kept objects (unflagged in all four realisations) in (region, object) order: key,
+    /// ring-twin flag and the stored values per realisation (for [`super::paired`]).
+    pub(crate) fn kept_objects(&self) -> impl Iterator<Item = ((u64, u32), bool, &[RowVals; 4])> {
+        self.objects
+            .iter()
+            .filter(|(_, e)| e.kept())
+            .map(|(k, e)| (*k, e.twin, &e.vals))
     }
 
     /// Per-unit sums of the kept objects, in (region, unit) order (ring twins summed together).

@@ -31,13 +31,22 @@
 //!   (seed, replicate, region, unit), the same in every realisation, and each replicate keeps
 //!   16 weighted sums; accumulators from different jobs merge by addition, memory is
 //!   O(replicates). This is what the coordinator can keep live at any scale.
+//!
+//! # Paired experiments
+//! [`paired_bootstrap`] (exact) and [`PairedPoisson`] give Δm1, Δm2, Δc1, Δc2 of one variant
+//! against a reference variant measured on the same objects and noise, with errors from the
+//! same bootstrap replicates applied to both (see [`paired`]).
 
 mod accumulator;
+pub mod paired;
+#[cfg(test)]
+mod paired_tests;
 mod poisson;
 #[cfg(test)]
 mod tests;
 
 pub use accumulator::{BiasAccumulator, Resampling};
+pub use paired::{PairedPoisson, PairedSummary, paired_bootstrap};
 pub use poisson::{PoissonBootstrap, poisson1_from_uniform};
 
 use serde::{Deserialize, Serialize};

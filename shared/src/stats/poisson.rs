@@ -59,13 +59,13 @@ pub fn poisson1_from_uniform(u: f64) -> u32 {
 
 /// The hashed weight of a unit in replicate `b`.
 #[inline]
-fn weight(unit_hash: u64, b: u64) -> u32 {
+pub(crate) fn weight(unit_hash: u64, b: u64) -> u32 {
     let z = mix(unit_hash ^ (b.wrapping_add(1)).wrapping_mul(0xD6E8_FEB8_6659_FD93));
     poisson1_from_uniform((z >> 11) as f64 * (1.0 / (1u64 << 53) as f64))
 }
 
 #[inline]
-fn unit_hash(seed: u64, region: u64, unit: u32) -> u64 {
+pub(crate) fn unit_hash(seed: u64, region: u64, unit: u32) -> u64 {
     mix(mix(mix(seed ^ 0x504F_4953_534F_4E31) ^ region) ^ unit as u64)
 }
 
