@@ -3,10 +3,20 @@
 //!
 //! **Live.** Each committed job's rows are folded exactly once into one [`PoissonBootstrap`] per
 //! variant (`output.live_replicates` replicates; weights hashed from the object id, so the
-//! pairing across realisations holds). Its memory is O(replicates) per variant, whatever the
-//! number of rows, so the coordinator's memory does not grow with the campaign (ARCHITECTURE
-//! "Scale"). Exactly once: the aggregator remembers the jobs it folded (O(jobs)); after a
-//! restart every committed job is folded again from the result index.
+//! pairing across realisations holds), **one complete region at a time**: a job's rows are held
+//! until all four realisations of its region are in, and then the region's objects are added
+//! whole ([`PoissonBootstrap::add_object`], the estimator's all-four rule), so the live m ± σ
+//! never mixes realisations of an incomplete region (which made it jump by more than its error
+//! as jobs arrived) and rests on the objects of the complete regions only
+//! ([`Aggregator::regions_complete`]). Its memory is O(replicates) per variant plus the rows of
+//! the regions with one to three realisations in; the book leases jobs in region order, so
+//! those are about the regions of the jobs in flight, and the memory does not grow with the
+//! campaign (ARCHITECTURE "Scale"). Exactly once: the aggregator remembers the jobs it folded
+//! (O(jobs)); after a restart every committed job is folded again from the result index.
+//!
+//! **Notes.** A job all of whose rows are flagged gets a one-line note (the flag bits common to
+//! its rows and, for input problems, what to do; [`shearfarm::job_meds::FlagTally`]) that
+//! `jobs` and `status` show, e.g. for a `[source] kind = "meds"` campaign over coadd-only files.
 //!
 //! **Final.** When the campaign is settled, [`final_estimates`] streams every committed row file
 //! once, region by region (the four realisation files of a region together), into either
@@ -28,7 +38,7 @@ use shearfarm::job::VariantSpec;
 use shearfarm::row::ShapeRow;
 use shearfarm::stats::{BiasAccumulator, BiasSummary, PoissonBootstrap};
 use shearfarm_proto::JobKey;
-use std::collections::{BTreeMap, HashSet};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::Path;
 
 /// Which estimator the final summary uses.
@@ -74,6 +84,10 @@ pub struct Aggregator {
     /// Variants in index order.
     pub variants: Vec<VariantAgg>,
     folded: HashSet<JobKey>,
+    /// Regions with one to three realisations folded: which, and their rows.
+    partial: HashMap<u64, (u8, Vec<ShapeRow>)>,
+    regions_complete: u64,
+    notes: BTreeMap<JobKey, String>,
 }
 
 impl Aggregator {
@@ -96,10 +110,29 @@ impl Aggregator {
                 })
                 .collect(),
             folded: HashSet::new(),
+            partial: HashMap::new(),
+            regions_complete: 0,
+            notes: BTreeMap::new(),
         }
     }
 
-    /// Live estimates (point estimate ± Poisson-bootstrap error) per variant; cheap.
+    /// Regions whose four realisations are all folded (the live estimate's regions).
+    pub fn regions_complete(&self) -> u64 {
+        self.regions_complete
+    }
+
+    /// The note of a job all of whose rows were flagged (see the module docs).
+    pub fn note(&self, key: JobKey) -> Option<&str> {
+        self.notes.get(&key).map(String::as_str)
+    }
+
+    /// Every job note, in key order.
+    pub fn notes(&self) -> &BTreeMap<JobKey, String> {
+        &self.notes
+    }
+
+    /// Live estimates (point estimate ± Poisson-bootstrap error) per variant over the complete
+    /// regions only (`n_objects`: the objects it rests on); cheap.
     pub fn live(&self) -> Vec<Option<BiasSummary>> {
         self.variants
             .iter()
@@ -118,18 +151,52 @@ impl Aggregator {
     }
 
     /// Folds one job's rows; returns false (and folds nothing) if the job was already folded.
-    /// Rows of an unknown variant index are ignored (uploads are validated before commit).
+    /// The rows reach the live estimate when the fourth realisation of the region is folded
+    /// (module docs). Rows of an unknown variant index or realisation are ignored (uploads are
+    /// validated before commit).
     pub fn fold(&mut self, key: JobKey, rows: &[ShapeRow]) -> bool {
         if !self.folded.insert(key) {
             return false;
         }
+        let mut tally = shearfarm::job_meds::FlagTally::default();
         for r in rows {
-            if let Some(v) = self.variants.get_mut(r.variant as usize) {
-                v.live.add_row(r);
-                v.rows += 1;
-            }
+            tally.add(r.flags(), None);
+        }
+        if let Some(n) = tally.all_flagged_note() {
+            self.notes.insert(key, n);
+        }
+        let nv = self.variants.len();
+        let ok = |r: &&ShapeRow| (r.variant as usize) < nv && r.realisation < 4;
+        for r in rows.iter().filter(ok) {
+            self.variants[r.variant as usize].rows += 1;
+        }
+        if key.realisation >= 4 {
+            return true;
+        }
+        let entry = self.partial.entry(key.region).or_insert((0, Vec::new()));
+        entry.0 |= 1 << key.realisation;
+        entry.1.extend(rows.iter().filter(ok).cloned());
+        if entry.0 == 0xF {
+            let (_, held) = self.partial.remove(&key.region).unwrap_or_default();
+            self.add_region(held);
         }
         true
+    }
+
+    /// Adds the objects of a complete region (all four realisations) to the live bootstraps.
+    fn add_region(&mut self, rows: Vec<ShapeRow>) {
+        self.regions_complete += 1;
+        let mut objects: BTreeMap<(u16, u32), [Option<ShapeRow>; 4]> = BTreeMap::new();
+        for r in rows {
+            let slot = r.realisation as usize;
+            objects.entry((r.variant, r.object)).or_default()[slot] = Some(r);
+        }
+        for ((v, _), rows) in objects {
+            if let [Some(a), Some(b), Some(c), Some(d)] = rows {
+                // Cannot fail: the four rows are one object's four realisations.
+                let _ = self.variants[v as usize].live.add_object(&[a, b, c, d]);
+            }
+        }
     }
 
     /// Reads a committed row file (fully checked) and folds it.
@@ -355,6 +422,113 @@ mod tests {
         let only5 = final_estimates(&variants, d.path(), &good, settings(10, 1, 0, 8));
         let m1 = |r: &FinalReport| r.estimates[0].0.as_ref().unwrap().m1;
         assert_eq!(m1(&all), m1(&only5));
+    }
+
+    /// The live estimate only ever covers complete regions: it is None until a region has all
+    /// four realisations, then equals the whole-object Poisson estimate (same replicates and
+    /// seed) of exactly the complete regions, whatever the folding order; a fourth realisation
+    /// arriving moves its region in.
+    #[test]
+    fn live_estimate_never_includes_an_incomplete_region() {
+        let d = tempfile::tempdir().unwrap();
+        let (variants, keys) = write_jobs(d.path(), &[3, 5, 8], 5);
+        let rows = |k: JobKey| {
+            rowfile::read_all(&rowfile::path_for(d.path(), k))
+                .unwrap()
+                .1
+        };
+        let of = |region: u64| -> Vec<JobKey> {
+            keys.iter()
+                .copied()
+                .filter(|k| k.region == region)
+                .collect()
+        };
+        let want = |regions: &[u64]| {
+            let ks: Vec<JobKey> = keys
+                .iter()
+                .copied()
+                .filter(|k| regions.contains(&k.region))
+                .collect();
+            final_estimates(&variants, d.path(), &ks, settings(16, 9, 0, 15)).estimates[0]
+                .0
+                .clone()
+                .unwrap()
+        };
+        let mut agg = Aggregator::new(&variants, 16, 9);
+        // Interleave: three realisations of 5 and of 8 before region 3 completes.
+        let (r3, r5, r8) = (of(3), of(5), of(8));
+        for k in [
+            r5[0], r8[2], r3[1], r5[3], r3[0], r8[0], r5[1], r3[3], r8[1],
+        ] {
+            assert!(agg.fold(k, &rows(k)));
+            assert!(
+                agg.live()[0].is_none(),
+                "estimate before any region is complete"
+            );
+        }
+        assert!(agg.fold(r3[2], &rows(r3[2])));
+        assert_eq!(agg.regions_complete(), 1);
+        let live = agg.live()[0].clone().unwrap();
+        assert_eq!(live, want(&[3]));
+        assert!(
+            live.n_objects > 0 && live.n_objects <= 5,
+            "{}",
+            live.n_objects
+        );
+        assert!(live.m1_err.is_finite() && live.m1_err > 0.0);
+        assert!(!agg.fold(r3[2], &rows(r3[2])), "folded twice");
+        assert!(agg.fold(r8[3], &rows(r8[3])));
+        assert_eq!(agg.live()[0].clone().unwrap(), want(&[3, 8]));
+        assert!(agg.fold(r5[2], &rows(r5[2])));
+        assert_eq!(agg.regions_complete(), 3);
+        // Regions added in another order than the final's: equal up to summation order.
+        let (got, all) = (agg.live()[0].clone().unwrap(), want(&[3, 5, 8]));
+        assert_eq!(got.n_objects, all.n_objects);
+        for (a, b) in [
+            (got.m1, all.m1),
+            (got.m2, all.m2),
+            (got.c1, all.c1),
+            (got.m1_err, all.m1_err),
+        ] {
+            assert!((a - b).abs() <= 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
+        }
+        assert!(agg.notes().is_empty(), "{:?}", agg.notes());
+    }
+
+    /// A job whose rows are all flagged for one reason gets a note naming the flags and the fix.
+    #[test]
+    fn all_flagged_job_gets_a_note() {
+        use shearfarm::row::flags::{BAD_INPUT, NO_EPOCH_CUTOUTS};
+        let s = spec(4, 0, 3);
+        let key = JobKey {
+            region: 4,
+            realisation: 0,
+        };
+        let flagged: Vec<ShapeRow> = (0..3)
+            .map(|o| {
+                let mut r = measure_object(&s, 0, o);
+                for m in &mut r.mcal {
+                    m.flags = BAD_INPUT | NO_EPOCH_CUTOUTS;
+                }
+                r
+            })
+            .collect();
+        let mut agg = Aggregator::new(&s.variants, 4, 1);
+        agg.fold(key, &flagged);
+        let n = agg.note(key).unwrap();
+        assert!(
+            n.contains("all 3 objects flagged BAD_INPUT|NO_EPOCH_CUTOUTS")
+                && n.contains("use_coadd"),
+            "{n}"
+        );
+        let mut mixed = flagged.clone();
+        mixed[1] = measure_object(&s, 0, 1);
+        let other = JobKey {
+            region: 4,
+            realisation: 1,
+        };
+        agg.fold(other, &mixed);
+        assert_eq!(agg.note(other), None);
     }
 
     #[test]

@@ -10,6 +10,7 @@ use shearfarm::sim::SimSpec;
 use shearfarm_proto::JobKey;
 use std::path::PathBuf;
 
+pub mod position;
 pub mod source;
 pub use source::{MedsLayout, SourceKind, SourceSettings};
 mod template;
@@ -304,13 +305,23 @@ impl Campaign {
         toml::from_str(text).map_err(|e| CampaignError::Parse(Box::new(e)))
     }
 
-    /// Reads and parses a campaign file.
+    /// Reads and parses a campaign file (errors name the file and line: `position::in_file`).
     pub fn load(path: &std::path::Path) -> Result<(Campaign, String), CampaignError> {
         let text = std::fs::read_to_string(path).map_err(|source| CampaignError::Read {
             path: path.to_owned(),
             source,
         })?;
-        Ok((Campaign::from_toml(&text)?, text))
+        let c = Campaign::from_toml(&text).map_err(|e| position::in_file(path, Some(&text), e))?;
+        Ok((c, text))
+    }
+
+    /// [`Campaign::load`] and [`Campaign::validate`]: a validation error names the file and
+    /// shows the offending line.
+    pub fn load_valid(path: &std::path::Path) -> Result<(Campaign, String), CampaignError> {
+        let (c, text) = Campaign::load(path)?;
+        c.validate()
+            .map_err(|e| position::in_file(path, Some(&text), e))?;
+        Ok((c, text))
     }
 
     /// Validates every field; errors name the field (`lease.ttl_s`, `variants[1].preset`...).

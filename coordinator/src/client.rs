@@ -184,11 +184,17 @@ fn bar_message(p: &pb::Progress) -> String {
     if let Some(v) = p.variants.iter().find(|v| v.has_estimate) {
         let _ = write!(
             s,
-            "  {}: m1 = {} m2 = {}",
+            "  {}: m1 = {} m2 = {} ({} objects, {}/{} complete regions)",
             v.name,
             pm(v.m1, v.m1_err),
-            pm(v.m2, v.m2_err)
+            pm(v.m2, v.m2_err),
+            v.n_objects,
+            p.regions_complete,
+            p.regions_total
         );
+    }
+    if p.jobs_with_notes > 0 {
+        let _ = write!(s, "  {} jobs all flagged (see `jobs`)", p.jobs_with_notes);
     }
     s
 }
@@ -263,7 +269,11 @@ pub fn format_progress(p: &pb::Progress) -> String {
         }
     }
     if !p.variants.is_empty() {
-        let _ = writeln!(s, "  live estimate (cheap errors):");
+        let _ = writeln!(
+            s,
+            "  live estimate over the {}/{} complete regions (all four realisations in; Poisson-bootstrap errors):",
+            p.regions_complete, p.regions_total
+        );
         for v in &p.variants {
             if v.has_estimate {
                 let _ = writeln!(
@@ -279,10 +289,25 @@ pub fn format_progress(p: &pb::Progress) -> String {
             } else {
                 let _ = writeln!(
                     s,
-                    "    {:<16} n={:<9} (no estimate yet)",
+                    "    {:<16} n={:<9} (no estimate yet: no region complete)",
                     v.name, v.n_objects
                 );
             }
+        }
+    }
+    if p.jobs_with_notes > 0 {
+        let _ = writeln!(
+            s,
+            "  {} jobs have every object flagged{}:",
+            p.jobs_with_notes,
+            if p.jobs_with_notes as usize > p.job_notes.len() {
+                " (the first shown; `jobs` lists all)"
+            } else {
+                ""
+            }
+        );
+        for n in &p.job_notes {
+            let _ = writeln!(s, "    {n}");
         }
     }
     s
@@ -408,7 +433,8 @@ fn state_name(s: i32) -> &'static str {
     }
 }
 
-/// A table of jobs: key, state, attempt, epoch, worker, requeues, rows, last error.
+/// A table of jobs: key, state, attempt, epoch, worker, requeues, rows, last error (and the
+/// note of a job whose objects are all flagged, on the next line).
 pub fn format_jobs(jobs: &[pb::JobInfo]) -> String {
     let mut s = format!(
         "{:<16} {:<9} {:>7} {:>6} {:<24} {:>8} {:>8}  last error\n",
@@ -431,6 +457,9 @@ pub fn format_jobs(jobs: &[pb::JobInfo]) -> String {
             j.rows,
             j.last_error.lines().next().unwrap_or("")
         );
+        if !j.note.is_empty() {
+            let _ = writeln!(s, "{:<16} note: {}", "", j.note);
+        }
     }
     let _ = writeln!(s, "{} jobs", jobs.len());
     s
@@ -499,6 +528,21 @@ mod tests {
         assert!(s.contains("pending 3  leased 1  done 4  failed 0"), "{s}");
         assert!(s.contains("w1") && s.contains("0.5s"), "{s}");
         assert!(s.contains("+1.00e-3 ± 2.0e-3"), "{s}");
+        let p = pb::Progress {
+            regions_complete: 2,
+            regions_total: 8,
+            job_notes: vec!["3/0: all 5 objects flagged BAD_INPUT".into()],
+            jobs_with_notes: 1,
+            ..p
+        };
+        let s = format_progress(&p);
+        assert!(s.contains("over the 2/8 complete regions"), "{s}");
+        assert!(
+            s.contains("1 jobs have every object flagged") && s.contains("3/0: all 5"),
+            "{s}"
+        );
+        let b = bar_message(&p);
+        assert!(b.contains("(30 objects, 2/8 complete regions)"), "{b}");
     }
 
     #[test]

@@ -26,6 +26,17 @@ pub enum CampaignError {
         /// What is wrong.
         reason: String,
     },
+    /// An error of a campaign file, with the file and (when known) the `:line:column` and the
+    /// offending line (`campaign::position`).
+    #[error("{}{at}: {message}", path.display())]
+    File {
+        /// The campaign file.
+        path: PathBuf,
+        /// `:line:column`, or empty.
+        at: String,
+        /// The error, with the offending line.
+        message: String,
+    },
 }
 
 /// Errors of the persistent state.

@@ -22,42 +22,51 @@ use std::time::{Duration, Instant};
 pub const DEFAULT_REGIONS: u32 = 8;
 /// Objects per region of the default local campaign.
 pub const DEFAULT_OBJECTS_PER_REGION: u32 = 200;
+/// Output directory of `run` without `--out` or a campaign file.
+pub const DEFAULT_OUT: &str = "shearfarm-run";
 /// Environment variable naming the worker binary (overrides the search next to this one).
 pub const WORKER_BIN_ENV: &str = "SHEARFARM_WORKER_BIN";
 
 /// Arguments of `shearfarm-coordinator run`.
 #[derive(Clone, Debug, clap::Args)]
 pub struct RunArgs {
+    /// Campaign file to run (e.g. the file `shearfarm-coordinator campaign` prints, edited);
+    /// the flags below that are given override it.
+    #[arg(long, value_name = "FILE", conflicts_with = "preset")]
+    pub campaign: Option<PathBuf>,
     /// Simulation preset: basic-0.02, basic-0.05, basic-0.1, doublesky-0.02, romanpsf-0.02 (one
-    /// variant), or paper-simple (all five rows of the paper's Table 3 as variants).
-    #[arg(long, default_value = "basic-0.02")]
-    pub preset: String,
-    /// Regions (HEALPix nside-512 pixels); 480 is the paper's full layout.
-    #[arg(long, default_value_t = DEFAULT_REGIONS)]
-    pub regions: u32,
-    /// Objects per region.
-    #[arg(long, default_value_t = DEFAULT_OBJECTS_PER_REGION)]
-    pub objects_per_region: u32,
-    /// Campaign seed.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
+    /// variant), or paper-simple (all five rows of the paper's Table 3 as variants)
+    /// [default: basic-0.02].
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// Regions (HEALPix nside-512 pixels); 480 is the paper's full layout [default: 8, or the
+    /// campaign file's].
+    #[arg(long)]
+    pub regions: Option<u32>,
+    /// Objects per region [default: 200, or the campaign file's].
+    #[arg(long)]
+    pub objects_per_region: Option<u32>,
+    /// Campaign seed [default: 1, or the campaign file's].
+    #[arg(long)]
+    pub seed: Option<u64>,
     /// Worker processes.
     #[arg(long, default_value_t = 2)]
     pub workers: u32,
     /// Compute threads per worker [default: CPUs available / workers, at least 1].
     #[arg(long)]
     pub threads_per_worker: Option<usize>,
-    /// Output directory (rows, summary, logs, state in <out>/state).
-    #[arg(long, default_value = "shearfarm-run")]
-    pub out: PathBuf,
+    /// Output directory (rows, summary, logs, state in <out>/state) [default: shearfarm-run,
+    /// or the campaign file's output.dir].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// The worker binary [default: $SHEARFARM_WORKER_BIN, else shearfarm-worker next to this
     /// executable].
     #[arg(long)]
     pub worker_bin: Option<PathBuf>,
     /// Lease time-to-live of the local campaign, seconds (a killed worker's job is re-leased
-    /// after this long).
-    #[arg(long, default_value_t = 10.0)]
-    pub lease_ttl: f64,
+    /// after this long) [default: 10, or the campaign file's lease with --campaign].
+    #[arg(long)]
+    pub lease_ttl: Option<f64>,
     /// No progress display.
     #[arg(long)]
     pub quiet: bool,
@@ -67,15 +76,16 @@ impl RunArgs {
     /// The defaults of the command line, writing into `out`.
     pub fn new(out: impl Into<PathBuf>) -> Self {
         RunArgs {
-            preset: "basic-0.02".into(),
-            regions: DEFAULT_REGIONS,
-            objects_per_region: DEFAULT_OBJECTS_PER_REGION,
-            seed: 1,
+            campaign: None,
+            preset: None,
+            regions: None,
+            objects_per_region: None,
+            seed: None,
             workers: 2,
             threads_per_worker: None,
-            out: out.into(),
+            out: Some(out.into()),
             worker_bin: None,
-            lease_ttl: 10.0,
+            lease_ttl: None,
             quiet: false,
         }
     }
@@ -151,31 +161,69 @@ pub fn find_worker_binary(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
         })
 }
 
-/// The campaign of a local run (the `campaign` template with the run's flags, a short lease).
+/// The campaign of a local run: the campaign file of `--campaign`, else the `campaign`
+/// template of `--preset`; `--regions`, `--objects-per-region`, `--seed`, `--out` and
+/// `--lease-ttl` override it when given. Without a campaign file the lease is short (10 s).
 ///
 /// # Errors
-/// Unknown preset or invalid numbers.
+/// An unreadable or invalid campaign file (named, with the offending line), an unknown preset,
+/// invalid numbers.
 pub fn local_campaign(args: &RunArgs) -> anyhow::Result<(Campaign, String)> {
-    let text = template(&TemplateOptions {
-        preset: args.preset.clone(),
-        regions: args.regions,
-        objects_per_region: args.objects_per_region,
-        out: args.out.clone(),
-    })?;
-    let mut c = Campaign::from_toml(&text).context("parsing the campaign template")?;
-    c.seed = args.seed;
-    c.output.dir = args.out.clone();
-    anyhow::ensure!(
-        args.lease_ttl.is_finite() && args.lease_ttl >= 1.0,
-        "--lease-ttl must be at least 1 s"
-    );
-    c.lease.ttl_s = args.lease_ttl;
-    c.lease.heartbeat_s = (args.lease_ttl / 4.0).max(0.25);
-    c.lease.restart_grace_s = args.lease_ttl;
-    c.validate()?;
+    let (mut c, origin) = match &args.campaign {
+        Some(path) => {
+            // Validated as written first, so that its errors point at its lines.
+            let (c, _) = Campaign::load_valid(path)?;
+            (c, format!("the campaign file {}", path.display()))
+        }
+        None => {
+            let text = template(&TemplateOptions {
+                preset: args.preset.clone().unwrap_or_else(|| "basic-0.02".into()),
+                regions: args.regions.unwrap_or(DEFAULT_REGIONS),
+                objects_per_region: args
+                    .objects_per_region
+                    .unwrap_or(DEFAULT_OBJECTS_PER_REGION),
+                out: args
+                    .out
+                    .clone()
+                    .unwrap_or_else(|| PathBuf::from(DEFAULT_OUT)),
+            })?;
+            let c = Campaign::from_toml(&text).context("parsing the campaign template")?;
+            (c, "`shearfarm-coordinator campaign`".to_string())
+        }
+    };
+    if let Some(n) = args.regions {
+        anyhow::ensure!(
+            c.regions.pixels.is_none(),
+            "--regions: the campaign file lists its regions (regions.pixels); edit the file instead"
+        );
+        c.regions.count = n;
+    }
+    if let Some(n) = args.objects_per_region {
+        c.objects_per_region = n;
+        c.density_per_arcmin2 = None;
+    }
+    if let Some(s) = args.seed {
+        c.seed = s;
+    }
+    if let Some(o) = &args.out {
+        c.output.dir = o.clone();
+    } else if args.campaign.is_none() {
+        c.output.dir = PathBuf::from(DEFAULT_OUT);
+    }
+    if let Some(ttl) = args.lease_ttl.or(args.campaign.is_none().then_some(10.0)) {
+        anyhow::ensure!(
+            ttl.is_finite() && ttl >= 1.0,
+            "--lease-ttl {ttl}: must be at least 1 s"
+        );
+        c.lease.ttl_s = ttl;
+        c.lease.heartbeat_s = (ttl / 4.0).max(0.25);
+        c.lease.restart_grace_s = ttl;
+    }
+    c.validate()
+        .with_context(|| format!("the local campaign (from {origin} and the flags)"))?;
     let body = toml::to_string(&c).context("writing the campaign file")?;
     let text = format!(
-        "# Campaign of `shearfarm-coordinator run` (see `shearfarm-coordinator campaign` for a commented file).\n{body}"
+        "# Campaign of `shearfarm-coordinator run` (from {origin}; see `shearfarm-coordinator campaign` for a commented file).\n{body}"
     );
     Ok((c, text))
 }
@@ -207,11 +255,23 @@ pub async fn run_local(args: RunArgs) -> anyhow::Result<LocalOutcome> {
     anyhow::ensure!(args.workers >= 1, "--workers must be at least 1");
     let worker_bin = find_worker_binary(args.worker_bin.as_deref())?;
     let (campaign, text) = local_campaign(&args)?;
-    let out = args.out.clone();
+    let out = campaign.output.dir.clone();
     let logs = out.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
     std::fs::write(out.join("campaign.toml"), &text).context("writing campaign.toml")?;
 
+    let regions = campaign
+        .regions
+        .pixels
+        .as_ref()
+        .map_or(campaign.regions.count as usize, Vec::len);
+    let shape = format!(
+        "`{}`: {} variants, {regions} regions x {} realisations x {} objects",
+        campaign.name,
+        campaign.variants.len().max(1),
+        campaign.realisations,
+        campaign.objects_per_region
+    );
     let token = random_token();
     let mut cfg = ServeConfig::new(campaign, text, out.join("state"));
     cfg.out_dir = Some(out.clone());
@@ -239,10 +299,7 @@ pub async fn run_local(args: RunArgs) -> anyhow::Result<LocalOutcome> {
         .max(1);
     if !args.quiet {
         eprintln!(
-            "local campaign `{}`: {} regions x 4 realisations x {} objects, {} workers x {} threads, coordinator {addr}, outputs in {}",
-            args.preset,
-            args.regions,
-            args.objects_per_region,
+            "local campaign {shape}, {} workers x {} threads, coordinator {addr}, outputs in {}",
             args.workers,
             threads,
             out.display()
@@ -381,15 +438,56 @@ mod tests {
     #[test]
     fn the_local_campaign_follows_the_flags() {
         let mut a = RunArgs::new("/tmp/x");
-        a.regions = 3;
-        a.objects_per_region = 7;
-        a.seed = 9;
+        a.regions = Some(3);
+        a.objects_per_region = Some(7);
+        a.seed = Some(9);
         let (c, text) = local_campaign(&a).unwrap();
         assert_eq!((c.regions.count, c.objects_per_region, c.seed), (3, 7, 9));
         assert_eq!(c.output.dir, PathBuf::from("/tmp/x"));
+        assert_eq!(c.lease.ttl_s, 10.0);
         assert_eq!(Campaign::from_toml(&text).unwrap(), c);
-        a.preset = "nope".into();
+        a.preset = Some("nope".into());
         assert!(local_campaign(&a).is_err());
+    }
+
+    /// `--campaign FILE` takes the file; the flags given override it, the others leave it.
+    #[test]
+    fn a_campaign_file_is_taken_and_flags_override_it() {
+        let d = tempfile::tempdir().unwrap();
+        let file = d.path().join("c.toml");
+        let text = template(&TemplateOptions {
+            preset: "paper-simple".into(),
+            regions: 5,
+            objects_per_region: 11,
+            out: d.path().join("from-file"),
+        })
+        .unwrap()
+        .replace("seed = 1", "seed = 42");
+        std::fs::write(&file, &text).unwrap();
+        let mut a = RunArgs::new("/unused");
+        a.out = None;
+        a.campaign = Some(file.clone());
+        let (c, _) = local_campaign(&a).unwrap();
+        let (want, _) = Campaign::load(&file).unwrap();
+        assert_eq!(c.seed, 42, "the file's seed");
+        assert_eq!((c.regions.count, c.objects_per_region), (5, 11));
+        assert_eq!(c.variants, want.variants);
+        assert_eq!(c.output.dir, d.path().join("from-file"));
+        assert_eq!(c.lease, want.lease, "the file's lease without --lease-ttl");
+        a.regions = Some(2);
+        a.seed = Some(7);
+        a.out = Some(d.path().join("flag"));
+        a.lease_ttl = Some(5.0);
+        let (c, _) = local_campaign(&a).unwrap();
+        assert_eq!((c.regions.count, c.objects_per_region, c.seed), (2, 11, 7));
+        assert_eq!(
+            (c.output.dir.clone(), c.lease.ttl_s),
+            (d.path().join("flag"), 5.0)
+        );
+        // A bad file is named with its line.
+        std::fs::write(&file, text.replace("seed = 42", "seed = \"x\"")).unwrap();
+        let e = format!("{:#}", local_campaign(&a).unwrap_err());
+        assert!(e.contains("c.toml:") && e.contains("seed"), "{e}");
     }
 
     /// `run --help` names every preset `run --preset` accepts, and each one builds a campaign.
@@ -407,7 +505,7 @@ mod tests {
         {
             assert!(help.contains(name), "`run --help` does not mention {name}");
             let mut a = RunArgs::new("/tmp/x");
-            a.preset = name.into();
+            a.preset = Some(name.into());
             assert!(local_campaign(&a).is_ok(), "{name}");
         }
     }

@@ -139,7 +139,7 @@ async fn shutdown_signal() {
 }
 
 async fn serve(a: ServeArgs) -> anyhow::Result<()> {
-    let (campaign, toml) = Campaign::load(&a.campaign)?;
+    let (campaign, toml) = Campaign::load_valid(&a.campaign)?;
     let mut cfg = ServeConfig::new(campaign, toml, a.state);
     cfg.store = StoreKind::Sled {
         cache_bytes: a.cache_mib << 20,

@@ -77,6 +77,10 @@ pub mod flags {
     pub const RENDER_FAILURE: u32 = 1 << 10;
     /// The input could not be read (MEDS cutout missing, dtype wrong...).
     pub const BAD_INPUT: u32 = 1 << 11;
+    /// With [`BAD_INPUT`]: the MEDS object has no single-epoch cutout (only the coadd slot,
+    /// cutout 0, as in coadd-only MEDS files) and the coadd was not asked for
+    /// (`--use-coadd`, `[source] use_coadd = true`).
+    pub const NO_EPOCH_CUTOUTS: u32 = 1 << 12;
 
     /// `(bit, name)` pairs, for reports and FITS headers.
     pub const NAMES: &[(u32, &str)] = &[
@@ -92,7 +96,24 @@ pub mod flags {
         (CEN_SHIFT, "CEN_SHIFT"),
         (RENDER_FAILURE, "RENDER_FAILURE"),
         (BAD_INPUT, "BAD_INPUT"),
+        (NO_EPOCH_CUTOUTS, "NO_EPOCH_CUTOUTS"),
     ];
+
+    /// What to do about flag bits that have a fix on the user's side (`None` for the
+    /// measurement's own failures).
+    pub fn hint(flags: u32) -> Option<&'static str> {
+        if flags & NO_EPOCH_CUTOUTS != 0 {
+            Some(
+                "the MEDS objects have only the coadd cutout (index 0): measure the coadd with `--use-coadd` (campaigns: `use_coadd = true` in [source])",
+            )
+        } else if flags & BAD_INPUT != 0 {
+            Some(
+                "the input could not be read: `shearfarm-worker measure-meds FILE` prints the reason per object",
+            )
+        } else {
+            None
+        }
+    }
 
     /// Human-readable names of the set bits, `|`-separated (`"0"` when none).
     pub fn describe(flags: u32) -> String {

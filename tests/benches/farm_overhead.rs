@@ -38,8 +38,8 @@ fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
 
 fn args(out: PathBuf, regions: u32, objects: u32, workers: u32, threads: usize) -> RunArgs {
     let mut a = RunArgs::new(out);
-    a.regions = regions;
-    a.objects_per_region = objects;
+    a.regions = Some(regions);
+    a.objects_per_region = Some(objects);
     a.workers = workers;
     a.threads_per_worker = Some(threads);
     a.worker_bin = Some(PathBuf::from(WORKER_BIN));
@@ -95,7 +95,7 @@ fn vm_hwm_kib(pid: u32) -> Option<u64> {
 fn worker_peak_rss(rt: &tokio::runtime::Runtime, objects: u32, threads: usize) -> (f64, u64) {
     let dir = tempfile::tempdir().unwrap();
     let mut a = args(dir.path().join("out"), 1, objects, 1, threads);
-    a.lease_ttl = 30.0;
+    a.lease_ttl = Some(30.0);
     let (mut c, _) = local_campaign(&a).expect("campaign");
     c.realisations = 1;
     // A fixed stamp size isolates the farm's buffers: with the preset's stamp rule the peak is
@@ -105,7 +105,8 @@ fn worker_peak_rss(rt: &tokio::runtime::Runtime, objects: u32, threads: usize) -
         .and_then(|v| v.parse().ok())
         .filter(|&s: &usize| s > 0)
     {
-        let mut sim = shearfarm::sim::preset(&a.preset).expect("preset");
+        let mut sim =
+            shearfarm::sim::preset(a.preset.as_deref().unwrap_or("basic-0.02")).expect("preset");
         sim.stamp_override = Some(stamp);
         for v in &mut c.variants {
             v.preset = None;

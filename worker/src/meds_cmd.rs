@@ -17,7 +17,7 @@
 use anyhow::{Context, bail};
 use shearfarm::ShapeRow;
 use shearfarm::catalog::{CatalogMeta, CatalogWriter};
-use shearfarm::job_meds::{MedsJob, MedsJobReader, MedsPsf};
+use shearfarm::job_meds::{MedsJob, MedsJobReader, MedsPsf, ReadFailure};
 use shearfarm::measure::{MeasureConfig, Method};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -140,6 +140,8 @@ pub struct MeasureSummary {
     pub objects: u64,
     /// Objects with any flag set.
     pub flagged: u64,
+    /// Flag counts by bit and the first read-failure reasons.
+    pub tally: shearfarm::job_meds::FlagTally,
     /// Mean R11 = ⟨(g1[1p] − g1[1m]) / 2·step⟩ over unflagged objects (NaN when none).
     pub r11: f64,
     /// Mean R22 likewise.
@@ -194,23 +196,25 @@ pub fn measure_file(a: &MeasureMedsArgs) -> anyhow::Result<MeasureSummary> {
     let done = AtomicU64::new(0);
     let total = range.len() as u64;
     let (mut flagged, mut r11, mut r22, mut n_ok) = (0u64, 0.0, 0.0, 0u64);
+    let mut tally = shearfarm::job_meds::FlagTally::default();
     let step = cfg.step();
     let mut last_print = Instant::now();
     let chunk = 4 * shearfarm::catalog::CHUNK_ROWS;
     let mut start = range.start;
     while start < range.end {
         let end = (start + chunk).min(range.end);
-        let rows: Vec<ShapeRow> = pool.install(|| {
+        let rows: Vec<(ShapeRow, Option<ReadFailure>)> = pool.install(|| {
             (start..end)
                 .into_par_iter()
                 .map(|row| {
-                    let r = reader.measure_row(row, &cfg, a.seed, a.region, a.realisation, 0);
+                    let r = reader.measure_row_why(row, &cfg, a.seed, a.region, a.realisation, 0);
                     done.fetch_add(1, Ordering::Relaxed);
                     r
                 })
                 .collect()
         });
-        for r in &rows {
+        for (r, why) in &rows {
+            tally.add(r.flags(), why.as_ref());
             writer.push(r)?;
             if r.flags() != 0 {
                 flagged += 1;
@@ -247,6 +251,7 @@ pub fn measure_file(a: &MeasureMedsArgs) -> anyhow::Result<MeasureSummary> {
         out,
         objects,
         flagged,
+        tally,
         r11: nan_if_none(r11),
         r22: nan_if_none(r22),
         seconds: t0.elapsed().as_secs_f64(),
@@ -269,7 +274,30 @@ pub fn run(a: MeasureMedsArgs) -> anyhow::Result<()> {
         s.seconds,
         s.out.display()
     );
+    for line in flag_report(&s.tally) {
+        println!("{line}");
+    }
     Ok(())
+}
+
+/// The lines after the summary: flag counts by bit, the first reasons, and the `--use-coadd`
+/// hint when no object has single-epoch cutouts (empty when nothing was flagged).
+pub fn flag_report(t: &shearfarm::job_meds::FlagTally) -> Vec<String> {
+    let mut out = Vec::new();
+    if t.flagged == 0 {
+        return out;
+    }
+    out.push(format!("flagged objects by flag: {}", t.counts_line()));
+    if !t.reasons.is_empty() {
+        out.push(format!("first {} reasons:", t.reasons.len()));
+        out.extend(t.reasons.iter().map(|r| format!("  {r}")));
+    }
+    if t.no_epoch_cutouts() {
+        out.push(
+            "no object has single-epoch cutouts (every object has only the coadd, cutout 0): rerun with --use-coadd to measure the coadd".into(),
+        );
+    }
+    out
 }
 
 #[cfg(test)]

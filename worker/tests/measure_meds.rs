@@ -177,3 +177,51 @@ fn unreadable_file_is_an_error_naming_it() {
     assert!(format!("{e:#}").contains("broken.fits"), "{e:#}");
     assert!(!out.exists());
 }
+
+/// A coadd-only file (every object has one cutout, at index 0): every object is flagged
+/// `BAD_INPUT | NO_EPOCH_CUTOUTS`, the summary counts the bits, keeps the first reasons (file,
+/// row, cause) and suggests `--use-coadd`; with `--use-coadd` the objects are measured.
+#[test]
+fn coadd_only_file_says_why_and_suggests_use_coadd() {
+    use shearfarm::meds::CutoutIn;
+    use shearfarm::row::flags::{BAD_INPUT, NO_EPOCH_CUTOUTS};
+    let d = Scratch::new();
+    let file = d.path().join("coadd_only.fits");
+    let n = 4u32;
+    let objs: Vec<MedsObjectIn> = (0..n)
+        .map(|i| {
+            let (obs, _) = render_object(&sim(), SEED, REGION, 0, i).unwrap();
+            MedsObjectIn {
+                id: i as i64,
+                ra: 0.0,
+                dec: 0.0,
+                cutouts: vec![CutoutIn::from_obs(&obs, 0)],
+            }
+        })
+        .collect();
+    write_meds(&file, &objs, &WriteOptions::default()).unwrap();
+    let out = d.path().join("cat.fits");
+    let s = measure_file(&args(&file, &out, &[])).unwrap();
+    assert_eq!((s.objects, s.flagged), (n as u64, n as u64));
+    let bit = |b: u32| s.tally.by_bit[b.trailing_zeros() as usize];
+    assert_eq!(
+        (bit(BAD_INPUT), bit(NO_EPOCH_CUTOUTS)),
+        (n as u64, n as u64)
+    );
+    assert!(s.tally.no_epoch_cutouts());
+    let report = shearfarm_worker::meds_cmd::flag_report(&s.tally).join("\n");
+    assert!(
+        report.contains("BAD_INPUT 4") && report.contains("NO_EPOCH_CUTOUTS 4"),
+        "{report}"
+    );
+    assert!(
+        report.contains("coadd_only.fits row 0 (id 0): ncutout = 1"),
+        "{report}"
+    );
+    assert!(report.contains("rerun with --use-coadd"), "{report}");
+    assert_eq!(s.tally.reasons.len(), n as usize);
+
+    let s = measure_file(&args(&file, &out, &["--use-coadd"])).unwrap();
+    assert_eq!((s.objects, s.flagged), (n as u64, 0));
+    assert!(shearfarm_worker::meds_cmd::flag_report(&s.tally).is_empty());
+}

@@ -37,6 +37,7 @@ fn job_info(r: &JobRecord) -> pb::JobInfo {
         last_error: r.last_error.clone().unwrap_or_default(),
         requeues: r.requeues + r.lost,
         rows: r.rows,
+        note: String::new(),
     }
 }
 
@@ -193,12 +194,17 @@ impl pb::campaign_server::Campaign for Coordinator {
         } else {
             r.limit as usize
         };
+        // Notes of all-flagged jobs (from the aggregator; taken before the book's lock).
+        let notes = lock(&self.shared.agg).notes().clone();
         let book = lock(&self.shared.book);
         let jobs = book
             .records()
             .filter(|rec| want.is_none_or(|w| state_to_pb(rec.state) == w))
             .take(limit)
-            .map(job_info)
+            .map(|rec| pb::JobInfo {
+                note: notes.get(&rec.key()).cloned().unwrap_or_default(),
+                ..job_info(rec)
+            })
             .collect();
         Ok(Response::new(pb::ListJobsResponse { jobs }))
     }

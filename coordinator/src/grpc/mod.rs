@@ -449,6 +449,14 @@ impl Coordinator {
             })
             .collect();
         workers.sort_by(|a, b| a.worker_id.cmp(&b.worker_id));
+        // Complete regions and job notes of the live estimate (see aggregate.rs).
+        let (regions_complete, jobs_with_notes, job_notes) = {
+            let agg = lock(&s.agg);
+            let notes = agg.notes();
+            let first = notes.iter().take(5);
+            let first = first.map(|(k, n)| format!("{}/{}: {n}", k.region, k.realisation));
+            (agg.regions_complete(), notes.len() as u64, first.collect())
+        };
         let variants = {
             let agg = lock(&s.agg);
             agg.variants
@@ -488,6 +496,10 @@ impl Coordinator {
             variants,
             finished: counts.pending == 0 && counts.leased == 0,
             now_unix_ms: now_ms(),
+            regions_complete,
+            regions_total: s.campaign.regions.len() as u64,
+            job_notes,
+            jobs_with_notes,
         }
     }
 }

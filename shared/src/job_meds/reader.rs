@@ -1,6 +1,6 @@
 //! Reading a MEDS job's files through [`crate::meds`] (see [`super`]).
 
-use super::{MedsJob, MedsPsf, measure_read_object};
+use super::{MedsJob, MedsPsf, ReadFailure, describe_meds_flags, measure_read_object};
 use std::path::PathBuf;
 
 /// The open MEDS files of one job (one per band), shared by the compute threads
@@ -76,21 +76,59 @@ impl MedsJobReader {
     }
 
     /// Reads the object with id `id` in every band; `Err(flags)` when a band lacks it or a
-    /// read fails (the read error's flags, else `BAD_INPUT`).
+    /// read fails (`BAD_INPUT`, with `NO_EPOCH_CUTOUTS` for a coadd-only object). See
+    /// [`MedsJobReader::read_id_why`] for the reason.
     pub fn read_id(&self, id: u32) -> Result<(crate::MultiBandObsList, u16), u32> {
-        use crate::row::flags::BAD_INPUT;
+        self.read_id_why(id).map_err(|e| e.flags)
+    }
+
+    /// [`MedsJobReader::read_id`] with the reason of a failure (file, row, cause).
+    pub fn read_id_why(&self, id: u32) -> Result<(crate::MultiBandObsList, u16), ReadFailure> {
+        use crate::row::flags::{BAD_INPUT, NO_EPOCH_CUTOUTS};
+        let fail = |flags: u32, reason: String| ReadFailure { flags, reason };
         let mut mb = crate::MultiBandObsList::default();
         let mut stamp = 0u16;
         for b in &self.bands {
-            let row = *b.row_of_id.get(&id).ok_or(BAD_INPUT)?;
+            let Some(&row) = b.row_of_id.get(&id) else {
+                return Err(fail(
+                    BAD_INPUT,
+                    format!("{}: no object with id {id}", b.path.display()),
+                ));
+            };
+            let at = format!("{} row {row} (id {id})", b.path.display());
             let obj = b
                 .file
                 .read_object(row as usize, &self.options)
-                .map_err(|_| BAD_INPUT)?;
+                .map_err(|e| fail(BAD_INPUT, format!("{at}: {e}")))?;
             // Cutouts the reader flagged are left out (as ngmix skips them); an object with no
             // usable cutout in some band is bad input.
             if obj.obs.is_empty() {
-                return Err(BAD_INPUT);
+                let ncut = b.file.ncutout(row as usize);
+                let standard = b.file.variant() == crate::meds::MedsVariant::Standard;
+                if !self.options.use_coadd && ncut == 1 && standard {
+                    return Err(fail(
+                        BAD_INPUT | NO_EPOCH_CUTOUTS,
+                        format!(
+                            "{at}: ncutout = 1, no single-epoch cutout (only the coadd, cutout 0); measure the coadd with --use-coadd"
+                        ),
+                    ));
+                }
+                if ncut == 0 || (ncut == 1 && !self.options.use_coadd) {
+                    return Err(fail(
+                        BAD_INPUT,
+                        format!("{at}: ncutout = {ncut}, no cutout"),
+                    ));
+                }
+                let flagged: Vec<String> = obj
+                    .cutouts
+                    .iter()
+                    .filter(|c| c.flags != 0)
+                    .map(|c| format!("cutout {}: {}", c.icut, describe_meds_flags(c.flags)))
+                    .collect();
+                return Err(fail(
+                    BAD_INPUT,
+                    format!("{at}: every cutout was dropped ({})", flagged.join(", ")),
+                ));
             }
             stamp = obj.obs[0].image.shape().0 as u16;
             mb.bands.push(obj.obs);
@@ -127,26 +165,44 @@ impl MedsJobReader {
         realisation: u8,
         variant: usize,
     ) -> crate::ShapeRow {
+        self.measure_row_why(row, cfg, seed, region, realisation, variant)
+            .0
+    }
+
+    /// [`MedsJobReader::measure_row`] with the reason when the object could not be read.
+    pub fn measure_row_why(
+        &self,
+        row: usize,
+        cfg: &crate::measure::MeasureConfig,
+        seed: u64,
+        region: u64,
+        realisation: u8,
+        variant: usize,
+    ) -> (crate::ShapeRow, Option<ReadFailure>) {
         let id = self.id_of_row(row);
-        match u32::try_from(id) {
-            Ok(id) => measure_read_object(
-                self.read_id(id),
-                cfg,
-                seed,
-                region,
-                realisation,
-                id,
-                variant,
-            ),
-            Err(_) => measure_read_object(
-                Err(crate::row::flags::BAD_INPUT),
-                cfg,
-                seed,
-                region,
-                realisation,
+        let (obs, object) = match u32::try_from(id) {
+            Ok(id) => (self.read_id_why(id), id),
+            Err(_) => (
+                Err(ReadFailure {
+                    flags: crate::row::flags::BAD_INPUT,
+                    reason: format!(
+                        "{} row {row}: id {id} not in 0..2^32",
+                        self.bands[0].path.display()
+                    ),
+                }),
                 0,
-                variant,
             ),
-        }
+        };
+        let why = obs.as_ref().err().cloned();
+        let r = measure_read_object(
+            obs.map_err(|e| e.flags),
+            cfg,
+            seed,
+            region,
+            realisation,
+            object,
+            variant,
+        );
+        (r, why)
     }
 }

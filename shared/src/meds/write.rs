@@ -53,7 +53,9 @@ impl CutoutIn {
         }
     }
 
-    /// The empty coadd slot: image and weight zero, no PSF, the Jacobian of `like`.
+    /// An empty coadd slot: image and weight zero, no PSF, the Jacobian of `like` (the layout
+    /// of roman_imsim's files; ngmix's `NGMixMEDS.get_obslist` fails on it, so
+    /// [`MedsObjectIn::from_epochs`] writes [`CutoutIn::coadd`] instead).
     pub fn placeholder(like: &Observation) -> Self {
         let (nr, nc) = like.image.shape();
         Self {
@@ -84,13 +86,14 @@ pub struct MedsObjectIn {
 }
 
 impl MedsObjectIn {
-    /// An object with single-epoch observations only: cutout 0 is a zero-weight placeholder
-    /// coadd (as in roman_imsim's files), epoch `k` gets `file_id = k + 1`.
+    /// An object from its single-epoch observations: cutout 0 is the coadd slot filled as
+    /// [`CutoutIn::coadd`] does (for one epoch a copy of it, as meds' maker writes for a
+    /// single image), epoch `k` gets `file_id = k + 1`. Readers that iterate over every cutout
+    /// including the coadd (ngmix's `NGMixMEDS.get_obslist`) thus find a valid image, weight
+    /// and PSF there; shearfarm's reader skips cutout 0 unless `use_coadd`.
     pub fn from_epochs(id: i64, ra: f64, dec: f64, epochs: &[Observation]) -> Self {
         let mut cutouts = Vec::with_capacity(epochs.len() + 1);
-        if let Some(first) = epochs.first() {
-            cutouts.push(CutoutIn::placeholder(first));
-        }
+        cutouts.extend(CutoutIn::coadd(epochs));
         for (k, o) in epochs.iter().enumerate() {
             cutouts.push(CutoutIn::from_obs(o, k as i64 + 1));
         }
@@ -100,6 +103,115 @@ impl MedsObjectIn {
             dec,
             cutouts,
         }
+    }
+}
+
+impl CutoutIn {
+    /// The coadd slot (cutout 0, `file_id` 0) of an object with the single-epoch observations
+    /// `epochs` (not empty):
+    /// * one epoch: a copy of it (image, weight, noise, mask, Jacobian, PSF);
+    /// * several epochs on the same pixel grid (equal shapes and Jacobians) with PSFs of one
+    ///   shape: the inverse-variance weighted mean per pixel (weight: the sum of the weights;
+    ///   noise likewise when every epoch has one; mask: the OR), and as its PSF the mean of the
+    ///   epochs' unit-sum PSF images weighted by each epoch's mean weight, scaled to the first
+    ///   epoch's PSF sum;
+    /// * otherwise (different grids: a real coadd needs resampling, which this writer does not
+    ///   do): a copy of the epoch with the largest total weight. Documented, not hidden: such a
+    ///   slot is one epoch, not a coadd.
+    ///
+    /// `None` when `epochs` is empty.
+    pub fn coadd(epochs: &[Observation]) -> Option<Self> {
+        let first = epochs.first()?;
+        let copy = |o: &Observation| Self {
+            file_id: 0,
+            ..Self::from_obs(o, 0)
+        };
+        if epochs.len() == 1 {
+            return Some(copy(first));
+        }
+        let same_grid = epochs.iter().all(|o| {
+            o.image.shape() == first.image.shape()
+                && o.weight.shape() == first.weight.shape()
+                && o.jacobian == first.jacobian
+                && o.psf.image.shape() == first.psf.image.shape()
+                && o.psf.image.sum() > 0.0
+        });
+        if !same_grid {
+            let total = |o: &Observation| o.weight.data().iter().sum::<f64>();
+            let best = epochs
+                .iter()
+                .max_by(|a, b| total(a).total_cmp(&total(b)))
+                .unwrap_or(first);
+            return Some(copy(best));
+        }
+        let (nr, nc) = first.image.shape();
+        let n = nr * nc;
+        let mut wsum = vec![0.0; n];
+        let mut isum = vec![0.0; n];
+        let with_noise = epochs.iter().all(|o| o.noise.is_some());
+        let mut nsum = vec![0.0; if with_noise { n } else { 0 }];
+        let mut mask: Option<Vec<u32>> = None;
+        for o in epochs {
+            let (w, im) = (o.weight.data(), o.image.data());
+            for k in 0..n {
+                wsum[k] += w[k];
+                isum[k] += w[k] * im[k];
+            }
+            if let Some(nz) = o.noise.as_ref().filter(|_| with_noise) {
+                for (k, x) in nz.data().iter().enumerate() {
+                    nsum[k] += w[k] * x;
+                }
+            }
+            if let Some(b) = &o.bmask {
+                let m = mask.get_or_insert_with(|| vec![0; b.len()]);
+                for (a, x) in m.iter_mut().zip(b) {
+                    *a |= x;
+                }
+            }
+        }
+        let mean = |num: &[f64]| -> Vec<f64> {
+            num.iter()
+                .zip(&wsum)
+                .map(|(x, w)| if *w > 0.0 { x / w } else { 0.0 })
+                .collect()
+        };
+        let image = Image::from_vec(nr, nc, mean(&isum)).unwrap_or_else(|_| first.image.clone());
+        let noise = with_noise
+            .then(|| Image::from_vec(nr, nc, mean(&nsum)).ok())
+            .flatten();
+        let weight = Image::from_vec(nr, nc, wsum.clone()).unwrap_or_else(|_| first.weight.clone());
+        let (pr, pc) = first.psf.image.shape();
+        let mut psf = vec![0.0; pr * pc];
+        let mut wtot = 0.0;
+        for o in epochs {
+            let mw = o.weight.data().iter().sum::<f64>() / n.max(1) as f64;
+            let s = o.psf.image.sum();
+            for (a, x) in psf.iter_mut().zip(o.psf.image.data()) {
+                *a += mw * x / s;
+            }
+            wtot += mw;
+        }
+        if wtot <= 0.0 {
+            // Every epoch has zero weight: nothing to average.
+            return Some(copy(first));
+        }
+        let scale = first.psf.image.sum() / wtot;
+        psf.iter_mut().for_each(|x| *x *= scale);
+        let psf = PsfObs {
+            image: Image::from_vec(pr, pc, psf).unwrap_or_else(|_| first.psf.image.clone()),
+            ..first.psf.clone()
+        };
+        Some(Self {
+            image,
+            weight,
+            noise,
+            bmask: mask,
+            seg: None,
+            jacobian: first.jacobian,
+            psf: Some(psf),
+            file_id: 0,
+            orig_start: (0, 0),
+        })
     }
 }
 

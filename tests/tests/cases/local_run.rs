@@ -58,8 +58,8 @@ async fn the_local_campaign_runs_to_a_summary_and_resumes() {
 
     // The same flags again, in-process: resumes from the state, measures nothing, same summary.
     let mut args = RunArgs::new(&out);
-    args.regions = 2;
-    args.objects_per_region = 10;
+    args.regions = Some(2);
+    args.objects_per_region = Some(10);
     args.threads_per_worker = Some(1);
     args.worker_bin = Some(PathBuf::from(WORKER_BIN));
     args.quiet = true;

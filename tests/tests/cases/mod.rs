@@ -8,13 +8,17 @@
 //! * [`local_run`]: the one-command local campaign.
 //! * [`tls`]: a campaign over TLS; plaintext and untrusting clients refused.
 //! * [`worker_ops`]: address file discovery, deadlines, the upload concurrency limit.
+//! * [`meds_coadd_only`]: coadd-only MEDS files: `jobs` and `status` say why objects are flagged.
+//! * [`run_campaign`]: `run --campaign FILE` (a two-variant file; flags override it).
 
 mod harness;
 
 mod coordinator_restart;
 mod local_run;
+mod meds_coadd_only;
 mod meds_source;
 mod rejections;
+mod run_campaign;
 mod tls;
 mod two_workers;
 mod worker_behaviour;

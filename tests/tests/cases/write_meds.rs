@@ -2,7 +2,7 @@
 //! like the paper's shear sets, holding exactly the objects the job measured.
 
 use super::harness::*;
-use shearfarm::meds::{CutoutKind, MedsFile};
+use shearfarm::meds::{CutoutKind, MedsFile, ReadOptions};
 use std::time::Duration;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -40,6 +40,24 @@ async fn a_worker_writes_each_committed_region_as_meds() {
             .unwrap();
             let im = f.read_cutout(i, 1, CutoutKind::Image).unwrap();
             assert_eq!(im.data(), obs.image.data(), "{} object {i}", path.display());
+            // Every cutout, the coadd slot included, has a valid PSF (non-empty, finite,
+            // positive sum) and weight: ngmix's NGMixMEDS.get_obslist reads them all.
+            let with_coadd = ReadOptions {
+                use_coadd: true,
+                ..ReadOptions::default()
+            };
+            let o = f.read_object(i, &with_coadd).unwrap();
+            assert_eq!(o.flags, 0, "{} object {i}: {:?}", path.display(), o.cutouts);
+            assert_eq!(o.obs.len(), f.ncutout(i), "every cutout is usable");
+            for (k, c) in o.obs.iter().enumerate() {
+                let p = &c.psf.image;
+                assert!(p.nrow() > 0 && p.ncol() > 0, "cutout {k}: empty PSF");
+                assert!(p.all_finite() && p.sum() > 0.0, "cutout {k}: bad PSF");
+                assert!(c.weight.sum() > 0.0, "cutout {k}: zero weight");
+            }
+            // One epoch: the coadd slot is a copy of it.
+            assert_eq!(o.obs[0].image, o.obs[1].image);
+            assert_eq!(o.obs[0].psf.image, o.obs[1].psf.image);
         }
     }
 }
