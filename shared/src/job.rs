@@ -8,7 +8,6 @@ use crate::measure::MeasureConfig;
 use crate::observation::{MultiBandObsList, Observation, PsfObs};
 use crate::profile::{KValue, Profile};
 use crate::render::{add_gaussian_noise, draw_fft, draw_fft_profiles};
-use crate::rng::{Purpose, SfRng};
 use crate::row::{ShapeMeasurement, ShapeRow, Truth};
 use crate::sim::{GalaxyModel, ObjectTruth, PsfModel, SimSpec, object_truth};
 use serde::{Deserialize, Serialize};
@@ -257,11 +256,9 @@ pub fn measure_object(spec: &JobSpec, variant: usize, object: u32) -> ShapeRow {
     );
     let (mcal, truth, stamp, ring_twin) = match rendered {
         Ok((obs, t)) => {
-            let mut rng = SfRng::for_key(
-                spec.campaign_seed,
-                Purpose::MetacalNoise,
-                &[spec.region, object as u64, variant as u64],
-            );
+            // Not keyed by the variant: every variant sees the same draws (paired experiments).
+            let mut rng =
+                crate::job_meds::metacal_rng(spec.campaign_seed, spec.region, object, variant);
             let mb = MultiBandObsList::single(obs);
             (
                 crate::measure::measure_object(&mb, &v.measure, &mut rng),

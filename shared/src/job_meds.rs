@@ -97,14 +97,20 @@ pub fn read_ids(path: &Path) -> crate::Result<Vec<i64>> {
         .map_err(|e| err(Some("object_data"), "column id", e))
 }
 
-/// The metacal noise stream of one object: the same key as simulated jobs
-/// (campaign seed, region, object, variant), so a MEDS file written from in-process renders is
-/// measured with the same noise symmetrisation field as the simulation.
-pub fn metacal_rng(seed: u64, region: u64, object: u32, variant: usize) -> crate::SfRng {
+/// The metacal noise stream of one object (noise-symmetrisation field, fit guesses), the same
+/// for simulated and MEDS jobs, so a MEDS file written from in-process renders is measured with
+/// the same noise symmetrisation field as the simulation.
+///
+/// The key is (campaign seed, region, object) and deliberately *not* the variant: a
+/// campaign's variants share every random draw, so paired experiments compare them on the same
+/// noise (`shearfarm::stats::paired`). `_variant` is kept for the callers; the third key
+/// element stays 0, which is what variant 0 always used, so the rows of variant 0 (and of every
+/// single-variant campaign) are unchanged.
+pub fn metacal_rng(seed: u64, region: u64, object: u32, _variant: usize) -> crate::SfRng {
     crate::SfRng::for_key(
         seed,
         crate::Purpose::MetacalNoise,
-        &[region, object as u64, variant as u64],
+        &[region, object as u64, 0],
     )
 }
 

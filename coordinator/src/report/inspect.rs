@@ -13,10 +13,8 @@ use super::{Formats, ReportError, Result};
 use crate::outputs::CampaignRecord;
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use shearfarm::SfRng;
 use shearfarm::image::Image;
 use shearfarm::job::JobSpec;
-use shearfarm::rng::Purpose;
 use shearfarm::row::{MetacalType, ShapeRow};
 use shearfarm_proto::JobKey;
 use std::fmt::Write as _;
@@ -139,11 +137,7 @@ pub fn inspect_object(
     )
     .map_err(render_err)?;
     // The worker's metacal noise stream (see shearfarm::job::measure_object).
-    let mut rng = SfRng::for_key(
-        record.seed,
-        Purpose::MetacalNoise,
-        &[what.region, what.object as u64, vi as u64],
-    );
+    let mut rng = shearfarm::job_meds::metacal_rng(record.seed, what.region, what.object, vi);
     let mc = shearfarm::metacal::metacal(&obs, &v.measure.metacal, &mut rng).map_err(|e| {
         ReportError::Invalid(format!(
             "metacal of object {} of region {} failed: {e}",

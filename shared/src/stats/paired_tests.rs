@@ -282,3 +282,41 @@ fn paired_poisson_merges_by_addition() {
     assert!((m.dm1 - all.dm1).abs() < 1e-14 && (m.dm1_err - all.dm1_err).abs() < 1e-14);
     assert_eq!(m.n_objects, 60);
 }
+
+/// A campaign's variants share every random draw (metacal noise field and fit guesses too): two
+/// variants with the same settings give the same row, so a paired Δ is the setting's effect
+/// alone. Variant 0's stream is the one it always had.
+#[test]
+fn variants_share_the_measurement_draws() {
+    use crate::job::{JobSpec, VariantSpec, measure_object};
+    let mut sim = crate::sim::preset("basic-0.02").unwrap();
+    sim.stamp_override = Some(32);
+    let v = VariantSpec {
+        name: "a".into(),
+        sim,
+        measure: Default::default(),
+    };
+    let mut b = v.clone();
+    b.name = "b".into();
+    b.measure.metacal.use_noise_image = false;
+    let spec = JobSpec {
+        campaign_seed: 4,
+        region: 7,
+        realisation: 2,
+        n_objects: 3,
+        variants: vec![v.clone(), v.clone(), b.clone(), b],
+        meds: None,
+    };
+    for o in 0..3 {
+        let rows: Vec<ShapeRow> = (0..4).map(|i| measure_object(&spec, i, o)).collect();
+        let same = |x: &ShapeRow, y: &ShapeRow| {
+            let mut y = y.clone();
+            y.variant = x.variant;
+            assert_eq!(x, &y);
+        };
+        same(&rows[0], &rows[1]);
+        same(&rows[2], &rows[3]);
+        assert_eq!(rows[0].variant, 0);
+        assert_eq!(rows[3].variant, 3);
+    }
+}
