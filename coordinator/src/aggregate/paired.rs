@@ -118,10 +118,7 @@ impl PoissonPairs {
                 ) = (rows, vrows)
                 {
                     // Cannot fail: both are one object's four realisations.
-                    let _ = acc.add_object(
-                        &[a.clone(), b.clone(), c.clone(), d.clone()],
-                        &[e.clone(), f.clone(), g.clone(), h.clone()],
-                    );
+                    let _ = acc.add_object(&[*a, *b, *c, *d], &[*e, *f, *g, *h]);
                 }
             }
         }
@@ -238,7 +235,7 @@ mod tests {
         let b = ex.paired[0].estimate.as_ref().unwrap();
         assert_eq!(b.n_objects, 8);
         assert_eq!((b.dm1, b.dm1_err, b.dc2, b.dc2_err), (0.0, 0.0, 0.0, 0.0));
-        let mut accs = vec![BiasAccumulator::new(0.02), BiasAccumulator::new(0.02)];
+        let mut accs = [BiasAccumulator::new(0.02), BiasAccumulator::new(0.02)];
         for k in &keys {
             let (_, rows) = rowfile::read_all(&rowfile::path_for(d.path(), *k)).unwrap();
             for r in rows.iter().filter(|r| r.variant == 0 || r.variant == 2) {

@@ -367,8 +367,8 @@ impl PairedPoisson {
         let twin = reference.iter().chain(variant).any(|r| r.ring_twin);
         let (ru, uu) = unit_key(region, object, twin);
         let h = unit_hash(self.seed, ru, uu);
-        for side in 0..2 {
-            add_vals(&mut self.central[side], &vals[side]);
+        for (c, v) in self.central.iter_mut().zip(&vals) {
+            add_vals(c, v);
         }
         for (b, rep) in self.reps.iter_mut().enumerate() {
             let w = weight(h, b as u64);

@@ -310,7 +310,7 @@ fn variants_share_the_measurement_draws() {
     for o in 0..3 {
         let rows: Vec<ShapeRow> = (0..4).map(|i| measure_object(&spec, i, o)).collect();
         let same = |x: &ShapeRow, y: &ShapeRow| {
-            let mut y = y.clone();
+            let mut y = *y;
             y.variant = x.variant;
             assert_eq!(x, &y);
         };
