@@ -201,9 +201,22 @@ def measure(obs_list, ngmix):
 
 
 def main():
+    global FITS, JSON, NOBJ, BOX
+    import argparse
+
     import numba
     import scipy
     import ngmix
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", help="write OUT.fits and OUT.json instead of the committed files "
+                    "(for experiments; the Rust test's other_file reads them)")
+    ap.add_argument("--nobj", type=int, default=NOBJ)
+    ap.add_argument("--box", type=int, default=BOX)
+    args = ap.parse_args()
+    NOBJ, BOX = args.nobj, args.box
+    if args.out:
+        FITS, JSON = args.out + ".fits", args.out + ".json"
 
     os.makedirs(OUT, exist_ok=True)
     objs = render()
@@ -215,7 +228,7 @@ def main():
         description="ngmix metacal (psf='gauss', step 0.01, fixnoise with the noise image, no PSF "
                     "noise) + converged LM: 1-gauss PSF fit, 'gauss' galaxy fit with shearfarm's "
                     "default priors, per object and type; written by scripts/ngmix_reference.py",
-        file="ngmix_cmp.fits",
+        file=os.path.basename(FITS),
         versions=dict(galsim=galsim.__version__, ngmix=ngmix.__version__, ngmix_commit="9f0237f",
                       numpy=np.__version__, numba=numba.__version__, scipy=scipy.__version__,
                       fitsio=fitsio.__version__),

@@ -51,48 +51,81 @@ fn responses(m: &Meas) -> (f64, f64) {
     )
 }
 
-#[test]
-fn default_measurement_agrees_with_converged_ngmix_per_object() {
-    let reference: Value =
-        serde_json::from_str(&std::fs::read_to_string(data("ngmix_cmp.json")).unwrap()).unwrap();
+/// What one configuration gives against the reference.
+#[derive(Debug)]
+struct Figures {
+    objects: usize,
+    /// Objects (or types) flagged by either side (left out of the figures).
+    flagged: usize,
+    median_dg: f64,
+    max_dg: f64,
+    max_dg_per_type: [f64; 5],
+    mean_dr11: f64,
+    mean_dr22: f64,
+    worst_dr11: f64,
+    worst_dr22: f64,
+    worst_rel_t: f64,
+    worst_rel_flux: f64,
+    worst_rel_psf_t: f64,
+}
+
+impl Figures {
+    fn print(&self, label: &str) {
+        eprintln!(
+            "NGMIX-CMP [{label}] objects {} flagged {} median|dg| {:.3e} max|dg| {:.3e}",
+            self.objects, self.flagged, self.median_dg, self.max_dg
+        );
+        let p = &self.max_dg_per_type;
+        eprintln!(
+            "NGMIX-CMP [{label}] max|dg| per type noshear {:.3e} 1p {:.3e} 1m {:.3e} 2p {:.3e} 2m {:.3e}",
+            p[0], p[1], p[2], p[3], p[4]
+        );
+        eprintln!(
+            "NGMIX-CMP [{label}] mean dR11/R11 {:+.3e} dR22/R22 {:+.3e} (worst object {:.3e} {:.3e})",
+            self.mean_dr11, self.mean_dr22, self.worst_dr11, self.worst_dr22
+        );
+        eprintln!(
+            "NGMIX-CMP [{label}] worst rel dT {:.3e} dflux {:.3e} dT_psf {:.3e}",
+            self.worst_rel_t, self.worst_rel_flux, self.worst_rel_psf_t
+        );
+    }
+}
+
+/// Measures every object of `fits` with `cfg` through the MEDS job reader and compares with
+/// the ngmix results of `json`.
+fn compare(fits: &Path, json: &Path, cfg: &MeasureConfig) -> Figures {
+    let reference: Value = serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
     let job = MedsJob {
-        files: vec![data("ngmix_cmp.fits")],
+        files: vec![fits.to_owned()],
         psf: MedsPsf::FromFile,
         use_coadd: false,
     };
-    let reader = MedsJobReader::open(&job).expect("open ngmix_cmp.fits");
+    let reader = MedsJobReader::open(&job).expect("open the MEDS file");
     let objs = reference["objects"].as_array().unwrap();
     assert_eq!(reader.n_rows(), objs.len(), "objects in file and JSON");
-    let cfg = MeasureConfig::default();
 
     let (mut dg, mut dr11, mut dr22) = (Vec::new(), Vec::new(), Vec::new());
     let (mut worst_t, mut worst_flux, mut worst_psf_t) = (0.0f64, 0.0f64, 0.0f64);
     let mut per_type = [0.0f64; 5];
+    let mut flagged = 0;
     for (row, o) in objs.iter().enumerate() {
         let id = o["id"].as_u64().unwrap() as u32;
         assert_eq!(reader.id_of_row(row), id as i64);
-        let r = reader.measure_row(row, &cfg, 1, 0, 0, 0);
-        assert_eq!(
-            r.flags(),
-            0,
-            "object {id}: shearfarm flags {:#x}",
-            r.flags()
-        );
-        // the noise cutouts must have been read: the reader attaches them as obs.noise
+        // the noise cutouts must be read: the reader attaches them as obs.noise
         let (mb, _) = reader.read_id(id).expect("read");
         assert!(
             mb.iter().all(|ob| ob.noise.is_some()),
             "object {id}: no noise image"
         );
+        let r = reader.measure_row(row, cfg, 1, 0, 0, 0);
+        if r.flags() != 0 || TYPES.iter().any(|t| o[*t]["flags"].as_u64() != Some(0)) {
+            flagged += 1;
+            continue;
+        }
         let mut ours: Meas = [[0.0; 4]; 5];
         let mut theirs: Meas = [[0.0; 4]; 5];
         for (t, name) in TYPES.iter().enumerate() {
             let n = &o[*name];
-            assert_eq!(
-                n["flags"].as_u64(),
-                Some(0),
-                "object {id} {name}: ngmix flags"
-            );
             let m = &r.mcal[t];
             ours[t] = [m.g[0], m.g[1], m.t, m.flux];
             theirs[t] = [f(&n["g"][0]), f(&n["g"][1]), f(&n["T"]), f(&n["flux"])];
@@ -110,30 +143,85 @@ fn default_measurement_agrees_with_converged_ngmix_per_object() {
         dr11.push(a11 / b11 - 1.0);
         dr22.push(a22 / b22 - 1.0);
     }
-    let n = objs.len() as f64;
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / n;
+    assert!(!dr11.is_empty(), "every object flagged");
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let worst = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-    let (m11, m22) = (mean(&dr11), mean(&dr22));
-    let (w11, w22) = (worst(&dr11), worst(&dr22));
     let max_dg = worst(&dg);
-    let med_dg = median(&mut dg);
-    eprintln!(
-        "NGMIX-CMP objects {} ngmix {}",
-        objs.len(),
-        reference["versions"]["ngmix"]
+    Figures {
+        objects: objs.len(),
+        flagged,
+        median_dg: median(&mut dg),
+        max_dg,
+        max_dg_per_type: per_type,
+        mean_dr11: mean(&dr11),
+        mean_dr22: mean(&dr22),
+        worst_dr11: worst(&dr11),
+        worst_dr22: worst(&dr22),
+        worst_rel_t: worst_t,
+        worst_rel_flux: worst_flux,
+        worst_rel_psf_t: worst_psf_t,
+    }
+}
+
+#[test]
+fn default_measurement_agrees_with_converged_ngmix_per_object() {
+    let json = data("ngmix_cmp.json");
+    let reference: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    eprintln!("NGMIX-CMP reference versions {}", reference["versions"]);
+    let fig = compare(&data("ngmix_cmp.fits"), &json, &MeasureConfig::default());
+    fig.print("default");
+    assert_eq!(fig.flagged, 0, "flagged objects");
+    assert!(
+        fig.median_dg <= 1e-5,
+        "median |Δg| = {:e} > 1e-5",
+        fig.median_dg
     );
-    eprintln!("NGMIX-CMP median|dg| {med_dg:.3e} max|dg| {max_dg:.3e}");
-    eprintln!(
-        "NGMIX-CMP max|dg| per type noshear {:.3e} 1p {:.3e} 1m {:.3e} 2p {:.3e} 2m {:.3e}",
-        per_type[0], per_type[1], per_type[2], per_type[3], per_type[4]
+    assert!(
+        fig.mean_dr11.abs() <= 1e-4,
+        "mean ΔR11/R11 = {:e}",
+        fig.mean_dr11
     );
-    eprintln!(
-        "NGMIX-CMP mean dR11/R11 {m11:+.3e} dR22/R22 {m22:+.3e} (worst object {w11:.3e} {w22:.3e})"
+    assert!(
+        fig.mean_dr22.abs() <= 1e-4,
+        "mean ΔR22/R22 = {:e}",
+        fig.mean_dr22
     );
-    eprintln!(
-        "NGMIX-CMP worst rel dT {worst_t:.3e} dflux {worst_flux:.3e} dT_psf {worst_psf_t:.3e}"
+}
+
+/// The comparison can fail: measuring the same file without the noise image (a simulated
+/// noise field instead), or stopping the LM at ngmix's default tolerances instead of
+/// converging, moves the figures far beyond the bounds above.
+#[test]
+fn the_comparison_resolves_noise_and_convergence() {
+    let (fits, json) = (data("ngmix_cmp.fits"), data("ngmix_cmp.json"));
+    let mut no_noise_image = MeasureConfig::default();
+    no_noise_image.metacal.use_noise_image = false;
+    let fig = compare(&fits, &json, &no_noise_image);
+    fig.print("use_noise_image=false");
+    let loose = MeasureConfig {
+        convergence: shearfarm::fit::Convergence::Minpack,
+        lm_tol: 1e-5,
+        ..MeasureConfig::default()
+    };
+    let fig2 = compare(&fits, &json, &loose);
+    fig2.print("minpack tol 1e-5");
+    // measured: median |Δg| 1.8e-2 without the noise image; at MINPACK tolerance 1e-5 median
+    // |Δg| 2.1e-5 and mean ΔR11/R11, ΔR22/R22 = +2.7e-4, −4.5e-4
+    assert!(fig.median_dg > 1e-3, "{fig:?}");
+    assert!(
+        fig2.median_dg > 1e-5 || fig2.mean_dr11.abs().max(fig2.mean_dr22.abs()) > 1e-4,
+        "{fig2:?}"
     );
-    assert!(med_dg <= 1e-5, "median |Δg| = {med_dg:e} > 1e-5");
-    assert!(m11.abs() <= 1e-4, "mean ΔR11/R11 = {m11:e}");
-    assert!(m22.abs() <= 1e-4, "mean ΔR22/R22 = {m22:e}");
+}
+
+/// The same comparison on another file pair, e.g. one written by a modified copy of
+/// `scripts/ngmix_reference.py`:
+/// `NGMIX_CMP_FITS=/tmp/x.fits NGMIX_CMP_JSON=/tmp/x.json cargo test -p shearfarm --test
+/// ngmix_agreement other_file -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn other_file() {
+    let fits = std::env::var("NGMIX_CMP_FITS").expect("NGMIX_CMP_FITS");
+    let json = std::env::var("NGMIX_CMP_JSON").expect("NGMIX_CMP_JSON");
+    compare(fits.as_ref(), json.as_ref(), &MeasureConfig::default()).print(&fits);
 }
