@@ -12,6 +12,21 @@
 //! mean over objects of ΔR11/R11 and ΔR22/R22 within 1e-4, R from each object's own 1p/1m and
 //! 2p/2m fits. Run `cargo test -p shearfarm --test ngmix_agreement -- --nocapture` for the
 //! `NGMIX-CMP` figures.
+//!
+//! Measured (30 objects, 64×64 stamps): median |Δg| 1.2e-6, max 2.2e-5; mean ΔR11/R11
+//! +1.2e-5, ΔR22/R22 −2.7e-6 (worst single object 1.6e-4, 4.1e-4); T within 7.6e-5, flux
+//! within 2.6e-5, PSF T within 1.2e-7 (target vs ngmix's PSF fit). With 40 objects on 32×32
+//! (48×48) stamps (`--box`, `--nobj` of the script, test `other_file`): median 1.3e-6 (1.2e-6),
+//! mean ΔR/R +4.5e-5/−6.9e-5 (−2.9e-6/−5.7e-6).
+//!
+//! Where the difference comes from (a diagnostic run, not kept: shearfarm's metacal images
+//! fitted by ngmix): the metacal images account for a median |Δg| of 6e-8 (max 4e-7); the
+//! rest is the fit's objective. shearfarm cuts the model at χ² < 25 (ngmix 2.4.1), ngmix HEAD
+//! apodises it over 20 < χ² < 25: with the window replaced by the hard cut in a scratch copy of
+//! ngmix, the fit part falls from a median 1.9e-6 to 2e-7. The largest entry (object 24, 2p,
+//! Δg1 2.2e-5) is a fit whose χ² is not smooth under the hard cut: shearfarm's `tight` fit of it
+//! takes 50–75 evaluations (11 for the other types) and its g1 moves by 1.1e-5 with the guess
+//! (seeds 1–8); hard-cut ngmix scatters by 1e-5 too, apodised ngmix by < 1e-7.
 
 use serde_json::Value;
 use shearfarm::job_meds::{MedsJob, MedsJobReader, MedsPsf};
