@@ -27,6 +27,135 @@ use std::path::{Path, PathBuf};
 mod reader;
 pub use reader::MedsJobReader;
 
+/// Tally of flagged rows by flag bit and the first few reasons (for `measure-meds`' summary and
+/// job notes).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FlagTally {
+    /// Rows seen.
+    pub rows: u64,
+    /// Rows with any flag.
+    pub flagged: u64,
+    /// Rows with each row flag bit set, by bit index (0..32).
+    pub by_bit: [u64; 32],
+    /// Bits set in every flagged row (`u32::MAX` before the first).
+    pub common: u32,
+    /// The first [`FlagTally::MAX_REASONS`] read-failure reasons.
+    pub reasons: Vec<String>,
+}
+
+impl FlagTally {
+    /// Reasons kept.
+    pub const MAX_REASONS: usize = 5;
+
+    /// Counts one row's flags and its read-failure reason, if any.
+    pub fn add(&mut self, flags: u32, reason: Option<&ReadFailure>) {
+        if self.rows == 0 {
+            self.common = u32::MAX;
+        }
+        self.rows += 1;
+        if flags != 0 {
+            self.flagged += 1;
+            self.common &= flags;
+            for (b, n) in self.by_bit.iter_mut().enumerate() {
+                if flags & (1 << b) != 0 {
+                    *n += 1;
+                }
+            }
+        }
+        if let Some(r) = reason
+            && self.reasons.len() < Self::MAX_REASONS
+        {
+            self.reasons.push(r.reason.clone());
+        }
+    }
+
+    /// `NAME count` per set bit, e.g. `BAD_INPUT 100, NO_EPOCH_CUTOUTS 100`.
+    pub fn counts_line(&self) -> String {
+        let parts: Vec<String> = (0..32)
+            .filter(|&b| self.by_bit[b] > 0)
+            .map(|b| format!("{} {}", crate::row::flags::describe(1 << b), self.by_bit[b]))
+            .collect();
+        parts.join(", ")
+    }
+
+    /// Whether every row was flagged with [`NO_EPOCH_CUTOUTS`](crate::row::flags::NO_EPOCH_CUTOUTS)
+    /// (no object had a single-epoch cutout).
+    pub fn no_epoch_cutouts(&self) -> bool {
+        self.rows > 0
+            && self.by_bit[crate::row::flags::NO_EPOCH_CUTOUTS.trailing_zeros() as usize]
+                == self.rows
+    }
+
+    /// A one-line note when every row is flagged (the common bits and what to do), else None.
+    pub fn all_flagged_note(&self) -> Option<String> {
+        if self.rows == 0 || self.flagged < self.rows {
+            return None;
+        }
+        let common = if self.common == u32::MAX {
+            0
+        } else {
+            self.common
+        };
+        let mut s = format!("all {} objects flagged", self.rows);
+        if common != 0 {
+            s.push(' ');
+            s.push_str(&crate::row::flags::describe(common));
+        } else {
+            s.push_str(&format!(" ({})", self.counts_line()));
+        }
+        if let Some(h) = crate::row::flags::hint(common) {
+            s.push_str(": ");
+            s.push_str(h);
+        }
+        Some(s)
+    }
+}
+
+/// Why an object of a MEDS job could not be measured: the row's flag bits and a sentence
+/// naming the file, the row and the cause (the row carries only the flags).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ReadFailure {
+    /// Row flag bits ([`crate::row::flags`]; always includes `BAD_INPUT`).
+    pub flags: u32,
+    /// File, row and cause, e.g. "f.fits row 3 (id 3): ncutout = 1: no single-epoch cutout".
+    pub reason: String,
+}
+
+impl std::fmt::Display for ReadFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.reason)
+    }
+}
+
+/// Names of the set bits of a MEDS cutout/object flag word ([`crate::meds::flags`]).
+pub fn describe_meds_flags(flags: u32) -> String {
+    use crate::meds::flags as f;
+    const NAMES: &[(u32, &str)] = &[
+        (f::NO_CUTOUTS, "NO_CUTOUTS"),
+        (f::BAD_NCUTOUT, "BAD_NCUTOUT"),
+        (f::NONFINITE_PIXELS, "NONFINITE_PIXELS"),
+        (f::ZERO_WEIGHT, "ZERO_WEIGHT"),
+        (f::NEGATIVE_WEIGHT, "NEGATIVE_WEIGHT"),
+        (f::CUTOUT_OUT_OF_RANGE, "CUTOUT_OUT_OF_RANGE"),
+        (f::PSF_MISSING, "PSF_MISSING"),
+        (f::PSF_SIZE_MISMATCH, "PSF_SIZE_MISMATCH"),
+        (f::PSF_BAD, "PSF_BAD"),
+        (f::PSF_MODEL_FAILED, "PSF_MODEL_FAILED"),
+        (f::BAD_JACOBIAN, "BAD_JACOBIAN"),
+        (f::SHAPE_MISMATCH, "SHAPE_MISMATCH"),
+    ];
+    let names: Vec<&str> = NAMES
+        .iter()
+        .filter(|(b, _)| flags & b != 0)
+        .map(|(_, n)| *n)
+        .collect();
+    if names.is_empty() {
+        format!("{flags:#x}")
+    } else {
+        names.join("|")
+    }
+}
+
 /// Where the PSF of a MEDS object comes from.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
