@@ -82,6 +82,8 @@ async fn register(c: &mut WorkerClient<Channel>) -> String {
         hostname: "bench".into(),
         threads: 1,
         software_version: "bench".into(),
+        build: shearfarm_proto::build_info::BUILD.into(),
+        spec_schema: shearfarm_proto::build_info::SPEC_SCHEMA,
     })
     .await
     .unwrap()

@@ -12,6 +12,7 @@ use std::path::PathBuf;
 
 pub mod source;
 pub use source::{MedsLayout, SourceKind, SourceSettings};
+pub mod limits;
 mod template;
 pub use template::{CAMPAIGN_PRESETS, PAPER_SIMPLE_VARIANTS, TemplateOptions, template};
 
@@ -125,6 +126,12 @@ pub struct LeaseSettings {
     pub max_worker_lost: u32,
     /// After a coordinator restart, outstanding leases get at least this long, seconds.
     pub restart_grace_s: f64,
+    /// A heartbeat extends the lease only if the job's rows done advanced within this many
+    /// seconds (a hung computation loses its lease); 0 = no progress check.
+    pub stall_s: f64,
+    /// Wall-time limit of one attempt, seconds: past it heartbeats no longer extend the
+    /// lease, which then expires and counts as lost; 0 = no limit.
+    pub max_job_s: f64,
 }
 
 impl Default for LeaseSettings {
@@ -135,6 +142,8 @@ impl Default for LeaseSettings {
             max_attempts: 3,
             max_worker_lost: 10,
             restart_grace_s: 120.0,
+            stall_s: 900.0,
+            max_job_s: 0.0,
         }
     }
 }
@@ -481,6 +490,19 @@ impl Campaign {
         if !(l.restart_grace_s.is_finite() && l.restart_grace_s >= 0.0) {
             return Err(invalid("lease.restart_grace_s", "must be ≥ 0"));
         }
+        if !(l.stall_s.is_finite() && (l.stall_s == 0.0 || l.stall_s >= 2.0 * l.heartbeat_s)) {
+            return Err(invalid(
+                "lease.stall_s",
+                format!(
+                    "{} must be 0 (off) or at least 2 × heartbeat_s = {}",
+                    l.stall_s,
+                    2.0 * l.heartbeat_s
+                ),
+            ));
+        }
+        if !(l.max_job_s.is_finite() && l.max_job_s >= 0.0) {
+            return Err(invalid("lease.max_job_s", "must be ≥ 0 (0 = no limit)"));
+        }
         let o = &self.output;
         if o.dir.as_os_str().is_empty() {
             return Err(invalid("output.dir", "must not be empty"));
@@ -488,12 +510,14 @@ impl Campaign {
         if o.bootstrap_replicates < 2 {
             return Err(invalid("output.bootstrap_replicates", "must be at least 2"));
         }
-        Ok(ResolvedCampaign {
+        let rc = ResolvedCampaign {
             campaign: resolved_self,
             regions,
             variants,
             meds,
-        })
+        };
+        limits::check(&rc)?;
+        Ok(rc)
     }
 
     /// Seed of the final bootstrap.

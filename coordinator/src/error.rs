@@ -105,6 +105,28 @@ pub enum CoordinatorError {
         /// Ours.
         coordinator: u32,
     },
+    /// The worker decodes another job-spec schema (another build of the science code).
+    #[error(
+        "job-spec schema mismatch: worker {worker_schema} (build {worker_build}), coordinator {coordinator_schema} (build {coordinator_build}); run workers built with spec schema {coordinator_schema}"
+    )]
+    SpecSchema {
+        /// The worker's schema (0: a worker older than the field).
+        worker_schema: u32,
+        /// The worker's build ("unknown" if not sent).
+        worker_build: String,
+        /// Ours.
+        coordinator_schema: u32,
+        /// Our build.
+        coordinator_build: &'static str,
+    },
+    /// A worker refused further leases (it keeps failing locally).
+    #[error("worker {worker} refused: {reason}")]
+    WorkerRefused {
+        /// The worker.
+        worker: String,
+        /// Why and what to do.
+        reason: String,
+    },
     /// The state directory does not match the campaign, is lost, or is unusable.
     #[error("state directory {dir}: {reason}")]
     State {
@@ -150,10 +172,14 @@ impl From<CoordinatorError> for tonic::Status {
                 BookError::StaleEpoch { .. }
                 | BookError::NotHolder { .. }
                 | BookError::WrongState { .. } => Code::FailedPrecondition,
-                BookError::UploadInProgress { .. } => Code::Aborted,
+                BookError::UploadInProgress { .. } | BookError::CommitInProgress { .. } => {
+                    Code::Aborted
+                }
             },
             CoordinatorError::Proto(_) | CoordinatorError::Invalid { .. } => Code::InvalidArgument,
-            CoordinatorError::ProtocolVersion { .. } => Code::FailedPrecondition,
+            CoordinatorError::ProtocolVersion { .. }
+            | CoordinatorError::SpecSchema { .. }
+            | CoordinatorError::WorkerRefused { .. } => Code::FailedPrecondition,
             CoordinatorError::Campaign(_) => Code::FailedPrecondition,
             CoordinatorError::Store(StoreError::Corrupt { .. })
             | CoordinatorError::RowFile(RowFileError::Corrupt { .. }) => Code::DataLoss,

@@ -28,6 +28,7 @@ pub mod campaign;
 pub mod client;
 pub mod error;
 pub mod export;
+pub mod exposure;
 pub mod grpc;
 pub mod health;
 pub mod local;

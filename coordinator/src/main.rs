@@ -54,9 +54,14 @@ struct ServeArgs {
     /// State directory (sled database).
     #[arg(long)]
     state: PathBuf,
-    /// Listen address.
-    #[arg(long, default_value = "0.0.0.0:50051")]
+    /// Listen address. Loopback by default; a non-loopback address (e.g. 0.0.0.0:50051 or a
+    /// node's address) needs a token (--token-file / SHEARFARM_TOKEN) or --insecure.
+    #[arg(long, default_value = shearfarm_coordinator::exposure::DEFAULT_LISTEN)]
     listen: String,
+    /// Serve a non-loopback --listen address without a token (anyone who can reach it can
+    /// lease, upload and cancel). Logged as a warning.
+    #[arg(long)]
+    insecure: bool,
     /// File holding the bearer token (else env SHEARFARM_TOKEN; neither: no authentication).
     #[arg(long)]
     token_file: Option<PathBuf>,
@@ -152,6 +157,8 @@ async fn serve(a: ServeArgs) -> anyhow::Result<()> {
     cfg.advertise = a.advertise;
     cfg.max_concurrent_uploads = a.max_concurrent_uploads;
     cfg.token = auth::load_token(a.token_file.as_deref())?;
+    shearfarm_coordinator::exposure::check_listen(&a.listen, cfg.token.is_some(), a.insecure)
+        .map_err(anyhow::Error::msg)?;
     if let (Some(c), Some(k)) = (a.tls_cert, a.tls_key) {
         cfg.tls = Some(TlsIdentity {
             cert_pem: std::fs::read(&c).with_context(|| format!("reading {}", c.display()))?,

@@ -54,7 +54,9 @@ impl RejectReason {
         match e {
             E::Book(_) => RejectReason::Lease,
             E::Invalid { reason, .. } if reason.starts_with("stream ") => RejectReason::Stream,
-            E::Invalid { .. } | E::Proto(_) | E::ProtocolVersion { .. } => RejectReason::Invalid,
+            E::Invalid { .. } | E::Proto(_) | E::ProtocolVersion { .. } | E::SpecSchema { .. } => {
+                RejectReason::Invalid
+            }
             _ => RejectReason::Internal,
         }
     }

@@ -65,6 +65,8 @@ async fn register(w: &mut WorkerClient<Channel>) -> String {
         hostname: "ops".into(),
         threads: 1,
         software_version: "t".into(),
+        build: shearfarm_proto::build_info::BUILD.into(),
+        spec_schema: shearfarm_proto::build_info::SPEC_SCHEMA,
     })
     .await
     .unwrap()

@@ -161,6 +161,8 @@ async fn run_jobs(mut w: AuthedWorker) -> u64 {
             hostname: "t".into(),
             threads: 1,
             software_version: "t".into(),
+            build: shearfarm_proto::build_info::BUILD.into(),
+            spec_schema: shearfarm_proto::build_info::SPEC_SCHEMA,
         })
         .await
         .unwrap()

@@ -56,6 +56,13 @@ pub enum ComputeError {
     /// The job was cancelled (lease lost, shutdown) or the row receiver went away.
     #[error("cancelled")]
     Cancelled,
+    /// Something local to this worker failed before measuring (a job input file cannot be
+    /// opened): reported with the "local" failure class, not charged to the job.
+    #[error("{message}")]
+    Local {
+        /// What failed, naming the file.
+        message: String,
+    },
 }
 
 /// Test and demo knobs. Not for production use.
@@ -93,15 +100,14 @@ pub fn measure_one(
 /// Opens the MEDS files of a job (`None` for a simulated job).
 ///
 /// # Errors
-/// A file that cannot be opened or indexed: a job error naming the file.
+/// A file that cannot be opened or indexed: a local error naming the file
+/// ([`ComputeError::Local`]: this worker cannot read it; another may).
 pub fn open_meds(spec: &JobSpec) -> Result<Option<MedsJobReader>, ComputeError> {
     match &spec.meds {
         None => Ok(None),
         Some(m) => MedsJobReader::open(m)
             .map(Some)
-            .map_err(|e| ComputeError::Measurement {
-                variant: 0,
-                object: 0,
+            .map_err(|e| ComputeError::Local {
                 message: format!("opening the job's MEDS files: {e}"),
             }),
     }
@@ -269,7 +275,7 @@ mod tests {
     }
 
     #[test]
-    fn meds_part_travels_over_the_wire_and_a_missing_file_is_a_job_error() {
+    fn meds_part_travels_over_the_wire_and_a_missing_file_is_a_local_error() {
         let mut s = spec(3, 1);
         s.meds = Some(shearfarm::job_meds::MedsJob {
             files: vec!["/nonexistent/g1002/f_12.fits".into()],
@@ -292,6 +298,7 @@ mod tests {
             e.to_string().contains("/nonexistent/g1002/f_12.fits"),
             "{e}"
         );
+        assert!(matches!(e, ComputeError::Local { .. }), "{e:?}");
         // The reference runner flags every row instead.
         let rows = measure_all_vec(&s);
         assert_eq!(rows.len(), 3);

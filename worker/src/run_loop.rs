@@ -167,7 +167,14 @@ pub enum WorkerError {
     /// The address file did not appear, or is unusable.
     #[error("address file: {0}")]
     Address(String),
+    /// Jobs kept failing for reasons local to this worker (spec it cannot decode, input files
+    /// it cannot open): it stops taking jobs rather than spin through the queue.
+    #[error("{0} local failures in a row (last: {1}); this worker stops taking jobs")]
+    LocalFailures(u32, String),
 }
+
+/// Consecutive "local" failures after which the worker exits (code 2).
+pub const MAX_LOCAL_FAILURES: u32 = 3;
 
 impl WorkerError {
     /// Whether retrying cannot help (bad settings, wrong token or protocol): the process exits
@@ -175,7 +182,10 @@ impl WorkerError {
     pub fn is_configuration(&self) -> bool {
         matches!(
             self,
-            WorkerError::Config(_) | WorkerError::Protocol(_) | WorkerError::Unauthenticated(_)
+            WorkerError::Config(_)
+                | WorkerError::Protocol(_)
+                | WorkerError::Unauthenticated(_)
+                | WorkerError::LocalFailures(..)
         )
     }
 }
@@ -271,6 +281,7 @@ pub async fn run(config: WorkerConfig, shutdown: Shutdown) -> Result<WorkerStats
         session: None,
         stats: WorkerStats::default(),
         last_contact: Instant::now(),
+        local_failures: (0, String::new()),
     };
     let result = worker.main_loop().await;
     info!(stats = ?worker.stats, "worker stopped");
@@ -298,6 +309,8 @@ struct Worker {
     session: Option<Session>,
     stats: WorkerStats,
     last_contact: Instant,
+    /// Consecutive local failures and the last message (reset by a commit).
+    local_failures: (u32, String),
 }
 
 /// How one attempt at a job ended.
@@ -371,6 +384,10 @@ impl Worker {
                     if let Some(grant) = resp.grant {
                         self.stats.jobs_leased += 1;
                         self.run_grant(&session, grant).await;
+                        if self.local_failures.0 >= MAX_LOCAL_FAILURES {
+                            let (n, last) = std::mem::take(&mut self.local_failures);
+                            return Err(WorkerError::LocalFailures(n, last));
+                        }
                     } else if resp.campaign_finished && self.config.exit_when_idle {
                         info!("campaign finished: exiting");
                         return Ok(());
@@ -481,6 +498,8 @@ impl Worker {
                 hostname: self.config.hostname.clone(),
                 threads: self.threads as u32,
                 software_version: env!("CARGO_PKG_VERSION").to_string(),
+                build: shearfarm_proto::build_info::BUILD.to_string(),
+                spec_schema: shearfarm_proto::build_info::SPEC_SCHEMA,
             };
             let mut client = self.client.clone();
             let mut sd = self.shutdown.clone();
@@ -556,8 +575,15 @@ impl Worker {
             let spec = match spec {
                 Ok(s) => Arc::new(s),
                 Err(e) => {
-                    self.fail(session, key, epoch, format!("invalid job spec: {e}"))
-                        .await;
+                    // Most likely a coordinator of another build: not the job's fault.
+                    self.fail(
+                        session,
+                        key,
+                        epoch,
+                        pb::FailureClass::Local,
+                        format!("invalid job spec (cannot decode it on this worker): {e}"),
+                    )
+                    .await;
                     return;
                 }
             };
@@ -658,6 +684,7 @@ impl Worker {
             match end {
                 JobEnd::Upload(Ok(Committed::Committed { rows })) => {
                     info!(rows, "job committed");
+                    self.local_failures = (0, String::new());
                     self.stats.jobs_committed += 1;
                     self.stats.rows_committed += rows;
                     if let Some(dir) = &self.config.write_meds {
@@ -670,7 +697,19 @@ impl Worker {
                 }
                 JobEnd::Upload(Err(UploadError::Compute(e @ ComputeError::Measurement { .. }))) => {
                     warn!(cause = %e, "job failed");
-                    self.fail(session, key, epoch, e.to_string()).await;
+                    self.fail(
+                        session,
+                        key,
+                        epoch,
+                        pb::FailureClass::JobError,
+                        e.to_string(),
+                    )
+                    .await;
+                }
+                JobEnd::Upload(Err(UploadError::Compute(e @ ComputeError::Local { .. }))) => {
+                    warn!(cause = %e, "job failed locally (not charged to the job)");
+                    self.fail(session, key, epoch, pb::FailureClass::Local, e.to_string())
+                        .await;
                 }
                 JobEnd::Upload(Err(UploadError::Compute(ComputeError::Cancelled))) => {
                     self.abandon(
@@ -779,13 +818,24 @@ impl Worker {
         }
     }
 
-    async fn fail(&mut self, session: &Session, key: JobKey, epoch: u64, message: String) {
+    async fn fail(
+        &mut self,
+        session: &Session,
+        key: JobKey,
+        epoch: u64,
+        class: pb::FailureClass,
+        message: String,
+    ) {
         self.stats.jobs_failed += 1;
+        if class == pb::FailureClass::Local {
+            self.local_failures.0 += 1;
+            self.local_failures.1 = message.clone();
+        }
         let req = pb::FailRequest {
             worker_id: session.worker_id.clone(),
             key: Some(key.into()),
             epoch,
-            class: pb::FailureClass::JobError as i32,
+            class: class as i32,
             message,
         };
         for _ in 0..5 {

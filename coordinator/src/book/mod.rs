@@ -16,6 +16,8 @@
 //! identical: jobs are deterministic). Mutating methods return the changed records so the
 //! caller can persist them; the book itself never touches the store.
 
+mod recovery;
+
 use shearfarm_proto::JobKey;
 use std::collections::{BTreeMap, VecDeque};
 
@@ -103,6 +105,10 @@ pub struct LeasePolicy {
     pub max_attempts: u32,
     /// Lost leases before Failed.
     pub max_lost: u32,
+    /// A heartbeat extends the lease only if rows done advanced within this long, ms (0: off).
+    pub stall_ms: i64,
+    /// Wall-time limit of one grant, ms: no extension past it (0: none).
+    pub max_job_ms: i64,
 }
 
 /// A granted lease.
@@ -161,6 +167,13 @@ pub enum BookError {
         /// The key.
         key: JobKey,
     },
+    /// The job's upload passed its checks and is being committed: it cannot be abandoned or
+    /// failed any more (it will be Done in a moment).
+    #[error("job {key} is being committed; it cannot be abandoned or failed")]
+    CommitInProgress {
+        /// The key.
+        key: JobKey,
+    },
 }
 
 /// Outcome of a heartbeat.
@@ -192,6 +205,10 @@ pub enum FailureKind {
     JobError,
     /// The worker's environment failed: requeued without charge.
     WorkerError,
+    /// Something local to the worker failed before the job ran (spec does not decode, input
+    /// file cannot be opened): requeued at the back without charge, so another worker takes
+    /// it first.
+    Local,
 }
 
 /// Jobs per state.
@@ -243,6 +260,11 @@ struct Entry {
     uploading: Option<u64>,
     /// The upload passed its checks and is being written and committed: not expirable.
     committing: bool,
+    /// Highest rows-done a heartbeat reported for the current grant, and when it last
+    /// changed (Unix ms; not persisted: a restart starts the clock again).
+    progress: (u64, i64),
+    /// When the current grant was made (Unix ms; a restart counts from the restart).
+    granted_ms: i64,
 }
 
 /// The job table and queue.
@@ -292,6 +314,8 @@ impl JobBook {
                     queued: false,
                     uploading: None,
                     committing: false,
+                    progress: (0, 0),
+                    granted_ms: 0,
                 },
             );
         }
@@ -339,8 +363,10 @@ impl JobBook {
             }
             e.rec.epoch += 1;
             e.rec.worker = Some(worker.to_owned());
-            e.rec.deadline_ms = now_ms + self.policy.ttl_ms;
+            e.rec.deadline_ms = now_ms.saturating_add(self.policy.ttl_ms);
             e.uploading = None;
+            e.progress = (0, now_ms);
+            e.granted_ms = now_ms;
             let grant = Grant {
                 key: k,
                 attempt: e.rec.attempt(),
@@ -369,12 +395,37 @@ impl JobBook {
         check_holder(e, key, worker, epoch)
     }
 
-    /// Extends a held lease to `now + ttl`.
+    /// Refuses calls that would take a job away from its commit in progress.
+    fn check_not_committing(&self, key: JobKey) -> Result<(), BookError> {
+        if self.entry(key)?.committing {
+            return Err(BookError::CommitInProgress { key });
+        }
+        Ok(())
+    }
+
+    /// Extends a held lease to `now + ttl` (no progress information: always extended,
+    /// within the wall-time limit).
     pub fn heartbeat(
         &mut self,
         worker: &str,
         key: JobKey,
         epoch: u64,
+        now_ms: i64,
+    ) -> HeartbeatOutcome {
+        self.heartbeat_progress(worker, key, epoch, None, now_ms)
+    }
+
+    /// Extends a held lease to `now + ttl`, if it makes progress: with `rows_done`, the lease
+    /// is extended only while rows done changed within `stall_ms` (a lower value — the worker
+    /// restarted the computation for a new upload try — counts as a change), and never past
+    /// `max_job_ms` after the grant. An unextended lease keeps its deadline and expires
+    /// (counted as lost) unless progress resumes; the answer is still `Held(deadline)`.
+    pub fn heartbeat_progress(
+        &mut self,
+        worker: &str,
+        key: JobKey,
+        epoch: u64,
+        rows_done: Option<u64>,
         now_ms: i64,
     ) -> HeartbeatOutcome {
         let Some(e) = self.jobs.get(&key) else {
@@ -388,9 +439,43 @@ impl JobBook {
         if self.check_lease(worker, key, epoch).is_err() {
             return HeartbeatOutcome::Lost;
         }
+        let p = self.policy;
         let e = self.jobs.get_mut(&key).expect("checked");
-        e.rec.deadline_ms = e.rec.deadline_ms.max(now_ms + self.policy.ttl_ms);
+        if let Some(rows) = rows_done
+            && rows != e.progress.0
+        {
+            e.progress = (rows, now_ms);
+        }
+        let stalled = p.stall_ms > 0 && now_ms.saturating_sub(e.progress.1) > p.stall_ms;
+        let over_time = p.max_job_ms > 0 && now_ms.saturating_sub(e.granted_ms) > p.max_job_ms;
+        if !(stalled || over_time) {
+            e.rec.deadline_ms = e.rec.deadline_ms.max(now_ms.saturating_add(p.ttl_ms));
+        }
         HeartbeatOutcome::Held(e.rec.deadline_ms)
+    }
+
+    /// Whether a held lease is no longer extended: `Some(reason)` when stalled or over its
+    /// wall-time limit (for the log and the job's last error when it expires).
+    pub fn stalled_reason(&self, key: JobKey, now_ms: i64) -> Option<String> {
+        let e = self.jobs.get(&key)?;
+        let p = self.policy;
+        if e.rec.state != JobState::Leased {
+            return None;
+        }
+        if p.max_job_ms > 0 && now_ms.saturating_sub(e.granted_ms) > p.max_job_ms {
+            return Some(format!(
+                "over the wall-time limit of {} s",
+                p.max_job_ms as f64 / 1000.0
+            ));
+        }
+        if p.stall_ms > 0 && now_ms.saturating_sub(e.progress.1) > p.stall_ms {
+            return Some(format!(
+                "no progress for {} s (rows done stuck at {})",
+                now_ms.saturating_sub(e.progress.1) as f64 / 1000.0,
+                e.progress.0
+            ));
+        }
+        None
     }
 
     /// Gives a held job back without charge; it is requeued at the front.
@@ -402,6 +487,7 @@ impl JobBook {
         reason: &str,
     ) -> Result<JobRecord, BookError> {
         self.check_lease(worker, key, epoch)?;
+        self.check_not_committing(key)?;
         let e = self.jobs.get_mut(&key).expect("checked");
         e.rec.requeues += 1;
         if !reason.is_empty() {
@@ -424,6 +510,7 @@ impl JobBook {
         message: &str,
     ) -> Result<JobRecord, BookError> {
         self.check_lease(worker, key, epoch)?;
+        self.check_not_committing(key)?;
         let max = self.policy.max_attempts;
         let e = self.jobs.get_mut(&key).expect("checked");
         e.uploading = None;
@@ -441,6 +528,11 @@ impl JobBook {
             FailureKind::WorkerError => {
                 e.rec.requeues += 1;
                 e.rec.last_error = Some(format!("worker error on {worker}: {message}"));
+                JobState::Pending
+            }
+            FailureKind::Local => {
+                e.rec.requeues += 1;
+                e.rec.last_error = Some(format!("local failure on {worker}: {message}"));
                 JobState::Pending
             }
         };
@@ -465,10 +557,14 @@ impl JobBook {
         let mut out = Vec::with_capacity(expired.len());
         for k in expired {
             let max_lost = self.policy.max_lost;
+            let why = self
+                .stalled_reason(k, now_ms)
+                .map(|r| format!(" (not extended: {r})"))
+                .unwrap_or_default();
             let e = self.jobs.get_mut(&k).expect("listed");
             e.rec.lost += 1;
             e.rec.last_error = Some(format!(
-                "worker lost: lease epoch {} of {} expired",
+                "worker lost: lease epoch {} of {} expired{why}",
                 e.rec.epoch,
                 e.rec.worker.as_deref().unwrap_or("?")
             ));
@@ -500,7 +596,9 @@ impl JobBook {
         let mut out = Vec::new();
         for e in self.jobs.values_mut() {
             if e.rec.state == JobState::Leased {
-                e.rec.deadline_ms = e.rec.deadline_ms.max(now_ms + grace_ms);
+                e.progress = (0, now_ms);
+                e.granted_ms = now_ms;
+                e.rec.deadline_ms = e.rec.deadline_ms.max(now_ms.saturating_add(grace_ms));
                 out.push(e.rec.clone());
             }
         }
@@ -601,10 +699,11 @@ impl JobBook {
         Ok(rec)
     }
 
-    /// The commit was persisted: the job is Done.
+    /// The commit was persisted: the job is Done. Only a commit in progress under `epoch` can
+    /// complete; once it is durable the book follows the store whatever else happened.
     pub fn complete(&mut self, key: JobKey, epoch: u64, rows: u64) -> Result<JobRecord, BookError> {
         let e = self.entry(key)?;
-        if !e.committing || e.uploading != Some(epoch) {
+        if !e.committing || e.rec.epoch != epoch {
             return Err(BookError::StaleEpoch {
                 key,
                 epoch,
@@ -679,5 +778,7 @@ impl JobBook {
     }
 }
 
+#[cfg(test)]
+mod fault_tests;
 #[cfg(test)]
 mod tests;

@@ -21,6 +21,8 @@ fn book(n: u64) -> JobBook {
             ttl_ms: TTL,
             max_attempts: 2,
             max_lost: 1,
+            stall_ms: 0,
+            max_job_ms: 0,
         },
     )
 }
@@ -128,6 +130,8 @@ fn job_errors_are_charged_and_fail_after_max_attempts() {
             ttl_ms: TTL,
             max_attempts: 2,
             max_lost: 1,
+            stall_ms: 0,
+            max_job_ms: 0,
         },
     );
     let (g, _) = b.lease("w1", 0).unwrap();

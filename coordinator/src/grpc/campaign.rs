@@ -91,6 +91,9 @@ impl Coordinator {
         if n > 0 {
             // The campaign is open again: a new final summary will be written.
             *lock(&self.shared.summary) = None;
+            self.shared
+                .reopened
+                .fetch_add(1, std::sync::atomic::Ordering::AcqRel);
             self.shared.finished.send_replace(false);
         }
         tracing::info!(jobs = n, "failed jobs requeued");

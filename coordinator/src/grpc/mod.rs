@@ -7,7 +7,7 @@
 //! (folds committed jobs, writes the final summary) and the live estimator.
 
 mod campaign;
-mod worker;
+pub mod worker;
 
 use crate::aggregate::{self, Aggregator};
 use crate::book::{JobBook, JobRecord, StateCounts};
@@ -24,6 +24,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use tokio::sync::{Notify, mpsc, watch};
+
+/// Default longest wait for the header of an upload stream, ms.
+pub const DEFAULT_UPLOAD_HEADER_WAIT_MS: u64 = 10_000;
 
 /// Seed of the live Poisson bootstrap (derived from the campaign seed).
 pub fn live_seed(campaign_seed: u64) -> u64 {
@@ -49,7 +52,16 @@ pub struct WorkerInfo {
     pub last_seen: Instant,
     /// Jobs it committed since this coordinator started.
     pub jobs_done: u64,
+    /// Build identity sent at registration (empty: unknown, e.g. known only from later calls
+    /// after a coordinator restart, or a worker older than the field). Row provenance.
+    pub build: String,
+    /// "local" failures reported since its last commit (see [`MAX_LOCAL_FAILURES`]).
+    pub local_failures: u32,
 }
+
+/// A worker that reported this many "local" failures in a row gets no more leases (it would
+/// only spin through the queue): FAILED_PRECONDITION until it commits or registers again.
+pub const MAX_LOCAL_FAILURES: u32 = 5;
 
 /// Messages to the aggregator task.
 #[derive(Debug)]
@@ -103,6 +115,16 @@ pub struct Shared {
     pub started: Instant,
     /// Event counters and the upload gate (`/metrics`).
     pub metrics: crate::metrics::Metrics,
+    /// Bumped whenever a settled campaign is reopened (RetryFailed, a corrupt row file
+    /// requeued): the aggregator finalises each settlement once.
+    pub reopened: AtomicU64,
+    /// Times the final summary was attempted (tests and logs).
+    pub finalize_attempts: AtomicU64,
+    /// Longest wait for an upload's header, ms ([`DEFAULT_UPLOAD_HEADER_WAIT_MS`]).
+    pub upload_header_wait_ms: AtomicU64,
+    /// The job-spec schema workers must announce at Register
+    /// (`shearfarm_proto::build_info::SPEC_SCHEMA`; tests change it to play another build).
+    pub expected_spec_schema: std::sync::atomic::AtomicU32,
     boot_tag: u32,
     worker_seq: AtomicU64,
 }
@@ -153,6 +175,12 @@ impl Coordinator {
             rate: Mutex::new(VecDeque::new()),
             started: Instant::now(),
             metrics: Default::default(),
+            reopened: AtomicU64::new(0),
+            finalize_attempts: AtomicU64::new(0),
+            upload_header_wait_ms: AtomicU64::new(DEFAULT_UPLOAD_HEADER_WAIT_MS),
+            expected_spec_schema: std::sync::atomic::AtomicU32::new(
+                shearfarm_proto::build_info::SPEC_SCHEMA,
+            ),
             boot_tag,
             worker_seq: AtomicU64::new(0),
         };
@@ -176,8 +204,18 @@ impl Coordinator {
                 threads: 0,
                 last_seen: Instant::now(),
                 jobs_done: 0,
+                build: String::new(),
+                local_failures: 0,
             })
             .last_seen = Instant::now();
+    }
+
+    /// The build a worker registered with (empty when unknown): for row provenance.
+    pub fn worker_build(&self, worker: &str) -> String {
+        lock(&self.shared.workers)
+            .get(worker)
+            .map(|w| w.build.clone())
+            .unwrap_or_default()
     }
 
     /// Persists changed records while the book lock is held (keeps store order = book order).
@@ -290,7 +328,11 @@ impl Coordinator {
     }
 
     async fn aggregator_task(self, mut rx: mpsc::UnboundedReceiver<AggMsg>) {
-        let mut finalized_at: Option<u64> = None;
+        // The settlement (generation of `reopened`) the summary was last written for: a
+        // RetryFailed or a requeued corrupt file reopens the campaign, and a failed finalize
+        // leaves it unwritten, so the next settlement is finalised whatever its done count.
+        let mut finalized_gen: Option<u64> = None;
+        let mut retry_delay = Duration::from_millis(500);
         // Jobs whose rows could not be folded (logged): they must not block the summary.
         let mut unfoldable: std::collections::HashSet<JobKey> = Default::default();
         // Ends with the server: otherwise this task (whose sender lives in the shared state)
@@ -318,7 +360,9 @@ impl Coordinator {
                     })
                     .await;
                     match res {
-                        Ok(Ok(_)) => {}
+                        Ok(Ok(_)) => {
+                            unfoldable.remove(&key);
+                        }
                         Ok(Err(e)) => {
                             unfoldable.insert(key);
                             tracing::error!(job = %key, cause = %e, "folding committed rows failed")
@@ -336,24 +380,48 @@ impl Coordinator {
                 let b = lock(&self.shared.book);
                 (b.is_finished(), b.counts())
             };
-            let folded = lock(&self.shared.agg).jobs_folded() as u64 + unfoldable.len() as u64;
-            if finished
-                && folded >= counts.done
-                && finalized_at != Some(counts.done)
-                && rx.is_empty()
+            let gen_now = self.shared.reopened.load(Ordering::Acquire);
+            let folded = {
+                let agg = lock(&self.shared.agg);
+                agg.jobs_folded() as u64
+                    + unfoldable.iter().filter(|k| !agg.has(**k)).count() as u64
+            };
+            if finished && folded >= counts.done && finalized_gen != Some(gen_now) && rx.is_empty()
             {
-                finalized_at = Some(counts.done);
+                self.shared
+                    .finalize_attempts
+                    .fetch_add(1, Ordering::Relaxed);
                 match self.finalize(counts).await {
-                    Ok(()) => {}
-                    Err(e) => tracing::error!(cause = %e, "writing the final summary failed"),
+                    Ok(true) => {
+                        finalized_gen = Some(gen_now);
+                        retry_delay = Duration::from_millis(500);
+                    }
+                    Ok(false) => {
+                        // Corrupt row files were requeued: the campaign is open again.
+                        unfoldable.clear();
+                    }
+                    Err(e) => {
+                        tracing::error!(cause = %e, retry_in_s = retry_delay.as_secs_f64(), "writing the final summary failed; will retry");
+                        let tx = self.shared.agg_tx.clone();
+                        let d = retry_delay;
+                        tokio::spawn(async move {
+                            tokio::time::sleep(d).await;
+                            let _ = tx.send(AggMsg::CheckFinished);
+                        });
+                        retry_delay = (retry_delay * 2).min(Duration::from_secs(30));
+                    }
                 }
             }
         }
     }
 
     /// Final estimate from the committed row files (see [`aggregate::final_estimates`]),
-    /// `summary.json` + `summary.md`, then marks the campaign finished.
-    async fn finalize(&self, counts: StateCounts) -> Result<()> {
+    /// `summary.json` + `summary.md`, then marks the campaign finished (`Ok(true)`). Every
+    /// row file is verified (header, length, digest) first; a file that fails is moved to
+    /// `rows/rejected/` and its job requeued ([`Coordinator::requeue_lost_results`]), and no
+    /// summary is written while the campaign is open again (`Ok(false)`): a summary never
+    /// claims rows it could not read.
+    async fn finalize(&self, counts: StateCounts) -> Result<bool> {
         let rc = &self.shared.campaign;
         let c = &rc.campaign;
         let fs = aggregate::FinalSettings {
@@ -383,8 +451,21 @@ impl Coordinator {
         })
         .await
         .map_err(|e| CoordinatorError::Task(e.to_string()))?;
-        for (key, e) in &report.unreadable {
-            tracing::error!(job = %key, cause = %e, "row file skipped in the final estimate");
+        let mut counts = counts;
+        if !report.unreadable.is_empty() {
+            let lost: Vec<(JobKey, String)> = report
+                .unreadable
+                .iter()
+                .map(|(k, e)| (*k, e.to_string()))
+                .collect();
+            self.requeue_lost_results(&lost)?;
+            let b = lock(&self.shared.book);
+            if !b.is_finished() {
+                return Ok(false);
+            }
+            // Every such job failed permanently (lost too often): the summary reports them as
+            // failed jobs and is computed without them.
+            counts = b.counts();
         }
         let jobs = (counts.total(), counts.done, counts.failed);
         let summary = Summary {
@@ -408,7 +489,43 @@ impl Coordinator {
         *lock(&self.shared.summary) = Some(summary);
         self.shared.finished.send_replace(true);
         self.bump();
-        Ok(())
+        Ok(true)
+    }
+
+    /// Committed jobs whose row files are missing or corrupt: each file is moved to
+    /// `rows/rejected/` (kept for inspection), its result entry removed and the job requeued
+    /// (or failed after `lease.max_worker_lost` such losses), durably. Returns the records.
+    pub fn requeue_lost_results(&self, lost: &[(JobKey, String)]) -> Result<Vec<JobRecord>> {
+        let mut out = Vec::new();
+        for (key, reason) in lost {
+            let path = rowfile::path_for(&self.shared.rows_dir, *key);
+            crate::startup::move_aside(&self.shared.rows_dir, &path, "rejected");
+            let rec = {
+                let mut book = lock(&self.shared.book);
+                let rows = book.get(*key).map_or(0, |r| r.rows);
+                let rec = match book.requeue_lost_result(*key, reason) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        tracing::warn!(job = %key, cause = %e, "lost result not requeued");
+                        continue;
+                    }
+                };
+                self.shared.store.uncommit(&rec)?;
+                self.shared.rows_committed.fetch_sub(
+                    rows.min(self.shared.rows_committed.load(Ordering::Relaxed)),
+                    Ordering::Relaxed,
+                );
+                rec
+            };
+            tracing::error!(job = %key, cause = %reason, state = ?rec.state, "committed row file is missing or corrupt: moved to rows/rejected, the job runs again");
+            out.push(rec);
+        }
+        if !out.is_empty() {
+            self.shared.reopened.fetch_add(1, Ordering::AcqRel);
+            self.wake_leasers();
+            self.bump();
+        }
+        Ok(out)
     }
 
     /// A progress snapshot.
@@ -492,5 +609,11 @@ impl Coordinator {
     }
 }
 
+#[cfg(test)]
+mod fault_tests;
+#[cfg(test)]
+mod register_tests;
+#[cfg(test)]
+mod stream_tests;
 #[cfg(test)]
 mod tests;

@@ -33,6 +33,8 @@ async fn register(c: &Coordinator) -> String {
             hostname: "h".into(),
             threads: 2,
             software_version: "test".into(),
+            build: shearfarm_proto::build_info::BUILD.into(),
+            spec_schema: shearfarm_proto::build_info::SPEC_SCHEMA,
         }))
         .await
         .unwrap()

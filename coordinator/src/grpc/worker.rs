@@ -43,6 +43,27 @@ impl Coordinator {
                 coordinator: PROTOCOL_VERSION,
             });
         }
+        use shearfarm_proto::build_info::BUILD;
+        let expected = self.shared.expected_spec_schema.load(Relaxed);
+        let mut build = r.build.clone();
+        cap_text(&mut build);
+        if r.spec_schema != expected {
+            let e = CoordinatorError::SpecSchema {
+                worker_schema: r.spec_schema,
+                worker_build: if build.is_empty() {
+                    "unknown".into()
+                } else {
+                    build
+                },
+                coordinator_schema: expected,
+                coordinator_build: BUILD,
+            };
+            tracing::error!(host = %r.hostname, cause = %e, "worker refused at registration");
+            return Err(e);
+        }
+        if build != BUILD {
+            tracing::warn!(host = %r.hostname, worker_build = %build, coordinator_build = BUILD, "worker of another build (same spec schema and protocol): accepted; its rows record its build");
+        }
         let id = self.new_worker_id();
         lock(&self.shared.workers).insert(
             id.clone(),
@@ -51,9 +72,11 @@ impl Coordinator {
                 threads: r.threads,
                 last_seen: Instant::now(),
                 jobs_done: 0,
+                build: build.clone(),
+                local_failures: 0,
             },
         );
-        tracing::info!(worker = %id, host = %r.hostname, threads = r.threads, version = %r.software_version, "worker registered");
+        tracing::info!(worker = %id, host = %r.hostname, threads = r.threads, version = %r.software_version, build = %build, "worker registered");
         self.bump();
         let l = &self.shared.campaign.campaign.lease;
         Ok(pb::RegisterResponse {
@@ -87,6 +110,17 @@ impl Coordinator {
             });
         }
         self.touch(&r.worker_id);
+        let local = lock(&self.shared.workers)
+            .get(&r.worker_id)
+            .map_or(0, |w| w.local_failures);
+        if local >= super::MAX_LOCAL_FAILURES {
+            return Err(CoordinatorError::WorkerRefused {
+                worker: r.worker_id.clone(),
+                reason: format!(
+                    "{local} local failures in a row (job spec or input files unusable on this worker); fix its environment and restart it"
+                ),
+            });
+        }
         let deadline =
             tokio::time::Instant::now() + Duration::from_millis(r.wait_ms.min(MAX_LEASE_WAIT_MS));
         let mut stop = self.shared.shutting_down.subscribe();
@@ -143,7 +177,15 @@ impl Coordinator {
             });
         };
         let key = JobKey::try_from(k)?;
-        let out = lock(&self.shared.book).heartbeat(&r.worker_id, key, r.epoch, now_ms());
+        let now = now_ms();
+        let (out, stalled) = {
+            let mut book = lock(&self.shared.book);
+            let out = book.heartbeat_progress(&r.worker_id, key, r.epoch, Some(r.rows_done), now);
+            (out, book.stalled_reason(key, now))
+        };
+        if let Some(why) = stalled {
+            tracing::warn!(worker = %r.worker_id, job = %key, epoch = r.epoch, reason = %why, "lease not extended");
+        }
         let (status, deadline) = match out {
             HeartbeatOutcome::Held(d) => (pb::LeaseStatus::Held, d),
             HeartbeatOutcome::Lost => (pb::LeaseStatus::Lost, 0),
@@ -159,8 +201,9 @@ impl Coordinator {
         })
     }
 
-    fn do_abandon(&self, r: pb::AbandonRequest) -> Result<pb::AbandonResponse> {
+    fn do_abandon(&self, mut r: pb::AbandonRequest) -> Result<pb::AbandonResponse> {
         self.touch(&r.worker_id);
+        cap_text(&mut r.reason);
         let key = key_from_opt(r.key)?;
         {
             let mut book = lock(&self.shared.book);
@@ -174,12 +217,14 @@ impl Coordinator {
         Ok(pb::AbandonResponse {})
     }
 
-    fn do_fail(&self, r: pb::FailRequest) -> Result<pb::FailResponse> {
+    fn do_fail(&self, mut r: pb::FailRequest) -> Result<pb::FailResponse> {
         self.touch(&r.worker_id);
+        cap_text(&mut r.message);
         let key = key_from_opt(r.key)?;
         let kind = match pb::FailureClass::try_from(r.class) {
             Ok(pb::FailureClass::JobError) => FailureKind::JobError,
             Ok(pb::FailureClass::WorkerError) => FailureKind::WorkerError,
+            Ok(pb::FailureClass::Local) => FailureKind::Local,
             _ => {
                 return Err(shearfarm_proto::ProtoError::UnknownEnum {
                     field: "class",
@@ -195,6 +240,11 @@ impl Coordinator {
             self.persist(std::slice::from_ref(&rec))?;
             (rec, book.is_finished())
         };
+        if kind == FailureKind::Local
+            && let Some(w) = lock(&self.shared.workers).get_mut(&r.worker_id)
+        {
+            w.local_failures += 1;
+        }
         if rec.state == crate::book::JobState::Failed {
             self.shared.store.flush()?;
             tracing::error!(worker = %r.worker_id, job = %key, failures = rec.failures, message = %r.message, "job failed permanently");
@@ -222,12 +272,22 @@ impl Coordinator {
         S: Stream<Item = std::result::Result<pb::UploadMessage, Status>> + Unpin + Send,
     {
         let metrics = &self.shared.metrics;
-        let Some(_slot) = metrics.try_upload_slot() else {
-            metrics.reject(RejectReason::Busy);
-            return Err(busy_status(metrics.upload_limit.load(Relaxed)));
-        };
         let mut stream = req.into_inner();
-        let header = match stream.next().await {
+        // The header first, within a bounded wait, and only then an upload slot: a stream
+        // that never sends its header cannot hold a slot.
+        let wait = Duration::from_millis(self.shared.upload_header_wait_ms.load(Relaxed));
+        let first = match tokio::time::timeout(wait, stream.next()).await {
+            Ok(m) => m,
+            Err(_) => {
+                metrics.reject(RejectReason::Stream);
+                return Err(CoordinatorError::upload(format!(
+                    "stream sent no header within {} s",
+                    wait.as_secs_f64()
+                ))
+                .into());
+            }
+        };
+        let header = match first {
             Some(Ok(pb::UploadMessage {
                 msg: Some(Msg::Header(h)),
             })) => h,
@@ -245,6 +305,10 @@ impl Coordinator {
                     CoordinatorError::upload("the first message must be the header").into(),
                 );
             }
+        };
+        let Some(_slot) = metrics.try_upload_slot() else {
+            metrics.reject(RejectReason::Busy);
+            return Err(busy_status(metrics.upload_limit.load(Relaxed)));
         };
         let key = key_from_opt(header.key).map_err(|e| {
             metrics.reject(RejectReason::Invalid);
@@ -321,7 +385,7 @@ impl Coordinator {
         )?;
         let mut rows = Vec::new();
         let trailer = loop {
-            let msg = match stream.next().await {
+            let msg = match self.next_message(&mut stream, &worker, key, epoch).await? {
                 None => return Err(CoordinatorError::upload("stream ended before the trailer")),
                 Some(Err(s)) => {
                     return Err(CoordinatorError::upload(format!(
@@ -419,6 +483,45 @@ impl Coordinator {
         })
     }
 
+    /// The next message of an upload. The wait is unbounded only while the lease stays live:
+    /// after each idle period (the lease TTL, 0.1 to 60 s) without a message, the stream is
+    /// dropped if the lease is no longer held and current (the worker died or hung without
+    /// heartbeats), so an idle stream cannot keep its upload slot.
+    async fn next_message<S>(
+        &self,
+        stream: &mut S,
+        worker: &str,
+        key: JobKey,
+        epoch: u64,
+    ) -> Result<Option<std::result::Result<pb::UploadMessage, Status>>>
+    where
+        S: Stream<Item = std::result::Result<pb::UploadMessage, Status>> + Unpin + Send,
+    {
+        let idle =
+            Duration::from_secs_f64(self.shared.campaign.campaign.lease.ttl_s.clamp(0.1, 60.0));
+        let mut waited = Duration::ZERO;
+        loop {
+            match tokio::time::timeout(idle, stream.next()).await {
+                Ok(m) => return Ok(m),
+                Err(_) => {
+                    waited += idle;
+                    let live = lock(&self.shared.book).get(key).is_some_and(|r| {
+                        r.state == crate::book::JobState::Leased
+                            && r.epoch == epoch
+                            && r.worker.as_deref() == Some(worker)
+                            && r.deadline_ms > now_ms()
+                    });
+                    if !live {
+                        return Err(CoordinatorError::upload(format!(
+                            "stream idle for {:.1} s and its lease is no longer live",
+                            waited.as_secs_f64()
+                        )));
+                    }
+                }
+            }
+        }
+    }
+
     async fn commit(
         &self,
         key: JobKey,
@@ -462,6 +565,7 @@ impl Coordinator {
         };
         if let Some(w) = lock(&self.shared.workers).get_mut(&worker) {
             w.jobs_done += 1;
+            w.local_failures = 0;
         }
         self.record_commit(rows);
         tracing::info!(rows, "job committed");
@@ -473,6 +577,24 @@ impl Coordinator {
         self.bump();
         Ok(())
     }
+}
+
+/// Longest Fail message or Abandon reason kept (bytes); longer texts are cut at a character
+/// boundary and marked, so a hostile or broken worker cannot bloat the job table.
+pub const MAX_REASON_BYTES: usize = 4096;
+
+/// Cuts `s` to [`MAX_REASON_BYTES`] (plus a marker saying how much was cut).
+pub fn cap_text(s: &mut String) {
+    if s.len() <= MAX_REASON_BYTES {
+        return;
+    }
+    let mut end = MAX_REASON_BYTES;
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    let cut = s.len() - end;
+    s.truncate(end);
+    s.push_str(&format!("… ({cut} bytes cut)"));
 }
 
 /// Metadata key of the retry hint on a RESOURCE_EXHAUSTED upload (milliseconds).

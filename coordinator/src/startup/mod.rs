@@ -13,6 +13,9 @@ use std::collections::{BTreeMap, HashSet};
 use std::path::Path;
 use std::sync::Arc;
 
+mod reconcile;
+pub use reconcile::move_aside;
+
 /// Fingerprint of everything that defines the job set and its rows.
 pub fn fingerprint(c: &ResolvedCampaign) -> u32 {
     let v = serde_json::json!({
@@ -32,6 +35,8 @@ pub fn policy(c: &ResolvedCampaign) -> LeasePolicy {
         ttl_ms: (l.ttl_s * 1000.0) as i64,
         max_attempts: l.max_attempts,
         max_lost: l.max_worker_lost,
+        stall_ms: (l.stall_s * 1000.0) as i64,
+        max_job_ms: (l.max_job_s * 1000.0) as i64,
     }
 }
 
@@ -168,6 +173,7 @@ pub fn open_state(
     };
     let existing = store.campaign().map_err(corrupt)?;
     let policy = policy(rc);
+    let resumed = existing.is_some() && !cfg.rebuild_state;
     let records = match (existing, cfg.rebuild_state) {
         (_, true) => {
             let (recs, results) = scan_row_files(rc, &rows_dir)?;
@@ -223,23 +229,9 @@ pub fn open_state(
                     "job table does not match the campaign; restart with --rebuild-state",
                 ));
             }
-            // The result index is authoritative for Done; every indexed file must exist.
+            // The result index is authoritative for Done; its files are verified (and
+            // orphans reconciled) once the book is built, below.
             let done: HashSet<JobKey> = results.iter().map(|r| r.key()).collect();
-            for r in &results {
-                let p = rows_dir.join(&r.file);
-                let h = rowfile::read_header(&p).map_err(|e| {
-                    state_err(&cfg.state_dir, format!("committed row file of job {} is missing or damaged ({e}); restart with --rebuild-state", r.key()))
-                })?;
-                if h.digest != r.digest || h.count != r.rows {
-                    return Err(state_err(
-                        &cfg.state_dir,
-                        format!(
-                            "row file of job {} does not match the result index; restart with --rebuild-state",
-                            r.key()
-                        ),
-                    ));
-                }
-            }
             let mut fixed = Vec::new();
             for rec in &mut recs {
                 if done.contains(&rec.key()) && rec.state != JobState::Done {
@@ -257,6 +249,17 @@ pub fn open_state(
         }
     };
     let mut book = JobBook::from_records(records, policy);
+    if resumed {
+        let r = reconcile::reconcile(rc, &rows_dir, &*store, &mut book)?;
+        if r != reconcile::Reconciled::default() {
+            tracing::warn!(
+                requeued = r.requeued.len(),
+                adopted = r.adopted.len(),
+                orphaned = r.orphaned,
+                "row files reconciled with the result index"
+            );
+        }
+    }
     let grace_ms = (rc.campaign.lease.restart_grace_s * 1000.0).max(policy.ttl_ms as f64) as i64;
     let graced = book.grant_restart_grace(crate::grpc::now_ms(), grace_ms);
     if !graced.is_empty() {
@@ -271,5 +274,7 @@ pub fn open_state(
     Ok((store, book))
 }
 
+#[cfg(test)]
+mod fault_tests;
 #[cfg(test)]
 mod tests;

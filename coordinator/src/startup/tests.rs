@@ -13,9 +13,9 @@ use shearfarm_proto::testing::sample_row;
 use std::path::Path;
 use tonic::Request;
 
-const N_OBJ: u32 = 4;
+pub(super) const N_OBJ: u32 = 4;
 
-fn config(dir: &Path, objects: u32) -> ServeConfig {
+pub(super) fn config(dir: &Path, objects: u32) -> ServeConfig {
     let toml = format!(
         "name = \"r\"\npreset = \"basic-0.02\"\nobjects_per_region = {objects}\n[regions]\npixels = [20, 21]\n[lease]\nttl_s = 30\nheartbeat_s = 5\nrestart_grace_s = 90\n"
     );
@@ -27,9 +27,10 @@ fn config(dir: &Path, objects: u32) -> ServeConfig {
     cfg
 }
 
-async fn register(c: &Coordinator) -> String {
+pub(super) async fn register(c: &Coordinator) -> String {
     c.register(Request::new(pb::RegisterRequest {
         protocol_version: shearfarm_proto::PROTOCOL_VERSION,
+        spec_schema: shearfarm_proto::build_info::SPEC_SCHEMA,
         ..Default::default()
     }))
     .await
@@ -38,7 +39,7 @@ async fn register(c: &Coordinator) -> String {
     .worker_id
 }
 
-async fn lease(c: &Coordinator, w: &str) -> pb::JobGrant {
+pub(super) async fn lease(c: &Coordinator, w: &str) -> pb::JobGrant {
     c.lease_job(Request::new(pb::LeaseJobRequest {
         worker_id: w.into(),
         wait_ms: 0,
@@ -50,7 +51,7 @@ async fn lease(c: &Coordinator, w: &str) -> pb::JobGrant {
     .unwrap()
 }
 
-async fn upload(
+pub(super) async fn upload(
     c: &Coordinator,
     w: &str,
     g: &pb::JobGrant,

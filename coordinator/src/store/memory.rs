@@ -66,6 +66,13 @@ impl JobStore for MemoryStore {
         Ok(())
     }
 
+    fn uncommit(&self, record: &JobRecord) -> Result<(), StoreError> {
+        let mut g = self.lock();
+        g.jobs.insert(record.key(), record.clone());
+        g.results.remove(&record.key());
+        Ok(())
+    }
+
     fn results(&self) -> Result<Vec<ResultEntry>, StoreError> {
         Ok(self.lock().results.values().cloned().collect())
     }

@@ -79,6 +79,9 @@ pub trait JobStore: Send + Sync + 'static {
     fn put_jobs(&self, records: &[JobRecord]) -> Result<(), StoreError>;
     /// Atomically marks a job done and indexes its result (durable on return).
     fn commit(&self, record: &JobRecord, result: &ResultEntry) -> Result<(), StoreError>;
+    /// Atomically replaces a committed job's record and removes its result entry (its row
+    /// file was found missing or corrupt and the job runs again); durable on return.
+    fn uncommit(&self, record: &JobRecord) -> Result<(), StoreError>;
     /// The result index in key order.
     fn results(&self) -> Result<Vec<ResultEntry>, StoreError>;
     /// Makes every earlier write durable.
@@ -199,6 +202,15 @@ pub(crate) mod contract {
         store.commit(&done, &res).unwrap();
         assert_eq!(store.results().unwrap().len(), 1);
         assert_eq!(store.jobs().unwrap().len(), 4);
+        // Uncommitting removes the result entry and replaces the record.
+        let mut again = done.clone();
+        again.state = JobState::Pending;
+        again.rows = 0;
+        store.uncommit(&again).unwrap();
+        assert!(store.results().unwrap().is_empty());
+        assert_eq!(store.jobs().unwrap()[1], again);
+        store.commit(&done, &res).unwrap();
+        assert_eq!(store.results().unwrap(), vec![res.clone()]);
 
         store.clear().unwrap();
         assert_eq!(store.campaign().unwrap(), None);

@@ -144,6 +144,20 @@ impl JobStore for SledStore {
         Ok(())
     }
 
+    fn uncommit(&self, record: &JobRecord) -> Result<(), StoreError> {
+        let k = job_key_bytes(record.key());
+        let jv = encode_value(record);
+        (&self.jobs, &self.results)
+            .transaction(|(j, r)| {
+                j.insert(&k[..], jv.as_slice())?;
+                r.remove(&k[..])?;
+                Ok::<(), ConflictableTransactionError<()>>(())
+            })
+            .map_err(|e| StoreError::Transaction(format!("{e:?}")))?;
+        self.db.flush()?;
+        Ok(())
+    }
+
     fn results(&self) -> Result<Vec<ResultEntry>, StoreError> {
         scan(&self.results, "results")
     }

@@ -20,6 +20,8 @@ async fn register(c: &mut Client) -> String {
         hostname: "e2e".into(),
         threads: 1,
         software_version: "e2e".into(),
+        build: shearfarm_proto::build_info::BUILD.into(),
+        spec_schema: shearfarm_proto::build_info::SPEC_SCHEMA,
     })
     .await
     .expect("register")
