@@ -23,7 +23,6 @@
 
 use crate::error::RowFileError;
 use crate::rowfile;
-use serde::{Deserialize, Serialize};
 use shearfarm::job::VariantSpec;
 use shearfarm::row::ShapeRow;
 use shearfarm::stats::{BiasAccumulator, BiasSummary, PoissonBootstrap};
@@ -31,29 +30,8 @@ use shearfarm_proto::JobKey;
 use std::collections::{BTreeMap, HashSet};
 use std::path::Path;
 
-/// Which estimator the final summary uses.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum FinalEstimator {
-    /// Exact up to `output.exact_max_objects` objects per variant, Poisson above.
-    #[default]
-    Auto,
-    /// Exact paired multinomial bootstrap (O(objects) memory while it runs).
-    Exact,
-    /// Poisson bootstrap over whole objects (O(replicates) memory).
-    Poisson,
-}
-
-impl FinalEstimator {
-    /// Whether the exact estimator is used for `objects` objects per variant.
-    pub fn use_exact(self, objects: u64, exact_max_objects: u64) -> bool {
-        match self {
-            FinalEstimator::Exact => true,
-            FinalEstimator::Poisson => false,
-            FinalEstimator::Auto => objects <= exact_max_objects,
-        }
-    }
-}
+/// Which estimator the final summary uses (defined with the campaign model).
+pub use shearfarm::campaign::FinalEstimator;
 
 /// One variant's live accumulator.
 #[derive(Clone, Debug)]

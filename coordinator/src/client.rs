@@ -20,8 +20,18 @@ use tonic::transport::{Channel, Endpoint};
 #[derive(Clone, Debug, clap::Args)]
 pub struct StatusArgs {
     /// Coordinator URL, e.g. http://127.0.0.1:50051.
-    #[arg(long)]
-    pub addr: String,
+    #[arg(long, required_unless_present = "out", conflicts_with = "out")]
+    pub addr: Option<String>,
+    /// Batch mode: report from the row files of this output directory instead of a
+    /// coordinator (done / missing / corrupt, live m ± σ of the complete regions).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// With --out: the campaign file [default: DIR/campaign.toml, written by `plan --out`].
+    #[arg(long, requires = "out")]
+    pub campaign: Option<PathBuf>,
+    /// With --out: file checks as in `finalize`.
+    #[command(flatten)]
+    pub builds: crate::batch::cmd::BuildArgs,
     /// Keep watching (progress bar) until the campaign finishes.
     #[arg(long)]
     pub watch: bool,
@@ -100,7 +110,11 @@ fn status_err(what: &str, s: tonic::Status) -> anyhow::Error {
 /// # Errors
 /// If the coordinator cannot be reached or refuses the call.
 pub async fn status(args: StatusArgs) -> anyhow::Result<()> {
-    let mut client = connect_with(&args.addr, args.token_file.as_deref()).await?;
+    if let Some(out) = &args.out {
+        return crate::batch::cmd::status_cmd(out, args.campaign.as_deref(), &args.builds);
+    }
+    let addr = args.addr.as_deref().unwrap_or_default();
+    let mut client = connect_with(addr, args.token_file.as_deref()).await?;
     if args.watch {
         let last = watch(
             &mut client,

@@ -3,30 +3,8 @@
 use crate::book::BookError;
 use std::path::PathBuf;
 
-/// A campaign file that cannot be used.
-#[derive(Debug, thiserror::Error)]
-pub enum CampaignError {
-    /// The file could not be read.
-    #[error("cannot read campaign file {path}: {source}")]
-    Read {
-        /// Path.
-        path: PathBuf,
-        /// Cause.
-        #[source]
-        source: std::io::Error,
-    },
-    /// TOML syntax or type error (names the key and line).
-    #[error("campaign file: {0}")]
-    Parse(#[source] Box<toml::de::Error>),
-    /// A field has an invalid value.
-    #[error("campaign field `{field}`: {reason}")]
-    Invalid {
-        /// Dotted field path, e.g. `lease.ttl_s`.
-        field: String,
-        /// What is wrong.
-        reason: String,
-    },
-}
+/// A campaign file that cannot be used (defined with the campaign model in the science core).
+pub use shearfarm::campaign::CampaignError;
 
 /// Errors of the persistent state.
 #[derive(Debug, thiserror::Error)]
@@ -49,27 +27,8 @@ pub enum StoreError {
     Transaction(String),
 }
 
-/// Errors of reading or writing row files.
-#[derive(Debug, thiserror::Error)]
-pub enum RowFileError {
-    /// I/O failure.
-    #[error("row file {path}: {source}")]
-    Io {
-        /// Path.
-        path: PathBuf,
-        /// Cause.
-        #[source]
-        source: std::io::Error,
-    },
-    /// The file is not a valid row file.
-    #[error("row file {path} is corrupt: {reason}")]
-    Corrupt {
-        /// Path.
-        path: PathBuf,
-        /// What failed.
-        reason: String,
-    },
-}
+/// Errors of reading or writing row files (the format lives in `shearfarm_proto::rowfile`).
+pub use shearfarm_proto::rowfile::RowFileError;
 
 /// Everything the coordinator can fail with.
 #[derive(Debug, thiserror::Error)]

@@ -14,6 +14,8 @@
 //! - [`auth`]: bearer tokens. [`error`]: [`CoordinatorError`] and its one mapping to `Status`.
 //! - [`client`], [`local`]: the `status`/`summary`/`jobs` commands and the one-command local
 //!   campaign. [`health`]: the `health` probe command.
+//! - [`batch`]: batch-native mode (`plan`, `finalize`, `status --out`, `serve --adopt`): a
+//!   campaign run by a job array with no service, from its row files alone.
 //! - [`metrics`]: Prometheus `/metrics`; [`address`]: the address file and run epoch.
 //!
 //! [`serve`] runs a coordinator on a listener until a shutdown future resolves (or, with
@@ -23,8 +25,10 @@
 pub mod address;
 pub mod aggregate;
 pub mod auth;
+pub mod batch;
 pub mod book;
-pub mod campaign;
+/// The campaign file model (in the science core so batch-mode workers resolve it the same way).
+pub use shearfarm::campaign;
 pub mod client;
 pub mod error;
 pub mod export;
@@ -84,6 +88,9 @@ pub struct ServeConfig {
     pub out_dir: Option<PathBuf>,
     /// Reconstruct the job table from the campaign file and the committed row files.
     pub rebuild_state: bool,
+    /// Count the verified row files already in the output directory as done (`serve
+    /// --adopt DIR`: finish a campaign a job array started; see [`batch::adopt`]).
+    pub adopt: bool,
     /// Bearer token required on every Worker/Campaign RPC (None: open).
     pub token: Option<String>,
     /// Serve TLS with this identity.
@@ -120,6 +127,7 @@ impl ServeConfig {
             },
             out_dir: None,
             rebuild_state: false,
+            adopt: false,
             token: None,
             tls: None,
             exit_when_finished: false,

@@ -44,6 +44,11 @@ enum Cmd {
     Health(health::HealthArgs),
     /// Write shape catalogs (FITS or CSV) from the committed row files of an output directory.
     Export(shearfarm_coordinator::export::ExportArgs),
+    /// Batch mode: the job list (`run-job --index` order), its count and the `--array` range.
+    Plan(shearfarm_coordinator::batch::cmd::PlanArgs),
+    /// Batch mode: verify every row file, list missing and bad ones with the command that
+    /// recomputes each, fold the verified ones and write the summary (exit 3: not final).
+    Finalize(shearfarm_coordinator::batch::cmd::FinalizeArgs),
 }
 
 #[derive(clap::Args)]
@@ -63,6 +68,10 @@ struct ServeArgs {
     /// Reconstruct the job table from the campaign file and committed row files.
     #[arg(long)]
     rebuild_state: bool,
+    /// Adopt a batch-mode (job array) output directory: its verified row files count as done
+    /// and the rest are served to workers. Sets the output directory.
+    #[arg(long, value_name = "DIR", conflicts_with = "out")]
+    adopt: Option<PathBuf>,
     /// TLS certificate chain (PEM); requires --tls-key.
     #[arg(long, requires = "tls_key")]
     tls_cert: Option<PathBuf>,
@@ -146,6 +155,10 @@ async fn serve(a: ServeArgs) -> anyhow::Result<()> {
     };
     cfg.rebuild_state = a.rebuild_state;
     cfg.out_dir = a.out;
+    if let Some(dir) = a.adopt {
+        cfg.out_dir = Some(dir);
+        cfg.adopt = true;
+    }
     cfg.exit_when_finished = a.exit_when_finished;
     cfg.metrics_listen = a.metrics_listen;
     cfg.address_file = a.address_file;
@@ -214,6 +227,14 @@ async fn run_cli() -> anyhow::Result<()> {
                 Ok(())
             } else {
                 std::process::exit(1)
+            }
+        }
+        Cmd::Plan(a) => shearfarm_coordinator::batch::cmd::plan_cmd(&a),
+        Cmd::Finalize(a) => {
+            if shearfarm_coordinator::batch::cmd::finalize_cmd(&a)? {
+                Ok(())
+            } else {
+                std::process::exit(3)
             }
         }
         Cmd::Export(a) => {

@@ -8,6 +8,8 @@
 //!   [`convert::rows`]: shape rows ↔ columnar batches).
 //! - [`digest`]: the canonical fixed-size encoding of a row and the row digest (CRC-32) that
 //!   upload trailers and row files carry.
+//! - [`rowfile`]: the row-file format (header with key, build, schema and digest), written by
+//!   the coordinator from an upload and by a worker running a job on its own (batch mode).
 //! - [`build_info`]: the build identity and job-spec schema version that `Register` checks and
 //!   row files carry.
 //! - [`ProtoError`]: why a wire message could not be decoded.
@@ -28,6 +30,7 @@ pub mod build_info;
 pub mod convert;
 pub mod digest;
 mod error;
+pub mod rowfile;
 pub mod testing;
 
 pub use convert::job::JobKey;

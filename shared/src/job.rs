@@ -16,6 +16,31 @@ use serde::{Deserialize, Serialize};
 /// The four shear realisations: (+g, 0), (−g, 0), (0, +g), (0, −g).
 pub const N_REALISATIONS: u8 = 4;
 
+/// Identifies a job: one region in one shear realisation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct JobKey {
+    /// HEALPix nested pixel (or explicit region id).
+    pub region: u64,
+    /// Shear realisation, 0..4.
+    pub realisation: u8,
+}
+
+impl std::fmt::Display for JobKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.region, self.realisation)
+    }
+}
+
+impl JobKey {
+    /// The key of a job spec.
+    pub fn of(spec: &JobSpec) -> Self {
+        JobKey {
+            region: spec.region,
+            realisation: spec.realisation,
+        }
+    }
+}
+
 /// The applied shear of realisation `r` for a shear magnitude `g`.
 ///
 /// # Panics

@@ -11,6 +11,8 @@
 //! * [`profile`], [`render`]: analytic profiles and PSFs, drawing by FFT and point sampling.
 //! * [`metacal`]: deconvolve, shear, reconvolve; noise symmetrisation.
 //! * [`fit`]: Gaussian mixtures, Levenberg–Marquardt, priors, adaptive moments.
+//! * [`campaign`]: the campaign file, its validation and its job list (shared by the
+//!   coordinator and batch-mode workers).
 //! * [`sim`]: HEALPix regions, deterministic objects, presets of the paper's Table 3.
 //! * [`stats`]: response, m and c, paired bootstrap.
 //! * [`row`]: the shape row a worker streams back.
@@ -31,6 +33,7 @@
 //! * fluxes are in electrons unless a field says otherwise; magnitudes are AB.
 #![warn(missing_docs)]
 
+pub mod campaign;
 pub mod catalog;
 pub mod error;
 pub mod fit;

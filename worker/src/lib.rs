@@ -10,6 +10,7 @@
 //! * [`run_loop`]: register → lease → compute + upload + heartbeat → repeat; backoff; drain.
 //! * [`compute`]: the only module calling the science core (`shearfarm::job::measure_object`).
 //! * [`upload`]: rows → columnar batches → client-streaming `Upload` with header and trailer.
+//! * [`run_job`]: `run-job`, one job with no coordinator (batch mode), committed as a row file.
 //! * [`signals`]: SIGTERM/SIGINT → drain, second signal → exit.
 //! * [`conn`]: channel, bearer token, message limits; [`backoff`]: jittered exponential delays.
 //!
@@ -35,6 +36,7 @@ pub mod cpus;
 pub mod deadline;
 pub mod discovery;
 pub mod meds_cmd;
+pub mod run_job;
 pub mod run_loop;
 pub mod signals;
 pub mod upload;

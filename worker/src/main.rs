@@ -110,6 +110,9 @@ struct Args {
 enum Cmd {
     /// Measure every object of one MEDS file into a FITS shape catalog (no coordinator).
     MeasureMeds(shearfarm_worker::meds_cmd::MeasureMedsArgs),
+    /// Compute one job of a campaign with no coordinator (batch mode, e.g. one Slurm array
+    /// task) and commit its row file atomically. Exit 0 done, 1 failed, 2 bad arguments.
+    RunJob(shearfarm_worker::run_job::RunJobArgs),
 }
 
 fn init_logging(json: bool) {
@@ -204,6 +207,35 @@ fn main() -> ExitCode {
             Err(e) => {
                 eprintln!("shearfarm-worker measure-meds: {e:#}");
                 ExitCode::FAILURE
+            }
+        };
+    }
+    if let Some(Cmd::RunJob(a)) = &args.cmd {
+        use shearfarm_worker::run_job::{RunJobError, run_job};
+        return match run_job(a) {
+            Ok(o) => {
+                println!(
+                    "{} {} rows={} digest={:08x} build={}{}",
+                    o.key,
+                    o.path.display(),
+                    o.header.count,
+                    o.header.digest,
+                    o.header.build,
+                    if o.computed {
+                        ""
+                    } else {
+                        " (already committed)"
+                    }
+                );
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("shearfarm-worker run-job: {e}");
+                ExitCode::from(if matches!(e, RunJobError::Config(_)) {
+                    2
+                } else {
+                    1
+                })
             }
         };
     }

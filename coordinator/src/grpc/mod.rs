@@ -13,7 +13,7 @@ use crate::aggregate::{self, Aggregator};
 use crate::book::{JobBook, JobRecord, StateCounts};
 use crate::campaign::ResolvedCampaign;
 use crate::error::{CoordinatorError, Result};
-use crate::outputs::{self, Summary, VariantReport};
+use crate::outputs::{self, Summary};
 use crate::rowfile;
 use crate::store::JobStore;
 use shearfarm_proto::JobKey;
@@ -355,14 +355,7 @@ impl Coordinator {
     /// `summary.json` + `summary.md`, then marks the campaign finished.
     async fn finalize(&self, counts: StateCounts) -> Result<()> {
         let rc = &self.shared.campaign;
-        let c = &rc.campaign;
-        let fs = aggregate::FinalSettings {
-            replicates: c.output.bootstrap_replicates,
-            seed: c.bootstrap_seed(),
-            estimator: c.output.final_estimator,
-            exact_max_objects: c.output.exact_max_objects,
-            objects_per_variant: rc.regions.len() as u64 * rc.campaign.objects_per_region as u64,
-        };
+        let fs = crate::batch::final_settings(rc);
         let keys: Vec<JobKey> = lock(&self.shared.book)
             .records()
             .filter(|r| r.state == crate::book::JobState::Done)
@@ -371,7 +364,6 @@ impl Coordinator {
                 realisation: r.realisation,
             })
             .collect();
-        let names = lock(&self.shared.agg).names();
         tracing::info!(
             replicates = fs.replicates,
             jobs = keys.len(),
@@ -387,18 +379,8 @@ impl Coordinator {
             tracing::error!(job = %key, cause = %e, "row file skipped in the final estimate");
         }
         let jobs = (counts.total(), counts.done, counts.failed);
-        let summary = Summary {
-            campaign: c.name.clone(),
-            seed: c.seed,
-            bootstrap_replicates: fs.replicates,
-            bootstrap_seed: fs.seed,
-            is_final: counts.cancelled == 0,
-            variants: names
-                .iter()
-                .zip(&report.estimates)
-                .map(|((name, shear), (e, _))| VariantReport::new(name, *shear, e.as_ref(), jobs))
-                .collect(),
-        };
+        // The one summary constructor of both modes (batch `finalize` gives the same bytes).
+        let summary = crate::batch::final_summary(rc, &report, jobs, counts.cancelled == 0);
         let dir = self.shared.out_dir.clone();
         let (s2, rc) = (summary.clone(), self.shared.campaign.clone());
         tokio::task::spawn_blocking(move || outputs::write_outputs(&dir, &s2, &rc))

@@ -189,7 +189,7 @@ pub fn open_state(
         }
         (None, false) => {
             let files = rowfile::list(&rows_dir)?;
-            if !files.is_empty() {
+            if !files.is_empty() && !cfg.adopt {
                 return Err(state_err(
                     &cfg.state_dir,
                     format!(
@@ -256,6 +256,10 @@ pub fn open_state(
             recs
         }
     };
+    let mut records = records;
+    if cfg.adopt {
+        crate::batch::adopt(&*store, rc, &rows_dir, &mut records)?;
+    }
     let mut book = JobBook::from_records(records, policy);
     let grace_ms = (rc.campaign.lease.restart_grace_s * 1000.0).max(policy.ttl_ms as f64) as i64;
     let graced = book.grant_restart_grace(crate::grpc::now_ms(), grace_ms);

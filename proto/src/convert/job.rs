@@ -8,20 +8,8 @@ use crate::ProtoError;
 use crate::pb;
 use shearfarm::job::{JobSpec, VariantSpec};
 
-/// Identifies a job: one region in one shear realisation.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub struct JobKey {
-    /// HEALPix nested pixel (or explicit region id).
-    pub region: u64,
-    /// Shear realisation, 0..4.
-    pub realisation: u8,
-}
-
-impl std::fmt::Display for JobKey {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}/{}", self.region, self.realisation)
-    }
-}
+/// Identifies a job (defined in the science core's campaign model, re-exported here).
+pub use shearfarm::job::JobKey;
 
 impl From<JobKey> for pb::JobKey {
     fn from(k: JobKey) -> Self {
@@ -49,16 +37,6 @@ impl TryFrom<pb::JobKey> for JobKey {
 /// Decodes an optional key field (`key` of most requests), `Missing` when absent.
 pub fn key_from_opt(k: Option<pb::JobKey>) -> Result<JobKey, ProtoError> {
     k.ok_or(ProtoError::Missing { field: "key" })?.try_into()
-}
-
-impl JobKey {
-    /// The key of a job spec.
-    pub fn of(spec: &JobSpec) -> Self {
-        JobKey {
-            region: spec.region,
-            realisation: spec.realisation,
-        }
-    }
 }
 
 impl From<&VariantSpec> for pb::VariantSpec {

@@ -59,7 +59,7 @@ fn template_variants(name: &str) -> Result<(Vec<&str>, Vec<&str>), CampaignError
             "preset",
             format!(
                 "unknown preset `{what}` (known: {}; campaign presets: {})",
-                shearfarm::sim::PRESETS.join(", "),
+                crate::sim::PRESETS.join(", "),
                 CAMPAIGN_PRESETS
                     .iter()
                     .map(|(n, _)| *n)
@@ -72,13 +72,13 @@ fn template_variants(name: &str) -> Result<(Vec<&str>, Vec<&str>), CampaignError
         Some((_, members)) => {
             let (known, missing): (Vec<&str>, Vec<&str>) = members
                 .iter()
-                .partition(|m| shearfarm::sim::preset(m).is_some());
+                .partition(|m| crate::sim::preset(m).is_some());
             if known.is_empty() {
                 return Err(unknown(members[0]));
             }
             Ok((known, missing))
         }
-        None if shearfarm::sim::preset(name).is_some() => Ok((vec![name], Vec::new())),
+        None if crate::sim::preset(name).is_some() => Ok((vec![name], Vec::new())),
         None => Err(unknown(name)),
     }
 }
@@ -92,7 +92,7 @@ fn template_variants(name: &str) -> Result<(Vec<&str>, Vec<&str>), CampaignError
 /// [`CampaignError::Invalid`] for an unknown preset.
 pub fn template(opt: &TemplateOptions) -> Result<String, CampaignError> {
     let (members, missing) = template_variants(&opt.preset)?;
-    let sim = shearfarm::sim::preset(members[0]).expect("template_variants checked it");
+    let sim = crate::sim::preset(members[0]).expect("template_variants checked it");
     let mut more_variants = String::new();
     for m in &members[1..] {
         more_variants.push_str(&format!(
@@ -189,7 +189,7 @@ live_replicates = {live}
         regions = opt.regions,
         lon = DEFAULT_CENTRE[0],
         lat = DEFAULT_CENTRE[1],
-        presets = shearfarm::sim::PRESETS.join(", "),
+        presets = crate::sim::PRESETS.join(", "),
         sim_commented = sim_commented,
         measure_commented = measure_commented,
         ttl = l.ttl_s,

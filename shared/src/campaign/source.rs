@@ -27,14 +27,14 @@
 //! ```
 //!
 //! The variants' simulation specs are ignored except for `shear`, which is set to
-//! `source.shear`; a variant may then omit `preset`/`sim`. See [`shearfarm::job_meds`] for
+//! `source.shear`; a variant may then omit `preset`/`sim`. See [`crate::job_meds`] for
 //! how object ids become rows.
 
+use super::CampaignError;
 use super::invalid;
-use crate::error::CampaignError;
+use crate::job::JobKey;
+use crate::job_meds::{MedsJob, MedsPsf};
 use serde::{Deserialize, Serialize};
-use shearfarm::job_meds::{MedsJob, MedsPsf};
-use shearfarm_proto::JobKey;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
@@ -300,9 +300,9 @@ impl SourceSettings {
                         ));
                     }
                     if self.n_objects.is_none() && si < realisations as usize {
-                        let ids = shearfarm::job_meds::read_ids(&p)
+                        let ids = crate::job_meds::read_ids(&p)
                             .map_err(|e| invalid(format!("source.sets[{si}]"), e.to_string()))?;
-                        shearfarm::job_meds::MedsJob::index_of_id(&p, &ids)
+                        crate::job_meds::MedsJob::index_of_id(&p, &ids)
                             .map_err(|e| invalid(format!("source.sets[{si}]"), e.to_string()))?;
                         max_rows = max_rows.max(ids.len());
                         if let Some(&m) = ids.iter().max() {

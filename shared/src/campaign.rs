@@ -1,13 +1,16 @@
 //! The campaign file (TOML): what to simulate and measure, where, how many times, and the
 //! farm's timing. [`Campaign::from_toml`] parses, [`Campaign::resolve`] validates and expands it
 //! into the job list; [`template`] prints a complete, commented file to start from.
+//!
+//! The campaign model is pure (no I/O beyond reading the file and, for a MEDS source, listing
+//! its files), so both the coordinator and a worker running one job on its own
+//! (`shearfarm-worker run-job`, batch mode) resolve a campaign file the same way; the
+//! coordinator re-exports this module as `shearfarm_coordinator::campaign`.
 
-use crate::error::CampaignError;
+use crate::job::{JobKey, JobSpec, VariantSpec};
+use crate::measure::MeasureConfig;
+use crate::sim::SimSpec;
 use serde::{Deserialize, Serialize};
-use shearfarm::job::{JobSpec, VariantSpec};
-use shearfarm::measure::MeasureConfig;
-use shearfarm::sim::SimSpec;
-use shearfarm_proto::JobKey;
 use std::path::PathBuf;
 
 pub mod source;
@@ -22,6 +25,55 @@ pub const N_PIXELS: u64 = 12 * 512 * 512;
 /// Default field centre (lon, lat) in degrees (an arbitrary southern-sky field, away from the
 /// Galactic plane).
 pub const DEFAULT_CENTRE: [f64; 2] = [9.5, -44.0];
+
+/// A campaign file that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum CampaignError {
+    /// The file could not be read.
+    #[error("cannot read campaign file {path}: {source}")]
+    Read {
+        /// Path.
+        path: PathBuf,
+        /// Cause.
+        #[source]
+        source: std::io::Error,
+    },
+    /// TOML syntax or type error (names the key and line).
+    #[error("campaign file: {0}")]
+    Parse(#[source] Box<toml::de::Error>),
+    /// A field has an invalid value.
+    #[error("campaign field `{field}`: {reason}")]
+    Invalid {
+        /// Dotted field path, e.g. `lease.ttl_s`.
+        field: String,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// Which estimator the final summary uses (`output.final_estimator`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FinalEstimator {
+    /// Exact up to `output.exact_max_objects` objects per variant, Poisson above.
+    #[default]
+    Auto,
+    /// Exact paired multinomial bootstrap (O(objects) memory while it runs).
+    Exact,
+    /// Poisson bootstrap over whole objects (O(replicates) memory).
+    Poisson,
+}
+
+impl FinalEstimator {
+    /// Whether the exact estimator is used for `objects` objects per variant.
+    pub fn use_exact(self, objects: u64, exact_max_objects: u64) -> bool {
+        match self {
+            FinalEstimator::Exact => true,
+            FinalEstimator::Poisson => false,
+            FinalEstimator::Auto => objects <= exact_max_objects,
+        }
+    }
+}
 
 /// A campaign file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -155,7 +207,7 @@ pub struct OutputSettings {
     pub live_replicates: usize,
     /// Estimator of the final summary: `auto` (exact up to `exact_max_objects` objects per
     /// variant, Poisson bootstrap above), `exact` or `poisson`.
-    pub final_estimator: crate::aggregate::FinalEstimator,
+    pub final_estimator: FinalEstimator,
     /// Objects per variant up to which `auto` uses the exact paired bootstrap (its memory,
     /// about 220 bytes per object, is held while the final summary is computed).
     pub exact_max_objects: u64,
@@ -168,7 +220,7 @@ impl Default for OutputSettings {
             bootstrap_replicates: 200,
             bootstrap_seed: None,
             live_replicates: 50,
-            final_estimator: crate::aggregate::FinalEstimator::Auto,
+            final_estimator: FinalEstimator::Auto,
             exact_max_objects: 10_000_000,
         }
     }
@@ -250,14 +302,14 @@ impl ResolvedCampaign {
 
 /// The `count` nside-512 nested pixels nearest the field centre (lon, lat in degrees).
 pub fn regions_near(lon_deg: f64, lat_deg: f64, count: u32) -> Vec<u64> {
-    shearfarm::sim::regions_near(lon_deg, lat_deg, count as usize)
+    crate::sim::regions_near(lon_deg, lat_deg, count as usize)
 }
 
 /// Maps a `shearfarm` configuration error into a campaign error naming the full field path
 /// (`variants[1].measure.metacal.step`); `what` is the section (`sim`, `measure`).
-fn shared_err(prefix: &str, what: &str, e: shearfarm::Error) -> CampaignError {
+fn shared_err(prefix: &str, what: &str, e: crate::Error) -> CampaignError {
     match e {
-        shearfarm::Error::Config { field, message } => {
+        crate::Error::Config { field, message } => {
             let field = if field.starts_with(what) {
                 field
             } else {
@@ -285,12 +337,12 @@ fn resolve_sim(
         return Ok(Some(s.clone()));
     }
     match preset {
-        Some(p) => shearfarm::sim::preset(p).map(Some).ok_or_else(|| {
+        Some(p) => crate::sim::preset(p).map(Some).ok_or_else(|| {
             invalid(
                 format!("{field}preset"),
                 format!(
                     "unknown preset `{p}` (known: {})",
-                    shearfarm::sim::PRESETS.join(", ")
+                    crate::sim::PRESETS.join(", ")
                 ),
             )
         }),
@@ -330,7 +382,7 @@ impl Campaign {
         let mut default_sim = resolve_sim("", self.preset.as_deref(), self.sim.as_ref())?;
         if meds.is_some() && default_sim.is_none() {
             // Only `shear` of the simulation spec is used for MEDS input (set below).
-            default_sim = shearfarm::sim::preset("basic-0.02");
+            default_sim = crate::sim::preset("basic-0.02");
         }
         let mut variants = Vec::new();
         if self.variants.is_empty() {
@@ -384,7 +436,7 @@ impl Campaign {
         if variants.len() > u16::MAX as usize {
             return Err(invalid("variants", "more than 65535 variants"));
         }
-        if self.realisations == 0 || self.realisations > shearfarm::job::N_REALISATIONS {
+        if self.realisations == 0 || self.realisations > crate::job::N_REALISATIONS {
             return Err(invalid(
                 "realisations",
                 format!("{} not in 1..=4", self.realisations),
@@ -524,10 +576,7 @@ mod tests {
         assert_eq!(c.objects_per_region, 30);
         assert_eq!(r.variants.len(), 1);
         assert_eq!(r.variants[0].name, "basic-0.02");
-        assert_eq!(
-            r.variants[0].sim,
-            shearfarm::sim::preset("basic-0.02").unwrap()
-        );
+        assert_eq!(r.variants[0].sim, crate::sim::preset("basic-0.02").unwrap());
         assert_eq!(r.variants[0].measure, MeasureConfig::default());
         assert_eq!(c.output.dir, PathBuf::from("out dir"));
         assert_eq!(r.job_keys().len(), 32);
@@ -562,19 +611,14 @@ mod tests {
         let known: Vec<&str> = PAPER_SIMPLE_VARIANTS
             .iter()
             .copied()
-            .filter(|p| shearfarm::sim::preset(p).is_some())
+            .filter(|p| crate::sim::preset(p).is_some())
             .collect();
         // The four basic presets always; romanpsf-0.02 once the preset exists.
         assert!(known.len() >= 4);
         let names: Vec<&str> = r.variants.iter().map(|v| v.name.as_str()).collect();
         assert_eq!(names, known);
         for v in &r.variants {
-            assert_eq!(
-                v.sim,
-                shearfarm::sim::preset(&v.name).unwrap(),
-                "{}",
-                v.name
-            );
+            assert_eq!(v.sim, crate::sim::preset(&v.name).unwrap(), "{}", v.name);
             assert_eq!(v.measure, MeasureConfig::default());
         }
         let shears: Vec<f64> = r.variants[..4].iter().map(|v| v.sim.shear).collect();
@@ -730,7 +774,7 @@ mod tests {
         c.variants[1].measure.metacal.step = -1.0;
         assert_eq!(field_of(&c), "variants[1].measure.metacal.step");
         c.variants[1].measure.metacal.step = 0.01;
-        c.variants[1].sim = Some(shearfarm::sim::preset("basic-0.05").unwrap());
+        c.variants[1].sim = Some(crate::sim::preset("basic-0.05").unwrap());
         c.variants[1].sim.as_mut().unwrap().pixel_scale = -1.0;
         assert!(
             field_of(&c).starts_with("variants[1].sim."),
