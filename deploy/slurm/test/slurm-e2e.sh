@@ -4,7 +4,10 @@
 # then a tiny campaign through pattern (a) (het job) and pattern (b) (coordinator job + worker
 # array, one worker preempted mid-job with `scancel --signal=TERM`), each checked through its
 # summary.json (jobs_done = jobs_total, jobs_failed = 0) and the Slurm job states, then a resubmitted
-# coordinator that resumes the finished campaign from its state.
+# coordinator that resumes the finished campaign from its state, then the batch-native mode
+# (deploy/slurm/array: one run-job element per job, one requeued mid-job, a dependent
+# finalize) whose summary.json, summary.md and campaign.json must equal pattern (a)'s byte for
+# byte.
 #
 # Needs root (the daemons run as root) and the Debian packages slurm-wlm and munge (installed
 # with apt-get when missing). Where it cannot run it prints "SKIP: ..." and exits 0.
@@ -340,4 +343,46 @@ e1=$(sed -n 's/.*"epoch"[[:space:]]*:[[:space:]]*\([0-9]*\).*/\1/p' "$RUN_B/coor
 [[ -n $e0 && -n $e1 && $e1 -gt $e0 ]] || fail "the address file epoch did not advance ($e0 -> $e1)"
 say "resumed: summary rebuilt from the state, address file epoch $e0 -> $e1"
 
-echo "PASS: slurm-e2e (pattern a, pattern b with a preempted worker, resubmission)"
+# --- batch-native mode: one array element per job, no coordinator ---------------------------
+say "batch mode: array of 8 run-job elements (%2), one requeued mid-job, then finalize (afterany)"
+RUN_C=$T/runs/c
+out=$("$DEPLOY/array/submit.sh" --bin-dir "$SUBMIT_BIN" --partition e2e --cpus 1 --time 00:10:00 \
+    --throttle 2 --run-dir "$RUN_C" "$T/campaign.toml") || fail "submit (batch mode) failed"
+echo "$out"
+XJOB=$(head -n1 "$RUN_C/array-jobs")
+FJOB=$(cat "$RUN_C/finalize-job")
+[[ $XJOB =~ ^[0-9]+$ && $FJOB =~ ^[0-9]+$ ]] || fail "no job ids (batch mode)"
+scontrol show job "$FJOB" | grep -q "Dependency=afterany:$XJOB" || fail "finalize job $FJOB does not depend on $XJOB (afterany)"
+# Element K is mid-job once its job log shows a computation started and not committed.
+job_mid() {
+    local log=$RUN_C/logs/job-$1.log
+    [[ -f $log ]] && grep -q 'computing' "$log" && ! grep -q 'committed' "$log"
+}
+REQUEUED=""
+find_mid() {
+    local k
+    for k in 0 1 2 3 4 5 6 7; do
+        if job_mid "$k"; then REQUEUED=$k; return 0; fi
+    done
+    return 1
+}
+wait_for 300 find_mid || fail "no element was caught mid-job"
+say "element ${XJOB}_$REQUEUED is mid-job: scontrol requeue ${XJOB}_$REQUEUED"
+scontrol requeue "${XJOB}_$REQUEUED" || fail "scontrol requeue failed"
+[[ -n $REQUEUED ]] || fail "no element was caught mid-job"
+wait_for "$TIMEOUT" all_done "$XJOB" "$FJOB" || fail "batch mode did not finish within $TIMEOUT s"
+scontrol show job "${XJOB}_$REQUEUED" | grep -q 'Restarts=[1-9]' || fail "element ${XJOB}_$REQUEUED was not requeued"
+[[ $(grep -c 'computing' "$RUN_C/logs/job-$REQUEUED.log") -ge 2 ]] || fail "the requeued element did not run again"
+all_completed "$XJOB" || fail "an array element did not end COMPLETED"
+all_completed "$FJOB" || fail "the finalize job did not end COMPLETED (exit 3: missing or bad row files)"
+if compgen -G "$RUN_C/out/rows/.tmp-*" > /dev/null; then fail "temporaries left in $RUN_C/out/rows"; fi
+[[ $(find "$RUN_C/out/rows" -name 'job-*.rows' | wc -l) == 8 ]] || fail "not 8 row files"
+check_summary "$RUN_C"
+for f in summary.json summary.md campaign.json; do
+    cmp "$RUN_A/out/$f" "$RUN_C/out/$f" || fail "$f of batch mode differs from the coordinator mode's (run a)"
+done
+"$BIN_DIR/shearfarm-coordinator" status --out "$RUN_C/out" | tee "$T/status-c.txt"
+grep -q '8 jobs: 8 done, 0 missing, 0 corrupt' "$T/status-c.txt" || fail "status --out does not count 8 done"
+say "batch mode ok: element ${XJOB}_$REQUEUED requeued and recomputed, summary identical to the coordinator mode's"
+
+echo "PASS: slurm-e2e (pattern a, pattern b with a preempted worker, resubmission, batch mode with a requeued element)"

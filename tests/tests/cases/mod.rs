@@ -11,6 +11,7 @@
 
 mod harness;
 
+mod batch;
 mod coordinator_restart;
 mod local_run;
 mod meds_source;

@@ -10,8 +10,11 @@ use std::collections::HashMap;
 type Use = (String, String, String, Vec<String>);
 
 const COORDINATOR_SUBCOMMANDS: &[&str] = &[
-    "serve", "campaign", "status", "summary", "jobs", "run", "health",
+    "serve", "campaign", "status", "summary", "jobs", "run", "health", "plan", "finalize",
 ];
+
+/// Subcommands of the worker (its default, without one, is to work for a coordinator).
+const WORKER_SUBCOMMANDS: &[&str] = &["run-job", "measure-meds"];
 
 fn program_of(token: &str) -> Option<&'static str> {
     let t = token.trim_matches(|c| c == '"' || c == '\'');
@@ -57,6 +60,13 @@ fn uses_in_tokens(file: &str, toks: &[String], out: &mut Vec<Use>) {
                         continue; // not an invocation (e.g. `command -v shearfarm-coordinator`)
                     }
                 }
+            }
+            if prog == "shearfarm-worker"
+                && let Some(t) = toks.get(j).map(|t| t.trim_matches('"'))
+                && WORKER_SUBCOMMANDS.contains(&t)
+            {
+                sub = t.to_owned();
+                j += 1;
             }
             let mut flags = Vec::new();
             while j < toks.len() {
