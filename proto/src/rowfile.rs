@@ -475,8 +475,7 @@ fn check_header(path: &Path, f: &mut impl Read, len: u64) -> Result<RowFileHeade
         Err(HeaderProblem::Io(e)) => return Err(io(path)(e)),
     };
     let expect = (header.encoded_len() as u64)
-        .checked_add(header.count.saturating_mul(ROW_BYTES as u64))
-        .unwrap_or(u64::MAX);
+        .saturating_add(header.count.saturating_mul(ROW_BYTES as u64));
     if len != expect {
         return Err(corrupt(format!(
             "{len} bytes, header says {} rows = {expect} bytes",

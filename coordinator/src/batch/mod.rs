@@ -53,8 +53,8 @@ impl BuildPolicy {
 /// The state of one job's row file.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum FileState {
-    /// Present and verified.
-    Done(RowFileHeader),
+    /// Present and verified (boxed: the header holds the build string inline).
+    Done(Box<RowFileHeader>),
     /// No file.
     Missing,
     /// Present but corrupt or foreign: never folded.
@@ -230,7 +230,7 @@ pub fn scan(rc: &ResolvedCampaign, rows_dir: &Path, policy: &BuildPolicy) -> Sca
             FileState::Missing
         } else {
             match verify_job(rc, key, &path, policy) {
-                Ok(h) => FileState::Done(h),
+                Ok(h) => FileState::Done(Box::new(h)),
                 Err(why) => FileState::Bad(why),
             }
         };

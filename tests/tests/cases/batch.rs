@@ -308,3 +308,70 @@ fn killed_task_leaves_nothing_visible_and_a_rerun_completes_the_campaign() {
     // One realisation of the region is unusable, so no object survives the all-four rule.
     assert_eq!(s["variants"][0]["n_objects"], 0);
 }
+
+/// Start in batch mode, finish in coordinator mode: `serve --adopt` counts the committed files
+/// as done (they are neither recomputed nor rewritten), workers do the rest, and `finalize` over
+/// the same directory then writes the coordinator's summary byte for byte.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_coordinator_adopts_an_array_campaign_and_finishes_it() {
+    let dir = temp_dir();
+    let shape = Shape::new(2, 6);
+    let mut cfg = serve_config(&shape, dir.path());
+    let campaign_file = dir.path().join("campaign.toml");
+    std::fs::write(&campaign_file, &cfg.campaign_toml).unwrap();
+    let out = dir.path().join("array-out");
+    let rows_dir = out.join("rows");
+    let keys = cfg.campaign.resolve().unwrap().job_keys();
+    let batch_jobs: Vec<usize> = (0..keys.len()).step_by(2).collect();
+    let before: Vec<Vec<u8>> = tokio::task::spawn_blocking({
+        let (campaign_file, out, rows_dir) = (campaign_file.clone(), out.clone(), rows_dir.clone());
+        let (keys, batch_jobs) = (keys.clone(), batch_jobs.clone());
+        move || {
+            batch_jobs
+                .iter()
+                .map(|&i| {
+                    let o = run_job(&campaign_file, &out, i);
+                    assert!(o.status.success(), "{}", text(&o));
+                    std::fs::read(rowfile::path_for(&rows_dir, keys[i])).unwrap()
+                })
+                .collect()
+        }
+    })
+    .await
+    .unwrap();
+
+    cfg.out_dir = Some(out.clone());
+    cfg.adopt = true;
+    let co = InProc::start(cfg).await;
+    assert_eq!(co.coord.counts().done, batch_jobs.len() as u64);
+    let w = spawn_worker(worker_config(&co.url, 2));
+    co.wait_finished(Duration::from_secs(90)).await;
+    let stats = within(Duration::from_secs(20), "worker exit", w)
+        .await
+        .unwrap()
+        .expect("worker");
+    assert_eq!(
+        stats.jobs_committed,
+        (keys.len() - batch_jobs.len()) as u64,
+        "{stats:?}"
+    );
+    co.stop().await;
+    for (&i, b) in batch_jobs.iter().zip(&before) {
+        assert_eq!(
+            &std::fs::read(rowfile::path_for(&rows_dir, keys[i])).unwrap(),
+            b,
+            "adopted file of job {} was rewritten",
+            keys[i]
+        );
+    }
+    let coord_summary = std::fs::read(out.join("summary.json")).unwrap();
+    let fin = finalize(&campaign_file, &out);
+    assert!(fin.status.success(), "{}", text(&fin));
+    assert_eq!(
+        std::fs::read(out.join("summary.json")).unwrap(),
+        coord_summary
+    );
+    let s: serde_json::Value = serde_json::from_slice(&coord_summary).unwrap();
+    assert_eq!(s["is_final"], true);
+    assert_eq!(s["variants"][0]["jobs_done"], keys.len() as u64);
+}
