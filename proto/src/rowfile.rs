@@ -474,8 +474,8 @@ fn check_header(path: &Path, f: &mut impl Read, len: u64) -> Result<RowFileHeade
         }
         Err(HeaderProblem::Io(e)) => return Err(io(path)(e)),
     };
-    let expect = (header.encoded_len() as u64)
-        .saturating_add(header.count.saturating_mul(ROW_BYTES as u64));
+    let expect =
+        (header.encoded_len() as u64).saturating_add(header.count.saturating_mul(ROW_BYTES as u64));
     if len != expect {
         return Err(corrupt(format!(
             "{len} bytes, header says {} rows = {expect} bytes",
