@@ -195,7 +195,7 @@ pub fn open_state(
         }
         (None, false) => {
             let files = rowfile::list(&rows_dir)?;
-            if !files.is_empty() {
+            if !files.is_empty() && !cfg.adopt {
                 return Err(state_err(
                     &cfg.state_dir,
                     format!(
@@ -248,6 +248,10 @@ pub fn open_state(
             recs
         }
     };
+    let mut records = records;
+    if cfg.adopt {
+        crate::batch::adopt(&*store, rc, &rows_dir, &mut records)?;
+    }
     let mut book = JobBook::from_records(records, policy);
     if resumed {
         let r = reconcile::reconcile(rc, &rows_dir, &*store, &mut book)?;

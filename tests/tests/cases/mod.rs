@@ -13,6 +13,7 @@
 
 mod harness;
 
+mod batch;
 mod coordinator_restart;
 mod local_run;
 mod meds_coadd_only;

@@ -3,7 +3,7 @@
 //! Errors name the field and the bound, like the other validation errors.
 
 use super::{ResolvedCampaign, invalid};
-use crate::error::CampaignError;
+use super::CampaignError;
 
 /// Largest lease time-to-live, heartbeat interval and restart grace, seconds (7 days): far
 /// beyond any real job, far below where `now + ttl` in milliseconds overflows.
@@ -97,11 +97,11 @@ pub fn check(rc: &ResolvedCampaign) -> Result<(), CampaignError> {
 
 #[cfg(test)]
 mod tests {
-    use crate::Campaign;
+    use crate::campaign::Campaign;
 
     fn field_of(toml: &str) -> String {
         match Campaign::from_toml(toml).unwrap().resolve() {
-            Err(crate::error::CampaignError::Invalid { field, reason }) => {
+            Err(super::CampaignError::Invalid { field, reason }) => {
                 assert!(!reason.is_empty());
                 field
             }

@@ -6,7 +6,7 @@
 //! (`lease.ttl_s`, `variants[1].preset`), which [`locate`] finds in the document by the spans
 //! of `toml`'s span-preserving parse ([`toml::de::DeTable`]).
 
-use crate::error::CampaignError;
+use super::CampaignError;
 use std::path::Path;
 use toml::de::{DeTable, DeValue};
 
@@ -141,7 +141,7 @@ mod tests {
     #[test]
     fn validation_errors_show_the_offending_line() {
         let text = TEXT.replace("\"nope\"", "\"basic-0.1\"");
-        let c = crate::Campaign::from_toml(&text).unwrap();
+        let c = crate::campaign::Campaign::from_toml(&text).unwrap();
         let e = c.validate().unwrap_err();
         let e = in_file(Path::new("my.toml"), Some(&text), e).to_string();
         assert!(
@@ -150,7 +150,7 @@ mod tests {
         );
         assert!(e.contains("    5 | ttl_s = -1.0"), "{e}");
         // The unknown preset of the second variant (checked before the lease).
-        let e = crate::Campaign::from_toml(TEXT)
+        let e = crate::campaign::Campaign::from_toml(TEXT)
             .unwrap()
             .validate()
             .unwrap_err();
@@ -159,7 +159,7 @@ mod tests {
         assert!(e.contains("   13 | preset = \"nope\""), "{e}");
         // A syntax error: the file first, then toml's own line and caret.
         let bad = "name = \"c\"\nseed = \n";
-        let e = crate::Campaign::from_toml(bad).unwrap_err();
+        let e = crate::campaign::Campaign::from_toml(bad).unwrap_err();
         let e = in_file(Path::new("my.toml"), Some(bad), e).to_string();
         assert!(e.starts_with("my.toml:2:"), "{e}");
         assert!(e.contains("seed ="), "{e}");

@@ -7,8 +7,8 @@
 //! named by the top-level `paired_reference`, else the first variant.
 
 use super::invalid;
-use crate::error::CampaignError;
-use shearfarm::job::VariantSpec;
+use super::CampaignError;
+use crate::job::VariantSpec;
 
 /// Index of the reference variant: the one named `name`, else the first; `None` with fewer
 /// than two variants (nothing to pair).
@@ -55,7 +55,7 @@ pub fn unpairable(reference: &VariantSpec, variant: &VariantSpec) -> Option<Stri
 mod tests {
     use super::*;
     use crate::campaign::Campaign;
-    use crate::error::CampaignError;
+    use super::CampaignError;
 
     const TWO: &str = "name = \"t\"\npreset = \"basic-0.02\"\n[regions]\ncount = 2\n[[variants]]\nname = \"a\"\n[[variants]]\nname = \"b\"\n[variants.measure]\nwarm_start = true\n";
 
@@ -123,7 +123,7 @@ mod committed_files {
             "{file}: {objects} objects per variant < 1e5"
         );
         if file == "exp-stamp-rule.toml" {
-            let base = shearfarm::sim::preset("basic-0.02").unwrap();
+            let base = crate::sim::preset("basic-0.02").unwrap();
             let mut fractions = Vec::new();
             for v in &rc.variants {
                 let mut s = v.sim.clone();
