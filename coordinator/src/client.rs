@@ -77,7 +77,11 @@ pub async fn connect(addr: &str, token: Option<&str>) -> anyhow::Result<Client> 
         .connect_timeout(Duration::from_secs(5))
         .connect()
         .await
-        .with_context(|| format!("cannot reach the coordinator at {addr}"))?;
+        .with_context(|| {
+            format!(
+                "cannot reach the coordinator at {addr} (is it running? --addr takes the URL that `serve --listen` or its address file gives)"
+            )
+        })?;
     Ok(
         CampaignClient::with_interceptor(channel, AttachToken::new(token)?)
             .max_decoding_message_size(shearfarm_proto::MAX_MESSAGE_BYTES)

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum CampaignError {
     /// The file could not be read.
-    #[error("cannot read campaign file {path}: {source}")]
+    #[error("cannot read campaign file {path} (check the path)")]
     Read {
         /// Path.
         path: PathBuf,

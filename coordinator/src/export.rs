@@ -260,7 +260,10 @@ pub fn export(a: &ExportArgs) -> anyhow::Result<ExportReport> {
     let rows_dir = a.out.join("rows");
     let files = rowfile::list(&rows_dir)?;
     if files.is_empty() {
-        bail!("no committed row files in {}", rows_dir.display());
+        bail!(
+            "no committed row files in {} (is --out the output directory of a campaign that committed jobs?)",
+            rows_dir.display()
+        );
     }
     let meta = meta(a, &files)?;
     let variant = match &a.variant {

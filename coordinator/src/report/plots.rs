@@ -228,6 +228,18 @@ impl MShearFigure {
     }
 }
 
+impl MShearFigure {
+    /// The y range (m × 10²) of the figure: every error bar's ends (not only the points), the
+    /// requirement band's neighbourhood and the m = g² curve at the largest shear, padded.
+    pub fn y_range(&self) -> (f64, f64) {
+        let gmax = self.points.iter().map(|p| p.shear).fold(0.0, f64::max);
+        padded_range(
+            self.points.iter().map(|p| (1e2 * p.m, 1e2 * p.err)),
+            &[-0.15, 0.15, 1e2 * gmax * gmax],
+        )
+    }
+}
+
 impl Figure for MShearFigure {
     fn size(&self) -> (u32, u32) {
         (900, 650)
@@ -242,10 +254,7 @@ impl Figure for MShearFigure {
                 (g, 1e2 * g * g)
             })
             .collect();
-        let (ylo, yhi) = padded_range(
-            self.points.iter().map(|p| (1e2 * p.m, 1e2 * p.err)),
-            &[-0.15, 0.15, 1e2 * gmax * gmax],
-        );
+        let (ylo, yhi) = self.y_range();
         let mut chart = ChartBuilder::on(root)
             .caption("multiplicative bias against applied shear", text(24))
             .margin(16)

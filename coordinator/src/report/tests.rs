@@ -775,3 +775,37 @@ fn noiseless_variant_has_no_background_level() {
         "{t3}"
     );
 }
+
+/// Fig. 1's y range holds every error bar with a margin (issue 20: bars were clipped at the
+/// axis), for bars much larger than the points' spread and for a non-finite error.
+#[test]
+fn fig1_y_range_holds_every_error_bar() {
+    use super::plots::{MShearFigure, MShearPoint};
+    let p = |shear: f64, m: f64, err: f64| MShearPoint {
+        name: format!("v{shear}"),
+        shear,
+        m,
+        err,
+    };
+    let fig = MShearFigure {
+        points: vec![
+            p(0.02, -9.4e-2, 1.7e-1),
+            p(0.05, -1.1e-3, 9.8e-3),
+            p(0.1, 1.2e-2, f64::NAN),
+        ],
+    };
+    let (lo, hi) = fig.y_range();
+    for q in &fig.points {
+        let e = if q.err.is_finite() { q.err } else { 0.0 };
+        let (a, b) = (1e2 * (q.m - e), 1e2 * (q.m + e));
+        let margin = 0.05 * (hi - lo);
+        assert!(
+            a - margin > lo && b + margin < hi,
+            "bar {a}..{b} not inside {lo}..{hi}"
+        );
+    }
+    assert!(
+        hi >= 1e2 * 0.1 * 0.1,
+        "the m = g² curve at the largest shear"
+    );
+}
