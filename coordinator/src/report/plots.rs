@@ -230,13 +230,24 @@ impl MShearFigure {
 
 impl MShearFigure {
     /// The y range (m × 10²) of the figure: every error bar's ends (not only the points), the
-    /// requirement band's neighbourhood and the m = g² curve at the largest shear, padded.
+    /// requirement band's neighbourhood and the m = g² curve at the largest shear, padded, plus
+    /// an empty band at the bottom of [`MShearFigure::legend_fraction`] of the axis for the
+    /// legend (drawn lower right), so that no bar runs under it (issue 20: the legend box hid
+    /// the lower half of the bars, which read as bars clipped at the axis).
     pub fn y_range(&self) -> (f64, f64) {
         let gmax = self.points.iter().map(|p| p.shear).fold(0.0, f64::max);
-        padded_range(
+        let (lo, hi) = padded_range(
             self.points.iter().map(|p| (1e2 * p.m, 1e2 * p.err)),
             &[-0.15, 0.15, 1e2 * gmax * gmax],
-        )
+        );
+        let f = self.legend_fraction();
+        (lo - f / (1.0 - f) * (hi - lo), hi)
+    }
+
+    /// Fraction of the plot's height the legend takes (two rows for the band and the curve,
+    /// one per variant; about 22 px per row and 24 px of frame out of a 520 px plot area).
+    pub fn legend_fraction(&self) -> f64 {
+        ((22.0 * (self.points.len() + 2) as f64 + 24.0) / 520.0).min(0.6)
     }
 }
 

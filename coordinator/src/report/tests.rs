@@ -776,8 +776,9 @@ fn noiseless_variant_has_no_background_level() {
     );
 }
 
-/// Fig. 1's y range holds every error bar with a margin (issue 20: bars were clipped at the
-/// axis), for bars much larger than the points' spread and for a non-finite error.
+/// Fig. 1's y range holds every error bar with a margin above the band the legend takes at the
+/// bottom (issue 20: bars looked clipped at the axis, their lower half under the legend), for
+/// bars much larger than the points' spread and for a non-finite error.
 #[test]
 fn fig1_y_range_holds_every_error_bar() {
     use super::plots::{MShearFigure, MShearPoint};
@@ -795,13 +796,14 @@ fn fig1_y_range_holds_every_error_bar() {
         ],
     };
     let (lo, hi) = fig.y_range();
+    let legend_top = lo + fig.legend_fraction() * (hi - lo);
     for q in &fig.points {
         let e = if q.err.is_finite() { q.err } else { 0.0 };
         let (a, b) = (1e2 * (q.m - e), 1e2 * (q.m + e));
-        let margin = 0.05 * (hi - lo);
+        let margin = 0.03 * (hi - lo);
         assert!(
-            a - margin > lo && b + margin < hi,
-            "bar {a}..{b} not inside {lo}..{hi}"
+            a - margin > legend_top && b + margin < hi,
+            "bar {a}..{b} not inside {legend_top}..{hi}"
         );
     }
     assert!(
