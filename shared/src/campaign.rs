@@ -33,7 +33,7 @@ pub const DEFAULT_CENTRE: [f64; 2] = [9.5, -44.0];
 #[derive(Debug, thiserror::Error)]
 pub enum CampaignError {
     /// The file could not be read.
-    #[error("cannot read campaign file {path}: {source}")]
+    #[error("cannot read campaign file {path} (check the path)")]
     Read {
         /// Path.
         path: PathBuf,
