@@ -17,6 +17,15 @@ Run from anywhere:
 
     PYTHONPATH=/path/to/ngmix-checkout python3 scripts/ngmix_reference.py
 
+(about 25 s on one core; the output is deterministic: a rerun reproduces the committed files
+byte for byte). `--out /tmp/x --box 32 --nobj 40` writes /tmp/x.fits and /tmp/x.json instead,
+for experiments; `cargo test -p shearfarm --test ngmix_agreement other_file -- --ignored`
+with NGMIX_CMP_FITS / NGMIX_CMP_JSON compares shearfarm against such a pair.
+
+Sizes: 30 objects on 64x64 stamps keep the file at 1.6 MB; 64 pixels is where GalSim's 4x
+padded k grid of the stamp (256) equals shearfarm's (see shared/src/metacal/mod.rs), though
+32 and 48 pixels agree within the same bounds (figures in shared/tests/ngmix_agreement.rs).
+
 What ngmix runs (matching shearfarm's `MeasureConfig::default()` where they correspond):
 * the file is read back with fitsio and each object's single-epoch cutout (cutout 1; cutout 0 is
   the coadd slot, which points at the same pixels) becomes an `ngmix.Observation` with the
