@@ -175,12 +175,12 @@ async fn a_failed_finalize_is_retried() {
     assert!(commit_all_but(&c, &w, &[]).await.is_empty());
     // Wait until a finalize was attempted (and failed: summary.json is a directory).
     tokio::time::timeout(HANG_GUARD, async {
-        while c.shared.finalize_attempts.load(Ordering::Relaxed) == 0 {
+        while c.shared.finalize_failures.load(Ordering::Relaxed) == 0 {
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
     })
     .await
-    .expect("no finalize attempted");
+    .expect("no finalize failed");
     assert!(!*c.shared.finished.borrow());
     std::fs::remove_dir_all(&blocker).unwrap();
     wait_finished(&c).await;

@@ -120,6 +120,8 @@ pub struct Shared {
     pub reopened: AtomicU64,
     /// Times the final summary was attempted (tests and logs).
     pub finalize_attempts: AtomicU64,
+    /// Times writing the final summary failed (it is retried).
+    pub finalize_failures: AtomicU64,
     /// Longest wait for an upload's header, ms ([`DEFAULT_UPLOAD_HEADER_WAIT_MS`]).
     pub upload_header_wait_ms: AtomicU64,
     /// The job-spec schema workers must announce at Register
@@ -177,6 +179,7 @@ impl Coordinator {
             metrics: Default::default(),
             reopened: AtomicU64::new(0),
             finalize_attempts: AtomicU64::new(0),
+            finalize_failures: AtomicU64::new(0),
             upload_header_wait_ms: AtomicU64::new(DEFAULT_UPLOAD_HEADER_WAIT_MS),
             expected_spec_schema: std::sync::atomic::AtomicU32::new(
                 shearfarm_proto::build_info::SPEC_SCHEMA,
@@ -401,6 +404,9 @@ impl Coordinator {
                         unfoldable.clear();
                     }
                     Err(e) => {
+                        self.shared
+                            .finalize_failures
+                            .fetch_add(1, Ordering::Relaxed);
                         tracing::error!(cause = %e, retry_in_s = retry_delay.as_secs_f64(), "writing the final summary failed; will retry");
                         let tx = self.shared.agg_tx.clone();
                         let d = retry_delay;

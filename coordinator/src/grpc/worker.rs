@@ -99,7 +99,12 @@ impl Coordinator {
         if let Some((_, rec)) = &got {
             self.persist(std::slice::from_ref(rec))?;
         }
-        Ok((got.map(|g| g.0), book.is_finished()))
+        // "Finished" for workers (who exit on it) only once the summary is written (until
+        // then a row file found corrupt at summary time can still requeue its job), or at
+        // once for a cancelled campaign.
+        let finished =
+            book.is_finished() && (*self.shared.finished.borrow() || book.counts().cancelled > 0);
+        Ok((got.map(|g| g.0), finished))
     }
 
     async fn do_lease(&self, r: pb::LeaseJobRequest) -> Result<pb::LeaseJobResponse> {

@@ -8,13 +8,17 @@
 //! * [`local_run`]: the one-command local campaign.
 //! * [`tls`]: a campaign over TLS; plaintext and untrusting clients refused.
 //! * [`worker_ops`]: address file discovery, deadlines, the upload concurrency limit.
+//! * [`chaos`]: seeded kills, stops, coordinator restarts and flipped bytes (issue 17).
+//! * [`safety`]: mixed builds refused at Register, `serve` refusing an open address.
 
 mod harness;
 
+mod chaos;
 mod coordinator_restart;
 mod local_run;
 mod meds_source;
 mod rejections;
+mod safety;
 mod tls;
 mod two_workers;
 mod worker_behaviour;
