@@ -351,7 +351,7 @@ fn stream(w: &str, g: &pb::JobGrant, bad: &Bad) -> (Vec<pb::UploadMessage>, bool
         Bad::ObjectOutOfRange(i, o) => rows[*i].object = *o,
         Bad::VariantOutOfRange(i, v) => rows[*i].variant = *v,
         Bad::OtherJob(i) => rows[*i].region += 1,
-        Bad::Duplicate(i) => rows.push(rows[*i].clone()),
+        Bad::Duplicate(i) => rows.push(rows[*i]),
         Bad::Missing(i) => {
             rows.remove(*i);
         }

@@ -30,7 +30,7 @@ pub fn check(rc: &ResolvedCampaign) -> Result<(), CampaignError> {
         ("lease.stall_s", l.stall_s),
         ("lease.max_job_s", l.max_job_s),
     ] {
-        if !(v <= MAX_DURATION_S) {
+        if v.is_nan() || v > MAX_DURATION_S {
             return Err(invalid(
                 field,
                 format!("{v} s is more than the limit of {MAX_DURATION_S} s (7 days)"),
@@ -137,9 +137,9 @@ mod tests {
             "objects_per_region"
         );
         assert_eq!(
-            field_of(&format!(
+            field_of(
                 "name = \"x\"\npreset = \"basic-0.02\"\nobjects_per_region = 4096\n[regions]\npixels = [1]\n[sim]\nstamp_override = 4096\n"
-            )),
+            ),
             "sim.stamp_override"
         );
         // At the bound is fine.
