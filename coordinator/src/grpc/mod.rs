@@ -494,6 +494,8 @@ impl Coordinator {
         tracing::info!(dir = %self.shared.out_dir.display(), "wrote summary.json and summary.md");
         *lock(&self.shared.summary) = Some(summary);
         self.shared.finished.send_replace(true);
+        // Long-polling workers learn at once that the campaign is finished.
+        self.wake_leasers();
         self.bump();
         Ok(true)
     }

@@ -167,7 +167,10 @@ impl Coordinator {
             tokio::select! {
                 _ = &mut notified => {}
                 _ = tokio::time::sleep_until(deadline) => {}
-                _ = stop.wait_for(|s| *s) => return Ok(none(false)),
+                _ = stop.wait_for(|s| *s) => {
+                    let finished = lock(&self.shared.book).is_finished() && *self.shared.finished.borrow();
+                    return Ok(none(finished));
+                }
             }
         }
     }
