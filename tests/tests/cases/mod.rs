@@ -10,16 +10,21 @@
 //! * [`worker_ops`]: address file discovery, deadlines, the upload concurrency limit.
 //! * [`meds_coadd_only`]: coadd-only MEDS files: `jobs` and `status` say why objects are flagged.
 //! * [`run_campaign`]: `run --campaign FILE` (a two-variant file; flags override it).
+//! * [`batch`]: batch-native mode (`run-job`, `finalize`, `serve --adopt`) against the coordinator.
+//! * [`chaos`]: seeded kills, stops, coordinator restarts and flipped bytes (issue 17).
+//! * [`safety`]: mixed builds refused at Register, `serve` refusing an open address.
 
 mod harness;
 
 mod batch;
+mod chaos;
 mod coordinator_restart;
 mod local_run;
 mod meds_coadd_only;
 mod meds_source;
 mod rejections;
 mod run_campaign;
+mod safety;
 mod tls;
 mod two_workers;
 mod worker_behaviour;
