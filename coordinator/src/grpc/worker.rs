@@ -384,12 +384,23 @@ impl Coordinator {
         let n_obj = camp.campaign.objects_per_region as usize;
         let n_var = camp.variants.len();
         let mut seen = vec![false; n_obj * n_var];
-        let mut writer = RowFileWriter::create(
+        // The row file records the build of the worker that computed the rows (from its
+        // Register); "unknown" for a worker that registered before a coordinator restart and
+        // has not registered again.
+        let build = match self.worker_build(&worker) {
+            b if b.is_empty() => "unknown".to_string(),
+            b => b,
+        };
+        let mut writer = RowFileWriter::create_with(
             &self.shared.rows_dir,
             key,
-            attempt,
-            epoch,
-            camp.campaign.seed,
+            rowfile::Provenance {
+                attempt,
+                epoch,
+                campaign_seed: camp.campaign.seed,
+                build: &build,
+                spec_schema: shearfarm_proto::build_info::SPEC_SCHEMA,
+            },
         )?;
         let mut rows = Vec::new();
         let trailer = loop {

@@ -2,8 +2,8 @@
 //! and then overflow a deadline, allocate gigabytes per upload, or make one job run for days.
 //! Errors name the field and the bound, like the other validation errors.
 
-use super::{ResolvedCampaign, invalid};
 use super::CampaignError;
+use super::{ResolvedCampaign, invalid};
 
 /// Largest lease time-to-live, heartbeat interval and restart grace, seconds (7 days): far
 /// beyond any real job, far below where `now + ttl` in milliseconds overflows.

@@ -6,8 +6,8 @@
 //! errors from one joint bootstrap (`shearfarm::stats::paired`). The reference is the variant
 //! named by the top-level `paired_reference`, else the first variant.
 
-use super::invalid;
 use super::CampaignError;
+use super::invalid;
 use crate::job::VariantSpec;
 
 /// Index of the reference variant: the one named `name`, else the first; `None` with fewer
@@ -53,9 +53,9 @@ pub fn unpairable(reference: &VariantSpec, variant: &VariantSpec) -> Option<Stri
 
 #[cfg(test)]
 mod tests {
+    use super::CampaignError;
     use super::*;
     use crate::campaign::Campaign;
-    use super::CampaignError;
 
     const TWO: &str = "name = \"t\"\npreset = \"basic-0.02\"\n[regions]\ncount = 2\n[[variants]]\nname = \"a\"\n[[variants]]\nname = \"b\"\n[variants.measure]\nwarm_start = true\n";
 
