@@ -266,19 +266,30 @@ fn covariance_matches_fisher() {
     assert!((corr - 0.5f64.sqrt()).abs() < 3e-3, "corr {corr}");
 }
 
+/// A 48×48 stamp at 0.11″ of the Gaussian (g = (0.1, 0.05), T = 0.05, flux `flux`) convolved
+/// with a round PSF of T = 0.012, plus seeded white noise of σ `noise` (weight 1/σ²).
+fn noisy_galaxy(flux: f64, noise: f64, seed: u64) -> (MultiBandObsList, GMix) {
+    let jac = Jacobian::from_scale(24.0, 24.0, 0.11);
+    let psf = GMix::gauss(0.0, 0.0, 0.0, 0.0, 0.012, 1.0).unwrap();
+    let truth = GMix::gauss(0.0, 0.0, 0.1, 0.05, 0.05, flux).unwrap();
+    let mut im = truth.convolve(&psf).render(48, 48, &jac);
+    let mut rng = SfRng::from_seed(seed);
+    im.data_mut()
+        .iter_mut()
+        .for_each(|x| *x += noise * rng.normal());
+    let obs = MultiBandObsList::single(obs_of(im, 1.0 / (noise * noise), jac));
+    (obs, psf)
+}
+
 /// With the paper's priors the noiseless fit still converges near the truth (the prior pulls g
 /// toward 0 by a negligible amount at this S/N).
 #[test]
 fn fit_with_default_priors() {
-    let jac = Jacobian::from_scale(24.0, 24.0, 0.11);
-    let psf = GMix::gauss(0.0, 0.0, 0.0, 0.0, 0.012, 1.0).unwrap();
-    let truth = GMix::gauss(0.0, 0.0, 0.1, 0.05, 0.05, 300.0).unwrap();
-    let mut im = truth.convolve(&psf).render(48, 48, &jac);
+    let (obs, psf) = noisy_galaxy(300.0, 0.01, 9);
     let mut rng = SfRng::from_seed(9);
-    im.data_mut()
-        .iter_mut()
-        .for_each(|x| *x += 0.01 * rng.normal());
-    let obs = MultiBandObsList::single(obs_of(im, 1e4, jac));
+    for _ in 0..48 * 48 {
+        rng.normal(); // the draws of the noise: the fit's guesses follow them, as before
+    }
     let pri = Priors::default();
     let fit = fit_gauss(&obs, &[vec![psf]], Some(&pri), 0.04, &[250.0], &mut rng, 2);
     assert_eq!(fit.flags, 0);
@@ -578,15 +589,7 @@ fn lm_recovers_gaussian_with_two_component_psf() {
 /// tolerance rules returned it as converged).
 #[test]
 fn fit_pinned_at_a_flat_prior_bound_is_flagged() {
-    let jac = Jacobian::from_scale(24.0, 24.0, 0.11);
-    let psf = GMix::gauss(0.0, 0.0, 0.0, 0.0, 0.012, 1.0).unwrap();
-    let truth = GMix::gauss(0.0, 0.0, 0.1, 0.05, 0.05, -300.0).unwrap();
-    let mut im = truth.convolve(&psf).render(48, 48, &jac);
-    let mut rng = SfRng::from_seed(19);
-    im.data_mut()
-        .iter_mut()
-        .for_each(|x| *x += 0.01 * rng.normal());
-    let obs = MultiBandObsList::single(obs_of(im, 1e4, jac));
+    let (obs, psf) = noisy_galaxy(-300.0, 0.01, 19);
     let pri = Priors::default();
     for conv in [
         super::Convergence::Tight,
@@ -618,15 +621,7 @@ fn fit_pinned_at_a_flat_prior_bound_is_flagged() {
 /// fraction of σ_g of it, and `minpack` at ftol = xtol = 1e-10 lands on it.
 #[test]
 fn stopping_rules_agree_at_the_minimum() {
-    let jac = Jacobian::from_scale(24.0, 24.0, 0.11);
-    let psf = GMix::gauss(0.0, 0.0, 0.0, 0.0, 0.012, 1.0).unwrap();
-    let truth = GMix::gauss(0.0, 0.0, 0.1, 0.05, 0.05, 300.0).unwrap();
-    let mut im = truth.convolve(&psf).render(48, 48, &jac);
-    let mut rng = SfRng::from_seed(29);
-    im.data_mut()
-        .iter_mut()
-        .for_each(|x| *x += 1.0 * rng.normal());
-    let obs = MultiBandObsList::single(obs_of(im, 1.0, jac));
+    let (obs, psf) = noisy_galaxy(300.0, 1.0, 29);
     let pri = Priors::default();
     let fit = |stop: super::Stopping| {
         super::fit_gauss_from(
