@@ -61,11 +61,12 @@ pub struct MeasureConfig {
     /// Fit attempts with fresh guesses.
     pub ntry: u32,
     /// Start the galaxy fits of the four sheared types at the noshear solution (about half
-    /// the LM evaluations). Default **false**. Only meaningful with `convergence = "tight"`,
-    /// where the start does not move the answer (test
-    /// `tight_convergence_makes_the_start_irrelevant`); with a tolerance rule a fit that stops
-    /// short stops on the side of its start, and on 2000 noisy basic-0.02 objects the warm
-    /// start moved m1 from (−1.25 ± 1.64) % to (2.64 ± 0.60) % under `ngmix` tolerances.
+    /// the LM evaluations). Default **false**. With a tolerance rule a fit that stops short
+    /// stops on the side of its start: on 2000 noisy basic-0.02 objects the warm start moved
+    /// m1 from (−1.25 ± 1.64) % to (2.64 ± 0.60) % under `ngmix` tolerances. With `tight` the
+    /// start moves almost every fit by < 1e-6 in g (test
+    /// `tight_convergence_makes_the_start_irrelevant`), but a paired run on 1e4 objects still
+    /// gave Δm2 = (+7.9 ± 3.5)e-4 (docs/science.md; likely the non-smooth χ² < 25 model cut).
     pub warm_start: bool,
     /// When the galaxy fit's LM stops: `tight` (default; the Newton-decrement rule, the fit's
     /// own minimum whatever the start), `minpack` (MINPACK's `lmder`, what ngmix runs) or
