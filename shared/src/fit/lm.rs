@@ -156,11 +156,7 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
         }
         if cfg.dtol > 0.0 {
             // undamped Gauss–Newton step: A δ = −b, decrement −bᵀδ
-            m.copy_from_slice(&a);
-            for i in 0..n {
-                delta[i] = -b[i];
-            }
-            if cholesky_solve(&mut m, &mut delta, n) {
+            if gauss_newton_step(&a, &b, &mut m, &mut delta) {
                 dec = -(0..n).map(|i| b[i] * delta[i]).sum::<f64>();
                 if dec <= cfg.dtol {
                     return end(x, a, b, chi2, nfev, LmStatus::Converged);
@@ -236,11 +232,7 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
                     let floor = if cfg.dtol > 0.0 {
                         trial.is_some()
                     } else {
-                        m.copy_from_slice(&a);
-                        for i in 0..n {
-                            delta[i] = -b[i];
-                        }
-                        cholesky_solve(&mut m, &mut delta, n)
+                        gauss_newton_step(&a, &b, &mut m, &mut delta)
                             && (0..n)
                                 .map(|i| diag[i] * delta[i] * delta[i])
                                 .sum::<f64>()
@@ -269,6 +261,16 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
             }
         }
     }
+}
+
+/// The undamped Gauss–Newton step `A δ = −b` into `delta` (`m` is scratch); false if `A` is
+/// not positive definite.
+fn gauss_newton_step(a: &[f64], b: &[f64], m: &mut [f64], delta: &mut [f64]) -> bool {
+    m.copy_from_slice(a);
+    for (d, b) in delta.iter_mut().zip(b) {
+        *d = -b;
+    }
+    cholesky_solve(m, delta, b.len())
 }
 
 /// In-place Cholesky factorisation `m = L Lᵀ` (lower triangle) and solve `m y = rhs`, leaving

@@ -44,12 +44,6 @@ const FACTOR: f64 = 100.0;
 /// MINPACK return code of the last [`lmder`] run (0 before termination), for diagnostics.
 pub(crate) type Info = u8;
 
-fn solve(a: &[f64], rhs: &[f64], n: usize, m: &mut [f64], out: &mut [f64]) -> bool {
-    m.copy_from_slice(a);
-    out.copy_from_slice(rhs);
-    cholesky_solve(m, out, n)
-}
-
 fn dnorm(d: &[f64], x: &[f64]) -> f64 {
     d.iter()
         .zip(x)
@@ -118,10 +112,8 @@ impl Par {
         par0: f64,
         p: &mut [f64],
     ) -> (f64, bool) {
-        let n = self.n;
-        let mut mm = vec![0.0; n * n];
-        let neg_b: Vec<f64> = b.iter().map(|v| -v).collect();
-        let full_rank = solve(a, &neg_b, n, &mut mm, p) && p.iter().all(|v| v.is_finite());
+        // the Gauss–Newton step is the damped step at par = 0
+        let full_rank = self.step(a, b, d, 0.0, p) && p.iter().all(|v| v.is_finite());
         let mut fp = f64::INFINITY;
         let mut parl = 0.0;
         if full_rank {
