@@ -1,7 +1,9 @@
 //! Jobs: one region × one shear realisation, measured for every variant of the campaign.
 //!
-//! The coordinator and the worker exchange [`JobSpec`]s; a worker calls [`measure_object`]
-//! for each (variant, object) — in parallel, in any order — and streams the rows back.
+//! The coordinator and the worker exchange [`JobSpec`]s; a worker calls [`measure_object_all`]
+//! for each object (or [`measure_object`] for one (variant, object)) — in parallel, in any
+//! order — and streams the rows back. Sharing renders and metacal between variants changes no
+//! row (test `shared_work_between_variants_changes_no_row`).
 
 use crate::jacobian::Jacobian;
 use crate::measure::MeasureConfig;
@@ -271,35 +273,26 @@ pub fn render_object(
 /// Measures one object of one variant. Pure: the same inputs give the same row, bit for bit.
 /// Rendering or measurement failures are flags on the row (`RENDER_FAILURE`, ...), never panics.
 pub fn measure_object(spec: &JobSpec, variant: usize, object: u32) -> ShapeRow {
-    let v = &spec.variants[variant];
-    let rendered = render_object(
-        &v.sim,
-        spec.campaign_seed,
-        spec.region,
-        spec.realisation,
-        object,
-    );
-    let (mcal, truth, stamp, ring_twin) = match rendered {
-        Ok((obs, t)) => {
-            // Not keyed by the variant: every variant sees the same draws (paired experiments).
-            let mut rng =
-                crate::job_meds::metacal_rng(spec.campaign_seed, spec.region, object, variant);
-            let mb = MultiBandObsList::single(obs);
-            (
-                crate::measure::measure_object(&mb, &v.measure, &mut rng),
-                t.to_truth(),
-                t.stamp,
-                t.ring_twin,
-            )
-        }
-        Err(_) => {
-            let mut m = [ShapeMeasurement::default(); 5];
-            m.iter_mut()
-                .for_each(|x| x.flags = crate::row::flags::RENDER_FAILURE);
-            (m, Truth::default(), 0, false)
-        }
-    };
-    ShapeRow {
+    measure_variants(spec, &[variant], object).remove(0)
+}
+
+/// Measures one object for every variant of the job: `rows[v]` equals
+/// `measure_object(spec, v, object)` bit for bit, but work is shared between variants. The
+/// stamp is rendered once per distinct simulation spec, and metacal runs once per distinct
+/// (simulation, `measure.metacal`) pair; only the fits run per variant. A campaign whose
+/// variants differ in the fit alone (stop rule, tolerance, guesses, ntry: the paired
+/// experiments) therefore pays for metacal, about 70 % of an object's cost, once.
+pub fn measure_object_all(spec: &JobSpec, object: u32) -> Vec<ShapeRow> {
+    let all: Vec<usize> = (0..spec.variants.len()).collect();
+    measure_variants(spec, &all, object)
+}
+
+/// The rows of `variants` (indices into `spec.variants`) for one object, in that order,
+/// sharing renders and metacal between variants that agree on them.
+fn measure_variants(spec: &JobSpec, variants: &[usize], object: u32) -> Vec<ShapeRow> {
+    let vs = &spec.variants;
+    let mut rows: Vec<Option<ShapeRow>> = vec![None; variants.len()];
+    let row = |variant: usize, mcal, truth, stamp: usize, ring_twin| ShapeRow {
         region: spec.region,
         realisation: spec.realisation,
         object,
@@ -308,7 +301,63 @@ pub fn measure_object(spec: &JobSpec, variant: usize, object: u32) -> ShapeRow {
         stamp: stamp as u16,
         mcal,
         truth,
+    };
+    for first in 0..variants.len() {
+        if rows[first].is_some() {
+            continue;
+        }
+        let sim = &vs[variants[first]].sim;
+        let same_sim: Vec<usize> = (first..variants.len())
+            .filter(|&k| rows[k].is_none() && vs[variants[k]].sim == *sim)
+            .collect();
+        match render_object(
+            sim,
+            spec.campaign_seed,
+            spec.region,
+            spec.realisation,
+            object,
+        ) {
+            Ok((obs, t)) => {
+                let mb = MultiBandObsList::single(obs);
+                let truth = t.to_truth();
+                let mut left = same_sim;
+                while let Some(&lead) = left.first() {
+                    let mcfg = &vs[variants[lead]].measure.metacal;
+                    let group: Vec<usize> = left
+                        .iter()
+                        .copied()
+                        .filter(|&k| vs[variants[k]].measure.metacal == *mcfg)
+                        .collect();
+                    // Not keyed by the variant: every variant sees the same draws (paired
+                    // experiments), so the stream after metacal is the same for the group.
+                    let mut rng = crate::job_meds::metacal_rng(
+                        spec.campaign_seed,
+                        spec.region,
+                        object,
+                        variants[lead],
+                    );
+                    let stage = crate::measure::metacal_stage(&mb, mcfg, &mut rng);
+                    for &k in &group {
+                        let mut r = rng.clone();
+                        let m = crate::measure::fit_stage(&stage, &vs[variants[k]].measure, &mut r);
+                        rows[k] = Some(row(variants[k], m, truth, t.stamp, t.ring_twin));
+                    }
+                    left.retain(|k| !group.contains(k));
+                }
+            }
+            Err(_) => {
+                let mut m = [ShapeMeasurement::default(); 5];
+                m.iter_mut()
+                    .for_each(|x| x.flags = crate::row::flags::RENDER_FAILURE);
+                for &k in &same_sim {
+                    rows[k] = Some(row(variants[k], m, Truth::default(), 0, false));
+                }
+            }
+        }
     }
+    rows.into_iter()
+        .map(|r| r.expect("every variant measured"))
+        .collect()
 }
 
 /// The four shear-realisation jobs of every region in `regions` for one variant: the layout of
@@ -398,6 +447,78 @@ mod tests {
             );
             assert_eq!(a.mcal[0].g[0].to_bits(), b.mcal[0].g[0].to_bits());
             assert_eq!(a.mcal[4].g[1].to_bits(), b.mcal[4].g[1].to_bits());
+        }
+    }
+
+    /// `measure_object_all` shares renders and metacal between variants, yet each row equals,
+    /// bit for bit, the unshared path (render, the object's metacal stream, the full
+    /// measurement) of that variant alone: variants that differ only in the fit, one that
+    /// differs in metacal, one in the simulation, a duplicate, and a warm start.
+    #[test]
+    fn shared_work_between_variants_changes_no_row() {
+        let mut sim = crate::sim::preset("basic-0.02").unwrap();
+        sim.stamp_override = Some(32);
+        let mut other_sim = sim.clone();
+        other_sim.max_offset = 0.25;
+        let m = MeasureConfig::default();
+        let mut ngmix = m.clone();
+        ngmix.convergence = crate::fit::Convergence::Ngmix;
+        let mut ntry1 = m.clone();
+        ntry1.ntry = 1;
+        let mut drawn = m.clone();
+        drawn.metacal.fixnoise = false;
+        let mut warm = m.clone();
+        warm.warm_start = true;
+        let v = |name: &str, sim: &SimSpec, measure: &MeasureConfig| VariantSpec {
+            name: name.into(),
+            sim: sim.clone(),
+            measure: measure.clone(),
+        };
+        let spec = JobSpec {
+            campaign_seed: 21,
+            region: 7,
+            realisation: 2,
+            n_objects: 3,
+            variants: vec![
+                v("ref", &sim, &m),
+                v("ngmix", &sim, &ngmix),
+                v("other-sim", &other_sim, &m),
+                v("drawn", &sim, &drawn),
+                v("ntry1", &sim, &ntry1),
+                v("dup", &sim, &m),
+                v("warm", &sim, &warm),
+                v("other-sim-ngmix", &other_sim, &ngmix),
+            ],
+            meds: None,
+        };
+        let unshared = |vi: usize, object: u32| {
+            let var = &spec.variants[vi];
+            let (obs, t) = render_object(&var.sim, 21, 7, 2, object).unwrap();
+            let mut rng = crate::job_meds::metacal_rng(21, 7, object, vi);
+            let mcal = crate::measure::measure_object(
+                &MultiBandObsList::single(obs),
+                &var.measure,
+                &mut rng,
+            );
+            (mcal, t.stamp)
+        };
+        for object in 0..3 {
+            let rows = measure_object_all(&spec, object);
+            assert_eq!(rows.len(), spec.variants.len());
+            for (vi, r) in rows.iter().enumerate() {
+                assert_eq!((r.variant as usize, r.object), (vi, object));
+                let (mcal, stamp) = unshared(vi, object);
+                assert_eq!(r.stamp as usize, stamp);
+                // Debug prints every f64 in its shortest round-trip form (NaN as NaN).
+                assert_eq!(format!("{:?}", r.mcal), format!("{mcal:?}"), "variant {vi}");
+                assert_eq!(
+                    format!("{:?}", measure_object(&spec, vi, object)),
+                    format!("{r:?}")
+                );
+            }
+            // the variants really differ where their settings do
+            assert_ne!(format!("{:?}", rows[0].mcal), format!("{:?}", rows[3].mcal));
+            assert_ne!(format!("{:?}", rows[0].mcal), format!("{:?}", rows[2].mcal));
         }
     }
 

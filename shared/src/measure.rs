@@ -150,28 +150,55 @@ impl MeasureConfig {
 
 /// Measures all five metacal types of one object. Failures are flags on the measurements,
 /// never panics: a metacal failure flags every type with `METACAL_FAILURE`.
+///
+/// This is [`metacal_stage`] followed by [`fit_stage`] on the same random stream; variants of a
+/// campaign that differ only in the fit share the first (see `shearfarm::job::measure_object_all`).
 pub fn measure_object(
     obs: &MultiBandObsList,
     cfg: &MeasureConfig,
     rng: &mut SfRng,
 ) -> [ShapeMeasurement; 5] {
-    let flagged = |f: u32| {
-        let mut m = [ShapeMeasurement::default(); 5];
-        for x in &mut m {
-            x.flags = f;
-            x.g = [f64::NAN; 2];
-        }
-        m
-    };
+    let stage = metacal_stage(obs, &cfg.metacal, rng);
+    fit_stage(&stage, cfg, rng)
+}
+
+/// What metacal made of one object: the five types' observations and each epoch's target σ
+/// (band × epoch), or the flags every type gets when there is nothing to fit.
+#[derive(Clone, Debug)]
+pub struct MetacalStage(std::result::Result<MetacalImages, u32>);
+
+/// The five metacal types' observations and each epoch's target σ (band × epoch).
+type MetacalImages = ([MultiBandObsList; 5], Vec<Vec<f64>>);
+
+/// The metacal images of one object under `cfg`, drawing the noise-symmetrisation images from
+/// `rng`. Empty input flags `BAD_INPUT`; a metacal error flags `METACAL_FAILURE` (and the bits
+/// that name its cause).
+pub fn metacal_stage(obs: &MultiBandObsList, cfg: &MetacalConfig, rng: &mut SfRng) -> MetacalStage {
     if obs.nband() == 0 || obs.iter().next().is_none() {
-        return flagged(flags::BAD_INPUT);
+        return MetacalStage(Err(flags::BAD_INPUT));
     }
-    let mc = match metacal_with_sigmas(obs, &cfg.metacal, rng) {
+    MetacalStage(metacal_with_sigmas(obs, cfg, rng).map_err(|e| metacal_error_flag(&e)))
+}
+
+/// Fits the five metacal types of `stage` with the fit settings of `cfg` (its `metacal` table
+/// must be the one `stage` was made with), drawing the fits' randomised guesses from `rng`.
+pub fn fit_stage(
+    stage: &MetacalStage,
+    cfg: &MeasureConfig,
+    rng: &mut SfRng,
+) -> [ShapeMeasurement; 5] {
+    let (types, sigmas) = match &stage.0 {
         Ok(x) => x,
-        Err(e) => return flagged(metacal_error_flag(&e)),
+        Err(f) => {
+            let mut m = [ShapeMeasurement::default(); 5];
+            for x in &mut m {
+                x.flags = *f;
+                x.g = [f64::NAN; 2];
+            }
+            return m;
+        }
     };
-    let (types, sigmas) = mc;
-    let guesses = type_guesses(&types, cfg.guess);
+    let guesses = type_guesses(types, cfg.guess);
     let mut out = [ShapeMeasurement::default(); 5];
     // With `warm_start` the sheared types start their galaxy fit at the noshear solution (see
     // `fit::fit_gauss_from`); noshear is fitted first from the randomised guesses.
@@ -179,7 +206,7 @@ pub fn measure_object(
     for (t, mb) in types.iter().enumerate() {
         out[t] = match cfg.method {
             Method::LmGauss => {
-                let (m, pars) = measure_lm(mb, &sigmas, cfg, &guesses[t], start.as_deref(), rng);
+                let (m, pars) = measure_lm(mb, sigmas, cfg, &guesses[t], start.as_deref(), rng);
                 if t == 0 && m.flags == 0 && cfg.warm_start {
                     start = pars;
                 }

@@ -141,6 +141,52 @@ pub fn measure_one_from(
     })
 }
 
+/// Every variant's row of one object, in variant order. A simulated object is measured with
+/// `shearfarm::job::measure_object_all` (renders and metacal shared between variants, the
+/// same rows bit for bit); a MEDS object variant by variant. A panic is located by measuring
+/// the variants one by one, so the error names the variant that panicked.
+pub fn measure_object_from(
+    spec: &JobSpec,
+    meds: Option<&MedsJobReader>,
+    object: u32,
+    faults: &FaultInjection,
+) -> Result<Vec<ShapeRow>, ComputeError> {
+    let nv = spec.variants.len();
+    if meds.is_some() {
+        return (0..nv)
+            .map(|v| measure_one_from(spec, meds, v, object, faults))
+            .collect();
+    }
+    let shared = catch_unwind(AssertUnwindSafe(|| {
+        if let Some((v, o)) = faults.panic_at
+            && o == object
+            && v < nv
+        {
+            panic!("injected fault at variant {v} object {object}");
+        }
+        shearfarm::job::measure_object_all(spec, object)
+    }));
+    match shared {
+        Ok(rows) => {
+            if !faults.delay_per_row.is_zero() {
+                std::thread::sleep(faults.delay_per_row * nv as u32);
+            }
+            Ok(rows)
+        }
+        Err(payload) => {
+            // Name the variant: the first one that fails on its own.
+            for v in 0..nv {
+                measure_one_from(spec, None, v, object, faults)?;
+            }
+            Err(ComputeError::Measurement {
+                variant: 0,
+                object,
+                message: panic_message(&*payload),
+            })
+        }
+    }
+}
+
 fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
     if let Some(s) = payload.downcast_ref::<&str>() {
         format!("panic: {s}")
@@ -192,13 +238,14 @@ pub fn measure_all(
     let meds = open_meds(spec)?;
     // The first measurement error wins over the `Cancelled` of the threads it stopped.
     let first_error = std::sync::Mutex::new(None);
-    let result = (0..spec.n_rows()).into_par_iter().try_for_each(|i| {
+    // One object at a time, all its variants together: renders and metacal are shared
+    // between variants that agree on them (`shearfarm::job::measure_object_all`).
+    let result = (0..spec.n_objects).into_par_iter().try_for_each(|object| {
         if progress.is_cancelled() {
             return Err(ComputeError::Cancelled);
         }
-        let (variant, object) = row_item(i, nv);
-        let row = match measure_one_from(spec, meds.as_ref(), variant, object, faults) {
-            Ok(row) => row,
+        let rows_of_object = match measure_object_from(spec, meds.as_ref(), object, faults) {
+            Ok(r) => r,
             Err(e) => {
                 // Stop the other threads quickly: the job has failed.
                 first_error
@@ -209,9 +256,11 @@ pub fn measure_all(
                 return Err(e);
             }
         };
-        rows.blocking_send(row)
-            .map_err(|_| ComputeError::Cancelled)?;
-        progress.rows_done.fetch_add(1, Ordering::Relaxed);
+        for row in rows_of_object {
+            rows.blocking_send(row)
+                .map_err(|_| ComputeError::Cancelled)?;
+            progress.rows_done.fetch_add(1, Ordering::Relaxed);
+        }
         Ok(())
     });
     match first_error.into_inner().unwrap_or_else(|p| p.into_inner()) {
