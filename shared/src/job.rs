@@ -266,7 +266,12 @@ pub fn render_object(
         SimPsf::Analytic(_) => analytic_psf_stamp(spec, &psf, np, &pjac)?,
     };
     let psf_obs = PsfObs::new(psf_image, 1.0, pjac);
-    let obs = Observation::simple(image, weight, jac, psf_obs);
+    let mut obs = Observation::simple(image, weight, jac, psf_obs);
+    if spec.noise && spec.noise_image {
+        let mut noise = crate::Image::zeros(n, n);
+        add_gaussian_noise(&mut noise, sky_var.sqrt(), &mut t.noise_image_rng(seed));
+        obs.noise = Some(noise);
+    }
     Ok((obs, t))
 }
 
@@ -520,6 +525,75 @@ mod tests {
             assert_ne!(format!("{:?}", rows[0].mcal), format!("{:?}", rows[3].mcal));
             assert_ne!(format!("{:?}", rows[0].mcal), format!("{:?}", rows[2].mcal));
         }
+    }
+
+    /// `sim.noise_image` attaches a sky-noise realisation of the stamp's variance, the same in
+    /// the four realisations and independent of the pixel noise; metacal uses it only with
+    /// `use_noise_image`, and without noise the option is refused.
+    #[test]
+    fn noise_image_is_an_independent_sky_noise_realisation() {
+        let mut sim = crate::sim::preset("basic-0.02").unwrap();
+        sim.stamp_override = Some(64);
+        sim.noise_image = true;
+        let sky = sim.sky_per_pixel();
+        let (a, _) = render_object(&sim, 3, 9, 0, 1).unwrap();
+        let (b, _) = render_object(&sim, 3, 9, 2, 1).unwrap();
+        let (na, nb) = (a.noise.as_ref().unwrap(), b.noise.as_ref().unwrap());
+        assert_eq!(
+            na.data(),
+            nb.data(),
+            "same noise image in every realisation"
+        );
+        let n = na.data().len() as f64;
+        let var = na.data().iter().map(|x| x * x).sum::<f64>() / n;
+        // 4096 pixels: the sample variance is within 3 × sqrt(2/n) = 6.6 % of the truth
+        assert!((var / sky - 1.0).abs() < 0.066, "var {var} vs sky {sky}");
+        // independent of the pixel noise: correlation with the image's residual < 3/sqrt(n)
+        let (plain, _) = render_object(
+            &SimSpec {
+                noise_image: false,
+                ..sim.clone()
+            },
+            3,
+            9,
+            0,
+            1,
+        )
+        .unwrap();
+        assert!(plain.noise.is_none());
+        assert_eq!(
+            plain.image.data(),
+            a.image.data(),
+            "the image itself is unchanged"
+        );
+        let mut quiet = sim.clone();
+        quiet.noise = false;
+        quiet.noise_image = false;
+        let (model, _) = render_object(&quiet, 3, 9, 0, 1).unwrap();
+        let resid: Vec<f64> = a
+            .image
+            .data()
+            .iter()
+            .zip(model.image.data())
+            .map(|(x, m)| x - m)
+            .collect();
+        let rv = resid.iter().map(|x| x * x).sum::<f64>() / n;
+        let cov = resid.iter().zip(na.data()).map(|(x, y)| x * y).sum::<f64>() / n;
+        let corr = cov / (rv * var).sqrt();
+        assert!(corr.abs() < 3.0 / n.sqrt(), "corr {corr}");
+        // metacal reads it only with use_noise_image
+        let mb = MultiBandObsList::single(a.clone());
+        let run = |use_it: bool| {
+            let mut m = MeasureConfig::default();
+            m.metacal.use_noise_image = use_it;
+            let mut rng = crate::job_meds::metacal_rng(3, 9, 1, 0);
+            format!("{:?}", crate::measure::measure_object(&mb, &m, &mut rng))
+        };
+        assert_ne!(run(true), run(false));
+        let mut bad = quiet.clone();
+        bad.noise_image = true;
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("noise_image"), "{e}");
     }
 
     /// The per-thread PSF stamp cache gives the image a fresh draw gives, bit for bit, also

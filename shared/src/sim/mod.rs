@@ -243,6 +243,12 @@ pub struct SimSpec {
     pub noise: bool,
     /// Add the object's own Poisson noise (when `noise`).
     pub poisson_object_noise: bool,
+    /// Attach a noise image to every stamp, as MEDS `noise_cutouts` do: an independent
+    /// realisation of the sky noise (variance `sky_per_pixel`) from the object's own stream
+    /// (`ObjectTruth::noise_image_rng`, the same in the four realisations). Metacal uses it for
+    /// noise symmetrisation when `measure.metacal.use_noise_image` (the default); without it
+    /// metacal draws that noise from the weight map. Needs `noise`. Default false.
+    pub noise_image: bool,
     /// Magnitude distribution.
     pub magnitudes: MagnitudeDist,
     /// Intrinsic ellipticity distribution.
@@ -278,6 +284,7 @@ impl Default for SimSpec {
             sky_level: 5714.36,
             noise: true,
             poisson_object_noise: true,
+            noise_image: false,
             magnitudes: MagnitudeDist::PowerLaw {
                 min: 20.0,
                 max: 23.5,
@@ -383,6 +390,12 @@ impl SimSpec {
     /// # Errors
     /// [`Error::Config`] for the first invalid field.
     pub fn validate(&self) -> Result<()> {
+        if self.noise_image && !self.noise {
+            return Err(cfg(
+                "noise_image",
+                "a noise image needs noisy images (sim.noise = true)",
+            ));
+        }
         if !(self.shear.is_finite() && self.shear > 0.0 && self.shear < 0.5) {
             return Err(cfg(
                 "shear",

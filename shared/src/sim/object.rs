@@ -50,6 +50,17 @@ impl ObjectTruth {
         SfRng::for_key(seed, Purpose::PixelNoise, &[self.region, self.index as u64])
     }
 
+    /// The stream of the stamp's noise image (`SimSpec::noise_image`):
+    /// `SfRng::for_key(seed, Purpose::PixelNoise, &[region, index, 1])`, independent of the
+    /// pixel noise and the same in all four realisations.
+    pub fn noise_image_rng(&self, seed: u64) -> SfRng {
+        SfRng::for_key(
+            seed,
+            Purpose::PixelNoise,
+            &[self.region, self.index as u64, 1],
+        )
+    }
+
     /// The knot-position stream: `SfRng::for_key(seed, Purpose::Knots, &[region, knots_index])`.
     pub fn knots_rng(&self, seed: u64) -> SfRng {
         SfRng::for_key(
