@@ -366,10 +366,10 @@ def metacal_images(im_arr, psf_arr, w, psf_w, target_kind="gauss"):
     return out, tpsf, sigma0, sigma0 * dilation, extra
 
 
-def metacal_case(name, description, gal, psf, params, n, npsf, w, offset):
+def metacal_case(name, description, gal, psf, params, n, npsf, w, offset, psf_offset=(0.0, 0.0)):
     wcs = make_wcs(w)
     im = galsim.Convolve(gal, psf).drawImage(nx=n, ny=n, wcs=wcs, offset=offset, dtype=np.float64).array
-    psf_im = psf.drawImage(nx=npsf, ny=npsf, wcs=wcs, dtype=np.float64).array
+    psf_im = psf.drawImage(nx=npsf, ny=npsf, wcs=wcs, offset=psf_offset, dtype=np.float64).array
     payload = {
         "description": description,
         "kind": "metacal",
@@ -378,6 +378,7 @@ def metacal_case(name, description, gal, psf, params, n, npsf, w, offset):
         "offset_xy": list(offset),
         "jacobian": jacobian_dict(w, n, n, offset),
         "psf_jacobian": jacobian_dict(w, npsf, npsf),
+        "psf_offset_xy": list(psf_offset),
         "step": METACAL_STEP,
         "types": [t[0] for t in METACAL_TYPES],
     }
@@ -444,6 +445,31 @@ def metacal_cases():
         "As metacal_exp_moffat_0p263 but on a sheared/rotated JacobianWCS (~0.263 arcsec) for "
         "both image and PSF, image offset (0.25,-0.15) px; noiseless.",
         gal, psf, p, 48, 38, WCS_JAC_0P263, (0.25, -0.15))
+
+
+def undersampled_cases():
+    """Issue 14: metacal with an undersampled PSF (Gaussian, FWHM 1.6 pixels of 0.11 arcsec) and
+    a galaxy of about the PSF's size, on odd (33) and even (32) PSF stamps, with the PSF drawn
+    centred on the stamp's true centre or offset from it. GalSim's InterpolatedImage (and so
+    ngmix's metacal) centres the PSF interpolant on the stamp's true centre whatever the
+    Jacobian says, so an offset PSF is deconvolved as drawn (a shifted PSF); the psf_jacobian
+    recorded is the stamp centre, as ngmix's output PSF Jacobian."""
+    gal = galsim.Gaussian(half_light_radius=0.15, flux=1000.0).shear(g1=0.1, g2=0.05)
+    psf = galsim.Gaussian(fwhm=0.176, flux=1.0)
+    for npsf in (33, 32):
+        parity = "odd" if npsf % 2 else "even"
+        for tag, poff in (("centred", (0.0, 0.0)), ("offset", (0.3, -0.2))):
+            metacal_case(
+                f"metacal_undersampled_{parity}_{tag}",
+                f"Undersampled PSF: Gaussian galaxy hlr 0.15, flux 1000, intrinsic g=(0.1,0.05), "
+                f"convolved with a round Gaussian PSF of FWHM 0.176 arcsec (1.6 pixels), 0.11 arcsec "
+                f"pixels, 48x48 image drawn with the pixel at offset (0.3,-0.2) px; {npsf}x{npsf} PSF "
+                f"stamp ({parity}) drawn with the pixel at offset {poff} px from its true centre; "
+                f"noiseless.",
+                gal, psf,
+                {"gal": {"type": "gaussian", "hlr": 0.15, "flux": 1000.0, "g1": 0.1, "g2": 0.05},
+                 "psf": {"type": "gaussian", "fwhm": 0.176, "flux": 1.0}},
+                48, npsf, WCS_0P11, (0.3, -0.2), psf_offset=poff)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -579,10 +605,16 @@ def timing():
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--no-timing", action="store_true", help="skip the metacal timing baseline")
+    ap.add_argument("--only-undersampled", action="store_true",
+                    help="write only the undersampled-PSF metacal cases (issue 14)")
     args = ap.parse_args()
+    if args.only_undersampled:
+        undersampled_cases()
+        return
     os.makedirs(OUTDIR, exist_ok=True)
     rendered_cases()
     metacal_cases()
+    undersampled_cases()
     facts_case()
     if not args.no_timing:
         timing()

@@ -20,7 +20,12 @@ Run from anywhere:
 (about 25 s on one core; the output is deterministic: a rerun reproduces the committed files
 byte for byte). `--out /tmp/x --box 32 --nobj 40` writes /tmp/x.fits and /tmp/x.json instead,
 for experiments; `cargo test -p shearfarm --test ngmix_agreement other_file -- --ignored`
-with NGMIX_CMP_FITS / NGMIX_CMP_JSON compares shearfarm against such a pair.
+with NGMIX_CMP_FITS / NGMIX_CMP_JSON compares shearfarm against such a pair. The committed
+undersampled pair (issue 14: a round Gaussian PSF of 1.6 pixels FWHM on an odd 25-pixel stamp,
+no rotation) was written by
+
+    python3 scripts/ngmix_reference.py --out shared/tests/data/meds/ngmix_cmp_undersampled \
+        --box 48 --psf gauss --psf-fwhm 0.176 --psf-box 25 --rot-deg 0
 
 Sizes: 30 objects on 64x64 stamps keep the file at 1.6 MB; 64 pixels is where GalSim's 4x
 padded k grid of the stamp (256) equals shearfarm's (see shared/src/metacal/mod.rs), though
@@ -64,6 +69,7 @@ PSF_BOX = 25
 SCALE = 0.11  # arcsec per pixel
 ROT_DEG = 30.0
 PSF_FWHM = 0.36  # arcsec: 3.3 pixels
+PSF_KIND = "moffat"  # or "gauss" (round), with --psf gauss
 NOISE = 1.0
 SEED = 20261220
 STEP = 0.01
@@ -76,7 +82,10 @@ def render():
     rng = np.random.default_rng(SEED)
     wcs = jacobian_wcs(SCALE, ROT_DEG, 0.0, 0.0)
     jac = wcs.jacobian()
-    psf = galsim.Moffat(beta=3.5, fwhm=PSF_FWHM).shear(g1=0.02, g2=-0.01)
+    if PSF_KIND == "gauss":
+        psf = galsim.Gaussian(fwhm=PSF_FWHM)
+    else:
+        psf = galsim.Moffat(beta=3.5, fwhm=PSF_FWHM).shear(g1=0.02, g2=-0.01)
     pim = galsim.ImageF(PSF_BOX, PSF_BOX, wcs=wcs)
     psf.drawImage(pim)
     objs = []
@@ -210,7 +219,7 @@ def measure(obs_list, ngmix):
 
 
 def main():
-    global FITS, JSON, NOBJ, BOX
+    global FITS, JSON, NOBJ, BOX, PSF_KIND, PSF_FWHM, PSF_BOX, ROT_DEG
     import argparse
 
     import numba
@@ -222,8 +231,15 @@ def main():
                     "(for experiments; the Rust test's other_file reads them)")
     ap.add_argument("--nobj", type=int, default=NOBJ)
     ap.add_argument("--box", type=int, default=BOX)
+    ap.add_argument("--psf", choices=["moffat", "gauss"], default=PSF_KIND,
+                    help="PSF profile: the committed file's elliptical Moffat, or a round Gaussian "
+                    "(with --psf-fwhm 0.176, 1.6 pixels: the undersampled case of issue 14)")
+    ap.add_argument("--psf-fwhm", type=float, default=PSF_FWHM, help="PSF FWHM, arcsec")
+    ap.add_argument("--psf-box", type=int, default=PSF_BOX, help="PSF stamp side (odd: centred on a pixel)")
+    ap.add_argument("--rot-deg", type=float, default=ROT_DEG, help="WCS rotation, degrees")
     args = ap.parse_args()
     NOBJ, BOX = args.nobj, args.box
+    PSF_KIND, PSF_FWHM, PSF_BOX, ROT_DEG = args.psf, args.psf_fwhm, args.psf_box, args.rot_deg
     if args.out:
         FITS, JSON = args.out + ".fits", args.out + ".json"
 
@@ -242,7 +258,8 @@ def main():
                       numpy=np.__version__, numba=numba.__version__, scipy=scipy.__version__,
                       fitsio=fitsio.__version__),
         settings=dict(nobj=NOBJ, box=BOX, psf_box=PSF_BOX, scale=SCALE, rot_deg=ROT_DEG,
-                      psf="Moffat(beta=3.5, fwhm=%g).shear(g1=0.02, g2=-0.01)" % PSF_FWHM,
+                      psf=("Gaussian(fwhm=%g)" % PSF_FWHM if PSF_KIND == "gauss"
+                           else "Moffat(beta=3.5, fwhm=%g).shear(g1=0.02, g2=-0.01)" % PSF_FWHM),
                       galaxy="Exponential, hlr U(0.15, 0.35), flux U(600, 1500), |g| ~ N(0, 0.2)",
                       noise_sigma=NOISE, seed=SEED, step=STEP, lm=LM_PARS,
                       priors=dict(cen_sigma=0.11, g_sigma=0.3, T=[1e-5, 1e4], flux=[0.0, 1e6])),

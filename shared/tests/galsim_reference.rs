@@ -743,6 +743,39 @@ fn galsim_metacal_exp_moffat_jac_azgauss() {
     check_metacal("metacal_exp_moffat_jac", "azgauss");
 }
 
+/// Issue 14: an undersampled PSF (Gaussian FWHM 1.6 pixels) and a galaxy of about its size, on
+/// odd and even PSF stamps, centred and offset (`scripts/galsim_reference.py
+/// --only-undersampled`): the five metacal images, the target PSF image and the target σ.
+/// Measured (max |Δ|/peak): `gauss` target 2e-9–6e-8 except `1p` in the odd cases (1.06e-6
+/// centred, 7.0e-7 offset); `azgauss` ≤ 9.6e-7 except `1p` odd (1.37e-6, 1.08e-6), its even
+/// centred case carrying a uniform 9.5e-7 from the azgauss σ (1.2e-6 relative). The `1p`-only
+/// excess (1m and 2p/2m agree to 1e-7) is not explained yet; the tolerance stays at 2e-6.
+fn check_undersampled(case: &str) {
+    check_target_sigma(case);
+    check_metacal(case, "gauss");
+    check_metacal(case, "azgauss");
+}
+
+#[test]
+fn galsim_metacal_undersampled_odd_centred() {
+    check_undersampled("metacal_undersampled_odd_centred");
+}
+
+#[test]
+fn galsim_metacal_undersampled_odd_offset() {
+    check_undersampled("metacal_undersampled_odd_offset");
+}
+
+#[test]
+fn galsim_metacal_undersampled_even_centred() {
+    check_undersampled("metacal_undersampled_even_centred");
+}
+
+#[test]
+fn galsim_metacal_undersampled_even_offset() {
+    check_undersampled("metacal_undersampled_even_offset");
+}
+
 // ------------------------------------------------------------------------------------------
 // 3. Profile k-values
 // ------------------------------------------------------------------------------------------

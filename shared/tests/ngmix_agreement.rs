@@ -229,6 +229,41 @@ fn the_comparison_resolves_noise_and_convergence() {
     );
 }
 
+/// Issue 14: the same on an undersampled PSF, a round Gaussian of 1.6 pixels FWHM (0.176″ on
+/// 0.11″ pixels) on an odd 25-pixel PSF stamp, no WCS rotation, 48×48 stamps
+/// (`ngmix_cmp_undersampled.{fits,json}`, command in `scripts/ngmix_reference.py`). The first
+/// wave's response offset on such a PSF (ΔR11/R11 ≈ −2e-4, ΔR22/R22 ≈ +4e-4 against converged
+/// ngmix) is not there with the converged default fits; at MINPACK's 1e-5 tolerances an offset
+/// of that size is (measured: median |Δg| 1.6e-5, mean ΔR11/R11 −5.1e-4, ΔR22/R22 +1.1e-4).
+/// Measured: median |Δg| 9.5e-7, mean ΔR11/R11 −1.4e-6, ΔR22/R22 −1.1e-5 (worst object
+/// 1.5e-4, 1.0e-4). With a 32-pixel (even) PSF stamp and with a 30° rotated WCS (files not
+/// committed, `other_file`): median |Δg| 6–8e-7, mean |ΔR/R| ≤ 4.1e-5 in all four
+/// combinations on 64×64 stamps.
+#[test]
+fn undersampled_gaussian_psf_agrees_with_converged_ngmix() {
+    let (fits, json) = (
+        data("ngmix_cmp_undersampled.fits"),
+        data("ngmix_cmp_undersampled.json"),
+    );
+    let fig = compare(&fits, &json, &MeasureConfig::default());
+    fig.print("undersampled default");
+    assert_eq!(fig.flagged, 0, "flagged objects");
+    assert!(fig.median_dg <= 1e-5, "{fig:?}");
+    assert!(fig.mean_dr11.abs() <= 1e-4, "{fig:?}");
+    assert!(fig.mean_dr22.abs() <= 1e-4, "{fig:?}");
+    let loose = MeasureConfig {
+        convergence: shearfarm::fit::Convergence::Minpack,
+        lm_tol: 1e-5,
+        ..MeasureConfig::default()
+    };
+    let fig2 = compare(&fits, &json, &loose);
+    fig2.print("undersampled minpack tol 1e-5");
+    assert!(
+        fig2.median_dg > 1e-5 || fig2.mean_dr11.abs().max(fig2.mean_dr22.abs()) > 1e-4,
+        "{fig2:?}"
+    );
+}
+
 /// The same comparison on another file pair, e.g. one written by a modified copy of
 /// `scripts/ngmix_reference.py`:
 /// `NGMIX_CMP_FITS=/tmp/x.fits NGMIX_CMP_JSON=/tmp/x.json cargo test -p shearfarm --test
