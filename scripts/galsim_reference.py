@@ -366,10 +366,19 @@ def metacal_images(im_arr, psf_arr, w, psf_w, target_kind="gauss"):
     return out, tpsf, sigma0, sigma0 * dilation, extra
 
 
-def metacal_case(name, description, gal, psf, params, n, npsf, w, offset, psf_offset=(0.0, 0.0)):
+def metacal_case(name, description, gal, psf, params, n, npsf, w, offset, psf_offset=(0.0, 0.0),
+                 psf_w=None):
+    """psf_w: the PSF stamp's own (finer) pixel grid: the PSF is then drawn as PSF x the image's
+    pixel, sampled at the fine pixel centres (no_pixel), as an oversampled PSF image is made."""
     wcs = make_wcs(w)
     im = galsim.Convolve(gal, psf).drawImage(nx=n, ny=n, wcs=wcs, offset=offset, dtype=np.float64).array
-    psf_im = psf.drawImage(nx=npsf, ny=npsf, wcs=wcs, offset=psf_offset, dtype=np.float64).array
+    if psf_w is None:
+        psf_w = w
+        psf_im = psf.drawImage(nx=npsf, ny=npsf, wcs=wcs, offset=psf_offset, dtype=np.float64).array
+    else:
+        native = galsim.Convolve(psf, galsim.Pixel(scale=w[0]))
+        psf_im = native.drawImage(nx=npsf, ny=npsf, wcs=make_wcs(psf_w), offset=psf_offset,
+                                  method="no_pixel", dtype=np.float64).array
     payload = {
         "description": description,
         "kind": "metacal",
@@ -377,7 +386,7 @@ def metacal_case(name, description, gal, psf, params, n, npsf, w, offset, psf_of
         "wcs": wcs_dict(w),
         "offset_xy": list(offset),
         "jacobian": jacobian_dict(w, n, n, offset),
-        "psf_jacobian": jacobian_dict(w, npsf, npsf),
+        "psf_jacobian": jacobian_dict(psf_w, npsf, npsf),
         "psf_offset_xy": list(psf_offset),
         "step": METACAL_STEP,
         "types": [t[0] for t in METACAL_TYPES],
@@ -387,7 +396,7 @@ def metacal_case(name, description, gal, psf, params, n, npsf, w, offset, psf_of
     payload["psf_nrow"], payload["psf_ncol"] = pf["nrow"], pf["ncol"]
     payload["psf_peak"], payload["psf_sum"], payload["psf_image"] = pf["peak"], pf["sum"], pf["image"]
     for kind in ("gauss", "azgauss"):
-        out, tpsf, s0, s1, extra = metacal_images(im, psf_im, w, w, kind)
+        out, tpsf, s0, s1, extra = metacal_images(im, psf_im, w, psf_w, kind)
         block = {
             "target_sigma": fnum(s0),
             "target_sigma_dilated": fnum(s1),
@@ -470,6 +479,28 @@ def undersampled_cases():
                 {"gal": {"type": "gaussian", "hlr": 0.15, "flux": 1000.0, "g1": 0.1, "g2": 0.05},
                  "psf": {"type": "gaussian", "fwhm": 0.176, "flux": 1.0}},
                 48, npsf, WCS_0P11, (0.3, -0.2), psf_offset=poff)
+
+
+def oversampled_cases():
+    """Issue 14's remedy: the same undersampled PSF given as an oversampled image (3x finer
+    pixels, the PSF convolved with the native 0.11 arcsec pixel and sampled at the fine pixel
+    centres, with its own Jacobian), on odd (75) and even (76) fine stamps."""
+    gal = galsim.Gaussian(half_light_radius=0.15, flux=1000.0).shear(g1=0.1, g2=0.05)
+    psf = galsim.Gaussian(fwhm=0.176, flux=1.0)
+    fine = (0.11 / 3, 0.0, 0.0, 0.11 / 3)
+    for npsf in (75, 76):
+        parity = "odd" if npsf % 2 else "even"
+        metacal_case(
+            f"metacal_oversampled3_{parity}",
+            f"As metacal_undersampled_* (Gaussian galaxy hlr 0.15, PSF Gaussian FWHM 0.176 on 0.11 "
+            f"arcsec pixels, 48x48 image at offset (0.3,-0.2) px), but the PSF stamp is {npsf}x{npsf} "
+            f"({parity}) pixels of 0.11/3 arcsec: the PSF convolved with the native 0.11 arcsec "
+            f"pixel, sampled at the fine pixel centres (method no_pixel), centred; its Jacobian "
+            f"has the fine scale; noiseless.",
+            gal, psf,
+            {"gal": {"type": "gaussian", "hlr": 0.15, "flux": 1000.0, "g1": 0.1, "g2": 0.05},
+             "psf": {"type": "gaussian", "fwhm": 0.176, "flux": 1.0}, "psf_oversample": 3},
+            48, npsf, WCS_0P11, (0.3, -0.2), psf_w=fine)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -610,11 +641,13 @@ def main():
     args = ap.parse_args()
     if args.only_undersampled:
         undersampled_cases()
+        oversampled_cases()
         return
     os.makedirs(OUTDIR, exist_ok=True)
     rendered_cases()
     metacal_cases()
     undersampled_cases()
+    oversampled_cases()
     facts_case()
     if not args.no_timing:
         timing()

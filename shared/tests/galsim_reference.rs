@@ -219,6 +219,10 @@ fn check_target_sigma(case: &str) {
 }
 
 fn check_metacal(case: &str, name: &str) {
+    check_metacal_tol(case, name, TOL_METACAL)
+}
+
+fn check_metacal_tol(case: &str, name: &str, tol: f64) {
     let d = load(case);
     let block = &d[name];
     let psf = psf_obs(&d);
@@ -257,9 +261,9 @@ fn check_metacal(case: &str, name: &str) {
             count(&d, "ncol"),
         );
         let what = format!("[{name}] {}", t.name());
-        assert_image_close_to(case, &what, &o.image, &want, TOL_METACAL);
+        assert_image_close_to(case, &what, &o.image, &want, tol);
         let what = format!("[{name}] {} psf", t.name());
-        assert_image_close_to(case, &what, &o.psf.image, &want_psf, TOL_METACAL);
+        assert_image_close_to(case, &what, &o.psf.image, &want_psf, tol);
         // ngmix: the output keeps the input Jacobian; the PSF Jacobian centre is the stamp centre.
         assert_eq!(
             o.jacobian, obs.jacobian,
@@ -774,6 +778,31 @@ fn galsim_metacal_undersampled_even_centred() {
 #[test]
 fn galsim_metacal_undersampled_even_offset() {
     check_undersampled("metacal_undersampled_even_offset");
+}
+
+/// Issue 14's remedy: the undersampled PSF given as a 3× oversampled image with its own
+/// Jacobian (the PSF ⊗ native pixel at the fine pixel centres), odd and even fine stamps. The
+/// target σ no longer depends on the stamp's parity (0.0939716 for both, to 5e-11 of GalSim's;
+/// the native 33- and 32-pixel stamps give 0.0949 and 0.1220). The images agree to 3.4e-6 of
+/// the peak (measured: noshear 3.2e-6, 1p 3.4e-6, 1m 6.9e-7, 2p 1.9e-6, 2m 2.0e-6; sums 3e-7
+/// relative below GalSim's), not yet the 1e-6 of the native cases: the test holds 5e-6 and
+/// says so. (Counting the PSF stamp by its extent in image pixels when sizing the output grid,
+/// tried, made it 5.2e-6: the residual is not the wrap size.)
+fn check_oversampled(case: &str) {
+    check_target_sigma(case);
+    for target in ["gauss", "azgauss"] {
+        check_metacal_tol(case, target, 5e-6);
+    }
+}
+
+#[test]
+fn galsim_metacal_oversampled3_odd() {
+    check_oversampled("metacal_oversampled3_odd");
+}
+
+#[test]
+fn galsim_metacal_oversampled3_even() {
+    check_oversampled("metacal_oversampled3_even");
 }
 
 // ------------------------------------------------------------------------------------------
