@@ -159,16 +159,65 @@ impl SimPsf {
         }
     }
 
-    /// PSF stamp side (pixels).
+    /// PSF stamp side in PSF-image pixels (`spec.psf_oversample` per native pixel).
     fn stamp_size(&self, spec: &SimSpec) -> crate::Result<usize> {
+        if let Some(n) = spec.psf_stamp_override {
+            return Ok(n);
+        }
         let n = psf_stamp_size(
             crate::sim::stamp::psf_sigma2(&spec.psf, spec.band)?,
             spec.pixel_scale,
         );
-        Ok(match self {
+        let n = match self {
             SimPsf::Analytic(_) => n,
             SimPsf::Roman(_) => n.max(ROMAN_PSF_STAMP_MIN),
-        })
+        };
+        let k = spec.psf_oversample.max(1);
+        Ok(if k == 1 { n } else { (n * k) | 1 })
+    }
+
+    /// The PSF image of an oversampled PSF stamp: PSF ⊗ the native pixel `native` (arcsec),
+    /// sampled at the centres of the (finer) pixels of `jac`.
+    fn draw_oversampled(
+        &self,
+        n: usize,
+        jac: &Jacobian,
+        native: f64,
+    ) -> crate::Result<crate::Image> {
+        let pixel = NativePixel { scale: native };
+        match self {
+            SimPsf::Analytic(p) => draw_fft(&[p as &dyn KValue, &pixel], n, n, jac, false),
+            SimPsf::Roman(r) => draw_fft(&[r as &dyn KValue, &pixel], n, n, jac, false),
+        }
+    }
+}
+
+/// The native pixel's box as a profile, for oversampled PSF images: `sinc(ku s/2)·sinc(kv s/2)`
+/// (unit flux). Its maxk and stepk do not limit a draw (the PSF's set the grid).
+struct NativePixel {
+    scale: f64,
+}
+
+impl KValue for NativePixel {
+    fn kvalue(&self, ku: f64, kv: f64) -> num_complex::Complex64 {
+        let sinc = |x: f64| {
+            if x.abs() < 1e-8 {
+                1.0 - x * x / 6.0
+            } else {
+                x.sin() / x
+            }
+        };
+        let h = 0.5 * self.scale;
+        num_complex::Complex64::new(sinc(ku * h) * sinc(kv * h), 0.0)
+    }
+    fn flux(&self) -> f64 {
+        1.0
+    }
+    fn maxk(&self) -> f64 {
+        f64::INFINITY
+    }
+    fn stepk(&self) -> f64 {
+        f64::INFINITY
     }
 }
 
@@ -195,11 +244,16 @@ fn analytic_psf_stamp(
     pjac: &Jacobian,
 ) -> crate::Result<crate::image::Image> {
     use std::cell::RefCell;
-    type Key = (PsfModel, usize, u64);
+    type Key = (PsfModel, usize, u64, usize);
     thread_local! {
         static LAST: RefCell<Option<(Key, crate::image::Image)>> = const { RefCell::new(None) };
     }
-    let key: Key = (spec.psf.clone(), np, spec.pixel_scale.to_bits());
+    let key: Key = (
+        spec.psf.clone(),
+        np,
+        spec.pixel_scale.to_bits(),
+        spec.psf_oversample,
+    );
     if let Some(im) = LAST.with(|l| {
         l.borrow()
             .as_ref()
@@ -207,7 +261,11 @@ fn analytic_psf_stamp(
     }) {
         return Ok(im);
     }
-    let im = psf.draw(None, np, pjac)?;
+    let im = if spec.psf_oversample > 1 {
+        psf.draw_oversampled(np, pjac, spec.pixel_scale)?
+    } else {
+        psf.draw(None, np, pjac)?
+    };
     LAST.with(|l| *l.borrow_mut() = Some((key, im.clone())));
     Ok(im)
 }
@@ -258,12 +316,13 @@ pub fn render_object(
     };
     let np = psf.stamp_size(spec)?;
     let pc = (np as f64 - 1.0) / 2.0;
-    let pjac = Jacobian::from_scale(pc, pc, spec.pixel_scale);
+    let k = spec.psf_oversample.max(1);
+    let pjac = Jacobian::from_scale(pc, pc, spec.pixel_scale / k as f64);
     let psf_image = match &psf {
         // The same image for every object: drawn once per process.
-        SimPsf::Roman(r) => (*r.psf_stamp(np, spec.pixel_scale)?).clone(),
+        SimPsf::Roman(r) if k == 1 => (*r.psf_stamp(np, spec.pixel_scale)?).clone(),
         // The same for every object of a spec too: drawn once per thread (bit-identical).
-        SimPsf::Analytic(_) => analytic_psf_stamp(spec, &psf, np, &pjac)?,
+        _ => analytic_psf_stamp(spec, &psf, np, &pjac)?,
     };
     let psf_obs = PsfObs::new(psf_image, 1.0, pjac);
     let mut obs = Observation::simple(image, weight, jac, psf_obs);
@@ -594,6 +653,75 @@ mod tests {
         bad.noise_image = true;
         let e = bad.validate().unwrap_err().to_string();
         assert!(e.contains("noise_image"), "{e}");
+    }
+
+    /// `psf_oversample = 3`: the PSF stamp is the Gaussian PSF ⊗ the native 0.11″ pixel sampled
+    /// at the centres of 0.11/3″ pixels, with that Jacobian: per axis a difference of error
+    /// functions, known in closed form. Checked to 1e-6 of the peak; the stamp is odd (33·3 = 99).
+    #[test]
+    fn oversampled_psf_stamp_is_the_psf_times_the_native_pixel() {
+        let mut sim = crate::sim::preset("basic-0.02").unwrap();
+        sim.psf = PsfModel::Gaussian { hlr: 0.088 };
+        sim.psf_oversample = 3;
+        sim.stamp_override = Some(32);
+        let (obs, _) = render_object(&sim, 1, 2, 0, 3).unwrap();
+        let im = &obs.psf.image;
+        let (n, _) = im.shape();
+        assert_eq!(n, 99);
+        let fine = 0.11 / 3.0;
+        assert!((obs.psf.jacobian.dudcol - fine).abs() < 1e-15);
+        let sigma = 0.088 / (2.0f64.ln() * 2.0).sqrt();
+        let erf = |x: f64| libm_erf(x);
+        let axis = |x: f64| {
+            let h = 0.055;
+            0.5 * (erf((x + h) / (sigma * 2f64.sqrt())) - erf((x - h) / (sigma * 2f64.sqrt())))
+                / 0.11
+        };
+        let c = (n as f64 - 1.0) / 2.0;
+        let peak = im.max();
+        let mut worst: f64 = 0.0;
+        for r in 0..n {
+            for col in 0..n {
+                let want =
+                    axis((r as f64 - c) * fine) * axis((col as f64 - c) * fine) * fine * fine;
+                worst = worst.max((im.get(r, col) - want).abs() / peak);
+            }
+        }
+        assert!(worst < 1e-6, "max |diff|/peak = {worst:e}");
+        assert!((im.sum() - 1.0).abs() < 1e-6, "sum {}", im.sum());
+        let mut bad = sim.clone();
+        bad.psf_oversample = 0;
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("psf_oversample")
+        );
+    }
+
+    /// erf to about 1e-13: its Maclaurin series below 3, the continued fraction of erfc above
+    /// (test helper).
+    fn libm_erf(x: f64) -> f64 {
+        if x < 0.0 {
+            return -libm_erf(-x);
+        }
+        if x < 3.0 {
+            // Maclaurin series: erf x = 2/√π Σ (−1)^n x^(2n+1) / (n! (2n+1))
+            let (mut term, mut sum, mut n) = (x, x, 0.0);
+            while term.abs() > 1e-17 * sum.abs() {
+                n += 1.0;
+                term *= -x * x / n;
+                sum += term / (2.0 * n + 1.0);
+            }
+            2.0 / std::f64::consts::PI.sqrt() * sum
+        } else {
+            // erfc by its continued fraction (Lentz), x ≥ 3
+            let mut f = x;
+            for k in (1..60).rev() {
+                f = x + (k as f64 / 2.0) / f;
+            }
+            1.0 - (-x * x).exp() / (f * std::f64::consts::PI.sqrt())
+        }
     }
 
     /// The per-thread PSF stamp cache gives the image a fresh draw gives, bit for bit, also

@@ -269,6 +269,16 @@ pub struct SimSpec {
     pub stamp_max: usize,
     /// Force one stamp side for every object (timing comparisons, truncation tests).
     pub stamp_override: Option<usize>,
+    /// Draw the PSF image this many times finer than the pixels (1: on the image's pixels, the
+    /// default). With k > 1 the PSF stamp is the PSF convolved with the native pixel, sampled at
+    /// the centres of pixels of `pixel_scale / k`, with that Jacobian (as an oversampled PSF
+    /// model or a coadd PSF is given): metacal's interpolant of an undersampled PSF then no
+    /// longer depends on where the pixel grid falls (issue 14; `docs/science.md`).
+    pub psf_oversample: usize,
+    /// Force the PSF stamp side, in PSF-image pixels (default: the smallest odd `16k + 1 ≥ 33`
+    /// native pixels holding ±8σ, times `psf_oversample`, made odd). An even side puts the PSF
+    /// centre between pixels.
+    pub psf_stamp_override: Option<usize>,
 }
 
 impl Default for SimSpec {
@@ -297,6 +307,8 @@ impl Default for SimSpec {
             stamp_flux_fraction: 0.9999,
             stamp_max: 512,
             stamp_override: None,
+            psf_oversample: 1,
+            psf_stamp_override: None,
         }
     }
 }
@@ -539,6 +551,20 @@ impl SimSpec {
             return Err(cfg(
                 "stamp_override",
                 format!("must be in 4..=8192, got {n}"),
+            ));
+        }
+        if !(1..=8).contains(&self.psf_oversample) {
+            return Err(cfg(
+                "psf_oversample",
+                format!("must be in 1..=8, got {}", self.psf_oversample),
+            ));
+        }
+        if let Some(n) = self.psf_stamp_override
+            && !(8..=2048).contains(&n)
+        {
+            return Err(cfg(
+                "psf_stamp_override",
+                format!("must be in 8..=2048, got {n}"),
             ));
         }
         Ok(())

@@ -1,0 +1,86 @@
+//! Issue 14: metacal's m on undersampled images against how the PSF image is sampled.
+//!
+//! Noiseless ring pairs (each galaxy and its 90°-rotated twin, so intrinsic shape cancels) of
+//! small Gaussian galaxies on 0.11″ pixels with a round Gaussian PSF of FWHM 0.176″ (1.6 pixels),
+//! g = 0.02, metacal without noise symmetrisation, the default fits. Metacal's answer is then
+//! m ≈ g² ≈ 4e-4 whatever the galaxy (its second-order response), if the PSF is handled well.
+//! The PSF image is given four ways: on the image's pixels with an odd stamp (its centre on a
+//! pixel centre) or an even one (centre between pixels), and 3× oversampled (the PSF ⊗ native
+//! pixel at the centres of 0.11/3″ pixels, `sim.psf_oversample = 3`) with odd or even stamps.
+//!
+//! `psf_parity_moves_m_unless_oversampled` (default suite, 24 ring pairs of hlr 0.15″) checks
+//! that the native stamps disagree by far more than the requirement and the oversampled ones do
+//! not. `psf_sampling_table` (ignored) prints m1, m2 over galaxy sizes:
+//!
+//! ```text
+//! cargo test --release -p shearfarm --test psf_sampling -- --ignored --nocapture
+//! ```
+
+use shearfarm::job::{VariantSpec, run_in_process};
+use shearfarm::measure::MeasureConfig;
+use shearfarm::sim::{self, GalaxyModel, PsfModel, SimSpec};
+
+/// The simulation of one case; `stamp`: a fixed stamp side, or the preset's stamp rule.
+fn spec(hlr: f64, oversample: usize, psf_stamp: usize, stamp: Option<usize>) -> SimSpec {
+    let mut s = sim::preset("basic-0.02").unwrap();
+    s.noise = false;
+    s.ring = true;
+    s.galaxy = GalaxyModel::Gaussian { hlr };
+    // FWHM 0.176″ = 1.6 pixels: hlr = FWHM / 2 for a Gaussian
+    s.psf = PsfModel::Gaussian { hlr: 0.088 };
+    s.psf_oversample = oversample;
+    s.psf_stamp_override = Some(psf_stamp);
+    s.stamp_override = stamp;
+    s
+}
+
+fn m(spec: &SimSpec, objects: u32) -> (f64, f64) {
+    let mut measure = MeasureConfig::default();
+    measure.metacal.fixnoise = false;
+    let v = VariantSpec {
+        name: "v".into(),
+        sim: spec.clone(),
+        measure,
+    };
+    let regions = sim::regions_near(0.0, -30.0, 1);
+    let s = run_in_process(&v, 41, &regions, objects).expect("objects kept");
+    (s.m1, s.m2)
+}
+
+const CASES: [(&str, usize, usize); 4] = [
+    ("native odd 33", 1, 33),
+    ("native even 32", 1, 32),
+    ("3x oversampled odd 99", 3, 99),
+    ("3x oversampled even 98", 3, 98),
+];
+
+#[test]
+fn psf_parity_moves_m_unless_oversampled() {
+    let ms: Vec<(f64, f64)> = CASES
+        .iter()
+        .map(|&(_, k, n)| m(&spec(0.15, k, n, Some(48)), 48))
+        .collect();
+    for ((name, _, _), (m1, m2)) in CASES.iter().zip(&ms) {
+        println!("PSF-SAMPLING hlr 0.15 {name}: m1 {m1:+.3e} m2 {m2:+.3e}");
+    }
+    let d_native = (ms[0].0 - ms[1].0).abs().max((ms[0].1 - ms[1].1).abs());
+    let d_over = (ms[2].0 - ms[3].0).abs().max((ms[2].1 - ms[3].1).abs());
+    assert!(
+        d_native > 2e-3,
+        "native parity moves m by only {d_native:e}"
+    );
+    assert!(d_over < 1e-4, "oversampled parity moves m by {d_over:e}");
+}
+
+#[test]
+#[ignore]
+fn psf_sampling_table() {
+    println!("| hlr (arcsec) | PSF image | m1 | m2 |");
+    println!("|---|---|---|---|");
+    for hlr in [0.1, 0.15, 0.2, 0.3, 0.5, 1.0] {
+        for &(name, k, n) in &CASES {
+            let (m1, m2) = m(&spec(hlr, k, n, None), 200);
+            println!("| {hlr} | {name} | {m1:+.2e} | {m2:+.2e} |");
+        }
+    }
+}
