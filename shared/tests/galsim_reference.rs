@@ -753,7 +753,12 @@ fn galsim_metacal_exp_moffat_jac_azgauss() {
 /// Measured (max |Δ|/peak): `gauss` target 2e-9–6e-8 except `1p` in the odd cases (1.06e-6
 /// centred, 7.0e-7 offset); `azgauss` ≤ 9.6e-7 except `1p` odd (1.37e-6, 1.08e-6), its even
 /// centred case carrying a uniform 9.5e-7 from the azgauss σ (1.2e-6 relative). The `1p`-only
-/// excess (1m and 2p/2m agree to 1e-7) is not explained yet; the tolerance stays at 2e-6.
+/// excess (1m and 2p/2m agree to 1e-7) is GalSim's: it draws the sheared object only out to the
+/// convolution's maxk, which here is the *galaxy stamp* interpolant's (26.48 rad/″ at GalSim's
+/// maxk_threshold 1e-3, below the PSF's 28.86 and the Nyquist 28.56), while shearfarm keeps every
+/// frequency inside the PSF's maxk. Redrawn with `GSParams(maxk_threshold=1e-4)` for the
+/// galaxy interpolant (maxk → the PSF's), GalSim's 1p image agrees with shearfarm's to 1.9e-9 of
+/// the peak (a one-off check with GalSim 2.8.5, not committed). The tolerance stays at 2e-6.
 fn check_undersampled(case: &str) {
     check_target_sigma(case);
     check_metacal(case, "gauss");
