@@ -790,9 +790,13 @@ fn galsim_metacal_undersampled_even_offset() {
 /// target σ no longer depends on the stamp's parity (0.0939716 for both, to 5e-11 of GalSim's;
 /// the native 33- and 32-pixel stamps give 0.0949 and 0.1220). The images agree to 3.4e-6 of
 /// the peak (measured: noshear 3.2e-6, 1p 3.4e-6, 1m 6.9e-7, 2p 1.9e-6, 2m 2.0e-6; sums 3e-7
-/// relative below GalSim's), not yet the 1e-6 of the native cases: the test holds 5e-6 and
-/// says so. (Counting the PSF stamp by its extent in image pixels when sizing the output grid,
-/// tried, made it 5.2e-6: the residual is not the wrap size.)
+/// relative below GalSim's), not the 1e-6 of the native cases: the test holds 5e-6. The
+/// residual is again GalSim's k-range truncation (see `check_undersampled`): redrawn with the
+/// galaxy interpolant at maxk_threshold 1e-5, GalSim's own noshear image moves by 2.8e-6 of the
+/// peak and its sum to 999.99793 (shearfarm 999.99788, GalSim's default 999.99817); what is
+/// left is GalSim capping the stamp interpolant at 28.86 rad/″ where shearfarm keeps the
+/// Lanczos interpolant's transform out to the oversampled PSF's maxk (44.6). (Counting the PSF
+/// stamp by its extent in image pixels when sizing the output grid, tried, made it 5.2e-6.)
 fn check_oversampled(case: &str) {
     check_target_sigma(case);
     for target in ["gauss", "azgauss"] {
