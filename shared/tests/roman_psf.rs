@@ -234,11 +234,22 @@ fn romanpsf_ring_bias() {
     let stamp = std::env::var("ROMAN_RING_STAMP")
         .ok()
         .and_then(|v| v.parse().ok());
+    // ROMAN_RING_OVERSAMPLE=k draws the PSF image k× oversampled (`sim.psf_oversample`, issue
+    // 14); ROMAN_RING_PSF_STAMP=N forces the PSF stamp side (in PSF-image pixels).
+    let oversample: usize = std::env::var("ROMAN_RING_OVERSAMPLE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1);
+    let psf_stamp = std::env::var("ROMAN_RING_PSF_STAMP")
+        .ok()
+        .and_then(|v| v.parse().ok());
     for rotation in [0.0, 30.0] {
         let mut spec = sim::preset("romanpsf-0.02").unwrap();
         spec.noise = false;
         spec.ring = true;
         spec.stamp_override = stamp;
+        spec.psf_oversample = oversample;
+        spec.psf_stamp_override = psf_stamp;
         if let sim::PsfModel::Roman { rotation_deg, .. } = &mut spec.psf {
             *rotation_deg = rotation;
         }
@@ -252,7 +263,7 @@ fn romanpsf_ring_bias() {
         let region = sim::regions_near(0.0, -30.0, 1)[0];
         let s = run_in_process(&variant, 11, &[region], objects).expect("objects kept");
         println!(
-            "ROMAN-RING rotation {rotation}°: n={} m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}%, \
+            "ROMAN-RING oversample {oversample} psf stamp {psf_stamp:?} rotation {rotation}°: n={} m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}%, \
              c1 = {:.2e} ± {:.2e}, c2 = {:.2e} ± {:.2e}, R11 {:.4} R22 {:.4}",
             objects,
             s.m1 * 100.0,
