@@ -211,6 +211,19 @@ async fn run_cli() -> anyhow::Result<()> {
         "info"
     };
     init_logging(cli.log_json, default_filter);
+    // Commands that print for a reader (often a pipe: `status | head`) end quietly when the
+    // reader goes away, as Unix tools do; the services keep Rust's ignored SIGPIPE (a closed
+    // socket is an error to handle, not a reason to die).
+    if matches!(
+        cli.cmd,
+        Cmd::Campaign(_) | Cmd::Status(_) | Cmd::Summary(_) | Cmd::Jobs(_) | Cmd::Plan(_)
+    ) {
+        // SAFETY: restoring a signal's default disposition at start-up, before any thread of
+        // ours writes to stdout; no handler is installed.
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
+    }
     match cli.cmd {
         Cmd::Serve(a) => serve(a).await,
         Cmd::Campaign(a) => {
