@@ -199,6 +199,9 @@ fn bar_message(p: &pb::Progress) -> String {
     if p.jobs_failed > 0 {
         let _ = write!(s, "  failed {}", p.jobs_failed);
     }
+    if !p.storage_fault.is_empty() {
+        let _ = write!(s, "  STORAGE FAULT (see `status`)");
+    }
     if let Some(v) = p.variants.iter().find(|v| v.has_estimate) {
         let _ = write!(
             s,
@@ -256,6 +259,9 @@ pub fn format_progress(p: &pb::Progress) -> String {
         p.jobs_total,
         if p.finished { ", finished" } else { "" }
     );
+    if !p.storage_fault.is_empty() {
+        let _ = writeln!(s, "  STORAGE FAULT: {}", p.storage_fault);
+    }
     let _ = writeln!(
         s,
         "  pending {}  leased {}  done {}  failed {}  cancelled {}",

@@ -111,6 +111,9 @@ pub struct ServeConfig {
     /// Most uploads streaming at once; beyond it uploads get RESOURCE_EXHAUSTED with a retry
     /// hint (0: unlimited). Every running job holds one upload stream.
     pub max_concurrent_uploads: usize,
+    /// Fault injection (tests): the store's writes fail with `ENOSPC` while this switch is on
+    /// (see [`store::faulty`]). `None` in every real run.
+    pub store_faults: Option<store::FaultSwitch>,
 }
 
 /// Default of [`ServeConfig::max_concurrent_uploads`].
@@ -138,6 +141,7 @@ impl ServeConfig {
             address_file: None,
             advertise: None,
             max_concurrent_uploads: DEFAULT_MAX_CONCURRENT_UPLOADS,
+            store_faults: None,
         }
     }
 }
@@ -234,6 +238,32 @@ pub async fn serve_coordinator(
     let (reporter, health) = tonic_health::server::health_reporter();
     reporter.set_serving::<WorkerServer<Coordinator>>().await;
     reporter.set_serving::<CampaignServer<Coordinator>>().await;
+    // A storage fault (see grpc::storage) makes "" and the Worker service NOT_SERVING until it
+    // clears; the Campaign service (status, jobs) keeps serving.
+    {
+        let reporter = reporter.clone();
+        let mut faults = coord.shared.storage_fault.subscribe();
+        let stopping = coord.shared.shutting_down.subscribe();
+        tokio::spawn(async move {
+            while faults.changed().await.is_ok() {
+                if *stopping.borrow() {
+                    return;
+                }
+                let status = if faults.borrow_and_update().is_some() {
+                    tonic_health::ServingStatus::NotServing
+                } else {
+                    tonic_health::ServingStatus::Serving
+                };
+                reporter.set_service_status("", status).await;
+                reporter
+                    .set_service_status(
+                        <WorkerServer<Coordinator> as tonic::server::NamedService>::NAME,
+                        status,
+                    )
+                    .await;
+            }
+        });
+    }
     // v1 and v1alpha (older grpcurl releases only speak v1alpha).
     let reflection_builder = || {
         tonic_reflection::server::Builder::configure()

@@ -88,6 +88,8 @@ pub struct Metrics {
     pub upload_limit: AtomicUsize,
     /// Run epoch of this coordinator start (0 when no address file is written).
     pub run_epoch: AtomicU64,
+    /// Storage faults started (a failed write of a row file or of the state database).
+    pub storage_faults: AtomicU64,
     /// Process start, Unix seconds.
     pub start_unix_s: f64,
 }
@@ -107,6 +109,7 @@ impl Default for Metrics {
             uploads_in_flight: AtomicUsize::new(0),
             upload_limit: AtomicUsize::new(0),
             run_epoch: AtomicU64::new(0),
+            storage_faults: AtomicU64::new(0),
             start_unix_s: crate::grpc::now_ms() as f64 / 1000.0,
         }
     }
@@ -221,6 +224,18 @@ pub fn render(coord: &Coordinator) -> String {
         "gauge",
         "Run epoch of this coordinator start on its state directory (0: no address file).",
         ld(&m.run_epoch),
+    );
+    o.one(
+        "shearfarm_storage_fault",
+        "gauge",
+        "1 while a write of the row files or the state database fails (leasing stopped).",
+        if p.storage_fault.is_empty() { 0.0 } else { 1.0 },
+    );
+    o.one(
+        "shearfarm_storage_faults_total",
+        "counter",
+        "Storage faults started (failed writes of row files or of the state database).",
+        ld(&m.storage_faults),
     );
     o.head(
         "shearfarm_jobs",

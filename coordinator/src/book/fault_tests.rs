@@ -151,3 +151,35 @@ fn the_wall_time_limit_ends_the_extensions() {
     );
     assert_eq!(b.expire(60_000 + TTL).len(), 1);
 }
+
+/// Defect 5: a grant whose record cannot be persisted (disk full) changes nothing: no lease
+/// that nobody holds (it would expire and count as lost), the job stays first in the queue
+/// under its old epoch and is granted normally once writes succeed.
+#[test]
+fn a_grant_that_fails_to_persist_changes_nothing() {
+    let mut b = book(2);
+    let before = b.get(key(0, 0)).unwrap().clone();
+    let r = b.lease_with("w1", 5, |rec| {
+        assert_eq!(rec.state, JobState::Leased);
+        assert_eq!(rec.epoch, 1);
+        Err("ENOSPC")
+    });
+    assert_eq!(r, Err("ENOSPC"));
+    assert_eq!(b.get(key(0, 0)).unwrap(), &before);
+    assert_eq!(b.counts().leased, 0);
+    assert_eq!(b.counts().pending, 2);
+    assert!(b.expire(i64::MAX / 2).is_empty(), "no lease to expire");
+    let mut stored = None;
+    let (g, rec) = b
+        .lease_with("w2", 7, |rec| {
+            stored = Some(rec.clone());
+            Ok::<(), &str>(())
+        })
+        .unwrap()
+        .unwrap();
+    assert_eq!((g.key, g.epoch), (key(0, 0), 1));
+    assert_eq!(stored.as_ref(), Some(&rec));
+    assert_eq!(b.get(key(0, 0)).unwrap(), &rec);
+    assert_eq!(rec.worker.as_deref(), Some("w2"));
+    assert_eq!(b.counts().leased, 1);
+}

@@ -355,28 +355,55 @@ impl JobBook {
 
     /// Grants the next pending job to `worker`, if any.
     pub fn lease(&mut self, worker: &str, now_ms: i64) -> Option<(Grant, JobRecord)> {
-        while let Some(k) = self.queue.pop_front() {
-            let e = self.jobs.get_mut(&k).expect("queued job exists");
-            e.queued = false;
+        match self.lease_with(worker, now_ms, |_| Ok::<(), std::convert::Infallible>(())) {
+            Ok(g) => g,
+            Err(never) => match never {},
+        }
+    }
+
+    /// Grants the next pending job to `worker` once `persist` has stored the granted record:
+    /// the book changes only when `persist` succeeds. A failed write (a full disk) leaves no
+    /// lease that nobody holds — the job stays Pending, first in the queue, under its old
+    /// epoch — and the error is returned.
+    pub fn lease_with<E>(
+        &mut self,
+        worker: &str,
+        now_ms: i64,
+        persist: impl FnOnce(&JobRecord) -> Result<(), E>,
+    ) -> Result<Option<(Grant, JobRecord)>, E> {
+        while let Some(&k) = self.queue.front() {
+            let e = self.jobs.get(&k).expect("queued job exists");
             if e.rec.state != JobState::Pending {
+                self.queue.pop_front();
+                self.jobs.get_mut(&k).expect("exists").queued = false;
                 continue;
             }
-            e.rec.epoch += 1;
-            e.rec.worker = Some(worker.to_owned());
-            e.rec.deadline_ms = now_ms.saturating_add(self.policy.ttl_ms);
+            let mut rec = e.rec.clone();
+            rec.epoch += 1;
+            rec.worker = Some(worker.to_owned());
+            rec.deadline_ms = now_ms.saturating_add(self.policy.ttl_ms);
+            rec.state = JobState::Leased;
+            persist(&rec)?;
+            self.queue.pop_front();
+            let e = self.jobs.get_mut(&k).expect("exists");
+            e.queued = false;
+            e.rec.epoch = rec.epoch;
+            e.rec.worker = rec.worker.clone();
+            e.rec.deadline_ms = rec.deadline_ms;
             e.uploading = None;
             e.progress = (0, now_ms);
             e.granted_ms = now_ms;
             let grant = Grant {
                 key: k,
-                attempt: e.rec.attempt(),
-                epoch: e.rec.epoch,
-                deadline_ms: e.rec.deadline_ms,
+                attempt: rec.attempt(),
+                epoch: rec.epoch,
+                deadline_ms: rec.deadline_ms,
             };
             self.set_state(k, JobState::Leased);
-            return Some((grant, self.jobs[&k].rec.clone()));
+            debug_assert_eq!(self.jobs[&k].rec, rec);
+            return Ok(Some((grant, rec)));
         }
-        None
+        Ok(None)
     }
 
     fn entry(&self, key: JobKey) -> Result<&Entry, BookError> {

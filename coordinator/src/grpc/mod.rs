@@ -7,6 +7,7 @@
 //! (folds committed jobs, writes the final summary) and the live estimator.
 
 mod campaign;
+pub mod storage;
 pub mod worker;
 
 use crate::aggregate::{self, Aggregator};
@@ -127,6 +128,11 @@ pub struct Shared {
     /// The job-spec schema workers must announce at Register
     /// (`shearfarm_proto::build_info::SPEC_SCHEMA`; tests change it to play another build).
     pub expected_spec_schema: std::sync::atomic::AtomicU32,
+    /// The storage fault in progress (see [`storage`]): no leases, no uploads, NOT_SERVING.
+    pub storage_fault: watch::Sender<Option<storage::StorageFault>>,
+    /// Period of the storage probe while a fault lasts, ms
+    /// ([`storage::DEFAULT_STORAGE_PROBE_MS`]).
+    pub storage_probe_ms: AtomicU64,
     boot_tag: u32,
     worker_seq: AtomicU64,
 }
@@ -184,6 +190,8 @@ impl Coordinator {
             expected_spec_schema: std::sync::atomic::AtomicU32::new(
                 shearfarm_proto::build_info::SPEC_SCHEMA,
             ),
+            storage_fault: watch::Sender::new(None),
+            storage_probe_ms: AtomicU64::new(storage::DEFAULT_STORAGE_PROBE_MS),
             boot_tag,
             worker_seq: AtomicU64::new(0),
         };
@@ -223,8 +231,12 @@ impl Coordinator {
 
     /// Persists changed records while the book lock is held (keeps store order = book order).
     pub(crate) fn persist(&self, recs: &[JobRecord]) -> Result<()> {
-        if !recs.is_empty() {
-            self.shared.store.put_jobs(recs)?;
+        if !recs.is_empty()
+            && let Err(e) = self.shared.store.put_jobs(recs)
+        {
+            let e = CoordinatorError::from(e);
+            self.note_storage_error("saving job records", &e);
+            return Err(e);
         }
         Ok(())
     }
@@ -241,6 +253,11 @@ impl Coordinator {
 
     /// Expires overdue leases now; returns how many.
     pub fn expire_now(&self) -> Result<usize> {
+        // Nobody can upload during a storage fault: no lease is lost for it (the fault's end
+        // renews every lease).
+        if self.storage_fault().is_some() {
+            return Ok(0);
+        }
         let now = now_ms();
         let (n, finished) = {
             let mut book = lock(&self.shared.book);
@@ -304,6 +321,8 @@ impl Coordinator {
         tokio::spawn(async move { c.aggregator_task(rx).await });
         let c = self.clone();
         tokio::spawn(async move { c.reaper_task().await });
+        let c = self.clone();
+        tokio::spawn(async move { c.storage_probe_task().await });
         // Fold everything committed before a restart, then check for completion.
         let results = self.shared.store.results().unwrap_or_default();
         for r in results {
@@ -500,7 +519,11 @@ impl Coordinator {
                         continue;
                     }
                 };
-                self.shared.store.uncommit(&rec)?;
+                if let Err(e) = self.shared.store.uncommit(&rec) {
+                    let e = CoordinatorError::from(e);
+                    self.note_storage_error("requeueing a lost result", &e);
+                    return Err(e);
+                }
                 self.shared.rows_committed.fetch_sub(
                     rows.min(self.shared.rows_committed.load(Ordering::Relaxed)),
                     Ordering::Relaxed,
@@ -607,6 +630,10 @@ impl Coordinator {
             regions_total: s.campaign.regions.len() as u64,
             job_notes,
             jobs_with_notes,
+            storage_fault: self
+                .storage_fault()
+                .map(|f| f.message())
+                .unwrap_or_default(),
         }
     }
 }
@@ -615,6 +642,8 @@ impl Coordinator {
 mod fault_tests;
 #[cfg(test)]
 mod register_tests;
+#[cfg(test)]
+mod storage_tests;
 #[cfg(test)]
 mod stream_tests;
 #[cfg(test)]

@@ -95,10 +95,17 @@ impl Coordinator {
         // would make each grant O(jobs).
         let now = now_ms();
         let mut book = lock(&self.shared.book);
-        let got = book.lease(worker, now);
-        if let Some((_, rec)) = &got {
-            self.persist(std::slice::from_ref(rec))?;
+        if self.storage_fault().is_some() {
+            return Ok((None, false));
         }
+        // The book changes only once the grant is stored: a failed write (disk full) leaves
+        // the job pending, not leased to a worker that never hears of it.
+        let got = match book.lease_with(worker, now, |rec| self.persist(std::slice::from_ref(rec)))
+        {
+            Ok(g) => g,
+            Err(e) if super::storage::classify(&e).is_some() => None,
+            Err(e) => return Err(e),
+        };
         // "Finished" for workers (who exit on it) only once the summary is written (until
         // then a row file found corrupt at summary time can still requeue its job), or at
         // once for a cancelled campaign.
@@ -137,7 +144,20 @@ impl Coordinator {
                 retry_after_ms: 1000,
             }
         };
+        let faulted = || {
+            self.shared.metrics.lease_empty.fetch_add(1, Relaxed);
+            pb::LeaseJobResponse {
+                grant: None,
+                campaign_finished: false,
+                retry_after_ms: super::storage::FAULT_RETRY_MS,
+            }
+        };
         loop {
+            // A storage fault stops leasing; workers wait as hinted (not an error: they do
+            // not give up on a coordinator that answers).
+            if self.storage_fault().is_some() {
+                return Ok(faulted());
+            }
             let notified = self.shared.jobs_changed.notified();
             tokio::pin!(notified);
             notified.as_mut().enable();
@@ -254,7 +274,11 @@ impl Coordinator {
             w.local_failures += 1;
         }
         if rec.state == crate::book::JobState::Failed {
-            self.shared.store.flush()?;
+            if let Err(e) = self.shared.store.flush() {
+                let e = CoordinatorError::from(e);
+                self.note_storage_error("flushing a failed job", &e);
+                return Err(e);
+            }
             tracing::error!(worker = %r.worker_id, job = %key, failures = rec.failures, message = %r.message, "job failed permanently");
         } else {
             tracing::warn!(worker = %r.worker_id, job = %key, ?kind, message = %r.message, "job failed; requeued");
@@ -314,6 +338,10 @@ impl Coordinator {
                 );
             }
         };
+        if let Some(f) = self.storage_fault() {
+            metrics.reject(RejectReason::Busy);
+            return Err(self.fault_status(&f));
+        }
         let Some(_slot) = metrics.try_upload_slot() else {
             metrics.reject(RejectReason::Busy);
             return Err(busy_status(metrics.upload_limit.load(Relaxed)));
@@ -336,8 +364,16 @@ impl Coordinator {
                 Response::new(r)
             })
             .map_err(|e| {
-                tracing::warn!(cause = %e, "upload rejected");
                 metrics.reject(RejectReason::of(&e));
+                // A failed write (disk full...) is not the upload's fault: the worker keeps
+                // its lease and uploads again once the fault clears.
+                if self.note_storage_error("writing an upload", &e)
+                    && let Some(f) = self.storage_fault()
+                {
+                    tracing::warn!(cause = %e, "upload not stored: storage fault");
+                    return self.fault_status(&f);
+                }
+                tracing::warn!(cause = %e, "upload rejected");
                 Status::from(e)
             })
     }

@@ -48,6 +48,14 @@ fn state_err(dir: &Path, reason: impl Into<String>) -> CoordinatorError {
 }
 
 fn open_store(cfg: &ServeConfig) -> Result<Arc<dyn JobStore>> {
+    let store = open_store_kind(cfg)?;
+    Ok(match &cfg.store_faults {
+        Some(switch) => Arc::new(crate::store::FaultyStore::new(store, switch.clone())),
+        None => store,
+    })
+}
+
+fn open_store_kind(cfg: &ServeConfig) -> Result<Arc<dyn JobStore>> {
     match cfg.store {
         StoreKind::Memory => Ok(Arc::new(MemoryStore::new())),
         StoreKind::Sled { cache_bytes } => {

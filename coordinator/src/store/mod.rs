@@ -6,9 +6,11 @@
 //! versioned and CRC-protected ([`encode_value`]); keys are big-endian so lexical order is
 //! numeric order.
 
+pub mod faulty;
 mod memory;
 mod sled;
 
+pub use self::faulty::{FaultSwitch, FaultyStore};
 pub use self::memory::MemoryStore;
 pub use self::sled::SledStore;
 
@@ -86,6 +88,11 @@ pub trait JobStore: Send + Sync + 'static {
     fn results(&self) -> Result<Vec<ResultEntry>, StoreError>;
     /// Makes every earlier write durable.
     fn flush(&self) -> Result<(), StoreError>;
+    /// A small durable write that changes no job (the storage-fault probe: does a write
+    /// succeed again?). The default flushes.
+    fn probe(&self) -> Result<(), StoreError> {
+        self.flush()
+    }
     /// Removes everything (before a rebuild).
     fn clear(&self) -> Result<(), StoreError>;
 }

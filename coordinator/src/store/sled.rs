@@ -10,6 +10,8 @@ use sled::transaction::ConflictableTransactionError;
 use std::path::Path;
 
 const CAMPAIGN_KEY: &[u8] = b"campaign";
+/// Written by the storage-fault probe (never read).
+const PROBE_KEY: &[u8] = b"probe";
 
 /// Default page-cache size, bytes (sled's own default is 1 GiB).
 pub const DEFAULT_CACHE_BYTES: u64 = 64 * 1024 * 1024;
@@ -163,6 +165,16 @@ impl JobStore for SledStore {
     }
 
     fn flush(&self) -> Result<(), StoreError> {
+        self.db.flush()?;
+        Ok(())
+    }
+
+    fn probe(&self) -> Result<(), StoreError> {
+        // sled 0.34 keeps the first I/O error of its log ("global error") and returns it from
+        // every later write until the process restarts: after such an error this fails until
+        // then, whatever the disk does.
+        self.meta
+            .insert(PROBE_KEY, &crate::grpc::now_ms().to_le_bytes()[..])?;
         self.db.flush()?;
         Ok(())
     }

@@ -12,6 +12,7 @@
 //! * [`run_campaign`]: `run --campaign FILE` (a two-variant file; flags override it).
 //! * [`batch`]: batch-native mode (`run-job`, `finalize`, `serve --adopt`) against the coordinator.
 //! * [`chaos`]: seeded kills, stops, coordinator restarts and flipped bytes (issue 17).
+//! * [`disk_full`]: a real ENOSPC on the rows directory (tmpfs in a user namespace).
 //! * [`safety`]: mixed builds refused at Register, `serve` refusing an open address.
 
 mod harness;
@@ -19,6 +20,7 @@ mod harness;
 mod batch;
 mod chaos;
 mod coordinator_restart;
+mod disk_full;
 mod local_run;
 mod meds_coadd_only;
 mod meds_source;
