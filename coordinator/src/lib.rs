@@ -114,6 +114,9 @@ pub struct ServeConfig {
     /// Fault injection (tests): the store's writes fail with `ENOSPC` while this switch is on
     /// (see [`store::faulty`]). `None` in every real run.
     pub store_faults: Option<store::FaultSwitch>,
+    /// A metrics port in use is replaced by a free one (`serve --port-fallback`; see
+    /// [`exposure::bind`]).
+    pub port_fallback: bool,
 }
 
 /// Default of [`ServeConfig::max_concurrent_uploads`].
@@ -142,6 +145,7 @@ impl ServeConfig {
             advertise: None,
             max_concurrent_uploads: DEFAULT_MAX_CONCURRENT_UPLOADS,
             store_faults: None,
+            port_fallback: false,
         }
     }
 }
@@ -209,11 +213,11 @@ pub async fn serve_coordinator(
         std::sync::atomic::Ordering::Relaxed,
     );
     if let Some(ml) = &config.metrics_listen {
-        let l = tokio::net::TcpListener::bind(ml)
+        let (l, _) = exposure::bind(ml, config.port_fallback)
             .await
-            .map_err(|source| CoordinatorError::Io {
-                what: format!("binding the metrics address {ml}"),
-                source,
+            .map_err(|reason| CoordinatorError::Invalid {
+                what: "metrics address",
+                reason,
             })?;
         tracing::info!(addr = ?l.local_addr().ok(), "metrics at http://ADDR/metrics");
         tokio::spawn(metrics::serve_http(coord.clone(), l));

@@ -107,6 +107,10 @@ struct ServeArgs {
     /// the worker retries after a pause. 0: unlimited.
     #[arg(long, default_value_t = shearfarm_coordinator::DEFAULT_MAX_CONCURRENT_UPLOADS)]
     max_concurrent_uploads: usize,
+    /// If the --listen (or --metrics-listen) port is in use, bind a free port on the same host
+    /// instead and publish it in the address file (batch jobs with a fixed port).
+    #[arg(long, requires = "address_file")]
+    port_fallback: bool,
 }
 
 #[derive(clap::Args)]
@@ -178,9 +182,10 @@ async fn serve(a: ServeArgs) -> anyhow::Result<()> {
             key_pem: std::fs::read(&k).with_context(|| format!("reading {}", k.display()))?,
         });
     }
-    let listener = tokio::net::TcpListener::bind(&a.listen)
+    cfg.port_fallback = a.port_fallback;
+    let (listener, _) = shearfarm_coordinator::exposure::bind(&a.listen, a.port_fallback)
         .await
-        .with_context(|| format!("binding {}", a.listen))?;
+        .map_err(anyhow::Error::msg)?;
     let out = shearfarm_coordinator::serve(cfg, listener, shutdown_signal()).await?;
     if let Some(s) = out.summary {
         println!("{}", shearfarm_coordinator::outputs::table_markdown(&s));

@@ -22,7 +22,12 @@
 #   SHEARFARM_METRICS_PORT Prometheus port (default coordinator port + 20000, else + 1; 0: off)
 #   SHEARFARM_DRAIN_GRACE  seconds a worker may finish its job after SIGTERM (default 60)
 #   SHEARFARM_THREADS      compute threads per worker (default: the CPUs Slurm gave the task)
-#   SHEARFARM_WAIT_ADDR    seconds a worker waits for the address file (default 600)
+#   SHEARFARM_WAIT_ADDR    seconds a worker waits for the address file (default 600); longer
+#                          while the coordinator job is still queued (see sf_coordinator_queued)
+#   SHEARFARM_GIVE_UP_AFTER seconds a worker process tolerates an unreachable coordinator
+#                          (default 900; the array script then waits again if the coordinator
+#                          job is still queued)
+#   SHEARFARM_COORD_JOB    the coordinator's job id (default: the last line of $RUN/jobs)
 
 sf_die() {
     echo "shearfarm: $*" >&2
@@ -59,6 +64,16 @@ sf_port() {
     echo "${SHEARFARM_PORT:-$((20000 + id % 20000))}"
 }
 
+# True while this run's coordinator job is still in the Slurm queue (pending, e.g. after a
+# requeue, or running). False when it is unknown, gone, or squeue is unavailable.
+sf_coordinator_queued() {
+    local id=${SHEARFARM_COORD_JOB:-} st
+    if [[ -z $id && -f $SF_RUN/jobs ]]; then id=$(tail -n1 "$SF_RUN/jobs"); fi
+    [[ -n $id ]] || return 1
+    st=$(squeue -h -j "$id" -o %T 2> /dev/null | head -n1) || return 1
+    [[ -n $st ]]
+}
+
 # True when the campaign already has its final summary (nothing left to do).
 sf_finished() {
     [[ -f $SF_RUN/out/summary.json ]] && grep -q '"is_final": *true' "$SF_RUN/out/summary.json"
@@ -76,6 +91,7 @@ sf_serve_cmd() {
         --listen "${SHEARFARM_LISTEN_HOST:-0.0.0.0}:$port"
         --token-file "$SF_TOKEN"
         --address-file "$SF_ADDR_FILE"
+        --port-fallback
         --exit-when-finished)
     # The host written into the address file (default: this node's hostname).
     if [[ -n ${SHEARFARM_ADVERTISE:-} ]]; then SF_SERVE_CMD+=(--advertise "$SHEARFARM_ADVERTISE"); fi

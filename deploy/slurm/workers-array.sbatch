@@ -26,15 +26,32 @@ if sf_finished; then
     sf_log "campaign already finished; worker $ME has nothing to do"
     exit 0
 fi
-if ! url=$(sf_wait_coordinator "${SHEARFARM_WAIT_ADDR:-600}"); then
-    if sf_finished; then exit 0; fi
-    sf_die "no serving coordinator in $SF_ADDR_FILE after ${SHEARFARM_WAIT_ADDR:-600} s"
-fi
-sf_worker_cmd
-sf_log "worker $ME (restart ${SLURM_RESTART_COUNT:-0}) on $(hostname) -> $url"
-trap 'sf_log "SIGTERM reached the batch shell (the worker step is signalled by Slurm itself)"' TERM
-srun --ntasks=1 --kill-on-bad-exit=1 "${SF_WORKER_CMD[@]}" 2>> "$SF_RUN/logs/worker-$ME.log" &
-rc=0
-sf_wait_pid $! || rc=$?
-sf_log "worker $ME exited with status $rc"
-exit "$rc"
+# A coordinator requeued by Slurm (walltime, preemption, node failure) may wait in the queue
+# longer than a worker's --give-up-after: a worker that gave up (exit 3), or an element that
+# found no serving coordinator, waits on the address file again for as long as the
+# coordinator job is still in the queue (sf_coordinator_queued), within this element's own
+# walltime. Without a coordinator job in the queue it ends with an error, as before.
+WAIT=${SHEARFARM_WAIT_ADDR:-600}
+trap 'sf_log "SIGTERM reached the batch shell (the worker step is signalled by Slurm itself)"; SF_GOT_TERM=1' TERM
+SF_GOT_TERM=0
+while true; do
+    if ! url=$(sf_wait_coordinator "$WAIT"); then
+        if sf_finished; then exit 0; fi
+        if ((!SF_GOT_TERM)) && sf_coordinator_queued; then
+            sf_log "worker $ME: no serving coordinator after $WAIT s, but its job is still queued: waiting on"
+            continue
+        fi
+        sf_die "no serving coordinator in $SF_ADDR_FILE after $WAIT s (and no coordinator job in the queue)"
+    fi
+    sf_worker_cmd
+    sf_log "worker $ME (restart ${SLURM_RESTART_COUNT:-0}) on $(hostname) -> $url"
+    srun --ntasks=1 --kill-on-bad-exit=1 "${SF_WORKER_CMD[@]}" 2>> "$SF_RUN/logs/worker-$ME.log" &
+    rc=0
+    sf_wait_pid $! || rc=$?
+    sf_log "worker $ME exited with status $rc"
+    if ((rc == 3)) && ((!SF_GOT_TERM)) && ! sf_finished && sf_coordinator_queued; then
+        sf_log "worker $ME gave up on an unreachable coordinator whose job is still queued: waiting for it again"
+        continue
+    fi
+    exit "$rc"
+done

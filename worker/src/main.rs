@@ -14,10 +14,12 @@ Exit codes:
   0    done: campaign finished (--exit-when-idle), --max-jobs reached, drained after
        SIGTERM/SIGINT (current job finished or given back), or --deadline / Slurm end time
        too close for another job
-  1    runtime failure: coordinator unreachable longer than --give-up-after, address file
-       never appeared, unexpected coordinator error (retrying later may help)
+  1    runtime failure: address file never appeared, unexpected coordinator error
+       (retrying later may help)
   2    configuration error: invalid flags or files, token refused (UNAUTHENTICATED),
        protocol version mismatch (retrying will not help)
+  3    coordinator unreachable longer than --give-up-after (e.g. requeued and pending:
+       the Slurm worker script waits for it again while its job is queued)
   130  a second SIGTERM/SIGINT during the drain: exited at once (the lease expires)";
 
 /// The stateless shearfarm worker: leases jobs from a coordinator, measures their objects in
@@ -275,11 +277,12 @@ fn main() -> ExitCode {
         Err(e) => {
             tracing::error!("{e:#}");
             eprintln!("shearfarm-worker: {e:#}");
-            let config = e
-                .downcast_ref::<shearfarm_worker::WorkerError>()
-                .is_some_and(|w| w.is_configuration());
-            if config {
+            let we = e.downcast_ref::<shearfarm_worker::WorkerError>();
+            if we.is_some_and(|w| w.is_configuration()) {
                 ExitCode::from(2)
+            } else if matches!(we, Some(shearfarm_worker::WorkerError::CoordinatorGone(_))) {
+                // Distinct so that batch scripts can wait for a requeued coordinator again.
+                ExitCode::from(3)
             } else {
                 ExitCode::FAILURE
             }

@@ -13,6 +13,8 @@
 //! * [`batch`]: batch-native mode (`run-job`, `finalize`, `serve --adopt`) against the coordinator.
 //! * [`chaos`]: seeded kills, stops, coordinator restarts and flipped bytes (issue 17).
 //! * [`disk_full`]: a real ENOSPC on the rows directory (tmpfs in a user namespace).
+//! * [`port_fallback`]: `serve --port-fallback` on a busy port (Slurm, issue 17 defect 10).
+//! * [`slurm_requeue`]: the Slurm worker script waits for a requeued coordinator (defect 10).
 //! * [`safety`]: mixed builds refused at Register, `serve` refusing an open address.
 
 mod harness;
@@ -24,9 +26,11 @@ mod disk_full;
 mod local_run;
 mod meds_coadd_only;
 mod meds_source;
+mod port_fallback;
 mod rejections;
 mod run_campaign;
 mod safety;
+mod slurm_requeue;
 mod tls;
 mod two_workers;
 mod worker_behaviour;
