@@ -183,3 +183,41 @@ fn a_grant_that_fails_to_persist_changes_nothing() {
     assert_eq!(rec.worker.as_deref(), Some("w2"));
     assert_eq!(b.counts().leased, 1);
 }
+
+/// The index of Leased jobs (what expiry, the next deadline and the per-worker counts scan
+/// instead of the whole table) follows every transition: lease, abandon, fail, expire,
+/// commit, cancel, retry, restored records.
+#[test]
+fn the_leased_index_follows_every_transition() {
+    fn check(b: &JobBook) {
+        let scan: Vec<JobKey> = b
+            .records()
+            .filter(|r| r.state == JobState::Leased)
+            .map(|r| r.key())
+            .collect();
+        let index: Vec<JobKey> = b.leased_records().map(|r| r.key()).collect();
+        assert_eq!(index, scan);
+        assert_eq!(index.len() as u64, b.counts().leased);
+    }
+    let mut b = book(6);
+    let g: Vec<Grant> = (0..6).map(|_| b.lease("w", 0).unwrap().0).collect();
+    check(&b);
+    b.abandon("w", g[0].key, g[0].epoch, "x").unwrap();
+    b.fail("w", g[1].key, g[1].epoch, FailureKind::JobError, "x")
+        .unwrap();
+    b.begin_upload("w", g[2].key, g[2].epoch).unwrap();
+    b.begin_commit("w", g[2].key, g[2].epoch).unwrap();
+    b.complete(g[2].key, g[2].epoch, 1).unwrap();
+    check(&b);
+    assert_eq!(b.next_deadline(), Some(TTL));
+    b.expire(TTL);
+    check(&b);
+    let restored = JobBook::from_records(b.records().cloned(), b.policy());
+    check(&restored);
+    b.lease("w", TTL).unwrap();
+    b.cancel();
+    check(&b);
+    b.retry_failed();
+    check(&b);
+    assert_eq!(b.next_deadline(), None);
+}

@@ -19,7 +19,7 @@
 mod recovery;
 
 use shearfarm_proto::JobKey;
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
 /// State of one job.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -274,6 +274,9 @@ pub struct JobBook {
     queue: VecDeque<JobKey>,
     policy: LeasePolicy,
     counts: StateCounts,
+    /// The Leased jobs (kept by `set_state`): expiry, the next deadline and per-worker
+    /// counts scan these, not the whole table (O(leases), not O(jobs), under the lock).
+    leased: BTreeSet<JobKey>,
 }
 
 fn count_mut(c: &mut StateCounts, s: JobState) -> &mut u64 {
@@ -299,6 +302,7 @@ impl JobBook {
             queue: VecDeque::new(),
             policy,
             counts: StateCounts::default(),
+            leased: BTreeSet::new(),
         };
         let mut order = Vec::new();
         for rec in records {
@@ -306,6 +310,9 @@ impl JobBook {
             *count_mut(&mut book.counts, rec.state) += 1;
             if rec.state == JobState::Pending {
                 order.push(key);
+            }
+            if rec.state == JobState::Leased {
+                book.leased.insert(key);
             }
             book.jobs.insert(
                 key,
@@ -351,6 +358,11 @@ impl JobBook {
         *count_mut(&mut self.counts, e.rec.state) -= 1;
         *count_mut(&mut self.counts, s) += 1;
         e.rec.state = s;
+        if s == JobState::Leased {
+            self.leased.insert(k);
+        } else {
+            self.leased.remove(&k);
+        }
     }
 
     /// Grants the next pending job to `worker`, if any.
@@ -574,12 +586,13 @@ impl JobBook {
     /// is being committed. A job that lost more than `max_lost` leases fails.
     pub fn expire(&mut self, now_ms: i64) -> Vec<JobRecord> {
         let expired: Vec<JobKey> = self
-            .jobs
+            .leased
             .iter()
-            .filter(|(_, e)| {
+            .filter(|k| {
+                let e = &self.jobs[k];
                 e.rec.state == JobState::Leased && e.rec.deadline_ms <= now_ms && !e.committing
             })
-            .map(|(k, _)| *k)
+            .copied()
             .collect();
         let mut out = Vec::with_capacity(expired.len());
         for k in expired {
@@ -611,8 +624,9 @@ impl JobBook {
 
     /// The earliest deadline of a lease that [`expire`](Self::expire) could act on.
     pub fn next_deadline(&self) -> Option<i64> {
-        self.jobs
-            .values()
+        self.leased
+            .iter()
+            .map(|k| &self.jobs[k])
             .filter(|e| e.rec.state == JobState::Leased && !e.committing)
             .map(|e| e.rec.deadline_ms)
             .min()
@@ -802,6 +816,11 @@ impl JobBook {
     /// All records in key order.
     pub fn records(&self) -> impl Iterator<Item = &JobRecord> {
         self.jobs.values().map(|e| &e.rec)
+    }
+
+    /// The records of the Leased jobs, in key order (O(leases), not O(jobs)).
+    pub fn leased_records(&self) -> impl Iterator<Item = &JobRecord> {
+        self.leased.iter().map(|k| &self.jobs[k].rec)
     }
 }
 

@@ -547,10 +547,8 @@ impl Coordinator {
         let (counts, held) = {
             let b = lock(&s.book);
             let mut held: HashMap<String, u32> = HashMap::new();
-            for r in b.records() {
-                if r.state == crate::book::JobState::Leased
-                    && let Some(w) = &r.worker
-                {
+            for r in b.leased_records() {
+                if let Some(w) = &r.worker {
                     *held.entry(w.clone()).or_default() += 1;
                 }
             }
