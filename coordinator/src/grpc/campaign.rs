@@ -201,8 +201,14 @@ impl pb::campaign_server::Campaign for Coordinator {
         // Notes of all-flagged jobs (from the aggregator; taken before the book's lock).
         let notes = lock(&self.shared.agg).notes().clone();
         let book = lock(&self.shared.book);
-        let jobs = book
-            .records()
+        // The leases come from the book's index (O(leases)); other states scan the table.
+        let records: Box<dyn Iterator<Item = &crate::book::JobRecord>> =
+            if want == Some(pb::JobState::Leased) {
+                Box::new(book.leased_records())
+            } else {
+                Box::new(book.records())
+            };
+        let jobs = records
             .filter(|rec| want.is_none_or(|w| state_to_pb(rec.state) == w))
             .take(limit)
             .map(|rec| pb::JobInfo {

@@ -353,6 +353,33 @@ async fn failures_abandon_cancel_and_job_list() {
     assert_eq!((p.jobs_total, p.jobs_failed, p.jobs_leased), (8, 1, 7));
     assert_eq!(p.workers.len(), 1);
     assert_eq!(p.workers[0].jobs_held, 7);
+    // The Leased filter (served from the book's index of leases) lists exactly those, in key
+    // order, and honours the limit.
+    let leased = |limit| {
+        let c = c.clone();
+        async move {
+            c.list_jobs(Request::new(pb::ListJobsRequest {
+                state: pb::JobState::Leased as i32,
+                limit,
+            }))
+            .await
+            .unwrap()
+            .into_inner()
+            .jobs
+        }
+    };
+    let all = leased(0).await;
+    assert_eq!(all.len(), 7);
+    assert!(all.iter().all(|j| j.state == pb::JobState::Leased as i32));
+    let keys: Vec<(u64, u32)> = all
+        .iter()
+        .map(|j| {
+            let k = j.key.unwrap();
+            (k.region, k.realisation)
+        })
+        .collect();
+    assert!(keys.windows(2).all(|w| w[0] < w[1]), "{keys:?}");
+    assert_eq!(leased(3).await.len(), 3);
 
     let n = c
         .cancel(Request::new(pb::CancelRequest {}))
