@@ -268,6 +268,18 @@ async fn a_state_write_fault_is_reported_and_the_job_commits_once_writes_work() 
         c.shared.store.results().unwrap().is_empty(),
         "nothing indexed"
     );
+    // The row file written before the failed state commit is not left in rows/ (export and
+    // report list rows/): it is moved to rows/orphaned/.
+    assert!(
+        crate::rowfile::list(&c.shared.rows_dir).unwrap().is_empty(),
+        "an unindexed row file is listed in rows/"
+    );
+    assert_eq!(
+        std::fs::read_dir(c.shared.rows_dir.join("orphaned"))
+            .map(|d| d.count())
+            .unwrap_or(0),
+        1
+    );
     let rec = lock(&c.shared.book).get(key_of(&g)).unwrap().clone();
     assert_eq!(
         (rec.state, rec.failures),

@@ -586,6 +586,7 @@ impl Coordinator {
         done_rec: crate::book::JobRecord,
     ) -> Result<()> {
         let store = self.shared.store.clone();
+        let rows_dir = self.shared.rows_dir.clone();
         let rows = done_rec.rows;
         let res = tokio::task::spawn_blocking(move || {
             let (h, path) = writer.finish()?;
@@ -599,7 +600,12 @@ impl Coordinator {
                 file: rowfile::file_name(key),
                 committed_ms: now_ms(),
             };
-            store.commit(&done_rec, &entry)?;
+            if let Err(e) = store.commit(&done_rec, &entry) {
+                // Not indexed: the job uploads again. Keep the file out of rows/, which
+                // export and report list (a restart would move it aside too).
+                crate::startup::move_aside(&rows_dir, &path, "orphaned");
+                return Err(e.into());
+            }
             Ok::<_, CoordinatorError>(path)
         })
         .await
