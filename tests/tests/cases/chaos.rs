@@ -165,6 +165,32 @@ async fn chaos(shape: &Shape, dir: &Path, plan: &Plan) -> BTreeMap<&'static str,
         if p.finished || p.jobs_pending + p.jobs_leased < 3 {
             break; // too close to the end for a fault that must not race the summary
         }
+        if faults == plan.faults / 2 && !counts.contains_key(ROWS_UNWRITABLE) {
+            // Once, halfway, outside the seeded draws (the other faults' sequence is the one
+            // a run without it has): the rows directory becomes unwritable (replaced by a
+            // plain file: every row-file write fails, as on a full disk) until the
+            // coordinator reports the storage fault. It stops leasing and refuses uploads
+            // until its storage probe succeeds after the directory is back.
+            let rows = out.join("rows");
+            let aside = dir.join("rows.aside");
+            if std::fs::rename(&rows, &aside).is_ok() {
+                std::fs::write(&rows, b"not a directory").unwrap();
+                // Until the coordinator has hit it (the next upload) and says so in `status`.
+                wait_until(
+                    Duration::from_secs(30),
+                    "the storage fault in status",
+                    || async {
+                        progress(&url)
+                            .await
+                            .is_some_and(|p| p.storage_fault.contains("row files"))
+                    },
+                )
+                .await;
+                std::fs::remove_file(&rows).unwrap();
+                std::fs::rename(&aside, &rows).unwrap();
+                *counts.entry(ROWS_UNWRITABLE).or_default() += 1;
+            }
+        }
         match rng.below(10) {
             0..=3 => {
                 let i = rng.below(workers.len() as u64) as usize;
@@ -256,6 +282,9 @@ async fn chaos(shape: &Shape, dir: &Path, plan: &Plan) -> BTreeMap<&'static str,
     );
     counts
 }
+
+/// The name of the rows-directory fault in the counts.
+const ROWS_UNWRITABLE: &str = "rows directory unwritable (storage fault)";
 
 fn seed() -> u64 {
     std::env::var("CHAOS_SEED")
