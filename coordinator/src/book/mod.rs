@@ -16,10 +16,11 @@
 //! identical: jobs are deterministic). Mutating methods return the changed records so the
 //! caller can persist them; the book itself never touches the store.
 
+mod grant;
 mod recovery;
 
 use shearfarm_proto::JobKey;
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
 /// State of one job.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -274,6 +275,9 @@ pub struct JobBook {
     queue: VecDeque<JobKey>,
     policy: LeasePolicy,
     counts: StateCounts,
+    /// The Leased jobs (kept by `set_state`): expiry, the next deadline and per-worker
+    /// counts scan these, not the whole table (O(leases), not O(jobs), under the lock).
+    leased: BTreeSet<JobKey>,
 }
 
 fn count_mut(c: &mut StateCounts, s: JobState) -> &mut u64 {
@@ -299,6 +303,7 @@ impl JobBook {
             queue: VecDeque::new(),
             policy,
             counts: StateCounts::default(),
+            leased: BTreeSet::new(),
         };
         let mut order = Vec::new();
         for rec in records {
@@ -306,6 +311,9 @@ impl JobBook {
             *count_mut(&mut book.counts, rec.state) += 1;
             if rec.state == JobState::Pending {
                 order.push(key);
+            }
+            if rec.state == JobState::Leased {
+                book.leased.insert(key);
             }
             book.jobs.insert(
                 key,
@@ -351,32 +359,11 @@ impl JobBook {
         *count_mut(&mut self.counts, e.rec.state) -= 1;
         *count_mut(&mut self.counts, s) += 1;
         e.rec.state = s;
-    }
-
-    /// Grants the next pending job to `worker`, if any.
-    pub fn lease(&mut self, worker: &str, now_ms: i64) -> Option<(Grant, JobRecord)> {
-        while let Some(k) = self.queue.pop_front() {
-            let e = self.jobs.get_mut(&k).expect("queued job exists");
-            e.queued = false;
-            if e.rec.state != JobState::Pending {
-                continue;
-            }
-            e.rec.epoch += 1;
-            e.rec.worker = Some(worker.to_owned());
-            e.rec.deadline_ms = now_ms.saturating_add(self.policy.ttl_ms);
-            e.uploading = None;
-            e.progress = (0, now_ms);
-            e.granted_ms = now_ms;
-            let grant = Grant {
-                key: k,
-                attempt: e.rec.attempt(),
-                epoch: e.rec.epoch,
-                deadline_ms: e.rec.deadline_ms,
-            };
-            self.set_state(k, JobState::Leased);
-            return Some((grant, self.jobs[&k].rec.clone()));
+        if s == JobState::Leased {
+            self.leased.insert(k);
+        } else {
+            self.leased.remove(&k);
         }
-        None
     }
 
     fn entry(&self, key: JobKey) -> Result<&Entry, BookError> {
@@ -547,12 +534,13 @@ impl JobBook {
     /// is being committed. A job that lost more than `max_lost` leases fails.
     pub fn expire(&mut self, now_ms: i64) -> Vec<JobRecord> {
         let expired: Vec<JobKey> = self
-            .jobs
+            .leased
             .iter()
-            .filter(|(_, e)| {
+            .filter(|k| {
+                let e = &self.jobs[k];
                 e.rec.state == JobState::Leased && e.rec.deadline_ms <= now_ms && !e.committing
             })
-            .map(|(k, _)| *k)
+            .copied()
             .collect();
         let mut out = Vec::with_capacity(expired.len());
         for k in expired {
@@ -584,8 +572,9 @@ impl JobBook {
 
     /// The earliest deadline of a lease that [`expire`](Self::expire) could act on.
     pub fn next_deadline(&self) -> Option<i64> {
-        self.jobs
-            .values()
+        self.leased
+            .iter()
+            .map(|k| &self.jobs[k])
             .filter(|e| e.rec.state == JobState::Leased && !e.committing)
             .map(|e| e.rec.deadline_ms)
             .min()
@@ -775,6 +764,11 @@ impl JobBook {
     /// All records in key order.
     pub fn records(&self) -> impl Iterator<Item = &JobRecord> {
         self.jobs.values().map(|e| &e.rec)
+    }
+
+    /// The records of the Leased jobs, in key order (O(leases), not O(jobs)).
+    pub fn leased_records(&self) -> impl Iterator<Item = &JobRecord> {
+        self.leased.iter().map(|k| &self.jobs[k].rec)
     }
 }
 
