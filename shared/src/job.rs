@@ -184,40 +184,11 @@ impl SimPsf {
         jac: &Jacobian,
         native: f64,
     ) -> crate::Result<crate::Image> {
-        let pixel = NativePixel { scale: native };
+        let pixel = Profile::pixel(native);
         match self {
             SimPsf::Analytic(p) => draw_fft(&[p as &dyn KValue, &pixel], n, n, jac, false),
             SimPsf::Roman(r) => draw_fft(&[r as &dyn KValue, &pixel], n, n, jac, false),
         }
-    }
-}
-
-/// The native pixel's box as a profile, for oversampled PSF images: `sinc(ku s/2)·sinc(kv s/2)`
-/// (unit flux). Its maxk and stepk do not limit a draw (the PSF's set the grid).
-struct NativePixel {
-    scale: f64,
-}
-
-impl KValue for NativePixel {
-    fn kvalue(&self, ku: f64, kv: f64) -> num_complex::Complex64 {
-        let sinc = |x: f64| {
-            if x.abs() < 1e-8 {
-                1.0 - x * x / 6.0
-            } else {
-                x.sin() / x
-            }
-        };
-        let h = 0.5 * self.scale;
-        num_complex::Complex64::new(sinc(ku * h) * sinc(kv * h), 0.0)
-    }
-    fn flux(&self) -> f64 {
-        1.0
-    }
-    fn maxk(&self) -> f64 {
-        f64::INFINITY
-    }
-    fn stepk(&self) -> f64 {
-        f64::INFINITY
     }
 }
 

@@ -152,21 +152,17 @@ pub fn measure_object_from(
     faults: &FaultInjection,
 ) -> Result<Vec<ShapeRow>, ComputeError> {
     let nv = spec.variants.len();
-    if meds.is_some() {
+    // MEDS objects, and an object with an injected fault (which `measure_one_from` raises),
+    // go variant by variant.
+    let injected = faults.panic_at.is_some_and(|(v, o)| o == object && v < nv);
+    if meds.is_some() || injected {
         return (0..nv)
             .map(|v| measure_one_from(spec, meds, v, object, faults))
             .collect();
     }
-    let shared = catch_unwind(AssertUnwindSafe(|| {
-        if let Some((v, o)) = faults.panic_at
-            && o == object
-            && v < nv
-        {
-            panic!("injected fault at variant {v} object {object}");
-        }
+    match catch_unwind(AssertUnwindSafe(|| {
         shearfarm::job::measure_object_all(spec, object)
-    }));
-    match shared {
+    })) {
         Ok(rows) => {
             if !faults.delay_per_row.is_zero() {
                 std::thread::sleep(faults.delay_per_row * nv as u32);
