@@ -3,11 +3,10 @@
 //! within to be negligible for Roman.
 
 use super::load::ReportData;
-use super::plots::{DrawResult, Figure, colour, fmt_sig, text};
+use super::plots::{DrawResult, Figure, draw_category_pairs, fmt_sig, text};
 use super::{ReportError, Result};
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 /// |Δm| below which a setting's effect is negligible (the grey band), 10⁻⁴.
 pub const DM_TARGET: f64 = 1e-4;
@@ -105,45 +104,7 @@ impl Figure for PairedFigure {
             vec![(-0.5, 0.0), (n as f64 - 0.5, 0.0)],
             BLACK.mix(0.6),
         )))?;
-        for (k, label) in ["Δm1", "Δm2"].iter().enumerate() {
-            let c = colour(k);
-            let dx = if k == 0 { -0.1 } else { 0.1 };
-            let pts: Vec<(f64, f64, f64)> = self
-                .dm
-                .iter()
-                .enumerate()
-                .filter(|(_, v)| v[k].0.is_finite())
-                .map(|(i, v)| (i as f64 + dx, v[k].0, v[k].1))
-                .collect();
-            chart.draw_series(pts.iter().map(|&(x, y, e)| {
-                let e = if e.is_finite() { e } else { 0.0 };
-                ErrorBar::new_vertical(x, y - e, y, y + e, c.stroke_width(2), 10)
-            }))?;
-            chart
-                .draw_series(
-                    pts.iter()
-                        .map(|&(x, y, _)| Circle::new((x, y), 5, c.filled())),
-                )?
-                .label(label.to_string())
-                .legend(move |(x, y)| Circle::new((x + 9, y), 5, c.filled()));
-        }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(text(15))
-            .draw()?;
-        let (_, ybot) = chart.backend_coord(&(0.0, ylo));
-        for (i, name) in self.names.iter().enumerate() {
-            let (px, _) = chart.backend_coord(&(i as f64, ylo));
-            root.draw(&Text::new(
-                name.clone(),
-                (px, ybot + 10),
-                text(15).pos(Pos::new(HPos::Center, VPos::Top)),
-            ))?;
-        }
-        Ok(())
+        draw_category_pairs(root, &mut chart, &self.dm, ["Δm1", "Δm2"], &self.names, ylo)
     }
 }
 

@@ -53,6 +53,56 @@ pub fn text(px: u32) -> TextStyle<'static> {
 
 const REQ_GREY: RGBColor = RGBColor(215, 215, 215);
 
+/// The two components of per-category values with errors (`vals[i][k] = (value, error)`, k = 0
+/// left and 1 right of category i) as error bars and filled circles, one legend entry per
+/// component, the legend, and the category names under the axis at `ylo`.
+pub(super) fn draw_category_pairs<'a, DB: DrawingBackend + 'a>(
+    root: &DrawingArea<DB, Shift>,
+    chart: &mut ChartContext<
+        'a,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    vals: &[[(f64, f64); 2]],
+    labels: [&str; 2],
+    names: &[String],
+    ylo: f64,
+) -> DrawResult<DB> {
+    for (k, label) in labels.iter().enumerate() {
+        let c = colour(k);
+        let dx = if k == 0 { -0.1 } else { 0.1 };
+        let pts: Vec<(f64, f64, f64)> = vals
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v[k].0.is_finite())
+            .map(|(i, v)| (i as f64 + dx, v[k].0, v[k].1))
+            .collect();
+        chart.draw_series(pts.iter().map(|&(x, y, e)| {
+            let e = if e.is_finite() { e } else { 0.0 };
+            ErrorBar::new_vertical(x, y - e, y, y + e, c.stroke_width(2), 10)
+        }))?;
+        chart
+            .draw_series(
+                pts.iter()
+                    .map(|&(x, y, _)| Circle::new((x, y), 5, c.filled())),
+            )?
+            .label(label.to_string())
+            .legend(move |(x, y)| Circle::new((x + 9, y), 5, c.filled()));
+    }
+    draw_legend(chart, SeriesLabelPosition::UpperRight, 15)?;
+    // Category names under the axis (category ticks).
+    let (_, ybot) = chart.backend_coord(&(0.0, ylo));
+    for (i, name) in names.iter().enumerate() {
+        let (px, _) = chart.backend_coord(&(i as f64, ylo));
+        root.draw(&Text::new(
+            name.clone(),
+            (px, ybot + 10),
+            text(15).pos(Pos::new(HPos::Center, VPos::Top)),
+        ))?;
+    }
+    Ok(())
+}
+
 /// The series legend in the figures' style (translucent white box, black border) at `pos`,
 /// with `px`-pixel labels.
 fn draw_legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
@@ -409,39 +459,7 @@ impl BiasFigure {
             vec![(-0.5, 0.0), (n as f64 - 0.5, 0.0)],
             BLACK.mix(0.6),
         )))?;
-        for (k, label) in what.iter().enumerate() {
-            let c = colour(k);
-            let dx = if k == 0 { -0.1 } else { 0.1 };
-            let pts: Vec<(f64, f64, f64)> = vals
-                .iter()
-                .enumerate()
-                .filter(|(_, v)| v[k].0.is_finite())
-                .map(|(i, v)| (i as f64 + dx, v[k].0, v[k].1))
-                .collect();
-            chart.draw_series(pts.iter().map(|&(x, y, e)| {
-                let e = if e.is_finite() { e } else { 0.0 };
-                ErrorBar::new_vertical(x, y - e, y, y + e, c.stroke_width(2), 10)
-            }))?;
-            chart
-                .draw_series(
-                    pts.iter()
-                        .map(|&(x, y, _)| Circle::new((x, y), 5, c.filled())),
-                )?
-                .label(label.to_string())
-                .legend(move |(x, y)| Circle::new((x + 9, y), 5, c.filled()));
-        }
-        draw_legend(&mut chart, SeriesLabelPosition::UpperRight, 15)?;
-        // Variant names under the axis (category ticks).
-        let (_, ybot) = chart.backend_coord(&(0.0, ylo));
-        for (i, name) in self.names.iter().enumerate() {
-            let (px, _) = chart.backend_coord(&(i as f64, ylo));
-            root.draw(&Text::new(
-                name.clone(),
-                (px, ybot + 10),
-                text(15).pos(Pos::new(HPos::Center, VPos::Top)),
-            ))?;
-        }
-        Ok(())
+        draw_category_pairs(root, &mut chart, vals, what, &self.names, ylo)
     }
 }
 
