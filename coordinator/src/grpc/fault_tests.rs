@@ -5,19 +5,14 @@
 //! The waits on `finished` carry a generous timeout only so that a regression fails instead
 //! of hanging the suite; nothing here asserts on timing.
 
+use super::test_support::{HANG_GUARD, key_of, register, try_lease, try_upload, wait_finished};
 use super::*;
 use crate::{Campaign, ServeConfig, StoreKind};
 use pb::campaign_server::Campaign as _;
 use pb::worker_server::Worker as _;
-use shearfarm::row::ShapeRow;
-use shearfarm_proto::convert::rows::rows_to_batch;
-use shearfarm_proto::digest::digest_rows;
-use shearfarm_proto::pb::upload_message::Msg;
-use shearfarm_proto::testing::sample_row;
 use tonic::{Code, Request};
 
 const N_OBJ: u32 = 6;
-const HANG_GUARD: Duration = Duration::from_secs(120);
 
 fn coordinator(dir: &std::path::Path, max_attempts: u32) -> Coordinator {
     let toml = format!(
@@ -32,56 +27,12 @@ fn coordinator(dir: &std::path::Path, max_attempts: u32) -> Coordinator {
     c
 }
 
-async fn register(c: &Coordinator) -> String {
-    c.register(Request::new(pb::RegisterRequest {
-        protocol_version: shearfarm_proto::PROTOCOL_VERSION,
-        spec_schema: shearfarm_proto::build_info::SPEC_SCHEMA,
-        ..Default::default()
-    }))
-    .await
-    .unwrap()
-    .into_inner()
-    .worker_id
-}
-
 async fn lease(c: &Coordinator, w: &str) -> Option<pb::JobGrant> {
-    c.lease_job(Request::new(pb::LeaseJobRequest {
-        worker_id: w.into(),
-        wait_ms: 0,
-    }))
-    .await
-    .unwrap()
-    .into_inner()
-    .grant
-}
-
-fn key_of(g: &pb::JobGrant) -> JobKey {
-    JobKey::try_from(g.key.unwrap()).unwrap()
+    try_lease(c, w).await.unwrap().grant
 }
 
 async fn upload(c: &Coordinator, w: &str, g: &pb::JobGrant) -> pb::UploadResponse {
-    let k = key_of(g);
-    let rows: Vec<ShapeRow> = (0..N_OBJ)
-        .map(|o| sample_row(k.region, k.realisation, o, 0))
-        .collect();
-    let m = |msg| Ok(pb::UploadMessage { msg: Some(msg) });
-    let msgs = vec![
-        m(Msg::Header(pb::UploadHeader {
-            key: g.key,
-            epoch: g.epoch,
-            worker_id: w.into(),
-            n_rows: N_OBJ as u64,
-        })),
-        m(Msg::Batch(rows_to_batch(&rows))),
-        m(Msg::Trailer(pb::UploadTrailer {
-            count: N_OBJ as u64,
-            digest: digest_rows(&rows),
-        })),
-    ];
-    c.upload_stream(Request::new(tokio_stream::iter(msgs)))
-        .await
-        .unwrap()
-        .into_inner()
+    try_upload(c, w, g, N_OBJ).await.unwrap()
 }
 
 async fn fail(c: &Coordinator, w: &str, g: &pb::JobGrant) -> pb::FailResponse {
@@ -95,14 +46,6 @@ async fn fail(c: &Coordinator, w: &str, g: &pb::JobGrant) -> pb::FailResponse {
     .await
     .unwrap()
     .into_inner()
-}
-
-async fn wait_finished(c: &Coordinator) {
-    let mut rx = c.shared.finished.subscribe();
-    tokio::time::timeout(HANG_GUARD, rx.wait_for(|f| *f))
-        .await
-        .expect("the campaign never finished (hang)")
-        .unwrap();
 }
 
 /// Commits every job except `skip` (by key); returns the grants of the skipped ones.

@@ -645,4 +645,6 @@ mod storage_tests;
 #[cfg(test)]
 mod stream_tests;
 #[cfg(test)]
+mod test_support;
+#[cfg(test)]
 mod tests;

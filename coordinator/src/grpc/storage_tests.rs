@@ -6,19 +6,14 @@
 //! The waits carry a generous timeout only so that a regression fails instead of hanging the
 //! suite; nothing here asserts on timing.
 
+use super::test_support::{
+    HANG_GUARD, key_of, register, try_lease as lease, try_upload, wait_finished,
+};
 use super::*;
 use crate::store::FaultSwitch;
 use crate::{Campaign, ServeConfig, StoreKind};
-use pb::worker_server::Worker as _;
-use shearfarm::row::ShapeRow;
-use shearfarm_proto::convert::rows::rows_to_batch;
-use shearfarm_proto::digest::digest_rows;
-use shearfarm_proto::pb::upload_message::Msg;
-use shearfarm_proto::testing::sample_row;
-use tonic::Request;
 
 const N_OBJ: u32 = 5;
-const HANG_GUARD: Duration = Duration::from_secs(120);
 
 fn coordinator(dir: &std::path::Path, switch: &FaultSwitch) -> Coordinator {
     let toml = format!(
@@ -72,65 +67,12 @@ async fn finish_all(c: &Coordinator, w: &str) -> usize {
     n
 }
 
-async fn wait_finished(c: &Coordinator) {
-    let mut rx = c.shared.finished.subscribe();
-    tokio::time::timeout(HANG_GUARD, rx.wait_for(|f| *f))
-        .await
-        .expect("the campaign never finished (hang)")
-        .unwrap();
-}
-
-async fn register(c: &Coordinator) -> String {
-    c.register(Request::new(pb::RegisterRequest {
-        protocol_version: shearfarm_proto::PROTOCOL_VERSION,
-        spec_schema: shearfarm_proto::build_info::SPEC_SCHEMA,
-        ..Default::default()
-    }))
-    .await
-    .unwrap()
-    .into_inner()
-    .worker_id
-}
-
-async fn lease(c: &Coordinator, w: &str) -> Result<pb::LeaseJobResponse, tonic::Status> {
-    c.lease_job(Request::new(pb::LeaseJobRequest {
-        worker_id: w.into(),
-        wait_ms: 0,
-    }))
-    .await
-    .map(|r| r.into_inner())
-}
-
-fn key_of(g: &pb::JobGrant) -> JobKey {
-    JobKey::try_from(g.key.unwrap()).unwrap()
-}
-
 async fn upload(
     c: &Coordinator,
     w: &str,
     g: &pb::JobGrant,
 ) -> Result<pb::UploadResponse, tonic::Status> {
-    let k = key_of(g);
-    let rows: Vec<ShapeRow> = (0..N_OBJ)
-        .map(|o| sample_row(k.region, k.realisation, o, 0))
-        .collect();
-    let m = |msg| Ok(pb::UploadMessage { msg: Some(msg) });
-    let msgs = vec![
-        m(Msg::Header(pb::UploadHeader {
-            key: g.key,
-            epoch: g.epoch,
-            worker_id: w.into(),
-            n_rows: N_OBJ as u64,
-        })),
-        m(Msg::Batch(rows_to_batch(&rows))),
-        m(Msg::Trailer(pb::UploadTrailer {
-            count: N_OBJ as u64,
-            digest: digest_rows(&rows),
-        })),
-    ];
-    c.upload_stream(Request::new(tokio_stream::iter(msgs)))
-        .await
-        .map(|r| r.into_inner())
+    try_upload(c, w, g, N_OBJ).await
 }
 
 /// A lease call while the state database cannot be written: the grant is not made (nothing
