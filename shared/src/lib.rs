@@ -37,6 +37,7 @@ pub mod campaign;
 pub mod catalog;
 pub mod error;
 pub mod fit;
+pub mod hlis;
 pub mod image;
 pub mod jacobian;
 pub mod job;
