@@ -258,7 +258,7 @@ impl Drop for CsvWriter {
 /// Missing or corrupt row files (named), an unknown `--variant`, write failures.
 pub fn export(a: &ExportArgs) -> anyhow::Result<ExportReport> {
     let rows_dir = a.out.join("rows");
-    let files = rowfile::list(&rows_dir)?;
+    let files = rowfile::readable_files(&rows_dir)?;
     if files.is_empty() {
         bail!(
             "no committed row files in {} (is --out the output directory of a campaign that committed jobs?)",

@@ -159,3 +159,35 @@ fn metadata_from_summary_json() {
     a.variant = Some("b".into());
     assert_eq!(export(&a).unwrap().rows, 3);
 }
+
+/// Defect 8 (issue 17): a row file in `rows/` that the commit log does not list (an orphan
+/// left by a coordinator that died between the rename and its index transaction, or the file
+/// of a job that ended Failed) is not exported; without a log every file is (old outputs).
+#[test]
+fn export_reads_only_the_files_the_commit_log_lists() {
+    let d = tempfile::tempdir().unwrap();
+    let rows = fixture(d.path(), 4);
+    let rows_dir = d.path().join("rows");
+    let all = export(&args(d.path())).unwrap();
+    assert_eq!((all.rows, all.jobs), (rows.len() as u64, 3));
+    // Only two of the three jobs are in the result index; the third file is an orphan.
+    crate::rowfile::write_commit_log(
+        &rows_dir,
+        &[
+            crate::rowfile::file_name(JobKey {
+                region: 11,
+                realisation: 0,
+            }),
+            crate::rowfile::file_name(JobKey {
+                region: 12,
+                realisation: 0,
+            }),
+        ],
+    )
+    .unwrap();
+    let r = export(&args(d.path())).unwrap();
+    assert_eq!(r.jobs, 2);
+    let back = shearfarm::catalog::read_catalog(&r.dest).unwrap();
+    assert_eq!(back.len(), 16);
+    assert!(back.iter().all(|x| (x.region, x.realisation) != (11, 1)));
+}

@@ -524,6 +524,13 @@ impl Coordinator {
                     self.note_storage_error("requeueing a lost result", &e);
                     return Err(e);
                 }
+                if let Err(e) = rowfile::append_commit_log(
+                    &self.shared.rows_dir,
+                    &rowfile::file_name(*key),
+                    false,
+                ) {
+                    tracing::warn!(cause = %e, "appending to the commit log failed");
+                }
                 self.shared.rows_committed.fetch_sub(
                     rows.min(self.shared.rows_committed.load(Ordering::Relaxed)),
                     Ordering::Relaxed,

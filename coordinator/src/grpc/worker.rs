@@ -606,6 +606,11 @@ impl Coordinator {
                 crate::startup::move_aside(&rows_dir, &path, "orphaned");
                 return Err(e.into());
             }
+            // The commit log that export and report read (the index is the authority; a
+            // failed append only hides the file from them until the next start rewrites it).
+            if let Err(e) = rowfile::append_commit_log(&rows_dir, &entry.file, true) {
+                tracing::warn!(cause = %e, "appending to the commit log failed");
+            }
             Ok::<_, CoordinatorError>(path)
         })
         .await

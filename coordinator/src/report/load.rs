@@ -298,7 +298,7 @@ pub fn row_files(data: &ReportData) -> Result<Vec<PathBuf>> {
             "the binned residuals, histograms and inspect need the row files: run the report on the output directory (--out DIR), not --addr".into(),
         )
     })?;
-    let files = crate::rowfile::list(dir)?;
+    let files = crate::rowfile::readable_files(dir)?;
     if files.is_empty() {
         return Err(ReportError::Missing {
             path: dir.join("job-*.rows"),

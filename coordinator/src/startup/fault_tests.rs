@@ -111,6 +111,16 @@ async fn restart_reconciles_orphan_row_files() {
     };
     write_orphan(&rows, foreign, seed ^ 1);
     assert_eq!(rowfile::list(&rows).unwrap().len(), 4);
+    // Before the restart reconciles them, export and report (which read the commit log) see
+    // only the one committed file, not the orphans (defect 8).
+    let readable = |rows: &std::path::Path| -> Vec<String> {
+        rowfile::readable_files(rows)
+            .unwrap()
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect()
+    };
+    assert_eq!(readable(&rows).len(), 1);
 
     let c = Coordinator::open(&cfg).unwrap();
     let b = lock(&c.shared.book).clone();
@@ -133,5 +143,6 @@ async fn restart_reconciles_orphan_row_files() {
         .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
         .collect();
     assert_eq!(listed, indexed);
+    assert_eq!(readable(&rows), indexed);
     assert_eq!(files_in(&rows.join("orphaned")), 2);
 }

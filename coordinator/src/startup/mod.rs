@@ -272,6 +272,10 @@ pub fn open_state(
             );
         }
     }
+    // The commit log export and report read: exactly the result index, after reconciling.
+    let committed: Vec<String> = store.results()?.into_iter().map(|r| r.file).collect();
+    rowfile::write_commit_log(&rows_dir, &committed)
+        .map_err(|e| state_err(&rows_dir, format!("cannot write the commit log: {e}")))?;
     let grace_ms = (rc.campaign.lease.restart_grace_s * 1000.0).max(policy.ttl_ms as f64) as i64;
     let graced = book.grant_restart_grace(crate::grpc::now_ms(), grace_ms);
     if !graced.is_empty() {
