@@ -476,7 +476,11 @@ fn upload_handler_stores_only_valid_uploads() {
             let results = co.shared.store.results().unwrap();
             let files = rowfile::list(&co.shared.rows_dir).unwrap();
             let leftovers = std::fs::read_dir(&co.shared.rows_dir)
-                .map(|d| d.count())
+                .map(|d| {
+                    d.flatten()
+                        .filter(|e| e.file_name() != rowfile::COMMIT_LOG)
+                        .count()
+                })
                 .unwrap_or(0);
             if should {
                 prop_assert_eq!(results.len(), 1);

@@ -99,7 +99,12 @@ async fn upload(
 /// Nothing stored: no row file (final or temporary) and no result entry.
 fn assert_nothing_stored(c: &Coordinator) {
     let files: Vec<_> = std::fs::read_dir(&c.shared.rows_dir)
-        .map(|d| d.flatten().map(|e| e.file_name()).collect())
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name())
+                .filter(|n| n != crate::rowfile::COMMIT_LOG)
+                .collect()
+        })
         .unwrap_or_default();
     assert!(files.is_empty(), "files left: {files:?}");
     assert!(c.shared.store.results().unwrap().is_empty());
