@@ -72,6 +72,9 @@ pub struct FaultInjection {
     pub delay_per_row: Duration,
     /// Panic instead of measuring this `(variant, object)` in every job.
     pub panic_at: Option<(usize, u32)>,
+    /// Announce this job-spec schema at Register instead of the build's own: plays a worker
+    /// of another build (the chaos harness; the coordinator must refuse it at Register).
+    pub spec_schema: Option<u32>,
 }
 
 /// The `(variant, object)` pair of row index `i` of a job with `n_objects` objects and

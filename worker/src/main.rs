@@ -104,6 +104,9 @@ struct Args {
     /// Testing: panic when measuring VARIANT:OBJECT.
     #[arg(long, hide = true)]
     fault_panic_at: Option<String>,
+    /// Testing: announce this job-spec schema at Register (a worker of another build).
+    #[arg(long, hide = true)]
+    fault_spec_schema: Option<u32>,
 }
 
 /// Other tasks of the worker binary (the default, without a subcommand, is to work for a
@@ -196,6 +199,7 @@ fn config(args: &Args) -> anyhow::Result<WorkerConfig> {
     cfg.faults = FaultInjection {
         delay_per_row: Duration::from_millis(args.fault_delay_ms),
         panic_at,
+        spec_schema: args.fault_spec_schema,
     };
     Ok(cfg)
 }

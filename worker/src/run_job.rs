@@ -165,6 +165,7 @@ pub fn run_job(a: &RunJobArgs) -> Result<RunJobOutcome, RunJobError> {
     let faults = FaultInjection {
         delay_per_row: Duration::from_millis(a.fault_delay_ms),
         panic_at: None,
+        spec_schema: None,
     };
     let threads = a.threads.unwrap_or_else(crate::available_threads);
     compute_and_commit(&rc, key, &rows_dir, threads, a.force, &faults).map_err(RunJobError::Run)

@@ -499,7 +499,11 @@ impl Worker {
                 threads: self.threads as u32,
                 software_version: env!("CARGO_PKG_VERSION").to_string(),
                 build: shearfarm_proto::build_info::BUILD.to_string(),
-                spec_schema: shearfarm_proto::build_info::SPEC_SCHEMA,
+                spec_schema: self
+                    .config
+                    .faults
+                    .spec_schema
+                    .unwrap_or(shearfarm_proto::build_info::SPEC_SCHEMA),
             };
             let mut client = self.client.clone();
             let mut sd = self.shutdown.clone();

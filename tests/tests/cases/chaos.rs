@@ -191,6 +191,35 @@ async fn chaos(shape: &Shape, dir: &Path, plan: &Plan) -> BTreeMap<&'static str,
                 *counts.entry(ROWS_UNWRITABLE).or_default() += 1;
             }
         }
+        if faults == plan.faults / 3 && !counts.contains_key(MISMATCHED_BUILD) {
+            // Once, outside the seeded draws: a worker of another build (it announces another
+            // job-spec schema) joins. The coordinator must refuse it at Register (exit 2)
+            // before it leases anything, so it can neither fail jobs nor upload rows.
+            let w = Command::new(WORKER_BIN)
+                .args(["--coordinator", &url, "--threads", "1"])
+                .args([
+                    "--fault-spec-schema",
+                    &(shearfarm_proto::build_info::SPEC_SCHEMA + 1).to_string(),
+                ])
+                .env("RUST_LOG", "error")
+                .env_remove("SHEARFARM_TOKEN")
+                .stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .kill_on_drop(true)
+                .status();
+            // The coordinator may be down (a restart fault): the worker retries Register
+            // until it answers, so this waits for the refusal, not for a lucky moment.
+            let status = within(Duration::from_secs(60), "the mismatched worker to exit", w)
+                .await
+                .unwrap();
+            assert_eq!(
+                status.code(),
+                Some(2),
+                "a worker of another build must exit 2"
+            );
+            *counts.entry(MISMATCHED_BUILD).or_default() += 1;
+        }
         match rng.below(10) {
             0..=3 => {
                 let i = rng.below(workers.len() as u64) as usize;
@@ -282,6 +311,9 @@ async fn chaos(shape: &Shape, dir: &Path, plan: &Plan) -> BTreeMap<&'static str,
     );
     counts
 }
+
+/// The name of the mismatched-build worker fault in the counts.
+const MISMATCHED_BUILD: &str = "worker of a mismatched build (refused at Register)";
 
 /// The name of the rows-directory fault in the counts.
 const ROWS_UNWRITABLE: &str = "rows directory unwritable (storage fault)";
