@@ -26,6 +26,9 @@ pub enum Purpose {
     Bootstrap = 5,
     /// Random knot positions.
     Knots = 6,
+    /// The realistic HLIS simulation's galaxy population (`hlis::population`): candidate
+    /// counts and properties, keyed by (region, candidate index).
+    HlisPopulation = 1501,
     /// Anything else (tests, examples).
     Other = 99,
 }

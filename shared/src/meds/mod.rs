@@ -70,7 +70,7 @@
 //! file renamed into place. Pixels are written as float64 by default so the round trip is
 //! exact; [`WriteOptions::compress`] tile-compresses the image HDUs losslessly.
 
-mod fits;
+pub(crate) mod fits;
 mod read;
 pub mod region;
 mod tables;
