@@ -26,6 +26,8 @@ pub enum Purpose {
     Bootstrap = 5,
     /// Random knot positions.
     Knots = 6,
+    /// Survey visits of a region (pointings, position angles): `hlis::exposure`.
+    Exposure = 7,
     /// Anything else (tests, examples).
     Other = 99,
 }
