@@ -41,8 +41,8 @@
 //! # PSF and its quantisation
 //! [`epoch_psf`] is the Roman PSF (band, SCA, field position) rotated into the sky through the
 //! epoch's Jacobian ([`RomanPsf::with_wcs`], GalSim `getPSF(wcs=...)`): the spider pattern turns
-//! with the position angle (Fig. 2). An optics build costs 0.15–0.3 s and the process-wide cache
-//! holds 24, so the field position of the PSF is quantised: `psf_grid = n` splits each SCA into
+//! with the position angle (Fig. 2). An optics build costs 0.15–0.3 s, so the optics are cached
+//! per key ([`EPOCH_PSF_CACHE`]) and the field position of the PSF is quantised: `psf_grid = n` splits each SCA into
 //! n×n cells and uses the PSF of the cell centre; `n = 1` (default) is the SCA centre (2044,
 //! 2044), as `roman::meds_model` does, i.e. at most 18 builds per band. The error this makes is
 //! the PSF's change across an SCA: between the centre and the cell centres of a 2×2 grid (about
@@ -58,10 +58,12 @@ use crate::error::{Error, Result};
 use crate::jacobian::Jacobian;
 use crate::render::Band;
 use crate::rng::{Purpose, SfRng};
-use crate::roman::{N_PIX, N_SCA, OpticsKey, PIXEL_SCALE, RomanPsf, SCA_CENTER};
+use crate::roman::{N_PIX, N_SCA, OpticsKey, PIXEL_SCALE, RomanOptics, RomanPsf, SCA_CENTER};
 use crate::sim::regions::{check_region, pixel_center};
 use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
 use std::f64::consts::TAU;
+use std::sync::{Arc, Mutex, OnceLock};
 use wcs::{ScaWcs, deproject, on_active_area, project, sca_offset_deg, tables};
 
 /// Default exposure time, s (galsim.roman.exptime).
@@ -401,13 +403,58 @@ pub fn object_epochs(
     Ok(out)
 }
 
+/// Optics tables kept by [`epoch_psf`] (8.4 MB each): 4 bands × 18 SCAs at `psf_grid = 1` plus
+/// margin. A region needs 30–45 (band, SCA) keys over three bands (measured,
+/// `tests::a_region_needs_a_bounded_number_of_psf_builds`), more than `roman::optics_cached`
+/// keeps (24): a worker rendering object by object across bands would rebuild optics
+/// (0.15–0.3 s each) for most epochs there. With `psf_grid = n > 1` a region needs up to n²
+/// times more keys.
+pub const EPOCH_PSF_CACHE: usize = 80;
+
+type OpticsSlot = Arc<OnceLock<std::result::Result<Arc<RomanOptics>, Error>>>;
+
+/// The optics of `key`, built at most once while among the [`EPOCH_PSF_CACHE`] most recently
+/// used (thread-safe; concurrent callers of one key wait for the single build).
+fn epoch_optics(key: &OpticsKey) -> Result<Arc<RomanOptics>> {
+    type Cache = (HashMap<(u8, u8, u64, u64), (OpticsSlot, u64)>, u64);
+    static CACHE: OnceLock<Mutex<Cache>> = OnceLock::new();
+    let cache = CACHE.get_or_init(|| Mutex::new((HashMap::new(), 0)));
+    let k = (
+        key.band as u8,
+        key.sca,
+        key.sca_pos[0].to_bits(),
+        key.sca_pos[1].to_bits(),
+    );
+    let slot: OpticsSlot = {
+        let mut c = cache.lock().unwrap_or_else(|p| p.into_inner());
+        c.1 += 1;
+        let now = c.1;
+        if let Some((slot, t)) = c.0.get_mut(&k) {
+            *t = now;
+            slot.clone()
+        } else {
+            if c.0.len() >= EPOCH_PSF_CACHE
+                && let Some(old) = c.0.iter().min_by_key(|(_, (_, t))| *t).map(|(k, _)| *k)
+            {
+                c.0.remove(&old);
+            }
+            let slot: OpticsSlot = Arc::new(OnceLock::new());
+            c.0.insert(k, (slot.clone(), now));
+            slot
+        }
+    };
+    slot.get_or_init(|| RomanOptics::build(key).map(Arc::new))
+        .clone()
+}
+
 /// The Roman PSF of an epoch: band, SCA and (quantised) position, rotated with the exposure
-/// through its Jacobian.
+/// through its Jacobian. The optics come from this module's cache ([`EPOCH_PSF_CACHE`]).
 ///
 /// # Errors
-/// As [`RomanPsf::new`] and [`RomanPsf::with_wcs`].
+/// As [`RomanOptics::build`] and [`RomanPsf::with_wcs`].
 pub fn epoch_psf(epoch: &Epoch) -> Result<RomanPsf> {
-    RomanPsf::new(epoch.psf_key)?.with_wcs(&epoch.jacobian)
+    let optics = epoch_optics(&epoch.psf_key)?;
+    RomanPsf::from_optics(optics, epoch.psf_key).with_wcs(&epoch.jacobian)
 }
 
 #[cfg(test)]

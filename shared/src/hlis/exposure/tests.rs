@@ -367,12 +367,16 @@ fn centred_layout_mean_epochs() {
         800_000,
     ];
     let (mut sum, mut n, mut fewer) = (0.0, 0, 0);
+    let mut hist = [0usize; 9];
     for &reg in &regions {
         for band in [Band::J129, Band::H158, Band::F184] {
             let (m, counts) = mean_epochs(&spec, band, 11, reg, 300);
             sum += m * counts.len() as f64;
             n += counts.len();
             fewer += counts.iter().filter(|&&c| c < 8).count();
+            for &c in &counts {
+                hist[c.min(8)] += 1;
+            }
             assert!(counts.iter().all(|&c| c <= 8));
             let visits = region_visits(&spec, band, 11, reg).unwrap();
             let (lon, lat) = pixel_center(reg);
@@ -381,7 +385,7 @@ fn centred_layout_mean_epochs() {
     }
     let mean = sum / n as f64;
     eprintln!(
-        "centred layout: mean epochs {mean:.3} per band ({n} objects), {fewer} objects with fewer than 8"
+        "centred layout: mean epochs {mean:.3} per band ({n} objects), {fewer} objects with fewer than 8; objects with 0..=8 epochs: {hist:?}"
     );
     assert!((5.6..=6.4).contains(&mean), "mean {mean}");
     assert!(fewer as f64 > 0.3 * n as f64, "{fewer} of {n}");
@@ -595,4 +599,99 @@ fn psf_field_variation() {
     }
     eprintln!("largest relative T change {dt:.4}, largest e change {de:.4}");
     assert!(dt < 0.01 && de < 0.01);
+}
+
+/// Sky-frame (u, v) second moments and flux of an image drawn through `jac` (pixel centres
+/// mapped to the sky by the Jacobian).
+fn sky_moments(im: &Image, jac: &Jacobian) -> (f64, [f64; 3]) {
+    let (mut s, mut su, mut sv) = (0.0, 0.0, 0.0);
+    let mut pts = Vec::new();
+    for r in 0..im.nrow() {
+        for c in 0..im.ncol() {
+            let (v, u) = jac.vu(r as f64, c as f64);
+            let w = im.get(r, c);
+            s += w;
+            su += w * u;
+            sv += w * v;
+            pts.push((u, v, w));
+        }
+    }
+    let (mu, mv) = (su / s, sv / s);
+    let (mut uu, mut uv, mut vv) = (0.0, 0.0, 0.0);
+    for (u, v, w) in pts {
+        uu += w * (u - mu) * (u - mu);
+        uv += w * (u - mu) * (v - mv);
+        vv += w * (v - mv) * (v - mv);
+    }
+    (s, [uu / s, uv / s, vv / s])
+}
+
+/// The epoch Jacobians are mirrored (det < 0, as GalSim's): a sheared galaxy drawn through one
+/// by the FFT renderer has the right flux and the same sky-frame ellipticity as through a plain
+/// 0.11″ grid (within 2e-3; the pixel's own covariance differs slightly), at two position angles.
+#[test]
+fn mirrored_epoch_jacobians_render_the_sky_profile() {
+    use crate::profile::Profile;
+    use crate::render::draw_fft_profiles;
+    let spec = ExposureSpec::default();
+    let gal = Profile::gaussian_sigma(0.3, 1.0).shear(0.2, -0.1);
+    let n = 48;
+    let c = (n as f64 - 1.0) / 2.0;
+    let e_of = |m: [f64; 3]| [(m[0] - m[2]) / (m[0] + m[2]), 2.0 * m[1] / (m[0] + m[2])];
+    let plain = Jacobian::from_scale(c, c, PIXEL_SCALE);
+    let (f0, m0) = sky_moments(
+        &draw_fft_profiles(&[&gal], n, n, &plain, true).unwrap(),
+        &plain,
+    );
+    let e0 = e_of(m0);
+    assert!(
+        (f0 - 1.0).abs() < 1e-3 && e0[0] > 0.1 && e0[1] < -0.05,
+        "{f0} {e0:?}"
+    );
+    for pa in [0.4, 2.1] {
+        let ep = epoch_at(&spec, 14, 700.3, 2900.8, 30.0, -20.0, pa);
+        assert!(ep.jacobian.det() < 0.0);
+        let jac = ep.jacobian.with_center(c + ep.offset[0], c + ep.offset[1]);
+        let (f, m) = sky_moments(&draw_fft_profiles(&[&gal], n, n, &jac, true).unwrap(), &jac);
+        let e = e_of(m);
+        assert!((f - 1.0).abs() < 1e-3, "flux {f}");
+        assert!(
+            (e[0] - e0[0]).abs() < 2e-3 && (e[1] - e0[1]).abs() < 2e-3,
+            "{e:?} vs {e0:?}"
+        );
+    }
+}
+/// The PSF keys a region needs: with the default spec, 3 bands and 400 objects, 30–45 distinct
+/// (band, SCA) keys, more than `roman::optics_cached` keeps (24) but within
+/// [`EPOCH_PSF_CACHE`], so an object-by-object loop over bands builds each optics once; the
+/// same key gives the same optics table.
+#[test]
+fn a_region_needs_a_bounded_number_of_psf_builds() {
+    let spec = ExposureSpec::default();
+    for reg in [2_285_117u64, 1_234_567, 17] {
+        let mut keys = std::collections::HashSet::new();
+        for band in [Band::J129, Band::H158, Band::F184] {
+            let visits = region_visits(&spec, band, 3, reg).unwrap();
+            for (ra, dec) in region_objects(reg, 400) {
+                for e in object_epochs(&spec, &visits, ra, dec).unwrap() {
+                    let k = e.psf_key;
+                    keys.insert((
+                        k.band as u8,
+                        k.sca,
+                        k.sca_pos[0].to_bits(),
+                        k.sca_pos[1].to_bits(),
+                    ));
+                }
+            }
+        }
+        eprintln!(
+            "region {reg}: {} distinct PSF keys over 3 bands",
+            keys.len()
+        );
+        assert!(keys.len() > 10 && keys.len() <= 54 && keys.len() <= EPOCH_PSF_CACHE);
+    }
+    let a = epoch_at(&ExposureSpec::default(), 3, 100.0, 200.0, 10.0, 5.0, 0.1);
+    let b = epoch_at(&ExposureSpec::default(), 3, 3000.0, 3900.0, 10.0, 5.0, 1.1);
+    let (pa, pb) = (epoch_psf(&a).unwrap(), epoch_psf(&b).unwrap());
+    assert!(std::ptr::eq(pa.optics(), pb.optics()));
 }
