@@ -257,6 +257,13 @@ pub fn render_object(
     realisation: u8,
     index: u32,
 ) -> crate::Result<(Observation, ObjectTruth)> {
+    if spec.hlis.is_some() {
+        return Err(crate::Error::InvalidInput(
+            "render_object draws the simple sims; a roman-hlis spec renders with \
+             shearfarm::hlis::sim::render_hlis_object"
+                .into(),
+        ));
+    }
     let t = object_truth(spec, seed, region, index);
     let gamma = realisation_shear(realisation, spec.shear);
     let gal = galaxy_profile(spec, &t, seed)
@@ -322,6 +329,61 @@ pub fn measure_object_all(spec: &JobSpec, object: u32) -> Vec<ShapeRow> {
     measure_variants(spec, &all, object)
 }
 
+/// An object ready for metacal: its observations and what its row records.
+struct Measurable {
+    obs: MultiBandObsList,
+    truth: Truth,
+    stamp: usize,
+    ring_twin: bool,
+}
+
+/// Renders object `object` of `sim` for a job: the simple sims' single stamp, or every epoch
+/// and band of a realistic HLIS object. `Ok(Err(flags))` for an object that is not measured
+/// (too large, off every SCA); `Err(RENDER_FAILURE)` when rendering fails.
+fn render_measurable(
+    sim: &SimSpec,
+    spec: &JobSpec,
+    object: u32,
+) -> std::result::Result<std::result::Result<Measurable, u32>, u32> {
+    let fail = |_| crate::row::flags::RENDER_FAILURE;
+    if let Some(h) = &sim.hlis {
+        let r = crate::hlis::sim::render_hlis_object(
+            sim,
+            h,
+            spec.campaign_seed,
+            spec.region,
+            spec.realisation,
+            object,
+            spec.n_objects,
+        )
+        .map_err(fail)?;
+        return Ok(match r {
+            Ok(o) => Ok(Measurable {
+                obs: o.obs,
+                truth: o.truth,
+                stamp: o.stamp,
+                ring_twin: o.ring_twin,
+            }),
+            Err(crate::hlis::sim::Skip::TooLarge(_)) => Err(crate::row::flags::BAD_INPUT),
+            Err(crate::hlis::sim::Skip::NoEpochs) => Err(crate::row::flags::NO_EPOCH_CUTOUTS),
+        });
+    }
+    let (obs, t) = render_object(
+        sim,
+        spec.campaign_seed,
+        spec.region,
+        spec.realisation,
+        object,
+    )
+    .map_err(fail)?;
+    Ok(Ok(Measurable {
+        obs: MultiBandObsList::single(obs),
+        truth: t.to_truth(),
+        stamp: t.stamp,
+        ring_twin: t.ring_twin,
+    }))
+}
+
 /// The rows of `variants` (indices into `spec.variants`) for one object, in that order,
 /// sharing renders and metacal between variants that agree on them.
 fn measure_variants(spec: &JobSpec, variants: &[usize], object: u32) -> Vec<ShapeRow> {
@@ -345,16 +407,9 @@ fn measure_variants(spec: &JobSpec, variants: &[usize], object: u32) -> Vec<Shap
         let same_sim: Vec<usize> = (first..variants.len())
             .filter(|&k| rows[k].is_none() && vs[variants[k]].sim == *sim)
             .collect();
-        match render_object(
-            sim,
-            spec.campaign_seed,
-            spec.region,
-            spec.realisation,
-            object,
-        ) {
-            Ok((obs, t)) => {
-                let mb = MultiBandObsList::single(obs);
-                let truth = t.to_truth();
+        match render_measurable(sim, spec, object) {
+            Ok(Ok(r)) => {
+                let (mb, truth) = (r.obs, r.truth);
                 let mut left = same_sim;
                 while let Some(&lead) = left.first() {
                     let mcfg = &vs[variants[lead]].measure.metacal;
@@ -373,17 +428,17 @@ fn measure_variants(spec: &JobSpec, variants: &[usize], object: u32) -> Vec<Shap
                     );
                     let stage = crate::measure::metacal_stage(&mb, mcfg, &mut rng);
                     for &k in &group {
-                        let mut r = rng.clone();
-                        let m = crate::measure::fit_stage(&stage, &vs[variants[k]].measure, &mut r);
-                        rows[k] = Some(row(variants[k], m, truth, t.stamp, t.ring_twin));
+                        let mut r2 = rng.clone();
+                        let m =
+                            crate::measure::fit_stage(&stage, &vs[variants[k]].measure, &mut r2);
+                        rows[k] = Some(row(variants[k], m, truth, r.stamp, r.ring_twin));
                     }
                     left.retain(|k| !group.contains(k));
                 }
             }
-            Err(_) => {
+            Ok(Err(flag)) | Err(flag) => {
                 let mut m = [ShapeMeasurement::default(); 5];
-                m.iter_mut()
-                    .for_each(|x| x.flags = crate::row::flags::RENDER_FAILURE);
+                m.iter_mut().for_each(|x| x.flags = flag);
                 for &k in &same_sim {
                     rows[k] = Some(row(variants[k], m, Truth::default(), 0, false));
                 }

@@ -813,7 +813,11 @@ impl Worker {
             Ok(results) => {
                 for r in results {
                     match r {
-                        Ok(p) => info!(file = %p.display(), "wrote MEDS file"),
+                        Ok(paths) => {
+                            for p in paths {
+                                info!(file = %p.display(), "wrote MEDS file");
+                            }
+                        }
                         Err(e) => warn!(cause = %e, "writing the MEDS file failed"),
                     }
                 }

@@ -5,3 +5,4 @@
 pub mod detector;
 pub mod exposure;
 pub mod population;
+pub mod sim;

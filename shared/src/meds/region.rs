@@ -33,23 +33,37 @@ pub fn region_path(dir: &Path, spec: &JobSpec, variant: usize) -> PathBuf {
         .join(format!("{}.fits", spec.region))
 }
 
-/// Renders every object of `variant` of a simulated job and writes them as one MEDS file
-/// (atomically: temporary file + rename); returns its path. Objects that fail to render are
-/// left out (their ids are then missing, which a MEDS campaign flags).
+/// The file of `band` that [`write_region`] writes for a realistic HLIS variant:
+/// `DIR/<variant>/<set>/fiducial_<band>_<region>.fits`, one file per band as roman_imsim wrote
+/// (read back with `pattern = "fiducial_{band}_{region}.fits"` and the bands in `[source]`).
+pub fn hlis_region_path(
+    dir: &Path,
+    spec: &JobSpec,
+    variant: usize,
+    band: crate::render::Band,
+) -> PathBuf {
+    let v = &spec.variants[variant];
+    dir.join(&v.name)
+        .join(shear_set_name(spec.realisation, v.sim.shear))
+        .join(format!("fiducial_{band:?}_{}.fits", spec.region))
+}
+
+/// Renders every object of `variant` of a simulated job and writes it as MEDS (atomically:
+/// temporary file + rename); returns the paths. The simple sims give one file
+/// ([`region_path`]); a realistic HLIS variant one file per band ([`hlis_region_path`]) with
+/// every epoch's cutout, PSF, Jacobian, weight, bit mask and noise image. Objects that fail to
+/// render (or that a band does not see) are left out (their ids are then missing, which a MEDS
+/// campaign flags).
 ///
 /// # Errors
-/// Creating the directory or writing the file (the error names the file).
-pub fn write_region(spec: &JobSpec, variant: usize, dir: &Path) -> Result<PathBuf> {
+/// Creating the directory or writing a file (the error names the file).
+pub fn write_region(spec: &JobSpec, variant: usize, dir: &Path) -> Result<Vec<PathBuf>> {
     let v = &spec.variants[variant];
-    let path = region_path(dir, spec, variant);
-    if let Some(parent) = path.parent() {
-        std::fs::create_dir_all(parent).map_err(|e| crate::Error::File {
-            path: parent.to_owned(),
-            hdu: None,
-            row: None,
-            message: format!("cannot create the directory: {e}"),
-        })?;
+    if let Some(h) = &v.sim.hlis {
+        return write_hlis_region(spec, variant, h, dir);
     }
+    let path = region_path(dir, spec, variant);
+    create_parent(&path)?;
     let (ra, dec) = crate::sim::regions::pixel_center(spec.region);
     let objects: Vec<MedsObjectIn> = (0..spec.n_objects)
         .filter_map(|i| {
@@ -59,7 +73,71 @@ pub fn write_region(spec: &JobSpec, variant: usize, dir: &Path) -> Result<PathBu
         })
         .collect();
     write_meds(&path, &objects, &WriteOptions::default())?;
-    Ok(path)
+    Ok(vec![path])
+}
+
+fn write_hlis_region(
+    spec: &JobSpec,
+    variant: usize,
+    h: &crate::hlis::sim::HlisSpec,
+    dir: &Path,
+) -> Result<Vec<PathBuf>> {
+    let v = &spec.variants[variant];
+    let mut per_band: Vec<Vec<MedsObjectIn>> = vec![Vec::new(); h.bands.len()];
+    let data = crate::hlis::sim::region_data(
+        h,
+        spec.campaign_seed,
+        spec.region,
+        crate::hlis::sim::galaxies_needed(&v.sim, spec.n_objects),
+    )?;
+    for i in 0..spec.n_objects {
+        let Ok(Ok(o)) = crate::hlis::sim::render_hlis_object(
+            &v.sim,
+            h,
+            spec.campaign_seed,
+            spec.region,
+            spec.realisation,
+            i,
+            spec.n_objects,
+        ) else {
+            continue;
+        };
+        let gi = if v.sim.ring { i / 2 } else { i } as usize;
+        let g = &data.galaxies[gi];
+        for (k, band) in o.bands.iter().enumerate() {
+            let b = h
+                .bands
+                .iter()
+                .position(|x| x == band)
+                .expect("a band of the spec");
+            let mut obj = MedsObjectIn::from_epochs(i as i64, g.ra, g.dec, &o.obs.bands[k]);
+            // file_id = the visit (image_info row visit + 1; row 0 is the coadd slot).
+            for (c, e) in obj.cutouts.iter_mut().skip(1).zip(&o.epochs[k]) {
+                c.file_id = e.visit as i64 + 1;
+            }
+            per_band[b].push(obj);
+        }
+    }
+    let mut paths = Vec::new();
+    for (b, objects) in h.bands.iter().zip(per_band) {
+        let path = hlis_region_path(dir, spec, variant, *b);
+        create_parent(&path)?;
+        write_meds(&path, &objects, &WriteOptions::default())?;
+        paths.push(path);
+    }
+    Ok(paths)
+}
+
+fn create_parent(path: &Path) -> Result<()> {
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent).map_err(|e| crate::Error::File {
+            path: parent.to_owned(),
+            hdu: None,
+            row: None,
+            message: format!("cannot create the directory: {e}"),
+        })?;
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -95,7 +173,7 @@ mod tests {
             meds: None,
         };
         let d = tempfile_dir();
-        let p = write_region(&spec, 0, &d).unwrap();
+        let p = write_region(&spec, 0, &d).unwrap().remove(0);
         assert!(p.ends_with("b/g2n002/1234.fits"), "{}", p.display());
         let f = MedsFile::open(&p).unwrap();
         assert_eq!(f.n_objects(), 3);

@@ -279,6 +279,14 @@ pub struct SimSpec {
     /// native pixels holding ±8σ, times `psf_oversample`, made odd). An even side puts the PSF
     /// centre between pixels.
     pub psf_stamp_override: Option<usize>,
+    /// The realistic Roman HLIS simulation (issue 15; preset `roman-hlis`): when set, objects
+    /// come from [`crate::hlis`] — a galaxy population seen in dithered, rotated multi-band
+    /// exposures with detector effects — and `galaxy`, `psf`, `band`, `sky_level`,
+    /// `poisson_object_noise`, `noise_image`, `magnitudes`, `ellipticity`, `max_offset` and
+    /// the stamp fields above are not used (the HLIS spec has its own). `noise = false` switches
+    /// every detector effect off (noiseless tests). Not written when unset.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hlis: Option<crate::hlis::sim::HlisSpec>,
 }
 
 impl Default for SimSpec {
@@ -309,6 +317,7 @@ impl Default for SimSpec {
             stamp_override: None,
             psf_oversample: 1,
             psf_stamp_override: None,
+            hlis: None,
         }
     }
 }
@@ -320,13 +329,21 @@ pub const PRESETS: &[&str] = &[
     "basic-0.1",
     "doublesky-0.02",
     "romanpsf-0.02",
+    "roman-hlis",
 ];
 
-/// A preset by name (`None` if unknown). All: Gaussian galaxy hlr 1.0″, 0.11″ pixels, H158,
-/// 139.8 s. The `basic`/`doublesky` ones have the Gaussian PSF of hlr 0.089″ and differ in shear
+/// A preset by name (`None` if unknown). `roman-hlis` is the realistic simulation
+/// ([`crate::hlis`]); all others: Gaussian galaxy hlr 1.0″, 0.11″ pixels, H158, 139.8 s. The `basic`/`doublesky` ones have the Gaussian PSF of hlr 0.089″ and differ in shear
 /// and sky level; `romanpsf-0.02` is `basic-0.02` with the Roman H158 optical PSF of SCA 1 at
 /// the SCA centre, not rotated (paper Table 3, last row).
 pub fn preset(name: &str) -> Option<SimSpec> {
+    if name == "roman-hlis" {
+        // The realistic simulation (paper Sec. 3) at the paper's shear of 0.02.
+        return Some(SimSpec {
+            hlis: Some(crate::hlis::sim::HlisSpec::default()),
+            ..SimSpec::default()
+        });
+    }
     if name == "romanpsf-0.02" {
         return Some(SimSpec {
             psf: PsfModel::Roman {
@@ -402,6 +419,17 @@ impl SimSpec {
     /// # Errors
     /// [`Error::Config`] for the first invalid field.
     pub fn validate(&self) -> Result<()> {
+        if let Some(h) = &self.hlis {
+            if !(self.shear.is_finite() && self.shear > 0.0 && self.shear < 0.5) {
+                return Err(cfg(
+                    "shear",
+                    format!("must be in (0, 0.5), got {}", self.shear),
+                ));
+            }
+            positive("exptime", self.exptime)?;
+            positive("pixel_scale", self.pixel_scale)?;
+            return h.validate();
+        }
         if self.noise_image && !self.noise {
             return Err(cfg(
                 "noise_image",
