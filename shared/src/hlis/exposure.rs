@@ -8,11 +8,11 @@
 //! in (seed, region, band), independent of the object streams. Two layouts:
 //!
 //! * [`Layout::Centred`] (default): each visit puts the region centre at a uniformly random
-//!   pixel of a uniformly random SCA (so every visit covers most of the region, as the survey's
-//!   tiling passes do), the pointing found by iterating the WCS as `galsim.roman.convertCenter`
-//!   does. An object away from the region centre can fall into a chip gap or off the FPA, so
+//!   point of the FPA's active area (so every visit covers most of the region, as the survey's
+//!   tiling passes do): pointings are drawn uniformly in a 0.6° disk around the region centre
+//!   until the centre lands on an SCA. An object away from the region centre can fall into a chip gap or off the FPA, so
 //!   the mean number of epochs per object is below `visits` (each visit covers ~3/4 of the
-//!   region): about 6 for the default 8 visits (measured: `tests::centred_layout_mean_epochs`),
+//!   region): 5.9 for the default 8 visits (measured: `tests::centred_layout_mean_epochs`),
 //!   GalSim's "6 on average" for the reference survey.
 //! * [`Layout::Random`]: pointings uniform in a disk of `pointing_radius_deg` around the region
 //!   centre. When the disk is wider than the FPA plus the region (≥ 0.6°) every object's epoch
@@ -245,22 +245,35 @@ pub struct Epoch {
     pub psf_key: OpticsKey,
 }
 
-/// The pointing that puts GalSim pixel `(x, y)` of `sca` on `target` (radians) at FPA
-/// position angle `pa`: start at the target and move the pointing by the miss, measured in the
-/// pointing's tangent plane, 6 times (the pixel moves with the pointing up to rotation terms of
-/// order the 0.5° field offset, so each step shrinks the miss ~100-fold; the result lands
-/// within 1e-6″, `tests::centred_layout_mean_epochs` checks the region centre is seen in every
-/// visit).
-fn pointing_for(target: (f64, f64), sca: u8, x: f64, y: f64, pa: f64) -> Result<(f64, f64)> {
-    let lost = || Error::InvalidInput("exposure: pointing iteration left the hemisphere".into());
-    let mut p = target;
-    for _ in 0..6 {
-        let w = ScaWcs::new(sca, p, pa)?.to_world(x, y);
-        let (wu, wv) = project(p, w.0, w.1).ok_or_else(lost)?;
-        let (tu, tv) = project(p, target.0, target.1).ok_or_else(lost)?;
-        p = deproject(p, tu - wu, tv - wv);
+/// Attempts at drawing a pointing that puts the region centre on an SCA, per centred visit
+/// (each succeeds with probability ≈ 0.24, so 64 all fail with probability 3e-8).
+const CENTRED_TRIES: usize = 64;
+
+/// Radius (degrees) of the disk the centred layout draws candidate pointings in: the FPA's
+/// active area lies within 0.52° of its centre.
+const CENTRED_RADIUS_DEG: f64 = 0.6;
+
+/// The SCA and GalSim pixel position of sky position (ra, dec) radians in a visit pointing at
+/// `pointing` (radians) with FPA position angle `pa`, if it is on an SCA's active area.
+fn locate(pointing: (f64, f64), pa: f64, ra: f64, dec: f64) -> Result<Option<(ScaWcs, f64, f64)>> {
+    let t = tables()?;
+    let Some((u, v)) = project(pointing, ra, dec) else {
+        return Ok(None);
+    };
+    let (u, v) = (u.to_degrees(), v.to_degrees());
+    for sca in 1..=N_SCA {
+        let (su, sv) = sca_offset_deg(t, sca as usize, pa);
+        if (u - su).abs() > SCA_WINDOW_DEG || (v - sv).abs() > SCA_WINDOW_DEG {
+            continue;
+        }
+        let w = ScaWcs::new(sca, pointing, pa)?;
+        if let Some((x, y)) = w.to_image(ra, dec)
+            && on_active_area(x, y)
+        {
+            return Ok(Some((w, x, y))); // SCAs do not overlap
+        }
     }
-    Ok(p)
+    Ok(None)
 }
 
 /// The visits of `region` in `band` (see the module docs), deterministic in
@@ -282,23 +295,35 @@ pub fn region_visits(
     let mut rng = SfRng::for_key(seed, Purpose::Exposure, &[region, band as u64]);
     let mut out = Vec::with_capacity(spec.visits as usize);
     for id in 0..spec.visits {
-        // the same four draws per visit in every layout
-        let pa_draw = rng.uniform();
-        let (d1, d2) = (rng.uniform(), rng.uniform());
-        let sca = 1 + rng.below(N_SCA as u64) as u8;
-        let pa = match spec.pa_deg {
-            Some(d) => d.to_radians(),
-            None => pa_draw * TAU,
-        };
+        let pa_of = |u: f64| spec.pa_deg.map_or(u * TAU, f64::to_radians);
+        let mut pa = pa_of(rng.uniform());
         let (ra, dec) = match spec.layout {
             Layout::Random => {
+                let (d1, d2) = (rng.uniform(), rng.uniform());
                 let r = spec.pointing_radius_deg.to_radians() * d1.sqrt();
                 let phi = TAU * d2;
                 deproject(centre, r * phi.cos(), r * phi.sin())
             }
             Layout::Centred => {
-                let span = (N_PIX - 1) as f64;
-                pointing_for(centre, sca, 1.0 + span * d1, 1.0 + span * d2, pa)?
+                // Pointings uniform in a 0.6° disk, kept when the region centre lands on an
+                // SCA: the landing point is then uniform over the active area. With a random
+                // PA each attempt redraws it too (near a pole the FPA turns with the pointing).
+                let mut found = None;
+                for attempt in 0..CENTRED_TRIES {
+                    if attempt > 0 {
+                        pa = pa_of(rng.uniform());
+                    }
+                    let (d1, d2) = (rng.uniform(), rng.uniform());
+                    let r = CENTRED_RADIUS_DEG.to_radians() * d1.sqrt();
+                    let phi = TAU * d2;
+                    let p = deproject(centre, r * phi.cos(), r * phi.sin());
+                    if locate(p, pa, centre.0, centre.1)?.is_some() {
+                        found = Some(p);
+                        break;
+                    }
+                }
+                // fall back to the FPA centre on the region: the region is then partly seen
+                found.unwrap_or(centre)
             }
         };
         out.push(Visit {
@@ -355,50 +380,34 @@ pub fn object_epochs(
             "object position ({ra}, {dec}) deg must be finite with |dec| ≤ 90"
         )));
     }
-    let t = tables()?;
     let (ra_r, dec_r) = (ra.to_radians(), dec.to_radians());
     let mut out = Vec::new();
     for visit in visits {
         visit.check()?;
         let pointing = (visit.ra.to_radians(), visit.dec.to_radians());
-        let Some((u, v)) = project(pointing, ra_r, dec_r) else {
+        let Some((w, x, y)) = locate(pointing, visit.pa, ra_r, dec_r)? else {
             continue;
         };
-        let (u, v) = (u.to_degrees(), v.to_degrees());
-        for sca in 1..=N_SCA {
-            let (su, sv) = sca_offset_deg(t, sca as usize, visit.pa);
-            if (u - su).abs() > SCA_WINDOW_DEG || (v - sv).abs() > SCA_WINDOW_DEG {
-                continue;
-            }
-            let w = ScaWcs::new(sca, pointing, visit.pa)?;
-            let Some((x, y)) = w.to_image(ra_r, dec_r) else {
-                continue;
-            };
-            if !on_active_area(x, y) {
-                continue;
-            }
-            let local = w.local(x, y);
-            let jacobian = if spec.distortion {
-                local
-            } else {
-                wcs::nominal(&local, PIXEL_SCALE)
-            };
-            out.push(Epoch {
-                visit: visit.id,
+        let local = w.local(x, y);
+        let jacobian = if spec.distortion {
+            local
+        } else {
+            wcs::nominal(&local, PIXEL_SCALE)
+        };
+        out.push(Epoch {
+            visit: visit.id,
+            band: visit.band,
+            sca: w.sca,
+            sca_pos: [x, y],
+            offset: [subpixel(y), subpixel(x)],
+            jacobian,
+            pa: visit.pa,
+            psf_key: OpticsKey {
                 band: visit.band,
-                sca,
-                sca_pos: [x, y],
-                offset: [subpixel(y), subpixel(x)],
-                jacobian,
-                pa: visit.pa,
-                psf_key: OpticsKey {
-                    band: visit.band,
-                    sca,
-                    sca_pos: quantised_psf_pos(x, y, spec.psf_grid),
-                },
-            });
-            break; // SCAs do not overlap
-        }
+                sca: w.sca,
+                sca_pos: quantised_psf_pos(x, y, spec.psf_grid),
+            },
+        });
     }
     Ok(out)
 }

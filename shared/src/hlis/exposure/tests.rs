@@ -695,3 +695,36 @@ fn a_region_needs_a_bounded_number_of_psf_builds() {
     let (pa, pb) = (epoch_psf(&a).unwrap(), epoch_psf(&b).unwrap());
     assert!(std::ptr::eq(pa.optics(), pb.optics()));
 }
+
+/// Regions at the pole and across RA = 0: the region centre is seen in every visit and the
+/// objects get epochs as elsewhere (no wrap-around or pole singularity).
+#[test]
+fn poles_and_the_ra_wrap() {
+    let spec = ExposureSpec::default();
+    for reg in [
+        pixel_of(10.0, 89.97),
+        pixel_of(200.0, -89.97),
+        pixel_of(359.99, 0.01),
+        pixel_of(0.01, -30.0),
+    ] {
+        let visits = region_visits(&spec, Band::H158, 4, reg).unwrap();
+        assert!(
+            visits
+                .iter()
+                .all(|v| (0.0..360.0).contains(&v.ra) && v.dec.abs() <= 90.0)
+        );
+        let (lon, lat) = pixel_center(reg);
+        assert_eq!(
+            object_epochs(&spec, &visits, lon, lat).unwrap().len(),
+            8,
+            "region {reg}"
+        );
+        let (m, _) = mean_epochs(&spec, Band::H158, 4, reg, 200);
+        assert!((4.5..=7.5).contains(&m), "region {reg}: mean {m}");
+        for (ra, dec) in region_objects(reg, 20) {
+            for e in object_epochs(&spec, &visits, ra, dec).unwrap() {
+                assert!((e.jacobian.area() - 0.0115).abs() < 0.0006, "{e:?}");
+            }
+        }
+    }
+}
