@@ -10,10 +10,10 @@
 //! * [`Layout::Centred`] (default): each visit puts the region centre at a uniformly random
 //!   point of the FPA's active area (so every visit covers most of the region, as the survey's
 //!   tiling passes do): pointings are drawn uniformly in a 0.6° disk around the region centre
-//!   until the centre lands on an SCA. An object away from the region centre can fall into a chip gap or off the FPA, so
-//!   the mean number of epochs per object is below `visits` (each visit covers ~3/4 of the
-//!   region): 5.9 for the default 8 visits (measured: `tests::centred_layout_mean_epochs`),
-//!   GalSim's "6 on average" for the reference survey.
+//!   until the centre lands on an SCA. An object away from the region centre can fall into a
+//!   chip gap or off the FPA, so the mean number of epochs per object is below `visits` (each
+//!   visit covers ~3/4 of the region): 5.9 for the default 8 visits (measured:
+//!   `tests::centred_layout_mean_epochs`), GalSim's "6 on average" for the reference survey.
 //! * [`Layout::Random`]: pointings uniform in a disk of `pointing_radius_deg` around the region
 //!   centre. When the disk is wider than the FPA plus the region (≥ 0.6°) every object's epoch
 //!   count is Binomial(visits, p) with `p = active area / (π R²)` exactly (tangent-plane
@@ -42,10 +42,10 @@
 //! [`epoch_psf`] is the Roman PSF (band, SCA, field position) rotated into the sky through the
 //! epoch's Jacobian ([`RomanPsf::with_wcs`], GalSim `getPSF(wcs=...)`): the spider pattern turns
 //! with the position angle (Fig. 2). An optics build costs 0.15–0.3 s, so the optics are cached
-//! per key ([`EPOCH_PSF_CACHE`]) and the field position of the PSF is quantised: `psf_grid = n` splits each SCA into
-//! n×n cells and uses the PSF of the cell centre; `n = 1` (default) is the SCA centre (2044,
-//! 2044), as `roman::meds_model` does, i.e. at most 18 builds per band. The error this makes is
-//! the PSF's change across an SCA: between the centre and the cell centres of a 2×2 grid (about
+//! per key ([`EPOCH_PSF_CACHE`]) and the field position of the PSF is quantised: `psf_grid = n`
+//! splits each SCA into n×n cells and uses the PSF of the cell centre; `n = 1` (default) is the
+//! SCA centre (2044, 2044), as `roman::meds_model` does, i.e. at most 18 builds per band. The
+//! error this makes is the PSF's change across an SCA: between the centre and the cell centres of a 2×2 grid (about
 //! 1000 pixels off-centre on each axis) the optical adaptive-moment size T changes by ≤ 0.7 %
 //! and each ellipticity component by ≤ 0.008 (worst: SCA 9 in H158), against PSF ellipticities
 //! of 0.04–0.07 (H158 and F184, SCAs 1, 9 and 18: `tests::psf_field_variation`, `#[ignore]`d).

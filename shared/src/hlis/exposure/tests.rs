@@ -106,7 +106,7 @@ fn sca_assignment_matches_galsim_find_sca() {
 }
 
 /// |det J| is the local pixel area with the distortion: at every SCA's centre and corners it is
-/// 0.0111–0.0120 arcsec² (the nominal 0.11″² = 0.0121 less 1–8 %: the per-SCA linear terms),
+/// 0.0111–0.0120 arcsec² (the nominal 0.11″² = 0.0121 less 2–8 %: the per-SCA linear terms),
 /// equals GalSim's at the reference points (via `jacobian_matches_galsim_reference`) and the
 /// area spanned by the sky positions of the pixel's corners; it varies by < 1e-4 across an SCA.
 /// The undistorted Jacobian is 0.11″ times an orthogonal matrix with the same parity.

@@ -18,7 +18,7 @@
 //!
 //! GalSim applies the SIP polynomial terms in pixels (standard SIP), and with the 20210204
 //! coefficients they move a corner pixel by < 1e-3 pixel: the field distortion of this model lives
-//! in the per-SCA linear terms (pixel area 0.01117–0.01190 arcsec² against the nominal
+//! in the per-SCA linear terms (pixel area 0.01114–0.01186 arcsec² against the nominal
 //! 0.0121, anisotropy up to 2 %, measured in `tests.rs`), while the local Jacobian varies by only
 //! ~1e-5 relative across one SCA.
 
