@@ -39,14 +39,15 @@ fn dist_arcsec(a: (f64, f64), b: (f64, f64)) -> f64 {
 
 /// GalSim's `getWCS(..., PA_is_FPA=True)[sca]` at 105 (pointing, PA, SCA, pixel) points: the
 /// pixel's sky position within 1e-8″ and the local Jacobian within 1e-9″ per pixel (relative
-/// 1e-8) of GalSim's `wcs.local` (measured: 1.4e-10″ and 4.4e-11″/pixel); the inverse map
-/// returns the pixel within 1e-7 pixel.
+/// 1e-8) of GalSim's `wcs.local` (measured: 1.4e-10″ and 4.4e-11″/pixel), so the pixel area
+/// |det| to 1e-8 relative; the inverse map returns the pixel within 1e-7 pixel.
 #[test]
 fn jacobian_matches_galsim_reference() {
     let r = reference();
     let points = r["points"].as_array().unwrap();
     assert!(points.len() > 50);
     let (mut worst_pos, mut worst_jac, mut worst_inv) = (0.0f64, 0.0f64, 0.0f64);
+    let mut worst_det = 0.0f64;
     for p in points {
         let v = visit_of(p, Band::H158);
         let sca = p["sca"].as_u64().unwrap() as u8;
@@ -64,16 +65,22 @@ fn jacobian_matches_galsim_reference() {
         ] {
             worst_jac = worst_jac.max((got - f(p, key)).abs());
         }
+        let gdet = f(p, "dudx") * f(p, "dvdy") - f(p, "dudy") * f(p, "dvdx");
+        worst_det = worst_det.max((j.det() / gdet - 1.0).abs());
         let (xi, yi) = w.to_image(want.0, want.1).unwrap();
         worst_inv = worst_inv.max((xi - x).abs().max((yi - y).abs()));
     }
     eprintln!(
-        "WCS vs GalSim over {} points: position {worst_pos:.2e}″, Jacobian {worst_jac:.2e}″/pix, inverse {worst_inv:.2e} pix",
+        "WCS vs GalSim over {} points: position {worst_pos:.2e}″, Jacobian {worst_jac:.2e}″/pix, det {worst_det:.2e} relative, inverse {worst_inv:.2e} pix",
         points.len()
     );
     assert!(worst_pos < 1e-8, "position differs by {worst_pos}″");
     assert!(worst_jac < 1e-9, "Jacobian differs by {worst_jac}″/pixel");
     assert!(worst_inv < 1e-7, "inverse differs by {worst_inv} pixel");
+    assert!(
+        worst_det < 1e-8,
+        "pixel area differs by {worst_det} relative"
+    );
 }
 
 /// `galsim.roman.findSCA` at 360 random positions within 0.55° of the pointings: the same SCA
