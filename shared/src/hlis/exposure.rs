@@ -329,7 +329,10 @@ pub fn region_visits(
         out.push(Visit {
             id,
             band,
-            ra: ra.to_degrees().rem_euclid(360.0),
+            // in [0, 360): rem_euclid of a tiny negative angle rounds to 360
+            ra: Some(ra.to_degrees().rem_euclid(360.0))
+                .filter(|r| *r < 360.0)
+                .unwrap_or(0.0),
             dec: dec.to_degrees(),
             pa,
         });
