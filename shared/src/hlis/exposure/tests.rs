@@ -39,14 +39,15 @@ fn dist_arcsec(a: (f64, f64), b: (f64, f64)) -> f64 {
 
 /// GalSim's `getWCS(..., PA_is_FPA=True)[sca]` at 105 (pointing, PA, SCA, pixel) points: the
 /// pixel's sky position within 1e-8″ and the local Jacobian within 1e-9″ per pixel (relative
-/// 1e-8) of GalSim's `wcs.local` (measured: 1.4e-10″ and 4.4e-11″/pixel); the inverse map
-/// returns the pixel within 1e-7 pixel.
+/// 1e-8) of GalSim's `wcs.local` (measured: 1.4e-10″ and 4.4e-11″/pixel), so the pixel area
+/// |det| to 1e-8 relative; the inverse map returns the pixel within 1e-7 pixel.
 #[test]
 fn jacobian_matches_galsim_reference() {
     let r = reference();
     let points = r["points"].as_array().unwrap();
     assert!(points.len() > 50);
     let (mut worst_pos, mut worst_jac, mut worst_inv) = (0.0f64, 0.0f64, 0.0f64);
+    let mut worst_det = 0.0f64;
     for p in points {
         let v = visit_of(p, Band::H158);
         let sca = p["sca"].as_u64().unwrap() as u8;
@@ -64,16 +65,22 @@ fn jacobian_matches_galsim_reference() {
         ] {
             worst_jac = worst_jac.max((got - f(p, key)).abs());
         }
+        let gdet = f(p, "dudx") * f(p, "dvdy") - f(p, "dudy") * f(p, "dvdx");
+        worst_det = worst_det.max((j.det() / gdet - 1.0).abs());
         let (xi, yi) = w.to_image(want.0, want.1).unwrap();
         worst_inv = worst_inv.max((xi - x).abs().max((yi - y).abs()));
     }
     eprintln!(
-        "WCS vs GalSim over {} points: position {worst_pos:.2e}″, Jacobian {worst_jac:.2e}″/pix, inverse {worst_inv:.2e} pix",
+        "WCS vs GalSim over {} points: position {worst_pos:.2e}″, Jacobian {worst_jac:.2e}″/pix, det {worst_det:.2e} relative, inverse {worst_inv:.2e} pix",
         points.len()
     );
     assert!(worst_pos < 1e-8, "position differs by {worst_pos}″");
     assert!(worst_jac < 1e-9, "Jacobian differs by {worst_jac}″/pixel");
     assert!(worst_inv < 1e-7, "inverse differs by {worst_inv} pixel");
+    assert!(
+        worst_det < 1e-8,
+        "pixel area differs by {worst_det} relative"
+    );
 }
 
 /// `galsim.roman.findSCA` at 360 random positions within 0.55° of the pointings: the same SCA
@@ -106,7 +113,7 @@ fn sca_assignment_matches_galsim_find_sca() {
 }
 
 /// |det J| is the local pixel area with the distortion: at every SCA's centre and corners it is
-/// 0.0111–0.0120 arcsec² (the nominal 0.11″² = 0.0121 less 1–8 %: the per-SCA linear terms),
+/// 0.0111–0.0120 arcsec² (the nominal 0.11″² = 0.0121 less 2–8 %: the per-SCA linear terms),
 /// equals GalSim's at the reference points (via `jacobian_matches_galsim_reference`) and the
 /// area spanned by the sky positions of the pixel's corners; it varies by < 1e-4 across an SCA.
 /// The undistorted Jacobian is 0.11″ times an orthogonal matrix with the same parity.
@@ -694,4 +701,37 @@ fn a_region_needs_a_bounded_number_of_psf_builds() {
     let b = epoch_at(&ExposureSpec::default(), 3, 3000.0, 3900.0, 10.0, 5.0, 1.1);
     let (pa, pb) = (epoch_psf(&a).unwrap(), epoch_psf(&b).unwrap());
     assert!(std::ptr::eq(pa.optics(), pb.optics()));
+}
+
+/// Regions at the pole and across RA = 0: the region centre is seen in every visit and the
+/// objects get epochs as elsewhere (no wrap-around or pole singularity).
+#[test]
+fn poles_and_the_ra_wrap() {
+    let spec = ExposureSpec::default();
+    for reg in [
+        pixel_of(10.0, 89.97),
+        pixel_of(200.0, -89.97),
+        pixel_of(359.99, 0.01),
+        pixel_of(0.01, -30.0),
+    ] {
+        let visits = region_visits(&spec, Band::H158, 4, reg).unwrap();
+        assert!(
+            visits
+                .iter()
+                .all(|v| (0.0..360.0).contains(&v.ra) && v.dec.abs() <= 90.0)
+        );
+        let (lon, lat) = pixel_center(reg);
+        assert_eq!(
+            object_epochs(&spec, &visits, lon, lat).unwrap().len(),
+            8,
+            "region {reg}"
+        );
+        let (m, _) = mean_epochs(&spec, Band::H158, 4, reg, 200);
+        assert!((4.5..=7.5).contains(&m), "region {reg}: mean {m}");
+        for (ra, dec) in region_objects(reg, 20) {
+            for e in object_epochs(&spec, &visits, ra, dec).unwrap() {
+                assert!((e.jacobian.area() - 0.0115).abs() < 0.0006, "{e:?}");
+            }
+        }
+    }
 }
