@@ -1,21 +1,41 @@
 //! The HLIS stamp rule, measured on the rendered profile.
 //!
+//! # The rule ([`StampRule::PsfRelative`], the default of [`stamp_size`])
+//! The smallest even side `s` whose centred box holds `flux_fraction` of the galaxy's light
+//! *relative to what the same box holds of a point source*:
+//! `B_gal(o) / F_gal ≥ flux_fraction · B_psf(o) / F_psf`, where `B(o)` is the flux of the
+//! PSF- and pixel-convolved image in the centred `o × o` box and `s = o + 1`.
+//!
+//! Why relative: the Roman optical PSF's diffraction wings cannot be held by any stamp a
+//! survey would cut. Measured on the farm's Roman PSF (SCA 1 centre, 0.11″ pixels, pixel
+//! included) a point source's centred box holds, in H158, 95.1 % at 33 px, 98.9 % at 129 px and
+//! 99.44 % at 257 px (J129 96.3 / 99.1 / 99.58 %, F184 94.2 / 98.7 / 99.34 %; the paper: its
+//! 32-pixel PSF stamps lose 2–4 % of the PSF flux). An absolute 99.5 % of the convolved flux
+//! therefore needs more than 256 pixels for *every* H158 galaxy. The relative rule asks the
+//! stamp to hold the galaxy as completely as it holds a star: the galaxy's own extent (a
+//! bulge's r^{1/4} wings, a large disk) sets the size, the PSF's wings do not. For a PSF whose
+//! wings are negligible at the stamp's size (Gaussian, Moffat β ≥ 3) it is the absolute rule
+//! to within the PSF's missing flux; [`StampRule::Absolute`] is that rule exactly.
+//! A point source needs no stamp under the relative rule (side 2): callers apply their own
+//! floor (e.g. the 32-pixel PSF stamps of the paper).
+//!
+//! # Even sides
+//! The side is **even** — as roman_imsim's power-of-two stamps and MEDS box sizes (even boxes
+//! also keep FFT sizes friendly) — and it is the measured odd box `o` plus one, so an object
+//! anywhere within half a pixel of the even stamp's centre (any sub-pixel offset) keeps its
+//! whole `o × o` box inside the stamp.
+//!
+//! # Drawing
 //! The profile (already sheared) ⊗ PSF ⊗ pixel is drawn by FFT ([`draw_fft`], GalSim's
-//! `method='auto'`) on an odd stamp with the object on the centre of the central pixel, and the
-//! flux of the centred odd `o × o` boxes is summed ring by ring. The smallest `o` holding
-//! `flux_fraction` of the total flux (profile flux × PSF flux) gives the stamp side `o + 1`:
-//!
-//! **The side is even** — as roman_imsim's power-of-two stamps and MEDS box sizes (even boxes
-//! also keep FFT sizes friendly) — and the `+ 1` is what makes the rule hold wherever the object
-//! sits: an object within half a pixel of the even stamp's centre (any sub-pixel offset) still
-//! has its whole `o × o` box inside the stamp.
-//!
-//! Drawing: the stamp is drawn `2m + 1` pixels wide to measure boxes up to `m`, so the FFT
-//! period is at least `2m + 2` pixels and flux wrapping around the periodic grid can only come
-//! from beyond 1.5 m of the centre; `m` starts at 63 (the minimum FFT size, 128, costs nothing
-//! more) and doubles until the fraction is reached or the box would exceed `max`.
+//! `method='auto'`) on an odd stamp of `2m + 1` pixels with the object on the centre of the
+//! central pixel, and the boxes up to `m` are summed ring by ring. The FFT period is then at
+//! least `2m + 2` pixels, so flux wrapping around the periodic grid comes only from beyond
+//! 1.5 m of the centre. `m` starts at 63 (the minimum FFT size, 128, costs nothing more) and
+//! doubles until the rule is met or the box would exceed `max`. The relative rule draws the
+//! PSF alone too (a point source through the same code), twice the cost.
 
 use crate::error::{Error, Result};
+use crate::image::Image;
 use crate::jacobian::Jacobian;
 use crate::profile::{KValue, Profile};
 use crate::render::draw_fft;
@@ -23,11 +43,22 @@ use crate::render::draw_fft;
 /// Smallest box (odd side) measured by the first drawing.
 const FIRST_BOX: usize = 63;
 
+/// What a stamp must hold.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StampRule {
+    /// `flux_fraction` of the galaxy's light relative to the point source's share in the same
+    /// box (see the module docs): the default.
+    PsfRelative,
+    /// `flux_fraction` of the total convolved flux (profile flux × PSF flux).
+    Absolute,
+}
+
 /// Stamp side (pixels, **even**; see the module docs) that holds `flux_fraction` of the flux
 /// of `profile` (already sheared, before the PSF) convolved with `psf` and the pixel of
-/// `pixel_scale` arcsec, measured on the drawn profile; `None` when it would exceed `max`
-/// (roman_imsim drops objects needing more than 256 pixels) — and also when the inputs are
-/// invalid or the drawing fails; [`try_stamp_size`] tells those apart.
+/// `pixel_scale` arcsec, measured on the drawn profile, relative to the share of a point
+/// source's flux the same box holds ([`StampRule::PsfRelative`]); `None` when it would exceed
+/// `max` (roman_imsim drops objects needing more than 256 pixels) — and also when the inputs
+/// are invalid or the drawing fails; [`try_stamp_size`] tells those apart.
 pub fn stamp_size(
     profile: &Profile,
     psf: &dyn KValue,
@@ -35,22 +66,62 @@ pub fn stamp_size(
     flux_fraction: f64,
     max: usize,
 ) -> Option<usize> {
-    try_stamp_size(profile, psf, pixel_scale, flux_fraction, max)
-        .ok()
-        .flatten()
+    try_stamp_size(
+        profile,
+        psf,
+        pixel_scale,
+        flux_fraction,
+        max,
+        StampRule::PsfRelative,
+    )
+    .ok()
+    .flatten()
 }
 
-/// [`stamp_size`] with errors: `Ok(None)` only when the stamp would exceed `max`.
+/// Flux of the centred odd boxes of `img` (odd side, object on the central pixel): entry `r` is
+/// the box of side `2r + 1`, for `r ≤ rmax`.
+fn box_fluxes(img: &Image, rmax: usize) -> Vec<f64> {
+    let mid = (img.nrow() - 1) / 2;
+    let mut out = Vec::with_capacity(rmax + 1);
+    let mut sum = img.get(mid, mid);
+    out.push(sum);
+    for r in 1..=rmax {
+        let (lo, hi) = (mid - r, mid + r);
+        for col in lo..=hi {
+            sum += img.get(lo, col) + img.get(hi, col);
+        }
+        for row in lo + 1..hi {
+            sum += img.get(row, lo) + img.get(row, hi);
+        }
+        out.push(sum);
+    }
+    out
+}
+
+fn draw_centred(components: &[&dyn KValue], side: usize, pixel_scale: f64) -> Result<Image> {
+    let c = (side - 1) as f64 / 2.0;
+    let jac = Jacobian::from_scale(c, c, pixel_scale);
+    let img = draw_fft(components, side, side, &jac, true)?;
+    if !img.all_finite() {
+        return Err(Error::Render("stamp size: non-finite pixels".into()));
+    }
+    Ok(img)
+}
+
+/// [`stamp_size`] with errors and a choice of rule: `Ok(None)` only when the stamp would exceed
+/// `max`.
 ///
 /// # Errors
 /// [`Error::InvalidInput`] for a non-positive pixel scale, a fraction outside (0, 1), `max`
-/// below 2, a non-finite or non-positive total flux; rendering errors of [`draw_fft`].
+/// below 2, an invalid profile, a non-finite or non-positive flux; rendering errors of
+/// [`draw_fft`].
 pub fn try_stamp_size(
     profile: &Profile,
     psf: &dyn KValue,
     pixel_scale: f64,
     flux_fraction: f64,
     max: usize,
+    rule: StampRule,
 ) -> Result<Option<usize>> {
     if !(pixel_scale.is_finite() && pixel_scale > 0.0) {
         return Err(Error::InvalidInput(format!(
@@ -68,13 +139,13 @@ pub fn try_stamp_size(
         )));
     }
     profile.validate()?;
-    let total = profile.total_flux() * psf.flux();
-    if !(total.is_finite() && total > 0.0) {
+    let (fg, fp) = (profile.total_flux(), psf.flux());
+    if !(fg.is_finite() && fg > 0.0 && fp.is_finite() && fp > 0.0) {
         return Err(Error::InvalidInput(format!(
-            "stamp size: total flux {total} must be finite and > 0"
+            "stamp size: profile flux {fg} and PSF flux {fp} must be finite and > 0"
         )));
     }
-    let target = flux_fraction * total;
+    let point = Profile::point_source(1.0);
     // Largest odd box whose even stamp (box + 1) fits in `max`.
     let largest = if max.is_multiple_of(2) {
         max - 1
@@ -84,30 +155,21 @@ pub fn try_stamp_size(
     let mut m = FIRST_BOX.min(largest);
     loop {
         let side = 2 * m + 1;
-        let c = (side - 1) as f64 / 2.0;
-        let jac = Jacobian::from_scale(c, c, pixel_scale);
-        let comps: [&dyn KValue; 2] = [profile, psf];
-        let img = draw_fft(&comps, side, side, &jac, true)?;
-        if !img.all_finite() {
-            return Err(Error::Render("stamp size: non-finite pixels".into()));
-        }
-        let mid = (side - 1) / 2;
-        // Ring sums: box of odd side o = 2r + 1 around the centre pixel.
-        let mut sum = 0.0;
-        for r in 0..=m / 2 {
-            let lo = mid - r;
-            let hi = mid + r;
-            if r == 0 {
-                sum += img.get(mid, mid);
-            } else {
-                for col in lo..=hi {
-                    sum += img.get(lo, col) + img.get(hi, col);
-                }
-                for row in lo + 1..hi {
-                    sum += img.get(row, lo) + img.get(row, hi);
-                }
-            }
-            if sum >= target {
+        let rmax = (m - 1) / 2;
+        let gal = box_fluxes(&draw_centred(&[profile, psf], side, pixel_scale)?, rmax);
+        let star = match rule {
+            StampRule::PsfRelative => Some(box_fluxes(
+                &draw_centred(&[&point, psf], side, pixel_scale)?,
+                rmax,
+            )),
+            StampRule::Absolute => None,
+        };
+        for (r, &b) in gal.iter().enumerate() {
+            let need = match &star {
+                Some(s) => flux_fraction * fg * s[r],
+                None => flux_fraction * fg * fp,
+            };
+            if b >= need {
                 let o = 2 * r + 1;
                 return Ok(if o < max { Some(o + 1) } else { None });
             }

@@ -277,7 +277,7 @@ fn composite_t_matches_drawn_moments() {
     );
 }
 
-fn render_box_flux(p: &Profile, psf: &Profile, side: usize, offset: f64) -> f64 {
+fn render_box_flux(p: &Profile, psf: &dyn KValue, side: usize, offset: f64) -> f64 {
     // Drawn on a stamp 4× larger (so nothing wraps into the box), summed over the central box.
     let big = 4 * side;
     let c = (big - 1) as f64 / 2.0 + offset;
@@ -294,29 +294,40 @@ fn render_box_flux(p: &Profile, psf: &Profile, side: usize, offset: f64) -> f64 
     s
 }
 
+/// Share of the galaxy's light in the centred box of `side`, over a point source's share.
+fn relative_share(p: &Profile, psf: &dyn KValue, side: usize, offset: f64) -> f64 {
+    let star = Profile::point_source(1.0);
+    (render_box_flux(p, psf, side, offset) / p.total_flux())
+        / (render_box_flux(&star, psf, side, offset) / psf.flux())
+}
+
 #[test]
 fn stamp_size_holds_the_flux_fraction() {
     let psf = Profile::moffat_fwhm(3.0, 0.18, 1.0);
     let frac = 0.995;
     for g in [gal(0.0, 0.1, [0.3, 0.1]), gal(0.6, 0.1, [-0.2, 0.2])] {
         let p = g.profile(1, 1000.0).shear(0.02, 0.0);
-        let s = stamp_size(&p, &psf, 0.11, frac, 256).unwrap();
-        assert_eq!(s % 2, 0, "even side");
-        let total = 1000.0;
-        let held = render_box_flux(&p, &psf, s, 0.0);
-        assert!(held >= frac * total, "side {s}: {held}");
-        // Half a pixel off centre, still held.
-        let held = render_box_flux(&p, &psf, s, 0.5);
-        assert!(
-            held >= frac * total * (1.0 - 1e-9),
-            "side {s} offset: {held}"
-        );
-        // Four pixels smaller is not enough.
-        let less = render_box_flux(&p, &psf, s - 4, 0.0);
-        assert!(less < frac * total, "side {}: {less}", s - 4);
-        // Above `max`: None.
-        assert_eq!(stamp_size(&p, &psf, 0.11, frac, s - 2), None);
-        assert_eq!(stamp_size(&p, &psf, 0.11, frac, s), Some(s));
+        for rule in [StampRule::PsfRelative, StampRule::Absolute] {
+            let s = try_stamp_size(&p, &psf, 0.11, frac, 256, rule)
+                .unwrap()
+                .unwrap();
+            assert_eq!(s % 2, 0, "even side");
+            let held = |side: usize, offset: f64| match rule {
+                StampRule::PsfRelative => relative_share(&p, &psf, side, offset),
+                StampRule::Absolute => render_box_flux(&p, &psf, side, offset) / 1000.0,
+            };
+            assert!(held(s, 0.0) >= frac, "{rule:?} side {s}: {}", held(s, 0.0));
+            // Half a pixel off centre (either axis), still held.
+            let h = held(s, 0.5);
+            assert!(h >= frac * (1.0 - 1e-9), "{rule:?} side {s} offset: {h}");
+            // Four pixels smaller is not enough.
+            let less = held(s - 4, 0.0);
+            assert!(less < frac, "{rule:?} side {}: {less}", s - 4);
+            // Above `max`: None.
+            assert_eq!(try_stamp_size(&p, &psf, 0.11, frac, s - 2, rule), Ok(None));
+            assert_eq!(try_stamp_size(&p, &psf, 0.11, frac, s, rule), Ok(Some(s)));
+        }
+        assert!(stamp_size(&p, &psf, 0.11, frac, 256).is_some());
     }
     // The bulge's wings need far more than a Gaussian of the same hlr (the simple sims' stand-in).
     let bulge = gal(1.0, 0.0, [0.0, 0.0]).profile(1, 1.0);
@@ -327,11 +338,31 @@ fn stamp_size_holds_the_flux_fraction() {
     // A large bulge exceeds roman_imsim's 256 pixels.
     let big = Profile::devaucouleurs_hlr(1.5, 1.0);
     assert_eq!(stamp_size(&big, &psf, 0.11, frac, 256), None);
-    assert_eq!(try_stamp_size(&big, &psf, 0.11, frac, 256), Ok(None));
+    let rel = StampRule::PsfRelative;
+    assert_eq!(try_stamp_size(&big, &psf, 0.11, frac, 256, rel), Ok(None));
     // Bad input is an error from the try_ form, None from the plain one.
-    assert!(try_stamp_size(&gauss, &psf, 0.0, frac, 256).is_err());
-    assert!(try_stamp_size(&gauss, &psf, 0.11, 1.0, 256).is_err());
+    assert!(try_stamp_size(&gauss, &psf, 0.0, frac, 256, rel).is_err());
+    assert!(try_stamp_size(&gauss, &psf, 0.11, 1.0, 256, rel).is_err());
     assert_eq!(stamp_size(&gauss, &psf, 0.11, f64::NAN, 256), None);
+}
+
+/// With the Roman PSF no stamp up to 256 pixels holds 99.5 % of the convolved flux (its
+/// diffraction wings), while the relative rule gives a galaxy the stamp its own light needs.
+#[test]
+fn stamp_size_with_the_roman_psf() {
+    let psf = crate::roman::RomanPsf::centre(Band::H158, 1).unwrap();
+    let frac = 0.995;
+    let star = Profile::point_source(1.0);
+    assert_eq!(stamp_size(&star, &psf, 0.11, frac, 256), Some(2));
+    assert_eq!(
+        try_stamp_size(&star, &psf, 0.11, frac, 256, StampRule::Absolute),
+        Ok(None)
+    );
+    let p = gal(0.0, 0.1, [0.2, 0.0]).profile(1, 1.0);
+    let s = stamp_size(&p, &psf, 0.11, frac, 256).unwrap();
+    assert!((8..=64).contains(&s), "side {s}");
+    assert!(relative_share(&p, &psf, s, 0.0) >= frac);
+    assert!(relative_share(&p, &psf, s - 4, 0.0) < frac);
 }
 
 #[test]
@@ -491,7 +522,8 @@ fn write_example_catalog() {
 }
 
 /// The report's numbers over `HLIS_REGIONS` regions (default 20) of seed 314; with
-/// `HLIS_STAMPS=1` also the stamp sizes (H158, Roman PSF of SCA 1) and the share above 256.
+/// `HLIS_STAMPS=n` also the stamp sizes of n galaxies (H158, Roman PSF of SCA 1) and the share
+/// above 256 pixels.
 /// `cargo test --release -p shearfarm --lib hlis::population::tests::report_numbers --
 /// --ignored --nocapture`
 #[test]
@@ -509,23 +541,90 @@ fn report_numbers() {
     let s = population_stats(&all);
     println!("{}", s.comparison_table(n));
     println!("{}", s.histogram_text());
-    if std::env::var("HLIS_STAMPS").is_ok() {
+    let n_stamps: usize = std::env::var("HLIS_STAMPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    if n_stamps > 0 {
         let psf = crate::roman::RomanPsf::centre(Band::H158, 1).unwrap();
         let mut sizes = Vec::new();
         let mut dropped = 0;
-        for g in all.iter().take(2000) {
+        let t0 = std::time::Instant::now();
+        // Every 7th galaxy: a sample spread over the regions.
+        for g in all.iter().step_by(7).take(n_stamps) {
             let p = g.profile(1, 1.0).shear(0.02, 0.0);
             match stamp_size(&p, &psf, 0.11, spec.stamp_flux_fraction, spec.stamp_max) {
                 Some(s) => sizes.push(s as f64),
                 None => dropped += 1,
             }
         }
+        let dt = t0.elapsed().as_secs_f64();
         let h = Histogram::new(sizes.iter().copied(), 0.0, 256.0, 16);
+        let m = sizes.len() + dropped;
         println!(
-            "stamps (first {} galaxies): {dropped} above {} px; sides {:?}",
-            sizes.len() + dropped,
+            "stamps (H158, Roman PSF SCA 1, {} of flux, {m} galaxies): {dropped} ({:.1} %) above \
+             {} px; sides in bins of 16 px {:?}, below 32 px: {}; {:.1} ms per galaxy",
+            spec.stamp_flux_fraction,
+            100.0 * dropped as f64 / m as f64,
             spec.stamp_max,
-            h.counts
+            h.counts,
+            sizes.iter().filter(|&&s| s < 32.0).count(),
+            1e3 * dt / m as f64
         );
+    }
+}
+
+#[test]
+#[ignore]
+fn roman_psf_box_fractions() {
+    for b in HLIS_BANDS {
+        let psf = crate::roman::RomanPsf::centre(b, 1).unwrap();
+        let n = 513;
+        let c = 256.0;
+        let jac = Jacobian::from_scale(c, c, 0.11);
+        let pt = Profile::point_source(1.0);
+        let comps: [&dyn KValue; 2] = [&pt, &psf];
+        let img = draw_fft(&comps, n, n, &jac, true).unwrap();
+        let mut out = Vec::new();
+        for side in [17usize, 33, 65, 129, 257, 513] {
+            let lo = (n - side) / 2;
+            let mut s = 0.0;
+            for r in lo..lo + side {
+                for col in lo..lo + side {
+                    s += img.get(r, col);
+                }
+            }
+            out.push((side, s));
+        }
+        println!("{b:?} flux {} {:?} total {}", psf.flux(), out, img.sum());
+    }
+}
+
+#[test]
+#[ignore]
+fn stamp_cost_probe() {
+    let psf = crate::roman::RomanPsf::centre(Band::H158, 1).unwrap();
+    let gpsf = Profile::gaussian_fwhm(0.15, 1.0);
+    for (name, g) in [
+        ("bulge+disk", gal(0.5, 0.0, [0.1, 0.0])),
+        ("bulge+disk+knots", gal(0.5, 0.1, [0.1, 0.0])),
+    ] {
+        let p = g.profile(1, 1.0);
+        for (pn, ps) in [
+            ("roman", &psf as &dyn KValue),
+            ("gauss", &gpsf as &dyn KValue),
+        ] {
+            for side in [127usize, 255, 511] {
+                let c = (side - 1) as f64 / 2.0;
+                let jac = Jacobian::from_scale(c, c, 0.11);
+                let t0 = std::time::Instant::now();
+                let comps: [&dyn KValue; 2] = [&p, ps];
+                let _ = draw_fft(&comps, side, side, &jac, true).unwrap();
+                println!(
+                    "{name} {pn} {side}: {:.1} ms",
+                    t0.elapsed().as_secs_f64() * 1e3
+                );
+            }
+        }
     }
 }
