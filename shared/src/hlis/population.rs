@@ -60,6 +60,7 @@
 //!    or simply different noise in the paper's runs); the factors are fitted numbers, not a
 //!    model of that loss. The multi-band factor reflects that the paper's median multi-band
 //!    S/N (50) is below the quadrature sum of its single-band medians (55.6).
+//!
 //! Noise constants (from `docs/roman-galsim.md`, current GalSim): exposure 139.8 s, read noise
 //! 8.5 e⁻, dark 0.015 e⁻/pix/s, 0.11″ pixels; sky per pixel and exposure = the default-position
 //! zodiacal sky (J129 83.8, H158 82.3, F184 46.8 e⁻) × 1.1 (stray light) + thermal × 139.8 s
@@ -92,7 +93,11 @@
 //! included), so heavy-tailed bulges get the stamps they need; roman_imsim dropped objects
 //! needing more than 256 pixels (about 5 % of the paper's sample). Because no stamp holds
 //! 99.5 % of the Roman PSF's own light (its diffraction wings), the default rule holds the
-//! galaxy relative to a point source's share of the same box (see [`StampRule`]).
+//! galaxy relative to a point source's share of the same box (see [`StampRule`]). Measured with
+//! the H158 Roman PSF (SCA 1 centre), 99.5 %, on 300 galaxies of the default model sheared by
+//! 0.02 (the ignored test `report_numbers` with `HLIS_STAMPS=300`): 3.7 % need more than 256
+//! pixels, 10 % fit in 32; about 67 ms per galaxy with one [`StampSizer`] (dev profile, one
+//! core).
 //!
 //! # Truth catalogs
 //! [`write_truth_catalog`] / [`read_truth_catalog`]: a FITS binary table (layout in the
@@ -115,7 +120,7 @@ mod tests;
 
 pub use catalog::{TRUTH_EXTNAME, read_truth_catalog, write_truth_catalog};
 pub use spec::{PopulationSpec, SnrSelect};
-pub use stamp::{StampRule, stamp_size, try_stamp_size};
+pub use stamp::{StampRule, StampSizer, stamp_size, try_stamp_size};
 pub use stats::{Histogram, PAPER, PaperNumbers, PopulationStats, population_stats};
 
 use crate::error::{Error, Result};

@@ -363,6 +363,28 @@ fn stamp_size_with_the_roman_psf() {
     assert!((8..=64).contains(&s), "side {s}");
     assert!(relative_share(&p, &psf, s, 0.0) >= frac);
     assert!(relative_share(&p, &psf, s - 4, 0.0) < frac);
+    // One sizer for many objects gives the same answers as one call each.
+    let sizer = StampSizer::new(&psf, 0.11, frac, 256, StampRule::PsfRelative).unwrap();
+    for g in region_galaxies(&PopulationSpec::default(), 9, EXAMPLE_REGION)
+        .unwrap()
+        .iter()
+        .take(5)
+    {
+        let p = g.profile(1, 1.0);
+        assert_eq!(
+            sizer.size(&p).unwrap(),
+            stamp_size(&p, &psf, 0.11, frac, 256)
+        );
+    }
+    // A point source 2″ off centre (a far knot, drawn through the moved star image): the box
+    // must reach past it (|u|/p = 18.2 pixels) far enough to hold its PSF as completely as a
+    // centred star's, which the exact drawing confirms.
+    let far = Profile::point_source(1.0).shift(2.0, 0.0);
+    let s = sizer.size(&far).unwrap().unwrap();
+    assert!(s > 40, "side {s}");
+    let share = relative_share(&far, &psf, s, 0.0);
+    assert!(share >= frac * (1.0 - 1e-3), "side {s}: {share}");
+    assert!(relative_share(&far, &psf, s - 8, 0.0) < frac, "side {s}");
 }
 
 #[test]
@@ -547,13 +569,21 @@ fn report_numbers() {
         .unwrap_or(0);
     if n_stamps > 0 {
         let psf = crate::roman::RomanPsf::centre(Band::H158, 1).unwrap();
+        let sizer = StampSizer::new(
+            &psf,
+            0.11,
+            spec.stamp_flux_fraction,
+            spec.stamp_max,
+            StampRule::PsfRelative,
+        )
+        .unwrap();
         let mut sizes = Vec::new();
         let mut dropped = 0;
         let t0 = std::time::Instant::now();
         // Every 7th galaxy: a sample spread over the regions.
         for g in all.iter().step_by(7).take(n_stamps) {
             let p = g.profile(1, 1.0).shear(0.02, 0.0);
-            match stamp_size(&p, &psf, 0.11, spec.stamp_flux_fraction, spec.stamp_max) {
+            match sizer.size(&p).unwrap() {
                 Some(s) => sizes.push(s as f64),
                 None => dropped += 1,
             }
@@ -574,6 +604,9 @@ fn report_numbers() {
     }
 }
 
+/// The point-source box fractions of the Roman PSF quoted in the `stamp` module docs:
+/// `cargo test -p shearfarm --lib hlis::population::tests::roman_psf_box_fractions --
+/// --ignored --nocapture`.
 #[test]
 #[ignore]
 fn roman_psf_box_fractions() {
@@ -597,34 +630,5 @@ fn roman_psf_box_fractions() {
             out.push((side, s));
         }
         println!("{b:?} flux {} {:?} total {}", psf.flux(), out, img.sum());
-    }
-}
-
-#[test]
-#[ignore]
-fn stamp_cost_probe() {
-    let psf = crate::roman::RomanPsf::centre(Band::H158, 1).unwrap();
-    let gpsf = Profile::gaussian_fwhm(0.15, 1.0);
-    for (name, g) in [
-        ("bulge+disk", gal(0.5, 0.0, [0.1, 0.0])),
-        ("bulge+disk+knots", gal(0.5, 0.1, [0.1, 0.0])),
-    ] {
-        let p = g.profile(1, 1.0);
-        for (pn, ps) in [
-            ("roman", &psf as &dyn KValue),
-            ("gauss", &gpsf as &dyn KValue),
-        ] {
-            for side in [127usize, 255, 511] {
-                let c = (side - 1) as f64 / 2.0;
-                let jac = Jacobian::from_scale(c, c, 0.11);
-                let t0 = std::time::Instant::now();
-                let comps: [&dyn KValue; 2] = [&p, ps];
-                let _ = draw_fft(&comps, side, side, &jac, true).unwrap();
-                println!(
-                    "{name} {pn} {side}: {:.1} ms",
-                    t0.elapsed().as_secs_f64() * 1e3
-                );
-            }
-        }
     }
 }
