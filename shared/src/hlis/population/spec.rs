@@ -96,7 +96,7 @@ pub struct PopulationSpec {
     /// hlr); 0 disables it. The paper mentions a size cut without its value; 0.4 is the WFIRST
     /// exposure-time calculator's weak-lensing criterion as we recall it (not verified here).
     pub resolution_min: f64,
-    /// Flux fraction a stamp should hold (for callers of [`stamp_size`]; the farm's simple
+    /// Flux fraction a stamp should hold (for callers of [`stamp_size`](super::stamp_size); the farm's simple
     /// sims use 99.5 %).
     pub stamp_flux_fraction: f64,
     /// Largest stamp side in pixels; objects needing more are dropped (roman_imsim: 256).
