@@ -228,7 +228,10 @@ impl PopulationSpec {
             ));
         }
         non_negative("e_sigma", self.e_sigma)?;
-        if !(self.e_clip.is_finite() && self.e_clip >= 0.0 && self.e_clip < 0.7072) {
+        if !(self.e_clip.is_finite()
+            && self.e_clip >= 0.0
+            && self.e_clip < std::f64::consts::FRAC_1_SQRT_2)
+        {
             return Err(cfg(
                 "e_clip",
                 "must be in [0, 0.707) so that |e| = sqrt(e1² + e2²) < 1",

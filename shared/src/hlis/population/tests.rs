@@ -397,6 +397,10 @@ fn truth_catalog_round_trip() {
     write_truth_catalog(&path, &gals).unwrap();
     let back = read_truth_catalog(&path).unwrap();
     assert_eq!(back, gals);
+    // Gzip-compressed (cfitsio writes and reads `.gz` transparently).
+    let gz = d.path().join("truth.fits.gz");
+    write_truth_catalog(&gz, &gals).unwrap();
+    assert_eq!(read_truth_catalog(&gz).unwrap(), gals);
     // Overwriting works (temporary file + rename).
     write_truth_catalog(&path, &gals[..10]).unwrap();
     assert_eq!(read_truth_catalog(&path).unwrap().len(), 10);
