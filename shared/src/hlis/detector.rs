@@ -59,7 +59,7 @@ mod tests;
 pub use effects::{
     FermiPersistence, IpcEdge, adc, add_dark_current, add_persistence, add_read_noise,
     clip_negative, inverse_nonlinearity, inverse_nonlinearity_value, ipc, nonlinearity,
-    nonlinearity_value, normalized_kernel, poisson, quantize, reciprocity_failure,
+    nonlinearity_value, normalized_kernel, poisson, poisson_deviate, quantize, reciprocity_failure,
     reciprocity_value, saturate,
 };
 pub use sky::{
@@ -461,8 +461,15 @@ pub fn background_model(
     let (mut mean, mut variance) = (Image::filled(nr, nc, m), Image::filled(nr, nc, v));
     if spec.ipc {
         let k = normalized_kernel(&spec.ipc_kernel)?;
+        let w_in: f64 = k.iter().flatten().sum();
+        let w2_in: f64 = k.iter().flatten().map(|x| x * x).sum();
         for r in 0..nr {
             for c in 0..nc {
+                if r > 0 && c > 0 && r + 1 < nr && c + 1 < nc {
+                    mean.set(r, c, w_in * m);
+                    variance.set(r, c, w2_in * v);
+                    continue;
+                }
                 let (taps, n) = effects::ipc_taps(nr, nc, r, c, &k, spec.ipc_edge);
                 let w: f64 = taps[..n].iter().map(|t| t.1).sum();
                 let w2: f64 = taps[..n].iter().map(|t| t.1 * t.1).sum();

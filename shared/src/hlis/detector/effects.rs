@@ -37,8 +37,9 @@ fn check_nonnegative(img: &Image, what: &str) -> Result<()> {
     Ok(())
 }
 
-/// Replaces every pixel by a Poisson deviate of that mean (GalSim's `PoissonNoise` on an image
-/// whose values are the expected counts). Row-major order, one stream.
+/// Replaces every pixel by a Poisson deviate of that mean ([`poisson_deviate`]; GalSim's
+/// `PoissonNoise` on an image whose values are the expected counts). Row-major order, one
+/// stream.
 ///
 /// # Errors
 /// [`Error::InvalidInput`] for a negative or non-finite pixel (GalSim needs `replaceNegative`
@@ -46,9 +47,79 @@ fn check_nonnegative(img: &Image, what: &str) -> Result<()> {
 pub fn poisson(img: &mut Image, rng: &mut SfRng) -> Result<()> {
     check_nonnegative(img, "poisson")?;
     for v in img.data_mut() {
-        *v = rng.poisson(*v);
+        *v = poisson_deviate(rng, *v);
     }
     Ok(())
+}
+
+/// `ln k!`: a table below 10, Stirling's series to 1/k⁷ above (error < 2e-14 at k = 10).
+pub(super) fn ln_factorial(k: f64) -> f64 {
+    const T: [f64; 10] = [
+        0.0,
+        0.0,
+        std::f64::consts::LN_2,
+        1.791_759_469_228_055,
+        3.178_053_830_347_945_6,
+        4.787_491_742_782_046,
+        6.579_251_212_010_101,
+        8.525_161_361_065_415,
+        10.604_602_902_745_25,
+        12.801_827_480_081_469,
+    ];
+    if k < 10.0 {
+        return T[k as usize];
+    }
+    let r = 1.0 / k;
+    let r2 = r * r;
+    k * k.ln() - k
+        + 0.5 * (std::f64::consts::TAU * k).ln()
+        + r * (1.0 / 12.0 - r2 * (1.0 / 360.0 - r2 * (1.0 / 1260.0 - r2 / 1680.0)))
+}
+
+/// A Poisson deviate of mean `lambda` (0 for `lambda ≤ 0`): sequential inversion with one
+/// uniform below 10, Hörmann's transformed rejection with squeeze (PTRS, Insurance Math. Econ.
+/// 12, 39, 1993) at and above 10. Exact in distribution at every mean; about two uniforms per
+/// deviate at sky levels, where `SfRng::poisson`'s split-and-multiply needs about a hundred.
+pub fn poisson_deviate(rng: &mut SfRng, lambda: f64) -> f64 {
+    if lambda <= 0.0 {
+        return 0.0;
+    }
+    if lambda < 10.0 {
+        let u = rng.uniform();
+        let mut p = (-lambda).exp();
+        let mut cdf = p;
+        let mut k = 0.0;
+        // the cdf reaches u within a few dozen terms; the bound only guards rounding at u → 1
+        while u > cdf && k < 200.0 {
+            k += 1.0;
+            p *= lambda / k;
+            cdf += p;
+        }
+        return k;
+    }
+    let slam = lambda.sqrt();
+    let loglam = lambda.ln();
+    let b = 0.931 + 2.53 * slam;
+    let a = -0.059 + 0.024_83 * b;
+    let inv_alpha = 1.1239 + 1.1328 / (b - 3.4);
+    let vr = 0.9277 - 3.6224 / (b - 2.0);
+    loop {
+        let u = rng.uniform() - 0.5;
+        let v = rng.uniform();
+        let us = 0.5 - u.abs();
+        let k = ((2.0 * a / us + b) * u + lambda + 0.43).floor();
+        if us >= 0.07 && v <= vr {
+            return k;
+        }
+        if k < 0.0 || (us < 0.013 && v > us) {
+            continue;
+        }
+        if v.ln() + inv_alpha.ln() - (a / (us * us) + b).ln()
+            <= -lambda + k * loglam - ln_factorial(k)
+        {
+            return k;
+        }
+    }
 }
 
 /// Reciprocity failure of one pixel: `p · (p / (t · p′))^(α / ln 10)`, i.e. `p^(1+a) / (t p′)^a`
@@ -93,7 +164,7 @@ pub fn quantize(img: &mut Image) {
 /// time) to every pixel (GalSim `DeviateNoise(PoissonDeviate(rng, dark_current·exptime))`).
 pub fn add_dark_current(img: &mut Image, mean: f64, rng: &mut SfRng) {
     for v in img.data_mut() {
-        *v += rng.poisson(mean);
+        *v += poisson_deviate(rng, mean);
     }
 }
 
@@ -319,8 +390,20 @@ pub fn ipc(img: &Image, kernel: &[[f64; 3]; 3], edge: IpcEdge) -> Result<Image> 
     let (nr, nc) = img.shape();
     let src = img.data();
     Ok(Image::from_fn(nr, nc, |r, c| {
-        let (taps, n) = ipc_taps(nr, nc, r, c, &k, edge);
-        taps[..n].iter().map(|(i, w)| w * src[*i]).sum()
+        if r > 0 && c > 0 && r + 1 < nr && c + 1 < nc {
+            // interior: the same taps in the same order, without the edge bookkeeping
+            let mut s = 0.0;
+            for (dy, krow) in k.iter().enumerate() {
+                let row = (r + dy - 1) * nc + c - 1;
+                for (dx, w) in krow.iter().enumerate() {
+                    s += w * src[row + dx];
+                }
+            }
+            s
+        } else {
+            let (taps, n) = ipc_taps(nr, nc, r, c, &k, edge);
+            taps[..n].iter().map(|(i, w)| w * src[*i]).sum()
+        }
     }))
 }
 

@@ -99,6 +99,72 @@ fn gain_converts_to_adu_rounds_and_back() {
     assert_eq!(im.data(), &[5.0]);
 }
 
+/// The Poisson sampler against the exact pmf: for each mean (both branches, their border at 10,
+/// background and bright-pixel levels) 200,000 draws binned where the expected count is ≥ 20
+/// (tails pooled); χ² must stay below dof + 6√(2 dof) (> 4σ), the mean within 5σ.
+#[test]
+fn poisson_deviates_follow_the_pmf() {
+    let n = 200_000;
+    let mut r = SfRng::from_seed(41);
+    for lam in [0.3, 2.097, 9.99, 10.0, 24.0, 96.0, 5000.0] {
+        let draws: Vec<f64> = (0..n).map(|_| poisson_deviate(&mut r, lam)).collect();
+        assert!(draws.iter().all(|k| k.fract() == 0.0 && *k >= 0.0));
+        let mean = draws.iter().sum::<f64>() / n as f64;
+        assert!(
+            (mean - lam).abs() < 5.0 * (lam / n as f64).sqrt(),
+            "{lam}: {mean}"
+        );
+        // pmf by the recurrence from k = 0 in log space
+        let kmax = (lam + 12.0 * lam.sqrt() + 20.0) as usize;
+        let mut ln_p = -lam;
+        let mut pmf = Vec::with_capacity(kmax + 1);
+        for k in 0..=kmax {
+            if k > 0 {
+                ln_p += lam.ln() - (k as f64).ln();
+            }
+            pmf.push(ln_p.exp());
+        }
+        let mut counts = vec![0.0; kmax + 1];
+        for &k in &draws {
+            counts[(k as usize).min(kmax)] += 1.0;
+        }
+        // bins: runs of k merged until the expected count reaches 20
+        let (mut chi2, mut dof) = (0.0, 0usize);
+        let (mut e, mut o) = (0.0, 0.0);
+        for k in 0..=kmax {
+            e += pmf[k] * n as f64;
+            o += counts[k];
+            if e >= 20.0 {
+                chi2 += (o - e) * (o - e) / e;
+                dof += 1;
+                (e, o) = (0.0, 0.0);
+            }
+        }
+        chi2 += if e > 0.0 {
+            (o - e) * (o - e) / e.max(1.0)
+        } else {
+            o
+        };
+        let dof = dof.max(2) as f64 - 1.0;
+        assert!(
+            chi2 < dof + 6.0 * (2.0 * dof).sqrt(),
+            "{lam}: chi2 {chi2} dof {dof}"
+        );
+    }
+    assert_eq!(poisson_deviate(&mut r, 0.0), 0.0);
+    assert_eq!(poisson_deviate(&mut r, -1.0), 0.0);
+    // ln k! (table, then Stirling's series) against the direct sum
+    let mut direct = 0.0;
+    for k in 1..400 {
+        direct += (k as f64).ln();
+        let got = super::effects::ln_factorial(k as f64);
+        assert!(
+            (got - direct).abs() < 1e-12 * direct.max(1.0),
+            "{k}: {got} vs {direct}"
+        );
+    }
+}
+
 #[test]
 fn dark_current_mean_and_variance() {
     let n = 200;
