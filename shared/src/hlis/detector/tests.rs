@@ -577,3 +577,94 @@ fn spec_serde_defaults_and_unknown_fields() {
     assert_eq!(t.ipc_edge, IpcEdge::Zero);
     assert_eq!(t.sky_subtract_mode, SkySubtractMode::RomanImsim);
 }
+
+/// Each switch alone, through `expose`, gives its formula on known pixels; two switches
+/// together show the order (saturation before non-linearity, reciprocity before quantisation).
+#[test]
+fn each_switch_alone_gives_its_formula_through_expose() {
+    let px = [0.0, 2.5, 90.0, 1000.0, 5e4, 2e5];
+    let signal = Image::from_vec(2, 3, px.to_vec()).unwrap();
+    let off = DetectorSpec::all_off;
+    let run = |spec: DetectorSpec| {
+        let (mut a, mut b) = rngs(6);
+        expose(&spec, Band::H158, &signal, AREA, &mut a, &mut b).unwrap()
+    };
+    let check = |name: &str, e: &Exposed, f: &dyn Fn(f64) -> f64| {
+        for (x, y) in px.iter().zip(e.image.data()) {
+            assert!(
+                (y - f(*x)).abs() <= 1e-9 * f(*x).abs().max(1.0),
+                "{name}: {x} → {y}"
+            );
+        }
+    };
+    let e = run(DetectorSpec {
+        reciprocity: true,
+        ..off()
+    });
+    check("reciprocity", &e, &|x| {
+        reciprocity_value(x, 139.8, 0.0065, 1.0)
+    });
+    assert!((e.image.get(1, 0) - 1_005.569_656_570_259_6).abs() < 1e-9);
+    let e = run(DetectorSpec {
+        nonlinearity: true,
+        ..off()
+    });
+    check("nonlinearity", &e, &|x| x - 6e-7 * x * x);
+    assert_eq!(e.image.get(1, 1), 48_500.0);
+    let e = run(DetectorSpec {
+        quantize: true,
+        ..off()
+    });
+    check("quantize", &e, &|x| x.round_ties_even());
+    assert_eq!(e.image.get(0, 1), 2.0);
+    let e = run(DetectorSpec {
+        gain: true,
+        quantize: true,
+        gain_e_per_adu: 2.0,
+        ..off()
+    });
+    check("gain", &e, &|x| (x / 2.0).round_ties_even() * 2.0);
+    let e = run(DetectorSpec { sky: true, ..off() });
+    let sky = DetectorSpec::default()
+        .sky_per_pixel(Band::H158, AREA)
+        .unwrap();
+    check("sky", &e, &|x| x + sky);
+    // + subtraction of the expected background gives the signal back
+    let e = run(DetectorSpec {
+        sky: true,
+        sky_subtract: true,
+        ..off()
+    });
+    check("sky - background", &e, &|x| x);
+    let e = run(DetectorSpec {
+        saturation: true,
+        nonlinearity: true,
+        ..off()
+    });
+    // clip to 1e5 first, then 1e5 − 6e-7 · 1e10 = 94,000 (the other order would give 1e5)
+    assert!((e.image.get(1, 2) - 94_000.0).abs() < 1e-9);
+    assert_eq!(e.bmask[5], BMASK_SATURATED);
+    assert_eq!(e.weight.data()[5], 0.0);
+    // dark alone: integer Poisson counts added, mean 2.097 over a large stamp
+    let big = Image::zeros(128, 128);
+    let (mut a, mut b) = rngs(7);
+    let spec = DetectorSpec {
+        dark: true,
+        ..off()
+    };
+    let e = expose(&spec, Band::H158, &big, AREA, &mut a, &mut b).unwrap();
+    let (m, _) = mean_var(e.image.data().iter().copied());
+    assert!((m - 2.097).abs() < 5.0 * (2.097f64 / 16384.0).sqrt(), "{m}");
+    // the weight follows the ADC's resolution: gain² / 12 of rounding variance
+    let with_gain = |g: f64| {
+        let s = DetectorSpec {
+            gain_e_per_adu: g,
+            ..DetectorSpec::default()
+        };
+        background_model(&s, Band::H158, AREA, (3, 3))
+            .unwrap()
+            .variance
+            .get(1, 1)
+    };
+    assert!((with_gain(2.0) - with_gain(1.0) - 3.0 / 12.0).abs() < 1e-9);
+}
