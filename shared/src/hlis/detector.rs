@@ -19,7 +19,7 @@
 //! | 6 | persistence | `persistence` | + Fermi model of previous exposures | `persistence_fermi_parameters` ("H4RG-lo") |
 //! | 7 | saturation | `saturation` | clip above the level, bit [`BMASK_SATURATED`], weight 0 | 100,000 e- (paper Sec. 3.1; roman_imsim) |
 //! | 8 | non-linearity | `nonlinearity` | x → x + βx² | β = −6e-7 (`nonlinearity_beta`) |
-//! | 9 | IPC | `ipc` | 3×3 kernel, normalised | `galsim.roman.ipc_kernel` |
+//! | 9 | IPC | `ipc` | 3×3 kernel, normalised; edges replicated ([`IpcEdge`]; GalSim pads with 0) | `galsim.roman.ipc_kernel` |
 //! | 10 | read noise | `read_noise` | + N(0, σ²) | σ = 8.5 e- (`read_noise`) |
 //! | 11 | gain / ADC | `gain`, `quantize` | ÷ gain, round to integer ADU, × gain back | 1.0 e-/ADU (`gain`) |
 //! | 12 | background | `sky_subtract` | − the expected background | see [`SkySubtractMode`] |
@@ -33,8 +33,8 @@
 //! **Units.** Everything is in electrons. The ADC step divides by the gain, rounds to integer
 //! ADU and multiplies back, so the output keeps electron units with the ADC's resolution.
 //!
-//! **Persistence** is off by default: the paper cites (arXiv:2106.10273) that it will not be an issue
-//! for Roman, roman_imsim never applied it to stamps (`ps_save=False`) and its configs had
+//! **Persistence** is off by default: the paper cites (arXiv:2106.10273) that it will not be an
+//! issue for Roman, roman_imsim never applied it to stamps (`ps_save=False`) and its configs had
 //! `use_persistence: False`. When switched on, it adds GalSim's Fermi model for previous
 //! exposures given as uniform fluence levels ([`DetectorSpec::persistence_previous`], most recent
 //! first); with the list empty (the default) the step is a no-op. A background-level previous
@@ -98,8 +98,10 @@ pub enum SkySubtractMode {
     #[default]
     Expected,
     /// roman_imsim's `finalize_background_subtract`: round(sky + thermal) + round(dark mean),
-    /// ÷ gain, rounded, × gain. It ignores reciprocity failure and non-linearity of the
-    /// background (≈ −0.1 e- per pixel left at a 90 e- background).
+    /// ÷ gain, rounded, × gain. It ignores the fractional parts of the means and the
+    /// reciprocity failure and non-linearity of the background: at the default H158 background
+    /// (96.15 e- sky and thermal, 2.10 e- dark) +0.24 e- per pixel stays in the image; at a
+    /// 1000 e- background reciprocity failure alone leaves ≈ +5.6 e-.
     RomanImsim,
 }
 
