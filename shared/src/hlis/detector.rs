@@ -19,7 +19,7 @@
 //! | 6 | persistence | `persistence` | + Fermi model of previous exposures | `persistence_fermi_parameters` ("H4RG-lo") |
 //! | 7 | saturation | `saturation` | clip above the level, bit [`BMASK_SATURATED`], weight 0 | 100,000 e- (paper Sec. 3.1; roman_imsim) |
 //! | 8 | non-linearity | `nonlinearity` | x → x + βx² | β = −6e-7 (`nonlinearity_beta`) |
-//! | 9 | IPC | `ipc` | 3×3 kernel, normalised | `galsim.roman.ipc_kernel` |
+//! | 9 | IPC | `ipc` | 3×3 kernel, normalised; edges replicated ([`IpcEdge`]; GalSim pads with 0) | `galsim.roman.ipc_kernel` |
 //! | 10 | read noise | `read_noise` | + N(0, σ²) | σ = 8.5 e- (`read_noise`) |
 //! | 11 | gain / ADC | `gain`, `quantize` | ÷ gain, round to integer ADU, × gain back | 1.0 e-/ADU (`gain`) |
 //! | 12 | background | `sky_subtract` | − the expected background | see [`SkySubtractMode`] |
@@ -33,8 +33,8 @@
 //! **Units.** Everything is in electrons. The ADC step divides by the gain, rounds to integer
 //! ADU and multiplies back, so the output keeps electron units with the ADC's resolution.
 //!
-//! **Persistence** is off by default: the paper cites (arXiv:2106.10273) that it will not be an issue
-//! for Roman, roman_imsim never applied it to stamps (`ps_save=False`) and its configs had
+//! **Persistence** is off by default: the paper cites (arXiv:2106.10273) that it will not be an
+//! issue for Roman, roman_imsim never applied it to stamps (`ps_save=False`) and its configs had
 //! `use_persistence: False`. When switched on, it adds GalSim's Fermi model for previous
 //! exposures given as uniform fluence levels ([`DetectorSpec::persistence_previous`], most recent
 //! first); with the list empty (the default) the step is a no-op. A background-level previous
@@ -59,7 +59,7 @@ mod tests;
 pub use effects::{
     FermiPersistence, IpcEdge, adc, add_dark_current, add_persistence, add_read_noise,
     clip_negative, inverse_nonlinearity, inverse_nonlinearity_value, ipc, nonlinearity,
-    nonlinearity_value, normalized_kernel, poisson, quantize, reciprocity_failure,
+    nonlinearity_value, normalized_kernel, poisson, poisson_deviate, quantize, reciprocity_failure,
     reciprocity_value, saturate,
 };
 pub use sky::{
@@ -98,8 +98,10 @@ pub enum SkySubtractMode {
     #[default]
     Expected,
     /// roman_imsim's `finalize_background_subtract`: round(sky + thermal) + round(dark mean),
-    /// ÷ gain, rounded, × gain. It ignores reciprocity failure and non-linearity of the
-    /// background (≈ −0.1 e- per pixel left at a 90 e- background).
+    /// ÷ gain, rounded, × gain. It ignores the fractional parts of the means and the
+    /// reciprocity failure and non-linearity of the background: at the default H158 background
+    /// (96.15 e- sky and thermal, 2.10 e- dark) +0.24 e- per pixel stays in the image; at a
+    /// 1000 e- background reciprocity failure alone leaves ≈ +5.6 e-.
     RomanImsim,
 }
 
@@ -461,8 +463,15 @@ pub fn background_model(
     let (mut mean, mut variance) = (Image::filled(nr, nc, m), Image::filled(nr, nc, v));
     if spec.ipc {
         let k = normalized_kernel(&spec.ipc_kernel)?;
+        let w_in: f64 = k.iter().flatten().sum();
+        let w2_in: f64 = k.iter().flatten().map(|x| x * x).sum();
         for r in 0..nr {
             for c in 0..nc {
+                if r > 0 && c > 0 && r + 1 < nr && c + 1 < nc {
+                    mean.set(r, c, w_in * m);
+                    variance.set(r, c, w2_in * v);
+                    continue;
+                }
                 let (taps, n) = effects::ipc_taps(nr, nc, r, c, &k, spec.ipc_edge);
                 let w: f64 = taps[..n].iter().map(|t| t.1).sum();
                 let w2: f64 = taps[..n].iter().map(|t| t.1 * t.1).sum();

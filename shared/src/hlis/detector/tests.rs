@@ -99,6 +99,72 @@ fn gain_converts_to_adu_rounds_and_back() {
     assert_eq!(im.data(), &[5.0]);
 }
 
+/// The Poisson sampler against the exact pmf: for each mean (both branches, their border at 10,
+/// background and bright-pixel levels) 200,000 draws binned where the expected count is ≥ 20
+/// (tails pooled); χ² must stay below dof + 6√(2 dof) (> 4σ), the mean within 5σ.
+#[test]
+fn poisson_deviates_follow_the_pmf() {
+    let n = 200_000;
+    let mut r = SfRng::from_seed(41);
+    for lam in [0.3, 2.097, 9.99, 10.0, 24.0, 96.0, 5000.0] {
+        let draws: Vec<f64> = (0..n).map(|_| poisson_deviate(&mut r, lam)).collect();
+        assert!(draws.iter().all(|k| k.fract() == 0.0 && *k >= 0.0));
+        let mean = draws.iter().sum::<f64>() / n as f64;
+        assert!(
+            (mean - lam).abs() < 5.0 * (lam / n as f64).sqrt(),
+            "{lam}: {mean}"
+        );
+        // pmf by the recurrence from k = 0 in log space
+        let kmax = (lam + 12.0 * lam.sqrt() + 20.0) as usize;
+        let mut ln_p = -lam;
+        let mut pmf = Vec::with_capacity(kmax + 1);
+        for k in 0..=kmax {
+            if k > 0 {
+                ln_p += lam.ln() - (k as f64).ln();
+            }
+            pmf.push(ln_p.exp());
+        }
+        let mut counts = vec![0.0; kmax + 1];
+        for &k in &draws {
+            counts[(k as usize).min(kmax)] += 1.0;
+        }
+        // bins: runs of k merged until the expected count reaches 20
+        let (mut chi2, mut dof) = (0.0, 0usize);
+        let (mut e, mut o) = (0.0, 0.0);
+        for k in 0..=kmax {
+            e += pmf[k] * n as f64;
+            o += counts[k];
+            if e >= 20.0 {
+                chi2 += (o - e) * (o - e) / e;
+                dof += 1;
+                (e, o) = (0.0, 0.0);
+            }
+        }
+        chi2 += if e > 0.0 {
+            (o - e) * (o - e) / e.max(1.0)
+        } else {
+            o
+        };
+        let dof = dof.max(2) as f64 - 1.0;
+        assert!(
+            chi2 < dof + 6.0 * (2.0 * dof).sqrt(),
+            "{lam}: chi2 {chi2} dof {dof}"
+        );
+    }
+    assert_eq!(poisson_deviate(&mut r, 0.0), 0.0);
+    assert_eq!(poisson_deviate(&mut r, -1.0), 0.0);
+    // ln k! (table, then Stirling's series) against the direct sum
+    let mut direct = 0.0;
+    for k in 1..400 {
+        direct += (k as f64).ln();
+        let got = super::effects::ln_factorial(k as f64);
+        assert!(
+            (got - direct).abs() < 1e-12 * direct.max(1.0),
+            "{k}: {got} vs {direct}"
+        );
+    }
+}
+
 #[test]
 fn dark_current_mean_and_variance() {
     let n = 200;
@@ -510,4 +576,95 @@ fn spec_serde_defaults_and_unknown_fields() {
         toml::from_str("ipc_edge = \"zero\"\nsky_subtract_mode = \"roman_imsim\"\n").unwrap();
     assert_eq!(t.ipc_edge, IpcEdge::Zero);
     assert_eq!(t.sky_subtract_mode, SkySubtractMode::RomanImsim);
+}
+
+/// Each switch alone, through `expose`, gives its formula on known pixels; two switches
+/// together show the order (saturation before non-linearity, reciprocity before quantisation).
+#[test]
+fn each_switch_alone_gives_its_formula_through_expose() {
+    let px = [0.0, 2.5, 90.0, 1000.0, 5e4, 2e5];
+    let signal = Image::from_vec(2, 3, px.to_vec()).unwrap();
+    let off = DetectorSpec::all_off;
+    let run = |spec: DetectorSpec| {
+        let (mut a, mut b) = rngs(6);
+        expose(&spec, Band::H158, &signal, AREA, &mut a, &mut b).unwrap()
+    };
+    let check = |name: &str, e: &Exposed, f: &dyn Fn(f64) -> f64| {
+        for (x, y) in px.iter().zip(e.image.data()) {
+            assert!(
+                (y - f(*x)).abs() <= 1e-9 * f(*x).abs().max(1.0),
+                "{name}: {x} → {y}"
+            );
+        }
+    };
+    let e = run(DetectorSpec {
+        reciprocity: true,
+        ..off()
+    });
+    check("reciprocity", &e, &|x| {
+        reciprocity_value(x, 139.8, 0.0065, 1.0)
+    });
+    assert!((e.image.get(1, 0) - 1_005.569_656_570_259_6).abs() < 1e-9);
+    let e = run(DetectorSpec {
+        nonlinearity: true,
+        ..off()
+    });
+    check("nonlinearity", &e, &|x| x - 6e-7 * x * x);
+    assert_eq!(e.image.get(1, 1), 48_500.0);
+    let e = run(DetectorSpec {
+        quantize: true,
+        ..off()
+    });
+    check("quantize", &e, &|x| x.round_ties_even());
+    assert_eq!(e.image.get(0, 1), 2.0);
+    let e = run(DetectorSpec {
+        gain: true,
+        quantize: true,
+        gain_e_per_adu: 2.0,
+        ..off()
+    });
+    check("gain", &e, &|x| (x / 2.0).round_ties_even() * 2.0);
+    let e = run(DetectorSpec { sky: true, ..off() });
+    let sky = DetectorSpec::default()
+        .sky_per_pixel(Band::H158, AREA)
+        .unwrap();
+    check("sky", &e, &|x| x + sky);
+    // + subtraction of the expected background gives the signal back
+    let e = run(DetectorSpec {
+        sky: true,
+        sky_subtract: true,
+        ..off()
+    });
+    check("sky - background", &e, &|x| x);
+    let e = run(DetectorSpec {
+        saturation: true,
+        nonlinearity: true,
+        ..off()
+    });
+    // clip to 1e5 first, then 1e5 − 6e-7 · 1e10 = 94,000 (the other order would give 1e5)
+    assert!((e.image.get(1, 2) - 94_000.0).abs() < 1e-9);
+    assert_eq!(e.bmask[5], BMASK_SATURATED);
+    assert_eq!(e.weight.data()[5], 0.0);
+    // dark alone: integer Poisson counts added, mean 2.097 over a large stamp
+    let big = Image::zeros(128, 128);
+    let (mut a, mut b) = rngs(7);
+    let spec = DetectorSpec {
+        dark: true,
+        ..off()
+    };
+    let e = expose(&spec, Band::H158, &big, AREA, &mut a, &mut b).unwrap();
+    let (m, _) = mean_var(e.image.data().iter().copied());
+    assert!((m - 2.097).abs() < 5.0 * (2.097f64 / 16384.0).sqrt(), "{m}");
+    // the weight follows the ADC's resolution: gain² / 12 of rounding variance
+    let with_gain = |g: f64| {
+        let s = DetectorSpec {
+            gain_e_per_adu: g,
+            ..DetectorSpec::default()
+        };
+        background_model(&s, Band::H158, AREA, (3, 3))
+            .unwrap()
+            .variance
+            .get(1, 1)
+    };
+    assert!((with_gain(2.0) - with_gain(1.0) - 3.0 / 12.0).abs() < 1e-9);
 }
