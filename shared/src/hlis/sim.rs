@@ -61,12 +61,23 @@ pub struct HlisSpec {
     /// Detector effects (all switched off when `sim.noise = false`).
     pub detector: DetectorSpec,
     /// Fraction of the flux of the sheared galaxy ⊗ PSF core ⊗ pixel a stamp must hold
-    /// (0.999; module docs, step 3).
+    /// (0.995, the paper's rule; module docs, step 3). Its effect on m has not been measured as
+    /// a paired experiment yet (the simple sims' 99.5 % → 99.99 % moved m by ≈ 5e-4).
     pub stamp_flux_fraction: f64,
+    /// Smallest stamp side, pixels (32).
+    pub stamp_min: usize,
     /// Largest stamp side in pixels; larger objects are dropped (roman_imsim: 256).
     pub stamp_max: usize,
-    /// Side of each epoch's PSF stamp in pixels (odd: the PSF centre on a pixel centre; 65).
+    /// Side of each epoch's PSF stamp in native pixels (odd: the PSF centre on a pixel
+    /// centre; 65).
     pub psf_stamp: usize,
+    /// Draw each epoch's PSF image this many times finer than its pixels (1..=4): the PSF ⊗
+    /// the epoch's native pixel (its footprint through the epoch's Jacobian) sampled at the
+    /// centres of sub-pixels, with that finer Jacobian, on `psf_stamp × k` (made odd) pixels —
+    /// the issue-14 remedy for undersampled PSFs. With 1 (native) metacal's `gauss` target
+    /// cannot be derived for some J129 epochs (the aliased k-image of the undersampled PSF
+    /// never falls below 1e-2 of its flux), which flags the object `METACAL_FAILURE`.
+    pub psf_oversample: usize,
     /// Read the galaxies from this truth catalog (FITS table, see
     /// [`super::population::read_truth_catalog`]) instead of drawing them from the model.
     pub truth_catalog: Option<PathBuf>,
@@ -79,9 +90,11 @@ impl Default for HlisSpec {
             population: PopulationSpec::default(),
             exposures: ExposureSpec::default(),
             detector: DetectorSpec::default(),
-            stamp_flux_fraction: 0.999,
+            stamp_flux_fraction: 0.995,
+            stamp_min: 32,
             stamp_max: 256,
             psf_stamp: 65,
+            psf_oversample: 2,
             truth_catalog: None,
         }
     }
@@ -120,6 +133,12 @@ impl HlisSpec {
                 format!("must be in (0.5, 1), got {}", self.stamp_flux_fraction),
             ));
         }
+        if !(8..=self.stamp_max).contains(&self.stamp_min) {
+            return Err(cfg(
+                "stamp_min",
+                format!("must be in 8..=stamp_max, got {}", self.stamp_min),
+            ));
+        }
         if !(16..=1024).contains(&self.stamp_max) {
             return Err(cfg(
                 "stamp_max",
@@ -132,6 +151,12 @@ impl HlisSpec {
                 format!("must be odd and in 17..=257, got {}", self.psf_stamp),
             ));
         }
+        if !(1..=4).contains(&self.psf_oversample) {
+            return Err(cfg(
+                "psf_oversample",
+                format!("must be in 1..=4, got {}", self.psf_oversample),
+            ));
+        }
         self.population
             .validate()
             .map_err(|e| prefix(e, "population"))?;
@@ -141,6 +166,15 @@ impl HlisSpec {
         self.detector
             .validate()
             .map_err(|e| prefix(e, "detector"))?;
+        if self.exposures.exptime != self.detector.exptime {
+            return Err(cfg(
+                "exposures.exptime",
+                format!(
+                    "{} s differs from sim.hlis.detector.exptime = {} s; give both the same",
+                    self.exposures.exptime, self.detector.exptime
+                ),
+            ));
+        }
         Ok(())
     }
 }
@@ -382,7 +416,7 @@ pub fn render_hlis_object(
         return Ok(Err(Skip::NoEpochs));
     }
     // One stamp for every band and epoch, the same in every realisation.
-    let mut n = 0;
+    let mut n = h.stamp_min;
     for (_, _, profile, _, psfs) in &bands {
         for s in [(sim.shear, 0.0), (0.0, sim.shear)] {
             let p = profile.clone().shear(s.0, s.1);
@@ -400,8 +434,7 @@ pub fn render_hlis_object(
         }
     }
     let c = (n as f64 - 1.0) / 2.0;
-    let np = h.psf_stamp;
-    let pc = (np as f64 - 1.0) / 2.0;
+    let np = psf_stamp_side(h);
     let object_key = index as u64;
     let mut obs = MultiBandObsList::default();
     let mut out_bands = Vec::new();
@@ -416,8 +449,7 @@ pub fn render_hlis_object(
             let mut rng = SfRng::for_key(seed, Purpose::PixelNoise, &key);
             let mut nrng = SfRng::for_key(seed, Purpose::MetacalNoise, &key);
             let x = detector::expose(&det, band, &signal, jac.area(), &mut rng, &mut nrng)?;
-            let pjac = e.jacobian.with_center(pc, pc);
-            let psf_img = draw_fft(&[psf as &dyn KValue], np, np, &pjac, true)?;
+            let (psf_img, pjac) = epoch_psf_image(psf, &e.jacobian, np, h.psf_oversample)?;
             let weight = usable_weight(x.weight, &det, band, jac.area());
             list.push(Observation::try_new(
                 x.image,
@@ -438,7 +470,7 @@ pub fn render_hlis_object(
     let (s, co) = (2.0 * rotation).sin_cos();
     let truth = Truth {
         mag: gal.mag[band_index(tb).expect("hlis band")],
-        hlr: gal.profile(1, 1.0).half_light_radius().unwrap_or(f64::NAN),
+        hlr: gal.size_hlr(),
         g: [gal.g[0] * co - gal.g[1] * s, gal.g[0] * s + gal.g[1] * co],
         offset: out_epochs[ib][0].offset,
         flux,
@@ -451,6 +483,46 @@ pub fn render_hlis_object(
         stamp: n,
         ring_twin: twin,
     }))
+}
+
+/// Side of the epochs' PSF images in PSF-image pixels: `psf_stamp` native pixels, times
+/// `psf_oversample`, made odd.
+pub fn psf_stamp_side(h: &HlisSpec) -> usize {
+    match h.psf_oversample.max(1) {
+        1 => h.psf_stamp,
+        k => (h.psf_stamp * k) | 1,
+    }
+}
+
+/// An epoch's PSF image on an `n × n` stamp centred on its centre pixel, with its Jacobian:
+/// `psf` ⊗ pixel through `jac` (k = 1), or `psf` ⊗ the native pixel's footprint (the unit box
+/// mapped by `jac`) sampled `k` times finer, with `jac`'s derivatives divided by `k`.
+///
+/// # Errors
+/// As [`draw_fft`].
+pub fn epoch_psf_image(
+    psf: &crate::roman::RomanPsf,
+    jac: &crate::jacobian::Jacobian,
+    n: usize,
+    k: usize,
+) -> Result<(crate::Image, crate::jacobian::Jacobian)> {
+    let c = (n as f64 - 1.0) / 2.0;
+    if k <= 1 {
+        let pjac = jac.with_center(c, c);
+        return Ok((draw_fft(&[psf as &dyn KValue], n, n, &pjac, true)?, pjac));
+    }
+    let kf = k as f64;
+    let pjac = crate::jacobian::Jacobian::new(
+        c,
+        c,
+        jac.dvdrow / kf,
+        jac.dvdcol / kf,
+        jac.dudrow / kf,
+        jac.dudcol / kf,
+    );
+    let pixel = crate::profile::Profile::pixel(1.0).transform(jac.uv_matrix());
+    let image = draw_fft(&[psf as &dyn KValue, &pixel], n, n, &pjac, false)?;
+    Ok((image, pjac))
 }
 
 /// The weight map for the fits: the detector's inverse sky variance, or (noiseless images,

@@ -16,6 +16,16 @@ fn hlis_sim(noise: bool) -> crate::sim::SimSpec {
     s
 }
 
+/// A cheap HLIS spec for the default suite: H158 only, three visits, the default everything
+/// else (the full preset costs seconds per object: `docs/hlis.md`).
+fn small_sim(noise: bool) -> crate::sim::SimSpec {
+    let mut s = hlis_sim(noise);
+    let h = s.hlis.as_mut().unwrap();
+    h.bands = vec![Band::H158];
+    h.exposures.visits = 3;
+    s
+}
+
 fn job(sim: crate::sim::SimSpec, realisation: u8, n_objects: u32) -> JobSpec {
     JobSpec {
         campaign_seed: SEED,
@@ -35,7 +45,8 @@ fn job(sim: crate::sim::SimSpec, realisation: u8, n_objects: u32) -> JobSpec {
 /// differs. Every epoch has a weight, a noise image and a mask of the stamp's shape.
 #[test]
 fn realisations_share_stamp_epochs_and_noise() {
-    let sim = hlis_sim(true);
+    let mut sim = hlis_sim(true);
+    sim.hlis.as_mut().unwrap().exposures.visits = 2;
     let h = sim.hlis.clone().unwrap();
     let a = render_hlis_object(&sim, &h, SEED, region(), 0, 3, 8)
         .unwrap()
@@ -53,7 +64,9 @@ fn realisations_share_stamp_epochs_and_noise() {
         assert_eq!(x.image.shape(), (a.stamp, a.stamp));
         assert_eq!(x.weight.shape(), x.image.shape());
         assert!(x.bmask.is_some());
-        assert_eq!(x.psf.image.shape(), (h.psf_stamp, h.psf_stamp));
+        let np = psf_stamp_side(&h);
+        assert_eq!(x.psf.image.shape(), (np, np));
+        assert_eq!(np, 131);
     }
     // Deterministic.
     let again = render_hlis_object(&sim, &h, SEED, region(), 0, 3, 8)
@@ -106,37 +119,43 @@ fn objects_off_every_sca_are_flagged_and_specs_are_checked() {
     bad.hlis.as_mut().unwrap().bands = vec![Band::Y106];
     assert!(bad.validate().is_err());
     let mut bad = hlis_sim(true);
-    bad.hlis.as_mut().unwrap().detector.exptime = 100.0;
+    bad.hlis.as_mut().unwrap().exposures.exptime = 100.0;
     match bad.validate() {
         Err(Error::Config { field, .. }) => assert_eq!(field, "sim.hlis.exposures.exptime"),
         other => panic!("{other:?}"),
     }
 }
 
-/// A noisy object measures: finite shapes and responses in every metacal type (multi-band,
-/// multi-epoch metacal of the rendered exposures).
+/// Noisy objects measure: finite shapes in every metacal type (multi-epoch metacal of the
+/// rendered, detector-processed exposures). With one band and three visits the faintest
+/// objects of the S/N > 18 (multi-band, six-epoch) sample are below S/N 10 here and may fail
+/// their fit; the brighter half must not.
 #[test]
-fn a_noisy_object_measures() {
-    let spec = job(hlis_sim(true), 0, 4);
-    let r = crate::job::measure_object(&spec, 0, 1);
-    assert_eq!(r.mcal[0].flags, 0, "{r:?}");
-    assert!(
-        r.mcal
-            .iter()
-            .all(|m| m.g[0].is_finite() && m.g[1].is_finite())
-    );
-    assert!(r.stamp >= 16);
+fn noisy_objects_measure() {
+    let sim = small_sim(true);
+    let spec = job(sim.clone(), 0, 8);
+    let d = region_data(sim.hlis.as_ref().unwrap(), SEED, region(), 8).unwrap();
+    let mut by_snr: Vec<(f64, u32)> = (0..8)
+        .map(|i| (d.galaxies[i].snr_multi, i as u32))
+        .collect();
+    by_snr.sort_by(|a, b| b.0.total_cmp(&a.0));
+    for &(snr, i) in &by_snr[..4] {
+        let r = crate::job::measure_object(&spec, 0, i);
+        assert_eq!(r.mcal[0].flags, 0, "object {i} (S/N {snr:.0}): {r:?}");
+        assert!(
+            r.mcal
+                .iter()
+                .all(|m| m.g[0].is_finite() && m.g[1].is_finite())
+        );
+        assert!(r.stamp >= 32 && r.truth.hlr > 0.0, "{r:?}");
+    }
 }
 
-/// Noiseless ring pairs seen in multi-epoch, rotated, distorted Roman exposures in three bands,
-/// every detector effect off: m within 3σ of metacal's known g² response (4e-4 at g = 0.02),
-/// c within 3σ of 0. Eight ring pairs; the bootstrap σ of m is about 1e-3 here (the pairs
-/// cancel shape noise, not the PSF anisotropy residual of a few objects).
-#[test]
-fn noiseless_ring_pairs_give_the_g2_response() {
-    let mut sim = hlis_sim(false);
+/// m and c of noiseless ring pairs (every detector effect off) over `n` objects.
+fn ring_summary(sim: &crate::sim::SimSpec, n: u32) -> crate::stats::BiasSummary {
+    let mut sim = sim.clone();
+    sim.noise = false;
     sim.ring = true;
-    let n = 16;
     let mut acc = crate::stats::BiasAccumulator::with_step(sim.shear, 0.01);
     for r in 0..4u8 {
         let spec = job(sim.clone(), r, n);
@@ -144,29 +163,65 @@ fn noiseless_ring_pairs_give_the_g2_response() {
             acc.add(&crate::job::measure_object(&spec, 0, i));
         }
     }
-    let s = acc.bootstrap(200, SEED).expect("an estimate");
-    eprintln!("{s:?}");
-    let g2 = sim.shear * sim.shear;
-    for (m, sm) in [(s.m1, s.m1_err), (s.m2, s.m2_err)] {
-        assert!((m - g2).abs() < 3.0 * sm + 2e-4, "m = {m} ± {sm}");
-    }
-    for (c, sc) in [(s.c1, s.c1_err), (s.c2, s.c2_err)] {
-        assert!(c.abs() < 3.0 * sc + 1e-4, "c = {c} ± {sc}");
-    }
+    acc.bootstrap(200, SEED).expect("an estimate")
 }
 
-#[test]
-#[ignore = "debug"]
-fn debug_metacal_error() {
-    let sim = hlis_sim(true);
-    let h = sim.hlis.clone().unwrap();
-    let o = render_hlis_object(&sim, &h, SEED, region(), 0, 1, 4).unwrap().unwrap();
-    for (b, l) in o.obs.bands.iter().enumerate() {
-        for (k, x) in l.iter().enumerate() {
-            let r = crate::metacal::metacal(x, &Default::default(), &mut SfRng::from_seed(1));
-            eprintln!("band {b} epoch {k}: jac det {} psf {:?} -> {:?}", x.jacobian.det(), x.psf.image.shape(), r.err());
-        }
+/// m within 3σ (+2e-4 for the bootstrap's own scatter on few pairs) of metacal's known g²
+/// response (4e-4 at g = 0.02) and c within 3σ (+1e-4) of 0.
+fn assert_g2_response(s: &crate::stats::BiasSummary, shear: f64) {
+    let g2 = shear * shear;
+    for (m, sm) in [(s.m1, s.m1_err), (s.m2, s.m2_err)] {
+        assert!((m - g2).abs() < 3.0 * sm + 2e-4, "m = {m} ± {sm}: {s:?}");
     }
-    let r = crate::metacal::metacal_multiband(&o.obs, &Default::default(), &mut SfRng::from_seed(1));
-    eprintln!("multi: {:?}", r.err());
+    for (c, sc) in [(s.c1, s.c1_err), (s.c2, s.c2_err)] {
+        assert!(c.abs() < 3.0 * sc + 1e-4, "c = {c} ± {sc}: {s:?}");
+    }
+    assert_eq!(s.n_flagged, 0, "{s:?}");
+}
+
+/// Noiseless ring pairs in H158 seen in three rotated, distorted Roman exposures (oversampled
+/// PSF images), every detector effect off: m is metacal's g² response, c is 0. Four pairs
+/// (the default suite); the three-band, eight-visit version is ignored below.
+#[test]
+fn noiseless_ring_pairs_give_the_g2_response() {
+    let sim = small_sim(false);
+    let s = ring_summary(&sim, 8);
+    assert_g2_response(&s, sim.shear);
+}
+
+/// The full preset (J129, H158, F184; eight visits, about six epochs per band), noiseless ring
+/// pairs: about 5 minutes. `cargo test --release -p shearfarm --lib hlis::sim::tests::full_ -- --ignored --nocapture`
+#[test]
+#[ignore = "minutes: cargo test --release -p shearfarm --lib hlis::sim::tests::full_ -- --ignored --nocapture"]
+fn full_preset_noiseless_ring_pairs_give_the_g2_response() {
+    let sim = hlis_sim(false);
+    let s = ring_summary(&sim, 16);
+    eprintln!("full preset ring pairs: {s:?}");
+    assert_g2_response(&s, sim.shear);
+}
+
+/// The oversampled PSF image's pixel is the epoch's pixel footprint: with k = 1 the two ways
+/// of adding the pixel (the renderer's box in pixel coordinates, or the unit box mapped by the
+/// Jacobian into the sky) give the same image on a rotated, mirrored, distorted Jacobian; and
+/// the k = 3 image has the flux of the native one.
+#[test]
+fn oversampled_epoch_psf_adds_the_epochs_pixel() {
+    let psf = crate::roman::RomanPsf::centre(Band::H158, 7).unwrap();
+    let jac = crate::jacobian::Jacobian::new(0.0, 0.0, 0.0312, -0.1051, -0.1062, -0.0297);
+    let psf = psf.with_wcs(&jac).unwrap();
+    let (a, _) = epoch_psf_image(&psf, &jac, 33, 1).unwrap();
+    let c = 16.0;
+    let pjac = jac.with_center(c, c);
+    let pixel = crate::profile::Profile::pixel(1.0).transform(jac.uv_matrix());
+    let b = draw_fft(&[&psf as &dyn KValue, &pixel], 33, 33, &pjac, false).unwrap();
+    let peak = a.max();
+    for (x, y) in a.data().iter().zip(b.data()) {
+        assert!((x - y).abs() < 1e-9 * peak, "{x} vs {y}");
+    }
+    let (o, ojac) = epoch_psf_image(&psf, &jac, 99, 3).unwrap();
+    assert!((ojac.area() * 9.0 - jac.area()).abs() < 1e-15);
+    // Samples of PSF ⊗ pixel times the fine pixel's area, as the simple sims' oversampled
+    // stamps: they sum to the flux on the stamp, as the native image does.
+    let frac = o.sum() / a.sum();
+    assert!((frac - 1.0).abs() < 0.01, "{frac}");
 }
