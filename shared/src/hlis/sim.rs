@@ -145,7 +145,7 @@ impl HlisSpec {
                 format!("must be in 16..=1024, got {}", self.stamp_max),
             ));
         }
-        if self.psf_stamp % 2 == 0 || !(17..=257).contains(&self.psf_stamp) {
+        if self.psf_stamp.is_multiple_of(2) || !(17..=257).contains(&self.psf_stamp) {
             return Err(cfg(
                 "psf_stamp",
                 format!("must be odd and in 17..=257, got {}", self.psf_stamp),

@@ -16,6 +16,7 @@
 //! * [`port_fallback`]: `serve --port-fallback` on a busy port (Slurm, issue 17 defect 10).
 //! * [`slurm_requeue`]: the Slurm worker script waits for a requeued coordinator (defect 10).
 //! * [`safety`]: mixed builds refused at Register, `serve` refusing an open address.
+//! * [`hlis_campaign`]: a small `roman-hlis` campaign (issue 15) through two workers.
 
 mod harness;
 
@@ -23,6 +24,7 @@ mod batch;
 mod chaos;
 mod coordinator_restart;
 mod disk_full;
+mod hlis_campaign;
 mod local_run;
 mod meds_coadd_only;
 mod meds_source;
