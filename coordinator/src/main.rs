@@ -121,9 +121,9 @@ struct CampaignArgs {
     /// Regions (nside-512 pixels nearest the field centre).
     #[arg(long, default_value_t = 480)]
     regions: u32,
-    /// Objects per region.
-    #[arg(long, default_value_t = 200)]
-    objects_per_region: u32,
+    /// Objects per region [default: 1900 (the paper's mean) for roman-hlis, else 200].
+    #[arg(long)]
+    objects_per_region: Option<u32>,
     /// Output directory written into the file.
     #[arg(long, default_value = "shearfarm-out")]
     out: PathBuf,
@@ -232,10 +232,13 @@ async fn run_cli() -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Serve(a) => serve(a).await,
         Cmd::Campaign(a) => {
+            let objects =
+                a.objects_per_region
+                    .unwrap_or(if a.preset == "roman-hlis" { 1900 } else { 200 });
             let opt = campaign::TemplateOptions {
                 preset: a.preset,
                 regions: a.regions,
-                objects_per_region: a.objects_per_region,
+                objects_per_region: objects,
                 out: a.out,
             };
             print!("{}", campaign::template(&opt)?);

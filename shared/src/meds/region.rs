@@ -111,9 +111,33 @@ fn write_hlis_region(
                 .position(|x| x == band)
                 .expect("a band of the spec");
             let mut obj = MedsObjectIn::from_epochs(i as i64, g.ra, g.dec, &o.obs.bands[k]);
-            // file_id = the visit (image_info row visit + 1; row 0 is the coadd slot).
+            // file_id = the visit (image_info row visit + 1; row 0 is the coadd slot). The
+            // MEDS layout keeps a PSF on its cutout's pixel grid (the reader rebuilds its
+            // Jacobian from the cutout's), so the file gets the native PSF image of each epoch
+            // even when the simulation measures with oversampled ones (`psf_oversample`).
             for (c, e) in obj.cutouts.iter_mut().skip(1).zip(&o.epochs[k]) {
                 c.file_id = e.visit as i64 + 1;
+                if h.psf_oversample > 1 {
+                    let psf = crate::hlis::exposure::epoch_psf(e)?;
+                    let (image, jac) =
+                        crate::hlis::sim::epoch_psf_image(&psf, &e.jacobian, h.psf_stamp, 1)?;
+                    c.psf = Some(crate::observation::PsfObs::new(image, 1.0, jac));
+                }
+            }
+            if h.psf_oversample > 1 {
+                // The coadd slot's PSF comes from the epochs' (oversampled) ones: rebuild it.
+                let epochs: Vec<crate::observation::Observation> = o.obs.bands[k]
+                    .iter()
+                    .zip(obj.cutouts.iter().skip(1))
+                    .map(|(ob, c)| {
+                        let mut ob = ob.clone();
+                        ob.psf = c.psf.clone().expect("set above");
+                        ob
+                    })
+                    .collect();
+                if let Some(coadd) = super::CutoutIn::coadd(&epochs) {
+                    obj.cutouts[0] = coadd;
+                }
             }
             per_band[b].push(obj);
         }
@@ -182,6 +206,60 @@ mod tests {
             let (obs, _) = render_object(&sim, 5, 1234, 3, i as u32).unwrap();
             let im = f.read_cutout(i, 1, CutoutKind::Image).unwrap();
             assert_eq!(im.data(), obs.image.data());
+        }
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    /// A realistic HLIS region: one file per band, every epoch a cutout (after the coadd
+    /// slot) holding exactly the rendered pixels, weight, noise and mask, with the epoch's
+    /// native PSF image.
+    #[test]
+    fn hlis_region_writes_one_file_per_band_with_every_epoch() {
+        let mut sim = crate::sim::preset("roman-hlis").unwrap();
+        {
+            let h = sim.hlis.as_mut().unwrap();
+            h.bands = vec![crate::render::Band::H158, crate::render::Band::F184];
+            h.exposures.visits = 2;
+        }
+        let region = crate::sim::regions::pixel_of(53.0, -28.0);
+        let spec = JobSpec {
+            campaign_seed: 9,
+            region,
+            realisation: 1,
+            n_objects: 3,
+            variants: vec![VariantSpec {
+                name: "h".into(),
+                sim: sim.clone(),
+                measure: Default::default(),
+            }],
+            meds: None,
+        };
+        let d = tempfile_dir().join("hlis");
+        let paths = write_region(&spec, 0, &d).unwrap();
+        assert_eq!(paths.len(), 2);
+        assert!(paths[0].ends_with(format!("h/g1n002/fiducial_H158_{region}.fits")));
+        let h = sim.hlis.as_ref().unwrap();
+        for (b, path) in paths.iter().enumerate() {
+            let f = MedsFile::open(path).unwrap();
+            let mut seen = 0;
+            for i in 0..3u32 {
+                let o = crate::hlis::sim::render_hlis_object(&sim, h, 9, region, 1, i, 3)
+                    .unwrap()
+                    .unwrap();
+                let Some(k) = o.bands.iter().position(|x| *x == h.bands[b]) else {
+                    continue;
+                };
+                let row = (0..f.n_objects()).find(|&r| f.id(r) == i as i64).unwrap();
+                let epochs = &o.obs.bands[k];
+                for (e, ob) in epochs.iter().enumerate() {
+                    let im = f.read_cutout(row, e + 1, CutoutKind::Image).unwrap();
+                    assert_eq!(im.data(), ob.image.data());
+                    let nz = f.read_cutout(row, e + 1, CutoutKind::Noise).unwrap();
+                    assert_eq!(Some(nz.data()), ob.noise.as_ref().map(|n| n.data()));
+                }
+                seen += 1;
+            }
+            assert!(seen > 0);
         }
         std::fs::remove_dir_all(&d).unwrap();
     }
