@@ -409,7 +409,7 @@ pub fn render_hlis_object(
                 .iter()
                 .map(exposure::epoch_psf)
                 .collect::<Result<Vec<_>>>()?;
-            bands.push((band, flux, profile, epochs, psfs));
+            bands.push((band, profile, epochs, psfs));
         }
     }
     if bands.is_empty() {
@@ -417,7 +417,7 @@ pub fn render_hlis_object(
     }
     // One stamp for every band and epoch, the same in every realisation.
     let mut n = h.stamp_min;
-    for (_, _, profile, _, psfs) in &bands {
+    for (_, profile, _, psfs) in &bands {
         for s in [(sim.shear, 0.0), (0.0, sim.shear)] {
             let p = profile.clone().shear(s.0, s.1);
             let core = crate::profile::Profile::gaussian_sigma(psfs[0].sigma2().sqrt(), 1.0);
@@ -439,7 +439,7 @@ pub fn render_hlis_object(
     let mut obs = MultiBandObsList::default();
     let mut out_bands = Vec::new();
     let mut out_epochs = Vec::new();
-    for (band, _, profile, epochs, psfs) in bands {
+    for (band, profile, epochs, psfs) in bands {
         let gal_img = profile.shear(gamma.0, gamma.1);
         let mut list = Vec::with_capacity(epochs.len());
         for (e, psf) in epochs.iter().zip(&psfs) {

@@ -83,9 +83,17 @@ fn write_hlis_region(
     dir: &Path,
 ) -> Result<Vec<PathBuf>> {
     let v = &spec.variants[variant];
-    let mut per_band: Vec<Vec<MedsObjectIn>> = vec![Vec::new(); h.bands.len()];
+    // The MEDS layout keeps a PSF on its cutout's pixel grid (the reader rebuilds its Jacobian
+    // from the cutout's), so the files get each epoch's native PSF image even when the
+    // simulation measures with oversampled ones: render with `psf_oversample = 1` (the pixels
+    // do not depend on it).
+    let native = crate::hlis::sim::HlisSpec {
+        psf_oversample: 1,
+        ..h.clone()
+    };
+    let mut per_band: Vec<Vec<MedsObjectIn>> = vec![Vec::new(); native.bands.len()];
     let data = crate::hlis::sim::region_data(
-        h,
+        &native,
         spec.campaign_seed,
         spec.region,
         crate::hlis::sim::galaxies_needed(&v.sim, spec.n_objects),
@@ -93,7 +101,7 @@ fn write_hlis_region(
     for i in 0..spec.n_objects {
         let Ok(Ok(o)) = crate::hlis::sim::render_hlis_object(
             &v.sim,
-            h,
+            &native,
             spec.campaign_seed,
             spec.region,
             spec.realisation,
@@ -105,45 +113,21 @@ fn write_hlis_region(
         let gi = if v.sim.ring { i / 2 } else { i } as usize;
         let g = &data.galaxies[gi];
         for (k, band) in o.bands.iter().enumerate() {
-            let b = h
+            let b = native
                 .bands
                 .iter()
                 .position(|x| x == band)
                 .expect("a band of the spec");
             let mut obj = MedsObjectIn::from_epochs(i as i64, g.ra, g.dec, &o.obs.bands[k]);
-            // file_id = the visit (image_info row visit + 1; row 0 is the coadd slot). The
-            // MEDS layout keeps a PSF on its cutout's pixel grid (the reader rebuilds its
-            // Jacobian from the cutout's), so the file gets the native PSF image of each epoch
-            // even when the simulation measures with oversampled ones (`psf_oversample`).
+            // file_id = the visit (image_info row visit + 1; row 0 is the coadd slot).
             for (c, e) in obj.cutouts.iter_mut().skip(1).zip(&o.epochs[k]) {
                 c.file_id = e.visit as i64 + 1;
-                if h.psf_oversample > 1 {
-                    let psf = crate::hlis::exposure::epoch_psf(e)?;
-                    let (image, jac) =
-                        crate::hlis::sim::epoch_psf_image(&psf, &e.jacobian, h.psf_stamp, 1)?;
-                    c.psf = Some(crate::observation::PsfObs::new(image, 1.0, jac));
-                }
-            }
-            if h.psf_oversample > 1 {
-                // The coadd slot's PSF comes from the epochs' (oversampled) ones: rebuild it.
-                let epochs: Vec<crate::observation::Observation> = o.obs.bands[k]
-                    .iter()
-                    .zip(obj.cutouts.iter().skip(1))
-                    .map(|(ob, c)| {
-                        let mut ob = ob.clone();
-                        ob.psf = c.psf.clone().expect("set above");
-                        ob
-                    })
-                    .collect();
-                if let Some(coadd) = super::CutoutIn::coadd(&epochs) {
-                    obj.cutouts[0] = coadd;
-                }
             }
             per_band[b].push(obj);
         }
     }
     let mut paths = Vec::new();
-    for (b, objects) in h.bands.iter().zip(per_band) {
+    for (b, objects) in native.bands.iter().zip(per_band) {
         let path = hlis_region_path(dir, spec, variant, *b);
         create_parent(&path)?;
         write_meds(&path, &objects, &WriteOptions::default())?;

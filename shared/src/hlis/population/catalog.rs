@@ -26,7 +26,7 @@
 
 use super::GalaxyTruth;
 use crate::error::{Error, Result};
-use crate::meds::fits::Fits;
+use crate::meds::fits::{Column, Fits};
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
@@ -170,8 +170,8 @@ fn write_to(tmp: &Path, gals: &[GalaxyTruth]) -> std::result::Result<(), String>
     f.close()
 }
 
-/// A column read as f64 (`None` when absent).
-fn read_f64(f: &mut Fits, path: &Path, name: &str, nrows: i64) -> Result<Option<Vec<f64>>> {
+/// The one-element-per-row column `name` (`None` when absent).
+fn scalar_column(f: &mut Fits, path: &Path, name: &str) -> Result<Option<Column>> {
     let Some(col) = f
         .column(name)
         .map_err(|e| file_err(path, None, format!("column `{name}`: {e}")))?
@@ -188,6 +188,14 @@ fn read_f64(f: &mut Fits, path: &Path, name: &str, nrows: i64) -> Result<Option<
             ),
         ));
     }
+    Ok(Some(col))
+}
+
+/// A column read as f64 (`None` when absent).
+fn read_f64(f: &mut Fits, path: &Path, name: &str, nrows: i64) -> Result<Option<Vec<f64>>> {
+    let Some(col) = scalar_column(f, path, name)? else {
+        return Ok(None);
+    };
     f.read_col_f64(&col, nrows)
         .map(Some)
         .map_err(|e| file_err(path, None, format!("column `{name}`: {e}")))
@@ -195,22 +203,9 @@ fn read_f64(f: &mut Fits, path: &Path, name: &str, nrows: i64) -> Result<Option<
 
 /// A column read as i64 (`None` when absent).
 fn read_i64(f: &mut Fits, path: &Path, name: &str, nrows: i64) -> Result<Option<Vec<i64>>> {
-    let Some(col) = f
-        .column(name)
-        .map_err(|e| file_err(path, None, format!("column `{name}`: {e}")))?
-    else {
+    let Some(col) = scalar_column(f, path, name)? else {
         return Ok(None);
     };
-    if col.repeat != 1 {
-        return Err(file_err(
-            path,
-            None,
-            format!(
-                "column `{name}` has {} elements per row, expected 1",
-                col.repeat
-            ),
-        ));
-    }
     f.read_col_i64(&col, nrows)
         .map(Some)
         .map_err(|e| file_err(path, None, format!("column `{name}`: {e}")))
