@@ -8,11 +8,14 @@
 //! whole ([`PoissonBootstrap::add_object`], the estimator's all-four rule), so the live m ± σ
 //! never mixes realisations of an incomplete region (which made it jump by more than its error
 //! as jobs arrived) and rests on the objects of the complete regions only
-//! ([`Aggregator::regions_complete`]). Its memory is O(replicates) per variant plus the rows of
-//! the regions with one to three realisations in; the book leases jobs in region order, so
-//! those are about the regions of the jobs in flight, and the memory does not grow with the
-//! campaign (ARCHITECTURE "Scale"). Exactly once: the aggregator remembers the jobs it folded
-//! (O(jobs)); after a restart every committed job is folded again from the result index.
+//! ([`Aggregator::regions_complete`]). A committed job of an incomplete region is remembered by
+//! its row file ([`Aggregator::fold_committed`]), not its rows: when the region's last
+//! realisation arrives, the others are read back from their files
+//! ([`Aggregator::files_completing`]). So the memory is O(replicates) per variant plus one
+//! region's rows while it is added, whatever the number of regions in flight (1000 workers
+//! with 11 variants hold about 250 partial regions of up to 33,000 rows each, which would be
+//! gigabytes held; ARCHITECTURE "Scale"). Exactly once: the aggregator remembers the jobs it
+//! folded (O(jobs)); after a restart every committed job is folded again from the result index.
 //!
 //! **Notes.** A job all of whose rows are flagged gets a one-line note (the flag bits common to
 //! its rows and, for input problems, what to do; [`shearfarm::job_meds::FlagTally`]) that
@@ -42,7 +45,7 @@ use shearfarm::row::ShapeRow;
 use shearfarm::stats::{BiasAccumulator, BiasSummary, PoissonBootstrap};
 use shearfarm_proto::JobKey;
 use std::collections::{BTreeMap, HashMap, HashSet};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 pub mod paired;
 pub use paired::PairedEstimate;
@@ -63,14 +66,26 @@ pub struct VariantAgg {
     pub rows: u64,
 }
 
+/// The folded realisations of an incomplete region.
+#[derive(Clone, Debug, Default)]
+struct Partial {
+    /// Bit r: realisation r folded.
+    mask: u8,
+    /// Rows given by [`Aggregator::fold`] (held in memory).
+    held: Vec<ShapeRow>,
+    /// Row files of the realisations given by [`Aggregator::fold_committed`] (read back when
+    /// the region completes).
+    files: Vec<(JobKey, PathBuf)>,
+}
+
 /// Per-variant live accumulators and the set of folded jobs.
 #[derive(Clone, Debug)]
 pub struct Aggregator {
     /// Variants in index order.
     pub variants: Vec<VariantAgg>,
     folded: HashSet<JobKey>,
-    /// Regions with one to three realisations folded: which, and their rows.
-    partial: HashMap<u64, (u8, Vec<ShapeRow>)>,
+    /// Regions with one to three realisations folded: which, and where their rows are.
+    partial: HashMap<u64, Partial>,
     regions_complete: u64,
     notes: BTreeMap<JobKey, String>,
 }
@@ -139,7 +154,59 @@ impl Aggregator {
     /// The rows reach the live estimate when the fourth realisation of the region is folded
     /// (module docs). Rows of an unknown variant index or realisation are ignored (uploads are
     /// validated before commit).
+    ///
+    /// The rows of an incomplete region are held in memory until it completes;
+    /// [`fold_committed`](Self::fold_committed) holds only the file.
     pub fn fold(&mut self, key: JobKey, rows: &[ShapeRow]) -> bool {
+        self.fold_inner(key, rows, None, Vec::new())
+    }
+
+    /// The committed row files of the other realisations of `key`'s region, when folding `key`
+    /// completes the region (empty otherwise): read them (outside any lock) and pass their
+    /// rows to [`fold_committed`](Self::fold_committed).
+    pub fn files_completing(&self, key: JobKey) -> Vec<(JobKey, PathBuf)> {
+        if key.realisation >= 4 || self.has(key) {
+            return Vec::new();
+        }
+        match self.partial.get(&key.region) {
+            Some(p) if p.mask | (1 << key.realisation) == 0xF => p.files.clone(),
+            _ => Vec::new(),
+        }
+    }
+
+    /// As [`fold`](Self::fold), for a job whose rows are in the committed row file `path`: if
+    /// its region is incomplete only the path is kept. `others` are the rows of the files
+    /// [`files_completing`](Self::files_completing) named (`None` if one could not be read:
+    /// the job is folded, but its region stays out of the live estimate).
+    pub fn fold_committed(
+        &mut self,
+        key: JobKey,
+        path: &Path,
+        rows: &[ShapeRow],
+        others: Option<Vec<ShapeRow>>,
+    ) -> bool {
+        let others = match others {
+            Some(o) => o,
+            None if self.files_completing(key).is_empty() => Vec::new(),
+            None => {
+                // Folded without the live region: drop its partial entry.
+                if !self.folded.insert(key) {
+                    return false;
+                }
+                self.partial.remove(&key.region);
+                return true;
+            }
+        };
+        self.fold_inner(key, rows, Some(path), others)
+    }
+
+    fn fold_inner(
+        &mut self,
+        key: JobKey,
+        rows: &[ShapeRow],
+        path: Option<&Path>,
+        others: Vec<ShapeRow>,
+    ) -> bool {
         if !self.folded.insert(key) {
             return false;
         }
@@ -158,12 +225,19 @@ impl Aggregator {
         if key.realisation >= 4 {
             return true;
         }
-        let entry = self.partial.entry(key.region).or_insert((0, Vec::new()));
-        entry.0 |= 1 << key.realisation;
-        entry.1.extend(rows.iter().filter(ok).cloned());
-        if entry.0 == 0xF {
-            let (_, held) = self.partial.remove(&key.region).unwrap_or_default();
-            self.add_region(held);
+        let entry = self.partial.entry(key.region).or_default();
+        entry.mask |= 1 << key.realisation;
+        if entry.mask == 0xF {
+            let p = self.partial.remove(&key.region).unwrap_or_default();
+            let mut all = p.held;
+            all.extend(others.into_iter().filter(|r| ok(&r)));
+            all.extend(rows.iter().filter(ok).cloned());
+            self.add_region(all);
+        } else {
+            match path {
+                Some(path) => entry.files.push((key, path.to_owned())),
+                None => entry.held.extend(rows.iter().filter(ok).cloned()),
+            }
         }
         true
     }
@@ -190,7 +264,16 @@ impl Aggregator {
             return Ok(false);
         }
         let (_, rows) = rowfile::read_all(path)?;
-        Ok(self.fold(key, &rows))
+        let mut others = Vec::new();
+        for (_, p) in self.files_completing(key) {
+            others.extend(rowfile::read_all(&p)?.1);
+        }
+        Ok(self.fold_committed(key, path, &rows, Some(others)))
+    }
+
+    /// Rows held in memory for incomplete regions (only those given by [`fold`](Self::fold)).
+    pub fn rows_held(&self) -> usize {
+        self.partial.values().map(|p| p.held.len()).sum()
     }
 
     /// Names and shears of the variants, in index order.
@@ -509,6 +592,49 @@ mod tests {
             assert!((a - b).abs() <= 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
         }
         assert!(agg.notes().is_empty(), "{:?}", agg.notes());
+    }
+
+    /// Folding committed files keeps no rows of incomplete regions in memory, rereads them when
+    /// the region completes, and gives exactly the live estimate of folding the rows in memory;
+    /// a file that cannot be reread keeps its region out of the live estimate, nothing else.
+    #[test]
+    fn folding_files_holds_no_rows_and_matches_folding_rows() {
+        let d = tempfile::tempdir().unwrap();
+        let (variants, keys) = write_jobs(d.path(), &[3, 5, 8], 5);
+        let path = |k: JobKey| rowfile::path_for(d.path(), k);
+        let order: Vec<JobKey> = [7, 0, 9, 3, 1, 11, 4, 2, 10, 5, 8, 6]
+            .iter()
+            .map(|&i| keys[i])
+            .collect();
+        let mut mem = Aggregator::new(&variants, 16, 9);
+        let mut files = Aggregator::new(&variants, 16, 9);
+        for &k in &order {
+            assert!(mem.fold(k, &rowfile::read_all(&path(k)).unwrap().1));
+            assert!(files.fold_file(k, &path(k)).unwrap());
+            assert_eq!(files.rows_held(), 0, "rows held after {k}");
+            assert_eq!(files.regions_complete(), mem.regions_complete());
+            assert_eq!(files.live(), mem.live(), "after {k}");
+        }
+        assert!(mem.rows_held() == 0 && files.regions_complete() == 3);
+        assert!(
+            !files.fold_file(order[0], &path(order[0])).unwrap(),
+            "folded twice"
+        );
+
+        // Region 5's first three files in; one of them vanishes before the fourth arrives.
+        let mut agg = Aggregator::new(&variants, 16, 9);
+        let r5: Vec<JobKey> = keys.iter().copied().filter(|k| k.region == 5).collect();
+        for &k in &r5[..3] {
+            assert!(agg.files_completing(k).is_empty());
+            let rows = rowfile::read_all(&path(k)).unwrap().1;
+            assert!(agg.fold_committed(k, &path(k), &rows, None));
+        }
+        assert_eq!(agg.files_completing(r5[3]).len(), 3);
+        let rows = rowfile::read_all(&path(r5[3])).unwrap().1;
+        assert!(agg.fold_committed(r5[3], &path(r5[3]), &rows, None));
+        assert_eq!(agg.jobs_folded(), 4);
+        assert_eq!(agg.regions_complete(), 0, "an unreadable region stays out");
+        assert!(agg.live()[0].is_none());
     }
 
     /// A job whose rows are all flagged for one reason gets a note naming the flags and the fix.

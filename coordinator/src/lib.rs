@@ -289,9 +289,7 @@ pub async fn serve_coordinator(
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let mut builder = tonic::transport::Server::builder()
         .http2_keepalive_interval(Some(Duration::from_secs(30)))
-        .http2_keepalive_timeout(Some(Duration::from_secs(20)))
-        .tcp_keepalive(Some(Duration::from_secs(60)))
-        .tcp_nodelay(true);
+        .http2_keepalive_timeout(Some(Duration::from_secs(20)));
     if let Some(tls) = &config.tls {
         let id = tonic::transport::Identity::from_pem(&tls.cert_pem, &tls.key_pem);
         builder = builder.tls_config(tonic::transport::ServerTlsConfig::new().identity(id))?;
@@ -329,7 +327,13 @@ pub async fn serve_coordinator(
         let _ = started_tx.send(());
     };
     tracing::info!(addr = ?addr, campaign = %coord.shared.campaign.campaign.name, jobs = coord.counts().total(), tls = config.tls.is_some(), auth = config.token.is_some(), "coordinator serving");
-    let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+    // The socket options go on the accepted connections here: the builder's `tcp_nodelay` and
+    // `tcp_keepalive` apply only to listeners tonic binds itself, not to `serve_with_incoming`.
+    // Without TCP_NODELAY every response of more than one segment (a lease with its job spec,
+    // a page of jobs) waited for the client's delayed ACK: 40 ms per call (load benchmark).
+    let incoming = tonic::transport::server::TcpIncoming::from(listener)
+        .with_nodelay(Some(true))
+        .with_keepalive(Some(Duration::from_secs(60)));
     let serve = router.serve_with_incoming_shutdown(incoming, signal);
     let grace = config.shutdown_grace;
     // tonic waits for in-flight calls after the signal; bound that wait.

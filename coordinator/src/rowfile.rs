@@ -50,6 +50,18 @@ pub fn append_commit_log(
     file: &str,
     committed: bool,
 ) -> Result<(), RowFileError> {
+    append_commit_log_many(rows_dir, &[file], committed)
+}
+
+/// [`append_commit_log`] for several files in one write (a group commit).
+///
+/// # Errors
+/// Opening or writing the log.
+pub fn append_commit_log_many(
+    rows_dir: &std::path::Path,
+    files: &[&str],
+    committed: bool,
+) -> Result<(), RowFileError> {
     use std::io::Write;
     let path = rows_dir.join(COMMIT_LOG);
     let mut f = std::fs::OpenOptions::new()
@@ -57,8 +69,9 @@ pub fn append_commit_log(
         .append(true)
         .open(&path)
         .map_err(log_io(&path))?;
-    let line = format!("{} {file}\n", if committed { '+' } else { '-' });
-    f.write_all(line.as_bytes()).map_err(log_io(&path))
+    let mark = if committed { '+' } else { '-' };
+    let text: String = files.iter().map(|n| format!("{mark} {n}\n")).collect();
+    f.write_all(text.as_bytes()).map_err(log_io(&path))
 }
 
 /// The row files the commit log lists as committed, sorted; `None` when `rows/` has no log

@@ -405,7 +405,17 @@ impl RowFileWriter {
     /// Writes the header, fsyncs, renames to the final name (replacing a file left by an
     /// earlier commit, e.g. one that did not reach the state database) and fsyncs the
     /// directory.
-    pub fn finish(mut self) -> Result<(RowFileHeader, PathBuf), RowFileError> {
+    pub fn finish(self) -> Result<(RowFileHeader, PathBuf), RowFileError> {
+        let dir = self.dir.clone();
+        let out = self.finish_unsynced_dir()?;
+        sync_dir(&dir)?;
+        Ok(out)
+    }
+
+    /// [`finish`](Self::finish) without the directory fsync: the rename is durable only once
+    /// the caller has called [`sync_dir`] on the directory, which a group commit does once for
+    /// several files.
+    pub fn finish_unsynced_dir(mut self) -> Result<(RowFileHeader, PathBuf), RowFileError> {
         self.header.count = self.digest.count();
         self.header.digest = self.digest.finish();
         let out = self.out.take().expect("open");
@@ -428,7 +438,6 @@ impl RowFileWriter {
             let _ = std::fs::remove_file(&tmp);
             return Err(io(&self.dest)(e));
         }
-        sync_dir(&self.dir)?;
         Ok((self.header, self.dest.clone()))
     }
 }

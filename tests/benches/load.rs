@@ -15,10 +15,24 @@
 //! Both sides share the machine: on a small machine the clients' CPU competes with the
 //! coordinator, so the rates are lower bounds of what the coordinator sustains.
 //!
+//! Two modes:
+//! * **saturated** (`LOAD_JOB_MS=0`, the default): every worker leases again as soon as its
+//!   upload returns. This finds the coordinator's ceiling (commits/s, rows/s); latencies then
+//!   are queueing in a saturated machine, not service times.
+//! * **paced** (`LOAD_JOB_MS=T`): a worker "computes" each job for a time drawn uniformly in
+//!   [T/2, 3T/2] (seeded by the job key), heartbeating every `LOAD_HEARTBEAT_MS` meanwhile, as
+//!   a real worker does; the workers start spread uniformly over the first T (a farm ramps up
+//!   as the batch system starts them). This is the latency a farm of that size sees: 1000
+//!   workers with 10 s jobs make 100 commits/s. Latencies are counted after that ramp.
+//!
 //! Run: `cargo bench -p shearfarm-tests --bench load` (release build). Knobs (environment):
 //! `LOAD_WORKERS` (1000), `LOAD_JOBS` (100000; rounded up to whole regions of 4
 //! realisations), `LOAD_OBJECTS` (rows per job, 100), `LOAD_SECONDS` (60),
-//! `LOAD_UPLOAD_LIMIT` (the coordinator's `--max-concurrent-uploads`, 256).
+//! `LOAD_UPLOAD_LIMIT` (the coordinator's `--max-concurrent-uploads`, 256), `LOAD_JOB_MS` (0:
+//! saturated), `LOAD_HEARTBEAT_MS` (paced mode's heartbeat period, 5000),
+//! `LOAD_COORDINATOR` (another coordinator binary to measure, e.g. an older build for an A/B;
+//! default the one this crate builds), `LOAD_CACHE_MIB` (the coordinator's `--cache-mib`, the
+//! sled page cache; default the coordinator's own).
 
 use shearfarm_proto::digest::digest_rows;
 use shearfarm_proto::pb::{self, upload_message::Msg};
@@ -96,6 +110,24 @@ impl WorkerOut {
 struct Counters {
     stop: AtomicBool,
     committed: AtomicU64,
+    /// Latencies are recorded once this is set (after the paced mode's ramp).
+    measuring: AtomicBool,
+}
+
+/// Paced mode: how long a worker computes each job, and its heartbeat period.
+#[derive(Clone, Copy)]
+struct Pace {
+    job_ms: u64,
+    heartbeat_ms: u64,
+}
+
+/// A uniform draw in [0, 1) from a key (splitmix64): reproducible pacing without an RNG.
+fn unit(mut x: u64) -> f64 {
+    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    x ^= x >> 31;
+    (x >> 11) as f64 / (1u64 << 53) as f64
 }
 
 /// (utime + stime seconds, VmRSS KiB, VmHWM KiB) of a process.
@@ -132,7 +164,13 @@ fn write_campaign(path: &Path, out: &Path, regions: u64, objects: u32) {
     std::fs::write(path, toml).unwrap();
 }
 
-async fn one_worker(ch: Channel, objects: u32, c: Arc<Counters>) -> WorkerOut {
+async fn one_worker(
+    ch: Channel,
+    index: usize,
+    objects: u32,
+    pace: Option<Pace>,
+    c: Arc<Counters>,
+) -> WorkerOut {
     let mut w = pb::worker_client::WorkerClient::new(ch)
         .max_decoding_message_size(shearfarm_proto::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(shearfarm_proto::MAX_MESSAGE_BYTES);
@@ -157,6 +195,11 @@ async fn one_worker(ch: Channel, objects: u32, c: Arc<Counters>) -> WorkerOut {
             Err(_) => return out,
         }
     };
+    if let Some(p) = pace {
+        // The ramp: workers start spread over the first job time.
+        let d = (unit(index as u64 ^ 0x5eed) * p.job_ms as f64) as u64;
+        tokio::time::sleep(Duration::from_millis(d)).await;
+    }
     while !c.stop.load(Relaxed) {
         let t = Instant::now();
         let r = w
@@ -165,7 +208,10 @@ async fn one_worker(ch: Channel, objects: u32, c: Arc<Counters>) -> WorkerOut {
                 wait_ms: 0,
             })
             .await;
-        out.lease.add(t.elapsed());
+        let measuring = c.measuring.load(Relaxed);
+        if measuring {
+            out.lease.add(t.elapsed());
+        }
         let g = match r {
             Ok(r) => {
                 let r = r.into_inner();
@@ -188,16 +234,44 @@ async fn one_worker(ch: Channel, objects: u32, c: Arc<Counters>) -> WorkerOut {
             }
         };
         let key = shearfarm_proto::JobKey::try_from(g.key.unwrap()).unwrap();
-        let t = Instant::now();
-        let _ = w
-            .heartbeat(pb::HeartbeatRequest {
-                worker_id: id.clone(),
-                key: g.key,
-                epoch: g.epoch,
-                rows_done: objects as u64,
-            })
-            .await;
-        out.heartbeat.add(t.elapsed());
+        let heartbeat = async |w: &mut pb::worker_client::WorkerClient<Channel>,
+                               out: &mut WorkerOut,
+                               rows_done: u64| {
+            let t = Instant::now();
+            let _ = w
+                .heartbeat(pb::HeartbeatRequest {
+                    worker_id: id.clone(),
+                    key: g.key,
+                    epoch: g.epoch,
+                    rows_done,
+                })
+                .await;
+            if c.measuring.load(Relaxed) {
+                out.heartbeat.add(t.elapsed());
+            }
+        };
+        match pace {
+            None => heartbeat(&mut w, &mut out, objects as u64).await,
+            Some(p) => {
+                // Compute for [T/2, 3T/2], heartbeating with progress meanwhile.
+                let job_key = key.region.wrapping_mul(8) + key.realisation as u64;
+                let total = p.job_ms as f64 * (0.5 + unit(job_key));
+                let t_job = Instant::now();
+                loop {
+                    let done = t_job.elapsed().as_secs_f64() * 1000.0;
+                    if done >= total || c.stop.load(Relaxed) {
+                        break;
+                    }
+                    let step = (total - done).min(p.heartbeat_ms as f64);
+                    tokio::time::sleep(Duration::from_secs_f64(step / 1000.0)).await;
+                    let rows_done = ((done + step) / total * objects as f64) as u64;
+                    heartbeat(&mut w, &mut out, rows_done.min(objects as u64)).await;
+                }
+                if c.stop.load(Relaxed) {
+                    break;
+                }
+            }
+        }
         let rows: Vec<_> = (0..objects)
             .map(|o| shearfarm_proto::testing::sample_row(key.region, key.realisation, o, 0))
             .collect();
@@ -227,7 +301,9 @@ async fn one_worker(ch: Channel, objects: u32, c: Arc<Counters>) -> WorkerOut {
             let t = Instant::now();
             match w.upload(tokio_stream::iter(msgs)).await {
                 Ok(_) => {
-                    out.upload.add(t.elapsed());
+                    if c.measuring.load(Relaxed) {
+                        out.upload.add(t.elapsed());
+                    }
                     out.committed += 1;
                     out.rows += objects as u64;
                     c.committed.fetch_add(1, Relaxed);
@@ -292,6 +368,13 @@ fn main() {
     let objects: u32 = env_or("LOAD_OBJECTS", 100);
     let seconds: f64 = env_or("LOAD_SECONDS", 60.0);
     let upload_limit: usize = env_or("LOAD_UPLOAD_LIMIT", 256);
+    let job_ms: u64 = env_or("LOAD_JOB_MS", 0);
+    let pace = (job_ms > 0).then(|| Pace {
+        job_ms,
+        heartbeat_ms: env_or("LOAD_HEARTBEAT_MS", 5000).max(1),
+    });
+    let coordinator_bin =
+        std::env::var("LOAD_COORDINATOR").unwrap_or_else(|_| COORDINATOR_BIN.to_string());
     let regions = jobs.div_ceil(4).max(1);
     let dir = tempfile::Builder::new()
         .prefix("shearfarm-load-")
@@ -302,7 +385,7 @@ fn main() {
     let addr_file = dir.path().join("addr.json");
     let log = std::fs::File::create(dir.path().join("coordinator.log")).unwrap();
     let t_start = Instant::now();
-    let mut child = std::process::Command::new(COORDINATOR_BIN)
+    let mut child = std::process::Command::new(&coordinator_bin)
         .arg("serve")
         .arg("--campaign")
         .arg(&campaign)
@@ -314,6 +397,12 @@ fn main() {
         .arg(&addr_file)
         .arg("--max-concurrent-uploads")
         .arg(upload_limit.to_string())
+        .args(
+            std::env::var("LOAD_CACHE_MIB")
+                .ok()
+                .map(|m| vec!["--cache-mib".to_string(), m])
+                .unwrap_or_default(),
+        )
         .env("RUST_LOG", "warn")
         .env_remove("SHEARFARM_TOKEN")
         .stdout(std::process::Stdio::null())
@@ -352,24 +441,37 @@ fn main() {
         let c = Arc::new(Counters {
             stop: AtomicBool::new(false),
             committed: AtomicU64::new(0),
+            measuring: AtomicBool::new(pace.is_none()),
         });
         let t0 = Instant::now();
         let handles: Vec<_> = (0..workers)
-            .map(|_| {
+            .map(|i| {
                 let ch = ep.clone().connect_lazy();
-                tokio::spawn(one_worker(ch, objects, c.clone()))
+                tokio::spawn(one_worker(ch, i, objects, pace, c.clone()))
             })
             .collect();
+        // Paced mode: latencies and rates count from the end of the ramp (one job time).
+        let ramp = pace.map_or(0.0, |p| (p.job_ms as f64 / 1000.0).min(seconds / 2.0));
+        let mut t_measure = t0;
+        let mut committed_at_measure = 0;
+        let mut cpu_at_measure = cpu0;
         let (mut st, mut ja, mut jl) = Default::default();
         let mut rss_samples = Vec::new();
         while t0.elapsed().as_secs_f64() < seconds {
             tokio::time::sleep(Duration::from_secs(1)).await;
+            if !c.measuring.load(Relaxed) && t0.elapsed().as_secs_f64() >= ramp {
+                c.measuring.store(true, Relaxed);
+                t_measure = Instant::now();
+                committed_at_measure = c.committed.load(Relaxed);
+                cpu_at_measure = proc_usage(pid).0;
+            }
             probe(&mut cc, &mut st, &mut ja, &mut jl).await;
             let (_, rss, _) = proc_usage(pid);
             rss_samples.push((c.committed.load(Relaxed), rss));
         }
         c.stop.store(true, Relaxed);
-        let wall = t0.elapsed().as_secs_f64();
+        let wall = t_measure.elapsed().as_secs_f64();
+        let commits = c.committed.load(Relaxed) - committed_at_measure;
         let (cpu1, rss1, hwm) = proc_usage(pid);
         let mut all = WorkerOut::default();
         for h in handles {
@@ -392,6 +494,15 @@ fn main() {
             "load: {workers} workers, {} jobs ({regions} regions x 4), {objects} rows per job, {seconds} s, upload limit {upload_limit}",
             regions * 4
         );
+        match pace {
+            None => println!("mode: saturated (each worker leases again at once)"),
+            Some(p) => println!(
+                "mode: paced, jobs of {}-{} ms (uniform), heartbeats every {} ms; measured after a {ramp:.1} s ramp",
+                p.job_ms / 2,
+                p.job_ms * 3 / 2,
+                p.heartbeat_ms
+            ),
+        }
         println!("coordinator start-up (campaign init, sled) {startup:.2} s; ListJobs returned {listed} jobs");
         for (k, (n, m)) in &all.error_kinds {
             println!("  errors: {k} x{n} (first: {m})");
@@ -400,28 +511,38 @@ fn main() {
         println!("{}", all.heartbeat.line("heartbeat"));
         println!("{}", all.upload.line("upload (commit)"));
         println!(
-            "commits {} in {wall:.1} s = {:.0} commits/s, {:.0} rows/s; busy refusals {}, empty leases {}, errors {}",
-            all.committed,
-            all.committed as f64 / wall,
-            all.rows as f64 / wall,
+            "commits {commits} in {wall:.1} s = {:.0} commits/s, {:.0} rows/s; busy refusals {}, empty leases {}, errors {}",
+            commits as f64 / wall,
+            (commits * objects as u64) as f64 / wall,
             all.busy,
             all.empty,
             all.errors
         );
         println!(
             "coordinator CPU {:.1} s over {wall:.1} s = {:.0} % of one core; RSS {} MiB before the load, {} MiB after, peak {} MiB",
-            cpu1 - cpu0,
-            100.0 * (cpu1 - cpu0) / wall,
+            cpu1 - cpu_at_measure,
+            100.0 * (cpu1 - cpu_at_measure) / wall,
             rss0 / 1024,
             rss1 / 1024,
             hwm / 1024
         );
-        if let (Some(a), Some(b)) = (rss_samples.get(rss_samples.len() / 4), rss_samples.last())
+        // RSS against commits: the first part of a run includes each connection's buffers
+        // growing to their working size (once per connection, not per row), so the growth
+        // that would matter in a long campaign is the slope over the second half.
+        let n = rss_samples.len();
+        let line: Vec<String> = [n / 4, n / 2, 3 * n / 4, n.saturating_sub(1)]
+            .iter()
+            .filter_map(|&i| rss_samples.get(i))
+            .map(|(c, r)| format!("{} MiB at {c} commits", r / 1024))
+            .collect();
+        println!("RSS under load: {}", line.join(", "));
+        if let (Some(a), Some(b)) = (rss_samples.get(n / 2), rss_samples.last())
             && b.0 > a.0
         {
+            let per = (b.1 as f64 - a.1 as f64) / ((b.0 - a.0) as f64 / 1000.0);
             println!(
-                "RSS growth under load: {:+.1} KiB per 1000 commits ({} -> {} commits)",
-                (b.1 as f64 - a.1 as f64) / ((b.0 - a.0) as f64 / 1000.0),
+                "RSS growth over the second half: {per:+.1} KiB per 1000 commits = {:+.2} bytes per row ({} -> {} commits)",
+                per * 1024.0 / 1000.0 / objects as f64,
                 a.0,
                 b.0
             );

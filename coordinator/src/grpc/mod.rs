@@ -7,6 +7,7 @@
 //! (folds committed jobs, writes the final summary) and the live estimator.
 
 mod campaign;
+pub mod commit;
 pub mod storage;
 pub mod worker;
 
@@ -91,6 +92,8 @@ pub struct Shared {
     pub rows_dir: PathBuf,
     /// Persistent state.
     pub store: Arc<dyn JobStore>,
+    /// The group-commit queue of uploads' commits ([`commit`]).
+    pub commits: commit::GroupCommit,
     /// The job state machine. A std mutex: sections are short and never span an `.await`.
     pub book: Mutex<JobBook>,
     /// Known workers.
@@ -169,6 +172,7 @@ impl Coordinator {
             campaign,
             campaign_toml,
             store,
+            commits: Default::default(),
             book: Mutex::new(book),
             workers: Mutex::new(HashMap::new()),
             agg: Mutex::new(agg),
@@ -378,7 +382,22 @@ impl Coordinator {
                             return Ok(false);
                         }
                         let (_, rows) = rowfile::read_all(&path)?;
-                        Ok::<_, CoordinatorError>(lock(&shared.agg).fold(key, &rows))
+                        // A job that completes its region: the region's other realisations
+                        // are read back from their files (the aggregator keeps only paths).
+                        let files = lock(&shared.agg).files_completing(key);
+                        let mut others = Some(Vec::new());
+                        for (k, p) in files {
+                            match rowfile::read_all(&p) {
+                                Ok((_, r)) => others.as_mut().map_or((), |o| o.extend(r)),
+                                Err(e) => {
+                                    tracing::warn!(job = %k, cause = %e, "rereading a committed row file for the live estimate failed; its region stays out of the live estimate");
+                                    others = None;
+                                }
+                            }
+                        }
+                        Ok::<_, CoordinatorError>(
+                            lock(&shared.agg).fold_committed(key, &path, &rows, others),
+                        )
                     })
                     .await;
                     match res {

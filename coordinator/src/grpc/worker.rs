@@ -585,11 +585,14 @@ impl Coordinator {
         writer: RowFileWriter,
         done_rec: crate::book::JobRecord,
     ) -> Result<()> {
-        let store = self.shared.store.clone();
-        let rows_dir = self.shared.rows_dir.clone();
         let rows = done_rec.rows;
+        // The file is written, fsynced and renamed here (in parallel with other uploads); the
+        // directory fsync, the state transaction and its flush and the commit log are done
+        // for a group of commits at once (`super::commit`), which answers on `rx`.
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let c = self.clone();
         let res = tokio::task::spawn_blocking(move || {
-            let (h, path) = writer.finish()?;
+            let (h, path) = writer.finish_unsynced_dir()?;
             let entry = ResultEntry {
                 region: key.region,
                 realisation: key.realisation,
@@ -600,22 +603,28 @@ impl Coordinator {
                 file: rowfile::file_name(key),
                 committed_ms: now_ms(),
             };
-            if let Err(e) = store.commit(&done_rec, &entry) {
-                // Not indexed: the job uploads again. Keep the file out of rows/, which
-                // export and report list (a restart would move it aside too).
-                crate::startup::move_aside(&rows_dir, &path, "orphaned");
-                return Err(e.into());
-            }
-            // The commit log that export and report read (the index is the authority; a
-            // failed append only hides the file from them until the next start rewrites it).
-            if let Err(e) = rowfile::append_commit_log(&rows_dir, &entry.file, true) {
-                tracing::warn!(cause = %e, "appending to the commit log failed");
-            }
-            Ok::<_, CoordinatorError>(path)
+            let pending = super::commit::PendingCommit {
+                record: done_rec,
+                entry,
+                path,
+                reply: tx,
+            };
+            let shared = &c.shared;
+            shared
+                .commits
+                .submit(pending, shared.store.as_ref(), &shared.rows_dir);
+            Ok::<_, CoordinatorError>(())
         })
         .await
         .map_err(|e| CoordinatorError::Task(e.to_string()))
         .and_then(|r| r);
+        let res = match res {
+            Ok(()) => rx
+                .await
+                .map_err(|_| CoordinatorError::Task("the group commit was dropped".into()))
+                .and_then(|r| r),
+            Err(e) => Err(e),
+        };
         let path = match res {
             Ok(p) => p,
             Err(e) => {

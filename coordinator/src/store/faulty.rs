@@ -82,6 +82,10 @@ impl JobStore for FaultyStore {
         self.switch.check()?;
         self.inner.commit(record, result)
     }
+    fn commit_unflushed(&self, record: &JobRecord, result: &ResultEntry) -> Result<(), StoreError> {
+        self.switch.check()?;
+        self.inner.commit_unflushed(record, result)
+    }
     fn uncommit(&self, record: &JobRecord) -> Result<(), StoreError> {
         self.switch.check()?;
         self.inner.uncommit(record)

@@ -81,6 +81,12 @@ pub trait JobStore: Send + Sync + 'static {
     fn put_jobs(&self, records: &[JobRecord]) -> Result<(), StoreError>;
     /// Atomically marks a job done and indexes its result (durable on return).
     fn commit(&self, record: &JobRecord, result: &ResultEntry) -> Result<(), StoreError>;
+    /// As [`commit`](Self::commit), atomic, but durable only after the next
+    /// [`flush`](Self::flush): a group commit makes several and flushes once. The default is
+    /// `commit` itself (durable at once).
+    fn commit_unflushed(&self, record: &JobRecord, result: &ResultEntry) -> Result<(), StoreError> {
+        self.commit(record, result)
+    }
     /// Atomically replaces a committed job's record and removes its result entry (its row
     /// file was found missing or corrupt and the job runs again); durable on return.
     fn uncommit(&self, record: &JobRecord) -> Result<(), StoreError>;

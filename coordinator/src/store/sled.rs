@@ -132,6 +132,12 @@ impl JobStore for SledStore {
     }
 
     fn commit(&self, record: &JobRecord, result: &ResultEntry) -> Result<(), StoreError> {
+        self.commit_unflushed(record, result)?;
+        self.db.flush()?;
+        Ok(())
+    }
+
+    fn commit_unflushed(&self, record: &JobRecord, result: &ResultEntry) -> Result<(), StoreError> {
         let k = job_key_bytes(record.key());
         let jv = encode_value(record);
         let rv = encode_value(result);
@@ -142,7 +148,6 @@ impl JobStore for SledStore {
                 Ok::<(), ConflictableTransactionError<()>>(())
             })
             .map_err(|e| StoreError::Transaction(format!("{e:?}")))?;
-        self.db.flush()?;
         Ok(())
     }
 
