@@ -39,6 +39,8 @@ pub enum Property {
     MeasuredT,
     /// True AB magnitude.
     Magnitude,
+    /// True half-light radius, arcsec.
+    TrueHlr,
 }
 
 /// The properties of the residual figure, in panel order.
@@ -53,6 +55,7 @@ impl Property {
             Property::TrueT => "true size T_gal,input [arcsec²]",
             Property::MeasuredT => "measured T_gal [arcsec²]",
             Property::Magnitude => "true magnitude (AB)",
+            Property::TrueHlr => "true half-light radius [arcsec]",
         }
     }
 
@@ -63,6 +66,7 @@ impl Property {
             Property::TrueT => "true T",
             Property::MeasuredT => "measured T",
             Property::Magnitude => "magnitude",
+            Property::TrueHlr => "half-light radius",
         }
     }
 
@@ -78,6 +82,7 @@ impl Property {
             Property::MeasuredT => row.get(t).t,
             Property::TrueT => true_t(row.truth.hlr),
             Property::Magnitude => row.truth.mag,
+            Property::TrueHlr => row.truth.hlr,
         }
     }
 }
@@ -482,9 +487,23 @@ pub struct VariantRows {
     pub n_rows: u64,
     /// Residual accumulators, one per [`RESIDUAL_PROPERTIES`].
     pub residuals: Vec<ResidualAccumulator>,
-    /// Histograms: magnitude, S/N, measured T, true T (noshear values of usable rows).
-    pub hists: [Histogram; 4],
+    /// Histograms: magnitude, S/N, measured T, true T, true half-light radius (noshear values
+    /// of usable rows), in [`HIST_PROPERTIES`] order.
+    pub hists: [Histogram; 5],
+    /// Means of the same properties over the usable rows (exact).
+    pub means: [f64; 5],
+    /// Medians of the same properties (of a uniform reservoir sample of up to 20,000 values).
+    pub medians: [f64; 5],
 }
+
+/// The properties of [`VariantRows::hists`], `means` and `medians`, in order.
+pub const HIST_PROPERTIES: [Property; 5] = [
+    Property::Magnitude,
+    Property::Snr,
+    Property::MeasuredT,
+    Property::TrueT,
+    Property::TrueHlr,
+];
 
 /// The variants to scan: (index, name, applied shear, metacal step).
 pub type ScanVariant = (usize, String, f64, f64);
@@ -502,12 +521,7 @@ pub fn scan(
     groups: usize,
 ) -> Result<Vec<VariantRows>> {
     let slot = |v: u16| variants.iter().position(|s| s.0 == v as usize);
-    let props = [
-        Property::Magnitude,
-        Property::Snr,
-        Property::MeasuredT,
-        Property::TrueT,
-    ];
+    let props = HIST_PROPERTIES;
     // Pass 1: reservoirs per (variant, property).
     let mut res: Vec<Vec<Reservoir>> = variants
         .iter()
@@ -539,12 +553,18 @@ pub fn scan(
         all.sort_by(f64::total_cmp);
         let lo = quantile_sorted(&all, 0.005);
         let hi = quantile_sorted(&all, 0.995);
+        if hi <= lo {
+            // One value (e.g. every galaxy of one size): a range around it.
+            let d = lo.abs().max(1.0) * 0.05;
+            return (lo - d, hi + d);
+        }
         let pad = (hi - lo) * 0.02;
         (lo - pad, hi + pad)
     };
     let r_mag = range(&[0]);
     let r_snr = range(&[1]);
     let r_t = range(&[2, 3]);
+    let r_hlr = range(&[4]);
     let mut out: Vec<VariantRows> = variants
         .iter()
         .enumerate()
@@ -573,7 +593,18 @@ pub fn scan(
                     Histogram::new(r_snr.0, r_snr.1, hist_bins),
                     Histogram::new(r_t.0, r_t.1, hist_bins),
                     Histogram::new(r_t.0, r_t.1, hist_bins),
+                    Histogram::new(r_hlr.0, r_hlr.1, hist_bins),
                 ],
+                means: [0.0; 5],
+                medians: std::array::from_fn(|p| {
+                    let mut v = res[s][p].values.clone();
+                    v.sort_by(f64::total_cmp);
+                    if v.is_empty() {
+                        f64::NAN
+                    } else {
+                        quantile_sorted(&v, 0.5)
+                    }
+                }),
             }
         })
         .collect();
@@ -588,11 +619,17 @@ pub fn scan(
             }
             if usable(&row) {
                 v.n_usable += 1;
-                for (h, prop) in v.hists.iter_mut().zip(props) {
-                    h.add(prop.value(&row, MetacalType::NoShear));
+                for ((h, m), prop) in v.hists.iter_mut().zip(&mut v.means).zip(props) {
+                    let x = prop.value(&row, MetacalType::NoShear);
+                    h.add(x);
+                    *m += x;
                 }
             }
         })?;
+    }
+    for v in &mut out {
+        let n = v.n_usable as f64;
+        v.means = v.means.map(|m| if n > 0.0 { m / n } else { f64::NAN });
     }
     if out.iter().all(|v| v.n_rows == 0) {
         return Err(ReportError::NothingToPlot {

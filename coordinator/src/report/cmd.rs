@@ -1,6 +1,6 @@
 //! The `report` and `inspect` commands: arguments, and writing every output.
 
-use super::bins::{self, ScanVariant};
+use super::bins::{self, Property, ScanVariant};
 use super::inspect::{ObjectRef, format_inspection, inspect_object, write_inspection};
 use super::load::{self, CampaignSource, ReportData};
 use super::paired_fig::PairedFigure;
@@ -216,7 +216,13 @@ pub fn write_report(data: &ReportData, dest: &Path, opts: &ReportOptions) -> Res
                     reason: "no usable (unflagged) row".into(),
                 })
             } else {
-                plots::save(&HistogramFigure { rows }, dest, "fig5_histograms", f)
+                let paper = is_hlis(data).then_some(shearfarm::hlis::population::PAPER);
+                if let Some(p) = &paper {
+                    let md = sample_markdown(&rows, p);
+                    write_file(dest.join("sample.md"), &md, &mut out)?;
+                    out.sample = Some(md);
+                }
+                plots::save(&HistogramFigure { rows, paper }, dest, "fig5_histograms", f)
             };
             figure(fig5, &mut out, &mut failed)?;
         }
@@ -229,6 +235,97 @@ pub fn write_report(data: &ReportData, dest: &Path, opts: &ReportOptions) -> Res
         Some(e) => Err(e),
         None => Ok(out),
     }
+}
+
+/// Whether the campaign simulates the realistic HLIS (any variant with `[sim.hlis]`).
+fn is_hlis(data: &ReportData) -> bool {
+    data.variants
+        .iter()
+        .any(|v| v.spec.as_ref().is_some_and(|s| s.sim.hlis.is_some()))
+}
+
+/// The sample of each variant (usable rows) against the paper's numbers (its Sec. 5.1).
+fn sample_markdown(
+    rows: &[super::bins::VariantRows],
+    p: &shearfarm::hlis::population::PaperNumbers,
+) -> String {
+    use super::bins::HIST_PROPERTIES as H;
+    let at = |prop| H.iter().position(|&q| q == prop).expect("listed");
+    let (mag, snr, tm, tt, hlr) = (
+        at(Property::Magnitude),
+        at(Property::Snr),
+        at(Property::MeasuredT),
+        at(Property::TrueT),
+        at(Property::TrueHlr),
+    );
+    let mut s = String::from(
+        "## The sample against the paper's\n\n\
+         The usable (unflagged) rows of each variant; magnitudes and sizes are the H158 truth, \
+         S/N and measured T the noshear fit of the variant. The paper's S/N is ngmix's on \
+         single-band (H158: 39) and multi-band (50) coadds, so it compares with a variant of \
+         the same kind. Medians are of a reservoir sample of up to 20,000 rows.\n\n\
+         | | paper | ",
+    );
+    s.push_str(
+        &rows
+            .iter()
+            .map(|v| format!("`{}`", v.name))
+            .collect::<Vec<_>>()
+            .join(" | "),
+    );
+    s.push_str(" |\n|---|---|");
+    s.push_str(&"---|".repeat(rows.len()));
+    s.push('\n');
+    let line = |s: &mut String,
+                what: &str,
+                paper: String,
+                f: &dyn Fn(&super::bins::VariantRows) -> f64| {
+        s.push_str(&format!("| {what} | {paper} |"));
+        for v in rows {
+            s.push_str(&format!(" {} |", plots::fmt_sig(f(v))));
+        }
+        s.push('\n');
+    };
+    s.push_str("| usable rows | – |");
+    for v in rows {
+        s.push_str(&format!(" {} |", v.n_usable));
+    }
+    s.push('\n');
+    line(
+        &mut s,
+        "mean magnitude (H158)",
+        format!("{}", p.mean_mag[1]),
+        &|v| v.means[mag],
+    );
+    line(
+        &mut s,
+        "median half-light radius [arcsec]",
+        "–".into(),
+        &|v| v.medians[hlr],
+    );
+    line(
+        &mut s,
+        "median S/N",
+        format!(
+            "{} (H158 coadd), {} (multi-band)",
+            p.median_snr[1], p.median_snr_multi
+        ),
+        &|v| v.medians[snr],
+    );
+    line(
+        &mut s,
+        "mean true T [arcsec²]",
+        format!("{}", p.mean_t),
+        &|v| v.means[tt],
+    );
+    line(&mut s, "mean measured T [arcsec²]", "–".into(), &|v| {
+        v.means[tm]
+    });
+    s.push_str(&format!(
+        "\nThe population model's own numbers (all bands, before measurement) are in docs/hlis.md; the paper pre-selects S/N > {}.\n",
+        p.snr_min
+    ));
+    s
 }
 
 fn report_markdown(data: &ReportData, opts: &ReportOptions, out: &ReportOutcome) -> String {
@@ -249,6 +346,10 @@ fn report_markdown(data: &ReportData, opts: &ReportOptions, out: &ReportOutcome)
     if let Some(t) = tables::paired_markdown(data) {
         s.push('\n');
         s.push_str(&t);
+    }
+    if let Some(t) = &out.sample {
+        s.push('\n');
+        s.push_str(t);
     }
     s.push_str("\n## Figures\n\n");
     for f in &out.written {

@@ -204,6 +204,9 @@ pub struct ReportOutcome {
     pub written: Vec<PathBuf>,
     /// Messages about skipped bins, panels or figures.
     pub notes: Vec<String>,
+    /// The sample against the paper's numbers (realistic HLIS campaigns; Markdown, also
+    /// written as `sample.md`).
+    pub sample: Option<String>,
 }
 
 pub use cmd::{report_addr, report_dir, write_report};

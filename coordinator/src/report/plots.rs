@@ -740,6 +740,67 @@ impl ResidualPanel {
 pub struct HistogramFigure {
     /// The scanned rows.
     pub rows: Vec<VariantRows>,
+    /// The paper's sample numbers, drawn as reference lines (realistic HLIS campaigns).
+    pub paper: Option<shearfarm::hlis::population::PaperNumbers>,
+}
+
+impl HistogramFigure {
+    /// The reference lines of a panel (by its first histogram index): (x, label).
+    fn references(&self, idx: usize) -> Vec<(f64, String)> {
+        let Some(p) = self.paper else {
+            return Vec::new();
+        };
+        let here = |i: usize, what: &str| {
+            self.rows
+                .first()
+                .map(|v| format!("; here {what} {}", fmt_sig(v.means_or_medians(i, what))))
+                .unwrap_or_default()
+        };
+        match idx {
+            0 => vec![(
+                p.mean_mag[1],
+                format!(
+                    "paper: mean H158 {}{}",
+                    fmt_sig(p.mean_mag[1]),
+                    here(0, "mean")
+                ),
+            )],
+            1 => vec![
+                (
+                    p.median_snr[1],
+                    format!(
+                        "paper: median H158 coadd {}{}",
+                        fmt_sig(p.median_snr[1]),
+                        here(1, "median")
+                    ),
+                ),
+                (
+                    p.median_snr_multi,
+                    format!("paper: median multi-band {}", fmt_sig(p.median_snr_multi)),
+                ),
+            ],
+            2 => vec![(
+                p.mean_t,
+                format!(
+                    "paper: mean input T {}{}",
+                    fmt_sig(p.mean_t),
+                    here(3, "mean true")
+                ),
+            )],
+            _ => Vec::new(),
+        }
+    }
+}
+
+impl VariantRows {
+    /// The mean (`what` containing "mean") or median of histogram property `i`.
+    fn means_or_medians(&self, i: usize, what: &str) -> f64 {
+        if what.contains("mean") {
+            self.means[i]
+        } else {
+            self.medians[i]
+        }
+    }
 }
 
 fn steps(h: &super::bins::Histogram) -> Vec<(f64, f64)> {
@@ -754,17 +815,26 @@ fn steps(h: &super::bins::Histogram) -> Vec<(f64, f64)> {
     pts
 }
 
+/// The panel of the histogram figure that carries the legend (the one without reference lines).
+const LEGEND_PANEL: &str = "true half-light radius";
+
 impl Figure for HistogramFigure {
     fn size(&self) -> (u32, u32) {
-        (1500, 520)
+        (1900, 560)
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
-        let titled = root.titled("input and measured galaxy properties", text(24))?;
-        let cells = titled.split_evenly((1, 3));
-        // (histogram indices, x label): magnitude; S/N; T (measured solid, true dashed).
-        let panels: [(&[usize], &str); 3] = [
+        let title = if self.paper.is_some() {
+            "input and measured galaxy properties (grey: the paper's sample, Sec. 5.1)"
+        } else {
+            "input and measured galaxy properties"
+        };
+        let titled = root.titled(title, text(24))?;
+        let cells = titled.split_evenly((1, 4));
+        // (histogram indices, x label): magnitude; size; S/N; T (measured solid, true dashed).
+        let panels: [(&[usize], &str); 4] = [
             (&[0], "true magnitude (AB)"),
+            (&[4], "true half-light radius [arcsec]"),
             (&[1], "S/N (noshear)"),
             (&[2, 3], "T [arcsec²]: measured (solid), true (dashed)"),
         ];
@@ -783,7 +853,7 @@ impl Figure for HistogramFigure {
                 .max()
                 .unwrap_or(1)
                 .max(1) as f64
-                * 1.1;
+                * if self.paper.is_some() { 1.35 } else { 1.1 };
             let mut chart = ChartBuilder::on(cell)
                 .margin(12)
                 .x_label_area_size(45)
@@ -805,7 +875,7 @@ impl Figure for HistogramFigure {
                     let pts = steps(&v.hists[i]);
                     if j == 0 {
                         let a = chart.draw_series(LineSeries::new(pts, c.stroke_width(2)))?;
-                        if xlabel.starts_with("true magnitude") {
+                        if xlabel.starts_with(LEGEND_PANEL) {
                             a.label(format!("{} ({} rows)", v.name, v.n_usable)).legend(
                                 move |(x, y)| {
                                     PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
@@ -817,7 +887,33 @@ impl Figure for HistogramFigure {
                     }
                 }
             }
-            if xlabel.starts_with("true magnitude") {
+            let grey = RGBColor(110, 110, 110);
+            let panel = match idx[0] {
+                0 => 0,
+                1 => 1,
+                2 => 2,
+                _ => 3,
+            };
+            for (k, (x, label)) in self.references(panel).into_iter().enumerate() {
+                if !(h0.lo..h0.hi).contains(&x) {
+                    continue;
+                }
+                chart.draw_series(DashedLineSeries::new(
+                    vec![(x, 0.0), (x, ymax * 0.86)],
+                    5,
+                    4,
+                    grey.stroke_width(2),
+                ))?;
+                chart.draw_series(std::iter::once(Text::new(
+                    label,
+                    (
+                        h0.hi - (h0.hi - h0.lo) * 0.02,
+                        ymax * (0.985 - 0.05 * k as f64),
+                    ),
+                    text(12).color(&grey).pos(Pos::new(HPos::Right, VPos::Top)),
+                )))?;
+            }
+            if xlabel.starts_with(LEGEND_PANEL) {
                 draw_legend(&mut chart, SeriesLabelPosition::UpperLeft, 13)?;
             }
         }

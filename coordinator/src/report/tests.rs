@@ -377,11 +377,25 @@ fn table5_appears_for_roman_and_other_bands_and_q_comes_from_the_hook() {
 /// A synthetic output directory: campaign.json + summary.json of two variants, and row files
 /// of `objects` objects per region in 4 realisations with noisy shapes.
 fn synthetic_out(dir: &Path, objects: u32) -> CampaignRecord {
-    let (rec, rc) = record(
-        &[("basic-0.02", "basic-0.02"), ("basic-0.05", "basic-0.05")],
-        2,
+    synthetic_out_of(
+        dir,
         objects,
-    );
+        &[
+            ("basic-0.02", 0.02, 1e-4, 1.06e-4),
+            ("basic-0.05", 0.05, 2.3e-3, 1.08e-4),
+        ],
+    )
+}
+
+/// An output directory of 2 regions with synthetic rows of the given variants (name = preset,
+/// shear, m1, c2 of the summary line).
+fn synthetic_out_of(
+    dir: &Path,
+    objects: u32,
+    variants: &[(&str, f64, f64, f64)],
+) -> CampaignRecord {
+    let names: Vec<(&str, &str)> = variants.iter().map(|v| (v.0, v.0)).collect();
+    let (rec, rc) = record(&names, 2, objects);
     let s = Summary {
         campaign: "t".into(),
         seed: 1,
@@ -389,10 +403,10 @@ fn synthetic_out(dir: &Path, objects: u32) -> CampaignRecord {
         bootstrap_seed: 1,
         is_final: true,
         paired: Vec::new(),
-        variants: vec![
-            report_line("basic-0.02", 0.02, 1e-4, 1.06e-4, true),
-            report_line("basic-0.05", 0.05, 2.3e-3, 1.08e-4, true),
-        ],
+        variants: variants
+            .iter()
+            .map(|&(n, g, m1, c2)| report_line(n, g, m1, c2, true))
+            .collect(),
     };
     write_outputs(dir, &s, &rc).unwrap();
     let mut rng = SfRng::for_key(5, Purpose::Other, &[]);
@@ -422,7 +436,7 @@ fn synthetic_out(dir: &Path, objects: u32) -> CampaignRecord {
                         [0.8, 0.8],
                         [s2n; 5],
                         0.3 + rng.uniform(),
-                        1.0,
+                        0.2 + 0.4 * rng.uniform(),
                         20.0 + 3.5 * rng.uniform(),
                     );
                     r.region = region;
@@ -529,6 +543,63 @@ fn tick_labels_and_power_scales() {
     assert_eq!(power_scale(5.0), (1.0, String::new()));
 }
 
+/// A realistic-HLIS campaign's report sets its sample beside the paper's numbers: the size
+/// panel and the paper's reference lines in fig5, and sample.md (also in report.md) with each
+/// variant's mean magnitude, median S/N and mean true T computed from the rows.
+#[test]
+fn an_hlis_report_sets_the_sample_beside_the_papers_numbers() {
+    let d = tempfile::tempdir().unwrap();
+    synthetic_out_of(d.path(), 120, &[("roman-hlis", 0.02, 1e-3, 1e-4)]);
+    let dest = d.path().join("report");
+    let out = report_dir(d.path(), &dest, &ReportOptions::default()).unwrap();
+    let svg = std::fs::read_to_string(dest.join("fig5_histograms.svg")).unwrap();
+    for l in [
+        "true half-light radius [arcsec]",
+        "paper: mean H158 23.1",
+        "paper: median H158 coadd 39",
+        "paper: median multi-band 50",
+        "paper: mean input T 0.15",
+    ] {
+        assert!(svg.contains(l), "fig5 lacks {l:?}");
+    }
+    let md = std::fs::read_to_string(dest.join("sample.md")).unwrap();
+    assert_eq!(out.sample.as_deref(), Some(md.as_str()));
+    // The rows: 2 regions x 4 realisations x 120 objects, magnitudes uniform in [20, 23.5],
+    // true hlr uniform in [0.2, 0.6]: the table's numbers are those of these rows.
+    assert!(md.contains("| usable rows | – | 960 |"), "{md}");
+    let value = |what: &str| -> f64 {
+        let line = md
+            .lines()
+            .find(|l| l.starts_with(&format!("| {what} |")))
+            .unwrap();
+        line.rsplit('|').nth(1).unwrap().trim().parse().unwrap()
+    };
+    let mean_mag = value("mean magnitude (H158)");
+    assert!((mean_mag - 21.75).abs() < 0.15, "{mean_mag}");
+    let hlr = value("median half-light radius [arcsec]");
+    assert!((hlr - 0.4).abs() < 0.03, "{hlr}");
+    let t = value("mean true T [arcsec²]");
+    // <hlr²>/ln 2 for hlr uniform in [0.2, 0.6]: (0.6³ - 0.2³) / (3 · 0.4) / ln 2 = 0.250.
+    assert!((t - 0.250).abs() < 0.01, "{t}");
+    let report = std::fs::read_to_string(dest.join("report.md")).unwrap();
+    assert!(
+        report.contains("## The sample against the paper's"),
+        "{report}"
+    );
+    // A simple-sim campaign has neither.
+    let d2 = tempfile::tempdir().unwrap();
+    synthetic_out(d2.path(), 60);
+    let out2 = report_dir(
+        d2.path(),
+        &d2.path().join("report"),
+        &ReportOptions::default(),
+    )
+    .unwrap();
+    assert!(out2.sample.is_none() && !d2.path().join("report/sample.md").exists());
+    let svg2 = std::fs::read_to_string(d2.path().join("report/fig5_histograms.svg")).unwrap();
+    assert!(!svg2.contains("paper:"));
+}
+
 #[test]
 fn every_character_the_figures_draw_has_a_glyph() {
     let mut strings: Vec<String> = vec![
@@ -548,6 +619,10 @@ fn every_character_the_figures_draw_has_a_glyph() {
             .map(|p| p.label().to_string()),
     );
     strings.push(Property::Magnitude.label().into());
+    strings.push(Property::TrueHlr.label().into());
+    strings.push(
+        "paper: median H158 coadd 39; here median 41.2 (grey: the paper's sample, Sec. 5.1)".into(),
+    );
     for s in &strings {
         for c in s.chars().filter(|c| !c.is_whitespace()) {
             assert_ne!(
