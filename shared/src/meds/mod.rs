@@ -266,6 +266,10 @@ pub struct CutoutInfo {
     pub psf_start_row: Option<i64>,
     /// PSF centre in its stamp (zero-offset): `psf_cutout_row/col`, else the true centre.
     pub psf_center: Option<(f64, f64)>,
+    /// The PSF stamp's own derivatives (`psf_dudrow`, `psf_dudcol`, `psf_dvdrow`,
+    /// `psf_dvdcol`, a shearfarm extension for oversampled PSF images), when the file has them;
+    /// otherwise the PSF is on the cutout's grid and takes [`jacobian`](Self::jacobian)'s.
+    pub psf_derivs: Option<[f64; 4]>,
     /// `sca` column (Roman detector, 1–18) when present.
     pub sca: Option<i64>,
     /// `dither` column (pointing index) when present.

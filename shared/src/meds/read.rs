@@ -266,6 +266,16 @@ impl MedsFile {
             psf_shape,
             psf_start_row: g(&o.psf_start_row),
             psf_center,
+            // A cutout without PSF derivatives (the writer's default value, or none) keeps the
+            // cutout's; a singular or non-finite set is treated as absent too.
+            psf_derivs: o.psf_derivs.as_ref().and_then(|cols| {
+                let v: Vec<f64> = cols.iter().filter_map(|c| c.get(i, j)).collect();
+                (v.len() == 4
+                    && v.iter()
+                        .all(|x| x.is_finite() && *x != super::DEFVAL as f64)
+                    && v[0] * v[3] - v[1] * v[2] != 0.0)
+                    .then(|| [v[0], v[1], v[2], v[3]])
+            }),
             sca: g(&o.sca),
             dither: g(&o.dither),
             flags,
@@ -517,7 +527,11 @@ impl MedsFile {
             PsfSource::FromFile => match self.read_psf_image(index, info, spans)? {
                 Ok(img) => {
                     let (r0, c0) = info.psf_center.unwrap_or(img.true_center());
-                    let jac = info.jacobian.with_center(r0, c0);
+                    let jac = match info.psf_derivs {
+                        // dudrow, dudcol, dvdrow, dvdcol.
+                        Some([a, b, c, d]) => Jacobian::new(r0, c0, c, d, a, b),
+                        None => info.jacobian.with_center(r0, c0),
+                    };
                     let w = match opts.psf_weight {
                         PsfWeight::Uniform(w) => w,
                         PsfWeight::NgmixMaxOver1000 => {

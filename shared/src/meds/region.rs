@@ -194,6 +194,60 @@ mod tests {
         std::fs::remove_dir_all(&d).unwrap();
     }
 
+    /// A simulation measured with an oversampled PSF image: the file keeps that PSF's own
+    /// Jacobian (psf_dudrow... columns), so the observation read back is the rendered one —
+    /// image, weight, PSF image and PSF Jacobian. Before the columns existed the reader gave
+    /// the oversampled image the cutout's (native) Jacobian: a PSF twice its size.
+    #[test]
+    fn an_oversampled_psf_reads_back_with_its_own_jacobian() {
+        let mut sim = crate::sim::preset("basic-0.02").unwrap();
+        sim.stamp_override = Some(32);
+        sim.psf_oversample = 2;
+        let spec = JobSpec {
+            campaign_seed: 5,
+            region: 1234,
+            realisation: 0,
+            n_objects: 2,
+            variants: vec![VariantSpec {
+                name: "os".into(),
+                sim: sim.clone(),
+                measure: Default::default(),
+            }],
+            meds: None,
+        };
+        let d = tempfile_dir().join("os");
+        let p = write_region(&spec, 0, &d).unwrap().remove(0);
+        let f = MedsFile::open(&p).unwrap();
+        for i in 0..2 {
+            let (obs, _) = render_object(&sim, 5, 1234, 0, i as u32).unwrap();
+            let pj = obs.psf.jacobian;
+            assert!(
+                (pj.dudcol - obs.jacobian.dudcol / 2.0).abs() < 1e-15,
+                "{pj:?}"
+            );
+            let m = f
+                .read_object(i, &crate::meds::ReadOptions::default())
+                .unwrap();
+            assert_eq!(m.flags, 0);
+            let got = &m.obs[0];
+            assert_eq!(got.image.data(), obs.image.data());
+            assert_eq!(got.psf.image.data(), obs.psf.image.data());
+            assert_eq!(got.psf.jacobian, pj, "object {i}");
+            assert_eq!(got.jacobian, obs.jacobian);
+        }
+        // A native-PSF file has no such columns (what other MEDS readers expect).
+        let mut native = spec.clone();
+        native.variants[0].sim.psf_oversample = 1;
+        native.variants[0].name = "native".into();
+        let p = write_region(&native, 0, &d).unwrap().remove(0);
+        let f = MedsFile::open(&p).unwrap();
+        let m = f
+            .read_object(0, &crate::meds::ReadOptions::default())
+            .unwrap();
+        assert!(m.cutouts.iter().all(|c| c.psf_derivs.is_none()));
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
     /// A realistic HLIS region: one file per band, every epoch a cutout (after the coadd
     /// slot) holding exactly the rendered pixels, weight, noise and mask, with the epoch's
     /// native PSF image.

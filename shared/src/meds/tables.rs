@@ -59,6 +59,9 @@ pub(super) struct ObjectTable {
     pub(super) psf_start_row: Option<Col<i64>>,
     pub(super) psf_cutout_row: Option<Col<f64>>,
     pub(super) psf_cutout_col: Option<Col<f64>>,
+    /// The PSF stamp's own pixel → sky derivatives (dudrow, dudcol, dvdrow, dvdcol): written
+    /// only for PSFs not on their cutout's pixel grid (oversampled PSF images).
+    pub(super) psf_derivs: Option<[Col<f64>; 4]>,
     pub(super) sca: Option<Col<i64>>,
     pub(super) dither: Option<Col<i64>>,
 }
@@ -228,6 +231,15 @@ pub(super) fn read_object_table(fits: &mut Fits, path: &Path) -> Result<ObjectTa
         psf_start_row: t.opt_i64("psf_start_row")?,
         psf_cutout_row: t.opt_f64("psf_cutout_row")?,
         psf_cutout_col: t.opt_f64("psf_cutout_col")?,
+        psf_derivs: match (
+            t.opt_f64("psf_dudrow")?,
+            t.opt_f64("psf_dudcol")?,
+            t.opt_f64("psf_dvdrow")?,
+            t.opt_f64("psf_dvdcol")?,
+        ) {
+            (Some(a), Some(b), Some(c), Some(d)) => Some([a, b, c, d]),
+            _ => None,
+        },
         sca: t.opt_i64("sca")?,
         dither: t.opt_i64("dither")?,
     };

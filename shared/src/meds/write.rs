@@ -27,9 +27,11 @@ pub struct CutoutIn {
     pub seg: Option<Vec<i32>>,
     /// Jacobian; `row0, col0` become `cutout_row, cutout_col`.
     pub jacobian: Jacobian,
-    /// PSF; its Jacobian must have the cutout's derivatives (only its centre is stored, as
-    /// `psf_cutout_row/col`; the reader rebuilds the Jacobian from the cutout's). `None` writes
-    /// a zero-size PSF slot.
+    /// PSF. Its centre is stored as `psf_cutout_row/col`; a PSF on the cutout's pixel grid
+    /// (the same derivatives) takes the cutout's Jacobian when read back, and a PSF with other
+    /// derivatives (an oversampled image) gets them written to `psf_dudrow`, `psf_dudcol`,
+    /// `psf_dvdrow`, `psf_dvdcol` (a shearfarm extension; other MEDS readers ignore it and
+    /// would take such a PSF as being on the cutout's grid). `None` writes a zero-size PSF slot.
     pub psf: Option<PsfObs>,
     /// Row of `image_info` this cutout comes from.
     pub file_id: i64,
@@ -302,11 +304,11 @@ fn validate(path: &Path, objects: &[MedsObjectIn], ninfo: usize) -> Result<()> {
                 ));
             }
             if let Some(p) = &c.psf {
-                let (a, q) = (p.jacobian, c.jacobian);
-                if (a.dvdrow, a.dvdcol, a.dudrow, a.dudcol)
-                    != (q.dvdrow, q.dvdcol, q.dudrow, q.dudcol)
-                {
-                    return bad("PSF Jacobian derivatives differ from the cutout's (MEDS stores one Jacobian per cutout)".into());
+                // A PSF off the cutout's grid keeps its own derivatives (psf_dudrow...).
+                let a = p.jacobian;
+                let d = [a.dvdrow, a.dvdcol, a.dudrow, a.dudcol];
+                if !d.iter().all(|x| x.is_finite()) || a.det() == 0.0 {
+                    return bad(format!("PSF Jacobian is singular or not finite: {a:?}"));
                 }
             }
         }
@@ -331,6 +333,8 @@ fn layout(objects: &[MedsObjectIn]) -> Layout {
     let mut psf_start = vec![DEFVAL; n];
     let d = DEFVAL as f64;
     let mut fcols: Vec<Vec<f64>> = vec![vec![d; n]; 10];
+    let mut psf_derivs: Vec<Vec<f64>> = vec![vec![d; n]; 4];
+    let mut psf_off_grid = false;
     let (mut npix, mut npsf) = (0i64, 0i64);
     let mut box_size = Vec::with_capacity(objects.len());
     let mut ncutout = Vec::with_capacity(objects.len());
@@ -367,6 +371,17 @@ fn layout(objects: &[MedsObjectIn]) -> Layout {
                 npsf += (pr * pc) as i64;
                 fcols[8][k] = p.jacobian.row0;
                 fcols[9][k] = p.jacobian.col0;
+                let pj = p.jacobian;
+                let own = [pj.dudrow, pj.dudcol, pj.dvdrow, pj.dvdcol];
+                let cut = [jac.dudrow, jac.dudcol, jac.dvdrow, jac.dvdcol];
+                // A PSF off its cutout's grid (an oversampled image): its derivatives go into
+                // psf_dudrow... (the columns are written only if some cutout needs them).
+                if own != cut {
+                    psf_off_grid = true;
+                }
+                for (col, v) in psf_derivs.iter_mut().zip(own) {
+                    col[k] = v;
+                }
             }
         }
     }
@@ -395,7 +410,14 @@ fn layout(objects: &[MedsObjectIn]) -> Layout {
             ("psf_col_size", "J", psf_cols),
             ("psf_start_row", "K", psf_start),
         ],
-        f64_cols: names.into_iter().zip(fcols).collect(),
+        f64_cols: {
+            let mut cols: Vec<_> = names.into_iter().zip(fcols).collect();
+            if psf_off_grid {
+                let extra = ["psf_dudrow", "psf_dudcol", "psf_dvdrow", "psf_dvdcol"];
+                cols.extend(extra.into_iter().zip(psf_derivs));
+            }
+            cols
+        },
         npix,
         npsf,
     }

@@ -68,6 +68,7 @@ mod tests {
             psf_shape: None,
             psf_start_row: None,
             psf_center: None,
+            psf_derivs: None,
             sca,
             dither: Some(1),
             flags: 0,
