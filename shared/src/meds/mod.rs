@@ -28,8 +28,10 @@
 //!   ([`Error::File`](crate::Error::File)).
 //! * The PSF comes from the file's `psf` HDU ([`PsfSource::FromFile`]; sizes from
 //!   `psf_row_size`/`psf_col_size` or `psf_box_size`, centre from `psf_cutout_row/col` or the
-//!   stamp's true centre, Jacobian = the cutout's Jacobian re-centred there, as ngmix does) or
-//!   from a model called per cutout ([`PsfSource::Model`]), e.g. the Roman PSF by SCA.
+//!   stamp's true centre, Jacobian = the cutout's Jacobian re-centred there, as ngmix does,
+//!   unless the file has shearfarm's `psf_dudrow`, `psf_dudcol`, `psf_dvdrow`, `psf_dvdcol`
+//!   columns, written for PSF images off the cutout's grid such as oversampled ones) or from a
+//!   model called per cutout ([`PsfSource::Model`]), e.g. the Roman PSF by SCA.
 //!
 //! ## API at a glance
 //! * [`MedsFile`]: `open(&Path)`, `path()`, `n_objects()`, `id(i)`, `number(i)`, `ra_dec(i)`,

@@ -83,17 +83,14 @@ fn write_hlis_region(
     dir: &Path,
 ) -> Result<Vec<PathBuf>> {
     let v = &spec.variants[variant];
-    // The MEDS layout keeps a PSF on its cutout's pixel grid (the reader rebuilds its Jacobian
-    // from the cutout's), so the files get each epoch's native PSF image even when the
-    // simulation measures with oversampled ones: render with `psf_oversample = 1` (the pixels
-    // do not depend on it).
-    let native = crate::hlis::sim::HlisSpec {
-        psf_oversample: 1,
-        ..h.clone()
-    };
-    let mut per_band: Vec<Vec<MedsObjectIn>> = vec![Vec::new(); native.bands.len()];
+    // Each epoch's PSF image is the one the simulation measures with: oversampled by
+    // `psf_oversample` (2 in the preset), with its own Jacobian in the psf_dudrow... columns,
+    // so the MEDS job source measures these files to the same rows. Python MEDS readers that
+    // ignore those columns take such a PSF as being on the cutout's grid; files for them are
+    // written with `psf_oversample = 1` (native PSF images, no extra columns).
+    let mut per_band: Vec<Vec<MedsObjectIn>> = vec![Vec::new(); h.bands.len()];
     let data = crate::hlis::sim::region_data(
-        &native,
+        h,
         spec.campaign_seed,
         spec.region,
         crate::hlis::sim::galaxies_needed(&v.sim, spec.n_objects),
@@ -101,7 +98,7 @@ fn write_hlis_region(
     for i in 0..spec.n_objects {
         let Ok(Ok(o)) = crate::hlis::sim::render_hlis_object(
             &v.sim,
-            &native,
+            h,
             spec.campaign_seed,
             spec.region,
             spec.realisation,
@@ -113,7 +110,7 @@ fn write_hlis_region(
         let gi = if v.sim.ring { i / 2 } else { i } as usize;
         let g = &data.galaxies[gi];
         for (k, band) in o.bands.iter().enumerate() {
-            let b = native
+            let b = h
                 .bands
                 .iter()
                 .position(|x| x == band)
@@ -127,7 +124,7 @@ fn write_hlis_region(
         }
     }
     let mut paths = Vec::new();
-    for (b, objects) in native.bands.iter().zip(per_band) {
+    for (b, objects) in h.bands.iter().zip(per_band) {
         let path = hlis_region_path(dir, spec, variant, *b);
         create_parent(&path)?;
         write_meds(&path, &objects, &WriteOptions::default())?;
@@ -250,7 +247,7 @@ mod tests {
 
     /// A realistic HLIS region: one file per band, every epoch a cutout (after the coadd
     /// slot) holding exactly the rendered pixels, weight, noise and mask, with the epoch's
-    /// native PSF image.
+    /// PSF image.
     #[test]
     fn hlis_region_writes_one_file_per_band_with_every_epoch() {
         let mut sim = crate::sim::preset("roman-hlis").unwrap();
@@ -299,6 +296,73 @@ mod tests {
             }
             assert!(seen > 0);
         }
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    /// Issue 15's acceptance: a realistic HLIS region written as MEDS measures to the same
+    /// rows through the MEDS reader as the direct path (same pixels, weights, noise images,
+    /// oversampled PSFs with their Jacobians, same metacal noise stream), bit for bit in every
+    /// measured field. Small (one band, two visits, two objects) because it runs unoptimised.
+    #[test]
+    fn an_hlis_region_measures_to_the_same_rows_through_meds() {
+        let mut sim = crate::sim::preset("roman-hlis").unwrap();
+        {
+            let h = sim.hlis.as_mut().unwrap();
+            h.bands = vec![crate::render::Band::H158];
+            h.exposures.visits = 2;
+            assert_eq!(
+                h.psf_oversample, 2,
+                "the preset measures with oversampled PSFs"
+            );
+        }
+        let region = crate::sim::regions::pixel_of(53.0, -28.0);
+        let spec = JobSpec {
+            campaign_seed: 11,
+            region,
+            realisation: 2,
+            n_objects: 2,
+            variants: vec![VariantSpec {
+                name: "h".into(),
+                sim,
+                measure: Default::default(),
+            }],
+            meds: None,
+        };
+        let d = tempfile_dir().join("hlis-rows");
+        let paths = write_region(&spec, 0, &d).unwrap();
+        let f = MedsFile::open(&paths[0]).unwrap();
+        let cfg = &spec.variants[0].measure;
+        let mut compared = 0;
+        for i in 0..2u32 {
+            let direct = crate::job::measure_object(&spec, 0, i);
+            let Some(row) = (0..f.n_objects()).find(|&r| f.id(r) == i as i64) else {
+                continue;
+            };
+            let m = f
+                .read_object(row, &crate::meds::ReadOptions::default())
+                .unwrap();
+            assert_eq!(m.flags, 0, "object {i}: {m:?}");
+            assert!(m.cutouts.iter().skip(1).all(|c| c.psf_derivs.is_some()));
+            let mb = crate::MultiBandObsList { bands: vec![m.obs] };
+            let via = crate::job_meds::measure_read_object(
+                Ok((mb, direct.stamp)),
+                cfg,
+                11,
+                region,
+                2,
+                i,
+                0,
+            );
+            assert_eq!(via.mcal, direct.mcal, "object {i}");
+            if direct
+                .mcal
+                .iter()
+                .all(|m| m.flags == 0 && m.g[0].is_finite())
+            {
+                compared += 1;
+            }
+        }
+        assert!(compared > 0, "no measured (unflagged) object to compare");
         std::fs::remove_dir_all(&d).unwrap();
     }
 
