@@ -303,14 +303,6 @@ fn validate(path: &Path, objects: &[MedsObjectIn], ninfo: usize) -> Result<()> {
                     c.file_id
                 ));
             }
-            if let Some(p) = &c.psf {
-                // A PSF off the cutout's grid keeps its own derivatives (psf_dudrow...).
-                let a = p.jacobian;
-                let d = [a.dvdrow, a.dvdcol, a.dudrow, a.dudcol];
-                if !d.iter().all(|x| x.is_finite()) || a.det() == 0.0 {
-                    return bad(format!("PSF Jacobian is singular or not finite: {a:?}"));
-                }
-            }
         }
     }
     Ok(())
