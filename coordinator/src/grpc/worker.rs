@@ -591,8 +591,17 @@ impl Coordinator {
         // for a group of commits at once (`super::commit`), which answers on `rx`.
         let (tx, rx) = tokio::sync::oneshot::channel();
         let c = self.clone();
-        let res = tokio::task::spawn_blocking(move || {
-            let (h, path) = writer.finish_unsynced_dir()?;
+        // Only the answer on `rx` is awaited, not the blocking task: the task that finds no
+        // leader leads the group commits until the queue is empty, which under sustained
+        // load can take several groups, and its own upload must not wait for that.
+        drop(tokio::task::spawn_blocking(move || {
+            let (h, path) = match writer.finish_unsynced_dir() {
+                Ok(x) => x,
+                Err(e) => {
+                    let _ = tx.send(Err(e.into()));
+                    return;
+                }
+            };
             let entry = ResultEntry {
                 region: key.region,
                 realisation: key.realisation,
@@ -613,18 +622,12 @@ impl Coordinator {
             shared
                 .commits
                 .submit(pending, shared.store.as_ref(), &shared.rows_dir);
-            Ok::<_, CoordinatorError>(())
-        })
-        .await
-        .map_err(|e| CoordinatorError::Task(e.to_string()))
-        .and_then(|r| r);
-        let res = match res {
-            Ok(()) => rx
-                .await
-                .map_err(|_| CoordinatorError::Task("the group commit was dropped".into()))
-                .and_then(|r| r),
-            Err(e) => Err(e),
-        };
+        }));
+        // A panic in the blocking task drops `tx`: the commit fails and the job uploads again.
+        let res = rx
+            .await
+            .map_err(|_| CoordinatorError::Task("the group commit was dropped".into()))
+            .and_then(|r| r);
         let path = match res {
             Ok(p) => p,
             Err(e) => {
