@@ -53,6 +53,16 @@ pub use paired::PairedEstimate;
 /// Which estimator the final summary uses (defined with the campaign model).
 pub use shearfarm::campaign::FinalEstimator;
 
+/// The rows of several committed row files (those [`Aggregator::files_completing`] names), or
+/// the first file that cannot be read and why.
+pub fn read_rows(files: &[(JobKey, PathBuf)]) -> Result<Vec<ShapeRow>, (JobKey, RowFileError)> {
+    let mut rows = Vec::new();
+    for (k, p) in files {
+        rows.extend(rowfile::read_all(p).map_err(|e| (*k, e))?.1);
+    }
+    Ok(rows)
+}
+
 /// One variant's live accumulator.
 #[derive(Clone, Debug)]
 pub struct VariantAgg {
@@ -264,10 +274,7 @@ impl Aggregator {
             return Ok(false);
         }
         let (_, rows) = rowfile::read_all(path)?;
-        let mut others = Vec::new();
-        for (_, p) in self.files_completing(key) {
-            others.extend(rowfile::read_all(&p)?.1);
-        }
+        let others = read_rows(&self.files_completing(key)).map_err(|(_, e)| e)?;
         Ok(self.fold_committed(key, path, &rows, Some(others)))
     }
 

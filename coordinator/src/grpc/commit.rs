@@ -11,8 +11,10 @@
 //! unacknowledged commits, whose renamed files the restart moves aside (`startup::reconcile`)
 //! and whose jobs run again: the same guarantee as a single commit.
 //!
-//! There is no thread of its own: the first upload that finds no leader becomes one and
-//! commits groups until the queue is empty (the classic write-queue leader).
+//! There is no thread of its own (the classic write queue): every upload's blocking task
+//! waits until its own commit is done; one that finds no leader takes the oldest pending
+//! commits as one group, commits them, gives up the lead and wakes the others, one of which
+//! leads the next group. No task outlives its upload, and none waits for later commits.
 
 use super::lock;
 use crate::book::JobRecord;
@@ -20,7 +22,7 @@ use crate::error::{CoordinatorError, StoreError};
 use crate::rowfile;
 use crate::store::{JobStore, ResultEntry};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Condvar, Mutex};
 use tokio::sync::oneshot;
 
 /// Most commits one group makes (bounds the leader's turn and the log write).
@@ -40,7 +42,12 @@ pub(crate) struct PendingCommit {
 
 #[derive(Default)]
 struct Queue {
-    pending: Vec<PendingCommit>,
+    /// Commits waiting for a group, in submission order, with their sequence numbers.
+    pending: Vec<(u64, PendingCommit)>,
+    /// The sequence number the next submission gets.
+    next_seq: u64,
+    /// Every commit with a smaller sequence number has been made (or failed) and answered.
+    done_below: u64,
     leader: bool,
 }
 
@@ -48,38 +55,45 @@ struct Queue {
 #[derive(Default)]
 pub struct GroupCommit {
     queue: Mutex<Queue>,
+    /// Woken when a group is done (waiting submitters check whether theirs was in it, or lead).
+    turn: Condvar,
     /// Groups committed and commits in them (metrics, tests).
     stats: Mutex<(u64, u64)>,
 }
 
 impl GroupCommit {
-    /// Queues a commit and, if no other caller is leading, leads: commits groups until the
-    /// queue is empty. Blocking (fsyncs): call from a blocking task.
+    /// Queues a commit and returns once it has been made (or has failed) and answered on its
+    /// `reply`. Whoever finds no leader leads: it commits the oldest pending commits as one
+    /// group, then gives up the lead; so a submitter leads only until its own commit is done
+    /// and never waits for later ones. Blocking (fsyncs): call from a blocking task.
     pub(crate) fn submit(&self, p: PendingCommit, store: &dyn JobStore, rows_dir: &Path) {
-        {
-            let mut q = lock(&self.queue);
-            q.pending.push(p);
-            if q.leader {
+        let mut q = lock(&self.queue);
+        let seq = q.next_seq;
+        q.next_seq += 1;
+        q.pending.push((seq, p));
+        loop {
+            if q.done_below > seq {
                 return;
             }
+            if q.leader {
+                q = self.turn.wait(q).unwrap_or_else(|e| e.into_inner());
+                continue;
+            }
             q.leader = true;
-        }
-        loop {
-            let group = {
-                let mut q = lock(&self.queue);
-                if q.pending.is_empty() {
-                    q.leader = false;
-                    return;
-                }
-                let n = q.pending.len().min(MAX_GROUP);
-                q.pending.drain(..n).collect::<Vec<_>>()
-            };
+            let n = q.pending.len().min(MAX_GROUP);
+            let group: Vec<(u64, PendingCommit)> = q.pending.drain(..n).collect();
+            drop(q);
+            let last = group.last().map_or(0, |g| g.0);
             {
                 let mut s = lock(&self.stats);
                 s.0 += 1;
                 s.1 += group.len() as u64;
             }
-            commit_group(group, store, rows_dir);
+            commit_group(group.into_iter().map(|g| g.1).collect(), store, rows_dir);
+            q = lock(&self.queue);
+            q.done_below = last + 1;
+            q.leader = false;
+            self.turn.notify_all();
         }
     }
 
@@ -161,19 +175,22 @@ fn copy_error(e: &CoordinatorError) -> CoordinatorError {
 mod tests {
     use super::*;
     use crate::store::MemoryStore;
-    use crate::store::faulty::{FaultSwitch, FaultyStore};
     use shearfarm_proto::JobKey;
     use std::sync::Arc;
-    use std::sync::atomic::{AtomicU64, Ordering::SeqCst};
+    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::SeqCst};
 
-    /// A store that counts flushes and takes a while per transaction (so that commits
-    /// submitted together queue behind a leader).
-    struct SlowCounting {
+    /// A memory store that counts flushes, can take a while per transaction (so that commits
+    /// submitted together queue behind a leader) and can fail its flushes as a full disk does.
+    #[derive(Default)]
+    struct TestStore {
         inner: MemoryStore,
+        commit_ms: u64,
         flushes: AtomicU64,
+        /// Flushes fail with ENOSPC (as a sled I/O error, what a full disk gives).
+        full: AtomicBool,
     }
 
-    impl JobStore for SlowCounting {
+    impl JobStore for TestStore {
         fn campaign(&self) -> Result<Option<crate::store::StoredCampaign>, StoreError> {
             self.inner.campaign()
         }
@@ -191,7 +208,7 @@ mod tests {
             self.inner.put_jobs(r)
         }
         fn commit(&self, r: &JobRecord, e: &ResultEntry) -> Result<(), StoreError> {
-            std::thread::sleep(std::time::Duration::from_millis(2));
+            std::thread::sleep(std::time::Duration::from_millis(self.commit_ms));
             self.inner.commit(r, e)
         }
         fn uncommit(&self, r: &JobRecord) -> Result<(), StoreError> {
@@ -202,6 +219,11 @@ mod tests {
         }
         fn flush(&self) -> Result<(), StoreError> {
             self.flushes.fetch_add(1, SeqCst);
+            if self.full.load(SeqCst) {
+                return Err(StoreError::Sled(sled::Error::Io(
+                    std::io::Error::from_raw_os_error(28),
+                )));
+            }
             self.inner.flush()
         }
         fn clear(&self) -> Result<(), StoreError> {
@@ -252,9 +274,9 @@ mod tests {
     #[test]
     fn commits_submitted_together_share_groups_and_every_one_is_durable() {
         let dir = tempfile::tempdir().unwrap();
-        let store = Arc::new(SlowCounting {
-            inner: MemoryStore::new(),
-            flushes: AtomicU64::new(0),
+        let store = Arc::new(TestStore {
+            commit_ms: 2,
+            ..Default::default()
         });
         let gc = Arc::new(GroupCommit::default());
         let n = 64u64;
@@ -292,60 +314,32 @@ mod tests {
     #[test]
     fn a_failed_flush_fails_every_commit_of_its_group_as_a_disk_full_fault() {
         let dir = tempfile::tempdir().unwrap();
-        let switch = FaultSwitch::new();
         // Transactions pass, the flush fails: the failure comes after the group is staged.
-        struct FlushFails(FaultyStore, MemoryStore);
-        impl JobStore for FlushFails {
-            fn campaign(&self) -> Result<Option<crate::store::StoredCampaign>, StoreError> {
-                self.1.campaign()
-            }
-            fn init(
-                &self,
-                c: &crate::store::StoredCampaign,
-                j: &[JobRecord],
-            ) -> Result<(), StoreError> {
-                self.1.init(c, j)
-            }
-            fn jobs(&self) -> Result<Vec<JobRecord>, StoreError> {
-                self.1.jobs()
-            }
-            fn put_jobs(&self, r: &[JobRecord]) -> Result<(), StoreError> {
-                self.1.put_jobs(r)
-            }
-            fn commit(&self, r: &JobRecord, e: &ResultEntry) -> Result<(), StoreError> {
-                self.1.commit(r, e)
-            }
-            fn uncommit(&self, r: &JobRecord) -> Result<(), StoreError> {
-                self.1.uncommit(r)
-            }
-            fn results(&self) -> Result<Vec<ResultEntry>, StoreError> {
-                self.1.results()
-            }
-            fn flush(&self) -> Result<(), StoreError> {
-                self.0.flush()
-            }
-            fn clear(&self) -> Result<(), StoreError> {
-                self.1.clear()
-            }
-        }
-        let store = FlushFails(
-            FaultyStore::new(Arc::new(MemoryStore::new()), switch.clone()),
-            MemoryStore::new(),
-        );
-        switch.set(true);
-        let gc = GroupCommit::default();
+        let store = Arc::new(TestStore::default());
+        store.full.store(true, SeqCst);
+        let gc = Arc::new(GroupCommit::default());
         // Three commits queued behind a (simulated) busy leader, then the leader's turn.
+        let d = dir.path().to_owned();
         let mut rxs = Vec::new();
         lock(&gc.queue).leader = true;
-        for r in 0..3 {
-            let (p, rx) = pending(dir.path(), r);
-            gc.submit(p, &store, dir.path());
-            rxs.push(rx);
+        let waiting: Vec<_> = (0..3)
+            .map(|r| {
+                let (p, rx) = pending(dir.path(), r);
+                rxs.push(rx);
+                let (gc, store, d) = (gc.clone(), store.clone(), d.clone());
+                std::thread::spawn(move || gc.submit(p, store.as_ref(), &d))
+            })
+            .collect();
+        while lock(&gc.queue).pending.len() < 3 {
+            std::thread::sleep(std::time::Duration::from_millis(1));
         }
         lock(&gc.queue).leader = false;
         let (p, rx) = pending(dir.path(), 3);
-        gc.submit(p, &store, dir.path());
+        gc.submit(p, store.as_ref(), dir.path());
         rxs.push(rx);
+        for t in waiting {
+            t.join().unwrap();
+        }
         assert_eq!(gc.stats(), (1, 4), "one group of all four");
         for (r, rx) in rxs.into_iter().enumerate() {
             let e = rx.blocking_recv().unwrap().expect_err("the flush failed");

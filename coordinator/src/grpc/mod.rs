@@ -385,16 +385,11 @@ impl Coordinator {
                         // A job that completes its region: the region's other realisations
                         // are read back from their files (the aggregator keeps only paths).
                         let files = lock(&shared.agg).files_completing(key);
-                        let mut others = Some(Vec::new());
-                        for (k, p) in files {
-                            match rowfile::read_all(&p) {
-                                Ok((_, r)) => others.as_mut().map_or((), |o| o.extend(r)),
-                                Err(e) => {
-                                    tracing::warn!(job = %k, cause = %e, "rereading a committed row file for the live estimate failed; its region stays out of the live estimate");
-                                    others = None;
-                                }
-                            }
-                        }
+                        let others = aggregate::read_rows(&files)
+                            .inspect_err(|(k, e)| {
+                                tracing::warn!(job = %k, cause = %e, "rereading a committed row file for the live estimate failed; its region stays out of the live estimate");
+                            })
+                            .ok();
                         Ok::<_, CoordinatorError>(
                             lock(&shared.agg).fold_committed(key, &path, &rows, others),
                         )

@@ -591,10 +591,9 @@ impl Coordinator {
         // for a group of commits at once (`super::commit`), which answers on `rx`.
         let (tx, rx) = tokio::sync::oneshot::channel();
         let c = self.clone();
-        // Only the answer on `rx` is awaited, not the blocking task: the task that finds no
-        // leader leads the group commits until the queue is empty, which under sustained
-        // load can take several groups, and its own upload must not wait for that.
-        drop(tokio::task::spawn_blocking(move || {
+        // The blocking task returns once this commit is made (it may lead groups until then,
+        // never after), so no task outlives the upload and holds the state.
+        let task = tokio::task::spawn_blocking(move || {
             let (h, path) = match writer.finish_unsynced_dir() {
                 Ok(x) => x,
                 Err(e) => {
@@ -622,11 +621,15 @@ impl Coordinator {
             shared
                 .commits
                 .submit(pending, shared.store.as_ref(), &shared.rows_dir);
-        }));
+        });
+        let joined = task.await;
         // A panic in the blocking task drops `tx`: the commit fails and the job uploads again.
         let res = rx
             .await
-            .map_err(|_| CoordinatorError::Task("the group commit was dropped".into()))
+            .map_err(|_| match joined {
+                Err(e) => CoordinatorError::Task(e.to_string()),
+                Ok(()) => CoordinatorError::Task("the group commit was dropped".into()),
+            })
             .and_then(|r| r);
         let path = match res {
             Ok(p) => p,

@@ -599,11 +599,7 @@ pub fn scan(
                 medians: std::array::from_fn(|p| {
                     let mut v = res[s][p].values.clone();
                     v.sort_by(f64::total_cmp);
-                    if v.is_empty() {
-                        f64::NAN
-                    } else {
-                        quantile_sorted(&v, 0.5)
-                    }
+                    quantile_sorted(&v, 0.5)
                 }),
             }
         })

@@ -750,10 +750,10 @@ impl HistogramFigure {
         let Some(p) = self.paper else {
             return Vec::new();
         };
-        let here = |i: usize, what: &str| {
-            self.rows
-                .first()
-                .map(|v| format!("; here {what} {}", fmt_sig(v.means_or_medians(i, what))))
+        // This sample's value (first variant) beside the paper's.
+        let first = self.rows.first();
+        let here = |what: &str, x: Option<f64>| {
+            x.map(|x| format!("; here {what} {}", fmt_sig(x)))
                 .unwrap_or_default()
         };
         match idx {
@@ -762,7 +762,7 @@ impl HistogramFigure {
                 format!(
                     "paper: mean H158 {}{}",
                     fmt_sig(p.mean_mag[1]),
-                    here(0, "mean")
+                    here("mean", first.map(|v| v.means[0]))
                 ),
             )],
             1 => vec![
@@ -771,7 +771,7 @@ impl HistogramFigure {
                     format!(
                         "paper: median H158 coadd {}{}",
                         fmt_sig(p.median_snr[1]),
-                        here(1, "median")
+                        here("median", first.map(|v| v.medians[1]))
                     ),
                 ),
                 (
@@ -784,21 +784,10 @@ impl HistogramFigure {
                 format!(
                     "paper: mean input T {}{}",
                     fmt_sig(p.mean_t),
-                    here(3, "mean true")
+                    here("mean true", first.map(|v| v.means[3]))
                 ),
             )],
             _ => Vec::new(),
-        }
-    }
-}
-
-impl VariantRows {
-    /// The mean (`what` containing "mean") or median of histogram property `i`.
-    fn means_or_medians(&self, i: usize, what: &str) -> f64 {
-        if what.contains("mean") {
-            self.means[i]
-        } else {
-            self.medians[i]
         }
     }
 }
@@ -888,13 +877,7 @@ impl Figure for HistogramFigure {
                 }
             }
             let grey = RGBColor(110, 110, 110);
-            let panel = match idx[0] {
-                0 => 0,
-                1 => 1,
-                2 => 2,
-                _ => 3,
-            };
-            for (k, (x, label)) in self.references(panel).into_iter().enumerate() {
+            for (k, (x, label)) in self.references(idx[0]).into_iter().enumerate() {
                 if !(h0.lo..h0.hi).contains(&x) {
                     continue;
                 }

@@ -165,18 +165,7 @@ mod tests {
     fn written_region_reads_back_exactly() {
         let mut sim = crate::sim::preset("basic-0.02").unwrap();
         sim.stamp_override = Some(32);
-        let spec = JobSpec {
-            campaign_seed: 5,
-            region: 1234,
-            realisation: 3,
-            n_objects: 3,
-            variants: vec![VariantSpec {
-                name: "b".into(),
-                sim: sim.clone(),
-                measure: Default::default(),
-            }],
-            meds: None,
-        };
+        let spec = job(&sim, 5, 1234, 3, 3, "b");
         let d = tempfile_dir();
         let p = write_region(&spec, 0, &d).unwrap().remove(0);
         assert!(p.ends_with("b/g2n002/1234.fits"), "{}", p.display());
@@ -200,18 +189,7 @@ mod tests {
         let mut sim = crate::sim::preset("basic-0.02").unwrap();
         sim.stamp_override = Some(32);
         sim.psf_oversample = 2;
-        let spec = JobSpec {
-            campaign_seed: 5,
-            region: 1234,
-            realisation: 0,
-            n_objects: 2,
-            variants: vec![VariantSpec {
-                name: "os".into(),
-                sim: sim.clone(),
-                measure: Default::default(),
-            }],
-            meds: None,
-        };
+        let spec = job(&sim, 5, 1234, 0, 2, "os");
         let d = tempfile_dir().join("os");
         let p = write_region(&spec, 0, &d).unwrap().remove(0);
         let f = MedsFile::open(&p).unwrap();
@@ -257,18 +235,7 @@ mod tests {
             h.exposures.visits = 2;
         }
         let region = crate::sim::regions::pixel_of(53.0, -28.0);
-        let spec = JobSpec {
-            campaign_seed: 9,
-            region,
-            realisation: 1,
-            n_objects: 3,
-            variants: vec![VariantSpec {
-                name: "h".into(),
-                sim: sim.clone(),
-                measure: Default::default(),
-            }],
-            meds: None,
-        };
+        let spec = job(&sim, 9, region, 1, 3, "h");
         let d = tempfile_dir().join("hlis");
         let paths = write_region(&spec, 0, &d).unwrap();
         assert_eq!(paths.len(), 2);
@@ -316,18 +283,7 @@ mod tests {
             );
         }
         let region = crate::sim::regions::pixel_of(53.0, -28.0);
-        let spec = JobSpec {
-            campaign_seed: 11,
-            region,
-            realisation: 2,
-            n_objects: 2,
-            variants: vec![VariantSpec {
-                name: "h".into(),
-                sim,
-                measure: Default::default(),
-            }],
-            meds: None,
-        };
+        let spec = job(&sim, 11, region, 2, 2, "h");
         let d = tempfile_dir().join("hlis-rows");
         let paths = write_region(&spec, 0, &d).unwrap();
         let f = MedsFile::open(&paths[0]).unwrap();
@@ -364,6 +320,29 @@ mod tests {
         }
         assert!(compared > 0, "no measured (unflagged) object to compare");
         std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    /// A one-variant job of `n` objects.
+    fn job(
+        sim: &crate::sim::SimSpec,
+        seed: u64,
+        region: u64,
+        realisation: u8,
+        n: u32,
+        name: &str,
+    ) -> JobSpec {
+        JobSpec {
+            campaign_seed: seed,
+            region,
+            realisation,
+            n_objects: n,
+            variants: vec![VariantSpec {
+                name: name.into(),
+                sim: sim.clone(),
+                measure: Default::default(),
+            }],
+            meds: None,
+        }
     }
 
     fn tempfile_dir() -> PathBuf {
