@@ -35,6 +35,7 @@
 
 pub mod campaign;
 pub mod catalog;
+pub mod coadd;
 pub mod error;
 pub mod fit;
 pub mod hlis;

@@ -1,0 +1,402 @@
+//! Postage-stamp coadds in the manner of psc (`meds-psc-roman-imsim.md` §B; the paper's
+//! Sec. 4.1): the epochs of one object in one band are resampled onto one flat grid and
+//! averaged, their PSFs likewise, so that metacal measures one image instead of six.
+//!
+//! # The algorithm
+//! 1. **Usable epochs.** An epoch is left out when its image sums to zero or fewer than
+//!    `min_good_fraction` (80 %, roman_imsim's rule) of its pixels have weight > 0 and no
+//!    mask bit. None left: [`CoaddError::NoUsableEpoch`].
+//! 2. **Output grid.** A diagonal (flat) Jacobian of `pixel_factor` (0.8, the paper's choice)
+//!    times the first usable epoch's linear pixel scale, centred on the stamp's true centre
+//!    ((n − 1)/2) where the object is; the side covers the same sky as the largest input
+//!    stamp (`⌈n_in / pixel_factor⌉`, made the parity of `n_in`). The coadd PSF is drawn
+//!    on its own grid: the coadd scale divided by the epochs' PSF oversampling (the ratio of
+//!    the first epoch's image scale to its PSF scale, rounded), so an oversampled epoch PSF
+//!    gives an oversampled coadd PSF with its own Jacobian.
+//! 3. **Resampling.** Each epoch is a continuous surface brightness: its pixel values
+//!    interpolated with a Lanczos-3 kernel in its own pixel coordinates, divided by its pixel
+//!    area (GalSim's `InterpolatedImage(x_interpolant='lanczos3')`, as psc builds it). The
+//!    coadd pixel is that surface brightness at the pixel's centre times the coadd pixel area
+//!    (psc draws with `method='no_pixel'`: the inputs already hold their pixel response). The
+//!    kernel weights of each axis are divided by their sum, which conserves a constant image
+//!    exactly; GalSim's `conserve_dc` does the same with a 5-term series (its residual is
+//!    7.3e-6, `roman-galsim.md` §7.2). Taps outside an input stamp read zero, as GalSim's do.
+//! 4. **Weights.** Epoch `i` weighs `wᵢ = max(weight map)` (psc's `weight_type='noise'`,
+//!    a constant per epoch), normalised to sum to one.
+//! 5. **Masks** (not in psc, whose callers mask): an epoch whose kernel footprint at a coadd
+//!    pixel touches a masked input pixel (weight ≤ 0 or a mask bit) is left out of that
+//!    coadd pixel, and the other epochs' weights are renormalised there. A pixel no epoch
+//!    covers gets weight 0 and a mask bit.
+//! 6. **PSF.** Each epoch's PSF image, normalised to unit sum, is resampled the same way with
+//!    its own Jacobian onto the PSF grid and averaged with the global weights `wᵢ` (the
+//!    per-pixel mask renormalisation of step 5 is not applied to the PSF, as in any
+//!    stamp coadd).
+//! 7. **Noise.** The epochs' noise images (metacal's symmetrisation input) are coadded exactly
+//!    like the images. The weight map is the exact inverse variance of each coadd pixel
+//!    for independent input pixels, `1/Σᵢ (wᵢ/W)² (A/Aᵢ)² Σ_taps K² σ²_tap`; psc instead
+//!    sets a constant `1/var(coadded noise)`, the stamp mean of the same quantity plus its
+//!    sampling noise. Interpolation correlates neighbouring coadd pixels; the noise image
+//!    carries that, the weight map does not (as in psc).
+//!
+//! The coadd of an undersampled band is aliased: resampling cannot undo the undersampling of
+//! each epoch (psc does not claim to; imcom would). [`coadd_sampling_factor`] gives the
+//! sampling factor Q the coadd grid would have for a Nyquist-limited band (the paper's Table 5
+//! column: the native Q over `pixel_factor`).
+
+use crate::image::{BitMask, Image};
+use crate::jacobian::Jacobian;
+use crate::observation::{ObsList, Observation, PsfObs};
+use serde::{Deserialize, Serialize};
+
+/// How epochs are coadded (`[variants.measure.input.coadd]` in a campaign file).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CoaddSpec {
+    /// Coadd pixel scale over the first epoch's native scale (0.8, the paper's choice).
+    pub pixel_factor: f64,
+    /// An epoch needs at least this fraction of good pixels (0.8, roman_imsim).
+    pub min_good_fraction: f64,
+}
+
+impl Default for CoaddSpec {
+    fn default() -> Self {
+        Self {
+            pixel_factor: 0.8,
+            min_good_fraction: 0.8,
+        }
+    }
+}
+
+impl CoaddSpec {
+    /// Checks the fields; errors name the field under `prefix`.
+    ///
+    /// # Errors
+    /// [`crate::Error::Config`] for the first invalid field.
+    pub fn validate(&self, prefix: &str) -> crate::Result<()> {
+        let bad = |f: &str, m: String| crate::Error::Config {
+            field: format!("{prefix}.{f}"),
+            message: m,
+        };
+        if !(self.pixel_factor >= 0.25 && self.pixel_factor <= 2.0) {
+            return Err(bad(
+                "pixel_factor",
+                format!("must be in [0.25, 2], got {}", self.pixel_factor),
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.min_good_fraction) {
+            return Err(bad(
+                "min_good_fraction",
+                format!("must be in [0, 1], got {}", self.min_good_fraction),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Why no coadd was made.
+#[derive(Clone, Debug, PartialEq)]
+pub enum CoaddError {
+    /// Every epoch failed the usable-epoch test (step 1).
+    NoUsableEpoch,
+    /// An epoch's PSF image sums to zero or is not finite.
+    BadPsf(usize),
+}
+
+impl std::fmt::Display for CoaddError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CoaddError::NoUsableEpoch => write!(f, "no usable epoch to coadd"),
+            CoaddError::BadPsf(i) => write!(f, "epoch {i}: the PSF image sums to zero"),
+        }
+    }
+}
+
+/// A coadd and what went into it.
+#[derive(Clone, Debug)]
+pub struct Coadd {
+    /// The coadd observation (image, weight, noise when every used epoch has one, mask of
+    /// uncovered pixels, flat Jacobian, coadd PSF).
+    pub obs: Observation,
+    /// Indices of the epochs used.
+    pub used: Vec<usize>,
+    /// Fraction of coadd pixels where at least one used epoch was left out for a mask.
+    pub masked_fraction: f64,
+}
+
+/// Mask bit of a coadd pixel that no epoch covers.
+pub const UNCOVERED: u32 = 1;
+
+/// The Lanczos-3 kernel `sinc(x)·sinc(x/3)` for |x| < 3.
+#[inline]
+fn lanczos3(x: f64) -> f64 {
+    let ax = x.abs();
+    if ax >= 3.0 {
+        0.0
+    } else if ax < 1e-12 {
+        1.0
+    } else {
+        let px = std::f64::consts::PI * x;
+        3.0 * px.sin() * (px / 3.0).sin() / (px * px)
+    }
+}
+
+/// The six taps of one axis at position `x`: first index and DC-normalised weights.
+#[inline]
+fn taps(x: f64) -> (i64, [f64; 6]) {
+    let f = x.floor();
+    let first = f as i64 - 2;
+    let mut w = [0.0; 6];
+    let mut s = 0.0;
+    for (k, wk) in w.iter_mut().enumerate() {
+        *wk = lanczos3(x - (first + k as i64) as f64);
+        s += *wk;
+    }
+    for wk in &mut w {
+        *wk /= s;
+    }
+    (first, w)
+}
+
+/// One epoch's surface brightness at a point, resampled: the interpolated pixel value, and
+/// the sum of squared kernel weights over its variance (`Σ K²/wpix`) when `weight` is given.
+/// `None` when a tap with a nonzero kernel weight hits a masked pixel.
+struct Sample {
+    value: f64,
+    noise: f64,
+    var: f64,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn sample(
+    image: &Image,
+    noise: Option<&Image>,
+    good: Option<&[bool]>,
+    weight: Option<&Image>,
+    row: f64,
+    col: f64,
+) -> Option<Sample> {
+    let (nr, nc) = image.shape();
+    let (r0, wr) = taps(row);
+    let (c0, wc) = taps(col);
+    let mut out = Sample {
+        value: 0.0,
+        noise: 0.0,
+        var: 0.0,
+    };
+    for (i, &a) in wr.iter().enumerate() {
+        let r = r0 + i as i64;
+        if r < 0 || r >= nr as i64 || a == 0.0 {
+            continue;
+        }
+        let r = r as usize;
+        for (j, &b) in wc.iter().enumerate() {
+            let c = c0 + j as i64;
+            if c < 0 || c >= nc as i64 || b == 0.0 {
+                continue;
+            }
+            let p = r * nc + c as usize;
+            if let Some(g) = good
+                && !g[p]
+            {
+                return None;
+            }
+            let k = a * b;
+            out.value += k * image.data()[p];
+            if let Some(n) = noise {
+                out.noise += k * n.data()[p];
+            }
+            if let Some(w) = weight {
+                out.var += k * k / w.data()[p];
+            }
+        }
+    }
+    Some(out)
+}
+
+/// Side of a resampled stamp: covers `n` input pixels of scale `s_in` with pixels of `s_out`,
+/// keeping `n`'s parity (so the centre stays on a pixel centre or a pixel corner).
+fn output_side(n: usize, s_in: f64, s_out: f64) -> usize {
+    let mut m = ((n as f64) * s_in / s_out - 1e-9).ceil().max(1.0) as usize;
+    if m % 2 != n % 2 {
+        m += 1;
+    }
+    m
+}
+
+/// Whether each pixel of `obs` is good (weight > 0, finite, no mask bit).
+fn good_pixels(obs: &Observation) -> Vec<bool> {
+    let w = obs.weight.data();
+    let im = obs.image.data();
+    (0..w.len())
+        .map(|p| {
+            w[p] > 0.0
+                && w[p].is_finite()
+                && im[p].is_finite()
+                && obs.bmask.as_ref().is_none_or(|m| m[p] == 0)
+        })
+        .collect()
+}
+
+/// The sampling factor of the coadd grid of `band` (paper Table 5): the native
+/// [`crate::roman::bandpass::sampling_factor`] over `pixel_factor` (0.88, 1.08, 1.31 native →
+/// 1.10, 1.35, 1.64 at 0.8).
+pub fn coadd_sampling_factor(band: crate::render::Band, pixel_factor: f64) -> f64 {
+    crate::roman::bandpass::sampling_factor(band) / pixel_factor
+}
+
+/// Coadds the epochs of one band (see the module docs).
+///
+/// # Errors
+/// [`CoaddError`] when no epoch is usable or a used epoch's PSF sums to zero.
+pub fn coadd(list: &ObsList, spec: &CoaddSpec) -> Result<Coadd, CoaddError> {
+    let mut used = Vec::new();
+    let mut goods = Vec::new();
+    for (i, o) in list.iter().enumerate() {
+        let g = good_pixels(o);
+        let frac = g.iter().filter(|&&x| x).count() as f64 / g.len().max(1) as f64;
+        let sum = o.image.sum();
+        if sum != 0.0 && sum.is_finite() && frac >= spec.min_good_fraction {
+            used.push(i);
+            goods.push(g);
+        }
+    }
+    let Some(&first) = used.first() else {
+        return Err(CoaddError::NoUsableEpoch);
+    };
+    // Epoch weights (step 4).
+    let wmax: Vec<f64> = used
+        .iter()
+        .zip(&goods)
+        .map(|(&i, g)| {
+            list[i]
+                .weight
+                .data()
+                .iter()
+                .zip(g)
+                .filter(|(_, ok)| **ok)
+                .map(|(w, _)| *w)
+                .fold(0.0, f64::max)
+        })
+        .collect();
+    let wsum: f64 = wmax.iter().sum();
+    let w: Vec<f64> = wmax.iter().map(|x| x / wsum).collect();
+    // Output grids (step 2).
+    let e0 = &list[first];
+    let s_in = e0.jacobian.scale();
+    let scale = spec.pixel_factor * s_in;
+    let n_in = used
+        .iter()
+        .map(|&i| list[i].image.nrow().max(list[i].image.ncol()))
+        .max()
+        .unwrap_or(1);
+    let n = output_side(n_in, s_in, scale);
+    let c = (n as f64 - 1.0) / 2.0;
+    let jac = Jacobian::from_scale(c, c, scale);
+    let area = jac.area();
+    let have_noise = used.iter().all(|&i| list[i].noise.is_some());
+    let mut image = Image::zeros(n, n);
+    let mut noise = have_noise.then(|| Image::zeros(n, n));
+    let mut weight = Image::zeros(n, n);
+    let mut bmask: BitMask = vec![0; n * n];
+    let mut partial = 0usize;
+    let mut samples: Vec<Option<Sample>> = Vec::with_capacity(used.len());
+    for r in 0..n {
+        for col in 0..n {
+            let (v, u) = jac.vu(r as f64, col as f64);
+            samples.clear();
+            for (&i, g) in used.iter().zip(&goods) {
+                let o = &list[i];
+                let (ri, ci) = o.jacobian.rowcol(v, u);
+                samples.push(sample(
+                    &o.image,
+                    o.noise.as_ref(),
+                    Some(g),
+                    Some(&o.weight),
+                    ri,
+                    ci,
+                ));
+            }
+            let wp: f64 = samples
+                .iter()
+                .zip(&w)
+                .filter(|(s, _)| s.is_some())
+                .map(|(_, wi)| wi)
+                .sum();
+            if samples.iter().any(|s| s.is_none()) {
+                partial += 1;
+            }
+            let p = r * n + col;
+            if wp <= 0.0 {
+                bmask[p] = UNCOVERED;
+                continue;
+            }
+            let (mut val, mut nval, mut var) = (0.0, 0.0, 0.0);
+            for ((s, wi), &i) in samples.iter().zip(&w).zip(&used) {
+                if let Some(s) = s {
+                    let a = wi / wp * area / list[i].jacobian.area();
+                    val += a * s.value;
+                    nval += a * s.noise;
+                    var += a * a * s.var;
+                }
+            }
+            image.data_mut()[p] = val;
+            if let Some(nz) = &mut noise {
+                nz.data_mut()[p] = nval;
+            }
+            weight.data_mut()[p] = if var > 0.0 { 1.0 / var } else { 0.0 };
+        }
+    }
+    let psf = coadd_psf(list, &used, &w, scale)?;
+    let obs = Observation {
+        image,
+        weight,
+        noise,
+        bmask: bmask.iter().any(|&b| b != 0).then_some(bmask),
+        jacobian: jac,
+        psf,
+    };
+    Ok(Coadd {
+        obs,
+        used,
+        masked_fraction: partial as f64 / (n * n) as f64,
+    })
+}
+
+/// The weighted coadd of the used epochs' unit-sum PSFs on the PSF grid (step 6).
+fn coadd_psf(list: &ObsList, used: &[usize], w: &[f64], scale: f64) -> Result<PsfObs, CoaddError> {
+    let e0 = &list[used[0]];
+    let k = (e0.jacobian.scale() / e0.psf.jacobian.scale())
+        .round()
+        .max(1.0);
+    let pscale = scale / k;
+    let np_in = used
+        .iter()
+        .map(|&i| list[i].psf.image.nrow().max(list[i].psf.image.ncol()))
+        .max()
+        .unwrap_or(1);
+    let np = output_side(np_in, e0.psf.jacobian.scale(), pscale);
+    let pc = (np as f64 - 1.0) / 2.0;
+    let pjac = Jacobian::from_scale(pc, pc, pscale);
+    let mut out = Image::zeros(np, np);
+    for (&i, &wi) in used.iter().zip(w) {
+        let p = &list[i].psf;
+        let s = p.image.sum();
+        if !(s.is_finite() && s != 0.0) {
+            return Err(CoaddError::BadPsf(i));
+        }
+        let a = wi / s * pjac.area() / p.jacobian.area();
+        for r in 0..np {
+            for c in 0..np {
+                let (v, u) = pjac.vu(r as f64, c as f64);
+                let (ri, ci) = p.jacobian.rowcol(v, u);
+                if let Some(x) = sample(&p.image, None, None, None, ri, ci) {
+                    out.data_mut()[r * np + c] += a * x.value;
+                }
+            }
+        }
+    }
+    Ok(PsfObs::new(out, 1.0, pjac))
+}
+
+#[cfg(test)]
+mod tests;
