@@ -18,19 +18,27 @@
 //!    area (GalSim's `InterpolatedImage(x_interpolant='lanczos3')`, as psc builds it). The
 //!    coadd pixel is that surface brightness at the pixel's centre times the coadd pixel area
 //!    (psc draws with `method='no_pixel'`: the inputs already hold their pixel response). The
-//!    kernel weights of each axis are divided by their sum, which conserves a constant image
-//!    exactly; GalSim's `conserve_dc` does the same with a 5-term series (its residual is
-//!    7.3e-6, `roman-galsim.md` §7.2). Taps outside an input stamp read zero, as GalSim's do.
+//!    default kernel is the plain Lanczos-3; [`CoaddInterpolant::Lanczos3Dc`] divides each
+//!    axis's taps by their sum, which conserves a constant image exactly, as GalSim's
+//!    `conserve_dc` does with a 5-term series (residual 7.3e-6, `roman-galsim.md` §7.2):
+//!    that is psc's kernel, and it costs m (see [`CoaddInterpolant`]). Taps outside an
+//!    input stamp read zero, as GalSim's do.
 //! 4. **Weights.** Epoch `i` weighs `wᵢ = max(weight map)` (psc's `weight_type='noise'`,
 //!    a constant per epoch), normalised to sum to one.
 //! 5. **Masks** (not in psc, whose callers mask): an epoch whose kernel footprint at a coadd
 //!    pixel touches a masked input pixel (weight ≤ 0 or a mask bit) is left out of that
 //!    coadd pixel, and the other epochs' weights are renormalised there. A pixel no epoch
 //!    covers gets weight 0 and a mask bit.
-//! 6. **PSF.** Each epoch's PSF image, normalised to unit sum, is resampled the same way with
-//!    its own Jacobian onto the PSF grid and averaged with the global weights `wᵢ` (the
-//!    per-pixel mask renormalisation of step 5 is not applied to the PSF, as in any
-//!    stamp coadd).
+//! 6. **PSF.** Each epoch's PSF image, normalised to unit sum, is resampled with its own
+//!    Jacobian onto the PSF grid and averaged with the global weights `wᵢ` (the per-pixel
+//!    mask renormalisation of step 5 is not applied to the PSF, as in any stamp coadd).
+//!    psc interpolates the PSF image as given ([`CoaddPsf::Direct`]). For a PSF image
+//!    oversampled k times that resampling is nearly exact, while each image went through
+//!    Lanczos-3 on its coarse native grid, which smooths it; the default
+//!    ([`CoaddPsf::Matched`]) puts the PSF through the same native-grid resampling, averaged
+//!    over the k² sub-pixel phases, so the coadd PSF carries the smoothing the image has.
+//!    Neither carries the aliasing of an undersampled image, which depends on the object's
+//!    sub-pixel phase in each epoch.
 //! 7. **Noise.** The epochs' noise images (metacal's symmetrisation input) are coadded exactly
 //!    like the images. The weight map is the exact inverse variance of each coadd pixel
 //!    for independent input pixels, `1/Σᵢ (wᵢ/W)² (A/Aᵢ)² Σ_taps K² σ²_tap`; psc instead
@@ -56,6 +64,48 @@ pub struct CoaddSpec {
     pub pixel_factor: f64,
     /// An epoch needs at least this fraction of good pixels (0.8, roman_imsim).
     pub min_good_fraction: f64,
+    /// How an oversampled epoch PSF is resampled onto the coadd PSF grid (module docs,
+    /// step 6).
+    pub psf: CoaddPsf,
+    /// The resampling kernel (module docs, step 3).
+    pub interpolant: CoaddInterpolant,
+}
+
+/// The resampling kernel of a coadd ([`CoaddSpec::interpolant`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CoaddInterpolant {
+    /// Lanczos-3, `sinc(x)·sinc(x/3)` over its integral (0.99706) (default). The
+    /// reconstruction of a well-sampled image is that image convolved with the kernel,
+    /// whatever its sub-pixel phase, so an image and its PSF resampled at different phases
+    /// stay consistent, and its flux is kept; a constant image comes out with a ripple of
+    /// ±0.6 % at the pixel period.
+    #[default]
+    Lanczos3,
+    /// Lanczos-3 with its taps divided by their sum on each axis: a constant image comes out
+    /// constant, as with GalSim's `'lanczos3'` (`conserve_dc=True`) that psc uses. The
+    /// division multiplies the reconstruction by a function of the sub-pixel phase, which
+    /// differs between an image and its PSF: on noiseless ring pairs with a well-sampled PSF
+    /// (`coadd::tests::metacal_on_a_well_sampled_coadd_gives_the_g2_response`) the coadd's
+    /// m1 is 1.4e-4 above the epochs' joint fit with it and 0.5e-4 with `lanczos3`.
+    Lanczos3Dc,
+}
+
+/// How each epoch's PSF image is resampled for the coadd PSF ([`CoaddSpec::psf`]). The two
+/// agree when the epoch PSFs are drawn at the image's pixel scale.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CoaddPsf {
+    /// Interpolate the PSF image as given (psc): an oversampled PSF is resampled almost
+    /// exactly, while the images' own resampling (Lanczos-3 on the native grid) smooths them
+    /// by the kernel's transfer function, which the coadd PSF then lacks.
+    Direct,
+    /// Put the PSF through the images' resampling: each of the k² native-pixel sub-lattices
+    /// of a k-times oversampled PSF image (the samples an exposure at that sub-pixel phase
+    /// records) is Lanczos-3 interpolated on the native grid, and the k² results averaged,
+    /// so the coadd PSF carries the same kernel smoothing as the coadd image (default).
+    #[default]
+    Matched,
 }
 
 impl Default for CoaddSpec {
@@ -63,6 +113,8 @@ impl Default for CoaddSpec {
         Self {
             pixel_factor: 0.8,
             min_good_fraction: 0.8,
+            psf: CoaddPsf::Matched,
+            interpolant: CoaddInterpolant::Lanczos3,
         }
     }
 }
@@ -140,9 +192,26 @@ fn lanczos3(x: f64) -> f64 {
     }
 }
 
-/// The six taps of one axis at position `x`: first index and DC-normalised weights.
+/// `∫ L(x) dx` of the Lanczos-3 kernel, 0.99706 (`1 − 2 Σⱼ L̂(j)`): the plain kernel is
+/// divided by it, so that a profile keeps its flux.
+fn lanczos3_integral() -> f64 {
+    static I: std::sync::OnceLock<f64> = std::sync::OnceLock::new();
+    *I.get_or_init(|| {
+        // Composite Simpson on [0, 3] (the kernel is even and smooth): error ≪ 1e-12.
+        let n = 30_000;
+        let h = 3.0 / n as f64;
+        let mut sum = lanczos3(0.0) + lanczos3(3.0);
+        for i in 1..n {
+            sum += if i % 2 == 1 { 4.0 } else { 2.0 } * lanczos3(i as f64 * h);
+        }
+        2.0 * sum * h / 3.0
+    })
+}
+
+/// The six taps of one axis at position `x`: first index and weights, divided by their sum
+/// when `dc` (a constant image then interpolates to itself), else by the kernel's integral.
 #[inline]
-fn taps(x: f64) -> (i64, [f64; 6]) {
+fn taps(x: f64, dc: bool) -> (i64, [f64; 6]) {
     let f = x.floor();
     let first = f as i64 - 2;
     let mut w = [0.0; 6];
@@ -151,8 +220,9 @@ fn taps(x: f64) -> (i64, [f64; 6]) {
         *wk = lanczos3(x - (first + k as i64) as f64);
         s += *wk;
     }
+    let norm = if dc { s } else { lanczos3_integral() };
     for wk in &mut w {
-        *wk /= s;
+        *wk /= norm;
     }
     (first, w)
 }
@@ -174,10 +244,11 @@ fn sample(
     weight: Option<&Image>,
     row: f64,
     col: f64,
+    dc: bool,
 ) -> Option<Sample> {
     let (nr, nc) = image.shape();
-    let (r0, wr) = taps(row);
-    let (c0, wc) = taps(col);
+    let (r0, wr) = taps(row, dc);
+    let (c0, wc) = taps(col, dc);
     let mut out = Sample {
         value: 0.0,
         noise: 0.0,
@@ -263,6 +334,7 @@ pub fn coadd(list: &ObsList, spec: &CoaddSpec) -> Result<Coadd, CoaddError> {
     let Some(&first) = used.first() else {
         return Err(CoaddError::NoUsableEpoch);
     };
+    let dc = spec.interpolant == CoaddInterpolant::Lanczos3Dc;
     // Epoch weights (step 4).
     let wmax: Vec<f64> = used
         .iter()
@@ -314,6 +386,7 @@ pub fn coadd(list: &ObsList, spec: &CoaddSpec) -> Result<Coadd, CoaddError> {
                     Some(&o.weight),
                     ri,
                     ci,
+                    dc,
                 ));
             }
             let wp: f64 = samples
@@ -346,7 +419,7 @@ pub fn coadd(list: &ObsList, spec: &CoaddSpec) -> Result<Coadd, CoaddError> {
             weight.data_mut()[p] = if var > 0.0 { 1.0 / var } else { 0.0 };
         }
     }
-    let psf = coadd_psf(list, &used, &w, scale)?;
+    let psf = coadd_psf(list, &used, &w, scale, spec.psf, dc)?;
     let obs = Observation {
         image,
         weight,
@@ -363,11 +436,16 @@ pub fn coadd(list: &ObsList, spec: &CoaddSpec) -> Result<Coadd, CoaddError> {
 }
 
 /// The weighted coadd of the used epochs' unit-sum PSFs on the PSF grid (step 6).
-fn coadd_psf(list: &ObsList, used: &[usize], w: &[f64], scale: f64) -> Result<PsfObs, CoaddError> {
+fn coadd_psf(
+    list: &ObsList,
+    used: &[usize],
+    w: &[f64],
+    scale: f64,
+    mode: CoaddPsf,
+    dc: bool,
+) -> Result<PsfObs, CoaddError> {
     let e0 = &list[used[0]];
-    let k = (e0.jacobian.scale() / e0.psf.jacobian.scale())
-        .round()
-        .max(1.0);
+    let k = oversampling(e0) as f64;
     let pscale = scale / k;
     let np_in = used
         .iter()
@@ -385,17 +463,59 @@ fn coadd_psf(list: &ObsList, used: &[usize], w: &[f64], scale: f64) -> Result<Ps
             return Err(CoaddError::BadPsf(i));
         }
         let a = wi / s * pjac.area() / p.jacobian.area();
+        let ki = match mode {
+            CoaddPsf::Direct => 1,
+            CoaddPsf::Matched => oversampling(&list[i]),
+        };
+        let phase_weight = 1.0 / (ki * ki) as f64;
         for r in 0..np {
             for c in 0..np {
                 let (v, u) = pjac.vu(r as f64, c as f64);
                 let (ri, ci) = p.jacobian.rowcol(v, u);
-                if let Some(x) = sample(&p.image, None, None, None, ri, ci) {
-                    out.data_mut()[r * np + c] += a * x.value;
+                let mut x = 0.0;
+                for pr in 0..ki {
+                    for pcol in 0..ki {
+                        x += sample_lattice(&p.image, ki, [pr, pcol], ri, ci, dc);
+                    }
                 }
+                out.data_mut()[r * np + c] += a * phase_weight * x;
             }
         }
     }
     Ok(PsfObs::new(out, 1.0, pjac))
+}
+
+/// How many PSF pixels an epoch's image pixel spans (its PSF oversampling, rounded).
+fn oversampling(o: &Observation) -> usize {
+    (o.jacobian.scale() / o.psf.jacobian.scale())
+        .round()
+        .max(1.0) as usize
+}
+
+/// Lanczos-3 interpolation at fine-pixel position (`row`, `col`) of the sub-lattice of every
+/// `k`-th pixel of `image` starting at `phase`: the samples an exposure of the native pixel
+/// (k fine pixels) would record at that sub-pixel phase. `k = 1`: the whole image.
+fn sample_lattice(image: &Image, k: usize, phase: [usize; 2], row: f64, col: f64, dc: bool) -> f64 {
+    let (nr, nc) = image.shape();
+    let kf = k as f64;
+    let (r0, wr) = taps((row - phase[0] as f64) / kf, dc);
+    let (c0, wc) = taps((col - phase[1] as f64) / kf, dc);
+    let mut x = 0.0;
+    for (i, &a) in wr.iter().enumerate() {
+        let r = phase[0] as i64 + k as i64 * (r0 + i as i64);
+        if r < 0 || r >= nr as i64 || a == 0.0 {
+            continue;
+        }
+        let base = r as usize * nc;
+        for (j, &b) in wc.iter().enumerate() {
+            let c = phase[1] as i64 + k as i64 * (c0 + j as i64);
+            if c < 0 || c >= nc as i64 {
+                continue;
+            }
+            x += a * b * image.data()[base + c as usize];
+        }
+    }
+    x
 }
 
 #[cfg(test)]

@@ -332,6 +332,8 @@ pub fn measure_object_all(spec: &JobSpec, object: u32) -> Vec<ShapeRow> {
 /// An object ready for metacal: its observations and what its row records.
 struct Measurable {
     obs: MultiBandObsList,
+    /// Which band each entry of `obs.bands` is, when known (the HLIS simulation).
+    bands: Option<Vec<crate::render::Band>>,
     truth: Truth,
     stamp: usize,
     ring_twin: bool,
@@ -360,6 +362,7 @@ fn render_measurable(
         return Ok(match r {
             Ok(o) => Ok(Measurable {
                 obs: o.obs,
+                bands: Some(o.bands),
                 truth: o.truth,
                 stamp: o.stamp,
                 ring_twin: o.ring_twin,
@@ -378,6 +381,7 @@ fn render_measurable(
     .map_err(fail)?;
     Ok(Ok(Measurable {
         obs: MultiBandObsList::single(obs),
+        bands: None,
         truth: t.to_truth(),
         stamp: t.stamp,
         ring_twin: t.ring_twin,
@@ -409,14 +413,18 @@ fn measure_variants(spec: &JobSpec, variants: &[usize], object: u32) -> Vec<Shap
             .collect();
         match render_measurable(sim, spec, object) {
             Ok(Ok(r)) => {
-                let (mb, truth) = (r.obs, r.truth);
+                let (mb, truth) = (&r.obs, r.truth);
                 let mut left = same_sim;
                 while let Some(&lead) = left.first() {
-                    let mcfg = &vs[variants[lead]].measure.metacal;
+                    let lm = &vs[variants[lead]].measure;
+                    let (input, mcfg) = (&lm.input, &lm.metacal);
                     let group: Vec<usize> = left
                         .iter()
                         .copied()
-                        .filter(|&k| vs[variants[k]].measure.metacal == *mcfg)
+                        .filter(|&k| {
+                            let m = &vs[variants[k]].measure;
+                            m.metacal == *mcfg && m.input == *input
+                        })
                         .collect();
                     // Not keyed by the variant: every variant sees the same draws (paired
                     // experiments), so the stream after metacal is the same for the group.
@@ -426,7 +434,10 @@ fn measure_variants(spec: &JobSpec, variants: &[usize], object: u32) -> Vec<Shap
                         object,
                         variants[lead],
                     );
-                    let stage = crate::measure::metacal_stage(&mb, mcfg, &mut rng);
+                    let stage = match input.select(mb, r.bands.as_deref()) {
+                        Ok(obs) => crate::measure::metacal_stage(&obs, mcfg, &mut rng),
+                        Err(f) => crate::measure::MetacalStage::flagged(f),
+                    };
                     for &k in &group {
                         let mut r2 = rng.clone();
                         let m =

@@ -40,6 +40,7 @@ pub mod error;
 pub mod fit;
 pub mod hlis;
 pub mod image;
+pub mod input;
 pub mod jacobian;
 pub mod job;
 pub mod job_meds;

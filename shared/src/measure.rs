@@ -79,6 +79,9 @@ pub struct MeasureConfig {
     /// each type's own image, as ngmix's bootstrapper guesses each type afresh) or `noshear`
     /// (all five from the noshear image: the first wave's rule, a partial warm start).
     pub guess: GuessRule,
+    /// Which bands and epochs are measured, and whether each band is coadded first
+    /// (`[variants.measure.input]`; default: every band and epoch as rendered or read).
+    pub input: crate::input::InputSpec,
 }
 
 /// Source of the galaxy fit's T and flux guess per metacal type ([`MeasureConfig::guess`]).
@@ -105,6 +108,7 @@ impl Default for MeasureConfig {
             convergence: fit::Convergence::Tight,
             lm_tol: 1e-5,
             guess: GuessRule::Own,
+            input: crate::input::InputSpec::default(),
         }
     }
 }
@@ -144,7 +148,7 @@ impl MeasureConfig {
                 "'target' needs metacal.psf_noise = false (noisy PSF images must be fitted)",
             );
         }
-        Ok(())
+        self.input.validate()
     }
 }
 
@@ -158,7 +162,11 @@ pub fn measure_object(
     cfg: &MeasureConfig,
     rng: &mut SfRng,
 ) -> [ShapeMeasurement; 5] {
-    let stage = metacal_stage(obs, &cfg.metacal, rng);
+    // Band names are unknown here (MEDS files, simple sims): `input.bands` flags BAD_INPUT.
+    let stage = match cfg.input.select(obs, None) {
+        Ok(obs) => metacal_stage(&obs, &cfg.metacal, rng),
+        Err(f) => MetacalStage::flagged(f),
+    };
     fit_stage(&stage, cfg, rng)
 }
 
@@ -166,6 +174,13 @@ pub fn measure_object(
 /// (band × epoch), or the flags every type gets when there is nothing to fit.
 #[derive(Clone, Debug)]
 pub struct MetacalStage(std::result::Result<MetacalImages, u32>);
+
+impl MetacalStage {
+    /// A stage with nothing to fit: every type gets `flags`.
+    pub fn flagged(flags: u32) -> Self {
+        MetacalStage(Err(flags))
+    }
+}
 
 /// The five metacal types' observations and each epoch's target σ (band × epoch).
 type MetacalImages = ([MultiBandObsList; 5], Vec<Vec<f64>>);

@@ -88,6 +88,12 @@ pub mod flags {
     /// cutout 0, as in coadd-only MEDS files) and the coadd was not asked for
     /// (`--use-coadd`, `[source] use_coadd = true`).
     pub const NO_EPOCH_CUTOUTS: u32 = 1 << 14;
+    /// A band the variant measures (`measure.input.bands`) has no observation of the object
+    /// (off every SCA in that band; the paper's flag 3).
+    pub const MISSING_BAND: u32 = 1 << 15;
+    /// A band the variant measures has no usable epoch (each has fewer good pixels than
+    /// `measure.input.min_good_fraction`, or sums to zero; the paper's flag 5).
+    pub const NO_USABLE_EPOCH: u32 = 1 << 16;
 
     /// `(bit, name)` pairs, for reports and FITS headers.
     pub const NAMES: &[(u32, &str)] = &[
@@ -106,6 +112,8 @@ pub mod flags {
         (FIT_STALLED, "FIT_STALLED"),
         (AT_BOUND, "AT_BOUND"),
         (NO_EPOCH_CUTOUTS, "NO_EPOCH_CUTOUTS"),
+        (MISSING_BAND, "MISSING_BAND"),
+        (NO_USABLE_EPOCH, "NO_USABLE_EPOCH"),
     ];
 
     /// What to do about flag bits that have a fix on the user's side (`None` for the

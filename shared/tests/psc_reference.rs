@@ -3,11 +3,12 @@
 //! (`shared/tests/data/psc/coadd_small.json`, written by `scripts/psc_reference.py` with
 //! GalSim 2.8.5).
 //!
-//! The only difference by construction is the Lanczos-3 DC correction: shearfarm divides
-//! each axis's taps by their sum, GalSim by a 5-term series with a residual of 7.3e-6.
+//! The coadd runs with psc's kernel (`CoaddInterpolant::Lanczos3Dc`). The only difference by
+//! construction is then the DC correction: shearfarm divides each axis's taps by their sum,
+//! GalSim by a 5-term series with a residual of 7.3e-6.
 
 use serde_json::Value;
-use shearfarm::coadd::{CoaddSpec, coadd};
+use shearfarm::coadd::{CoaddInterpolant, CoaddSpec, coadd};
 use shearfarm::image::Image;
 use shearfarm::jacobian::Jacobian;
 use shearfarm::observation::{Observation, PsfObs};
@@ -73,6 +74,8 @@ fn the_coadd_agrees_with_psc_done_in_galsim() {
         .collect();
     let spec = CoaddSpec {
         pixel_factor: d["pixel_factor"].as_f64().unwrap(),
+        // psc's kernel: GalSim's 'lanczos3' conserves the DC.
+        interpolant: CoaddInterpolant::Lanczos3Dc,
         ..CoaddSpec::default()
     };
     let got = coadd(&list, &spec).unwrap();

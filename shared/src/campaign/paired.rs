@@ -139,6 +139,40 @@ mod committed_files {
         }
     }
 
+    /// The paper's eight measurements: one simulation (so one render serves all eight), and
+    /// inputs that differ as the variant names say.
+    fn check_table5(rc: &ResolvedCampaign) {
+        use crate::render::Band;
+        let v = &rc.variants;
+        assert_eq!(v.len(), 8);
+        assert!(v.iter().all(|x| x.sim == v[0].sim && x.sim.hlis.is_some()));
+        for x in v {
+            let i = &x.measure.input;
+            assert_eq!(i.coadd.is_some(), x.name.contains("coadd"), "{}", x.name);
+            assert_eq!(
+                i.bands.len() == 3,
+                x.name.starts_with("multi-band"),
+                "{}",
+                x.name
+            );
+            for b in [Band::J129, Band::H158, Band::F184] {
+                if x.name.starts_with("single-band") {
+                    assert_eq!(
+                        i.bands == [b],
+                        x.name.contains(&format!("{b:?}")),
+                        "{}",
+                        x.name
+                    );
+                }
+            }
+            assert_eq!(i.min_good_fraction, 0.8);
+        }
+        assert_eq!(
+            v[rc.paired_reference.unwrap()].name,
+            "multi-band multi-epoch"
+        );
+    }
+
     #[test]
     fn committed_campaign_files_parse_and_validate() {
         let dir = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../campaigns"));
@@ -184,6 +218,9 @@ mod committed_files {
             };
             if file.starts_with("exp-") {
                 check_experiment(&file, &rc);
+            }
+            if file == "hlis-table5.toml" {
+                check_table5(&rc);
             }
         }
     }

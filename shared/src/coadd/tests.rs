@@ -189,23 +189,35 @@ fn a_constant_image_coadds_to_a_constant() {
             )
         })
         .collect();
-    let c = coadd(&list, &CoaddSpec::default()).unwrap();
+    let dc = CoaddSpec {
+        interpolant: CoaddInterpolant::Lanczos3Dc,
+        ..CoaddSpec::default()
+    };
+    let c = coadd(&list, &dc).unwrap();
+    let raw = coadd(&list, &CoaddSpec::default()).unwrap();
     let m = c.obs.image.nrow();
     // Pixels whose footprint lies inside every rotated stamp (within 6 native pixels of the
     // centre) hold 2 × (coadd area / native area) exactly.
     let want = 2.0 * 0.64;
     let mid = (m as f64 - 1.0) / 2.0;
     let mut checked = 0;
+    let mut worst: f64 = 0.0;
     for r in 0..m {
         for col in 0..m {
             if (r as f64 - mid).hypot(col as f64 - mid) * 0.8 < 6.0 {
                 let x = c.obs.image.get(r, col);
                 assert!((x - want).abs() < 1e-12, "({r},{col}) {x}");
+                // The plain kernel's ripple: ±0.6 % (1.1 % peak to peak, `roman-galsim.md`
+                // §7.2, around the kernel's integral), not 0.
+                let y = raw.obs.image.get(r, col) / want - 1.0;
+                assert!(y.abs() < 0.0065, "({r},{col}) {y}");
+                worst = worst.max(y.abs());
                 checked += 1;
             }
         }
     }
     assert!(checked > 100);
+    assert!(worst > 1e-3, "the plain kernel has a ripple: {worst}");
 }
 
 #[test]
@@ -380,5 +392,75 @@ fn the_coadd_sampling_factors_are_the_papers() {
     // Paper Table 5: 1.10, 1.35, 1.64 (two decimals).
     for (got, want) in q.iter().zip([1.10, 1.35, 1.64]) {
         assert!((got - want).abs() < 0.006, "{got} vs {want}");
+    }
+}
+
+/// m1, m2 of noiseless ring pairs (four pairs, |e| = 0.2, g = 0.02) of a Gaussian galaxy seen
+/// in the five rotated, dithered epochs of `ANGLES` with a well-sampled Gaussian PSF (σ 0.25″,
+/// 2.3 native pixels), measured by metacal on the epochs jointly or on their coadd.
+fn ring_m(coadded: bool) -> [f64; 2] {
+    use crate::measure::{MeasureConfig, measure_object};
+    use crate::observation::MultiBandObsList;
+    let g = 0.02;
+    let cfg = MeasureConfig::default();
+    let mut est = [[0.0; 2]; 2];
+    for (comp, est_c) in est.iter_mut().enumerate() {
+        for (si, sign) in [1.0, -1.0].into_iter().enumerate() {
+            let (mut sum_g, mut sum_r) = (0.0, 0.0);
+            for k in 0..8 {
+                let phi = (k / 2) as f64 * std::f64::consts::PI / 8.0
+                    + (k % 2) as f64 * std::f64::consts::FRAC_PI_2;
+                let (s2, c2) = (2.0 * phi).sin_cos();
+                let shear = if comp == 0 {
+                    (sign * g, 0.0)
+                } else {
+                    (0.0, sign * g)
+                };
+                let gal = Profile::gaussian_sigma(0.3, 5000.0)
+                    .shear(0.2 * c2, 0.2 * s2)
+                    .shear(shear.0, shear.1);
+                let mut list = epochs(
+                    &gal,
+                    |_| Profile::gaussian_sigma(0.25, 1.0),
+                    48,
+                    &ANGLES,
+                    1e6,
+                );
+                for o in &mut list {
+                    o.noise = Some(Image::zeros(48, 48));
+                }
+                let mb = if coadded {
+                    MultiBandObsList::single(coadd(&list, &CoaddSpec::default()).unwrap().obs)
+                } else {
+                    MultiBandObsList { bands: vec![list] }
+                };
+                let mut rng = SfRng::for_key(3, Purpose::Fit, &[k as u64]);
+                let m = measure_object(&mb, &cfg, &mut rng);
+                assert!(m.iter().all(|x| x.flags == 0), "{m:?}");
+                // Types: noshear, 1p, 1m, 2p, 2m.
+                sum_g += m[0].g[comp];
+                sum_r += (m[1 + 2 * comp].g[comp] - m[2 + 2 * comp].g[comp]) / 0.02;
+            }
+            est_c[si] = sum_g / sum_r;
+        }
+    }
+    [
+        (est[0][0] - est[0][1]) / (2.0 * g) - 1.0,
+        (est[1][0] - est[1][1]) / (2.0 * g) - 1.0,
+    ]
+}
+
+/// With a well-sampled PSF, metacal on the coadd gives the same m as on the epochs jointly:
+/// metacal's noiseless g² response (4e-4 at g = 0.02), so the coadd and its PSF are
+/// consistent to the 1e-4 level.
+#[test]
+fn metacal_on_a_well_sampled_coadd_gives_the_g2_response() {
+    let me = ring_m(false);
+    let co = ring_m(true);
+    eprintln!("ring m: epochs {me:?}, coadd {co:?}");
+    // Measured: epochs (4.08, 4.10)e-4, coadd (4.58, 4.59)e-4; with psc's DC-conserving
+    // kernel the coadd gives (5.48, 4.88)e-4.
+    for m in me.iter().chain(&co) {
+        assert!((m - 4e-4).abs() < 1e-4, "epochs {me:?}, coadd {co:?}");
     }
 }

@@ -225,3 +225,96 @@ fn oversampled_epoch_psf_adds_the_epochs_pixel() {
     let frac = o.sum() / a.sum();
     assert!((frac - 1.0).abs() < 0.01, "{frac}");
 }
+
+/// m and c of noiseless ring pairs for each of `inputs` measured on the same renders
+/// ([`crate::job::measure_object_all`]), over `n` objects.
+fn ring_summaries(
+    sim: &crate::sim::SimSpec,
+    inputs: &[crate::input::InputSpec],
+    n: u32,
+) -> Vec<crate::stats::BiasSummary> {
+    let mut sim = sim.clone();
+    sim.noise = false;
+    sim.ring = true;
+    let mut accs: Vec<_> = inputs
+        .iter()
+        .map(|_| crate::stats::BiasAccumulator::with_step(sim.shear, 0.01))
+        .collect();
+    for r in 0..4u8 {
+        let mut spec = job(sim.clone(), r, n);
+        spec.variants = inputs
+            .iter()
+            .enumerate()
+            .map(|(k, input)| VariantSpec {
+                name: format!("v{k}"),
+                sim: sim.clone(),
+                measure: crate::measure::MeasureConfig {
+                    input: input.clone(),
+                    ..Default::default()
+                },
+            })
+            .collect();
+        for i in 0..n {
+            for (acc, row) in accs
+                .iter_mut()
+                .zip(crate::job::measure_object_all(&spec, i))
+            {
+                acc.add(&row);
+            }
+        }
+    }
+    accs.into_iter()
+        .map(|a| a.bootstrap(200, SEED).expect("an estimate"))
+        .collect()
+}
+
+fn input(bands: &[Band], coadd: bool) -> crate::input::InputSpec {
+    crate::input::InputSpec {
+        bands: bands.to_vec(),
+        min_good_fraction: 0.8,
+        coadd: coadd.then(crate::coadd::CoaddSpec::default),
+    }
+}
+
+/// Noiseless ring pairs in H158 (three rotated, distorted exposures) measured as the paper's
+/// single-band multi-epoch and single-band coadd variants on the same renders: both give
+/// metacal's g² response. Four pairs (the default suite); all eight variants on the full
+/// preset are ignored below.
+#[test]
+fn noiseless_ring_pairs_give_the_g2_response_for_epochs_and_coadd() {
+    let sim = small_sim(false);
+    let s = ring_summaries(
+        &sim,
+        &[input(&[Band::H158], false), input(&[Band::H158], true)],
+        8,
+    );
+    for x in &s {
+        eprintln!("{x:?}");
+        assert_g2_response(x, sim.shear);
+    }
+}
+
+/// The paper's eight variants (Table 5) on the full preset, noiseless ring pairs: each m is
+/// metacal's g² response. Minutes:
+/// `cargo test --release -p shearfarm --lib hlis::sim::tests::eight_ -- --ignored --nocapture`
+#[test]
+#[ignore = "minutes: cargo test --release -p shearfarm --lib hlis::sim::tests::eight_ -- --ignored --nocapture"]
+fn eight_variants_noiseless_ring_pairs_give_the_g2_response() {
+    let sim = hlis_sim(false);
+    let all = [Band::J129, Band::H158, Band::F184];
+    let mut inputs = Vec::new();
+    for coadd in [false, true] {
+        for b in all {
+            inputs.push(input(&[b], coadd));
+        }
+    }
+    inputs.push(input(&all, false));
+    inputs.push(input(&all, true));
+    let s = ring_summaries(&sim, &inputs, 16);
+    for (i, x) in inputs.iter().zip(&s) {
+        eprintln!("{:?} coadd {}: {x:?}", i.bands, i.coadd.is_some());
+    }
+    for x in &s {
+        assert_g2_response(x, sim.shear);
+    }
+}
