@@ -3,7 +3,10 @@
 //!
 //! ```text
 //! cargo bench -p shearfarm --bench hlis [-- --objects 12]
+//! cargo bench -p shearfarm --bench hlis -- --variants [--objects 12] [--json costs.json]
 //! ```
+//! `--variants` times the paper's eight measurements (Table 5) on the same rendered objects
+//! and prints its Table 6 beside ours (see `variants`).
 //! On one thread, measured with thread-CPU time (other processes on the machine do not count),
 //! for the first `--objects` galaxies of one region in realisation 0 (after one warm-up object
 //! that builds the PSF optics of the region's SCAs):
@@ -33,6 +36,14 @@ fn main() {
         .position(|a| a == "--objects")
         .and_then(|i| args.get(i + 1)?.parse().ok())
         .unwrap_or(12);
+    if args.iter().any(|a| a == "--variants") {
+        let json = args
+            .iter()
+            .position(|a| a == "--json")
+            .and_then(|i| args.get(i + 1))
+            .map(String::as_str);
+        return variants(n, json);
+    }
     let sim = shearfarm::sim::preset("roman-hlis").expect("preset");
     let h = sim.hlis.clone().expect("hlis");
     let region = shearfarm::sim::regions::pixel_of(53.0, -28.0);
@@ -97,4 +108,116 @@ fn main() {
         3.7 / region_h,
         5.0 / region_h
     );
+}
+
+/// The paper's eight measurements (Table 5) and its Table 6 runtime of each kind, CPU hours
+/// per region of about 1,900 objects (one shear set).
+fn eight_inputs() -> Vec<(&'static str, shearfarm::input::InputSpec, f64)> {
+    use shearfarm::render::Band;
+    let input = |bands: &[Band], coadd: bool| shearfarm::input::InputSpec {
+        bands: bands.to_vec(),
+        min_good_fraction: 0.8,
+        coadd: coadd.then(shearfarm::coadd::CoaddSpec::default),
+    };
+    let all = [Band::J129, Band::H158, Band::F184];
+    vec![
+        (
+            "single-band multi-epoch (J129)",
+            input(&[Band::J129], false),
+            3.7,
+        ),
+        (
+            "single-band multi-epoch (H158)",
+            input(&[Band::H158], false),
+            3.7,
+        ),
+        (
+            "single-band multi-epoch (F184)",
+            input(&[Band::F184], false),
+            3.7,
+        ),
+        ("single-band coadd (J129)", input(&[Band::J129], true), 2.9),
+        ("single-band coadd (H158)", input(&[Band::H158], true), 2.9),
+        ("single-band coadd (F184)", input(&[Band::F184], true), 2.9),
+        ("multi-band multi-epoch", input(&all, false), 4.8),
+        ("multi-band coadd", input(&all, true), 5.0),
+    ]
+}
+
+/// `--variants`: the cost of each of the eight measurements on the same rendered objects
+/// (thread CPU), the coadding part of the coadd ones, and the ratio to the paper's Table 6.
+/// With `--json FILE` the per-object costs are written for `shearfarm-coordinator report
+/// --costs FILE` (Table 6).
+fn variants(n: u32, json: Option<&str>) {
+    use shearfarm::measure::{MeasureConfig, fit_stage, metacal_stage};
+    let sim = shearfarm::sim::preset("roman-hlis").expect("preset");
+    let h = sim.hlis.clone().expect("hlis");
+    let region = shearfarm::sim::regions::pixel_of(53.0, -28.0);
+    let seed = 2029;
+    let inputs = eight_inputs();
+    // Warm-up: the optics of the region's SCAs.
+    let _ = render_hlis_object(&sim, &h, seed, region, 0, 0, n + 1);
+    let mut render = 0.0;
+    let mut cost = vec![0.0; inputs.len()];
+    let mut coadding = vec![0.0; inputs.len()];
+    let mut measured = 0u32;
+    for i in 1..=n {
+        let c0 = thread_cpu_ms();
+        let Ok(Ok(o)) = render_hlis_object(&sim, &h, seed, region, 0, i, n + 1) else {
+            continue;
+        };
+        render += thread_cpu_ms() - c0;
+        measured += 1;
+        for (k, (_, input, _)) in inputs.iter().enumerate() {
+            let cfg = MeasureConfig {
+                input: input.clone(),
+                ..MeasureConfig::default()
+            };
+            let mut rng = shearfarm::job_meds::metacal_rng(seed, region, i, 0);
+            let c1 = thread_cpu_ms();
+            let sel = cfg.input.select(&o.obs, Some(&o.bands));
+            let c2 = thread_cpu_ms();
+            if let Ok(obs) = sel {
+                let stage = metacal_stage(&obs, &cfg.metacal, &mut rng);
+                std::hint::black_box(fit_stage(&stage, &cfg, &mut rng));
+            }
+            cost[k] += thread_cpu_ms() - c1;
+            coadding[k] += c2 - c1;
+        }
+    }
+    let m = measured.max(1) as f64;
+    println!(
+        "{measured} objects rendered once: render {:.0} ms/object (shared by the eight)",
+        render / m
+    );
+    println!(
+        "| measurement | CPU s/object (measure) | of which coadding | + render | paper s/object (Table 6) | paper / ours |"
+    );
+    println!("|---|---|---|---|---|---|");
+    let mut out = Vec::new();
+    for (k, (name, _, paper_h)) in inputs.iter().enumerate() {
+        let ours = cost[k] / m / 1e3;
+        let with_render = ours + render / m / 1e3;
+        let paper = paper_h * 3600.0 / 1900.0;
+        println!(
+            "| {name} | {ours:.3} | {:.3} | {with_render:.3} | {paper:.2} | {:.0} |",
+            coadding[k] / m / 1e3,
+            paper / with_render
+        );
+        out.push(format!(
+            "{{\"variant\": \"{name}\", \"cpu_s_per_object\": {with_render:.6}, \"measure_s_per_object\": {ours:.6}, \"coadd_s_per_object\": {:.6}}}",
+            coadding[k] / m / 1e3
+        ));
+    }
+    let all: f64 = cost.iter().sum::<f64>() / m / 1e3 + render / m / 1e3;
+    println!("all eight in one pass (one render): {all:.3} CPU s/object");
+    if let Some(path) = json {
+        let text = format!(
+            "{{\"source\": \"cargo bench -p shearfarm --bench hlis -- --variants --objects {n}\", \"objects\": {measured}, \"render_s_per_object\": {:.6}, \"variants\": [\n  {}\n]}}\n",
+            render / m / 1e3,
+            out.join(",\n  ")
+        );
+        std::fs::write(path, text).unwrap_or_else(|e| panic!("{path}: {e}"));
+        println!("wrote {path}");
+    }
 }

@@ -136,6 +136,24 @@ pub enum Kind {
     U8,
 }
 
+impl Kind {
+    /// Bytes of one element in the FITS table.
+    pub fn bytes(self) -> usize {
+        match self {
+            Kind::F64 | Kind::I64 => 8,
+            Kind::I32 => 4,
+            Kind::I16 => 2,
+            Kind::U8 => 1,
+        }
+    }
+}
+
+/// Bytes of one catalog row (`NAXIS1` of the FITS table): one object in one shear
+/// realisation and variant, its five metacal types side by side.
+pub fn row_bytes() -> usize {
+    columns().iter().map(|c| c.repeat * c.kind.bytes()).sum()
+}
+
 type Getter = Box<dyn Fn(&ShapeRow, &CatalogMeta, &mut Vec<f64>) + Send + Sync>;
 
 /// One catalog column: name, type, unit, description and how to fill it from a row.

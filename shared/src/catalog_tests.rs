@@ -150,6 +150,11 @@ fn round_trip_every_column_exact_across_chunks() {
         hdu.read_key::<i64>(&mut f, "NAXIS2").unwrap(),
         rows.len() as i64
     );
+    // The row width the report's Table 6 sizes catalogs with.
+    assert_eq!(
+        hdu.read_key::<i64>(&mut f, "NAXIS1").unwrap(),
+        row_bytes() as i64
+    );
     drop(f);
     // And the whole rows back through the reader.
     let back = read_catalog(&path).unwrap();

@@ -103,7 +103,9 @@ pub enum CoaddPsf {
     /// Put the PSF through the images' resampling: each of the k² native-pixel sub-lattices
     /// of a k-times oversampled PSF image (the samples an exposure at that sub-pixel phase
     /// records) is Lanczos-3 interpolated on the native grid, and the k² results averaged,
-    /// so the coadd PSF carries the same kernel smoothing as the coadd image (default).
+    /// so the coadd PSF carries the same kernel smoothing as the coadd image (default). On
+    /// 8 noiseless H158 ring pairs (three epochs) m1 = (−0.00 ± 0.10) % with it and
+    /// (−1.8 ± 1.2) % with `direct` (`hlis::sim::tests`).
     #[default]
     Matched,
 }

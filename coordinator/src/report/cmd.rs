@@ -35,6 +35,10 @@ pub struct ReportArgs {
     /// Skip residual bins with fewer rows than this.
     #[arg(long, default_value_t = 50)]
     pub min_per_bin: u64,
+    /// CPU cost per variant for Table 6 of a roman-hlis campaign: the JSON file of
+    /// `cargo bench -p shearfarm --bench hlis -- --variants --json FILE`.
+    #[arg(long)]
+    pub costs: Option<PathBuf>,
 }
 
 /// Arguments of `shearfarm-coordinator inspect`.
@@ -99,6 +103,13 @@ fn write_tables(
         if let (true, Some(t)) = (f.csv, tables::table5_csv(data, q)) {
             write_file(dest.join("table5.csv"), &t, out)?;
         }
+    }
+    let costs = opts.costs.as_ref();
+    if let (true, Some(t)) = (f.md, super::table6::table6_markdown(data, costs)) {
+        write_file(dest.join("table6.md"), &t, out)?;
+    }
+    if let (true, Some(t)) = (f.csv, super::table6::table6_csv(data, costs)) {
+        write_file(dest.join("table6.csv"), &t, out)?;
     }
     if let (true, Some(t)) = (f.md, tables::paired_markdown(data)) {
         write_file(dest.join("paired.md"), &t, out)?;
@@ -343,6 +354,10 @@ fn report_markdown(data: &ReportData, opts: &ReportOptions, out: &ReportOutcome)
         s.push('\n');
         s.push_str(&t);
     }
+    if let Some(t) = super::table6::table6_markdown(data, opts.costs.as_ref()) {
+        s.push('\n');
+        s.push_str(&t);
+    }
     if let Some(t) = tables::paired_markdown(data) {
         s.push('\n');
         s.push_str(&t);
@@ -464,6 +479,11 @@ pub async fn report_cmd(a: ReportArgs) -> anyhow::Result<()> {
         formats: Formats::parse(&a.format)?,
         bins: a.bins.max(1),
         min_per_bin: a.min_per_bin,
+        costs: a
+            .costs
+            .as_deref()
+            .map(super::table6::load_costs)
+            .transpose()?,
         ..ReportOptions::default()
     };
     let outcome = match (&a.out, &a.addr) {

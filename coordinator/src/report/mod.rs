@@ -12,8 +12,12 @@
 //! # What is written (into `--dest`, default `<out>/report`)
 //! * `table3.{md,tex,csv}`: the paper's Table 3 layout (variant, galaxy profile, PSF, shear, sky
 //!   level, m1 × 10², m2 × 10², c1 × 10⁴, c2 × 10⁴ with bootstrap errors);
-//! * `table5.{md,tex,csv}` when some variant is a "realistic" one (Roman PSF or a band other
-//!   than H158): variant, sampling factor Q, m and c — Q from [`SAMPLING_FACTOR`];
+//! * `table5.{md,tex,csv}` when some variant is a "realistic" one (the `roman-hlis`
+//!   simulation, the Roman PSF or a band other than H158): variant, sampling factor Q, m and
+//!   c — Q from [`SAMPLING_FACTOR`], over the coadd's pixel factor for a coadd, N/A for a
+//!   multi-band variant;
+//! * `table6.{md,csv}` for `roman-hlis` variants: CPU hours per region (from `--costs`) and
+//!   catalog sizes beside the paper's Table 6 ([`table6`]);
 //! * `fig1_m_vs_shear`, `fig6_bias_per_variant`, `fig7_residuals`, `fig5_histograms`
 //!   (`.png`/`.svg`), and `report.md` linking everything;
 //! * with two or more variants, `paired.{md,tex,csv}` (Δm, Δc of every variant against the
@@ -28,6 +32,7 @@ pub mod inspect;
 pub mod load;
 pub mod paired_fig;
 pub mod plots;
+pub mod table6;
 pub mod tables;
 #[cfg(test)]
 mod tests;
@@ -182,6 +187,8 @@ pub struct ReportOptions {
     pub hist_bins: usize,
     /// Source of the Q column (see [`SAMPLING_FACTOR`]).
     pub sampling_factor: Option<SamplingFactor>,
+    /// Per-variant CPU costs for Table 6 (`--costs`, see [`table6`]).
+    pub costs: Option<table6::Costs>,
 }
 
 impl Default for ReportOptions {
@@ -193,6 +200,7 @@ impl Default for ReportOptions {
             jackknife_groups: 40,
             hist_bins: 30,
             sampling_factor: SAMPLING_FACTOR,
+            costs: None,
         }
     }
 }

@@ -46,7 +46,9 @@ pub fn psf_label(sim: &SimSpec) -> String {
 /// Whether a variant belongs in the Table 5 layout: the Roman PSF, or a band other than the
 /// default (H158).
 pub fn is_realistic(sim: &SimSpec) -> bool {
-    matches!(sim.psf, PsfModel::Roman { .. }) || variant_band(sim) != SimSpec::default().band
+    sim.hlis.is_some()
+        || matches!(sim.psf, PsfModel::Roman { .. })
+        || variant_band(sim) != SimSpec::default().band
 }
 
 /// Whether the report has a Table 5 (some variant [`is_realistic`]).
@@ -90,10 +92,55 @@ fn describe(v: &ReportVariant) -> (String, String, f64, Option<f64>) {
     }
 }
 
-/// The Q column: `Some(q)` from the hook, None ("n/a") without it.
+/// The bands a variant measures: its `measure.input.bands`, else its simulation's (the HLIS
+/// simulation's bands, or the simple sims' one band).
+fn measured_bands(s: &shearfarm::job::VariantSpec) -> Vec<Band> {
+    if !s.measure.input.bands.is_empty() {
+        return s.measure.input.bands.clone();
+    }
+    match &s.sim.hlis {
+        Some(h) => h.bands.clone(),
+        None => vec![variant_band(&s.sim)],
+    }
+}
+
+/// The Q column: the band's sampling factor from the hook, over the coadd's pixel factor for
+/// a coadd; `None` for a multi-band variant (the paper's N/A), for an unknown campaign, or
+/// without the hook.
 fn q_of(v: &ReportVariant, q: Option<SamplingFactor>) -> Option<f64> {
     let s = v.spec.as_ref()?;
-    q.map(|f| f(variant_band(&s.sim)))
+    let f = q?;
+    match measured_bands(s)[..] {
+        [b] => Some(
+            f(b) / s
+                .measure
+                .input
+                .coadd
+                .as_ref()
+                .map_or(1.0, |c| c.pixel_factor),
+        ),
+        _ => None,
+    }
+}
+
+/// The Q cell: the value, `N/A` for a multi-band variant (as the paper prints it), `n/a`
+/// when the report has no sampling-factor hook.
+fn q_cell(v: &ReportVariant, q: Option<SamplingFactor>, digits: usize) -> String {
+    match (q, q_of(v, q)) {
+        (None, _) => "n/a".into(),
+        (Some(_), Some(x)) => format!("{x:.digits$}"),
+        (Some(_), None) => "N/A".into(),
+    }
+}
+
+/// The variant cell of Table 5: the name with its bands (`name (H158)`), or the name alone
+/// when it already says them (`single-band coadd (H158)`) or the variant is multi-band.
+fn table5_label(v: &ReportVariant) -> String {
+    let s = v.spec.as_ref().expect("table-5 variants have a spec");
+    match measured_bands(s)[..] {
+        [b] if !v.name().contains(&band_name(b)) => format!("{} ({})", v.name(), band_name(b)),
+        _ => v.name().to_string(),
+    }
 }
 
 fn md_pm(c: Option<(f64, f64)>) -> String {
@@ -265,10 +312,9 @@ pub fn table5_markdown(data: &ReportData, q: Option<SamplingFactor>) -> Option<S
         let [m1, m2, c1, c2] = bias_cols(v);
         let _ = writeln!(
             o,
-            "| {} ({}) | {} | {} | {} | {} | {} | {} |",
-            v.name(),
-            band_name(variant_band(&v.spec.as_ref().expect("filtered").sim)),
-            q_of(v, q).map_or("n/a".into(), |x| format!("{x:.2}")),
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            table5_label(v),
+            q_cell(v, q, 2),
             v.summary.n_objects,
             md_pm(m1),
             md_pm(m2),
@@ -295,10 +341,9 @@ pub fn table5_latex(data: &ReportData, q: Option<SamplingFactor>) -> Option<Stri
         let [m1, m2, c1, c2] = bias_cols(v);
         let _ = writeln!(
             o,
-            "\t\t{} ({}) & {} & {} & {} & {} & {}\\\\",
-            tex_escape(v.name()),
-            band_name(variant_band(&v.spec.as_ref().expect("filtered").sim)),
-            q_of(v, q).map_or("N/A".into(), |x| format!("{x:.2}")),
+            "\t\t{} & {} & {} & {} & {} & {}\\\\",
+            tex_escape(&table5_label(v)),
+            q_cell(v, q, 2).replace("n/a", "N/A"),
             tex_pm(m1),
             tex_pm(m2),
             tex_pm(c1),
@@ -334,7 +379,11 @@ pub fn table5_csv(data: &ReportData, q: Option<SamplingFactor>) -> Option<String
             o,
             "{},{},{},{},{},{},{},{}",
             csv_field(v.name()),
-            band_name(variant_band(&v.spec.as_ref().expect("filtered").sim)),
+            measured_bands(v.spec.as_ref().expect("filtered"))
+                .iter()
+                .map(|b| band_name(*b))
+                .collect::<Vec<_>>()
+                .join("+"),
             q_of(v, q).map_or(String::new(), |x| format!("{x:.4}")),
             v.summary.n_objects,
             csv_pm(m1),

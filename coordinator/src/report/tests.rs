@@ -889,3 +889,78 @@ fn fig1_y_range_holds_every_error_bar() {
         "the m = g² curve at the largest shear"
     );
 }
+
+/// The paper's eight measurements of a roman-hlis campaign: Table 5 gives each its band's Q
+/// (over 0.8 for a coadd, N/A for multi-band) without repeating the band, and Table 6 the CPU
+/// hours from a costs file and the catalog sizes.
+#[test]
+fn hlis_variants_get_table5_q_and_a_table6() {
+    use shearfarm::sim::Band;
+    let (mut rec, _) = record(
+        &[
+            ("single-band coadd (H158)", "roman-hlis"),
+            ("multi-band multi-epoch", "roman-hlis"),
+            ("j only", "roman-hlis"),
+        ],
+        2,
+        16,
+    );
+    rec.variants[0].measure.input.bands = vec![Band::H158];
+    rec.variants[0].measure.input.coadd = Some(shearfarm::coadd::CoaddSpec::default());
+    rec.variants[2].measure.input.bands = vec![Band::J129];
+    let d = data_with(
+        &rec,
+        vec![
+            report_line("single-band coadd (H158)", 0.02, 1e-4, 1e-4, true),
+            report_line("multi-band multi-epoch", 0.02, 2e-4, 1e-4, true),
+            report_line("j only", 0.02, 3e-4, 1e-4, true),
+        ],
+    );
+    let t5 = tables::table5_markdown(&d, crate::report::SAMPLING_FACTOR).unwrap();
+    let q_h = shearfarm::roman::sampling_factor(Band::H158) / 0.8;
+    assert!(
+        t5.contains(&format!("| single-band coadd (H158) | {q_h:.2} | 1000 |")),
+        "{t5}"
+    );
+    assert!(
+        (q_h - 1.35).abs() < 0.006,
+        "the paper's coadd Q of H158: {q_h}"
+    );
+    assert!(
+        t5.contains("| multi-band multi-epoch | N/A | 1000 |"),
+        "{t5}"
+    );
+    let q_j = shearfarm::roman::sampling_factor(Band::J129);
+    assert!(
+        t5.contains(&format!("| j only (J129) | {q_j:.2} |")),
+        "{t5}"
+    );
+    let csv = tables::table5_csv(&d, crate::report::SAMPLING_FACTOR).unwrap();
+    assert!(
+        csv.contains("multi-band multi-epoch,J129+H158+F184,,1000"),
+        "{csv}"
+    );
+
+    let costs: crate::report::table6::Costs = serde_json::from_str(
+        r#"{"source": "test double", "objects": 3, "variants": [
+            {"variant": "multi-band multi-epoch", "cpu_s_per_object": 3.6}]}"#,
+    )
+    .unwrap();
+    let t6 = crate::report::table6::table6_markdown(&d, Some(&costs)).unwrap();
+    // 3.6 s × 1900 objects = 1.90 CPU h; the paper's 4.8 is 2.5 × that.
+    assert!(
+        t6.contains("| multi-band multi-epoch | multi-band multi-epoch | 1.90 | 4.8 | 2.5 |"),
+        "{t6}"
+    );
+    assert!(
+        t6.contains("| single-band coadd (H158) | single-band coadd | – | 2.9 | – |"),
+        "{t6}"
+    );
+    assert!(t6.contains("| j only | single-band multi-epoch |"), "{t6}");
+    // 2 regions × 16 objects × 4 realisations rows of the FITS row width.
+    let bytes = 128.0 * shearfarm::catalog::row_bytes() as f64;
+    assert!(t6.contains(&format!("{:.0} kB", bytes / 1e3)), "{t6}");
+    let bare = crate::report::table6::table6_markdown(&d, None).unwrap();
+    assert!(bare.contains("--costs"), "{bare}");
+    assert!(crate::report::table6::table6_csv(&d, Some(&costs)).is_some());
+}

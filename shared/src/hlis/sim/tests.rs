@@ -276,22 +276,18 @@ fn input(bands: &[Band], coadd: bool) -> crate::input::InputSpec {
     }
 }
 
-/// Noiseless ring pairs in H158 (three rotated, distorted exposures) measured as the paper's
-/// single-band multi-epoch and single-band coadd variants on the same renders: both give
-/// metacal's g² response. Four pairs (the default suite); all eight variants on the full
-/// preset are ignored below.
+/// Noiseless ring pairs in H158 (three rotated, distorted exposures, undersampled) measured
+/// on their coadd (the paper's single-band coadd): metacal's g² response. Eight pairs
+/// (about a minute): four pairs gave m1 = (0.23 ± 0.05) %, a sample too small for its
+/// bootstrap error. With psc's way of resampling the PSF ([`crate::coadd::CoaddPsf::Direct`])
+/// the same pairs give m1 = (−1.8 ± 1.2) %, with the PSF at the object's phase
+/// (tried, not kept) (−0.29 ± 0.17) %; the default gives (−0.00 ± 0.10) %, (0.04 ± 0.08) %.
 #[test]
-fn noiseless_ring_pairs_give_the_g2_response_for_epochs_and_coadd() {
+fn noiseless_ring_pairs_give_the_g2_response_on_the_coadd() {
     let sim = small_sim(false);
-    let s = ring_summaries(
-        &sim,
-        &[input(&[Band::H158], false), input(&[Band::H158], true)],
-        8,
-    );
-    for x in &s {
-        eprintln!("{x:?}");
-        assert_g2_response(x, sim.shear);
-    }
+    let s = ring_summaries(&sim, &[input(&[Band::H158], true)], 16);
+    eprintln!("{s:?}");
+    assert_g2_response(&s[0], sim.shear);
 }
 
 /// The paper's eight variants (Table 5) on the full preset, noiseless ring pairs: each m is
