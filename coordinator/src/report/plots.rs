@@ -90,17 +90,47 @@ pub(super) fn draw_category_pairs<'a, DB: DrawingBackend + 'a>(
             .legend(move |(x, y)| Circle::new((x + 9, y), 5, c.filled()));
     }
     draw_legend(chart, SeriesLabelPosition::UpperRight, 15)?;
-    // Category names under the axis (category ticks).
+    // Category names under the axis (category ticks), wrapped at spaces to the slot's width
+    // (about 8 px per character at size 15), at most three lines.
     let (_, ybot) = chart.backend_coord(&(0.0, ylo));
+    let slot = if names.len() > 1 {
+        let (a, _) = chart.backend_coord(&(0.0, ylo));
+        let (b, _) = chart.backend_coord(&(1.0, ylo));
+        (b - a).unsigned_abs() as usize
+    } else {
+        usize::MAX / 16
+    };
     for (i, name) in names.iter().enumerate() {
         let (px, _) = chart.backend_coord(&(i as f64, ylo));
-        root.draw(&Text::new(
-            name.clone(),
-            (px, ybot + 10),
-            text(15).pos(Pos::new(HPos::Center, VPos::Top)),
-        ))?;
+        for (k, line) in wrap_label(name, (slot / 8).max(6), 3)
+            .into_iter()
+            .enumerate()
+        {
+            root.draw(&Text::new(
+                line,
+                (px, ybot + 10 + 17 * k as i32),
+                text(15).pos(Pos::new(HPos::Center, VPos::Top)),
+            ))?;
+        }
     }
     Ok(())
+}
+
+/// `name` split at spaces into lines of at most `width` characters (a longer word stays whole),
+/// at most `max_lines` lines (the last one takes the rest).
+pub fn wrap_label(name: &str, width: usize, max_lines: usize) -> Vec<String> {
+    let mut lines: Vec<String> = Vec::new();
+    for word in name.split(' ') {
+        let full = lines.len() == max_lines;
+        match lines.last_mut() {
+            Some(l) if full || l.chars().count() + 1 + word.chars().count() <= width => {
+                l.push(' ');
+                l.push_str(word);
+            }
+            _ => lines.push(word.to_string()),
+        }
+    }
+    lines
 }
 
 /// The series legend in the figures' style (translucent white box, black border) at `pos`,

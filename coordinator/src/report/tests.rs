@@ -964,3 +964,14 @@ fn hlis_variants_get_table5_q_and_a_table6() {
     assert!(bare.contains("--costs"), "{bare}");
     assert!(crate::report::table6::table6_csv(&d, Some(&costs)).is_some());
 }
+
+#[test]
+fn long_variant_names_wrap_under_their_category() {
+    use crate::report::plots::wrap_label;
+    assert_eq!(
+        wrap_label("single-band multi-epoch (J129)", 16, 3),
+        ["single-band", "multi-epoch", "(J129)"]
+    );
+    assert_eq!(wrap_label("basic-0.02", 16, 3), ["basic-0.02"]);
+    assert_eq!(wrap_label("a b c d e f", 1, 3), ["a", "b", "c d e f"]);
+}
