@@ -118,6 +118,7 @@ fn eight_inputs() -> Vec<(&'static str, shearfarm::input::InputSpec, f64)> {
         bands: bands.to_vec(),
         min_good_fraction: 0.8,
         coadd: coadd.then(shearfarm::coadd::CoaddSpec::default),
+        flux_weighted_bands: false,
     };
     let all = [Band::J129, Band::H158, Band::F184];
     vec![

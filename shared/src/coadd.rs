@@ -322,6 +322,41 @@ pub fn coadd_sampling_factor(band: crate::render::Band, pixel_factor: f64) -> f6
 /// # Errors
 /// [`CoaddError`] when no epoch is usable or a used epoch's PSF sums to zero.
 pub fn coadd(list: &ObsList, spec: &CoaddSpec) -> Result<Coadd, CoaddError> {
+    coadd_weighted(list, None, spec)
+}
+
+/// The flux-weighted multi-band coadd: every band's epochs in one image, weighted as in one
+/// band (step 4), and a PSF whose epochs are weighted by `wᵢ` times their band's flux
+/// `fluxes[b]` (negative fluxes count as 0). For a galaxy of the same shape in every band
+/// the image is then that galaxy convolved with the coadd PSF, whatever its colours.
+/// `Coadd::used` indexes the bands' epochs in order (band 0's first).
+///
+/// # Errors
+/// As [`coadd`].
+///
+/// # Panics
+/// If `fluxes` does not have one entry per band.
+pub fn coadd_bands(
+    bands: &[ObsList],
+    fluxes: &[f64],
+    spec: &CoaddSpec,
+) -> Result<Coadd, CoaddError> {
+    assert_eq!(bands.len(), fluxes.len(), "one flux per band");
+    let list: ObsList = bands.iter().flatten().cloned().collect();
+    let flux_of: Vec<f64> = bands
+        .iter()
+        .zip(fluxes)
+        .flat_map(|(l, f)| std::iter::repeat_n(f.max(0.0), l.len()))
+        .collect();
+    coadd_weighted(&list, Some(&flux_of), spec)
+}
+
+/// [`coadd`], with the PSF's epoch weights multiplied by `psf_factor[i]` when given.
+fn coadd_weighted(
+    list: &ObsList,
+    psf_factor: Option<&[f64]>,
+    spec: &CoaddSpec,
+) -> Result<Coadd, CoaddError> {
     let mut used = Vec::new();
     let mut goods = Vec::new();
     for (i, o) in list.iter().enumerate() {
@@ -421,7 +456,19 @@ pub fn coadd(list: &ObsList, spec: &CoaddSpec) -> Result<Coadd, CoaddError> {
             weight.data_mut()[p] = if var > 0.0 { 1.0 / var } else { 0.0 };
         }
     }
-    let psf = coadd_psf(list, &used, &w, scale, spec.psf, dc)?;
+    let pw = match psf_factor {
+        None => w.clone(),
+        Some(f) => {
+            let raw: Vec<f64> = used.iter().zip(&w).map(|(&i, wi)| wi * f[i]).collect();
+            let t: f64 = raw.iter().sum();
+            if t > 0.0 {
+                raw.iter().map(|x| x / t).collect()
+            } else {
+                w.clone()
+            }
+        }
+    };
+    let psf = coadd_psf(list, &used, &pw, scale, spec.psf, dc)?;
     let obs = Observation {
         image,
         weight,

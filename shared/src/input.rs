@@ -9,7 +9,7 @@
 //! The default input (every band the object has, every epoch, no coadd) passes the
 //! observations through untouched, so existing campaigns measure the same rows.
 
-use crate::coadd::{CoaddError, CoaddSpec, coadd};
+use crate::coadd::{CoaddError, CoaddSpec, coadd, coadd_bands};
 use crate::observation::MultiBandObsList;
 use crate::render::Band;
 use crate::row::flags;
@@ -31,12 +31,20 @@ pub struct InputSpec {
     /// Coadd each band's epochs (psc, [`crate::coadd`]) and measure the coadds; absent =
     /// measure the epochs jointly. In TOML: `coadd = {}` for the defaults (0.8× pixels).
     pub coadd: Option<CoaddSpec>,
+    /// With `coadd`: coadd every measured band into one flux-weighted image and PSF
+    /// ([`crate::coadd::coadd_bands`]; psc's multi-band coadd), each band's flux estimated as
+    /// the weighted mean of its epochs' image sums. Default false: one coadd per band, fitted
+    /// jointly with a flux per band (the paper's multi-band coadd measurement).
+    pub flux_weighted_bands: bool,
 }
 
 impl InputSpec {
     /// Whether this input passes observations through unchanged.
     pub fn is_passthrough(&self) -> bool {
-        self.bands.is_empty() && self.min_good_fraction <= 0.0 && self.coadd.is_none()
+        self.bands.is_empty()
+            && self.min_good_fraction <= 0.0
+            && self.coadd.is_none()
+            && !self.flux_weighted_bands
     }
 
     /// Checks the fields; errors name them as `measure.input.<field>`.
@@ -60,6 +68,11 @@ impl InputSpec {
         }
         if let Some(c) = &self.coadd {
             c.validate("measure.input.coadd")?;
+        } else if self.flux_weighted_bands {
+            return Err(crate::Error::Config {
+                field: "measure.input.flux_weighted_bands".into(),
+                message: "needs `coadd` (e.g. `coadd = {}`)".into(),
+            });
         }
         Ok(())
     }
@@ -88,7 +101,7 @@ impl InputSpec {
                 .map(|b| known.iter().position(|k| k == b).ok_or(flags::MISSING_BAND))
                 .collect::<Result<_, _>>()?
         };
-        let mut out = MultiBandObsList::default();
+        let mut lists = Vec::with_capacity(picked.len());
         for i in picked {
             let epochs: Vec<_> = obs.bands[i]
                 .iter()
@@ -98,17 +111,40 @@ impl InputSpec {
             if epochs.is_empty() {
                 return Err(flags::NO_USABLE_EPOCH);
             }
-            match &self.coadd {
-                None => out.bands.push(epochs),
-                Some(spec) => match coadd(&epochs, spec) {
-                    Ok(c) => out.bands.push(vec![c.obs]),
-                    Err(CoaddError::NoUsableEpoch) => return Err(flags::NO_USABLE_EPOCH),
-                    Err(CoaddError::BadPsf(_)) => return Err(flags::BAD_INPUT),
-                },
+            lists.push(epochs);
+        }
+        let flag = |e: CoaddError| match e {
+            CoaddError::NoUsableEpoch => flags::NO_USABLE_EPOCH,
+            CoaddError::BadPsf(_) => flags::BAD_INPUT,
+        };
+        let mut out = MultiBandObsList::default();
+        match &self.coadd {
+            None => out.bands = lists,
+            Some(spec) if self.flux_weighted_bands => {
+                let fluxes: Vec<f64> = lists.iter().map(|l| band_flux(l)).collect();
+                out.bands
+                    .push(vec![coadd_bands(&lists, &fluxes, spec).map_err(flag)?.obs]);
+            }
+            Some(spec) => {
+                for l in &lists {
+                    out.bands.push(vec![coadd(l, spec).map_err(flag)?.obs]);
+                }
             }
         }
         Ok(Cow::Owned(out))
     }
+}
+
+/// A band's flux estimate for the flux-weighted coadd: its epochs' image sums, averaged with
+/// their maximum weights.
+fn band_flux(list: &[crate::observation::Observation]) -> f64 {
+    let (mut s, mut w) = (0.0, 0.0);
+    for o in list {
+        let wi = o.weight.data().iter().cloned().fold(0.0, f64::max);
+        s += wi * o.image.sum();
+        w += wi;
+    }
+    if w > 0.0 { s / w } else { 0.0 }
 }
 
 /// Fraction of an observation's pixels with weight > 0 and no mask bit.
@@ -211,6 +247,23 @@ mod tests {
             s.bands[0][0].image.nrow(),
             20,
             "16 native pixels at 0.8 → 20"
+        );
+        let one = InputSpec {
+            flux_weighted_bands: true,
+            ..spec.clone()
+        };
+        let s = one.select(&mb, Some(&b)).unwrap();
+        assert_eq!(s.nband(), 1, "one flux-weighted image of the three bands");
+        assert_eq!(s.bands[0].len(), 1);
+        let bad = InputSpec {
+            flux_weighted_bands: true,
+            ..InputSpec::default()
+        };
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("flux_weighted_bands")
         );
         let toml_spec: InputSpec = toml::from_str("bands = [\"H158\"]\ncoadd = {}\n").unwrap();
         assert_eq!(toml_spec.coadd, Some(CoaddSpec::default()));

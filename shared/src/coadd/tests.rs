@@ -464,3 +464,46 @@ fn metacal_on_a_well_sampled_coadd_gives_the_g2_response() {
         assert!((m - 4e-4).abs() < 1e-4, "epochs {me:?}, coadd {co:?}");
     }
 }
+
+/// The flux-weighted multi-band coadd of a galaxy seen in two bands with different PSFs and
+/// fluxes: its image is the galaxy convolved with its PSF (second moments add), which holds
+/// only with the PSF's epochs weighted by their band's flux.
+#[test]
+fn the_flux_weighted_multiband_coadd_image_is_the_galaxy_convolved_with_its_psf() {
+    let (g1, g2) = (0.15, 0.05);
+    let shape = |flux: f64| Profile::gaussian_sigma(0.25, flux).shear(g1, g2);
+    let narrow = epochs(
+        &shape(1000.0),
+        |_| Profile::gaussian_sigma(0.12, 1.0),
+        48,
+        &ANGLES[..3],
+        1.0,
+    );
+    let wide = epochs(
+        &shape(3000.0),
+        |_| Profile::gaussian_sigma(0.22, 1.0),
+        48,
+        &ANGLES[2..],
+        1.0,
+    );
+    let bands = [narrow, wide];
+    let gg = g1 * g1 + g2 * g2;
+    let t_gal = 2.0 * 0.25f64 * 0.25 * (1.0 + gg) / (1.0 - gg);
+    let residual = |fluxes: [f64; 2]| {
+        let c = coadd_bands(&bands, &fluxes, &CoaddSpec::default()).unwrap();
+        assert_eq!(c.used.len(), 6);
+        let (_, _, mi) = moments(&c.obs.image, &c.obs.jacobian);
+        let (_, _, mp) = moments(&c.obs.psf.image, &c.obs.psf.jacobian);
+        (mi[0] + mi[1] - (mp[0] + mp[1])) / t_gal - 1.0
+    };
+    let weighted = residual([1000.0, 3000.0]);
+    let naive = residual([1.0, 1.0]);
+    eprintln!(
+        "T(image) − T(PSF) vs T(galaxy): flux-weighted {weighted:.2e}, unweighted {naive:.2e}"
+    );
+    assert!(weighted.abs() < 1e-4, "{weighted}");
+    assert!(
+        naive.abs() > 0.05,
+        "the PSF weights must matter here: {naive}"
+    );
+}

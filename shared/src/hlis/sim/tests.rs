@@ -273,6 +273,7 @@ fn input(bands: &[Band], coadd: bool) -> crate::input::InputSpec {
         bands: bands.to_vec(),
         min_good_fraction: 0.8,
         coadd: coadd.then(crate::coadd::CoaddSpec::default),
+        flux_weighted_bands: false,
     }
 }
 
