@@ -292,7 +292,11 @@ fn noiseless_ring_pairs_give_the_g2_response_on_the_coadd() {
 }
 
 /// The paper's eight variants (Table 5) on the full preset, noiseless ring pairs: each m is
-/// metacal's g² response. Minutes:
+/// metacal's g² response. Run 2026-12-21 (1498 s, 8 pairs; m1, m2 in %): multi-epoch J129
+/// (−0.65 ± 0.65, −0.45 ± 0.73), H158 (−0.26 ± 0.23, −0.21 ± 0.19), F184 (0.01 ± 0.02,
+/// −0.02 ± 0.05); coadd J129 (0.24 ± 0.14, 0.04 ± 0.28), H158 (−0.03 ± 0.06, −0.06 ± 0.09),
+/// F184 (0.05 ± 0.03, −0.02 ± 0.05); multi-band multi-epoch (−0.26 ± 0.25, −0.19 ± 0.27);
+/// multi-band coadd (0.05 ± 0.05, −0.02 ± 0.11). Minutes:
 /// `cargo test --release -p shearfarm --lib hlis::sim::tests::eight_ -- --ignored --nocapture`
 #[test]
 #[ignore = "minutes: cargo test --release -p shearfarm --lib hlis::sim::tests::eight_ -- --ignored --nocapture"]
