@@ -310,6 +310,13 @@ fn good_pixels(obs: &Observation) -> Vec<bool> {
         .collect()
 }
 
+/// Fraction of an observation's good pixels (weight > 0, finite, no mask bit): the
+/// usable-epoch test of step 1, also used by `measure.input.min_good_fraction`.
+pub fn good_fraction(obs: &Observation) -> f64 {
+    let g = good_pixels(obs);
+    g.iter().filter(|&&x| x).count() as f64 / g.len().max(1) as f64
+}
+
 /// The sampling factor of the coadd grid of `band` (paper Table 5): the native
 /// [`crate::roman::bandpass::sampling_factor`] over `pixel_factor` (0.88, 1.08, 1.31 native →
 /// 1.10, 1.35, 1.64 at 0.8).
@@ -517,14 +524,23 @@ fn coadd_psf(
             CoaddPsf::Matched => oversampling(&list[i]),
         };
         let phase_weight = 1.0 / (ki * ki) as f64;
+        let kf = ki as f64;
+        // The taps of each sub-lattice phase along each axis, once per output pixel.
+        let (mut rt, mut ct) = (Vec::with_capacity(ki), Vec::with_capacity(ki));
         for r in 0..np {
             for c in 0..np {
                 let (v, u) = pjac.vu(r as f64, c as f64);
                 let (ri, ci) = p.jacobian.rowcol(v, u);
+                rt.clear();
+                ct.clear();
+                for ph in 0..ki {
+                    rt.push(taps((ri - ph as f64) / kf, dc));
+                    ct.push(taps((ci - ph as f64) / kf, dc));
+                }
                 let mut x = 0.0;
-                for pr in 0..ki {
-                    for pcol in 0..ki {
-                        x += sample_lattice(&p.image, ki, [pr, pcol], ri, ci, dc);
+                for (pr, row_taps) in rt.iter().enumerate() {
+                    for (pcol, col_taps) in ct.iter().enumerate() {
+                        x += sample_lattice(&p.image, ki, [pr, pcol], row_taps, col_taps);
                     }
                 }
                 out.data_mut()[r * np + c] += a * phase_weight * x;
@@ -541,14 +557,18 @@ fn oversampling(o: &Observation) -> usize {
         .max(1.0) as usize
 }
 
-/// Lanczos-3 interpolation at fine-pixel position (`row`, `col`) of the sub-lattice of every
-/// `k`-th pixel of `image` starting at `phase`: the samples an exposure of the native pixel
-/// (k fine pixels) would record at that sub-pixel phase. `k = 1`: the whole image.
-fn sample_lattice(image: &Image, k: usize, phase: [usize; 2], row: f64, col: f64, dc: bool) -> f64 {
+/// Lanczos-3 interpolation, with the row and column taps of [`taps`] (taken at the sub-lattice's
+/// own coordinates, `(fine − phase) / k`), of the sub-lattice of every `k`-th pixel of `image`
+/// starting at `phase`: the samples an exposure of the native pixel (k fine pixels) would
+/// record at that sub-pixel phase. `k = 1`: the whole image.
+fn sample_lattice(
+    image: &Image,
+    k: usize,
+    phase: [usize; 2],
+    &(r0, wr): &(i64, [f64; 6]),
+    &(c0, wc): &(i64, [f64; 6]),
+) -> f64 {
     let (nr, nc) = image.shape();
-    let kf = k as f64;
-    let (r0, wr) = taps((row - phase[0] as f64) / kf, dc);
-    let (c0, wc) = taps((col - phase[1] as f64) / kf, dc);
     let mut x = 0.0;
     for (i, &a) in wr.iter().enumerate() {
         let r = phase[0] as i64 + k as i64 * (r0 + i as i64);

@@ -9,7 +9,7 @@
 //! The default input (every band the object has, every epoch, no coadd) passes the
 //! observations through untouched, so existing campaigns measure the same rows.
 
-use crate::coadd::{CoaddError, CoaddSpec, coadd, coadd_bands};
+use crate::coadd::{CoaddError, CoaddSpec, coadd, coadd_bands, good_fraction};
 use crate::observation::MultiBandObsList;
 use crate::render::Band;
 use crate::row::flags;
@@ -145,15 +145,6 @@ fn band_flux(list: &[crate::observation::Observation]) -> f64 {
         w += wi;
     }
     if w > 0.0 { s / w } else { 0.0 }
-}
-
-/// Fraction of an observation's pixels with weight > 0 and no mask bit.
-pub fn good_fraction(o: &crate::observation::Observation) -> f64 {
-    let w = o.weight.data();
-    let good = (0..w.len())
-        .filter(|&p| w[p] > 0.0 && o.bmask.as_ref().is_none_or(|m| m[p] == 0))
-        .count();
-    good as f64 / w.len().max(1) as f64
 }
 
 #[cfg(test)]

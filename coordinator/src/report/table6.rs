@@ -61,11 +61,7 @@ fn paper_row(v: &ReportVariant) -> Option<(&'static str, f64, f64)> {
     let s = v.spec.as_ref()?;
     s.sim.hlis.as_ref()?;
     let coadd = s.measure.input.coadd.is_some();
-    let nband = if s.measure.input.bands.is_empty() {
-        s.sim.hlis.as_ref().map_or(1, |h| h.bands.len())
-    } else {
-        s.measure.input.bands.len()
-    };
+    let nband = super::tables::measured_bands(s).len();
     Some(match (nband > 1, coadd) {
         (false, false) => ("single-band multi-epoch", 3.7, 3.9),
         (false, true) => ("single-band coadd", 2.9, 3.8),

@@ -94,7 +94,7 @@ fn describe(v: &ReportVariant) -> (String, String, f64, Option<f64>) {
 
 /// The bands a variant measures: its `measure.input.bands`, else its simulation's (the HLIS
 /// simulation's bands, or the simple sims' one band).
-fn measured_bands(s: &shearfarm::job::VariantSpec) -> Vec<Band> {
+pub(super) fn measured_bands(s: &shearfarm::job::VariantSpec) -> Vec<Band> {
     if !s.measure.input.bands.is_empty() {
         return s.measure.input.bands.clone();
     }
