@@ -166,7 +166,7 @@ mod tests {
         let mut sim = crate::sim::preset("basic-0.02").unwrap();
         sim.stamp_override = Some(32);
         let spec = job(&sim, 5, 1234, 3, 3, "b");
-        let d = tempfile_dir();
+        let d = tempfile_dir().join("native");
         let p = write_region(&spec, 0, &d).unwrap().remove(0);
         assert!(p.ends_with("b/g2n002/1234.fits"), "{}", p.display());
         let f = MedsFile::open(&p).unwrap();
