@@ -249,6 +249,8 @@ pub struct BinResidual {
     pub err: [f64; 2],
     /// R11, R22 of the bin (shear + selection response).
     pub response: [f64; 2],
+    /// Jackknife errors of R11, R22.
+    pub response_err: [f64; 2],
 }
 
 /// Streaming accumulator of the binned residual of one variant against one property.
@@ -361,7 +363,8 @@ impl ResidualAccumulator {
                 .filter_map(|c| tot.minus(c).estimate(self.step, sel))
                 .collect();
             let k = reps.len() as f64;
-            let mut err = [f64::NAN; 2];
+            // Δ1, Δ2, R11, R22
+            let mut err = [f64::NAN; 4];
             if reps.len() >= 2 {
                 for (i, e) in err.iter_mut().enumerate() {
                     let mean = reps.iter().map(|r| r[i]).sum::<f64>() / k;
@@ -373,8 +376,9 @@ impl ResidualAccumulator {
                 x: tot.x / tot.n,
                 n,
                 delta: [est[0], est[1]],
-                err,
+                err: [err[0], err[1]],
                 response: [est[2], est[3]],
+                response_err: [err[2], err[3]],
             });
         }
         (out, skipped)

@@ -219,8 +219,21 @@ pub fn write_report(data: &ReportData, dest: &Path, opts: &ReportOptions) -> Res
             )?;
             let (fig7, notes) = ResidualFigure::from_rows(&rows, opts.min_per_bin);
             out.notes.extend(notes);
+            // The same bins' responses (the paper's response against S/N and size).
+            let response = match &fig7 {
+                Ok(fig) => plots::save(&fig.responses(), dest, "fig7_response", f),
+                Err(ReportError::NothingToPlot { reason, .. }) => Err(ReportError::NothingToPlot {
+                    plot: "fig7_response".into(),
+                    reason: reason.clone(),
+                }),
+                Err(e) => Err(ReportError::NothingToPlot {
+                    plot: "fig7_response".into(),
+                    reason: e.to_string(),
+                }),
+            };
             let fig7 = fig7.and_then(|fig| plots::save(&fig, dest, "fig7_residuals", f));
             figure(fig7, &mut out, &mut failed)?;
+            figure(response, &mut out, &mut failed)?;
             let fig5 = if rows.iter().all(|v| v.n_usable == 0) {
                 Err(ReportError::NothingToPlot {
                     plot: "fig5_histograms".into(),

@@ -18,7 +18,7 @@
 //!   multi-band variant;
 //! * `table6.{md,csv}` for `roman-hlis` variants: CPU hours per region (from `--costs`) and
 //!   catalog sizes beside the paper's Table 6 ([`table6`]);
-//! * `fig1_m_vs_shear`, `fig6_bias_per_variant`, `fig7_residuals`, `fig5_histograms`
+//! * `fig1_m_vs_shear`, `fig6_bias_per_variant`, `fig7_residuals`, `fig7_response`, `fig5_histograms`
 //!   (`.png`/`.svg`), and `report.md` linking everything;
 //! * with two or more variants, `paired.{md,tex,csv}` (Δm, Δc of every variant against the
 //!   reference variant, from `summary.json` `paired`) and `fig_paired_dm`.

@@ -30,8 +30,9 @@ pub trait Figure {
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<DB>;
 }
 
-/// Series colours (colour-blind friendly, Okabe–Ito).
-pub const COLOURS: [RGBColor; 7] = [
+/// Series colours (colour-blind friendly: Okabe–Ito without its pale yellow, then a mid grey,
+/// so that the eight HLIS variants get eight colours).
+pub const COLOURS: [RGBColor; 8] = [
     RGBColor(0, 114, 178),
     RGBColor(213, 94, 0),
     RGBColor(0, 158, 115),
@@ -39,6 +40,7 @@ pub const COLOURS: [RGBColor; 7] = [
     RGBColor(230, 159, 0),
     RGBColor(86, 180, 233),
     RGBColor(0, 0, 0),
+    RGBColor(128, 128, 128),
 ];
 
 /// The colour of series `i`.
@@ -525,11 +527,25 @@ pub struct ResidualSeries {
     pub bins: Vec<BinResidual>,
 }
 
-/// Fig. 7 layout: 2 rows (Δe1, Δe2) × 3 properties.
+/// Fig. 7 layout: 2 rows (Δe1, Δe2, or R11, R22 with [`ResidualFigure::response`]) × 3
+/// properties.
 #[derive(Clone, Debug)]
 pub struct ResidualFigure {
     /// Per property (in [`RESIDUAL_PROPERTIES`] order): the series with at least one bin.
     pub panels: Vec<(Property, Vec<ResidualSeries>)>,
+    /// Draw each bin's response R11, R22 (shear + selection) instead of the residual
+    /// (`fig7_response`: where metacal's response falls with S/N and size).
+    pub response: bool,
+}
+
+impl ResidualFigure {
+    /// The same bins drawn as their responses (`fig7_response`).
+    pub fn responses(&self) -> ResidualFigure {
+        ResidualFigure {
+            panels: self.panels.clone(),
+            response: true,
+        }
+    }
 }
 
 impl ResidualFigure {
@@ -580,7 +596,13 @@ impl ResidualFigure {
             };
             return (Err(e), notes);
         }
-        (Ok(ResidualFigure { panels }), notes)
+        (
+            Ok(ResidualFigure {
+                panels,
+                response: false,
+            }),
+            notes,
+        )
     }
 }
 
@@ -590,10 +612,13 @@ impl Figure for ResidualFigure {
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
-        let titled = root.titled(
-            "mean shear residual per bin (shear and selection response in each bin)",
-            text(24),
-        )?;
+        let title = if self.response {
+            "shear response per bin: R11, R22 (shear + selection response; jackknife errors)"
+        } else {
+            "mean shear residual per bin (shear and selection response in each bin)"
+        };
+        let titled = root.titled(title, text(24))?;
+        let response = self.response;
         let cells = titled.split_evenly((2, 3));
         for (k, (prop, series)) in self.panels.iter().enumerate() {
             for comp in 0..2 {
@@ -617,7 +642,7 @@ impl Figure for ResidualFigure {
                 // bar is clipped).
                 let mut errs: Vec<f64> = series
                     .iter()
-                    .flat_map(|s| s.bins.iter().map(move |b| b.err[comp]))
+                    .flat_map(|s| s.bins.iter().map(move |b| bin_value(b, comp, response).1))
                     .filter(|e| e.is_finite())
                     .collect();
                 errs.sort_by(f64::total_cmp);
@@ -630,27 +655,40 @@ impl Figure for ResidualFigure {
                 let vals: Vec<(f64, f64)> = series
                     .iter()
                     .flat_map(|s| {
-                        s.bins
-                            .iter()
-                            .map(move |b| (b.delta[comp], b.err[comp].min(cap)))
+                        s.bins.iter().map(move |b| {
+                            let (v, e) = bin_value(b, comp, response);
+                            (v, e.min(cap))
+                        })
                     })
                     .collect();
                 let max_abs = vals
                     .iter()
                     .map(|(v, e)| v.abs() + if e.is_finite() { *e } else { 0.0 })
                     .fold(0.0, f64::max);
-                let (scale, suffix) = power_scale(max_abs);
+                // A response is of order 1 and needs no zero in its range.
+                let (scale, suffix) = if response {
+                    (1.0, String::new())
+                } else {
+                    power_scale(max_abs)
+                };
+                let anchor: &[f64] = if response { &[] } else { &[0.0] };
                 let (ylo, yhi) =
-                    padded_range(vals.iter().map(|(v, e)| (v * scale, e * scale)), &[0.0]);
+                    padded_range(vals.iter().map(|(v, e)| (v * scale, e * scale)), anchor);
+                let ydesc = if response {
+                    format!("R{0}{0}", comp + 1)
+                } else {
+                    format!("⟨Δe{}⟩{suffix}", comp + 1)
+                };
                 let p = ResidualPanel {
                     x: (xlo, xhi),
                     log_x,
                     y: (ylo, yhi),
                     label: prop.label(),
-                    ydesc: format!("⟨Δe{}⟩{suffix}", comp + 1),
+                    ydesc,
                     comp,
                     legend: k == 0 && comp == 0,
                     scale,
+                    response,
                 };
                 if log_x {
                     p.draw(area, (xlo..xhi).log_scale(), series)?;
@@ -673,6 +711,17 @@ struct ResidualPanel {
     comp: usize,
     legend: bool,
     scale: f64,
+    /// Draw the bins' responses (no zero line).
+    response: bool,
+}
+
+/// A bin's (value, error) of component `comp`: the residual Δe, or the response R.
+fn bin_value(b: &BinResidual, comp: usize, response: bool) -> (f64, f64) {
+    if response {
+        (b.response[comp], b.response_err[comp])
+    } else {
+        (b.delta[comp], b.err[comp])
+    }
 }
 
 impl ResidualPanel {
@@ -727,10 +776,12 @@ impl ResidualPanel {
             .x_label_formatter(&|x| fmt_sig(*x))
             .x_labels(6)
             .draw()?;
-        chart.draw_series(std::iter::once(PathElement::new(
-            vec![(xlo, 0.0), (xhi, 0.0)],
-            BLACK.mix(0.6),
-        )))?;
+        if !self.response {
+            chart.draw_series(std::iter::once(PathElement::new(
+                vec![(xlo, 0.0), (xhi, 0.0)],
+                BLACK.mix(0.6),
+            )))?;
+        }
         if series.is_empty() {
             chart.draw_series(std::iter::once(Text::new(
                 "no bin with enough rows",
@@ -741,14 +792,16 @@ impl ResidualPanel {
         let ns = series.len();
         for (j, s) in series.iter().enumerate() {
             let c = colour(s.slot);
-            chart.draw_series(s.bins.iter().filter(|b| b.err[comp].is_finite()).map(|b| {
-                let (y, e) = (scale * b.delta[comp], scale * b.err[comp]);
+            let value = |b: &BinResidual| bin_value(b, comp, self.response);
+            chart.draw_series(s.bins.iter().filter(|b| value(b).1.is_finite()).map(|b| {
+                let (v, e) = value(b);
+                let (y, e) = (scale * v, scale * e);
                 let x = self.jittered(b.x, j, ns);
                 ErrorBar::new_vertical(x, y - e, y, y + e, c.stroke_width(2), 8)
             }))?;
             let ann = chart.draw_series(s.bins.iter().map(|b| {
                 Circle::new(
-                    (self.jittered(b.x, j, ns), scale * b.delta[comp]),
+                    (self.jittered(b.x, j, ns), scale * value(b).0),
                     4,
                     c.filled(),
                 )

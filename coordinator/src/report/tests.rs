@@ -83,6 +83,45 @@ fn binned_residual_recovers_m_and_c_without_selection() {
     );
 }
 
+/// The response figure's bins: each bin's R11, R22 is the mean response of its rows (known
+/// per S/N here, 0.5 below S/N 20 and 0.8 above with a spread), and its jackknife error is the
+/// error of that mean: within 30 %, 3× the 50-group jackknife's own scatter of 1/√98 (seeds
+/// 5–11 gave ratios 0.77–1.18).
+#[test]
+fn binned_response_follows_snr_with_its_jackknife_error() {
+    let binning = Binning::from_edges(vec![20.0]);
+    let mut acc = ResidualAccumulator::new(Property::Snr, binning, 0.02, STEP, 50);
+    let mut rng = SfRng::from_seed(5);
+    let mut hi = Vec::new();
+    for i in 0..2000u32 {
+        let s2n = 10.0 + (i % 20) as f64; // 10..29: bins (<20) and [20, ∞)
+        let r = if s2n < 20.0 {
+            [0.5, 0.5]
+        } else {
+            let r = [0.8 + 0.1 * rng.normal(), 0.8 + 0.1 * rng.normal()];
+            hi.push(r[0]);
+            r
+        };
+        acc.add(&row(0, i, 0, [0.0, 0.0], r, [s2n; 5], 0.5, 1.0, 22.0));
+    }
+    let (bins, _) = acc.result(10);
+    assert_eq!(bins.len(), 2);
+    assert!((bins[0].response[0] - 0.5).abs() < 1e-12 && (bins[0].response[1] - 0.5).abs() < 1e-12);
+    assert!(bins[0].response_err[0].abs() < 1e-12, "{:?}", bins[0]);
+    let n = hi.len() as f64;
+    let mean = hi.iter().sum::<f64>() / n;
+    let sd = (hi.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+    assert!(
+        (bins[1].response[0] - mean).abs() < 1e-12,
+        "{:?} vs {mean}",
+        bins[1]
+    );
+    for e in bins[1].response_err {
+        let ratio = e / (sd / n.sqrt());
+        assert!((0.7..1.3).contains(&ratio), "jackknife/expected = {ratio}");
+    }
+}
+
 #[test]
 fn binned_residual_includes_the_selection_response() {
     // One bin [10, 20). Half the rows have g1 = +a + c, half −a + c; all have S/N 15 on the
@@ -468,6 +507,7 @@ fn every_figure_and_table_is_written_and_readable() {
         "fig1_m_vs_shear",
         "fig6_bias_per_variant",
         "fig7_residuals",
+        "fig7_response",
         "fig5_histograms",
     ] {
         let png = dest.join(format!("{stem}.png"));
@@ -500,6 +540,15 @@ fn every_figure_and_table_is_written_and_readable() {
                 "⟨Δe1⟩",
                 "⟨Δe2⟩",
                 "measured T_gal [arcsec²]",
+            ][..],
+        ),
+        (
+            "fig7_response",
+            &[
+                "S/N (noshear) (log scale)",
+                "R11",
+                "R22",
+                "shear response per bin",
             ][..],
         ),
         (
