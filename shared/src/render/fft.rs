@@ -502,7 +502,7 @@ pub fn draw_fft_profiles(
             let dyns: Vec<&dyn KValue> = components.iter().map(|p| *p as &dyn KValue).collect();
             return draw_fft(&dyns, nrow, ncol, jac, add_pixel);
         }
-        return draw_with_points(components, &split, nrow, ncol, jac, add_pixel);
+        return draw_with_points(components, &split, &[], nrow, ncol, jac, add_pixel);
     };
     let (maxk_w, inv_stepk2_w) = world_limits(components.iter().map(|c| (c.maxk(), c.stepk())))?;
     let g = plan_grid(maxk_w, inv_stepk2_w, nrow, ncol, jac, add_pixel)?;
@@ -586,16 +586,48 @@ const NEGLIGIBLE_K: f64 = 1e-18;
 /// Amplitudes and per-axis phase tables `[point][j + jk]` of one component's point sources.
 type PointTables = (Vec<f64>, Vec<Vec<Complex64>>, Vec<Vec<Complex64>>);
 
-/// Generic drawing where point sources use separable phase tables.
-fn draw_with_points(
-    components: &[&Profile],
-    split: &[(Option<Profile>, Points)],
+/// [`draw_fft`] of `profiles` convolved with `others` (e.g. an image-based or optical PSF that
+/// is not a [`Profile`]), in that order: the same grid as `draw_fft` of the concatenated
+/// list, with the knots of `profiles` drawn from separable phase tables as in
+/// [`draw_fft_profiles`] (agreeing with [`draw_fft`] to rounding; a realistic HLIS galaxy with 25
+/// knots spent about a quarter of its render time in their sines and cosines).
+///
+/// # Errors
+/// As [`draw_fft`].
+pub fn draw_fft_with(
+    profiles: &[&Profile],
+    others: &[&dyn KValue],
     nrow: usize,
     ncol: usize,
     jac: &Jacobian,
     add_pixel: bool,
 ) -> Result<Image> {
-    let (maxk_w, inv_stepk2_w) = world_limits(components.iter().map(|c| (c.maxk(), c.stepk())))?;
+    let split: Vec<(Option<Profile>, Points)> = profiles.iter().map(|p| split_points(p)).collect();
+    if split.iter().all(|(_, pts)| pts.is_empty()) {
+        let mut dyns: Vec<&dyn KValue> = profiles.iter().map(|p| *p as &dyn KValue).collect();
+        dyns.extend_from_slice(others);
+        return draw_fft(&dyns, nrow, ncol, jac, add_pixel);
+    }
+    draw_with_points(profiles, &split, others, nrow, ncol, jac, add_pixel)
+}
+
+/// Generic drawing where point sources use separable phase tables; `others` are convolved in
+/// after the profiles (k-values multiplied in that order, as [`draw_fft`] does).
+fn draw_with_points(
+    components: &[&Profile],
+    split: &[(Option<Profile>, Points)],
+    others: &[&dyn KValue],
+    nrow: usize,
+    ncol: usize,
+    jac: &Jacobian,
+    add_pixel: bool,
+) -> Result<Image> {
+    let (maxk_w, inv_stepk2_w) = world_limits(
+        components
+            .iter()
+            .map(|c| (c.maxk(), c.stepk()))
+            .chain(others.iter().map(|c| (c.maxk(), c.stepk()))),
+    )?;
     let g = plan_grid(maxk_w, inv_stepk2_w, nrow, ncol, jac, add_pixel)?;
     let (jk, dq, mi) = (g.jk, g.dq, g.minv);
     let len = (2 * jk + 1) as usize;
@@ -645,6 +677,9 @@ fn draw_with_points(
                     f += x[ix] * y[iy] * *a;
                 }
                 z *= f;
+            }
+            for c in others {
+                z *= c.kvalue(ku, kv);
             }
             z
         },

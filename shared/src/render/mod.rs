@@ -19,7 +19,7 @@ pub mod photometry;
 mod quadrature;
 mod real;
 
-pub use fft::{draw_fft, draw_fft_profiles, good_fft_size};
+pub use fft::{draw_fft, draw_fft_profiles, draw_fft_with, good_fft_size};
 pub use noise::{add_gaussian_noise, add_poisson_object_noise, sky_sigma_per_pixel};
 pub use photometry::{Band, mag_to_electrons};
 pub use real::{draw_no_pixel, draw_pixel_integrated, draw_pixel_integrated_order};

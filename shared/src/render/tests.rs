@@ -307,6 +307,33 @@ fn knot_fast_path_equals_generic_path() {
     assert!(d < 1e-12 * b.max(), "{d:e}");
 }
 
+/// [`draw_fft_with`]: a bulge + disk + 25 knots galaxy convolved with the Roman optical PSF
+/// (a `KValue` that is not a `Profile`), on a rotated, sheared Jacobian, equals `draw_fft` of
+/// the same list to rounding; a galaxy without knots takes `draw_fft` itself (bit-equal).
+#[test]
+fn knot_tables_with_a_non_profile_psf_equal_the_generic_path() {
+    let mut rng = SfRng::from_seed(7);
+    let gal = Profile::sum(vec![
+        Profile::devaucouleurs_hlr(0.2, 300.0),
+        Profile::sum(vec![
+            Profile::exponential_hlr(0.3, 600.0),
+            Profile::knots(25, 0.3, 100.0, &mut rng),
+        ]),
+    ])
+    .shear(0.02, -0.01)
+    .rotate(0.3);
+    let psf = crate::roman::RomanPsf::centre(Band::H158, 3).unwrap();
+    let jac = Jacobian::new(24.3, 23.6, 0.108, 0.0125, -0.021, 0.1135);
+    let a = draw_fft_with(&[&gal], &[&psf as &dyn KValue], 48, 48, &jac, true).unwrap();
+    let b = draw_fft(&[&gal as &dyn KValue, &psf], 48, 48, &jac, true).unwrap();
+    let d = max_abs_diff(&a, &b);
+    assert!(d < 1e-12 * b.max(), "{d:e} of {}", b.max());
+    let smooth = Profile::exponential_hlr(0.3, 600.0);
+    let a = draw_fft_with(&[&smooth], &[&psf as &dyn KValue], 48, 48, &jac, true).unwrap();
+    let b = draw_fft(&[&smooth as &dyn KValue, &psf], 48, 48, &jac, true).unwrap();
+    assert_eq!(a, b);
+}
+
 #[test]
 fn reentrant_drawing_does_not_panic() {
     // A component whose k-value draws an image itself (e.g. a lazily built image PSF).
