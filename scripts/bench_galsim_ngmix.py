@@ -298,7 +298,9 @@ def check(meta, rng, ncheck):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--objects", help="JSON from our bench --dump-objects")
-    ap.add_argument("--stamp", type=int, default=64, help="stamp side (pixels), default 64")
+    ap.add_argument("--stamp", type=int, default=64,
+                    help="stamp side (pixels), default 64; 0 = each dumped object's own stamp "
+                         "(with --objects from `--stamp mix`: the preset's stamp rule)")
     ap.add_argument("-n", "--iters", type=int, default=100, help="timed objects")
     ap.add_argument("--warmup", type=int, default=3, help="untimed warm-up objects")
     ap.add_argument("--seed", type=int, default=31415)
@@ -313,7 +315,9 @@ def main():
             meta = json.load(f)
         # "ours" in the dump was measured on the dump's stamp: compare only on the same one
         meta["dump_stamp"] = meta["objects"][0]["stamp"]
-        if meta["dump_stamp"] != a.stamp:
+        if a.stamp == 0:
+            pass  # every object keeps its own stamp
+        elif meta["dump_stamp"] != a.stamp:
             sys.stderr.write(
                 f"note: {a.objects} was written for {meta['dump_stamp']}x{meta['dump_stamp']} "
                 f"stamps; rendering on {a.stamp}x{a.stamp} (--check will not compare with ours)\n"
@@ -321,9 +325,12 @@ def main():
             for o in meta["objects"]:
                 o.pop("ours_noiseless", None)
             meta.pop("round_noiseless", None)
-        for o in meta["objects"]:
-            o["stamp"] = a.stamp
+        if a.stamp != 0:
+            for o in meta["objects"]:
+                o["stamp"] = a.stamp
     else:
+        if a.stamp == 0:
+            ap.error("--stamp 0 (each object's own stamp) needs --objects")
         meta = draw_objects(max(a.iters, 1), a.stamp, a.seed)
     objs = meta["objects"]
     rng = np.random.RandomState(a.seed)

@@ -9,6 +9,8 @@
 #
 # Usage: scripts/bench_ratio.sh [--rounds R] [--stamps "64 128"] [--iters N] [--py-iters N]
 #                              [--check K] [--out DIR]
+#   --stamps     stamp sides, or "mix" for the stamps the preset's own rule draws (what a
+#                basic-0.02 campaign measures), e.g. --stamps "mix 64 128" (default "64 128")
 #   --rounds     runs of each side per stamp (default 2)
 #   --iters      objects per part in our bench (default 300)
 #   --py-iters   objects timed by the python script (default 100)
@@ -33,7 +35,7 @@ while [ $# -gt 0 ]; do
         --py-iters) PY_ITERS=$2; shift 2 ;;
         --check) CHECK=$2; shift 2 ;;
         --out) OUT=$2; shift 2 ;;
-        -h|--help) sed -n '2,20p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
         *) echo "bench_ratio.sh: unknown argument $1" >&2; exit 1 ;;
     esac
 done
@@ -72,7 +74,9 @@ for stamp in $STAMPS; do
     OBJECTS="$OUT/objects_$stamp.json"
     for r in $(seq 1 "$ROUNDS"); do
         dump=()
-        if [ "$r" = 1 ]; then dump=(--dump-objects "$OBJECTS" --dump-n 20); fi
+        # the mix: dump as many objects as python times, so that it sees the same stamps
+        ndump=20; [ "$stamp" = mix ] && ndump=$PY_ITERS
+        if [ "$r" = 1 ]; then dump=(--dump-objects "$OBJECTS" --dump-n "$ndump"); fi
         echo "== stamp $stamp round $r: ours   (load $(cut -d' ' -f1-3 /proc/loadavg))"
         cargo bench -q -p shearfarm --bench object -- --stamp "$stamp" --iters "$ITERS" \
             "${dump[@]}" >"$OUT/ours_${stamp}_$r.txt"
@@ -80,7 +84,8 @@ for stamp in $STAMPS; do
         echo "== stamp $stamp round $r: python (load $(cut -d' ' -f1-3 /proc/loadavg))"
         check=()
         if [ "$r" = 1 ] && [ "$CHECK" -gt 0 ]; then check=(--check "$CHECK"); fi
-        "$PY" "$HERE/bench_galsim_ngmix.py" --objects "$OBJECTS" --stamp "$stamp" \
+        pystamp=$stamp; [ "$stamp" = mix ] && pystamp=0
+        "$PY" "$HERE/bench_galsim_ngmix.py" --objects "$OBJECTS" --stamp "$pystamp" \
             -n "$PY_ITERS" --json "$OUT/py_${stamp}_$r.json" "${check[@]}"
     done
 done
@@ -102,7 +107,7 @@ def ours(path):
 print()
 print("thread-CPU ms per object-realisation (python = GalSim + ngmix, ours = shearfarm)")
 for s in stamps:
-    print(f"-- {s}x{s} stamp")
+    print(f"-- {s} stamps" if s == "mix" else f"-- {s}x{s} stamp")
     print(f"{'round':<7}{'part':<9}{'python ms':>11}{'ours ms':>10}{'ratio':>9}")
     tot_p = {p: 0.0 for p in parts}
     tot_o = {p: 0.0 for p in parts}

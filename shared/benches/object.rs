@@ -2,8 +2,13 @@
 //! render / metacal / fits.
 //!
 //! ```text
-//! cargo bench -p shearfarm --bench object [-- --stamp 64 --iters 300]
+//! cargo bench -p shearfarm --bench object [-- --stamp 64|128|mix --iters 300]
+//! cargo bench -p shearfarm --bench object -- --threads 2 [--stamp mix --iters 400]
 //! ```
+//! `--stamp mix` draws the stamps the preset's own rule gives (what a `basic-0.02` campaign
+//! measures: 48–128 pixels) instead of one fixed side, and prints their distribution.
+//! `--threads N` instead measures the throughput of whole objects on 1..=N threads (objects per
+//! wall second, and the speed-up over one thread).
 //! Prints the median and mean time per call of: rendering the stamp and PSF (`render`),
 //! metacal with noise symmetrisation (`metacal`, five types), the PSF + galaxy fits of the five
 //! types (`fits` = full measurement − metacal), and the full object (`total` = render + measure).
@@ -29,6 +34,51 @@ use shearfarm::metacal::metacal;
 use shearfarm::{MultiBandObsList, Purpose, SfRng, sim};
 use std::hint::black_box;
 use std::time::Instant;
+
+/// Throughput of whole objects (render + measure) on 1..=`max_threads` threads, each thread
+/// taking every k-th object: objects per wall second and the speed-up over one thread.
+fn scaling(spec: &sim::SimSpec, cfg: &MeasureConfig, seed: u64, iters: u32, max_threads: usize) {
+    let run = |threads: usize| -> f64 {
+        let t0 = Instant::now();
+        std::thread::scope(|sc| {
+            for t in 0..threads {
+                sc.spawn(move || {
+                    // per-thread warm-up (FFT plans, reconvolver cache, buffers)
+                    let (obs, _) = render_object(spec, seed, 1000, 0, 0).unwrap();
+                    let mut rng = SfRng::for_key(seed, Purpose::MetacalNoise, &[0]);
+                    black_box(measure_object(
+                        &MultiBandObsList::single(obs),
+                        cfg,
+                        &mut rng,
+                    ));
+                    let mut i = 1 + t as u32;
+                    while i <= iters {
+                        let (obs, _) = render_object(spec, seed, 1000, 0, i).unwrap();
+                        let mut rng = SfRng::for_key(seed, Purpose::MetacalNoise, &[i as u64]);
+                        black_box(measure_object(
+                            &MultiBandObsList::single(obs),
+                            cfg,
+                            &mut rng,
+                        ));
+                        i += threads as u32;
+                    }
+                });
+            }
+        });
+        iters as f64 / t0.elapsed().as_secs_f64()
+    };
+    println!(
+        "basic-0.02 throughput, render + measure, {iters} objects, {} cores on this machine",
+        std::thread::available_parallelism().map_or(0, |n| n.get())
+    );
+    println!("{:<8} {:>14} {:>10}", "threads", "objects/s", "speed-up");
+    let one = run(1);
+    println!("{:<8} {:>14.1} {:>10.2}", 1, one, 1.0);
+    for t in 2..=max_threads {
+        let r = run(t);
+        println!("{:<8} {:>14.1} {:>10.2}", t, r, r / one);
+    }
+}
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.partial_cmp(b).unwrap());
@@ -170,6 +220,7 @@ fn dump_objects(path: &str, spec: &sim::SimSpec, cfg: &MeasureConfig, seed: u64,
 fn main() {
     let mut stamp = 64usize;
     let mut iters = 300u32;
+    let mut threads = 0usize;
     let mut dump: Option<String> = None;
     let mut dump_n = 20u32;
     let mut it = std::env::args().skip(1);
@@ -193,7 +244,16 @@ fn main() {
                 println!("difference:   dm1 = {:.2e}  dm2 = {:.2e}", w1 - r1, w2 - r2);
                 return;
             }
-            "--stamp" => stamp = it.next().and_then(|v| v.parse().ok()).expect("--stamp N"),
+            "--stamp" => {
+                let v = it.next().expect("--stamp N | mix");
+                // `mix`: the preset's own stamp rule, i.e. the stamps a campaign really draws
+                stamp = if v == "mix" {
+                    0
+                } else {
+                    v.parse().expect("--stamp N | mix")
+                };
+            }
+            "--threads" => threads = it.next().and_then(|v| v.parse().ok()).expect("--threads N"),
             "--iters" => iters = it.next().and_then(|v| v.parse().ok()).expect("--iters N"),
             "--dump-objects" => dump = Some(it.next().expect("--dump-objects FILE")),
             "--dump-n" => dump_n = it.next().and_then(|v| v.parse().ok()).expect("--dump-n N"),
@@ -201,9 +261,37 @@ fn main() {
         }
     }
     let mut spec = sim::preset("basic-0.02").expect("preset");
-    spec.stamp_override = Some(stamp);
+    spec.stamp_override = (stamp > 0).then_some(stamp);
     let cfg = MeasureConfig::default();
     let seed = 7;
+    if threads > 0 {
+        scaling(&spec, &cfg, seed, iters, threads);
+        return;
+    }
+    let label = if stamp > 0 {
+        format!("{stamp}x{stamp} stamp")
+    } else {
+        let sides: Vec<usize> = (0..iters)
+            .map(|i| {
+                render_object(&spec, seed, 1000, 0, i)
+                    .unwrap()
+                    .0
+                    .image
+                    .shape()
+                    .0
+            })
+            .collect();
+        let mut hist = std::collections::BTreeMap::new();
+        for s in &sides {
+            *hist.entry(*s).or_insert(0u32) += 1;
+        }
+        let mean = sides.iter().sum::<usize>() as f64 / sides.len() as f64;
+        println!(
+            "stamp mix (the preset's rule): mean side {mean:.1}; side: objects {:?}",
+            hist
+        );
+        "stamp mix".to_string()
+    };
     if let Some(path) = &dump {
         dump_objects(path, &spec, &cfg, seed, dump_n.min(iters));
     }
@@ -237,7 +325,7 @@ fn main() {
         }
     });
     println!(
-        "basic-0.02 object-realisation, {stamp}x{stamp} stamp, 5 types, fixnoise, one thread, {iters} objects"
+        "basic-0.02 object-realisation, {label}, 5 types, fixnoise, one thread, {iters} objects"
     );
     println!(
         "{:<10} {:>10} {:>10} {:>10}",
@@ -273,7 +361,7 @@ fn main() {
     // The GalSim + ngmix figures are quoted from issue 2 (measured on these 2-core machines:
     // MetacalBootstrapper with fixnoise, admom PSF + LM gauss galaxy), not re-measured here;
     // `scripts/bench_ratio.sh` measures GalSim + ngmix in the same run as this bench.
-    let (lo, hi) = if stamp <= 64 {
+    let (lo, hi) = if stamp > 0 && stamp <= 64 {
         (110.0, 135.0)
     } else {
         (175.0, 215.0)
