@@ -35,7 +35,7 @@ while [ $# -gt 0 ]; do
         --py-iters) PY_ITERS=$2; shift 2 ;;
         --check) CHECK=$2; shift 2 ;;
         --out) OUT=$2; shift 2 ;;
-        -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,21p' "$0"; exit 0 ;;
         *) echo "bench_ratio.sh: unknown argument $1" >&2; exit 1 ;;
     esac
 done
