@@ -41,7 +41,7 @@ use super::population::{self, GalaxyTruth, HLIS_BANDS, PopulationSpec};
 use crate::error::{Error, Result};
 use crate::observation::{MultiBandObsList, Observation, PsfObs};
 use crate::profile::KValue;
-use crate::render::{Band, draw_fft};
+use crate::render::{Band, draw_fft, draw_fft_with};
 use crate::rng::{Purpose, SfRng};
 use crate::row::Truth;
 use serde::{Deserialize, Serialize};
@@ -61,8 +61,9 @@ pub struct HlisSpec {
     /// Detector effects (all switched off when `sim.noise = false`).
     pub detector: DetectorSpec,
     /// Fraction of the flux of the sheared galaxy ⊗ PSF core ⊗ pixel a stamp must hold
-    /// (0.995, the paper's rule; module docs, step 3). Its effect on m has not been measured as
-    /// a paired experiment yet (the simple sims' 99.5 % → 99.99 % moved m by ≈ 5e-4).
+    /// (0.995, the paper's rule; module docs, step 3). Against 99.9 % it moves m by < 2e-6
+    /// (paired, noiseless H158 ring pairs:
+    /// `tests::paired_effects_of_the_detector_chain_and_the_defaults`).
     pub stamp_flux_fraction: f64,
     /// Smallest stamp side, pixels (32).
     pub stamp_min: usize,
@@ -78,6 +79,13 @@ pub struct HlisSpec {
     /// cannot be derived for some J129 epochs (the aliased k-image of the undersampled PSF
     /// never falls below 1e-2 of its flux), which flags the object `METACAL_FAILURE`.
     pub psf_oversample: usize,
+    /// Include the detector's inter-pixel capacitance in the epochs' PSF images (when IPC is
+    /// on): the PSF ⊗ pixel ⊗ the IPC kernel, as a PSF estimated from the survey's own stars
+    /// would be (default true). roman_imsim's PSF stamps left it out; measured on noiseless
+    /// ring pairs (`tests::paired_effects_of_the_detector_chain_and_the_defaults`), IPC that the
+    /// PSF model lacks moves m by about −2.8 % in H158 (the kernel adds Σ w d² ≈ 0.07 pixel²
+    /// to the PSF's T, against galaxies of T ≈ 0.1 arcsec²); with it, by (1 ± 1)e-4.
+    pub psf_includes_ipc: bool,
     /// Read the galaxies from this truth catalog (FITS table, see
     /// [`super::population::read_truth_catalog`]) instead of drawing them from the model.
     pub truth_catalog: Option<PathBuf>,
@@ -95,6 +103,7 @@ impl Default for HlisSpec {
             stamp_max: 256,
             psf_stamp: 65,
             psf_oversample: 2,
+            psf_includes_ipc: true,
             truth_catalog: None,
         }
     }
@@ -444,12 +453,15 @@ pub fn render_hlis_object(
         let mut list = Vec::with_capacity(epochs.len());
         for (e, psf) in epochs.iter().zip(&psfs) {
             let jac = e.jacobian.with_center(c + e.offset[0], c + e.offset[1]);
-            let signal = draw_fft(&[&gal_img as &dyn KValue, psf], n, n, &jac, true)?;
+            // The knots' phases from separable tables (draw_fft's image to rounding).
+            let signal = draw_fft_with(&[&gal_img], &[psf as &dyn KValue], n, n, &jac, true)?;
             let key = [region, object_key, band as u64, e.visit as u64];
             let mut rng = SfRng::for_key(seed, Purpose::PixelNoise, &key);
             let mut nrng = SfRng::for_key(seed, Purpose::MetacalNoise, &key);
             let x = detector::expose(&det, band, &signal, jac.area(), &mut rng, &mut nrng)?;
-            let (psf_img, pjac) = epoch_psf_image(psf, &e.jacobian, np, h.psf_oversample)?;
+            let ipc = (h.psf_includes_ipc && det.ipc).then_some(&det.ipc_kernel);
+            let (psf_img, pjac) =
+                epoch_psf_image_with(psf, &e.jacobian, np, h.psf_oversample, ipc)?;
             let weight = usable_weight(x.weight, &det, band, jac.area());
             list.push(Observation::try_new(
                 x.image,
@@ -506,10 +518,31 @@ pub fn epoch_psf_image(
     n: usize,
     k: usize,
 ) -> Result<(crate::Image, crate::jacobian::Jacobian)> {
+    epoch_psf_image_with(psf, jac, n, k, None)
+}
+
+/// [`epoch_psf_image`] convolved with the detector's IPC `kernel` on the epoch's native pixel
+/// grid (rows y−1..y+1, columns x−1..x+1, as [`detector::ipc`] applies it; normalised
+/// to unit sum) when given.
+///
+/// # Errors
+/// As [`draw_fft`], and a kernel with a negative or non-finite entry.
+pub fn epoch_psf_image_with(
+    psf: &crate::roman::RomanPsf,
+    jac: &crate::jacobian::Jacobian,
+    n: usize,
+    k: usize,
+    ipc: Option<&[[f64; 3]; 3]>,
+) -> Result<(crate::Image, crate::jacobian::Jacobian)> {
     let c = (n as f64 - 1.0) / 2.0;
+    let ipc = ipc.map(|kern| IpcKernel::new(kern, jac)).transpose()?;
+    let mut comps: Vec<&dyn KValue> = vec![psf];
+    if let Some(i) = &ipc {
+        comps.push(i);
+    }
     if k <= 1 {
         let pjac = jac.with_center(c, c);
-        return Ok((draw_fft(&[psf as &dyn KValue], n, n, &pjac, true)?, pjac));
+        return Ok((draw_fft(&comps, n, n, &pjac, true)?, pjac));
     }
     let kf = k as f64;
     let pjac = crate::jacobian::Jacobian::new(
@@ -521,8 +554,50 @@ pub fn epoch_psf_image(
         jac.dudcol / kf,
     );
     let pixel = crate::profile::Profile::pixel(1.0).transform(jac.uv_matrix());
-    let image = draw_fft(&[psf as &dyn KValue, &pixel], n, n, &pjac, false)?;
+    comps.push(&pixel);
+    let image = draw_fft(&comps, n, n, &pjac, false)?;
     Ok((image, pjac))
+}
+
+/// The IPC kernel as a profile: the weights at the world offsets of the neighbouring native
+/// pixels. [`detector::ipc`] computes `out(x) = Σ_d w_d in(x + d)` (d in pixels), so
+/// the PSF seen after IPC is `Σ_d w_d psf(x + J d)` and its transform `Σ_d w_d e^{+i k·J d}`.
+struct IpcKernel {
+    taps: Vec<(f64, [f64; 2])>,
+}
+
+impl IpcKernel {
+    fn new(kernel: &[[f64; 3]; 3], jac: &crate::jacobian::Jacobian) -> Result<IpcKernel> {
+        let k = detector::normalized_kernel(kernel)?;
+        let mut taps = Vec::with_capacity(9);
+        for (dy, row) in k.iter().enumerate() {
+            for (dx, &w) in row.iter().enumerate() {
+                let (dr, dc) = (dy as f64 - 1.0, dx as f64 - 1.0);
+                let u = jac.dudcol * dc + jac.dudrow * dr;
+                let v = jac.dvdcol * dc + jac.dvdrow * dr;
+                taps.push((w, [u, v]));
+            }
+        }
+        Ok(IpcKernel { taps })
+    }
+}
+
+impl KValue for IpcKernel {
+    fn kvalue(&self, ku: f64, kv: f64) -> num_complex::Complex64 {
+        self.taps
+            .iter()
+            .map(|(w, d)| num_complex::Complex64::from_polar(*w, ku * d[0] + kv * d[1]))
+            .sum()
+    }
+    fn flux(&self) -> f64 {
+        1.0
+    }
+    fn maxk(&self) -> f64 {
+        f64::INFINITY
+    }
+    fn stepk(&self) -> f64 {
+        f64::INFINITY
+    }
 }
 
 /// The weight map for the fits: the detector's inverse sky variance, or (noiseless images,

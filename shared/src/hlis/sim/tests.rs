@@ -226,6 +226,59 @@ fn oversampled_epoch_psf_adds_the_epochs_pixel() {
     assert!((frac - 1.0).abs() < 0.01, "{frac}");
 }
 
+/// The epoch PSF with IPC is the native PSF image put through the detector's own IPC step:
+/// on a rotated, distorted Jacobian, with a lopsided kernel (so that a flipped direction would
+/// show), the interior pixels agree to 1e-9 of the peak; the 2× oversampled image keeps its
+/// flux and moves its centroid by the kernel's mean offset.
+#[test]
+fn the_epoch_psf_with_ipc_is_the_psf_through_the_detectors_ipc() {
+    let psf = crate::roman::RomanPsf::centre(Band::H158, 7).unwrap();
+    let jac = crate::jacobian::Jacobian::new(0.0, 0.0, 0.0312, -0.1051, -0.1062, -0.0297);
+    let psf = psf.with_wcs(&jac).unwrap();
+    let kernel = [[0.0, 0.1, 0.0], [0.0, 1.0, 0.5], [0.0, 0.0, 0.0]];
+    let (plain, _) = epoch_psf_image(&psf, &jac, 33, 1).unwrap();
+    let (with, _) = epoch_psf_image_with(&psf, &jac, 33, 1, Some(&kernel)).unwrap();
+    let want = detector::ipc(&plain, &kernel, detector::IpcEdge::Replicate).unwrap();
+    let peak = want.max();
+    for r in 1..32 {
+        for c in 1..32 {
+            let (a, b) = (with.get(r, c), want.get(r, c));
+            assert!((a - b).abs() < 1e-9 * peak, "({r}, {c}): {a} vs {b}");
+        }
+    }
+    // Oversampled: the same flux (to 1e-4: the kernel moves some of the PSF's wings, 3 % of its
+    // light beyond this stamp, across the edge); the centroid (in native pixels) moves by
+    // −Σ w d = (−0.5, +0.1) / 1.6 in (column, row) (each pixel takes light from its right-hand
+    // neighbour), to 0.01 pixel (the truncated wings pull the stamp's centroid).
+    let (o, _) = epoch_psf_image(&psf, &jac, 99, 2).unwrap();
+    let (oi, _) = epoch_psf_image_with(&psf, &jac, 99, 2, Some(&kernel)).unwrap();
+    assert!(
+        (oi.sum() / o.sum() - 1.0).abs() < 1e-4,
+        "{} vs {}",
+        oi.sum(),
+        o.sum()
+    );
+    let centroid = |im: &crate::Image| {
+        let (mut s, mut sr, mut sc) = (0.0, 0.0, 0.0);
+        for r in 0..99 {
+            for c in 0..99 {
+                let v = im.get(r, c);
+                s += v;
+                sr += v * r as f64;
+                sc += v * c as f64;
+            }
+        }
+        (sr / s / 2.0, sc / s / 2.0)
+    };
+    let ((r0, c0), (r1, c1)) = (centroid(&o), centroid(&oi));
+    assert!(
+        (c1 - c0 + 0.5 / 1.6).abs() < 1e-2,
+        "column shift {}",
+        c1 - c0
+    );
+    assert!((r1 - r0 - 0.1 / 1.6).abs() < 1e-2, "row shift {}", r1 - r0);
+}
+
 /// m and c of noiseless ring pairs for each of `inputs` measured on the same renders
 /// ([`crate::job::measure_object_all`]), over `n` objects.
 fn ring_summaries(
@@ -317,5 +370,202 @@ fn eight_variants_noiseless_ring_pairs_give_the_g2_response() {
     }
     for x in &s {
         assert_g2_response(x, sim.shear);
+    }
+}
+
+/// The detector chain's deterministic effects (sky + its subtraction, reciprocity failure,
+/// saturation, non-linearity, IPC, gain; every noise source off so that the ring pairs stay
+/// noiseless and the weights stay 1) and the quantisation, each as a paired difference against
+/// the chain switched off.
+fn deterministic_chain(quantize: bool) -> DetectorSpec {
+    DetectorSpec {
+        sky: true,
+        reciprocity: true,
+        quantize,
+        saturation: true,
+        nonlinearity: true,
+        ipc: true,
+        gain: true,
+        sky_subtract: true,
+        ..DetectorSpec::all_off()
+    }
+}
+
+/// Paired Δm, Δc (variant − reference) of noiseless ring pairs for each of `variants`, all
+/// rendered from the same objects and measured with the default measurement: one bias
+/// accumulator per variant, paired with the first ([`crate::stats::paired_bootstrap`]).
+fn paired_ring_table(
+    variants: &[(&str, crate::sim::SimSpec)],
+    n: u32,
+) -> Vec<(
+    String,
+    crate::stats::BiasSummary,
+    crate::stats::PairedSummary,
+)> {
+    let shear = variants[0].1.shear;
+    let mut accs: Vec<_> = variants
+        .iter()
+        .map(|_| crate::stats::BiasAccumulator::with_step(shear, 0.01))
+        .collect();
+    for r in 0..4u8 {
+        let mut spec = job(variants[0].1.clone(), r, n);
+        spec.variants = variants
+            .iter()
+            .map(|(name, sim)| {
+                let mut sim = sim.clone();
+                sim.ring = true;
+                VariantSpec {
+                    name: (*name).into(),
+                    sim,
+                    measure: Default::default(),
+                }
+            })
+            .collect();
+        for i in 0..n {
+            for (acc, row) in accs
+                .iter_mut()
+                .zip(crate::job::measure_object_all(&spec, i))
+            {
+                acc.add(&row);
+            }
+        }
+    }
+    let reference = &accs[0];
+    variants
+        .iter()
+        .zip(&accs)
+        .map(|((name, _), acc)| {
+            let s = acc.bootstrap(200, SEED).expect("an estimate");
+            let p = crate::stats::paired_bootstrap(reference, acc, 200, SEED)
+                .expect("same shear")
+                .expect("common objects");
+            ((*name).to_string(), s, p)
+        })
+        .collect()
+}
+
+/// Issue 15's paired experiments on noiseless ring pairs in H158 (three rotated, distorted
+/// exposures): the detector chain's deterministic effects together and one by one (IPC with
+/// and without it in the PSF images), the quantisation, and the simulation's two defaults that
+/// were set from a probe (`psf_oversample = 2` against 1 and 3; the 99.5 % stamp rule against
+/// 99.9 %). Measured figures: `docs/hlis.md` ("Detector effects on m").
+/// `cargo test --release -p shearfarm --lib hlis::sim::tests::paired_ -- --ignored --nocapture`
+#[test]
+#[ignore = "tens of minutes: cargo test --release -p shearfarm --lib hlis::sim::tests::paired_ -- --ignored --nocapture"]
+fn paired_effects_of_the_detector_chain_and_the_defaults() {
+    let n: u32 = std::env::var("HLIS_PAIRED_OBJECTS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(32);
+    let mut reference = small_sim(true);
+    reference.hlis.as_mut().unwrap().detector = DetectorSpec::all_off();
+    let with = |f: &dyn Fn(&mut HlisSpec)| {
+        let mut s = reference.clone();
+        f(s.hlis.as_mut().unwrap());
+        s
+    };
+    let variants = [
+        ("chain off (reference)", reference.clone()),
+        (
+            "deterministic chain",
+            with(&|h| h.detector = deterministic_chain(false)),
+        ),
+        (
+            "deterministic chain + quantisation",
+            with(&|h| h.detector = deterministic_chain(true)),
+        ),
+        (
+            "sky + reciprocity failure",
+            with(&|h| {
+                h.detector = DetectorSpec {
+                    sky: true,
+                    reciprocity: true,
+                    sky_subtract: true,
+                    ..DetectorSpec::all_off()
+                }
+            }),
+        ),
+        (
+            "sky + non-linearity",
+            with(&|h| {
+                h.detector = DetectorSpec {
+                    sky: true,
+                    nonlinearity: true,
+                    sky_subtract: true,
+                    ..DetectorSpec::all_off()
+                }
+            }),
+        ),
+        (
+            "IPC, PSF with IPC (default)",
+            with(&|h| {
+                h.detector = DetectorSpec {
+                    ipc: true,
+                    ..DetectorSpec::all_off()
+                }
+            }),
+        ),
+        (
+            "IPC, PSF without IPC (roman_imsim)",
+            with(&|h| {
+                h.psf_includes_ipc = false;
+                h.detector = DetectorSpec {
+                    ipc: true,
+                    ..DetectorSpec::all_off()
+                }
+            }),
+        ),
+        ("psf_oversample 1", with(&|h| h.psf_oversample = 1)),
+        ("psf_oversample 3", with(&|h| h.psf_oversample = 3)),
+        (
+            "stamp rule 99.9 %",
+            with(&|h| h.stamp_flux_fraction = 0.999),
+        ),
+    ];
+    let t0 = std::time::Instant::now();
+    let table = paired_ring_table(&variants, n);
+    eprintln!(
+        "{n} objects x 4 realisations x {} variants in {:.0} s",
+        variants.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    for (name, s, p) in &table {
+        eprintln!(
+            "{name:36} m1 {:+.4e} ± {:.1e}  m2 {:+.4e} ± {:.1e} | dm1 {:+.2e} ± {:.1e}  dm2 {:+.2e} ± {:.1e}  dc1 {:+.1e} ± {:.1e}  dc2 {:+.1e} ± {:.1e}  n {} flagged {}",
+            s.m1,
+            s.m1_err,
+            s.m2,
+            s.m2_err,
+            p.dm1,
+            p.dm1_err,
+            p.dm2,
+            p.dm2_err,
+            p.dc1,
+            p.dc1_err,
+            p.dc2,
+            p.dc2_err,
+            p.n_objects,
+            s.n_flagged
+        );
+    }
+    let dm = |name: &str| {
+        let p = &table.iter().find(|t| t.0 == name).expect("variant").2;
+        [(p.dm1, p.dm1_err), (p.dm2, p.dm2_err)]
+    };
+    // The chain's deterministic effects with the PSF that includes IPC, IPC alone, and a
+    // 3× oversampled PSF: within 3σ + 1e-3 of the reference (below the requirement).
+    for name in [
+        "deterministic chain",
+        "IPC, PSF with IPC (default)",
+        "psf_oversample 3",
+    ] {
+        for (d, e) in dm(name) {
+            assert!(d.is_finite() && e > 0.0, "{name}: Δm = {d} ± {e}");
+            assert!(d.abs() < 3.0 * e + 1e-3, "{name}: Δm = {d} ± {e}");
+        }
+    }
+    // IPC that the PSF images leave out (roman_imsim's stamps) biases m low, beyond 3σ.
+    for (d, e) in dm("IPC, PSF without IPC (roman_imsim)") {
+        assert!(d < -3.0 * e, "IPC without it in the PSF: Δm = {d} ± {e}");
     }
 }
