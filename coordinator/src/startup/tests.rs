@@ -79,6 +79,25 @@ pub(super) async fn upload(
         .map(|r| r.into_inner())
 }
 
+/// `Coordinator::open`, retried for up to 2 s while sled's lock file is still held: a dropped
+/// coordinator's sled flusher thread releases the lock a moment after the drop, and a test that
+/// reopens at once on a loaded machine saw `could not acquire lock` (WouldBlock) once. A real
+/// restart is a new process, whose lock the kernel released with the old one.
+fn open_retrying(cfg: &ServeConfig) -> Result<Coordinator, CoordinatorError> {
+    let t0 = std::time::Instant::now();
+    loop {
+        match Coordinator::open(cfg) {
+            Err(e)
+                if e.to_string().contains("could not acquire lock")
+                    && t0.elapsed() < std::time::Duration::from_secs(2) =>
+            {
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            r => return r,
+        }
+    }
+}
+
 fn state_reason(e: CoordinatorError) -> String {
     match e {
         CoordinatorError::State { reason, .. } => reason,
@@ -91,14 +110,14 @@ async fn restart_resumes_with_grace_and_accepts_running_workers() {
     let d = tempfile::tempdir().unwrap();
     let cfg = config(d.path(), N_OBJ);
     let (w, g_done, g_running) = {
-        let c = Coordinator::open(&cfg).unwrap();
+        let c = open_retrying(&cfg).unwrap();
         let w = register(&c).await;
         let g1 = lease(&c, &w).await;
         upload(&c, &w, &g1).await.unwrap();
         let g2 = lease(&c, &w).await;
         (w, g1, g2)
     };
-    let c = Coordinator::open(&cfg).unwrap();
+    let c = open_retrying(&cfg).unwrap();
     let counts = c.counts();
     assert_eq!((counts.done, counts.leased, counts.pending), (1, 1, 6));
     // The outstanding lease got the restart grace (90 s > ttl 30 s).
@@ -139,7 +158,7 @@ async fn lost_state_is_detected_and_rebuilt_from_row_files() {
     let d = tempfile::tempdir().unwrap();
     let mut cfg = config(d.path(), N_OBJ);
     {
-        let c = Coordinator::open(&cfg).unwrap();
+        let c = open_retrying(&cfg).unwrap();
         let w = register(&c).await;
         for _ in 0..3 {
             let g = lease(&c, &w).await;
@@ -148,7 +167,7 @@ async fn lost_state_is_detected_and_rebuilt_from_row_files() {
         lease(&c, &w).await; // outstanding at the "crash"
     }
     std::fs::remove_dir_all(d.path().join("state")).unwrap();
-    let reason = state_reason(Coordinator::open(&cfg).err().unwrap());
+    let reason = state_reason(open_retrying(&cfg).err().unwrap());
     assert!(
         reason.contains("--rebuild-state") && reason.contains("3 committed row files"),
         "{reason}"
@@ -163,7 +182,7 @@ async fn lost_state_is_detected_and_rebuilt_from_row_files() {
     std::fs::write(&files[1], b).unwrap();
 
     cfg.rebuild_state = true;
-    let c = Coordinator::open(&cfg).unwrap();
+    let c = open_retrying(&cfg).unwrap();
     let counts = c.counts();
     assert_eq!((counts.done, counts.pending, counts.leased), (2, 6, 0));
     assert_eq!(c.shared.store.results().unwrap().len(), 2);
@@ -175,7 +194,7 @@ async fn lost_state_is_detected_and_rebuilt_from_row_files() {
     drop(c);
     // And the rebuilt state reopens normally.
     cfg.rebuild_state = false;
-    let c = Coordinator::open(&cfg).unwrap();
+    let c = open_retrying(&cfg).unwrap();
     assert_eq!(c.counts().done, 2);
 }
 
@@ -214,7 +233,7 @@ async fn changed_campaign_and_corrupt_values_are_reported() {
     );
     let mut cfg = config(d.path(), N_OBJ);
     cfg.rebuild_state = true;
-    let c = Coordinator::open(&cfg).unwrap();
+    let c = open_retrying(&cfg).unwrap();
     assert_eq!(c.counts().done, 1);
     // The old database was moved aside, not deleted.
     assert!(
