@@ -35,7 +35,7 @@ pub struct RunArgs {
     #[arg(long, value_name = "FILE", conflicts_with = "preset")]
     pub campaign: Option<PathBuf>,
     /// Simulation preset: basic-0.02, basic-0.05, basic-0.1, doublesky-0.02, romanpsf-0.02 (one
-    /// variant), paper-simple (all five rows of the paper's Table 3 as variants), or roman-hlis
+    /// variant), paper-simple (the five rows of the paper's Table 3 and realsize-0.02 as variants), or roman-hlis
     /// (the realistic multi-band, multi-epoch simulation: seconds per object, docs/hlis.md)
     /// [default: basic-0.02].
     #[arg(long)]

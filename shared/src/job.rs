@@ -104,7 +104,12 @@ fn psf_stamp_size(psf_sigma2: f64, pixel_scale: f64) -> usize {
 
 fn galaxy_profile(spec: &SimSpec, t: &ObjectTruth, seed: u64) -> Profile {
     let flux = t.flux;
-    match spec.galaxy {
+    // With a size distribution, the object's own size (`t.hlr`).
+    let galaxy = match &spec.size {
+        None => spec.galaxy.clone(),
+        Some(_) => spec.galaxy.scaled(t.hlr / spec.galaxy.hlr()),
+    };
+    match galaxy {
         GalaxyModel::Gaussian { hlr } => Profile::gaussian_hlr(hlr, flux),
         GalaxyModel::Exponential { hlr } => Profile::exponential_hlr(hlr, flux),
         GalaxyModel::DeVaucouleurs { hlr } => Profile::devaucouleurs_hlr(hlr, flux),

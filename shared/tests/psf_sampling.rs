@@ -84,3 +84,37 @@ fn psf_sampling_table() {
         }
     }
 }
+
+/// The `realsize-0.02` preset (Roman's weak-lensing sizes: log-normal hlr, median 0.28″, down
+/// to 0.1″; basic-0.02's PSF of hlr 0.089″ and its stamp rule), noiseless ring pairs: m1, m2
+/// with the native PSF image and 3× oversampled, on the same objects (ring pairs cancel the
+/// intrinsic shapes, so the difference is the PSF image's). Figures: `docs/science.md`
+/// ("Realistic sizes").
+/// `cargo test --release -p shearfarm --test psf_sampling -- --ignored --nocapture realsize`
+#[test]
+#[ignore]
+fn realsize_preset_noiseless_ring_pairs() {
+    let objects: u32 = std::env::var("REALSIZE_OBJECTS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(400);
+    for k in [1, 3] {
+        let mut s = sim::preset("realsize-0.02").unwrap();
+        s.noise = false;
+        s.ring = true;
+        s.psf_oversample = k;
+        let mut measure = MeasureConfig::default();
+        measure.metacal.fixnoise = false;
+        let v = VariantSpec {
+            name: "v".into(),
+            sim: s,
+            measure,
+        };
+        let regions = sim::regions_near(0.0, -30.0, 1);
+        let r = run_in_process(&v, 41, &regions, objects).expect("objects kept");
+        println!(
+            "realsize-0.02, PSF image {k}x, {objects} ring objects: m1 = {:+.3e} ± {:.1e}, m2 = {:+.3e} ± {:.1e} (g² = 4e-4), flagged {}",
+            r.m1, r.m1_err, r.m2, r.m2_err, r.n_flagged
+        );
+    }
+}

@@ -24,13 +24,18 @@ pub fn band_name(b: Band) -> String {
 }
 
 /// The galaxy-profile column: `Gaussian`, `Exponential`, `de Vaucouleurs`,
-/// `bulge+disk+knots`.
-pub fn galaxy_label(g: &GalaxyModel) -> String {
-    match g {
-        GalaxyModel::Gaussian { .. } => "Gaussian".into(),
-        GalaxyModel::Exponential { .. } => "Exponential".into(),
-        GalaxyModel::DeVaucouleurs { .. } => "de Vaucouleurs".into(),
-        GalaxyModel::BulgeDiskKnots { .. } => "bulge+disk+knots".into(),
+/// `bulge+disk+knots`, followed by `, hlr ~ lognormal(0.28″, 0.35)` when the variant draws a
+/// size per object.
+pub fn galaxy_label(sim: &SimSpec) -> String {
+    let kind = match &sim.galaxy {
+        GalaxyModel::Gaussian { .. } => "Gaussian",
+        GalaxyModel::Exponential { .. } => "Exponential",
+        GalaxyModel::DeVaucouleurs { .. } => "de Vaucouleurs",
+        GalaxyModel::BulgeDiskKnots { .. } => "bulge+disk+knots",
+    };
+    match &sim.size {
+        None => kind.into(),
+        Some(d) => format!("{kind}, hlr ~ lognormal({}″, {})", d.median_hlr, d.sigma_ln),
     }
 }
 
@@ -83,7 +88,7 @@ fn bias_cols(v: &ReportVariant) -> [Option<(f64, f64)>; 4] {
 fn describe(v: &ReportVariant) -> (String, String, f64, Option<f64>) {
     match &v.spec {
         Some(s) => (
-            galaxy_label(&s.sim.galaxy),
+            galaxy_label(&s.sim),
             psf_label(&s.sim),
             s.sim.shear,
             Some(if s.sim.noise { s.sim.sky_level } else { 0.0 }),

@@ -1024,3 +1024,14 @@ fn long_variant_names_wrap_under_their_category() {
     assert_eq!(wrap_label("basic-0.02", 16, 3), ["basic-0.02"]);
     assert_eq!(wrap_label("a b c d e f", 1, 3), ["a", "b", "c d e f"]);
 }
+
+#[test]
+fn table3_names_a_size_distribution_in_the_galaxy_column() {
+    let basic = shearfarm::sim::preset("basic-0.02").unwrap();
+    let real = shearfarm::sim::preset("realsize-0.02").unwrap();
+    assert_eq!(super::tables::galaxy_label(&basic), "Gaussian");
+    assert_eq!(
+        super::tables::galaxy_label(&real),
+        "Gaussian, hlr ~ lognormal(0.28″, 0.35)"
+    );
+}

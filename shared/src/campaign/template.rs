@@ -36,14 +36,16 @@ pub struct TemplateOptions {
     pub out: PathBuf,
 }
 
-/// The five rows of the paper's Table 3, in its order: the variants of the `paper-simple`
-/// campaign preset.
+/// The variants of the `paper-simple` campaign preset: the five rows of the paper's Table 3,
+/// in its order, then `realsize-0.02` (basic-0.02 with Roman's weak-lensing galaxy sizes,
+/// issue 14).
 pub const PAPER_SIMPLE_VARIANTS: &[&str] = &[
     "basic-0.02",
     "basic-0.05",
     "basic-0.1",
     "doublesky-0.02",
     "romanpsf-0.02",
+    "realsize-0.02",
 ];
 
 /// Campaign presets: a name for several simulation presets run as the variants of one

@@ -95,6 +95,25 @@ impl GalaxyModel {
             GalaxyModel::BulgeDiskKnots { disk_hlr, .. } => disk_hlr,
         }
     }
+
+    /// The same model with every radius scaled by `f`.
+    pub fn scaled(&self, f: f64) -> GalaxyModel {
+        let mut g = self.clone();
+        match &mut g {
+            GalaxyModel::Gaussian { hlr }
+            | GalaxyModel::Exponential { hlr }
+            | GalaxyModel::DeVaucouleurs { hlr } => *hlr *= f,
+            GalaxyModel::BulgeDiskKnots {
+                disk_hlr,
+                bulge_hlr,
+                ..
+            } => {
+                *disk_hlr *= f;
+                *bulge_hlr *= f;
+            }
+        }
+        g
+    }
 }
 
 /// The PSF model.
@@ -287,6 +306,43 @@ pub struct SimSpec {
     /// every detector effect off (noiseless tests). Not written when unset.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub hlis: Option<crate::hlis::sim::HlisSpec>,
+    /// A galaxy size per object (log-normal half-light radius) instead of `galaxy`'s one size:
+    /// every radius of `galaxy` is scaled by the object's hlr over `galaxy`'s
+    /// ([`GalaxyModel::hlr`]), and the stamp rule follows the object's size. Preset
+    /// `realsize-0.02` (Roman's weak-lensing sample: mean T ≈ 0.15 arcsec²). Not written when
+    /// unset.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub size: Option<SizeDist>,
+}
+
+/// Log-normal half-light radii: `ln hlr ~ N(ln median_hlr, sigma_ln²)`, clamped to
+/// `[min_hlr, max_hlr]` (arcsec), drawn from each object's own stream (shared by ring twins and
+/// the four realisations).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SizeDist {
+    /// Median half-light radius, arcsec.
+    pub median_hlr: f64,
+    /// Standard deviation of ln hlr.
+    pub sigma_ln: f64,
+    /// Smallest half-light radius, arcsec.
+    pub min_hlr: f64,
+    /// Largest half-light radius, arcsec.
+    pub max_hlr: f64,
+}
+
+impl SizeDist {
+    /// Roman's weak-lensing sample as the issue gives it (mean T ≈ 0.15 arcsec², hlr ≈ 0.3″)
+    /// for Gaussian galaxies: median 0.28″, σ_ln 0.35 (mean T = 2 E[hlr²]/(2 ln 2) = 0.145
+    /// arcsec² before the clamp), clamped to [0.1″, 1.0″].
+    pub fn roman_wl() -> SizeDist {
+        SizeDist {
+            median_hlr: 0.28,
+            sigma_ln: 0.35,
+            min_hlr: 0.1,
+            max_hlr: 1.0,
+        }
+    }
 }
 
 impl Default for SimSpec {
@@ -318,6 +374,7 @@ impl Default for SimSpec {
             psf_oversample: 1,
             psf_stamp_override: None,
             hlis: None,
+            size: None,
         }
     }
 }
@@ -329,6 +386,7 @@ pub const PRESETS: &[&str] = &[
     "basic-0.1",
     "doublesky-0.02",
     "romanpsf-0.02",
+    "realsize-0.02",
     "roman-hlis",
 ];
 
@@ -341,6 +399,17 @@ pub fn preset(name: &str) -> Option<SimSpec> {
         // The realistic simulation (paper Sec. 3) at the paper's shear of 0.02.
         return Some(SimSpec {
             hlis: Some(crate::hlis::sim::HlisSpec::default()),
+            ..SimSpec::default()
+        });
+    }
+    if name == "realsize-0.02" {
+        // basic-0.02 with Roman's weak-lensing sizes (issue 14): Gaussian galaxies of
+        // log-normal hlr, about the PSF's size at the small end.
+        return Some(SimSpec {
+            galaxy: GalaxyModel::Gaussian {
+                hlr: SizeDist::roman_wl().median_hlr,
+            },
+            size: Some(SizeDist::roman_wl()),
             ..SimSpec::default()
         });
     }
@@ -580,6 +649,30 @@ impl SimSpec {
                 "stamp_override",
                 format!("must be in 4..=8192, got {n}"),
             ));
+        }
+        if let Some(d) = &self.size {
+            for (f, v) in [
+                ("size.median_hlr", d.median_hlr),
+                ("size.min_hlr", d.min_hlr),
+                ("size.max_hlr", d.max_hlr),
+            ] {
+                positive(f, v)?;
+            }
+            if !(d.sigma_ln.is_finite() && d.sigma_ln >= 0.0) {
+                return Err(cfg(
+                    "size.sigma_ln",
+                    format!("must be finite and >= 0, got {}", d.sigma_ln),
+                ));
+            }
+            if !(d.min_hlr <= d.median_hlr && d.median_hlr <= d.max_hlr) {
+                return Err(cfg(
+                    "size",
+                    format!(
+                        "needs min_hlr <= median_hlr <= max_hlr, got {} / {} / {}",
+                        d.min_hlr, d.median_hlr, d.max_hlr
+                    ),
+                ));
+            }
         }
         if !(1..=8).contains(&self.psf_oversample) {
             return Err(cfg(

@@ -142,7 +142,27 @@ pub fn object_truth(spec: &SimSpec, seed: u64, region: u64, index: u32) -> Objec
         g = [-g[0], -g[1]];
     }
     let applied: Vec<(f64, f64)> = (0..4).map(|r| realisation_shear(r, spec.shear)).collect();
-    let stamp = stamp_size(spec, g, offset, &applied).unwrap_or(spec.stamp_max);
+    // A size per object from its own stream (the object stream's draws above are unchanged).
+    let hlr = match &spec.size {
+        None => spec.galaxy.hlr(),
+        Some(d) => {
+            let mut r = SfRng::for_key(seed, Purpose::Object, &[region, parent as u64, 1]);
+            (d.median_hlr.ln() + d.sigma_ln * r.normal())
+                .exp()
+                .clamp(d.min_hlr, d.max_hlr)
+        }
+    };
+    let stamp = match &spec.size {
+        None => stamp_size(spec, g, offset, &applied),
+        Some(_) => {
+            let sized = SimSpec {
+                galaxy: spec.galaxy.scaled(hlr / spec.galaxy.hlr()),
+                ..spec.clone()
+            };
+            stamp_size(&sized, g, offset, &applied)
+        }
+    }
+    .unwrap_or(spec.stamp_max);
     ObjectTruth {
         region,
         index,
@@ -150,7 +170,7 @@ pub fn object_truth(spec: &SimSpec, seed: u64, region: u64, index: u32) -> Objec
         lat_deg,
         mag,
         flux: spec.flux_of(mag),
-        hlr: spec.galaxy.hlr(),
+        hlr,
         g,
         offset,
         stamp,

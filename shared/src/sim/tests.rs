@@ -12,6 +12,21 @@ fn presets_validate_and_differ_as_in_table_3() {
     for name in PRESETS {
         let p = preset(name).unwrap_or_else(|| panic!("{name}"));
         p.validate().unwrap_or_else(|e| panic!("{name}: {e}"));
+        if *name == "realsize-0.02" {
+            // basic-0.02 with a size per object (issue 14)
+            assert_eq!(p.galaxy, GalaxyModel::Gaussian { hlr: 0.28 });
+            assert_eq!(p.size, Some(SizeDist::roman_wl()));
+            assert_eq!(
+                SimSpec {
+                    galaxy: GalaxyModel::Gaussian { hlr: 1.0 },
+                    size: None,
+                    ..p.clone()
+                },
+                SimSpec::default()
+            );
+            continue;
+        }
+        assert_eq!(p.size, None, "{name}");
         assert_eq!(p.galaxy, GalaxyModel::Gaussian { hlr: 1.0 });
         if *name != "romanpsf-0.02" {
             assert_eq!(p.psf, PsfModel::Gaussian { hlr: 0.089 });
@@ -252,6 +267,57 @@ fn object_draws_are_deterministic_and_independent() {
         .collect();
     let r: f64 = gs.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / (4000.0 * 0.267f64.powi(2));
     assert!(r.abs() < 5.0 / 4000f64.sqrt(), "lag-1 correlation {r}");
+}
+
+/// `realsize-0.02`: log-normal sizes (median 0.28″, σ_ln 0.35, clamped to [0.1″, 1″]) give the
+/// Roman weak-lensing sample's mean T ≈ 0.15 arcsec² (Gaussian T = 2σ², σ = hlr / 1.1774): the
+/// sample median within 3 % and the mean T within 5 % of the distribution's (0.145 before the
+/// clamp, which moves it by < 0.5 %), on 4000 objects. The size comes from its own stream: the
+/// other draws equal basic-0.02's, ring twins share a size, and the stamp follows it (smaller
+/// stamps than basic-0.02's 1″ galaxies). A bad distribution names its field.
+#[test]
+fn realsize_objects_have_the_roman_weak_lensing_sizes() {
+    let spec = preset("realsize-0.02").unwrap();
+    let basic = preset("basic-0.02").unwrap();
+    let region = regions_near(52.0, -28.0, 1)[0];
+    let n = 4000;
+    let ts: Vec<_> = (0..n).map(|i| object_truth(&spec, 5, region, i)).collect();
+    let mut h: Vec<f64> = ts.iter().map(|t| t.hlr).collect();
+    h.sort_by(f64::total_cmp);
+    assert!(
+        (h[n as usize / 2] / 0.28 - 1.0).abs() < 0.03,
+        "median {}",
+        h[n as usize / 2]
+    );
+    assert!(h[0] >= 0.1 && h[n as usize - 1] <= 1.0);
+    let t_of = |hlr: f64| 2.0 * (hlr / 1.177_410_022_515_474_7).powi(2);
+    let mean_t = h.iter().map(|&x| t_of(x)).sum::<f64>() / n as f64;
+    let want = t_of(0.28) * (2.0 * 0.35f64 * 0.35).exp();
+    assert!((want - 0.145).abs() < 1e-3, "{want}");
+    assert!(
+        (mean_t / want - 1.0).abs() < 0.05,
+        "mean T {mean_t} vs {want}"
+    );
+    let b = object_truth(&basic, 5, region, 7);
+    let r = &ts[7];
+    assert_eq!((b.g, b.mag, b.offset), (r.g, r.mag, r.offset));
+    assert!(r.stamp < b.stamp, "{} vs {}", r.stamp, b.stamp);
+    let ring = SimSpec {
+        ring: true,
+        ..spec.clone()
+    };
+    assert_eq!(
+        object_truth(&ring, 5, region, 10).hlr,
+        object_truth(&ring, 5, region, 11).hlr
+    );
+    let bad = SimSpec {
+        size: Some(SizeDist {
+            min_hlr: 0.5,
+            ..SizeDist::roman_wl()
+        }),
+        ..spec.clone()
+    };
+    assert!(bad.validate().unwrap_err().to_string().contains("sim.size"));
 }
 
 #[test]
