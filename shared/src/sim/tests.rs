@@ -298,6 +298,15 @@ fn realsize_objects_have_the_roman_weak_lensing_sizes() {
         (mean_t / want - 1.0).abs() < 0.05,
         "mean T {mean_t} vs {want}"
     );
+    let mut stamps: Vec<usize> = ts.iter().map(|t| t.stamp).collect();
+    stamps.sort();
+    eprintln!(
+        "realsize stamps: median {}, 90th percentile {}, largest {}",
+        stamps[n as usize / 2],
+        stamps[9 * n as usize / 10],
+        stamps[n as usize - 1]
+    );
+    assert!(stamps[n as usize / 2] <= 64, "median stamp {}", stamps[n as usize / 2]);
     let b = object_truth(&basic, 5, region, 7);
     let r = &ts[7];
     assert_eq!((b.g, b.mag, b.offset), (r.g, r.mag, r.offset));
