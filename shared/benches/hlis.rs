@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! cargo bench -p shearfarm --bench hlis [-- --objects 12]
-//! cargo bench -p shearfarm --bench hlis -- --variants [--objects 12] [--json costs.json]
+//! cargo bench -p shearfarm --bench hlis -- --variants [--objects 12] [--json "$PWD/costs.json"]
 //! ```
 //! `--variants` times the paper's eight measurements (Table 5) on the same rendered objects
 //! and prints its Table 6 beside ours (see `variants`).
@@ -218,7 +218,17 @@ fn variants(n: u32, json: Option<&str>) {
             render / m / 1e3,
             out.join(",\n  ")
         );
-        std::fs::write(path, text).unwrap_or_else(|e| panic!("{path}: {e}"));
-        println!("wrote {path}");
+        // cargo runs benches in the package directory (shared/): a relative path lands there.
+        std::fs::write(path, text).unwrap_or_else(|e| {
+            let cwd = std::env::current_dir().map(|d| d.display().to_string());
+            panic!(
+                "{path}: {e} (relative paths are taken from {}, where cargo runs the bench; \
+                 give an absolute path, e.g. --json \"$PWD/costs.json\")",
+                cwd.unwrap_or_default()
+            )
+        });
+        let shown = std::path::Path::new(path);
+        let shown = std::fs::canonicalize(shown).unwrap_or_else(|_| shown.to_path_buf());
+        println!("wrote {}", shown.display());
     }
 }

@@ -152,7 +152,7 @@ pub fn table6_markdown(data: &ReportData, costs: Option<&Costs>) -> Option<Strin
                 c.source, c.objects
             );
         }
-        None => o.push_str("\nCPU: not given. Measure it with `cargo bench -p shearfarm --bench hlis -- --variants --json costs.json` and pass `--costs costs.json`."),
+        None => o.push_str("\nCPU: not given. Measure it with `cargo bench -p shearfarm --bench hlis -- --variants --json \"$PWD/costs.json\"` and pass `--costs costs.json`."),
     }
     let _ = writeln!(
         o,
