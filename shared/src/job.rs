@@ -106,7 +106,7 @@ fn galaxy_profile(spec: &SimSpec, t: &ObjectTruth, seed: u64) -> Profile {
     let flux = t.flux;
     // With a size distribution, the object's own size (`t.hlr`).
     let galaxy = match &spec.size {
-        None => spec.galaxy.clone(),
+        None => spec.galaxy,
         Some(_) => spec.galaxy.scaled(t.hlr / spec.galaxy.hlr()),
     };
     match galaxy {

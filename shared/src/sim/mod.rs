@@ -98,7 +98,7 @@ impl GalaxyModel {
 
     /// The same model with every radius scaled by `f`.
     pub fn scaled(&self, f: f64) -> GalaxyModel {
-        let mut g = self.clone();
+        let mut g = *self;
         match &mut g {
             GalaxyModel::Gaussian { hlr }
             | GalaxyModel::Exponential { hlr }

@@ -306,7 +306,11 @@ fn realsize_objects_have_the_roman_weak_lensing_sizes() {
         stamps[9 * n as usize / 10],
         stamps[n as usize - 1]
     );
-    assert!(stamps[n as usize / 2] <= 64, "median stamp {}", stamps[n as usize / 2]);
+    assert!(
+        stamps[n as usize / 2] <= 64,
+        "median stamp {}",
+        stamps[n as usize / 2]
+    );
     let b = object_truth(&basic, 5, region, 7);
     let r = &ts[7];
     assert_eq!((b.g, b.mag, b.offset), (r.g, r.mag, r.offset));
