@@ -184,7 +184,8 @@ impl Coordinator {
             agg_tx,
             agg_rx: Mutex::new(Some(agg_rx)),
             rows_committed: AtomicU64::new(rows_committed),
-            rate: Mutex::new(VecDeque::new()),
+            // The start is the rate's first anchor (see `rows_per_second`).
+            rate: Mutex::new(VecDeque::from([(Instant::now(), rows_committed)])),
             started: Instant::now(),
             metrics: Default::default(),
             reopened: AtomicU64::new(0),
@@ -295,17 +296,27 @@ impl Coordinator {
         let mut w = lock(&self.shared.rate);
         let now = Instant::now();
         w.push_back((now, total));
-        while w.len() > 2 && now.duration_since(w[0].0) > Duration::from_secs(60) {
+        // Keep one anchor at least a minute old (or the start), so that sparse commits (HLIS
+        // jobs take minutes) are not read as a burst.
+        while w.len() > 2 && now.duration_since(w[1].0) > Duration::from_secs(60) {
             w.pop_front();
         }
     }
 
-    /// Rows per second over the last minute of commits (0 before two commits).
+    /// Rows per second from the oldest anchor kept (about a minute ago, or the coordinator's
+    /// start) to now (0 before the first commit). Measured to now rather than to the last
+    /// commit: two commits a second apart after minutes of work are not a rate of a job per
+    /// second (the ETA of slow HLIS jobs read seconds while they took minutes).
     pub fn rows_per_second(&self) -> f64 {
         let w = lock(&self.shared.rate);
         match (w.front(), w.back()) {
-            (Some(a), Some(b)) if b.0 > a.0 => {
-                (b.1 - a.1) as f64 / b.0.duration_since(a.0).as_secs_f64()
+            (Some(a), Some(b)) if b.1 > a.1 => {
+                let dt = a.0.elapsed().as_secs_f64();
+                if dt > 0.0 {
+                    (b.1 - a.1) as f64 / dt
+                } else {
+                    0.0
+                }
             }
             _ => 0.0,
         }

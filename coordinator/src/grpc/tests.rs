@@ -447,3 +447,19 @@ async fn long_poll_wakes_when_a_job_is_requeued() {
         .unwrap();
     assert_eq!(r.grant.unwrap().key, g.key);
 }
+
+/// The rate behind the ETA runs from an anchor at least a minute old (here the start) to now:
+/// two commits in quick succession after a slow start are not read as a burst. 10 rows 0.3 s
+/// after the start, then 10 more at once: about 20 rows / 0.3 s, not 10 rows per microsecond.
+#[tokio::test]
+async fn the_rate_is_measured_from_the_start_to_now() {
+    let d = tempfile::tempdir().unwrap();
+    let c = coordinator(d.path());
+    assert_eq!(c.rows_per_second(), 0.0, "no commit yet");
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    c.record_commit(10);
+    c.record_commit(10);
+    let r = c.rows_per_second();
+    // 20 rows over at least 0.3 s (and at most a few seconds on a loaded machine).
+    assert!(r > 2.0 && r <= 20.0 / 0.3 + 1e-9, "{r} rows/s");
+}
