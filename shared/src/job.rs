@@ -220,7 +220,7 @@ fn analytic_psf_stamp(
     pjac: &Jacobian,
 ) -> crate::Result<crate::image::Image> {
     use std::cell::RefCell;
-    type Key = (PsfModel, usize, u64, usize);
+    type Key = (PsfModel, usize, u64, usize, [u64; 2]);
     thread_local! {
         static LAST: RefCell<Option<(Key, crate::image::Image)>> = const { RefCell::new(None) };
     }
@@ -229,6 +229,7 @@ fn analytic_psf_stamp(
         np,
         spec.pixel_scale.to_bits(),
         spec.psf_oversample,
+        [pjac.row0.to_bits(), pjac.col0.to_bits()],
     );
     if let Some(im) = LAST.with(|l| {
         l.borrow()
@@ -300,10 +301,15 @@ pub fn render_object(
     let np = psf.stamp_size(spec)?;
     let pc = (np as f64 - 1.0) / 2.0;
     let k = spec.psf_oversample.max(1);
-    let pjac = Jacobian::from_scale(pc, pc, spec.pixel_scale / k as f64);
+    // The PSF's centre in its stamp, moved by `psf_offset` native pixels (the phase scan).
+    let off = spec.psf_offset.unwrap_or([0.0, 0.0]);
+    let kf = k as f64;
+    let pjac = Jacobian::from_scale(pc + kf * off[0], pc + kf * off[1], spec.pixel_scale / kf);
     let psf_image = match &psf {
         // The same image for every object: drawn once per process.
-        SimPsf::Roman(r) if k == 1 => (*r.psf_stamp(np, spec.pixel_scale)?).clone(),
+        SimPsf::Roman(r) if k == 1 && spec.psf_offset.is_none() => {
+            (*r.psf_stamp(np, spec.pixel_scale)?).clone()
+        }
         // The same for every object of a spec too: drawn once per thread (bit-identical).
         _ => analytic_psf_stamp(spec, &psf, np, &pjac)?,
     };

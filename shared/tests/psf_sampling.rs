@@ -72,6 +72,25 @@ fn psf_parity_moves_m_unless_oversampled() {
     assert!(d_over < 1e-4, "oversampled parity moves m by {d_over:e}");
 }
 
+/// The PSF's sub-pixel phase (its centre moved by half a pixel in row and column): on the
+/// image's pixels it moves m by more than 2e-3 at hlr 0.15″ (the table below: 5.8e-3 in m1),
+/// 3× oversampled by less than 3e-4 (table: 1.1e-4 in m1, 1.4e-4 in m2). 24 ring pairs on
+/// 48-pixel stamps.
+#[test]
+fn psf_phase_moves_m_unless_oversampled() {
+    let at = |k: usize, n: usize, off: [f64; 2]| {
+        let mut s = spec(0.15, k, n, Some(48));
+        s.psf_offset = Some(off);
+        m(&s, 48)
+    };
+    let d = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).abs().max((a.1 - b.1).abs());
+    let native = d(at(1, 33, [0.0, 0.0]), at(1, 33, [0.5, 0.5]));
+    let over = d(at(3, 99, [0.0, 0.0]), at(3, 99, [0.5, 0.5]));
+    println!("PSF-PHASE hlr 0.15: native moves m by {native:.2e}, 3x oversampled by {over:.2e}");
+    assert!(native > 2e-3, "native phase moves m by only {native:e}");
+    assert!(over < 3e-4, "oversampled phase moves m by {over:e}");
+}
+
 #[test]
 #[ignore]
 fn psf_sampling_table() {
@@ -116,5 +135,39 @@ fn realsize_preset_noiseless_ring_pairs() {
             "realsize-0.02, PSF image {k}x, {objects} ring objects: m1 = {:+.3e} ± {:.1e}, m2 = {:+.3e} ± {:.1e} (g² = 4e-4), flagged {}",
             r.m1, r.m1_err, r.m2, r.m2_err, r.n_flagged
         );
+    }
+}
+
+/// m against the PSF's sub-pixel phase: the PSF drawn about its stamp's centre moved by
+/// (row, column) native pixels (`sim.psf_offset`), on the image's pixels (odd 33) or 3×
+/// oversampled (odd 99), noiseless ring pairs as above. Figures: `docs/science.md`.
+/// `cargo test --release -p shearfarm --test psf_sampling -- --ignored --nocapture phase`
+#[test]
+#[ignore]
+fn psf_phase_table() {
+    let objects: u32 = std::env::var("PHASE_OBJECTS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(200);
+    println!("| hlr (arcsec) | PSF image | PSF offset (row, col) px | m1 | m2 |");
+    println!("|---|---|---|---|---|");
+    for hlr in [0.15, 0.3] {
+        for &(name, k, n) in &[CASES[0], CASES[2]] {
+            for off in [
+                [0.0, 0.0],
+                [0.25, 0.0],
+                [0.5, 0.0],
+                [0.25, 0.25],
+                [0.5, 0.5],
+            ] {
+                let mut s = spec(hlr, k, n, None);
+                s.psf_offset = Some(off);
+                let (m1, m2) = m(&s, objects);
+                println!(
+                    "| {hlr} | {name} | ({}, {}) | {m1:+.3e} | {m2:+.3e} |",
+                    off[0], off[1]
+                );
+            }
+        }
     }
 }

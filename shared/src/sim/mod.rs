@@ -298,6 +298,12 @@ pub struct SimSpec {
     /// native pixels holding ±8σ, times `psf_oversample`, made odd). An even side puts the PSF
     /// centre between pixels.
     pub psf_stamp_override: Option<usize>,
+    /// Move the PSF's centre in its stamp by this many native pixels (row, column; each in
+    /// (−1, 1)), for the sub-pixel-phase scan of issue 14: the PSF image is drawn about
+    /// the stamp's true centre plus this offset, and its Jacobian's centre says so. The images
+    /// are unchanged. Not written when unset.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub psf_offset: Option<[f64; 2]>,
     /// The realistic Roman HLIS simulation (issue 15; preset `roman-hlis`): when set, objects
     /// come from [`crate::hlis`] — a galaxy population seen in dithered, rotated multi-band
     /// exposures with detector effects — and `galaxy`, `psf`, `band`, `sky_level`,
@@ -373,6 +379,7 @@ impl Default for SimSpec {
             stamp_override: None,
             psf_oversample: 1,
             psf_stamp_override: None,
+            psf_offset: None,
             hlis: None,
             size: None,
         }
@@ -686,6 +693,14 @@ impl SimSpec {
             return Err(cfg(
                 "psf_stamp_override",
                 format!("must be in 8..=2048, got {n}"),
+            ));
+        }
+        if let Some(o) = self.psf_offset
+            && !o.iter().all(|x| x.is_finite() && x.abs() < 1.0)
+        {
+            return Err(cfg(
+                "psf_offset",
+                format!("each offset must be in (-1, 1) pixels, got {o:?}"),
             ));
         }
         Ok(())
