@@ -27,7 +27,8 @@
 //!    plus its sub-pixel offset; the detector chain ([`super::detector::expose`]) turns the
 //!    expected electrons into a background-subtracted image, a weight map, a bit mask and a
 //!    noise image. The PSF image is drawn with the pixel through the same Jacobian on a
-//!    `psf_stamp`-pixel stamp centred on its centre pixel.
+//!    `psf_stamp`-pixel stamp centred on its centre pixel (`psf_oversample` times finer), with
+//!    the detector's IPC kernel when IPC is on (`psf_includes_ipc`).
 //! 5. An object off every SCA in every band is not measured (flag `NO_EPOCH_CUTOUTS`); a band
 //!    with no epoch is left out of the object's observation list.
 //!
