@@ -157,10 +157,15 @@ def render(o, meta, rng, noise=True):
     return ngmix.Observation(im, weight=wt, jacobian=jac, psf=psf_obs)
 
 
+# LM ftol = xtol of the galaxy fit (None: ngmix's defaults, 1e-5); set by --ngmix-tol.
+NGMIX_TOL = None
+
+
 def make_runners(rng, t_guess):
     """Admom PSF runner and LM gauss galaxy runner with the priors of shared/src/fit/prior.rs
     (paper Table 4 as the code ran it): centroid Gaussian σ 0.11", BA g prior σ 0.3, flat T in
-    (1e-5, 1e4) arcsec², flat flux in (0, 1e6) e-; ngmix's default LM settings."""
+    (1e-5, 1e4) arcsec², flat flux in (0, 1e6) e-; ngmix's default LM settings, or
+    ftol = xtol = NGMIX_TOL (converged fits, as our default converges them)."""
     prior = ngmix.joint_prior.PriorSimpleSep(
         cen_prior=ngmix.priors.CenPrior(0.0, 0.0, 0.11, 0.11, rng=rng),
         g_prior=ngmix.priors.GPriorBA(0.3, rng=rng),
@@ -173,7 +178,12 @@ def make_runners(rng, t_guess):
         ntry=2,
     )
     runner = Runner(
-        fitter=Fitter(model="gauss", prior=prior),
+        fitter=Fitter(
+            model="gauss",
+            prior=prior,
+            fit_pars=None if NGMIX_TOL is None
+            else {"maxfev": 4000, "ftol": NGMIX_TOL, "xtol": NGMIX_TOL},
+        ),
         guesser=TPSFFluxGuesser(rng=rng, T=t_guess, prior=prior),
         ntry=2,
     )
@@ -302,6 +312,9 @@ def main():
                     help="stamp side (pixels), default 64; 0 = each dumped object's own stamp "
                          "(with --objects from `--stamp mix`: the preset's stamp rule)")
     ap.add_argument("-n", "--iters", type=int, default=100, help="timed objects")
+    ap.add_argument("--ngmix-tol", type=float, default=None, metavar="T",
+                    help="LM ftol = xtol of ngmix's galaxy fit (default: ngmix's 1e-5; "
+                         "1e-9 = converged, as issue 13 defines it)")
     ap.add_argument("--warmup", type=int, default=3, help="untimed warm-up objects")
     ap.add_argument("--seed", type=int, default=31415)
     ap.add_argument("--whole", action="store_true", help="time MetacalBootstrapper.go whole")
@@ -309,6 +322,8 @@ def main():
                     help="sanity check on K noiseless objects (and a round one)")
     ap.add_argument("--json", help="write the figures to this file ('-' = stdout)")
     a = ap.parse_args()
+    global NGMIX_TOL
+    NGMIX_TOL = a.ngmix_tol
 
     if a.objects:
         with open(a.objects) as f:
@@ -399,6 +414,7 @@ def main():
         doc = {
             "galsim": galsim.__version__,
             "ngmix": ngmix.__version__,
+            "ngmix_tol": a.ngmix_tol,
             "numba": __import__("numba").__version__,
             "numpy": np.__version__,
             "stamp": a.stamp,

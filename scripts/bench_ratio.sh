@@ -15,6 +15,7 @@
 #   --iters      objects per part in our bench (default 300)
 #   --py-iters   objects timed by the python script (default 100)
 #   --check      also print ngmix vs ours g, R11, R22 on K noiseless objects (default 5)
+#   --ngmix-tol  LM ftol = xtol of ngmix's galaxy fit (default ngmix's 1e-5; 1e-9 converged)
 #   --out        keep the raw outputs here (default: a temporary directory, removed)
 # Environment: NGMIX_PYTHON = a python with galsim and ngmix (default python3). ngmix is not
 # on PyPI and is not installed by this repository (see the docstring of
@@ -26,6 +27,7 @@ STAMPS="64 128"
 ITERS=300
 PY_ITERS=100
 CHECK=5
+NGMIX_TOL=""
 OUT=""
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -34,8 +36,9 @@ while [ $# -gt 0 ]; do
         --iters) ITERS=$2; shift 2 ;;
         --py-iters) PY_ITERS=$2; shift 2 ;;
         --check) CHECK=$2; shift 2 ;;
+        --ngmix-tol) NGMIX_TOL=$2; shift 2 ;;
         --out) OUT=$2; shift 2 ;;
-        -h|--help) sed -n '2,21p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
         *) echo "bench_ratio.sh: unknown argument $1" >&2; exit 1 ;;
     esac
 done
@@ -84,6 +87,7 @@ for stamp in $STAMPS; do
         echo "== stamp $stamp round $r: python (load $(cut -d' ' -f1-3 /proc/loadavg))"
         check=()
         if [ "$r" = 1 ] && [ "$CHECK" -gt 0 ]; then check=(--check "$CHECK"); fi
+        if [ -n "$NGMIX_TOL" ]; then check+=(--ngmix-tol "$NGMIX_TOL"); fi
         pystamp=$stamp; [ "$stamp" = mix ] && pystamp=0
         "$PY" "$HERE/bench_galsim_ngmix.py" --objects "$OBJECTS" --stamp "$pystamp" \
             -n "$PY_ITERS" --json "$OUT/py_${stamp}_$r.json" "${check[@]}"
