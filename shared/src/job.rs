@@ -706,6 +706,55 @@ mod tests {
     /// `psf_oversample = 3`: the PSF stamp is the Gaussian PSF ⊗ the native 0.11″ pixel sampled
     /// at the centres of 0.11/3″ pixels, with that Jacobian: per axis a difference of error
     /// functions, known in closed form. Checked to 1e-6 of the peak; the stamp is odd (33·3 = 99).
+    /// `psf_offset` moves the PSF image's centroid by that many native pixels (row, column),
+    /// and its Jacobian's centre with it, natively and 3× oversampled (3× as many PSF pixels);
+    /// the galaxy image is unchanged.
+    #[test]
+    fn psf_offset_moves_the_psf_and_nothing_else() {
+        let centroid = |im: &crate::Image| {
+            let (nr, nc) = im.shape();
+            let (mut s, mut sr, mut sc) = (0.0, 0.0, 0.0);
+            for r in 0..nr {
+                for c in 0..nc {
+                    let v = im.get(r, c);
+                    s += v;
+                    sr += v * r as f64;
+                    sc += v * c as f64;
+                }
+            }
+            (sr / s, sc / s)
+        };
+        for k in [1usize, 3] {
+            let mut spec = SimSpec {
+                psf_oversample: k,
+                ..SimSpec::default()
+            };
+            let (a, _) = render_object(&spec, 3, 1000, 0, 2).unwrap();
+            spec.psf_offset = Some([0.25, -0.4]);
+            let (b, _) = render_object(&spec, 3, 1000, 0, 2).unwrap();
+            assert_eq!(a.image, b.image);
+            let ((ra, ca), (rb, cb)) = (centroid(&a.psf.image), centroid(&b.psf.image));
+            let kf = k as f64;
+            // The native image samples an undersampled PSF (σ ≈ 0.74 pixel with the pixel):
+            // its discrete centroid follows a sub-pixel shift to 1e-4 (measured 8.5e-5; the
+            // aliased part of the spectrum); 3× oversampled to 1e-6.
+            let tol = if k == 1 { 2e-4 } else { 1e-6 };
+            assert!((rb - ra - 0.25 * kf).abs() < tol, "k {k}: row {}", rb - ra);
+            assert!((cb - ca + 0.4 * kf).abs() < tol, "k {k}: col {}", cb - ca);
+            assert!((b.psf.jacobian.row0 - a.psf.jacobian.row0 - 0.25 * kf).abs() < 1e-12);
+        }
+        let bad = SimSpec {
+            psf_offset: Some([1.0, 0.0]),
+            ..SimSpec::default()
+        };
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("sim.psf_offset")
+        );
+    }
+
     #[test]
     fn oversampled_psf_stamp_is_the_psf_times_the_native_pixel() {
         let mut sim = crate::sim::preset("basic-0.02").unwrap();
