@@ -43,16 +43,7 @@ fn scaling(spec: &sim::SimSpec, cfg: &MeasureConfig, seed: u64, iters: u32, max_
         std::thread::scope(|sc| {
             for t in 0..threads {
                 sc.spawn(move || {
-                    // per-thread warm-up (FFT plans, reconvolver cache, buffers)
-                    let (obs, _) = render_object(spec, seed, 1000, 0, 0).unwrap();
-                    let mut rng = SfRng::for_key(seed, Purpose::MetacalNoise, &[0]);
-                    black_box(measure_object(
-                        &MultiBandObsList::single(obs),
-                        cfg,
-                        &mut rng,
-                    ));
-                    let mut i = 1 + t as u32;
-                    while i <= iters {
+                    let one = |i: u32| {
                         let (obs, _) = render_object(spec, seed, 1000, 0, i).unwrap();
                         let mut rng = SfRng::for_key(seed, Purpose::MetacalNoise, &[i as u64]);
                         black_box(measure_object(
@@ -60,7 +51,11 @@ fn scaling(spec: &sim::SimSpec, cfg: &MeasureConfig, seed: u64, iters: u32, max_
                             cfg,
                             &mut rng,
                         ));
-                        i += threads as u32;
+                    };
+                    // per-thread warm-up (FFT plans, reconvolver cache, buffers)
+                    one(0);
+                    for i in (1 + t as u32..=iters).step_by(threads) {
+                        one(i);
                     }
                 });
             }

@@ -133,6 +133,21 @@ impl Image {
         self.data.iter().sum()
     }
 
+    /// Flux-weighted centroid `(Σ v·row, Σ v·col) / Σ v` in pixel indices (NaN when the
+    /// pixels sum to 0).
+    pub fn centroid(&self) -> (f64, f64) {
+        let (mut s, mut sr, mut sc) = (0.0, 0.0, 0.0);
+        for r in 0..self.nrow {
+            for c in 0..self.ncol {
+                let v = self.data[r * self.ncol + c];
+                s += v;
+                sr += v * r as f64;
+                sc += v * c as f64;
+            }
+        }
+        (sr / s, sc / s)
+    }
+
     /// Largest pixel value (`-inf` for an empty image).
     pub fn max(&self) -> f64 {
         self.data.iter().copied().fold(f64::NEG_INFINITY, f64::max)
@@ -207,6 +222,14 @@ mod tests {
         assert_eq!(a.rot90(2).data(), &[5., 4., 3., 2., 1., 0.]);
         assert_eq!(a.rot90(1).rot90(3), a);
         assert_eq!(a.rot90(-1), a.rot90(3));
+    }
+
+    #[test]
+    fn centroid_is_the_flux_weighted_pixel_index() {
+        // 1 at (row 0, col 2) and 3 at (row 1, col 0): (3/4, 2/4)
+        let a = Image::from_vec(2, 3, vec![0., 0., 1., 3., 0., 0.]).unwrap();
+        assert_eq!(a.centroid(), (0.75, 0.5));
+        assert!(Image::zeros(2, 2).centroid().0.is_nan());
     }
 
     #[test]

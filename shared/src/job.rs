@@ -711,19 +711,6 @@ mod tests {
     /// the galaxy image is unchanged.
     #[test]
     fn psf_offset_moves_the_psf_and_nothing_else() {
-        let centroid = |im: &crate::Image| {
-            let (nr, nc) = im.shape();
-            let (mut s, mut sr, mut sc) = (0.0, 0.0, 0.0);
-            for r in 0..nr {
-                for c in 0..nc {
-                    let v = im.get(r, c);
-                    s += v;
-                    sr += v * r as f64;
-                    sc += v * c as f64;
-                }
-            }
-            (sr / s, sc / s)
-        };
         for k in [1usize, 3] {
             let mut spec = SimSpec {
                 psf_oversample: k,
@@ -733,7 +720,7 @@ mod tests {
             spec.psf_offset = Some([0.25, -0.4]);
             let (b, _) = render_object(&spec, 3, 1000, 0, 2).unwrap();
             assert_eq!(a.image, b.image);
-            let ((ra, ca), (rb, cb)) = (centroid(&a.psf.image), centroid(&b.psf.image));
+            let ((ra, ca), (rb, cb)) = (a.psf.image.centroid(), b.psf.image.centroid());
             let kf = k as f64;
             // The native image samples an undersampled PSF (σ ≈ 0.74 pixel with the pixel):
             // its discrete centroid follows a sub-pixel shift to 1e-4 (measured 8.5e-5; the

@@ -34,7 +34,8 @@ fn spec(hlr: f64, oversample: usize, psf_stamp: usize, stamp: Option<usize>) -> 
     s
 }
 
-fn m(spec: &SimSpec, objects: u32) -> (f64, f64) {
+/// The bias summary of `objects` objects of `spec` (metacal without noise symmetrisation).
+fn summary(spec: &SimSpec, objects: u32) -> shearfarm::stats::BiasSummary {
     let mut measure = MeasureConfig::default();
     measure.metacal.fixnoise = false;
     let v = VariantSpec {
@@ -43,8 +44,20 @@ fn m(spec: &SimSpec, objects: u32) -> (f64, f64) {
         measure,
     };
     let regions = sim::regions_near(0.0, -30.0, 1);
-    let s = run_in_process(&v, 41, &regions, objects).expect("objects kept");
+    run_in_process(&v, 41, &regions, objects).expect("objects kept")
+}
+
+fn m(spec: &SimSpec, objects: u32) -> (f64, f64) {
+    let s = summary(spec, objects);
     (s.m1, s.m2)
+}
+
+/// Objects per case from the environment variable `var`, else `default`.
+fn objects_from_env(var: &str, default: u32) -> u32 {
+    std::env::var(var)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
 }
 
 const CASES: [(&str, usize, usize); 4] = [
@@ -113,24 +126,13 @@ fn psf_sampling_table() {
 #[test]
 #[ignore]
 fn realsize_preset_noiseless_ring_pairs() {
-    let objects: u32 = std::env::var("REALSIZE_OBJECTS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(400);
+    let objects = objects_from_env("REALSIZE_OBJECTS", 400);
     for k in [1, 3] {
         let mut s = sim::preset("realsize-0.02").unwrap();
         s.noise = false;
         s.ring = true;
         s.psf_oversample = k;
-        let mut measure = MeasureConfig::default();
-        measure.metacal.fixnoise = false;
-        let v = VariantSpec {
-            name: "v".into(),
-            sim: s,
-            measure,
-        };
-        let regions = sim::regions_near(0.0, -30.0, 1);
-        let r = run_in_process(&v, 41, &regions, objects).expect("objects kept");
+        let r = summary(&s, objects);
         println!(
             "realsize-0.02, PSF image {k}x, {objects} ring objects: m1 = {:+.3e} ± {:.1e}, m2 = {:+.3e} ± {:.1e} (g² = 4e-4), flagged {}",
             r.m1, r.m1_err, r.m2, r.m2_err, r.n_flagged
@@ -145,10 +147,7 @@ fn realsize_preset_noiseless_ring_pairs() {
 #[test]
 #[ignore]
 fn psf_phase_table() {
-    let objects: u32 = std::env::var("PHASE_OBJECTS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(200);
+    let objects = objects_from_env("PHASE_OBJECTS", 200);
     println!("| hlr (arcsec) | PSF image | PSF offset (row, col) px | m1 | m2 |");
     println!("|---|---|---|---|---|");
     for hlr in [0.15, 0.3] {

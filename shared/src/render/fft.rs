@@ -496,13 +496,7 @@ pub fn draw_fft_profiles(
 ) -> Result<Image> {
     let gauss: Option<Vec<_>> = components.iter().map(|p| as_gaussian(p)).collect();
     let Some(gauss) = gauss else {
-        let split: Vec<(Option<Profile>, Points)> =
-            components.iter().map(|p| split_points(p)).collect();
-        if split.iter().all(|(_, pts)| pts.is_empty()) {
-            let dyns: Vec<&dyn KValue> = components.iter().map(|p| *p as &dyn KValue).collect();
-            return draw_fft(&dyns, nrow, ncol, jac, add_pixel);
-        }
-        return draw_with_points(components, &split, &[], nrow, ncol, jac, add_pixel);
+        return draw_fft_with(components, &[], nrow, ncol, jac, add_pixel);
     };
     let (maxk_w, inv_stepk2_w) = world_limits(components.iter().map(|c| (c.maxk(), c.stepk())))?;
     let g = plan_grid(maxk_w, inv_stepk2_w, nrow, ncol, jac, add_pixel)?;

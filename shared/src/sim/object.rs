@@ -3,7 +3,7 @@
 //! realisations (and any retry or re-inspection) see the same galaxy.
 
 use super::regions::position_in_pixel;
-use super::stamp::stamp_size;
+use super::stamp::stamp_size_of;
 use super::{EllipticityDist, MagnitudeDist, SimSpec};
 use crate::job::realisation_shear;
 use crate::rng::{Purpose, SfRng};
@@ -126,7 +126,7 @@ pub fn draw_ellipticity(dist: &EllipticityDist, rng: &mut SfRng) -> [f64; 2] {
 /// 2k: the same draws (the stream of 2k), rotated by 90° (g → −g), with the same offset and
 /// position but its own pixel noise ([`ObjectTruth::noise_rng`]).
 ///
-/// The stamp is [`stamp_size`] over the four applied shears. If the rule fails (only for the
+/// The stamp is [`super::stamp::stamp_size`] over the four applied shears. If the rule fails (only for the
 /// not-yet-implemented Roman PSF or a total |g| ≥ 1, both excluded by [`SimSpec::validate`]) the
 /// stamp falls back to `spec.stamp_max`.
 pub fn object_truth(spec: &SimSpec, seed: u64, region: u64, index: u32) -> ObjectTruth {
@@ -152,17 +152,11 @@ pub fn object_truth(spec: &SimSpec, seed: u64, region: u64, index: u32) -> Objec
                 .clamp(d.min_hlr, d.max_hlr)
         }
     };
-    let stamp = match &spec.size {
-        None => stamp_size(spec, g, offset, &applied),
-        Some(_) => {
-            let sized = SimSpec {
-                galaxy: spec.galaxy.scaled(hlr / spec.galaxy.hlr()),
-                ..spec.clone()
-            };
-            stamp_size(&sized, g, offset, &applied)
-        }
-    }
-    .unwrap_or(spec.stamp_max);
+    let galaxy = match &spec.size {
+        None => spec.galaxy,
+        Some(_) => spec.galaxy.scaled(hlr / spec.galaxy.hlr()),
+    };
+    let stamp = stamp_size_of(spec, &galaxy, g, offset, &applied).unwrap_or(spec.stamp_max);
     ObjectTruth {
         region,
         index,

@@ -184,6 +184,17 @@ pub fn object_covariance(
     g: [f64; 2],
     applied: (f64, f64),
 ) -> Result<[[f64; 2]; 2]> {
+    covariance_of(spec, &spec.galaxy, g, applied)
+}
+
+/// [`object_covariance`] of galaxy model `galaxy` (an object's own size) in `spec`'s PSF,
+/// band and pixel.
+fn covariance_of(
+    spec: &SimSpec,
+    galaxy: &GalaxyModel,
+    g: [f64; 2],
+    applied: (f64, f64),
+) -> Result<[[f64; 2]; 2]> {
     let (t1, t2) = shear_compose((g[0], g[1]), applied);
     if t1 * t1 + t2 * t2 >= 1.0 {
         return Err(Error::InvalidInput(format!(
@@ -191,7 +202,7 @@ pub fn object_covariance(
         )));
     }
     let s = shear_matrix(t1, t2);
-    let sg = galaxy_sigma2(&spec.galaxy);
+    let sg = galaxy_sigma2(galaxy);
     let extra = psf_sigma2(&spec.psf, spec.band)? + spec.pixel_scale * spec.pixel_scale / 12.0;
     // S is symmetric, so S Sᵀ = S².
     let ss = [
@@ -224,13 +235,28 @@ pub fn stamp_size(
     offset: [f64; 2],
     applied: &[(f64, f64)],
 ) -> Result<usize> {
+    stamp_size_of(spec, &spec.galaxy, g, offset, applied)
+}
+
+/// [`stamp_size`] for galaxy model `galaxy` instead of `spec.galaxy` (an object with its own
+/// size, `sim.size`).
+///
+/// # Errors
+/// As [`object_covariance`].
+pub fn stamp_size_of(
+    spec: &SimSpec,
+    galaxy: &GalaxyModel,
+    g: [f64; 2],
+    offset: [f64; 2],
+    applied: &[(f64, f64)],
+) -> Result<usize> {
     if let Some(n) = spec.stamp_override {
         return Ok(n);
     }
     let p = spec.pixel_scale;
     let covs: Vec<[[f64; 2]; 2]> = applied
         .iter()
-        .map(|&a| object_covariance(spec, g, a))
+        .map(|&a| covariance_of(spec, galaxy, g, a))
         .collect::<Result<_>>()?;
     // u is the column direction, v the row direction (simple Jacobian).
     let centre = (offset[1] * p, offset[0] * p);

@@ -258,17 +258,10 @@ fn the_epoch_psf_with_ipc_is_the_psf_through_the_detectors_ipc() {
         oi.sum(),
         o.sum()
     );
+    // in native pixels: the oversampled image's pixels are half as large
     let centroid = |im: &crate::Image| {
-        let (mut s, mut sr, mut sc) = (0.0, 0.0, 0.0);
-        for r in 0..99 {
-            for c in 0..99 {
-                let v = im.get(r, c);
-                s += v;
-                sr += v * r as f64;
-                sc += v * c as f64;
-            }
-        }
-        (sr / s / 2.0, sc / s / 2.0)
+        let (r, c) = im.centroid();
+        (r / 2.0, c / 2.0)
     };
     let ((r0, c0), (r1, c1)) = (centroid(&o), centroid(&oi));
     assert!(
@@ -464,55 +457,43 @@ fn paired_effects_of_the_detector_chain_and_the_defaults() {
         f(s.hlis.as_mut().unwrap());
         s
     };
+    // the reference with this detector chain
+    let chain = |d: DetectorSpec| with(&move |h| h.detector = d.clone());
+    let off = DetectorSpec::all_off;
     let variants = [
         ("chain off (reference)", reference.clone()),
-        (
-            "deterministic chain",
-            with(&|h| h.detector = deterministic_chain(false)),
-        ),
+        ("deterministic chain", chain(deterministic_chain(false))),
         (
             "deterministic chain + quantisation",
-            with(&|h| h.detector = deterministic_chain(true)),
+            chain(deterministic_chain(true)),
         ),
         (
             "sky + reciprocity failure",
-            with(&|h| {
-                h.detector = DetectorSpec {
-                    sky: true,
-                    reciprocity: true,
-                    sky_subtract: true,
-                    ..DetectorSpec::all_off()
-                }
+            chain(DetectorSpec {
+                sky: true,
+                reciprocity: true,
+                sky_subtract: true,
+                ..off()
             }),
         ),
         (
             "sky + non-linearity",
-            with(&|h| {
-                h.detector = DetectorSpec {
-                    sky: true,
-                    nonlinearity: true,
-                    sky_subtract: true,
-                    ..DetectorSpec::all_off()
-                }
+            chain(DetectorSpec {
+                sky: true,
+                nonlinearity: true,
+                sky_subtract: true,
+                ..off()
             }),
         ),
         (
             "IPC, PSF with IPC (default)",
-            with(&|h| {
-                h.detector = DetectorSpec {
-                    ipc: true,
-                    ..DetectorSpec::all_off()
-                }
-            }),
+            chain(DetectorSpec { ipc: true, ..off() }),
         ),
         (
             "IPC, PSF without IPC (roman_imsim)",
             with(&|h| {
                 h.psf_includes_ipc = false;
-                h.detector = DetectorSpec {
-                    ipc: true,
-                    ..DetectorSpec::all_off()
-                }
+                h.detector = DetectorSpec { ipc: true, ..off() };
             }),
         ),
         ("psf_oversample 1", with(&|h| h.psf_oversample = 1)),
