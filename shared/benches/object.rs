@@ -7,6 +7,8 @@
 //! ```
 //! `--stamp mix` draws the stamps the preset's own rule gives (what a `basic-0.02` campaign
 //! measures: 48–128 pixels) instead of one fixed side, and prints their distribution.
+//! `--preset NAME` times another preset's objects (`realsize-0.02`, `romanpsf-0.02`, …) and
+//! `--psf-oversample K` draws their PSF images `K` times oversampled (`sim.psf_oversample`).
 //! `--threads N` instead measures the throughput of whole objects on 1..=N threads (objects per
 //! wall second, and the speed-up over one thread).
 //! Prints the median and mean time per call of: rendering the stamp and PSF (`render`),
@@ -218,6 +220,8 @@ fn main() {
     let mut threads = 0usize;
     let mut dump: Option<String> = None;
     let mut dump_n = 20u32;
+    let mut preset = "basic-0.02".to_string();
+    let mut psf_oversample = 0usize;
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
         match a.as_str() {
@@ -252,11 +256,22 @@ fn main() {
             "--iters" => iters = it.next().and_then(|v| v.parse().ok()).expect("--iters N"),
             "--dump-objects" => dump = Some(it.next().expect("--dump-objects FILE")),
             "--dump-n" => dump_n = it.next().and_then(|v| v.parse().ok()).expect("--dump-n N"),
+            "--preset" => preset = it.next().expect("--preset NAME"),
+            "--psf-oversample" => {
+                psf_oversample = it
+                    .next()
+                    .and_then(|v| v.parse().ok())
+                    .expect("--psf-oversample K")
+            }
             _ => {} // cargo bench passes --bench
         }
     }
-    let mut spec = sim::preset("basic-0.02").expect("preset");
+    let mut spec =
+        sim::preset(&preset).unwrap_or_else(|| panic!("--preset {preset}: no such preset"));
     spec.stamp_override = (stamp > 0).then_some(stamp);
+    if psf_oversample > 0 {
+        spec.psf_oversample = psf_oversample;
+    }
     let cfg = MeasureConfig::default();
     let seed = 7;
     if threads > 0 {
@@ -320,7 +335,8 @@ fn main() {
         }
     });
     println!(
-        "basic-0.02 object-realisation, {label}, 5 types, fixnoise, one thread, {iters} objects"
+        "{preset} object-realisation (PSF image {}x), {label}, 5 types, fixnoise, one thread, {iters} objects",
+        spec.psf_oversample
     );
     println!(
         "{:<10} {:>10} {:>10} {:>10}",

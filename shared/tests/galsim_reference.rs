@@ -788,19 +788,25 @@ fn galsim_metacal_undersampled_even_offset() {
 /// Issue 14's remedy: the undersampled PSF given as a 3× oversampled image with its own
 /// Jacobian (the PSF ⊗ native pixel at the fine pixel centres), odd and even fine stamps. The
 /// target σ no longer depends on the stamp's parity (0.0939716 for both, to 5e-11 of GalSim's;
-/// the native 33- and 32-pixel stamps give 0.0949 and 0.1220). The images agree to 3.4e-6 of
-/// the peak (measured: noshear 3.2e-6, 1p 3.4e-6, 1m 6.9e-7, 2p 1.9e-6, 2m 2.0e-6; sums 3e-7
-/// relative below GalSim's), not the 1e-6 of the native cases: the test holds 5e-6. The
-/// residual is again GalSim's k-range truncation (see `check_undersampled`): redrawn with the
-/// galaxy interpolant at maxk_threshold 1e-5, GalSim's own noshear image moves by 2.8e-6 of the
-/// peak and its sum to 999.99793 (shearfarm 999.99788, GalSim's default 999.99817); what is
-/// left is GalSim capping the stamp interpolant at 28.86 rad/″ where shearfarm keeps the
-/// Lanczos interpolant's transform out to the oversampled PSF's maxk (44.6). (Counting the PSF
-/// stamp by its extent in image pixels when sizing the output grid, tried, made it 5.2e-6.)
+/// the native 33- and 32-pixel stamps give 0.0949 and 0.1220). The images agree to 5.2e-6 of
+/// the peak (measured: noshear 4.8e-6, 1p 5.2e-6; sums 5e-7 relative below GalSim's), not the
+/// 1e-6 of the native cases: the test holds 6e-6. Two parts:
+/// * GalSim's k-range truncation (see `check_undersampled`): redrawn with the galaxy
+///   interpolant at maxk_threshold 1e-5, GalSim's own noshear image moves by 2.8e-6 of the peak
+///   and its sum to 999.99793 (GalSim's default 999.99817); GalSim caps the stamp interpolant
+///   at 28.86 rad/″ where shearfarm keeps the Lanczos interpolant's transform out to the
+///   oversampled PSF's maxk (44.6);
+/// * shearfarm's output grid, sized by the PSF's extent in image pixels (25 here, so the 128
+///   grid of a 48-pixel stamp), where it used to follow the 75 fine pixels (192; the images
+///   then agreed to 3.4e-6: noshear 3.2e-6, 1p 3.4e-6, 1m 6.9e-7, 2p 1.9e-6, 2m 2.0e-6). The
+///   deconvolution of an oversampled PSF image reaches the native pixel's sinc null, whose
+///   sharp `1/P` cap gives the operator long tails that wrap on the smaller grid. The smaller
+///   grid costs 4.7× less (the 3× oversampled `realsize-0.02` object: 6.6 → 1.4 ms) and moves
+///   noiseless ring m by ≤ 4e-5 for hlr ≥ 0.15″ (`docs/science.md`).
 fn check_oversampled(case: &str) {
     check_target_sigma(case);
     for target in ["gauss", "azgauss"] {
-        check_metacal_tol(case, target, 5e-6);
+        check_metacal_tol(case, target, 6e-6);
     }
 }
 

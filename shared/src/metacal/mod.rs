@@ -30,7 +30,7 @@
 //! `drawKImage(scale = stepk/4)` grid (ngmix's −dk/2 offset reproduced), and for each of the five
 //! shears the factor `H(q) = G(k)·e^{−iq·c}/P(Jᵀ S k)` on the output frequency grid (GalSim's
 //! deconvolution rule: `1/P` when `|P| ≥ 1e-5·flux`, else `1/(1e-5·flux)`; zero for
-//! `|S k| ≥ maxk_psf`). A small per-thread cache (4 entries, keyed on the exact PSF pixels,
+//! `|S k| ≥ maxk_psf`). A small per-thread cache (8 entries, keyed on the exact PSF pixels,
 //! Jacobians, sizes and config) reuses it, so simulations with one PSF pay for it once per
 //! thread. Per stamp: one forward FFT of `image + i·noise` zero-padded to `n_pad`, about the
 //! integer pixel `(ncol/2, nrow/2)` and with no other factor, then per sheared type one Quintic
@@ -40,9 +40,11 @@
 //! its x-interpolant and offset after the k-interpolation), folding beyond Nyquist and one
 //! inverse FFT; noshear reads the grid directly.
 //!
-//! **Sizes and accuracy.** `n_out = good(2·max(stamp, PSF stamp, 64))` (128 for 44–64-pixel
+//! **Sizes and accuracy.** `n_out = good(2·max(stamp, PSF extent, 64))` (128 for 44–64-pixel
 //! stamps, as GalSim's minimum_fft_size gives), `n_pad = 2·n_out` (4× a 64-pixel stamp, as
-//! GalSim). Measured (tests): a noiseless Gaussian galaxy ⊗ Gaussian PSF matches the analytic
+//! GalSim). The PSF extent is its stamp in image pixels: a 3× oversampled 99² stamp counts as
+//! 33 (it used to count as 99, which made oversampled PSF images 4.7× dearer; test
+//! `oversampled_psf_sizes_the_grid_by_its_extent_in_image_pixels`). Measured (tests): a noiseless Gaussian galaxy ⊗ Gaussian PSF matches the analytic
 //! galaxy ⊗ dilated target to ~1e-6 of the peak for all five types (general WCS included),
 //! ~3e-5 when the PSF has its own rotated Jacobian; a doubled output grid changes galaxy
 //! images by < 3e-6 of the peak. Pure noise fields change by ~1e-3 σ rms with the grid, because

@@ -60,19 +60,39 @@ pub(crate) struct PsfModel {
     pub kimage: (f64, usize),
 }
 
-/// Grid sizes for a stamp: `n_out = good(f·max(stamp and PSF dims, 64))` with `f = out_factor`
-/// (2 by default: at least 128, GalSim's minimum_fft_size, which is what GalSim uses for
-/// 44–64-pixel stamps), `n_pad = 2·n_out`.
+/// Grid sizes for a stamp: `n_out = good(f·max(stamp dims, PSF extent, 64))` with
+/// `f = out_factor` (2 by default: at least 128, GalSim's minimum_fft_size, which is what GalSim
+/// uses for 44–64-pixel stamps), `n_pad = 2·n_out`. The PSF's extent is its stamp measured in
+/// *image* pixels ([`psf_extent`]): a 3× oversampled 195² PSF stamp covers 65 image pixels and
+/// sizes the grid as a native 65² stamp does, not as a 195-pixel stamp would.
 pub(crate) fn sizes(
     nrow: usize,
     ncol: usize,
-    psf_dims: (usize, usize),
+    psf_extent: (usize, usize),
     out_factor: f64,
 ) -> (usize, usize) {
-    let m = nrow.max(ncol).max(psf_dims.0).max(psf_dims.1);
+    let m = nrow.max(ncol).max(psf_extent.0).max(psf_extent.1);
     let n_out =
         good_fft_size(((out_factor * m as f64).ceil() as usize).max((64.0 * out_factor) as usize));
     (n_out, 2 * n_out)
+}
+
+/// The PSF stamp's `prow × pcol` in image pixels: each side times the ratio of the PSF pixel's
+/// linear size to the image pixel's (`√|det Jp| / √|det J|`), rounded up (a relative 1e-9 below
+/// an integer counts as that integer, so a native PSF stamp keeps its size exactly).
+pub(crate) fn psf_extent(
+    prow: usize,
+    pcol: usize,
+    pjac: &Jacobian,
+    ijac: &Jacobian,
+) -> (usize, usize) {
+    let det = |j: &Jacobian| (j.dudcol * j.dvdrow - j.dudrow * j.dvdcol).abs();
+    let ratio = (det(pjac) / det(ijac)).sqrt();
+    let side = |n: usize| {
+        let x = n as f64 * ratio;
+        ((x * (1.0 - 1e-9)).ceil() as usize).max(1)
+    };
+    (side(prow), side(pcol))
 }
 
 /// Tabulates the PSF interpolant, computes its stepk/maxk and derives the target.
@@ -214,14 +234,20 @@ impl Key {
     }
 }
 
-const CACHE_SIZE: usize = 4;
+/// Entries of the per-thread cache. Eight hold a two-variant paired campaign (native and
+/// oversampled PSF images) over four stamp sizes: with four entries such a campaign rebuilt a
+/// reconvolver for most objects and ran 1.9× slower (`realsize-0.02`, 300 objects × 4
+/// realisations × 2 variants, one thread: 32 → 16.5 s CPU). An entry holds the PSF tables and
+/// plans of one geometry, up to ~30 MB for 3× oversampled PSF images (worker max RSS 297 → 418
+/// MB on that run).
+const CACHE_SIZE: usize = 8;
 
 thread_local! {
     static CACHE: std::cell::RefCell<Vec<(Key, std::rc::Rc<Reconvolver>)>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
 /// The [`Reconvolver`] for a stamp of `nrow × ncol` with Jacobian `ijac` and PSF `(psf, pjac)`,
-/// from a small per-thread cache (4 entries, most recent first) keyed on the exact PSF pixels,
+/// from a small per-thread cache ([`CACHE_SIZE`] entries, most recent first) keyed on the exact PSF pixels,
 /// both Jacobians' linear parts, the sizes and the configuration. Simulations with one PSF
 /// therefore derive the target and the PSF tables once per thread.
 #[allow(clippy::too_many_arguments)]
@@ -269,7 +295,7 @@ pub(crate) fn reconvolver(
         jacs,
         params,
     };
-    let (n_out, n_pad) = sizes(nrow, ncol, (prow, pcol), out_factor);
+    let (n_out, n_pad) = sizes(nrow, ncol, psf_extent(prow, pcol, pjac, ijac), out_factor);
     let model = build_psf(psf, prow, pcol, pjac, kind, offset_grid)?;
     let r = std::rc::Rc::new(build_reconvolver(
         &model, nrow, ncol, ijac, n_out, n_pad, step,

@@ -422,3 +422,69 @@ fn two_m_mirrors_two_p_only_for_a_diagonal_jacobian() {
     let rot = Jacobian::new(31.5, 31.5, 0.11 * c, -0.11 * s, 0.11 * s, 0.11 * c);
     assert_eq!(rec(&rot).mirror_of, [None; 5]);
 }
+
+/// A Gaussian of σ `sigma` (arcsec) ⊗ a `box_`-arcsec pixel, point-sampled at the centres of
+/// `fine`-arcsec pixels about `(c, c)`: an oversampled PSF image, as `sim.psf_oversample` draws it.
+fn boxed_gauss(n: usize, fine: f64, box_: f64, sigma: f64, c: f64) -> Image {
+    let e = |a: f64| libm_erf(a / (std::f64::consts::SQRT_2 * sigma));
+    let f1 = |x: f64| 0.5 * (e(x * fine + 0.5 * box_) - e(x * fine - 0.5 * box_));
+    Image::from_fn(n, n, |r, c2| f1(r as f64 - c) * f1(c2 as f64 - c))
+}
+
+/// An oversampled PSF image sizes metacal's output grid by its extent in image pixels: a 3×
+/// oversampled 99² PSF stamp (33 image pixels) gives a 64-pixel stamp the 128 grid a native
+/// 33² stamp gives, where the grid used to follow the 99 PSF-image pixels (256). The smaller grid
+/// is accurate for the signal: the five images of a small galaxy (hlr 0.2″, the undersampled PSF
+/// of FWHM 1.6 pixels) agree with those on a 3× larger grid (384) to 1e-5 of the peak (measured
+/// ≤ 1e-8). Unit noise moves by 1.3e-2 σ rms (bound 2e-2): with an oversampled PSF image the
+/// deconvolution reaches the native pixel's sinc null at 2π/0.11″, where `1/P` hits GalSim's
+/// 1e5 cap while the target is still 6e-7, and that sharp feature gives the operator long
+/// real-space tails. The noise is not converged on any grid (measured rms between the 256, 384
+/// and 512 grids: 3–8e-3 σ), so the larger grid buys nothing; what the noise does to m is
+/// measured by the paired experiments (`docs/science.md`).
+#[test]
+fn oversampled_psf_sizes_the_grid_by_its_extent_in_image_pixels() {
+    use super::operator::{psf_extent, sizes};
+    let scale = 0.11;
+    let native = Jacobian::from_scale(16.0, 16.0, scale);
+    let fine = Jacobian::from_scale(49.0, 49.0, scale / 3.0);
+    let ijac = Jacobian::from_scale(31.5, 31.5, scale);
+    assert_eq!(psf_extent(33, 33, &native, &ijac), (33, 33));
+    assert_eq!(psf_extent(99, 99, &fine, &ijac), (33, 33));
+    assert_eq!(psf_extent(98, 98, &fine, &ijac), (33, 33));
+    assert_eq!(psf_extent(387, 387, &fine, &ijac), (129, 129));
+    assert_eq!(sizes(64, 64, psf_extent(99, 99, &fine, &ijac), 2.0).0, 128);
+    assert_eq!(
+        sizes(64, 64, (99, 99), 2.0).0,
+        256,
+        "the old rule, for the record"
+    );
+
+    let sp: f64 = 0.176 / 2.354_820_045_030_949;
+    let sg: f64 = 0.2 / 1.177_410_022_515_474_7;
+    let image = pixel_gauss(64, scale, (sg * sg + sp * sp).sqrt(), 1e4, 31.5, 31.5);
+    let psf = PsfObs::new(boxed_gauss(99, scale / 3.0, scale, sp, 49.0), 1e6, fine);
+    let gal = Observation::simple(image, 1.0, ijac, psf);
+    let cfg = MetacalConfig {
+        fixnoise: false,
+        ..Default::default()
+    };
+    let run = |o: &Observation, out_factor: f64| {
+        let k = Knobs {
+            out_factor,
+            offset_grid: true,
+        };
+        metacal_with(o, &cfg, &mut SfRng::from_seed(1), k).unwrap()
+    };
+    let (a, b) = (run(&gal, 2.0), run(&gal, 6.0));
+    let noisy = with_unit_noise(&gal, 7);
+    let (na, nb) = (run(&noisy, 2.0), run(&noisy, 6.0));
+    let peak = b.obs[0].image.max();
+    for t in 0..5 {
+        let d = maxdiff(&a.obs[t].image, &b.obs[t].image) / peak;
+        let rn = rmsdiff(&na.obs[t].image, &nb.obs[t].image);
+        eprintln!("type {t}: galaxy {d:.2e} of peak; unit noise rms {rn:.2e} σ");
+        assert!(d < 1e-5, "type {t}: galaxy {d:.3e} of the peak");
+        assert!(rn < 2e-2, "type {t}: noise rms {rn:.3e} σ");
+    }
+}
