@@ -139,9 +139,17 @@ fn galaxy_profile(spec: &SimSpec, t: &ObjectTruth, seed: u64) -> Profile {
     }
 }
 
-/// Odd PSF stamp side for the Roman PSF: at least this (7.15″ at 0.11″; H158 holds ≈ 98 % of
-/// the flux, against ≈ 95 % on the 33-pixel stamp of the ±8σ rule with the adaptive σ).
+/// Odd PSF stamp side for the Roman PSF on the image's pixels: at least this (7.15″ at 0.11″;
+/// H158 holds 97.9 % of the flux, against ≈ 95 % on the 33-pixel stamp of the ±8σ rule with the
+/// adaptive σ). Larger native stamps cannot be used: the undersampled PSF's k-image then never
+/// falls below 1e-2 of its flux inside its maxk and the `gauss` target cannot be derived.
 const ROMAN_PSF_STAMP_MIN: usize = 65;
+
+/// The Roman PSF's extent in native pixels when its image is oversampled (`psf_oversample > 1`):
+/// 129 (14.2″, 98.9 % of the H158 flux; `tests/roman_psf.rs::roman_psf_stamps_hold_their_flux`),
+/// 387² PSF-image pixels at 3×. The truncated wings of the 65-pixel stamp gave noiseless ring
+/// pairs an m1 excess of 2.1e-4 over g²; at 129 it is gone (`docs/science.md`).
+const ROMAN_PSF_EXTENT_OVERSAMPLED: usize = 129;
 
 /// The PSF of a spec: an analytic profile or the Roman optical PSF.
 enum SimPsf {
@@ -173,11 +181,12 @@ impl SimPsf {
             crate::sim::stamp::psf_sigma2(&spec.psf, spec.band)?,
             spec.pixel_scale,
         );
+        let k = spec.psf_oversample.max(1);
         let n = match self {
             SimPsf::Analytic(_) => n,
+            SimPsf::Roman(_) if k > 1 => n.max(ROMAN_PSF_EXTENT_OVERSAMPLED),
             SimPsf::Roman(_) => n.max(ROMAN_PSF_STAMP_MIN),
         };
-        let k = spec.psf_oversample.max(1);
         Ok(if k == 1 { n } else { (n * k) | 1 })
     }
 
@@ -781,6 +790,26 @@ mod tests {
                 .to_string()
                 .contains("psf_oversample")
         );
+    }
+
+    /// `romanpsf-0.02`'s PSF image is 2× oversampled over 129 native pixels (259² of 0.055″),
+    /// holding the PSF's flux as the native 129² stamp does (98.9 %, to 1e-3); with
+    /// `psf_oversample = 1` it is the native 65² stamp again (97.9 %).
+    #[test]
+    fn romanpsf_psf_image_is_oversampled_over_129_native_pixels() {
+        let mut sim = crate::sim::preset("romanpsf-0.02").unwrap();
+        sim.stamp_override = Some(64);
+        let (obs, _) = render_object(&sim, 1, 2, 0, 3).unwrap();
+        assert_eq!(obs.psf.image.shape(), (259, 259));
+        assert!((obs.psf.jacobian.dudcol - 0.055).abs() < 1e-15);
+        assert!((obs.psf.jacobian.row0 - 129.0).abs() < 1e-12);
+        let sum = obs.psf.image.sum();
+        assert!((sum - 0.9892).abs() < 1e-3, "2x over 129 px holds {sum}");
+        sim.psf_oversample = 1;
+        let (native, _) = render_object(&sim, 1, 2, 0, 3).unwrap();
+        assert_eq!(native.psf.image.shape(), (65, 65));
+        let sum = native.psf.image.sum();
+        assert!((sum - 0.9791).abs() < 1e-3, "native 65² holds {sum}");
     }
 
     /// erf to about 1e-13: its Maclaurin series below 3, the continued fraction of erfc above

@@ -211,15 +211,21 @@ fn drawing_at_a_subpixel_offset_moves_the_centroid() {
     );
 }
 
-/// Issue 4, quick science check (the lead runs the 20,000-object campaign): a noiseless ring
-/// run of `romanpsf-0.02` (200 objects = 100 ring pairs, four realisations, the default stamp
-/// rule), and the same with the PSF turned by 30°. Noiseless metacal has m ≈ g² = 4e-4 at
-/// g = 0.02 from the nonlinear response (basic-0.02: 0.038–0.042 %). Measured (seed 11,
-/// 2026-12-12): m1 = 0.063 % ± 0.002 %, m2 = 0.053 % ± 0.002 %, c1, c2 ≈ 1e-6 ± 5e-7 with the
-/// default stamps; with 160² stamps m1 = 0.067 %, m2 = 0.046 %: ~2.5e-4 of m1 beyond g² is not
-/// galaxy-stamp truncation (candidates: the 65² PSF stamp holding 97.9 % of the PSF flux, the
-/// undersampling). The check is a loose sanity band, |m − g²| < 5e-4 (half the paper's
-/// noisy σ_m); the figures are printed.
+/// Issue 4, quick science check, and issue 14's Roman excess: a noiseless ring run of
+/// `romanpsf-0.02` (200 objects = 100 ring pairs, four realisations, the default stamp rule),
+/// and the same with the PSF turned by 30°. Noiseless metacal has m ≈ g² = 4e-4 at g = 0.02
+/// from the nonlinear response (basic-0.02: 0.038–0.042 %). Seed 11:
+/// * the PSF image on the image's pixels, 65² (`ROMAN_RING_OVERSAMPLE=1`, the preset before
+///   2026-12-21): m1 = 0.0610 % ± 0.0021 %, m2 = 0.0521 % ± 0.0014 %, c ≈ 1.2e-6: m1 2.1e-4 above
+///   g², the truncation of the PSF's wings (97.9 % of the flux on the stamp);
+/// * the default, 2× oversampled over 129 native pixels (259², 98.9 % of the flux):
+///   m1 = 0.0415 %, m2 = 0.0420 % (± 0.0014 %), c ≤ 2e-7;
+/// * 2× over 257 native pixels (515², 99.58 %; `ROMAN_RING_OVERSAMPLE=2
+///   ROMAN_RING_PSF_STAMP=515`, 3.6 GB): m1 = 0.0414 %, m2 = 0.0421 %, c ≈ 1e-8: m is converged
+///   at 129 pixels.
+///
+/// Asserted: |m − g²| < 1e-4 for both components (the Roman requirement's tenth; measured
+/// ≤ 2e-5). With `ROMAN_RING_OVERSAMPLE=1` that fails by design (m1 − g² = 2.1e-4).
 ///
 /// `cargo test -p shearfarm --release --test roman_psf -- --ignored --nocapture`
 #[test]
@@ -236,10 +242,9 @@ fn romanpsf_ring_bias() {
         .and_then(|v| v.parse().ok());
     // ROMAN_RING_OVERSAMPLE=k draws the PSF image k× oversampled (`sim.psf_oversample`, issue
     // 14); ROMAN_RING_PSF_STAMP=N forces the PSF stamp side (in PSF-image pixels).
-    let oversample: usize = std::env::var("ROMAN_RING_OVERSAMPLE")
+    let oversample: Option<usize> = std::env::var("ROMAN_RING_OVERSAMPLE")
         .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(1);
+        .and_then(|v| v.parse().ok());
     let psf_stamp = std::env::var("ROMAN_RING_PSF_STAMP")
         .ok()
         .and_then(|v| v.parse().ok());
@@ -248,7 +253,9 @@ fn romanpsf_ring_bias() {
         spec.noise = false;
         spec.ring = true;
         spec.stamp_override = stamp;
-        spec.psf_oversample = oversample;
+        if let Some(k) = oversample {
+            spec.psf_oversample = k;
+        }
         spec.psf_stamp_override = psf_stamp;
         if let sim::PsfModel::Roman { rotation_deg, .. } = &mut spec.psf {
             *rotation_deg = rotation;
@@ -263,8 +270,9 @@ fn romanpsf_ring_bias() {
         let region = sim::regions_near(0.0, -30.0, 1)[0];
         let s = run_in_process(&variant, 11, &[region], objects).expect("objects kept");
         println!(
-            "ROMAN-RING oversample {oversample} psf stamp {psf_stamp:?} rotation {rotation}°: n={} m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}%, \
+            "ROMAN-RING oversample {} psf stamp {psf_stamp:?} rotation {rotation}°: n={} m1 = {:.4}% ± {:.4}%, m2 = {:.4}% ± {:.4}%, \
              c1 = {:.2e} ± {:.2e}, c2 = {:.2e} ± {:.2e}, R11 {:.4} R22 {:.4}",
+            spec.psf_oversample,
             objects,
             s.m1 * 100.0,
             s.m1_err * 100.0,
@@ -279,9 +287,48 @@ fn romanpsf_ring_bias() {
         );
         if rotation == 0.0 {
             assert!(
-                (s.m1 - 4e-4).abs() < 5e-4 && (s.m2 - 4e-4).abs() < 5e-4,
-                "{s:?}"
+                (s.m1 - 4e-4).abs() < 1e-4 && (s.m2 - 4e-4).abs() < 1e-4,
+                "m − g² beyond 1e-4: {s:?}"
             );
         }
     }
+}
+
+/// Issue 14, deliverable 3: how much of the H158 PSF's flux a PSF stamp holds (SCA 1, centre,
+/// the PSF ⊗ 0.11″ pixel; the OTF is normalised to 1, so a stamp's sum is its enclosed
+/// fraction). The diffraction wings hold a lot: the default 65² stamp of `romanpsf-0.02` holds
+/// 97.9 %, 129² 98.9 % (as a native stamp and as the 3× oversampled 387² stamp, to 1e-3), and
+/// the issue's 99.5 % takes 257² (99.58 %). Measured 2026-12-21; the bounds hold these to 5e-3.
+#[test]
+fn roman_psf_stamps_hold_their_flux() {
+    let psf = RomanPsf::centre(Band::H158, 1).unwrap();
+    let frac = |n: usize| psf.psf_stamp(n, 0.11).unwrap().sum();
+    let (f65, f129, f257) = (frac(65), frac(129), frac(257));
+    let over = {
+        let fine = psf.rotated(0.0);
+        let pixel = shearfarm::profile::Profile::pixel(0.11);
+        let n = 387;
+        let c = (n as f64 - 1.0) / 2.0;
+        let jac = shearfarm::Jacobian::from_scale(c, c, 0.11 / 3.0);
+        let im = shearfarm::render::draw_fft(
+            &[&fine as &dyn shearfarm::profile::KValue, &pixel],
+            n,
+            n,
+            &jac,
+            false,
+        )
+        .unwrap();
+        im.sum()
+    };
+    println!(
+        "ROMAN-REF H158 SCA 1 PSF stamp flux: 65² {f65:.5}, 129² {f129:.5}, 257² {f257:.5}, \
+         3× oversampled 387² {over:.5}"
+    );
+    assert!((0.975..0.985).contains(&f65), "65²: {f65}");
+    assert!((0.985..0.995).contains(&f129), "129²: {f129}");
+    assert!(
+        (over - f129).abs() < 1e-3,
+        "oversampled {over} vs native {f129}"
+    );
+    assert!((0.995..1.0).contains(&f257), "257²: {f257}");
 }
