@@ -148,6 +148,26 @@ pub struct MetacalConfig {
     /// Add one `N(0, max(psf)/5e4)` field to every output PSF image, as ngmix does when given an
     /// rng. Default false: the output PSF is the exact target Gaussian.
     pub psf_noise: bool,
+    /// The size of the periodic grid the five images are computed on (see [`OutputGrid`]),
+    /// default [`OutputGrid::Default`].
+    pub grid: OutputGrid,
+}
+
+/// The periodic output grid of metacal's inverse FFTs. The operator has long real-space tails
+/// (the recipe's sharp cuts in k), so a grid too small wraps them onto the stamp: on native Roman
+/// PSF images (65²) with 64-pixel stamps of hlr-1″ galaxies, m moves by 3e-4 between GalSim's
+/// 128 grid and a converged one (`docs/science.md`, "the size and S/N grid").
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum OutputGrid {
+    /// `good(2·max(stamp, PSF extent in image pixels, 64))`.
+    #[default]
+    Default,
+    /// `good(2·max(stamp, 64))`, the PSF stamp left out: the size GalSim (and so ngmix) uses for
+    /// the galaxies of these simulations, for parity checks when the PSF stamp is the larger.
+    Galsim,
+    /// `good(4·max(stamp, PSF extent, 64))`: twice the default, for convergence checks.
+    Wide,
 }
 
 impl Default for MetacalConfig {
@@ -158,6 +178,7 @@ impl Default for MetacalConfig {
             fixnoise: true,
             use_noise_image: true,
             psf_noise: false,
+            grid: OutputGrid::Default,
         }
     }
 }
@@ -437,7 +458,11 @@ pub(crate) fn metacal_with(
         &obs.psf.jacobian,
         cfg.step,
         cfg.target,
-        knobs.out_factor,
+        match cfg.grid {
+            OutputGrid::Wide => 2.0 * knobs.out_factor,
+            OutputGrid::Default | OutputGrid::Galsim => knobs.out_factor,
+        },
+        cfg.grid != OutputGrid::Galsim,
         knobs.offset_grid,
     )?;
     let sigma = rec.sigma;

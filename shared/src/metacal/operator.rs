@@ -262,6 +262,7 @@ pub(crate) fn reconvolver(
     step: f64,
     kind: TargetPsf,
     out_factor: f64,
+    grid_holds_psf: bool,
     offset_grid: bool,
 ) -> Result<std::rc::Rc<Reconvolver>> {
     let b = |v: f64| v.to_bits();
@@ -276,7 +277,12 @@ pub(crate) fn reconvolver(
         b(pjac.dvdcol),
         b(pjac.dvdrow),
     ];
-    let params = [b(step), kind as u64, b(out_factor), offset_grid as u64];
+    let params = [
+        b(step),
+        kind as u64,
+        b(out_factor),
+        offset_grid as u64 | (grid_holds_psf as u64) << 1,
+    ];
     if let Some(r) = CACHE.with(|c| {
         let mut c = c.borrow_mut();
         let pos = c
@@ -295,7 +301,12 @@ pub(crate) fn reconvolver(
         jacs,
         params,
     };
-    let (n_out, n_pad) = sizes(nrow, ncol, psf_extent(prow, pcol, pjac, ijac), out_factor);
+    let extent = if grid_holds_psf {
+        psf_extent(prow, pcol, pjac, ijac)
+    } else {
+        (0, 0)
+    };
+    let (n_out, n_pad) = sizes(nrow, ncol, extent, out_factor);
     let model = build_psf(psf, prow, pcol, pjac, kind, offset_grid)?;
     let r = std::rc::Rc::new(build_reconvolver(
         &model, nrow, ncol, ijac, n_out, n_pad, step,

@@ -216,6 +216,7 @@ fn basic_reconvolver(
         TargetPsf::Gauss,
         2.0,
         true,
+        true,
     )
     .unwrap()
 }
@@ -487,4 +488,59 @@ fn oversampled_psf_sizes_the_grid_by_its_extent_in_image_pixels() {
         assert!(d < 1e-5, "type {t}: galaxy {d:.3e} of the peak");
         assert!(rn < 2e-2, "type {t}: noise rms {rn:.3e} σ");
     }
+}
+
+/// `metacal.grid`: `galsim` leaves the PSF stamp out of the grid (a 64-pixel stamp with a
+/// native 65² PSF: 128 instead of 192, the size GalSim uses), `wide` doubles the default; the
+/// default is bit-identical to the internal default knobs, and the three differ on such a stamp.
+#[test]
+fn output_grid_modes_size_the_grid_as_documented() {
+    let mut obs = basic_obs(0.0, 3);
+    let sp: f64 = 0.089 / 1.177_410_022_515_474_7;
+    obs.psf = PsfObs::new(
+        pixel_gauss(65, 0.11, sp, 1.0, 32.0, 32.0),
+        1e6,
+        Jacobian::from_scale(32.0, 32.0, 0.11),
+    );
+    let run = |grid: OutputGrid| {
+        let cfg = MetacalConfig {
+            fixnoise: false,
+            grid,
+            ..Default::default()
+        };
+        metacal(&obs, &cfg, &mut SfRng::from_seed(1)).unwrap()
+    };
+    let (d, g, w) = (
+        run(OutputGrid::Default),
+        run(OutputGrid::Galsim),
+        run(OutputGrid::Wide),
+    );
+    let k = metacal_with(
+        &obs,
+        &MetacalConfig {
+            fixnoise: false,
+            ..Default::default()
+        },
+        &mut SfRng::from_seed(1),
+        Knobs::default(),
+    )
+    .unwrap();
+    assert_eq!(d, k);
+    let peak = d.obs[0].image.max();
+    for t in 1..5 {
+        let dg = maxdiff(&d.obs[t].image, &g.obs[t].image) / peak;
+        let dw = maxdiff(&d.obs[t].image, &w.obs[t].image) / peak;
+        assert!(
+            dg > 0.0 && dw > 0.0,
+            "type {t}: the grids should differ ({dg:e}, {dw:e})"
+        );
+        assert!(
+            dg < 1e-4 && dw < 1e-4,
+            "type {t}: {dg:e}, {dw:e} of the peak"
+        );
+    }
+    use super::operator::sizes;
+    assert_eq!(sizes(64, 64, (65, 65), 2.0).0, 192);
+    assert_eq!(sizes(64, 64, (0, 0), 2.0).0, 128);
+    assert_eq!(sizes(64, 64, (65, 65), 4.0).0, 384);
 }
