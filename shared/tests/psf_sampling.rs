@@ -170,3 +170,53 @@ fn psf_phase_table() {
         }
     }
 }
+
+/// The output grid's convergence on the presets (issue 14; `metacal.grid`): noiseless ring
+/// pairs of `basic-0.02`, `realsize-0.02` and `romanpsf-0.02` on their own stamp rules, m1, m2
+/// with the default grid and twice as wide (`wide`); the same objects, so the difference is
+/// exact. `GRID_OBJECTS=N` objects per preset (default 200).
+///
+/// `cargo test --release -p shearfarm --test psf_sampling -- --ignored --nocapture grid`
+#[test]
+#[ignore]
+fn output_grid_convergence_table() {
+    use shearfarm::metacal::OutputGrid;
+    let objects = objects_from_env("GRID_OBJECTS", 200);
+    println!("| preset | grid | m1 | m2 | m1 − m1(wide) | m2 − m2(wide) |");
+    println!("|---|---|---|---|---|---|");
+    for name in ["basic-0.02", "realsize-0.02", "romanpsf-0.02"] {
+        let mut s = sim::preset(name).unwrap();
+        s.noise = false;
+        s.ring = true;
+        let run = |grid: OutputGrid| {
+            let mut measure = MeasureConfig::default();
+            measure.metacal.fixnoise = false;
+            measure.metacal.grid = grid;
+            let v = VariantSpec {
+                name: "v".into(),
+                sim: s.clone(),
+                measure,
+            };
+            let regions = sim::regions_near(0.0, -30.0, 1);
+            run_in_process(&v, 41, &regions, objects).expect("objects kept")
+        };
+        let wide = run(OutputGrid::Wide);
+        for (label, grid) in [
+            ("default", OutputGrid::Default),
+            ("galsim", OutputGrid::Galsim),
+        ] {
+            let r = run(grid);
+            println!(
+                "| {name} | {label} | {:+.3e} | {:+.3e} | {:+.2e} | {:+.2e} |",
+                r.m1,
+                r.m2,
+                r.m1 - wide.m1,
+                r.m2 - wide.m2
+            );
+        }
+        println!(
+            "| {name} | wide | {:+.3e} | {:+.3e} | | |",
+            wide.m1, wide.m2
+        );
+    }
+}

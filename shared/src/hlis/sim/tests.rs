@@ -407,10 +407,16 @@ fn paired_ring_table(
             .map(|(name, sim)| {
                 let mut sim = sim.clone();
                 sim.ring = true;
+                let mut measure = crate::measure::MeasureConfig::default();
+                // HLIS_PAIRED_GRID=wide|galsim: metacal's output grid (convergence checks).
+                if let Ok(g) = std::env::var("HLIS_PAIRED_GRID") {
+                    measure.metacal.grid = serde_json::from_value(serde_json::json!(g))
+                        .expect("HLIS_PAIRED_GRID: default, galsim or wide");
+                }
                 VariantSpec {
                     name: (*name).into(),
                     sim,
-                    measure: Default::default(),
+                    measure,
                 }
             })
             .collect();
