@@ -149,7 +149,9 @@ pub struct MetacalConfig {
     /// rng. Default false: the output PSF is the exact target Gaussian.
     pub psf_noise: bool,
     /// The size of the periodic grid the five images are computed on (see [`OutputGrid`]),
-    /// default [`OutputGrid::Default`].
+    /// default [`OutputGrid::Default`]. Not serialised when default, so campaign fingerprints
+    /// (and state directories) from before the setting existed stay valid.
+    #[serde(skip_serializing_if = "OutputGrid::is_default")]
     pub grid: OutputGrid,
 }
 
@@ -168,6 +170,12 @@ pub enum OutputGrid {
     Galsim,
     /// `good(4·max(stamp, PSF extent, 64))`: twice the default, for convergence checks.
     Wide,
+}
+
+impl OutputGrid {
+    fn is_default(&self) -> bool {
+        *self == OutputGrid::Default
+    }
 }
 
 impl Default for MetacalConfig {

@@ -544,3 +544,22 @@ fn output_grid_modes_size_the_grid_as_documented() {
     assert_eq!(sizes(64, 64, (0, 0), 2.0).0, 128);
     assert_eq!(sizes(64, 64, (65, 65), 4.0).0, 384);
 }
+
+/// `metacal.grid` reads from a campaign's JSON/TOML by name, and the default is not written
+/// (campaign fingerprints from before the setting keep their value).
+#[test]
+fn output_grid_setting_reads_by_name_and_default_is_not_written() {
+    let c: MetacalConfig = serde_json::from_str(r#"{"grid": "wide"}"#).unwrap();
+    assert_eq!(c.grid, OutputGrid::Wide);
+    let c: MetacalConfig = serde_json::from_str(r#"{"grid": "galsim"}"#).unwrap();
+    assert_eq!(c.grid, OutputGrid::Galsim);
+    assert!(serde_json::from_str::<MetacalConfig>(r#"{"grid": "huge"}"#).is_err());
+    let v = serde_json::to_value(MetacalConfig::default()).unwrap();
+    assert!(v.get("grid").is_none(), "{v}");
+    let v = serde_json::to_value(MetacalConfig {
+        grid: OutputGrid::Wide,
+        ..Default::default()
+    })
+    .unwrap();
+    assert_eq!(v["grid"], "wide");
+}
