@@ -4,6 +4,7 @@
 //! ```text
 //! cargo bench -p shearfarm --bench hlis [-- --objects 12]
 //! cargo bench -p shearfarm --bench hlis -- --variants [--objects 12] [--json "$PWD/costs.json"]
+//! cargo bench -p shearfarm --bench hlis -- --variants --grid wide   # metacal.grid (default|galsim|wide)
 //! ```
 //! `--variants` times the paper's eight measurements (Table 5) on the same rendered objects
 //! and prints its Table 6 beside ours (see `variants`).
@@ -36,13 +37,20 @@ fn main() {
         .position(|a| a == "--objects")
         .and_then(|i| args.get(i + 1)?.parse().ok())
         .unwrap_or(12);
+    // `--grid default|galsim|wide`: metacal's output grid (`metacal.grid`).
+    let grid: shearfarm::metacal::OutputGrid = args
+        .iter()
+        .position(|a| a == "--grid")
+        .and_then(|i| args.get(i + 1))
+        .map(|g| serde_json::from_value(serde_json::json!(g)).expect("--grid default|galsim|wide"))
+        .unwrap_or_default();
     if args.iter().any(|a| a == "--variants") {
         let json = args
             .iter()
             .position(|a| a == "--json")
             .and_then(|i| args.get(i + 1))
             .map(String::as_str);
-        return variants(n, json);
+        return variants(n, json, grid);
     }
     let sim = shearfarm::sim::preset("roman-hlis").expect("preset");
     let h = sim.hlis.clone().expect("hlis");
@@ -56,7 +64,11 @@ fn main() {
         variants: vec![VariantSpec {
             name: "roman-hlis".into(),
             sim: sim.clone(),
-            measure: Default::default(),
+            measure: {
+                let mut m = shearfarm::measure::MeasureConfig::default();
+                m.metacal.grid = grid;
+                m
+            },
         }],
         meds: None,
     };
@@ -149,7 +161,7 @@ fn eight_inputs() -> Vec<(&'static str, shearfarm::input::InputSpec, f64)> {
 /// (thread CPU), the coadding part of the coadd ones, and the ratio to the paper's Table 6.
 /// With `--json FILE` the per-object costs are written for `shearfarm-coordinator report
 /// --costs FILE` (Table 6).
-fn variants(n: u32, json: Option<&str>) {
+fn variants(n: u32, json: Option<&str>, grid: shearfarm::metacal::OutputGrid) {
     use shearfarm::measure::{MeasureConfig, fit_stage, metacal_stage};
     let sim = shearfarm::sim::preset("roman-hlis").expect("preset");
     let h = sim.hlis.clone().expect("hlis");
@@ -170,10 +182,11 @@ fn variants(n: u32, json: Option<&str>) {
         render += thread_cpu_ms() - c0;
         measured += 1;
         for (k, (_, input, _)) in inputs.iter().enumerate() {
-            let cfg = MeasureConfig {
+            let mut cfg = MeasureConfig {
                 input: input.clone(),
                 ..MeasureConfig::default()
             };
+            cfg.metacal.grid = grid;
             let mut rng = shearfarm::job_meds::metacal_rng(seed, region, i, 0);
             let c1 = thread_cpu_ms();
             let sel = cfg.input.select(&o.obs, Some(&o.bands));

@@ -233,6 +233,7 @@ fn check_metacal_tol(case: &str, name: &str, tol: f64) {
         fixnoise: false,
         use_noise_image: false,
         psf_noise: false,
+        ..Default::default()
     };
     let mut rng = SfRng::from_seed(20261212);
     let res = metacal(&obs, &config, &mut rng).expect("metacal");
