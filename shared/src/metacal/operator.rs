@@ -79,7 +79,8 @@ pub(crate) fn sizes(
 
 /// The PSF stamp's `prow × pcol` in image pixels: each side times the ratio of the PSF pixel's
 /// linear size to the image pixel's (`√|det Jp| / √|det J|`), rounded up (a relative 1e-9 below
-/// an integer counts as that integer, so a native PSF stamp keeps its size exactly).
+/// an integer counts as that integer, so a native PSF stamp keeps its size exactly). A ratio that
+/// is not finite and positive counts as 1, and it is capped at 64.
 pub(crate) fn psf_extent(
     prow: usize,
     pcol: usize,
@@ -88,6 +89,12 @@ pub(crate) fn psf_extent(
 ) -> (usize, usize) {
     let det = |j: &Jacobian| (j.dudcol * j.dvdrow - j.dudrow * j.dvdcol).abs();
     let ratio = (det(pjac) / det(ijac)).sqrt();
+    // a singular Jacobian is rejected before metacal gets here; never size a grid from it
+    let ratio = if ratio.is_finite() && ratio > 0.0 {
+        ratio.min(64.0)
+    } else {
+        1.0
+    };
     let side = |n: usize| {
         let x = n as f64 * ratio;
         ((x * (1.0 - 1e-9)).ceil() as usize).max(1)

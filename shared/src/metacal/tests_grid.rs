@@ -454,6 +454,9 @@ fn oversampled_psf_sizes_the_grid_by_its_extent_in_image_pixels() {
     assert_eq!(psf_extent(99, 99, &fine, &ijac), (33, 33));
     assert_eq!(psf_extent(98, 98, &fine, &ijac), (33, 33));
     assert_eq!(psf_extent(387, 387, &fine, &ijac), (129, 129));
+    let singular = Jacobian::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    assert_eq!(psf_extent(33, 33, &singular, &ijac), (33, 33));
+    assert_eq!(psf_extent(33, 33, &native, &singular), (33, 33));
     assert_eq!(sizes(64, 64, psf_extent(99, 99, &fine, &ijac), 2.0).0, 128);
     assert_eq!(
         sizes(64, 64, (99, 99), 2.0).0,
