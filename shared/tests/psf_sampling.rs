@@ -36,8 +36,18 @@ fn spec(hlr: f64, oversample: usize, psf_stamp: usize, stamp: Option<usize>) -> 
 
 /// The bias summary of `objects` objects of `spec` (metacal without noise symmetrisation).
 fn summary(spec: &SimSpec, objects: u32) -> shearfarm::stats::BiasSummary {
+    summary_on(spec, objects, shearfarm::metacal::OutputGrid::Default)
+}
+
+/// [`summary`] with metacal's output grid `grid`.
+fn summary_on(
+    spec: &SimSpec,
+    objects: u32,
+    grid: shearfarm::metacal::OutputGrid,
+) -> shearfarm::stats::BiasSummary {
     let mut measure = MeasureConfig::default();
     measure.metacal.fixnoise = false;
+    measure.metacal.grid = grid;
     let v = VariantSpec {
         name: "v".into(),
         sim: spec.clone(),
@@ -188,18 +198,7 @@ fn output_grid_convergence_table() {
         let mut s = sim::preset(name).unwrap();
         s.noise = false;
         s.ring = true;
-        let run = |grid: OutputGrid| {
-            let mut measure = MeasureConfig::default();
-            measure.metacal.fixnoise = false;
-            measure.metacal.grid = grid;
-            let v = VariantSpec {
-                name: "v".into(),
-                sim: s.clone(),
-                measure,
-            };
-            let regions = sim::regions_near(0.0, -30.0, 1);
-            run_in_process(&v, 41, &regions, objects).expect("objects kept")
-        };
+        let run = |grid: OutputGrid| summary_on(&s, objects, grid);
         let wide = run(OutputGrid::Wide);
         for (label, grid) in [
             ("default", OutputGrid::Default),

@@ -243,12 +243,10 @@ fn romanpsf_ring_bias() {
     // ROMAN_RING_OVERSAMPLE=k draws the PSF image k× oversampled (`sim.psf_oversample`, issue
     // 14); ROMAN_RING_PSF_STAMP=N forces the PSF stamp side (in PSF-image pixels).
     // default 2: the remedy (the preset itself keeps the native PSF image)
-    let oversample: Option<usize> = Some(
-        std::env::var("ROMAN_RING_OVERSAMPLE")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(2),
-    );
+    let oversample: usize = std::env::var("ROMAN_RING_OVERSAMPLE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(2);
     let psf_stamp = std::env::var("ROMAN_RING_PSF_STAMP")
         .ok()
         .and_then(|v| v.parse().ok());
@@ -257,9 +255,7 @@ fn romanpsf_ring_bias() {
         spec.noise = false;
         spec.ring = true;
         spec.stamp_override = stamp;
-        if let Some(k) = oversample {
-            spec.psf_oversample = k;
-        }
+        spec.psf_oversample = oversample;
         spec.psf_stamp_override = psf_stamp;
         if let sim::PsfModel::Roman { rotation_deg, .. } = &mut spec.psf {
             *rotation_deg = rotation;
