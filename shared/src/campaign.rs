@@ -105,9 +105,10 @@ pub struct Campaign {
     /// Default simulation preset for variants that name neither `preset` nor `sim`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub preset: Option<String>,
-    /// Default full simulation spec (overrides `preset`).
+    /// Default simulation: the fields of a `[sim]` table laid over `preset` (or over
+    /// basic-0.02 when there is no `preset`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub sim: Option<SimSpec>,
+    pub sim: Option<SimOverrides>,
     /// Measurement variants (rows of the paper's Table 3). Empty: one variant named after the
     /// default preset, with the default measurement.
     #[serde(default)]
@@ -139,6 +140,22 @@ pub struct Campaign {
     pub source: Option<SourceSettings>,
 }
 
+/// A `[sim]` or `[variants.sim]` table: the simulation fields it names, laid over a base
+/// simulation ([`SimSpec::with_overrides`]: nested tables merge field by field unless their
+/// `kind` changes). Fields it does not name keep the base's values, so a table cannot unset an
+/// optional field the base sets (e.g. realsize-0.02's `size`): name another base instead.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct SimOverrides(pub toml::Table);
+
+impl From<&SimSpec> for SimOverrides {
+    /// Every field of `spec` that it writes (its unset optional fields are not written, and
+    /// so come from the base it is laid over).
+    fn from(spec: &SimSpec) -> Self {
+        SimOverrides(toml::Table::try_from(spec).expect("a SimSpec serialises to a TOML table"))
+    }
+}
+
 /// One measurement variant of a campaign file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -148,9 +165,12 @@ pub struct VariantEntry {
     /// Simulation preset (see `shearfarm::sim::PRESETS`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub preset: Option<String>,
-    /// Full simulation spec (overrides `preset`).
+    /// Simulation fields laid over the variant's `preset`, else over the campaign's default
+    /// simulation (top-level `preset` and `[sim]`), else over basic-0.02: `[variants.sim]
+    /// psf_oversample = 3` under `preset = "realsize-0.02"` is realsize-0.02 with that one
+    /// field changed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub sim: Option<SimSpec>,
+    pub sim: Option<SimOverrides>,
     /// Measurement configuration.
     #[serde(default)]
     pub measure: MeasureConfig,
@@ -357,16 +377,16 @@ pub(crate) fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Ca
     }
 }
 
+/// The simulation of `preset` (else `inherited`, else basic-0.02 when `sim` is given) with the
+/// fields of `sim` laid over it; `None` when there is neither a base nor a table.
 fn resolve_sim(
     field: &str,
     preset: Option<&str>,
-    sim: Option<&SimSpec>,
+    sim: Option<&SimOverrides>,
+    inherited: Option<&SimSpec>,
 ) -> Result<Option<SimSpec>, CampaignError> {
-    if let Some(s) = sim {
-        return Ok(Some(s.clone()));
-    }
-    match preset {
-        Some(p) => crate::sim::preset(p).map(Some).ok_or_else(|| {
+    let base = match preset {
+        Some(p) => Some(crate::sim::preset(p).ok_or_else(|| {
             invalid(
                 format!("{field}preset"),
                 format!(
@@ -374,8 +394,16 @@ fn resolve_sim(
                     crate::sim::PRESETS.join(", ")
                 ),
             )
-        }),
-        None => Ok(None),
+        })?),
+        None => inherited.cloned(),
+    };
+    match sim {
+        None => Ok(base),
+        Some(t) => base
+            .unwrap_or_default()
+            .with_overrides(&t.0)
+            .map(Some)
+            .map_err(|e| shared_err(field, "sim", e)),
     }
 }
 
@@ -418,7 +446,7 @@ impl Campaign {
             Some(s) => Some(s.resolve(self.realisations.clamp(1, 4))?),
             None => None,
         };
-        let mut default_sim = resolve_sim("", self.preset.as_deref(), self.sim.as_ref())?;
+        let mut default_sim = resolve_sim("", self.preset.as_deref(), self.sim.as_ref(), None)?;
         if meds.is_some() && default_sim.is_none() {
             // Only `shear` of the simulation spec is used for MEDS input (set below).
             default_sim = crate::sim::preset("basic-0.02");
@@ -447,14 +475,18 @@ impl Campaign {
                     format!("duplicate variant name `{}`", v.name),
                 ));
             }
-            let sim = resolve_sim(&field, v.preset.as_deref(), v.sim.as_ref())?
-                .or_else(|| default_sim.clone())
-                .ok_or_else(|| {
-                    invalid(
-                        format!("{field}preset"),
-                        "needs `preset` or `sim` (none at top level either)",
-                    )
-                })?;
+            let sim = resolve_sim(
+                &field,
+                v.preset.as_deref(),
+                v.sim.as_ref(),
+                default_sim.as_ref(),
+            )?
+            .ok_or_else(|| {
+                invalid(
+                    format!("{field}preset"),
+                    "needs `preset` or `sim` (none at top level either)",
+                )
+            })?;
             sim.validate().map_err(|e| shared_err(&field, "sim", e))?;
             v.measure
                 .validate()
@@ -831,8 +863,9 @@ mod tests {
         c.variants[1].measure.metacal.step = -1.0;
         assert_eq!(field_of(&c), "variants[1].measure.metacal.step");
         c.variants[1].measure.metacal.step = 0.01;
-        c.variants[1].sim = Some(crate::sim::preset("basic-0.05").unwrap());
-        c.variants[1].sim.as_mut().unwrap().pixel_scale = -1.0;
+        let mut bad = crate::sim::preset("basic-0.05").unwrap();
+        bad.pixel_scale = -1.0;
+        c.variants[1].sim = Some((&bad).into());
         assert!(
             field_of(&c).starts_with("variants[1].sim."),
             "{}",
@@ -844,6 +877,60 @@ mod tests {
         let mut c = base();
         c.output.bootstrap_replicates = 1;
         assert_eq!(field_of(&c), "output.bootstrap_replicates");
+    }
+
+    /// A `[variants.sim]` table changes the fields it names of the variant's preset, else of
+    /// the campaign's default simulation, else of basic-0.02; a misspelt field is named.
+    #[test]
+    fn variant_sim_tables_lay_their_fields_over_the_base_simulation() {
+        let text = |extra: &str| {
+            format!(
+                "name = \"t\"\npreset = \"realsize-0.02\"\n[[variants]]\nname = \"a\"\n\
+                 [[variants]]\nname = \"b\"\n{extra}"
+            )
+        };
+        let r = Campaign::from_toml(&text("[variants.sim]\npsf_oversample = 3\n"))
+            .unwrap()
+            .resolve()
+            .unwrap();
+        let mut want = crate::sim::preset("realsize-0.02").unwrap();
+        assert_eq!(r.variants[0].sim, want);
+        want.psf_oversample = 3;
+        assert_eq!(
+            r.variants[1].sim, want,
+            "realsize-0.02's size distribution kept"
+        );
+        // Nested tables merge field by field; a variant's own preset is the base.
+        let r = Campaign::from_toml(&text(
+            "preset = \"romanpsf-0.02\"\n[variants.sim]\nnoise = false\n[variants.sim.psf]\nsca = 7\n",
+        ))
+        .unwrap()
+        .resolve()
+        .unwrap();
+        let mut want = crate::sim::preset("romanpsf-0.02").unwrap();
+        want.noise = false;
+        match &mut want.psf {
+            crate::sim::PsfModel::Roman { sca, .. } => *sca = 7,
+            p => panic!("romanpsf-0.02 has a Roman PSF, not {p:?}"),
+        }
+        assert_eq!(r.variants[1].sim, want);
+        // A top-level [sim] table is laid over the top-level preset.
+        let r = Campaign::from_toml(
+            "name = \"t\"\npreset = \"basic-0.05\"\n[sim]\nnoise = false\n[[variants]]\nname = \"a\"\n",
+        )
+        .unwrap()
+        .resolve()
+        .unwrap();
+        let mut want = crate::sim::preset("basic-0.05").unwrap();
+        want.noise = false;
+        assert_eq!(r.variants[0].sim, want);
+        // Errors name the variant and the field.
+        let c = Campaign::from_toml(&text("[variants.sim]\npsf_oversampl = 3\n")).unwrap();
+        assert_eq!(field_of(&c), "variants[1].sim.psf_oversampl");
+        let c = Campaign::from_toml(&text("[variants.sim]\npsf_oversample = \"x\"\n")).unwrap();
+        assert_eq!(field_of(&c), "variants[1].sim.psf_oversample");
+        let c = Campaign::from_toml(&text("[variants.sim]\npixel_scale = -1.0\n")).unwrap();
+        assert_eq!(field_of(&c), "variants[1].sim.pixel_scale");
     }
 
     #[test]

@@ -110,7 +110,7 @@ fn worker_peak_rss(rt: &tokio::runtime::Runtime, objects: u32, threads: usize) -
         sim.stamp_override = Some(stamp);
         for v in &mut c.variants {
             v.preset = None;
-            v.sim = Some(sim.clone());
+            v.sim = Some((&sim).into());
         }
     }
     let text = toml::to_string(&c).unwrap();

@@ -302,7 +302,7 @@ mod tests {
         .unwrap();
         let mut sim = shearfarm::sim::preset("basic-0.02").unwrap();
         sim.stamp_override = Some(32);
-        c.sim = Some(sim);
+        c.sim = Some((&sim).into());
         c.resolve().unwrap()
     }
 

@@ -13,7 +13,7 @@ fn campaign(seed: u64) -> ResolvedCampaign {
     .unwrap();
     let mut sim = shearfarm::sim::preset("basic-0.02").unwrap();
     sim.stamp_override = Some(32);
-    c.sim = Some(sim);
+    c.sim = Some((&sim).into());
     c.resolve().unwrap()
 }
 

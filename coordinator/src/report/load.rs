@@ -2,7 +2,7 @@
 //! `campaign.toml`, else names only) and the row files.
 
 use super::{ReportError, Result};
-use crate::campaign::Campaign;
+use crate::campaign::{Campaign, SimOverrides};
 use crate::outputs::{CAMPAIGN_JSON, CampaignRecord, PairedReport, Summary, VariantReport};
 use shearfarm::job::VariantSpec;
 use shearfarm::measure::MeasureConfig;
@@ -193,11 +193,20 @@ pub fn record_from_toml(text: &str) -> std::result::Result<CampaignRecord, Strin
         return Ok(CampaignRecord::from_resolved(&rc));
     }
     // Lenient expansion: presets and specs as written, defaults as `resolve` applies them.
-    let lookup = |preset: Option<&str>, sim: Option<&SimSpec>| -> Option<SimSpec> {
-        sim.cloned()
-            .or_else(|| preset.and_then(shearfarm::sim::preset))
+    let lookup = |preset: Option<&str>,
+                  sim: Option<&SimOverrides>,
+                  inherited: Option<&SimSpec>|
+     -> Option<SimSpec> {
+        let base = match preset {
+            Some(p) => shearfarm::sim::preset(p),
+            None => inherited.cloned(),
+        };
+        match sim {
+            Some(t) => base.unwrap_or_default().overlaid(&t.0).ok(),
+            None => base,
+        }
     };
-    let default_sim = lookup(c.preset.as_deref(), c.sim.as_ref());
+    let default_sim = lookup(c.preset.as_deref(), c.sim.as_ref(), None);
     let mut variants = Vec::new();
     if c.variants.is_empty() {
         let sim = default_sim
@@ -210,9 +219,8 @@ pub fn record_from_toml(text: &str) -> std::result::Result<CampaignRecord, Strin
         });
     }
     for (i, v) in c.variants.iter().enumerate() {
-        let sim = lookup(v.preset.as_deref(), v.sim.as_ref())
-            .or_else(|| default_sim.clone())
-            .ok_or_else(|| {
+        let sim =
+            lookup(v.preset.as_deref(), v.sim.as_ref(), default_sim.as_ref()).ok_or_else(|| {
                 format!(
                     "variants[{i}] (`{}`): unknown preset {:?} and no sim",
                     v.name, v.preset

@@ -108,10 +108,36 @@ mod tests {
 mod committed_files {
     use crate::campaign::{Campaign, ResolvedCampaign};
 
-    fn check_experiment(file: &str, rc: &ResolvedCampaign) {
+    fn check_experiment(file: &str, c: &Campaign, rc: &ResolvedCampaign) {
         let r = rc
             .paired_reference
             .unwrap_or_else(|| panic!("{file}: fewer than 2 variants"));
+        // A paired experiment changes what its tables say and nothing else: every simulation
+        // field that differs from the reference's is named in the variant's (or the
+        // reference's) `[variants.sim]` table, unless the variant names another preset.
+        let named = |i: usize| -> Vec<String> {
+            c.variants
+                .get(i)
+                .and_then(|v| v.sim.as_ref())
+                .map(|t| t.0.keys().cloned().collect())
+                .unwrap_or_default()
+        };
+        let table = |s: &crate::sim::SimSpec| toml::Table::try_from(s).unwrap();
+        let reference = table(&rc.variants[r].sim);
+        for (i, v) in rc.variants.iter().enumerate() {
+            if c.variants.get(i).map(|e| &e.preset) != c.variants.get(r).map(|e| &e.preset) {
+                continue;
+            }
+            let this = table(&v.sim);
+            let allowed: Vec<String> = named(i).into_iter().chain(named(r)).collect();
+            for k in this.keys().chain(reference.keys()) {
+                assert!(
+                    this.get(k) == reference.get(k) || allowed.contains(k),
+                    "{file}: `{}` differs from the reference in sim.{k}, which no table names",
+                    v.name
+                );
+            }
+        }
         let shear = rc.variants[r].sim.shear;
         assert!(
             rc.variants.iter().all(|v| v.sim.shear == shear),
@@ -217,7 +243,7 @@ mod committed_files {
                 }
             };
             if file.starts_with("exp-") {
-                check_experiment(&file, &rc);
+                check_experiment(&file, &rc.campaign, &rc);
             }
             if file == "hlis-table5.toml" {
                 check_table5(&rc);

@@ -148,14 +148,16 @@ centre = [{lon:?}, {lat:?}]
 # pixels = [1234, 1235]
 
 # One [[variants]] table per measurement variant (a row of the paper's Table 3). Each names a
-# simulation `preset` ({presets}) or gives a full `[variants.sim]` table, and a measurement.
+# simulation `preset` ({presets}),
+# may change some of its fields in a `[variants.sim]` table, and gives a measurement.
 [[variants]]
 # Name shown in tables.
 name = "{first}"
 # Simulation preset.
 preset = "{first}"
 # The preset expands to the following simulation spec (fields documented in
-# shearfarm::sim::SimSpec); uncomment and edit to override the preset entirely:
+# shearfarm::sim::SimSpec). A [variants.sim] table changes only the fields it names (without a
+# `preset`, those of the top-level `preset`, else of basic-0.02); uncomment and edit any:
 # [variants.sim]
 {sim_commented}
 # The measurement (fields documented in shearfarm::measure::MeasureConfig; the defaults are

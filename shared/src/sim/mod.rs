@@ -725,19 +725,38 @@ impl SimSpec {
     /// # Errors
     /// [`Error::Config`] naming the field for an unknown field, a wrong type or a bad value.
     pub fn with_overrides(&self, overrides: &toml::Table) -> Result<SimSpec> {
+        let spec = self.overlaid(overrides)?;
+        spec.validate()?;
+        Ok(spec)
+    }
+
+    /// [`with_overrides`](Self::with_overrides) without validating the result (for describing
+    /// a campaign this build cannot run).
+    ///
+    /// # Errors
+    /// [`Error::Config`] naming the field for an unknown field or a wrong type.
+    pub fn overlaid(&self, overrides: &toml::Table) -> Result<SimSpec> {
         let mut base = toml::Table::try_from(self).map_err(|e| cfg("", e.to_string()))?;
         merge_tables(&mut base, overrides);
         let spec: SimSpec = toml::Value::Table(base)
             .try_into()
             .map_err(|e: toml::de::Error| {
-                cfg(
-                    &overrides.keys().cloned().collect::<Vec<_>>().join(","),
-                    e.message().to_string(),
-                )
+                let message = e.message().to_string();
+                cfg(&override_field(overrides, &message), message)
             })?;
-        spec.validate()?;
         Ok(spec)
     }
+}
+
+/// The field a failed override names: the unknown field of "unknown field `x`", else the one
+/// key given, else every key given (comma-separated).
+fn override_field(overrides: &toml::Table, message: &str) -> String {
+    if let Some(rest) = message.strip_prefix("unknown field `")
+        && let Some(end) = rest.find('`')
+    {
+        return rest[..end].to_string();
+    }
+    overrides.keys().cloned().collect::<Vec<_>>().join(",")
 }
 
 fn merge_tables(base: &mut toml::Table, over: &toml::Table) {

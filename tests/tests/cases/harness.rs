@@ -63,7 +63,7 @@ pub fn campaign(shape: &Shape, out: &Path) -> (Campaign, String) {
     sim.stamp_override = Some(32);
     for v in &mut c.variants {
         v.preset = None;
-        v.sim = Some(sim.clone());
+        v.sim = Some((&sim).into());
     }
     c.output.dir = out.to_owned();
     c.output.bootstrap_replicates = 50;

@@ -19,7 +19,7 @@ async fn a_roman_hlis_campaign_runs_through_two_workers() {
     h.exposures.visits = 3;
     for v in &mut c.variants {
         v.name = "roman-hlis".into();
-        v.sim = Some(sim.clone());
+        v.sim = Some((&sim).into());
     }
     c.validate().expect("a valid roman-hlis campaign");
     let text = toml::to_string(&c).expect("campaign serialises");
