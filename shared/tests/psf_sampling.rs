@@ -219,3 +219,30 @@ fn output_grid_convergence_table() {
         );
     }
 }
+
+/// Where the small galaxies' bias comes from: the same galaxies and PSF (FWHM 0.176″), the PSF
+/// image 3× oversampled, on the Roman pixels (0.11″) and on pixels 2× and 3× finer. If the
+/// bias left at hlr 0.1″ on 0.11″ pixels falls on the finer pixels, it is the galaxy image's
+/// own undersampling (aliasing no PSF image can undo), not the PSF's. Noiseless ring pairs as
+/// above, `SCALE_OBJECTS=N` per cell (default 200). Figures: `docs/science.md`.
+/// `cargo test --release -p shearfarm --test psf_sampling -- --ignored --nocapture pixel_scale`
+#[test]
+#[ignore]
+fn small_galaxy_bias_against_pixel_scale() {
+    let objects = objects_from_env("SCALE_OBJECTS", 200);
+    println!("| hlr ″ | pixel ″ | m1 − g² | m2 − g² |");
+    println!("|---|---|---|---|");
+    for hlr in [0.1, 0.15, 0.2] {
+        for scale in [0.11, 0.055, 0.11 / 3.0] {
+            let mut s = spec(hlr, 3, 99, None);
+            s.pixel_scale = scale;
+            let (m1, m2) = m(&s, objects);
+            let g2 = s.shear * s.shear;
+            println!(
+                "| {hlr} | {scale:.4} | {:+.2e} | {:+.2e} |",
+                m1 - g2,
+                m2 - g2
+            );
+        }
+    }
+}

@@ -413,12 +413,17 @@ pub fn preset(name: &str) -> Option<SimSpec> {
     }
     if name == "realsize-0.02" {
         // basic-0.02 with Roman's weak-lensing sizes (issue 14): Gaussian galaxies of
-        // log-normal hlr, about the PSF's size at the small end.
+        // log-normal hlr, about the PSF's size at the small end. The PSF image is 3×
+        // oversampled: on the image's own pixels, noiseless ring pairs of these sizes give
+        // m1 − g² = −1.0e-3 (−6e-5 oversampled), and the paired noisy experiment
+        // (`campaigns/exp-psf-oversample-realsize.toml`, 1e5 objects) measures Δm1 =
+        // (+9.48 ± 0.08)e-4, Δm2 = (+3.11 ± 0.04)e-4 with σ(m) unchanged.
         return Some(SimSpec {
             galaxy: GalaxyModel::Gaussian {
                 hlr: SizeDist::roman_wl().median_hlr,
             },
             size: Some(SizeDist::roman_wl()),
+            psf_oversample: 3,
             ..SimSpec::default()
         });
     }

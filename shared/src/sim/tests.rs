@@ -13,13 +13,15 @@ fn presets_validate_and_differ_as_in_table_3() {
         let p = preset(name).unwrap_or_else(|| panic!("{name}"));
         p.validate().unwrap_or_else(|e| panic!("{name}: {e}"));
         if *name == "realsize-0.02" {
-            // basic-0.02 with a size per object (issue 14)
+            // basic-0.02 with a size per object and a 3× oversampled PSF image (issue 14)
             assert_eq!(p.galaxy, GalaxyModel::Gaussian { hlr: 0.28 });
             assert_eq!(p.size, Some(SizeDist::roman_wl()));
+            assert_eq!(p.psf_oversample, 3);
             assert_eq!(
                 SimSpec {
                     galaxy: GalaxyModel::Gaussian { hlr: 1.0 },
                     size: None,
+                    psf_oversample: 1,
                     ..p.clone()
                 },
                 SimSpec::default()
