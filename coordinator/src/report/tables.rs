@@ -39,12 +39,17 @@ pub fn galaxy_label(sim: &SimSpec) -> String {
     }
 }
 
-/// The PSF-profile column: `Gaussian`, `Moffat β=…`, `Roman H158`.
+/// The PSF-profile column: `Gaussian`, `Moffat β=…`, `Roman H158`, followed by
+/// `, image 3× oversampled` when metacal gets an oversampled PSF image.
 pub fn psf_label(sim: &SimSpec) -> String {
-    match &sim.psf {
+    let kind = match &sim.psf {
         PsfModel::Gaussian { .. } => "Gaussian".into(),
         PsfModel::Moffat { beta, .. } => format!("Moffat β={beta}"),
         PsfModel::Roman { .. } => format!("Roman {}", band_name(variant_band(sim))),
+    };
+    match sim.psf_oversample {
+        0 | 1 => kind,
+        k => format!("{kind}, image {k}× oversampled"),
     }
 }
 

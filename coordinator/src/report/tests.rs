@@ -1030,6 +1030,11 @@ fn table3_names_a_size_distribution_in_the_galaxy_column() {
     let basic = shearfarm::sim::preset("basic-0.02").unwrap();
     let real = shearfarm::sim::preset("realsize-0.02").unwrap();
     assert_eq!(super::tables::galaxy_label(&basic), "Gaussian");
+    assert_eq!(super::tables::psf_label(&basic), "Gaussian");
+    assert_eq!(
+        super::tables::psf_label(&real),
+        "Gaussian, image 3× oversampled"
+    );
     assert_eq!(
         super::tables::galaxy_label(&real),
         "Gaussian, hlr ~ lognormal(0.28″, 0.35)"
