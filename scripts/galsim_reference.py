@@ -325,15 +325,17 @@ def azgauss_target_sigma(psf_int):
     return sigma, {"dk": dk, "nk": int(nk), "k_cross": k_cross, "bin": i}
 
 
-def metacal_images(im_arr, psf_arr, w, psf_w, target_kind="gauss"):
+def metacal_images(im_arr, psf_arr, w, psf_w, target_kind="gauss", gal_maxk_threshold=None):
     """The five metacal images and the target PSF image, GalSim only, exactly as ngmix's
-    MetacalGaussPSF / MetacalAzGaussPSF do it (no noise, fixnoise off)."""
+    MetacalGaussPSF / MetacalAzGaussPSF do it (no noise, fixnoise off). gal_maxk_threshold: the
+    galaxy InterpolatedImage's GSParams maxk_threshold (None: GalSim's default, 1e-3)."""
     wcs = make_wcs(w)
     psf_wcs = make_wcs(psf_w)
     im = galsim.Image(np.array(im_arr, dtype=np.float64), wcs=wcs)
     psf_im = galsim.Image(np.array(psf_arr, dtype=np.float64), wcs=psf_wcs)
     psf_int = galsim.InterpolatedImage(psf_im, x_interpolant="lanczos15")
-    gal_int = galsim.InterpolatedImage(im, x_interpolant="lanczos15")
+    gsp = None if gal_maxk_threshold is None else galsim.GSParams(maxk_threshold=gal_maxk_threshold)
+    gal_int = galsim.InterpolatedImage(im, x_interpolant="lanczos15", gsparams=gsp)
     nopsf = galsim.Convolve(gal_int, galsim.Deconvolve(psf_int))
     if target_kind == "gauss":
         sigma0, info = gauss_target_sigma(psf_int)
@@ -367,9 +369,10 @@ def metacal_images(im_arr, psf_arr, w, psf_w, target_kind="gauss"):
 
 
 def metacal_case(name, description, gal, psf, params, n, npsf, w, offset, psf_offset=(0.0, 0.0),
-                 psf_w=None):
+                 psf_w=None, gal_maxk_threshold=None):
     """psf_w: the PSF stamp's own (finer) pixel grid: the PSF is then drawn as PSF x the image's
-    pixel, sampled at the fine pixel centres (no_pixel), as an oversampled PSF image is made."""
+    pixel, sampled at the fine pixel centres (no_pixel), as an oversampled PSF image is made.
+    gal_maxk_threshold: see metacal_images."""
     wcs = make_wcs(w)
     im = galsim.Convolve(gal, psf).drawImage(nx=n, ny=n, wcs=wcs, offset=offset, dtype=np.float64).array
     if psf_w is None:
@@ -391,12 +394,14 @@ def metacal_case(name, description, gal, psf, params, n, npsf, w, offset, psf_of
         "step": METACAL_STEP,
         "types": [t[0] for t in METACAL_TYPES],
     }
+    if gal_maxk_threshold is not None:
+        payload["gal_maxk_threshold"] = gal_maxk_threshold
     payload.update(image_fields(im))
     pf = image_fields(psf_im)
     payload["psf_nrow"], payload["psf_ncol"] = pf["nrow"], pf["ncol"]
     payload["psf_peak"], payload["psf_sum"], payload["psf_image"] = pf["peak"], pf["sum"], pf["image"]
     for kind in ("gauss", "azgauss"):
-        out, tpsf, s0, s1, extra = metacal_images(im, psf_im, w, psf_w, kind)
+        out, tpsf, s0, s1, extra = metacal_images(im, psf_im, w, psf_w, kind, gal_maxk_threshold)
         block = {
             "target_sigma": fnum(s0),
             "target_sigma_dilated": fnum(s1),
@@ -465,20 +470,25 @@ def undersampled_cases():
     recorded is the stamp centre, as ngmix's output PSF Jacobian."""
     gal = galsim.Gaussian(half_light_radius=0.15, flux=1000.0).shear(g1=0.1, g2=0.05)
     psf = galsim.Gaussian(fwhm=0.176, flux=1.0)
-    for npsf in (33, 32):
-        parity = "odd" if npsf % 2 else "even"
-        for tag, poff in (("centred", (0.0, 0.0)), ("offset", (0.3, -0.2))):
-            metacal_case(
-                f"metacal_undersampled_{parity}_{tag}",
-                f"Undersampled PSF: Gaussian galaxy hlr 0.15, flux 1000, intrinsic g=(0.1,0.05), "
-                f"convolved with a round Gaussian PSF of FWHM 0.176 arcsec (1.6 pixels), 0.11 arcsec "
-                f"pixels, 48x48 image drawn with the pixel at offset (0.3,-0.2) px; {npsf}x{npsf} PSF "
-                f"stamp ({parity}) drawn with the pixel at offset {poff} px from its true centre; "
-                f"noiseless.",
-                gal, psf,
-                {"gal": {"type": "gaussian", "hlr": 0.15, "flux": 1000.0, "g1": 0.1, "g2": 0.05},
-                 "psf": {"type": "gaussian", "fwhm": 0.176, "flux": 1.0}},
-                48, npsf, WCS_0P11, (0.3, -0.2), psf_offset=poff)
+    # GalSim's default, then with the galaxy interpolant's maxk_threshold at 1e-4 ("_fullk"):
+    # GalSim then keeps the sheared object's frequencies out to the PSF's maxk, as shearfarm does.
+    for suffix, thresh in (("", None), ("_fullk", 1e-4)):
+        for npsf in (33, 32):
+            parity = "odd" if npsf % 2 else "even"
+            for tag, poff in (("centred", (0.0, 0.0)), ("offset", (0.3, -0.2))):
+                note = ("" if thresh is None else
+                        f" The galaxy InterpolatedImage has GSParams(maxk_threshold={thresh}).")
+                metacal_case(
+                    f"metacal_undersampled_{parity}_{tag}{suffix}",
+                    f"Undersampled PSF: Gaussian galaxy hlr 0.15, flux 1000, intrinsic g=(0.1,0.05), "
+                    f"convolved with a round Gaussian PSF of FWHM 0.176 arcsec (1.6 pixels), 0.11 "
+                    f"arcsec pixels, 48x48 image drawn with the pixel at offset (0.3,-0.2) px; "
+                    f"{npsf}x{npsf} PSF stamp ({parity}) drawn with the pixel at offset {poff} px "
+                    f"from its true centre; noiseless.{note}",
+                    gal, psf,
+                    {"gal": {"type": "gaussian", "hlr": 0.15, "flux": 1000.0, "g1": 0.1, "g2": 0.05},
+                     "psf": {"type": "gaussian", "fwhm": 0.176, "flux": 1.0}},
+                    48, npsf, WCS_0P11, (0.3, -0.2), psf_offset=poff, gal_maxk_threshold=thresh)
 
 
 def oversampled_cases():

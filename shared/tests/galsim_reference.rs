@@ -758,8 +758,8 @@ fn galsim_metacal_exp_moffat_jac_azgauss() {
 /// convolution's maxk, which here is the *galaxy stamp* interpolant's (26.48 rad/″ at GalSim's
 /// maxk_threshold 1e-3, below the PSF's 28.86 and the Nyquist 28.56), while shearfarm keeps every
 /// frequency inside the PSF's maxk. Redrawn with `GSParams(maxk_threshold=1e-4)` for the
-/// galaxy interpolant (maxk → the PSF's), GalSim's 1p image agrees with shearfarm's to 1.9e-9 of
-/// the peak (a one-off check with GalSim 2.8.5, not committed). The tolerance stays at 2e-6.
+/// galaxy interpolant (maxk → the PSF's), GalSim's images agree with shearfarm's to 1e-6 (the
+/// `*_fullk` cases below). The tolerance here stays at 2e-6.
 fn check_undersampled(case: &str) {
     check_target_sigma(case);
     check_metacal(case, "gauss");
@@ -784,6 +784,39 @@ fn galsim_metacal_undersampled_even_centred() {
 #[test]
 fn galsim_metacal_undersampled_even_offset() {
     check_undersampled("metacal_undersampled_even_offset");
+}
+
+/// The same four undersampled cases with GalSim's galaxy interpolant at
+/// `GSParams(maxk_threshold=1e-4)` (`*_fullk`, same script): GalSim then keeps the sheared
+/// object's frequencies out to the PSF's maxk as shearfarm does. With the `gauss` target (ngmix's
+/// default) the five images and the target PSF image agree to 1e-6 of the peak, the issue's
+/// tolerance, odd and even stamps, centred and offset (measured ≤ 6.6e-8; odd stamps ≤ 3.3e-9). The `azgauss` target
+/// keeps the 1.2e-6 relative difference in σ of the even centred case (its annular average),
+/// 1.7e-6 of the target PSF image's peak: held at 2e-6.
+fn check_undersampled_fullk(case: &str) {
+    check_target_sigma(case);
+    check_metacal_tol(case, "gauss", 1e-6);
+    check_metacal_tol(case, "azgauss", 2e-6);
+}
+
+#[test]
+fn galsim_metacal_undersampled_fullk_odd_centred() {
+    check_undersampled_fullk("metacal_undersampled_odd_centred_fullk");
+}
+
+#[test]
+fn galsim_metacal_undersampled_fullk_odd_offset() {
+    check_undersampled_fullk("metacal_undersampled_odd_offset_fullk");
+}
+
+#[test]
+fn galsim_metacal_undersampled_fullk_even_centred() {
+    check_undersampled_fullk("metacal_undersampled_even_centred_fullk");
+}
+
+#[test]
+fn galsim_metacal_undersampled_fullk_even_offset() {
+    check_undersampled_fullk("metacal_undersampled_even_offset_fullk");
 }
 
 /// Issue 14's remedy: the undersampled PSF given as a 3× oversampled image with its own
