@@ -792,14 +792,13 @@ mod tests {
         );
     }
 
-    /// With `psf_oversample = 2` the Roman PSF image is 2× oversampled over 129 native pixels
+    /// `romanpsf-0.02`'s PSF image is 2× oversampled over 129 native pixels
     /// (259² of 0.055″), holding the PSF's flux as the native 129² stamp does (98.9 %, to 1e-3);
-    /// with `psf_oversample = 1` (`romanpsf-0.02`'s default) it is the native 65² stamp (97.9 %).
+    /// with `psf_oversample = 1` it is the native 65² stamp (97.9 %).
     #[test]
     fn romanpsf_psf_image_is_oversampled_over_129_native_pixels() {
         let mut sim = crate::sim::preset("romanpsf-0.02").unwrap();
         sim.stamp_override = Some(64);
-        sim.psf_oversample = 2;
         let (obs, _) = render_object(&sim, 1, 2, 0, 3).unwrap();
         assert_eq!(obs.psf.image.shape(), (259, 259));
         assert!((obs.psf.jacobian.dudcol - 0.055).abs() < 1e-15);

@@ -215,10 +215,11 @@ fn drawing_at_a_subpixel_offset_moves_the_centroid() {
 /// `romanpsf-0.02` (200 objects = 100 ring pairs, four realisations, the default stamp rule),
 /// and the same with the PSF turned by 30°. Noiseless metacal has m ≈ g² = 4e-4 at g = 0.02
 /// from the nonlinear response (basic-0.02: 0.038–0.042 %). Seed 11:
-/// * the PSF image on the image's pixels, 65² (`ROMAN_RING_OVERSAMPLE=1`, the preset's own):
+/// * the PSF image on the image's pixels, 65² (`ROMAN_RING_OVERSAMPLE=1`, the preset's own until
+///   2026-12-21):
 ///   m1 = 0.0610 % ± 0.0021 %, m2 = 0.0521 % ± 0.0014 %, c ≈ 1.2e-6: m1 2.1e-4 above g², the
 ///   truncation of the PSF's wings (97.9 % of the flux on the stamp);
-/// * this test's default, 2× oversampled over 129 native pixels (259², 98.9 % of the flux):
+/// * the preset's default, 2× oversampled over 129 native pixels (259², 98.9 % of the flux):
 ///   m1 = 0.0415 %, m2 = 0.0420 % (± 0.0014 %), c ≤ 2e-7;
 /// * 2× over 257 native pixels (515², 99.58 %; `ROMAN_RING_OVERSAMPLE=2
 ///   ROMAN_RING_PSF_STAMP=515`, 3.6 GB): m1 = 0.0414 %, m2 = 0.0421 %, c ≈ 1e-8: m is converged
@@ -242,7 +243,7 @@ fn romanpsf_ring_bias() {
         .and_then(|v| v.parse().ok());
     // ROMAN_RING_OVERSAMPLE=k draws the PSF image k× oversampled (`sim.psf_oversample`, issue
     // 14); ROMAN_RING_PSF_STAMP=N forces the PSF stamp side (in PSF-image pixels).
-    // default 2: the remedy (the preset itself keeps the native PSF image)
+    // default 2: the preset's own
     let oversample: usize = std::env::var("ROMAN_RING_OVERSAMPLE")
         .ok()
         .and_then(|v| v.parse().ok())

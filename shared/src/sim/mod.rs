@@ -400,9 +400,9 @@ pub const PRESETS: &[&str] = &[
 /// A preset by name (`None` if unknown). `roman-hlis` is the realistic simulation
 /// ([`crate::hlis`]); all others: Gaussian galaxy hlr 1.0″, 0.11″ pixels, H158, 139.8 s. The `basic`/`doublesky` ones have the Gaussian PSF of hlr 0.089″ and differ in shear
 /// and sky level; `romanpsf-0.02` is `basic-0.02` with the Roman H158 optical PSF of SCA 1 at
-/// the SCA centre, not rotated (paper Table 3, last row), the PSF image on the image's pixels
-/// (65²). `psf_oversample = 2` draws it 2× oversampled over 129 native pixels, which removes the
-/// 2.1e-4 m1 excess of noiseless ring pairs but makes metacal noisier (`docs/science.md`).
+/// the SCA centre, not rotated (paper Table 3, last row), whose PSF image is 2× oversampled over
+/// 129 native pixels (the paper's was on the image's pixels, 65²: `psf_oversample = 1`, which
+/// leaves noiseless ring pairs a 2.1e-4 m1 excess; `docs/science.md`).
 pub fn preset(name: &str) -> Option<SimSpec> {
     if name == "roman-hlis" {
         // The realistic simulation (paper Sec. 3) at the paper's shear of 0.02.
@@ -435,6 +435,10 @@ pub fn preset(name: &str) -> Option<SimSpec> {
                 sca_pos: None,
                 rotation_deg: 0.0,
             },
+            // The PSF image 2× oversampled over 129 native pixels (259²): on the native 65²
+            // stamp its truncated wings gave m1 an excess of 2.1e-4 over g² (issue 14); on noisy
+            // objects σ(m) is the same (`campaigns/exp-psf-oversample-romanpsf.toml`).
+            psf_oversample: 2,
             ..SimSpec::default()
         });
     }

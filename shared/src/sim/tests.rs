@@ -151,9 +151,12 @@ fn romanpsf_preset_is_basic_with_the_roman_psf() {
             rotation_deg: 0.0
         }
     );
+    // ... with its PSF image 2× oversampled (issue 14: the native 65² stamp's truncation).
+    assert_eq!(r.psf_oversample, 2);
     assert_eq!(
         SimSpec {
             psf: b.psf.clone(),
+            psf_oversample: 1,
             ..r.clone()
         },
         b
