@@ -215,12 +215,12 @@ fn drawing_at_a_subpixel_offset_moves_the_centroid() {
 /// `romanpsf-0.02` (200 objects = 100 ring pairs, four realisations, the default stamp rule),
 /// and the same with the PSF turned by 30°. Noiseless metacal has m ≈ g² = 4e-4 at g = 0.02
 /// from the nonlinear response (basic-0.02: 0.038–0.042 %). Seed 11:
-/// * the PSF image on the image's pixels, 65² (`ROMAN_RING_OVERSAMPLE=1`, the preset's own until
-///   2026-12-21):
-///   m1 = 0.0610 % ± 0.0021 %, m2 = 0.0521 % ± 0.0014 %, c ≈ 1.2e-6: m1 2.1e-4 above g², the
-///   truncation of the PSF's wings (97.9 % of the flux on the stamp);
+/// * the PSF image on the image's pixels, 65² (`ROMAN_RING_OVERSAMPLE=1`, the preset's own
+///   before 2026-12-21): m1 = 0.0610 % ± 0.0021 %, m2 = 0.0521 % ± 0.0014 %, c ≈ 1.2e-6: m1
+///   2.1e-4 above g², the truncation of the PSF's wings (97.9 % of the flux on the stamp);
 /// * the preset's default, 2× oversampled over 129 native pixels (259², 98.9 % of the flux):
-///   m1 = 0.0415 %, m2 = 0.0420 % (± 0.0014 %), c ≤ 2e-7;
+///   m1 = 0.0413 % ± 0.0014 %, m2 = 0.0426 % ± 0.0013 % (30° turned: 0.0413 %, 0.0425 %),
+///   c ≤ 2e-7 (2026-12-21);
 /// * 2× over 257 native pixels (515², 99.58 %; `ROMAN_RING_OVERSAMPLE=2
 ///   ROMAN_RING_PSF_STAMP=515`, 3.6 GB): m1 = 0.0414 %, m2 = 0.0421 %, c ≈ 1e-8: m is converged
 ///   at 129 pixels.
@@ -243,11 +243,10 @@ fn romanpsf_ring_bias() {
         .and_then(|v| v.parse().ok());
     // ROMAN_RING_OVERSAMPLE=k draws the PSF image k× oversampled (`sim.psf_oversample`, issue
     // 14); ROMAN_RING_PSF_STAMP=N forces the PSF stamp side (in PSF-image pixels).
-    // default 2: the preset's own
-    let oversample: usize = std::env::var("ROMAN_RING_OVERSAMPLE")
+    // Unset: the preset's own (2).
+    let oversample: Option<usize> = std::env::var("ROMAN_RING_OVERSAMPLE")
         .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(2);
+        .and_then(|v| v.parse().ok());
     let psf_stamp = std::env::var("ROMAN_RING_PSF_STAMP")
         .ok()
         .and_then(|v| v.parse().ok());
@@ -256,7 +255,9 @@ fn romanpsf_ring_bias() {
         spec.noise = false;
         spec.ring = true;
         spec.stamp_override = stamp;
-        spec.psf_oversample = oversample;
+        if let Some(k) = oversample {
+            spec.psf_oversample = k;
+        }
         spec.psf_stamp_override = psf_stamp;
         if let sim::PsfModel::Roman { rotation_deg, .. } = &mut spec.psf {
             *rotation_deg = rotation;
