@@ -45,9 +45,18 @@ fn summary_on(
     objects: u32,
     grid: shearfarm::metacal::OutputGrid,
 ) -> shearfarm::stats::BiasSummary {
+    summary_with(spec, objects, |m| m.metacal.grid = grid)
+}
+
+/// [`summary`] with the measurement changed by `set`.
+fn summary_with(
+    spec: &SimSpec,
+    objects: u32,
+    set: impl FnOnce(&mut MeasureConfig),
+) -> shearfarm::stats::BiasSummary {
     let mut measure = MeasureConfig::default();
     measure.metacal.fixnoise = false;
-    measure.metacal.grid = grid;
+    set(&mut measure);
     let v = VariantSpec {
         name: "v".into(),
         sim: spec.clone(),
@@ -130,7 +139,8 @@ fn psf_sampling_table() {
 /// The `realsize-0.02` preset (Roman's weak-lensing sizes: log-normal hlr, median 0.28″, down
 /// to 0.1″; basic-0.02's PSF of hlr 0.089″ and its stamp rule), noiseless ring pairs: m1, m2
 /// with the native PSF image and 3× oversampled, on the same objects (ring pairs cancel the
-/// intrinsic shapes, so the difference is the PSF image's). Figures: `docs/science.md`
+/// intrinsic shapes, so the difference is the PSF image's), then 3× oversampled with the
+/// target 1.2× and 1.4× wider (`metacal.target_scale`). Figures: `docs/science.md`
 /// ("Realistic sizes").
 /// `cargo test --release -p shearfarm --test psf_sampling -- --ignored --nocapture realsize`
 #[test]
@@ -146,6 +156,17 @@ fn realsize_preset_noiseless_ring_pairs() {
         println!(
             "realsize-0.02, PSF image {k}x, {objects} ring objects: m1 = {:+.3e} ± {:.1e}, m2 = {:+.3e} ± {:.1e} (g² = 4e-4), flagged {}",
             r.m1, r.m1_err, r.m2, r.m2_err, r.n_flagged
+        );
+    }
+    // the wider reconvolution targets of `campaigns/exp-target-scale-realsize.toml`
+    for scale in [1.2, 1.4] {
+        let mut s = sim::preset("realsize-0.02").unwrap();
+        s.noise = false;
+        s.ring = true;
+        let r = summary_with(&s, objects, |m| m.metacal.target_scale = scale);
+        println!(
+            "realsize-0.02, PSF image 3x, target scale {scale}, {objects} ring objects: m1 = {:+.3e} ± {:.1e}, m2 = {:+.3e} ± {:.1e}",
+            r.m1, r.m1_err, r.m2, r.m2_err
         );
     }
 }
@@ -242,6 +263,68 @@ fn small_galaxy_bias_against_pixel_scale() {
                 "| {hlr} | {scale:.4} | {:+.2e} | {:+.2e} |",
                 m1 - g2,
                 m2 - g2
+            );
+        }
+    }
+}
+
+/// A remedy for the galaxy image's aliasing: a wider reconvolution target
+/// (`metacal.target_scale`, the target's σ over ngmix's 'gauss' rule) weights down the
+/// frequencies near the 0.11″ pixels' Nyquist limit where the aliased power sits. Same objects
+/// as `small_galaxy_bias_against_pixel_scale` (noiseless ring pairs, PSF FWHM 0.176″, PSF image
+/// 3× oversampled, `SCALE_OBJECTS=N` per cell, default 200; 0 skips them); also prints each cell's mean
+/// noshear response ⟨R11⟩, which the wider target lowers (the price in shape noise).
+/// `cargo test --release -p shearfarm --test psf_sampling -- --ignored --nocapture target_scale`
+#[test]
+#[ignore]
+fn small_galaxy_bias_against_target_scale() {
+    let objects = objects_from_env("SCALE_OBJECTS", 200);
+    // SCALE_HLR=x measures that one size only
+    let one: Option<f64> = std::env::var("SCALE_HLR").ok().and_then(|v| v.parse().ok());
+    let all = [0.1, 0.15, 0.2, 0.3];
+    let sizes: Vec<f64> = all
+        .into_iter()
+        .filter(|h| one.is_none_or(|x| x == *h))
+        .collect();
+    let hlrs: &[f64] = if objects == 0 { &[] } else { &sizes };
+    println!("| hlr ″ | target scale | m1 − g² | m2 − g² | σ(m1) | ⟨R11⟩ |");
+    println!("|---|---|---|---|---|---|");
+    for &hlr in hlrs {
+        for scale in [1.0, 1.2, 1.4, 1.6] {
+            let s = spec(hlr, 3, 99, None);
+            let r = summary_with(&s, objects, |m| m.metacal.target_scale = scale);
+            let g2 = s.shear * s.shear;
+            println!(
+                "| {hlr} | {scale} | {:+.2e} | {:+.2e} | {:.1e} | {:.4} |",
+                r.m1 - g2,
+                r.m2 - g2,
+                r.m1_err,
+                r.r11
+            );
+        }
+    }
+    // The same under romanpsf-0.02's H158 PSF (its PSF image 2× oversampled over 129 native
+    // pixels), `SCALE_ROMAN_OBJECTS=N` per cell (default 50; 0 skips them).
+    let objects = objects_from_env("SCALE_ROMAN_OBJECTS", 50);
+    if objects == 0 {
+        return;
+    }
+    println!("| hlr ″ (Roman H158 PSF) | target scale | m1 − g² | m2 − g² | σ(m1) | ⟨R11⟩ |");
+    println!("|---|---|---|---|---|---|");
+    for &hlr in &sizes {
+        for scale in [1.0, 1.2, 1.4, 1.6] {
+            let mut s = sim::preset("romanpsf-0.02").unwrap();
+            s.noise = false;
+            s.ring = true;
+            s.galaxy = GalaxyModel::Gaussian { hlr };
+            let r = summary_with(&s, objects, |m| m.metacal.target_scale = scale);
+            let g2 = s.shear * s.shear;
+            println!(
+                "| {hlr} | {scale} | {:+.2e} | {:+.2e} | {:.1e} | {:.4} |",
+                r.m1 - g2,
+                r.m2 - g2,
+                r.m1_err,
+                r.r11
             );
         }
     }

@@ -153,6 +153,17 @@ pub struct MetacalConfig {
     /// (and state directories) from before the setting existed stay valid.
     #[serde(skip_serializing_if = "OutputGrid::is_default")]
     pub grid: OutputGrid,
+    /// The target PSF's σ as a multiple of the recipe's (`target`), before the `1 + 2|step|`
+    /// dilation; default 1 (ngmix's rule). A wider target weights down the frequencies near the
+    /// image's Nyquist limit, where an undersampled galaxy image holds aliased power that no
+    /// deconvolution can undo (galaxies of the PSF's size on Roman's 0.11″ pixels,
+    /// `docs/science.md`). Must lie in [1, 4]. Not serialised when 1 (fingerprints unchanged).
+    #[serde(skip_serializing_if = "is_one")]
+    pub target_scale: f64,
+}
+
+fn is_one(x: &f64) -> bool {
+    *x == 1.0
 }
 
 /// The periodic output grid of metacal's inverse FFTs. The operator has long real-space tails
@@ -187,6 +198,7 @@ impl Default for MetacalConfig {
             use_noise_image: true,
             psf_noise: false,
             grid: OutputGrid::Default,
+            target_scale: 1.0,
         }
     }
 }
@@ -345,6 +357,12 @@ fn check_obs(obs: &Observation, cfg: &MetacalConfig) -> Result<()> {
             message: format!("{} not in (-0.5, 0.5)", cfg.step),
         });
     }
+    if !(1.0..=4.0).contains(&cfg.target_scale) {
+        return Err(Error::Config {
+            field: "metacal.target_scale".into(),
+            message: format!("{} not in [1, 4]", cfg.target_scale),
+        });
+    }
     check_jac(&obs.jacobian, "jacobian")?;
     check_psf(&obs.psf)
 }
@@ -472,6 +490,7 @@ pub(crate) fn metacal_with(
         },
         cfg.grid != OutputGrid::Galsim,
         knobs.offset_grid,
+        cfg.target_scale,
     )?;
     let sigma = rec.sigma;
     let outs_c = rec.apply(&z, cfg.fixnoise);
@@ -479,9 +498,11 @@ pub(crate) fn metacal_with(
     // Output PSF.
     let psf_max = obs.psf.image.max();
     let psf_err = psf_max / 5e4;
-    // the dilated target on the PSF stamp, drawn once per cached reconvolver
+    // the dilated target on the PSF stamp (at most GRID_PSF_EXTENT_MAX image pixels across),
+    // drawn once per cached reconvolver
+    let (opr, opc) = operator::output_psf_shape(pr, pc, &obs.psf.jacobian, &obs.jacobian);
     let mut psf_img =
-        rec.psf_image(|| gaussian_stamp(pr, pc, &obs.psf.jacobian, sigma, rec.psf_flux));
+        rec.psf_image(|| gaussian_stamp(opr, opc, &obs.psf.jacobian, sigma, rec.psf_flux));
     if cfg.psf_noise {
         for v in psf_img.data_mut() {
             *v += psf_err * rng.normal();
@@ -492,7 +513,7 @@ pub(crate) fn metacal_with(
     } else {
         1.0
     };
-    let (pcr, pcc) = obs.psf.image.true_center();
+    let (pcr, pcc) = psf_img.true_center();
     let psf_out = PsfObs::new(psf_img, psf_w, obs.psf.jacobian.with_center(pcr, pcc));
 
     let mut weight = obs.weight.clone();

@@ -60,21 +60,71 @@ pub(crate) struct PsfModel {
     pub kimage: (f64, usize),
 }
 
+/// The largest PSF extent (image pixels) the output grid follows. A PSF stamp wider than this
+/// (the Roman PSF's diffraction wings out to 257 native pixels, 99.6 % of its flux) adds only
+/// faint, fine structure to the PSF's transform at low k, and the grid it would need (768² for
+/// 257) costs 2.8× the CPU of the 129-pixel one without moving m: noiseless ring pairs of
+/// `romanpsf-0.02` give the same m within 1e-5 either way (`docs/science.md`). Every PSF of the
+/// simple presets is smaller, so their grids do not change.
+pub(crate) const GRID_PSF_EXTENT_MAX: usize = 129;
+
 /// Grid sizes for a stamp: `n_out = good(f·max(stamp dims, PSF extent, 64))` with
 /// `f = out_factor` (2 by default: at least 128, GalSim's minimum_fft_size, which is what GalSim
 /// uses for 44–64-pixel stamps), `n_pad = 2·n_out`. The PSF's extent is its stamp measured in
 /// *image* pixels ([`psf_extent`]): a 3× oversampled 195² PSF stamp covers 65 image pixels and
-/// sizes the grid as a native 65² stamp does, not as a 195-pixel stamp would.
+/// sizes the grid as a native 65² stamp does, not as a 195-pixel stamp would; an extent beyond
+/// [`GRID_PSF_EXTENT_MAX`] counts as that.
 pub(crate) fn sizes(
     nrow: usize,
     ncol: usize,
     psf_extent: (usize, usize),
     out_factor: f64,
 ) -> (usize, usize) {
-    let m = nrow.max(ncol).max(psf_extent.0).max(psf_extent.1);
+    let psf = psf_extent.0.max(psf_extent.1).min(GRID_PSF_EXTENT_MAX);
+    let m = nrow.max(ncol).max(psf);
     let n_out =
         good_fft_size(((out_factor * m as f64).ceil() as usize).max((64.0 * out_factor) as usize));
     (n_out, 2 * n_out)
+}
+
+/// The output PSF stamp's shape: the input PSF stamp's, each side cut (keeping its parity, so
+/// the centre stays on the same kind of point) to the fewest PSF pixels that span
+/// [`GRID_PSF_EXTENT_MAX`] image pixels. The output PSF is the dilated target, a small round
+/// Gaussian; a 99.5 %-flux Roman stamp (515² fine pixels) would otherwise have the five PSF
+/// fits run over 265,000 pixels each for nothing. Every stamp within that extent keeps its
+/// shape (and its output, bit for bit).
+pub(crate) fn output_psf_shape(
+    prow: usize,
+    pcol: usize,
+    pjac: &Jacobian,
+    ijac: &Jacobian,
+) -> (usize, usize) {
+    let (er, ec) = psf_extent(prow, pcol, pjac, ijac);
+    let ratio = psf_pixel_ratio(pjac, ijac);
+    let cut = |n: usize, extent: usize| {
+        if extent <= GRID_PSF_EXTENT_MAX {
+            return n;
+        }
+        let mut m = (GRID_PSF_EXTENT_MAX as f64 / ratio * (1.0 - 1e-9)).ceil() as usize;
+        if m % 2 != n % 2 {
+            m += 1;
+        }
+        m.min(n)
+    };
+    (cut(prow, er), cut(pcol, ec))
+}
+
+/// The PSF pixel's linear size over the image pixel's, `√|det Jp| / √|det J|`; 1 when that is
+/// not finite and positive, at most 64.
+fn psf_pixel_ratio(pjac: &Jacobian, ijac: &Jacobian) -> f64 {
+    let det = |j: &Jacobian| (j.dudcol * j.dvdrow - j.dudrow * j.dvdcol).abs();
+    let ratio = (det(pjac) / det(ijac)).sqrt();
+    // a singular Jacobian is rejected before metacal gets here; never size a grid from it
+    if ratio.is_finite() && ratio > 0.0 {
+        ratio.min(64.0)
+    } else {
+        1.0
+    }
 }
 
 /// The PSF stamp's `prow × pcol` in image pixels: each side times the ratio of the PSF pixel's
@@ -87,14 +137,7 @@ pub(crate) fn psf_extent(
     pjac: &Jacobian,
     ijac: &Jacobian,
 ) -> (usize, usize) {
-    let det = |j: &Jacobian| (j.dudcol * j.dvdrow - j.dudrow * j.dvdcol).abs();
-    let ratio = (det(pjac) / det(ijac)).sqrt();
-    // a singular Jacobian is rejected before metacal gets here; never size a grid from it
-    let ratio = if ratio.is_finite() && ratio > 0.0 {
-        ratio.min(64.0)
-    } else {
-        1.0
-    };
+    let ratio = psf_pixel_ratio(pjac, ijac);
     let side = |n: usize| {
         let x = n as f64 * ratio;
         ((x * (1.0 - 1e-9)).ceil() as usize).max(1)
@@ -223,12 +266,12 @@ struct Key {
     psf: Vec<f64>,
     dims: [usize; 4],
     jacs: [u64; 8],
-    params: [u64; 4],
+    params: [u64; 5],
 }
 
 impl Key {
     /// Bitwise equality (no allocation): the small fields first, then the PSF pixels.
-    fn matches(&self, psf: &[f64], dims: &[usize; 4], jacs: &[u64; 8], params: &[u64; 4]) -> bool {
+    fn matches(&self, psf: &[f64], dims: &[usize; 4], jacs: &[u64; 8], params: &[u64; 5]) -> bool {
         self.dims == *dims
             && self.jacs == *jacs
             && self.params == *params
@@ -271,6 +314,7 @@ pub(crate) fn reconvolver(
     out_factor: f64,
     grid_holds_psf: bool,
     offset_grid: bool,
+    target_scale: f64,
 ) -> Result<std::rc::Rc<Reconvolver>> {
     let b = |v: f64| v.to_bits();
     let dims = [nrow, ncol, prow, pcol];
@@ -289,6 +333,7 @@ pub(crate) fn reconvolver(
         kind as u64,
         b(out_factor),
         offset_grid as u64 | (grid_holds_psf as u64) << 1,
+        b(target_scale),
     ];
     if let Some(r) = CACHE.with(|c| {
         let mut c = c.borrow_mut();
@@ -314,7 +359,8 @@ pub(crate) fn reconvolver(
         (0, 0)
     };
     let (n_out, n_pad) = sizes(nrow, ncol, extent, out_factor);
-    let model = build_psf(psf, prow, pcol, pjac, kind, offset_grid)?;
+    let mut model = build_psf(psf, prow, pcol, pjac, kind, offset_grid)?;
+    model.sigma_t *= target_scale;
     let r = std::rc::Rc::new(build_reconvolver(
         &model, nrow, ncol, ijac, n_out, n_pad, step,
     ));

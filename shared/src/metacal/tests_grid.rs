@@ -217,6 +217,7 @@ fn basic_reconvolver(
         2.0,
         true,
         true,
+        1.0,
     )
     .unwrap()
 }
@@ -458,6 +459,23 @@ fn oversampled_psf_sizes_the_grid_by_its_extent_in_image_pixels() {
     assert_eq!(psf_extent(33, 33, &singular, &ijac), (33, 33));
     assert_eq!(psf_extent(33, 33, &native, &singular), (33, 33));
     assert_eq!(sizes(64, 64, psf_extent(99, 99, &fine, &ijac), 2.0).0, 128);
+    // The Roman PSF's 99.5 % stamp (2× over 257 native pixels) sizes the grid as its 129-pixel
+    // core does: the grid follows at most GRID_PSF_EXTENT_MAX image pixels of PSF.
+    let fine2 = Jacobian::from_scale(257.0, 257.0, scale / 2.0);
+    assert_eq!(psf_extent(515, 515, &fine2, &ijac), (258, 258));
+    assert_eq!(
+        sizes(128, 128, (258, 258), 2.0),
+        sizes(128, 128, (129, 129), 2.0)
+    );
+    assert_eq!(sizes(128, 128, (129, 129), 2.0).0, 384);
+    assert_eq!(sizes(200, 200, (258, 258), 2.0).0, 512);
+    // ... and its output PSF stamp is cut to the same 129 image pixels (parity kept)
+    use super::operator::output_psf_shape;
+    assert_eq!(output_psf_shape(515, 515, &fine2, &ijac), (259, 259));
+    assert_eq!(output_psf_shape(514, 514, &fine2, &ijac), (258, 258));
+    assert_eq!(output_psf_shape(259, 259, &fine2, &ijac), (259, 259));
+    assert_eq!(output_psf_shape(201, 65, &native, &ijac), (129, 65));
+    assert_eq!(output_psf_shape(387, 387, &fine, &ijac), (387, 387));
     assert_eq!(
         sizes(64, 64, (99, 99), 2.0).0,
         256,
@@ -490,6 +508,41 @@ fn oversampled_psf_sizes_the_grid_by_its_extent_in_image_pixels() {
         eprintln!("type {t}: galaxy {d:.2e} of peak; unit noise rms {rn:.2e} σ");
         assert!(d < 1e-5, "type {t}: galaxy {d:.3e} of the peak");
         assert!(rn < 2e-2, "type {t}: noise rms {rn:.3e} σ");
+    }
+}
+
+/// A PSF stamp wider than `GRID_PSF_EXTENT_MAX` image pixels (a 2× oversampled 515², as the
+/// Roman PSF's 99.5 %-flux stamp) gives the output grid and the output PSF stamp of the 259²
+/// stamp cut from its centre: the same output PSF shape and centre, and galaxy images that
+/// agree to 1e-6 of the peak (the two PSF tables are different DFT grids; measured 1.7e-13).
+#[test]
+fn a_psf_stamp_beyond_the_grid_extent_measures_as_its_core() {
+    let scale = 0.11;
+    let sp: f64 = 0.176 / 2.354_820_045_030_949;
+    let sg: f64 = 0.2 / 1.177_410_022_515_474_7;
+    let ijac = Jacobian::from_scale(47.5, 47.5, scale);
+    let image = pixel_gauss(96, scale, (sg * sg + sp * sp).sqrt(), 1e4, 47.5, 47.5);
+    let obs = |n: usize| {
+        let c = (n as f64 - 1.0) / 2.0;
+        let fine = Jacobian::from_scale(c, c, scale / 2.0);
+        let psf = PsfObs::new(boxed_gauss(n, scale / 2.0, scale, sp, c), 1e6, fine);
+        Observation::simple(image.clone(), 1.0, ijac, psf)
+    };
+    let cfg = MetacalConfig {
+        fixnoise: false,
+        ..Default::default()
+    };
+    let run = |o: &Observation| metacal(o, &cfg, &mut SfRng::from_seed(1)).unwrap();
+    let (big, core) = (run(&obs(515)), run(&obs(259)));
+    let peak = core.obs[0].image.max();
+    for t in 0..5 {
+        let (pb, pc) = (&big.obs[t].psf, &core.obs[t].psf);
+        assert_eq!(pb.image.shape(), (259, 259), "type {t}");
+        assert_eq!(pb.jacobian, pc.jacobian, "type {t}");
+        let dp = maxdiff(&pb.image, &pc.image) / pc.image.max();
+        let d = maxdiff(&big.obs[t].image, &core.obs[t].image) / peak;
+        eprintln!("type {t}: galaxy {d:.2e} of the peak, PSF {dp:.2e}");
+        assert!(d < 1e-6 && dp < 1e-12, "type {t}: galaxy {d:e}, PSF {dp:e}");
     }
 }
 
