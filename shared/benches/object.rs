@@ -8,7 +8,8 @@
 //! `--stamp mix` draws the stamps the preset's own rule gives (what a `basic-0.02` campaign
 //! measures: 48–128 pixels) instead of one fixed side, and prints their distribution.
 //! `--preset NAME` times another preset's objects (`realsize-0.02`, `romanpsf-0.02`, …) and
-//! `--psf-oversample K` draws their PSF images `K` times oversampled (`sim.psf_oversample`).
+//! `--psf-oversample K` draws their PSF images `K` times oversampled (`sim.psf_oversample`),
+//! `--psf-stamp N` on `N × N` PSF-image pixels (`sim.psf_stamp_override`).
 //! `--threads N` instead measures the throughput of whole objects on 1..=N threads (objects per
 //! wall second, and the speed-up over one thread).
 //! Prints the median and mean time per call of: rendering the stamp and PSF (`render`),
@@ -222,6 +223,7 @@ fn main() {
     let mut dump_n = 20u32;
     let mut preset = "basic-0.02".to_string();
     let mut psf_oversample = 0usize;
+    let mut psf_stamp = None;
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
         match a.as_str() {
@@ -263,6 +265,13 @@ fn main() {
                     .and_then(|v| v.parse().ok())
                     .expect("--psf-oversample K")
             }
+            "--psf-stamp" => {
+                psf_stamp = Some(
+                    it.next()
+                        .and_then(|v| v.parse().ok())
+                        .expect("--psf-stamp N"),
+                )
+            }
             _ => {} // cargo bench passes --bench
         }
     }
@@ -271,6 +280,9 @@ fn main() {
     spec.stamp_override = (stamp > 0).then_some(stamp);
     if psf_oversample > 0 {
         spec.psf_oversample = psf_oversample;
+    }
+    if psf_stamp.is_some() {
+        spec.psf_stamp_override = psf_stamp;
     }
     let cfg = MeasureConfig::default();
     let seed = 7;

@@ -145,7 +145,8 @@ fn galaxy_profile(spec: &SimSpec, t: &ObjectTruth, seed: u64) -> Profile {
 /// falls below 1e-2 of its flux inside its maxk and the `gauss` target cannot be derived.
 const ROMAN_PSF_STAMP_MIN: usize = 65;
 
-/// The Roman PSF's extent in native pixels when its image is oversampled (`psf_oversample > 1`):
+/// The Roman PSF's extent in native pixels when its image is oversampled (`psf_oversample > 1`)
+/// and `sim.psf_extent` does not say (`romanpsf-0.02` sets 257, 99.58 %):
 /// 129 (14.2″, 98.9 % of the H158 flux; `tests/roman_psf.rs::roman_psf_stamps_hold_their_flux`),
 /// 387² PSF-image pixels at 3×. The truncated wings of the 65-pixel stamp gave noiseless ring
 /// pairs an m1 excess of 2.1e-4 over g²; at 129 it is gone (`docs/science.md`).
@@ -182,10 +183,11 @@ impl SimPsf {
             spec.pixel_scale,
         );
         let k = spec.psf_oversample.max(1);
-        let n = match self {
-            SimPsf::Analytic(_) => n,
-            SimPsf::Roman(_) if k > 1 => n.max(ROMAN_PSF_EXTENT_OVERSAMPLED),
-            SimPsf::Roman(_) => n.max(ROMAN_PSF_STAMP_MIN),
+        let n = match (self, spec.psf_extent) {
+            (_, Some(extent)) if k > 1 => extent,
+            (SimPsf::Analytic(_), _) => n,
+            (SimPsf::Roman(_), _) if k > 1 => n.max(ROMAN_PSF_EXTENT_OVERSAMPLED),
+            (SimPsf::Roman(_), _) => n.max(ROMAN_PSF_STAMP_MIN),
         };
         Ok(if k == 1 { n } else { (n * k) | 1 })
     }
@@ -792,19 +794,29 @@ mod tests {
         );
     }
 
-    /// `romanpsf-0.02`'s PSF image is 2× oversampled over 129 native pixels
-    /// (259² of 0.055″), holding the PSF's flux as the native 129² stamp does (98.9 %, to 1e-3);
-    /// with `psf_oversample = 1` it is the native 65² stamp (97.9 %).
+    /// `romanpsf-0.02`'s PSF image is 2× oversampled over 257 native pixels (515² of 0.055″),
+    /// holding the 99.5 % of the flux (99.58 % as the native 257² stamp, to 1e-3);
+    /// without `psf_extent` 129 native pixels (259², 98.9 %); with `psf_oversample = 1` it is
+    /// the native 65² stamp (97.9 %) whatever `psf_extent` says.
     #[test]
-    fn romanpsf_psf_image_is_oversampled_over_129_native_pixels() {
+    fn romanpsf_psf_image_is_oversampled_over_257_native_pixels() {
         let mut sim = crate::sim::preset("romanpsf-0.02").unwrap();
         sim.stamp_override = Some(64);
         let (obs, _) = render_object(&sim, 1, 2, 0, 3).unwrap();
-        assert_eq!(obs.psf.image.shape(), (259, 259));
+        assert_eq!(obs.psf.image.shape(), (515, 515));
         assert!((obs.psf.jacobian.dudcol - 0.055).abs() < 1e-15);
-        assert!((obs.psf.jacobian.row0 - 129.0).abs() < 1e-12);
+        assert!((obs.psf.jacobian.row0 - 257.0).abs() < 1e-12);
         let sum = obs.psf.image.sum();
+        assert!(
+            sum >= 0.995 && (sum - 0.9958).abs() < 1e-3,
+            "2x over 257 px holds {sum}"
+        );
+        sim.psf_extent = None;
+        let (core, _) = render_object(&sim, 1, 2, 0, 3).unwrap();
+        assert_eq!(core.psf.image.shape(), (259, 259));
+        let sum = core.psf.image.sum();
         assert!((sum - 0.9892).abs() < 1e-3, "2x over 129 px holds {sum}");
+        sim.psf_extent = Some(257);
         sim.psf_oversample = 1;
         let (native, _) = render_object(&sim, 1, 2, 0, 3).unwrap();
         assert_eq!(native.psf.image.shape(), (65, 65));

@@ -218,12 +218,13 @@ fn drawing_at_a_subpixel_offset_moves_the_centroid() {
 /// * the PSF image on the image's pixels, 65² (`ROMAN_RING_OVERSAMPLE=1`, the preset's own
 ///   before 2026-12-21): m1 = 0.0610 % ± 0.0021 %, m2 = 0.0521 % ± 0.0014 %, c ≈ 1.2e-6: m1
 ///   2.1e-4 above g², the truncation of the PSF's wings (97.9 % of the flux on the stamp);
-/// * the preset's default, 2× oversampled over 129 native pixels (259², 98.9 % of the flux):
-///   m1 = 0.0413 % ± 0.0014 %, m2 = 0.0426 % ± 0.0013 % (30° turned: 0.0413 %, 0.0425 %),
-///   c ≤ 2e-7 (2026-12-21);
-/// * 2× over 257 native pixels (515², 99.58 %; `ROMAN_RING_OVERSAMPLE=2
-///   ROMAN_RING_PSF_STAMP=515`, 3.6 GB): m1 = 0.0414 %, m2 = 0.0421 %, c ≈ 1e-8: m is converged
-///   at 129 pixels.
+/// * 2× oversampled over 129 native pixels (259², 98.9 % of the flux; `ROMAN_RING_PSF_STAMP=259`,
+///   the preset's default until 2026-12-21): m1 = 0.0413 % ± 0.0014 %, m2 = 0.0426 % ± 0.0013 %
+///   (30° turned: 0.0413 %, 0.0425 %), c ≤ 2e-7;
+/// * the preset's default, 2× over 257 native pixels (515², 99.58 %; metacal's output grid and
+///   output PSF follow its central 129 pixels): m1 = 0.0412 % ± 0.0014 %, m2 = 0.0427 % ±
+///   0.0013 % (30° turned: 0.0412 %, 0.0426 %), c ≤ 2e-8 (2026-12-21); with the grid following
+///   all 257 pixels (before 2026-12-21, 3.6 GB) 0.0414 %, 0.0421 %: m is converged at 129.
 ///
 /// Asserted: |m − g²| < 1e-4 for both components (the Roman requirement's tenth; measured
 /// ≤ 2e-5). With `ROMAN_RING_OVERSAMPLE=1` that fails by design (m1 − g² = 2.1e-4).

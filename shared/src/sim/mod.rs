@@ -298,6 +298,13 @@ pub struct SimSpec {
     /// native pixels holding ±8σ, times `psf_oversample`, made odd). An even side puts the PSF
     /// centre between pixels.
     pub psf_stamp_override: Option<usize>,
+    /// The native pixels an oversampled PSF image covers (`psf_oversample = k > 1`: its side is
+    /// `(psf_extent · k) | 1` PSF-image pixels). Default: the ±8σ rule above, and at least 129
+    /// for the Roman PSF (98.9 % of the H158 flux); `romanpsf-0.02` sets 257 (99.58 %, 515² at
+    /// k = 2). Unused on the image's pixels (k = 1: the Roman PSF's native stamp stays 65², the
+    /// largest from which the `gauss` target can be derived). Not written when unset.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub psf_extent: Option<usize>,
     /// Move the PSF's centre in its stamp by this many native pixels (row, column; each in
     /// (−1, 1)), for the sub-pixel-phase scan of issue 14: the PSF image is drawn about
     /// the stamp's true centre plus this offset, and its Jacobian's centre says so. The images
@@ -379,6 +386,7 @@ impl Default for SimSpec {
             stamp_override: None,
             psf_oversample: 1,
             psf_stamp_override: None,
+            psf_extent: None,
             psf_offset: None,
             hlis: None,
             size: None,
@@ -401,7 +409,7 @@ pub const PRESETS: &[&str] = &[
 /// ([`crate::hlis`]); all others: Gaussian galaxy hlr 1.0″, 0.11″ pixels, H158, 139.8 s. The `basic`/`doublesky` ones have the Gaussian PSF of hlr 0.089″ and differ in shear
 /// and sky level; `romanpsf-0.02` is `basic-0.02` with the Roman H158 optical PSF of SCA 1 at
 /// the SCA centre, not rotated (paper Table 3, last row), whose PSF image is 2× oversampled over
-/// 129 native pixels (the paper's was on the image's pixels, 65²: `psf_oversample = 1`, which
+/// 257 native pixels (the paper's was on the image's pixels, 65²: `psf_oversample = 1`, which
 /// leaves noiseless ring pairs a 2.1e-4 m1 excess; `docs/science.md`).
 pub fn preset(name: &str) -> Option<SimSpec> {
     if name == "roman-hlis" {
@@ -435,10 +443,13 @@ pub fn preset(name: &str) -> Option<SimSpec> {
                 sca_pos: None,
                 rotation_deg: 0.0,
             },
-            // The PSF image 2× oversampled over 129 native pixels (259²): on the native 65²
-            // stamp its truncated wings gave m1 an excess of 2.1e-4 over g² (issue 14); on noisy
-            // objects σ(m) is the same (`campaigns/exp-psf-oversample-romanpsf.toml`).
+            // The PSF image 2× oversampled over 257 native pixels (515², 99.58 % of the flux):
+            // on the native 65² stamp its truncated wings gave m1 an excess of 2.1e-4 over g²
+            // (issue 14); over 129 pixels (98.9 %) the noiseless ring m is the same within
+            // 1e-5, and on noisy objects σ(m) is that of the native image
+            // (`campaigns/exp-psf-oversample-romanpsf.toml`).
             psf_oversample: 2,
+            psf_extent: Some(257),
             ..SimSpec::default()
         });
     }
@@ -704,6 +715,14 @@ impl SimSpec {
             return Err(cfg(
                 "psf_stamp_override",
                 format!("must be in 8..=2048, got {n}"),
+            ));
+        }
+        if let Some(n) = self.psf_extent
+            && !(3..=1025).contains(&n)
+        {
+            return Err(cfg(
+                "psf_extent",
+                format!("must be in 3..=1025 native pixels, got {n}"),
             ));
         }
         if let Some(o) = self.psf_offset

@@ -151,12 +151,15 @@ fn romanpsf_preset_is_basic_with_the_roman_psf() {
             rotation_deg: 0.0
         }
     );
-    // ... with its PSF image 2× oversampled (issue 14: the native 65² stamp's truncation).
+    // ... with its PSF image 2× oversampled (issue 14: the native 65² stamp's truncation)
+    // over 257 native pixels (99.5 % of the flux).
     assert_eq!(r.psf_oversample, 2);
+    assert_eq!(r.psf_extent, Some(257));
     assert_eq!(
         SimSpec {
             psf: b.psf.clone(),
             psf_oversample: 1,
+            psf_extent: None,
             ..r.clone()
         },
         b
