@@ -91,6 +91,13 @@ PROFILES = ["gauss", "exp", "dev"]
 PSFS = {"gauss": 25, "roman": 65}  # PSF stamp sides (odd: centred on a pixel)
 GAUSS_PSF_FWHM = 0.176
 ROMAN_SCA = 1
+# PSF image sampling (--psf-oversample K): K = 1 draws the PSF with the pixel on the image's
+# 0.11" pixels (stamp sides PSFS); K > 1 draws PSF x 0.11" pixel point-sampled on K-times finer
+# pixels, as shearfarm's sim.psf_oversample does: side (K * native) | 1, native = 25 for the
+# Gaussian PSF and 129 for the Roman one (shearfarm's extent of an oversampled Roman image).
+PSF_OVERSAMPLE = 1
+OVERSAMPLED_NATIVE = {"gauss": 25, "roman": 129}
+GALAXY_FULL_K = False  # --galaxy-full-k
 
 
 def cells(nbase_noiseless, nbase_noisy):
@@ -136,6 +143,7 @@ def stamp_side(kind, hlr):
 def cutout(image, weight, noise, pim, wcs, center, iobj):
     """One MEDS cutout (the keys ngmix_reference.write_meds lays out)."""
     jac = wcs.jacobian()
+    k = PSF_OVERSAMPLE
     box = image.shape[0]
     d = dict(image=image, weight=weight, noise=noise, psf=pim,
              seg=np.zeros((box, box), dtype="i4"), bmask=np.zeros((box, box), dtype="i4"),
@@ -144,6 +152,9 @@ def cutout(image, weight, noise, pim, wcs, center, iobj):
              orig_start_row=10 * iobj, orig_start_col=20 * iobj)
     # GalSim dudx = dudcol, dudy = dudrow, dvdx = dvdcol, dvdy = dvdrow
     d.update(dudcol=jac.dudx, dudrow=jac.dudy, dvdcol=jac.dvdx, dvdrow=jac.dvdy)
+    if k > 1:  # the oversampled PSF image's own Jacobian (shearfarm's psf_dudrow... columns)
+        d.update(psf_dudcol=jac.dudx / k, psf_dudrow=jac.dudy / k, psf_dvdcol=jac.dvdx / k,
+                 psf_dvdrow=jac.dvdy / k)
     return d
 
 
@@ -213,6 +224,25 @@ def keep_failures(orig):
     return wrapped
 
 
+def galaxy_full_k(ngmix):
+    """Makes ngmix's metacal build the galaxy's InterpolatedImage with calculate_maxk=False
+    (maxk = the Lanczos interpolant's whole range, 4x the Nyquist frequency); the PSF's keeps
+    GalSim's computed maxk (it sets metacal's deconvolution cut in both codes). The grid's galaxy
+    stamps are even-sided and its PSF stamps odd, which tells the two calls apart. (A smaller
+    maxk_threshold does not do this: the computed maxk is capped at the Nyquist frequency.)"""
+    mc = ngmix.metacal.metacal
+    orig = mc._galsim_stuff
+
+    def patched(img, wcs, xinterp):
+        if np.shape(img)[0] % 2 == 1:
+            return orig(img, wcs, xinterp)
+        image = galsim.Image(img, wcs=wcs)
+        return image, galsim.InterpolatedImage(image, x_interpolant=xinterp,
+                                               calculate_maxk=False)
+
+    mc._galsim_stuff = patched
+
+
 def run_cell(cell, psfs, out_dir, ngmix, versions):
     t0, c0 = time.time(), time.process_time()
     psf, psf_desc, pim = psfs[cell["psf"]]
@@ -243,6 +273,8 @@ def run_cell(cell, psfs, out_dir, ngmix, versions):
         settings=dict(cell=cell["name"], psf_kind=cell["psf"], profile=cell["profile"],
                       hlr=cell["hlr"], shear=cell["g"], snr=cell["snr"], noiseless=noiseless,
                       nbase=cell["nbase"], nobj=len(objs), box=box, psf_box=int(pim.shape[0]),
+                      psf_oversample=PSF_OVERSAMPLE,
+                      galaxy_full_k=GALAXY_FULL_K,
                       scale=SCALE, rot_deg=0.0, psf=psf_desc, galaxy_flux=FLUX, e_int=E_INT,
                       dev_trunc_hlr=DEV_TRUNC, noise_sigma=sigma, seed=SEED, step=ref.STEP,
                       fixnoise=not noiseless, lm=ref.LM_PARS,
@@ -274,7 +306,18 @@ def main():
     ap.add_argument("--roman-sca", type=int, default=ROMAN_SCA, help="SCA of the Roman PSF")
     ap.add_argument("--roman-psf-box", type=int, default=PSFS["roman"],
                     help="side of the Roman PSF stamp (odd)")
+    ap.add_argument("--psf-oversample", type=int, default=1,
+                    help="draw the PSF images K times oversampled with their own Jacobian "
+                         "(shearfarm's sim.psf_oversample; 3 = realsize-0.02, 2 = romanpsf-0.02)")
+    ap.add_argument("--galaxy-full-k", action="store_true",
+                    help="build ngmix's galaxy InterpolatedImage with calculate_maxk=False: "
+                         "GalSim otherwise cuts the sheared galaxy at that image's maxk, at most "
+                         "the pixel's Nyquist frequency; shearfarm keeps the Lanczos "
+                         "interpolant's transform out to the PSF's maxk")
     args = ap.parse_args()
+    global PSF_OVERSAMPLE, GALAXY_FULL_K
+    PSF_OVERSAMPLE = max(1, args.psf_oversample)
+    GALAXY_FULL_K = args.galaxy_full_k
     todo = cells(args.nbase_noiseless, args.nbase_noisy)
     if args.cells:
         names = set(args.cells.split(","))
@@ -300,15 +343,24 @@ def main():
     import ngmix.bootstrap
     import ngmix.metacal
 
+    if args.galaxy_full_k:
+        galaxy_full_k(ngmix)
     versions = dict(galsim=galsim.__version__, ngmix=ngmix.__version__, numpy=np.__version__,
                     numba=numba.__version__, scipy=scipy.__version__, fitsio=fitsio.__version__)
     PSFS["roman"] = args.roman_psf_box
     psfs = {}
     wcs = jacobian_wcs(SCALE, 0.0, 0.0, 0.0)
+    k = PSF_OVERSAMPLE
     for kind in sorted({c["psf"] for c in todo}):
         psf, desc = make_psf(kind, args.roman_sca)
-        pim = galsim.ImageF(PSFS[kind], PSFS[kind], wcs=wcs)
-        psf.drawImage(pim)
+        if k == 1:
+            pim = galsim.ImageF(PSFS[kind], PSFS[kind], wcs=wcs)
+            psf.drawImage(pim)
+        else:
+            n = (k * OVERSAMPLED_NATIVE[kind]) | 1
+            pim = galsim.ImageF(n, n, wcs=jacobian_wcs(SCALE / k, 0.0, 0.0, 0.0))
+            galsim.Convolve(psf, galsim.Pixel(SCALE)).drawImage(pim, method="no_pixel")
+            desc += f", image {k}x oversampled ({n}^2 pixels of {SCALE / k:.5g}\")"
         psfs[kind] = (psf, desc, pim.array.astype("f4"))
     total = 0.0
     for c in todo:

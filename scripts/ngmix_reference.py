@@ -132,8 +132,19 @@ def render():
     return objs
 
 
+PSF_DERIVS = ("psf_dudrow", "psf_dudcol", "psf_dvdrow", "psf_dvdcol")
+
+
 def write_meds(objs):
-    od, flat = layout([dict(o, cuts=o["cuts"][1:]) for o in objs], 2, "rowcol")
+    # A PSF image with its own Jacobian (an oversampled one, scripts/ngmix_grid.py
+    # --psf-oversample) is described by shearfarm's psf_dudrow... columns.
+    own = PSF_DERIVS[0] in objs[0]["cuts"][0]
+    extra = [(k, "f8", 2) for k in PSF_DERIVS] if own else []
+    od, flat = layout([dict(o, cuts=o["cuts"][1:]) for o in objs], 2, "rowcol", extra)
+    if own:
+        for i, o in enumerate(objs):
+            for k in PSF_DERIVS:
+                od[k][i, 0] = o["cuts"][1][k]
     # Cutout 0 (the coadd of a single epoch) points at the epoch's own pixels and PSF: one
     # stored copy keeps the file small. layout() laid out only the epoch; shift it to slot 1.
     for name in od.dtype.names:
@@ -163,6 +174,8 @@ def read_obs(path, ngmix):
         kw = dict(dvdrow=od["dvdrow"][i, j], dvdcol=od["dvdcol"][i, j],
                   dudrow=od["dudrow"][i, j], dudcol=od["dudcol"][i, j])
         jac = ngmix.Jacobian(row=od["cutout_row"][i, j], col=od["cutout_col"][i, j], **kw)
+        if PSF_DERIVS[0] in od.dtype.names:  # the PSF image's own Jacobian
+            kw = {k[4:]: od[k][i, j] for k in PSF_DERIVS}
         pjac = ngmix.Jacobian(row=od["psf_cutout_row"][i, j], col=od["psf_cutout_col"][i, j], **kw)
         # ngmix's MEDS reader weights the PSF by (1000/max)^2; metacal replaces it anyway
         psf_obs = ngmix.Observation(pim, weight=np.full_like(pim, (1000.0 / pim.max()) ** 2), jacobian=pjac)

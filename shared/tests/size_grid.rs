@@ -50,6 +50,12 @@
 //! GalSim's 2.00e-4, 7.56e-4. Runtime: 336 s for the three grids on a loaded machine
 //! (`RAYON_NUM_THREADS=1`). de Vaucouleurs cells pass, but object by object the two codes' m
 //! differ by 2–4e-4 (exponentials: 6e-7); the cause is not known.
+//!
+//! Oversampled PSF images (`scripts/ngmix_grid.py --psf-oversample 3|2`, 2026-12-21): 54 of
+//! the 72 noiseless cells pass; the 18 that fail are every hlr-0.1″ cell and the Roman
+//! de Vaucouleurs cells of 0.15″–0.2″ (Δm1 −4e-4 to −3.7e-3), where GalSim cuts the galaxy
+//! interpolant at the Nyquist frequency and shearfarm does not (`--galaxy-full-k` removes the
+//! cut: the Gaussian-PSF cells then agree to 6e-5); `campaigns/results/size-snr-grid.md`.
 
 use serde_json::Value;
 use shearfarm::job_meds::{MedsJob, MedsJobReader, MedsPsf};
