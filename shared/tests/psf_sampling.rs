@@ -104,6 +104,37 @@ fn psf_parity_moves_m_unless_oversampled() {
     assert!(d_over < 1e-4, "oversampled parity moves m by {d_over:e}");
 }
 
+/// The remedy for galaxies of the PSF's size (hlr 0.1″ on 0.11″ pixels, PSF image 3×
+/// oversampled, 48 ring pairs): with ngmix's target m1 misses g² by more than 1e-3 (measured
+/// −1.9e-3 ± 8.5e-4 here, −3.6e-3 ± 3.8e-4 on 1000 objects), with the target 1.4× wider
+/// (`metacal.target_scale`) both components are within 3e-4 (measured +1.1e-4 ± 0.8e-4,
+/// −1.7e-4; 1000 objects: +1.3e-4, −1.3e-4).
+#[test]
+fn a_wider_target_brings_the_smallest_galaxies_to_g_squared() {
+    let s = spec(0.1, 3, 99, None);
+    let g2 = s.shear * s.shear;
+    let at = |scale: f64| summary_with(&s, 48, |m| m.metacal.target_scale = scale);
+    let (d, w) = (at(1.0), at(1.4));
+    println!(
+        "TARGET-SCALE hlr 0.1: m1 - g² {:+.2e} (default), {:+.2e} (1.4); m2 - g² {:+.2e}, {:+.2e}",
+        d.m1 - g2,
+        w.m1 - g2,
+        d.m2 - g2,
+        w.m2 - g2
+    );
+    assert!(
+        d.m1 - g2 < -1e-3,
+        "default target: m1 - g² = {:e}",
+        d.m1 - g2
+    );
+    assert!(
+        (w.m1 - g2).abs() < 3e-4 && (w.m2 - g2).abs() < 3e-4,
+        "target 1.4x: m - g² = {:e}, {:e}",
+        w.m1 - g2,
+        w.m2 - g2
+    );
+}
+
 /// The PSF's sub-pixel phase (its centre moved by half a pixel in row and column): on the
 /// image's pixels it moves m by more than 2e-3 at hlr 0.15″ (the table below: 5.8e-3 in m1),
 /// 3× oversampled by less than 3e-4 (table: 1.1e-4 in m1, 1.4e-4 in m2). 24 ring pairs on

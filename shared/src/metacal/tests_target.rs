@@ -130,3 +130,57 @@ fn moffat_targets_match_ngmix() {
     assert!((fg / 1.0237 - 1.0).abs() < 0.01, "gauss FWHM {fg}");
     assert!((fa / 1.1022 - 1.0).abs() < 0.01, "azgauss FWHM {fa}");
 }
+
+/// `metacal.target_scale = s` widens the target and nothing else: the result's target σ is s
+/// times the default's (to rounding) and the output PSF image's second moment s² times; an s
+/// outside [1, 4] is a typed error naming the field; the default is not serialised (campaign
+/// fingerprints from before the setting stay valid).
+#[test]
+fn target_scale_widens_the_target_and_nothing_else() {
+    use crate::observation::Observation;
+    use crate::rng::SfRng;
+    let jac = Jacobian::from_scale(23.5, 23.5, 0.2);
+    let img = gauss_cov_image(48, 48, &jac, [0.5, 0.1, 0.4], 100.0, 23.5, 23.5);
+    let obs = Observation::simple(img, 1.0, jac, gauss_psf(33, 0.2, 0.9));
+    let run = |s: f64| {
+        let cfg = MetacalConfig {
+            fixnoise: false,
+            target_scale: s,
+            ..Default::default()
+        };
+        metacal(&obs, &cfg, &mut SfRng::from_seed(1))
+    };
+    let (a, b) = (run(1.0).unwrap(), run(1.3).unwrap());
+    assert!((b.target_sigma / a.target_sigma - 1.3).abs() < 1e-12);
+    let second_moment = |im: &crate::image::Image| {
+        let (n, _) = im.shape();
+        let c = (n as f64 - 1.0) / 2.0;
+        let (mut s0, mut s2) = (0.0, 0.0);
+        for r in 0..n {
+            for q in 0..n {
+                let v = im.get(r, q);
+                s0 += v;
+                s2 += v * ((r as f64 - c).powi(2) + (q as f64 - c).powi(2));
+            }
+        }
+        s2 / s0
+    };
+    let ratio = second_moment(&b.obs[0].psf.image) / second_moment(&a.obs[0].psf.image);
+    assert!(
+        (ratio / 1.69 - 1.0).abs() < 2e-3,
+        "PSF second moments ratio {ratio}"
+    );
+    for bad in [0.5, 4.5, f64::NAN] {
+        match run(bad) {
+            Err(Error::Config { field, .. }) => assert_eq!(field, "metacal.target_scale"),
+            other => panic!("target_scale {bad}: {other:?}"),
+        }
+    }
+    let v = serde_json::to_value(MetacalConfig::default()).unwrap();
+    assert!(v.get("target_scale").is_none(), "{v}");
+    let wide = MetacalConfig {
+        target_scale: 1.2,
+        ..Default::default()
+    };
+    assert_eq!(serde_json::to_value(&wide).unwrap()["target_scale"], 1.2);
+}
