@@ -55,7 +55,10 @@ private virtual environment. Command (DIR outside the repository: the data are n
 then `SIZE_GRID_DIR=DIR cargo test --release -p shearfarm --test size_grid -- --ignored
 --nocapture`. `--list` prints the cells; `--cells A,B` or `--only REGEX` re-run a subset;
 `--skip-existing` leaves cells whose JSON exists; `--roman-psf-box 63` draws the Roman PSF on
-63 pixels (the control run of campaigns/results/size-snr-grid.md). Runtime on one core
+63 pixels (the control run of campaigns/results/size-snr-grid.md); `--psf-oversample K` draws
+the PSF images K times oversampled with their own Jacobian (psf_dudrow... columns, which the
+reader here gives ngmix's PSF observation; 1240 s CPU for the noiseless cells at K = 3/2), and
+`--galaxy-full-k` builds ngmix's galaxy interpolant without GalSim's maxk cut. Runtime on one core
 (galsim 2.8.5, ngmix 2.4.2, nice 10 beside other work): 44 minutes for the whole grid, 492 s
 CPU for the 72 noiseless cells (2.4-20.6 s each) and 2170 s for the 16 noisy ones (73-212
 s each); the per-cell CPU seconds are in each JSON's `settings.cpu_seconds` and in the log.
