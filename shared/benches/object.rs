@@ -333,6 +333,17 @@ fn main() {
     let objs: Vec<_> = (0..iters)
         .map(|i| render_object(&spec, seed, 1000, 0, i).unwrap().0)
         .collect();
+    // Warm-up of every stamp size the timed objects have (metacal builds one reconvolver per
+    // PSF and stamp size, once per thread): otherwise the metacal loop pays those builds and
+    // the full-measurement loop after it does not, and "fits" = full − metacal goes negative
+    // for presets with costly PSF tables (romanpsf-0.02).
+    let mut sizes_seen = std::collections::BTreeSet::new();
+    for (i, o) in objs.iter().enumerate() {
+        if sizes_seen.insert(o.image.shape()) {
+            let mut rng = SfRng::for_key(seed, Purpose::MetacalNoise, &[i as u64]);
+            black_box(metacal(o, &cfg.metacal, &mut rng).unwrap());
+        }
+    }
     let (m_med, m_mean, m_cpu) = time(iters, |i| {
         let mut rng = SfRng::for_key(seed, Purpose::MetacalNoise, &[i as u64]);
         black_box(metacal(&objs[i as usize], &cfg.metacal, &mut rng).unwrap());
