@@ -101,6 +101,7 @@ ROMAN_SCA = 1
 PSF_OVERSAMPLE = 1
 OVERSAMPLED_NATIVE = {"gauss": 25, "roman": 129}
 GALAXY_FULL_K = False  # --galaxy-full-k
+TARGET_FULL_K = False  # --target-full-k
 
 
 def cells(nbase_noiseless, nbase_noisy):
@@ -246,6 +247,19 @@ def galaxy_full_k(ngmix):
     mc._galsim_stuff = patched
 
 
+def target_full_k(ngmix):
+    """Makes ngmix's metacal dilate its target Gaussian with GSParams(maxk_threshold=1e-12), so
+    that GalSim's drawing of the reconvolved galaxy is not cut at the target's own maxk."""
+    mc = ngmix.metacal.metacal
+    orig = mc._do_dilate
+    gsp = galsim.GSParams(maxk_threshold=1e-12)
+
+    def patched(obj, shear):
+        return orig(obj, shear).withGSParams(gsp)
+
+    mc._do_dilate = patched
+
+
 def run_cell(cell, psfs, out_dir, ngmix, versions):
     t0, c0 = time.time(), time.process_time()
     psf, psf_desc, pim = psfs[cell["psf"]]
@@ -277,7 +291,7 @@ def run_cell(cell, psfs, out_dir, ngmix, versions):
                       hlr=cell["hlr"], shear=cell["g"], snr=cell["snr"], noiseless=noiseless,
                       nbase=cell["nbase"], nobj=len(objs), box=box, psf_box=int(pim.shape[0]),
                       psf_oversample=PSF_OVERSAMPLE,
-                      galaxy_full_k=GALAXY_FULL_K,
+                      galaxy_full_k=GALAXY_FULL_K, target_full_k=TARGET_FULL_K,
                       scale=SCALE, rot_deg=0.0, psf=psf_desc, galaxy_flux=FLUX, e_int=E_INT,
                       dev_trunc_hlr=DEV_TRUNC, noise_sigma=sigma, seed=SEED, step=ref.STEP,
                       fixnoise=not noiseless, lm=ref.LM_PARS,
@@ -317,10 +331,16 @@ def main():
                          "GalSim otherwise cuts the sheared galaxy at that image's maxk, at most "
                          "the pixel's Nyquist frequency; shearfarm keeps the Lanczos "
                          "interpolant's transform out to the PSF's maxk")
+    ap.add_argument("--target-full-k", action="store_true",
+                    help="give ngmix's dilated target Gaussian GSParams(maxk_threshold=1e-12): "
+                         "GalSim otherwise draws the reconvolved image only out to the target's "
+                         "maxk (where it falls to 1e-3); shearfarm keeps every frequency inside "
+                         "the PSF's maxk")
     args = ap.parse_args()
-    global PSF_OVERSAMPLE, GALAXY_FULL_K
+    global PSF_OVERSAMPLE, GALAXY_FULL_K, TARGET_FULL_K
     PSF_OVERSAMPLE = max(1, args.psf_oversample)
     GALAXY_FULL_K = args.galaxy_full_k
+    TARGET_FULL_K = args.target_full_k
     todo = cells(args.nbase_noiseless, args.nbase_noisy)
     if args.cells:
         names = set(args.cells.split(","))
@@ -348,6 +368,8 @@ def main():
 
     if args.galaxy_full_k:
         galaxy_full_k(ngmix)
+    if args.target_full_k:
+        target_full_k(ngmix)
     versions = dict(galsim=galsim.__version__, ngmix=ngmix.__version__, numpy=np.__version__,
                     numba=numba.__version__, scipy=scipy.__version__, fitsio=fitsio.__version__)
     PSFS["roman"] = args.roman_psf_box
