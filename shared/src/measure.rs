@@ -133,6 +133,12 @@ impl MeasureConfig {
                 "must be in (0, 0.2); ngmix uses 0.01",
             );
         }
+        if !(1.0..=4.0).contains(&self.metacal.target_scale) {
+            return bad(
+                "measure.metacal.target_scale",
+                "must be in [1, 4]; 1 is ngmix's target, 1.2-1.6 the remedy for galaxies of the PSF's size",
+            );
+        }
         if self.ntry == 0 {
             return bad("measure.ntry", "must be at least 1");
         }

@@ -217,6 +217,9 @@ fn errors_name_the_field() {
     c.variants[1].measure.metacal.step = -1.0;
     assert_eq!(field_of(&c), "variants[1].measure.metacal.step");
     c.variants[1].measure.metacal.step = 0.01;
+    c.variants[1].measure.metacal.target_scale = 0.8;
+    assert_eq!(field_of(&c), "variants[1].measure.metacal.target_scale");
+    c.variants[1].measure.metacal.target_scale = 1.0;
     let mut bad = crate::sim::preset("basic-0.05").unwrap();
     bad.pixel_scale = -1.0;
     c.variants[1].sim = Some((&bad).into());
