@@ -303,60 +303,52 @@ fn small_galaxy_bias_against_pixel_scale() {
 /// (`metacal.target_scale`, the target's σ over ngmix's 'gauss' rule) weights down the
 /// frequencies near the 0.11″ pixels' Nyquist limit where the aliased power sits. Same objects
 /// as `small_galaxy_bias_against_pixel_scale` (noiseless ring pairs, PSF FWHM 0.176″, PSF image
-/// 3× oversampled, `SCALE_OBJECTS=N` per cell, default 200; 0 skips them); also prints each cell's mean
-/// noshear response ⟨R11⟩, which the wider target lowers (the price in shape noise).
+/// 3× oversampled, `SCALE_OBJECTS=N` per cell, default 200; 0 skips them), then under
+/// `romanpsf-0.02`'s H158 PSF and PSF image (`SCALE_ROMAN_OBJECTS=N`, default 50; 0 skips
+/// them); `SCALE_HLR=x` measures that one size only. Also prints each cell's mean response
+/// ⟨R11⟩ (noiseless, it moves by less than 0.4 %).
 /// `cargo test --release -p shearfarm --test psf_sampling -- --ignored --nocapture target_scale`
 #[test]
 #[ignore]
 fn small_galaxy_bias_against_target_scale() {
-    let objects = objects_from_env("SCALE_OBJECTS", 200);
-    // SCALE_HLR=x measures that one size only
     let one: Option<f64> = std::env::var("SCALE_HLR").ok().and_then(|v| v.parse().ok());
-    let all = [0.1, 0.15, 0.2, 0.3];
-    let sizes: Vec<f64> = all
+    let sizes: Vec<f64> = [0.1, 0.15, 0.2, 0.3]
         .into_iter()
         .filter(|h| one.is_none_or(|x| x == *h))
         .collect();
-    let hlrs: &[f64] = if objects == 0 { &[] } else { &sizes };
-    println!("| hlr ″ | target scale | m1 − g² | m2 − g² | σ(m1) | ⟨R11⟩ |");
-    println!("|---|---|---|---|---|---|");
-    for &hlr in hlrs {
-        for scale in [1.0, 1.2, 1.4, 1.6] {
-            let s = spec(hlr, 3, 99, None);
-            let r = summary_with(&s, objects, |m| m.metacal.target_scale = scale);
-            let g2 = s.shear * s.shear;
-            println!(
-                "| {hlr} | {scale} | {:+.2e} | {:+.2e} | {:.1e} | {:.4} |",
-                r.m1 - g2,
-                r.m2 - g2,
-                r.m1_err,
-                r.r11
-            );
+    let table = |label: &str, objects: u32, spec_of: &dyn Fn(f64) -> SimSpec| {
+        if objects == 0 {
+            return;
         }
-    }
-    // The same under romanpsf-0.02's H158 PSF (its PSF image 2× oversampled over 129 native
-    // pixels), `SCALE_ROMAN_OBJECTS=N` per cell (default 50; 0 skips them).
-    let objects = objects_from_env("SCALE_ROMAN_OBJECTS", 50);
-    if objects == 0 {
-        return;
-    }
-    println!("| hlr ″ (Roman H158 PSF) | target scale | m1 − g² | m2 − g² | σ(m1) | ⟨R11⟩ |");
-    println!("|---|---|---|---|---|---|");
-    for &hlr in &sizes {
-        for scale in [1.0, 1.2, 1.4, 1.6] {
+        println!("| hlr ″{label} | target scale | m1 − g² | m2 − g² | σ(m1) | ⟨R11⟩ |");
+        println!("|---|---|---|---|---|---|");
+        for &hlr in &sizes {
+            for scale in [1.0, 1.2, 1.4, 1.6] {
+                let s = spec_of(hlr);
+                let r = summary_with(&s, objects, |m| m.metacal.target_scale = scale);
+                let g2 = s.shear * s.shear;
+                println!(
+                    "| {hlr} | {scale} | {:+.2e} | {:+.2e} | {:.1e} | {:.4} |",
+                    r.m1 - g2,
+                    r.m2 - g2,
+                    r.m1_err,
+                    r.r11
+                );
+            }
+        }
+    };
+    table("", objects_from_env("SCALE_OBJECTS", 200), &|hlr| {
+        spec(hlr, 3, 99, None)
+    });
+    table(
+        " (Roman H158 PSF)",
+        objects_from_env("SCALE_ROMAN_OBJECTS", 50),
+        &|hlr| {
             let mut s = sim::preset("romanpsf-0.02").unwrap();
             s.noise = false;
             s.ring = true;
             s.galaxy = GalaxyModel::Gaussian { hlr };
-            let r = summary_with(&s, objects, |m| m.metacal.target_scale = scale);
-            let g2 = s.shear * s.shear;
-            println!(
-                "| {hlr} | {scale} | {:+.2e} | {:+.2e} | {:.1e} | {:.4} |",
-                r.m1 - g2,
-                r.m2 - g2,
-                r.m1_err,
-                r.r11
-            );
-        }
-    }
+            s
+        },
+    );
 }

@@ -2,13 +2,17 @@
 
 use super::*;
 
-fn opts() -> TemplateOptions {
+fn template_options(preset: &str, regions: u32, objects: u32, out: &str) -> TemplateOptions {
     TemplateOptions {
-        preset: "basic-0.02".into(),
-        regions: 8,
-        objects_per_region: 30,
-        out: "out dir".into(),
+        preset: preset.into(),
+        regions,
+        objects_per_region: objects,
+        out: out.into(),
     }
+}
+
+fn opts() -> TemplateOptions {
+    template_options("basic-0.02", 8, 30, "out dir")
 }
 
 #[test]
@@ -38,12 +42,7 @@ fn template_parses_back_and_validates() {
 }
 
 fn paper_simple_opts() -> TemplateOptions {
-    TemplateOptions {
-        preset: "paper-simple".into(),
-        regions: 480,
-        objects_per_region: 200,
-        out: "paper-simple-out".into(),
-    }
+    template_options("paper-simple", 480, 200, "paper-simple-out")
 }
 
 #[test]

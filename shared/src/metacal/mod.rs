@@ -500,9 +500,10 @@ pub(crate) fn metacal_with(
     let psf_err = psf_max / 5e4;
     // the dilated target on the PSF stamp (at most GRID_PSF_EXTENT_MAX image pixels across),
     // drawn once per cached reconvolver
-    let (opr, opc) = operator::output_psf_shape(pr, pc, &obs.psf.jacobian, &obs.jacobian);
-    let mut psf_img =
-        rec.psf_image(|| gaussian_stamp(opr, opc, &obs.psf.jacobian, sigma, rec.psf_flux));
+    let mut psf_img = rec.psf_image(|| {
+        let (opr, opc) = operator::output_psf_shape(pr, pc, &obs.psf.jacobian, &obs.jacobian);
+        gaussian_stamp(opr, opc, &obs.psf.jacobian, sigma, rec.psf_flux)
+    });
     if cfg.psf_noise {
         for v in psf_img.data_mut() {
             *v += psf_err * rng.normal();
