@@ -218,6 +218,7 @@ fn basic_reconvolver(
         true,
         true,
         1.0,
+        super::Interpolation::Galsim,
     )
     .unwrap()
 }
