@@ -10,7 +10,6 @@
 //! `--preset NAME` times another preset's objects (`realsize-0.02`, `romanpsf-0.02`, …) and
 //! `--psf-oversample K` draws their PSF images `K` times oversampled (`sim.psf_oversample`),
 //! `--psf-stamp N` on `N × N` PSF-image pixels (`sim.psf_stamp_override`).
-//! `--interpolation galsim|nufft` sets `metacal.interpolation` (default `galsim`).
 //! `--threads N` instead measures the throughput of whole objects on 1..=N threads (objects per
 //! wall second, and the speed-up over one thread).
 //! Prints the median and mean time per call of: rendering the stamp and PSF (`render`),
@@ -225,7 +224,6 @@ fn main() {
     let mut preset = "basic-0.02".to_string();
     let mut psf_oversample = 0usize;
     let mut psf_stamp = None;
-    let mut cfg = MeasureConfig::default();
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
         match a.as_str() {
@@ -274,11 +272,6 @@ fn main() {
                         .expect("--psf-stamp N"),
                 )
             }
-            "--interpolation" => {
-                let v = it.next().expect("--interpolation galsim|nufft");
-                cfg.metacal.interpolation = serde_json::from_value(json!(v))
-                    .unwrap_or_else(|_| panic!("--interpolation {v}: galsim or nufft"));
-            }
             _ => {} // cargo bench passes --bench
         }
     }
@@ -291,7 +284,7 @@ fn main() {
     if psf_stamp.is_some() {
         spec.psf_stamp_override = psf_stamp;
     }
-    let cfg = cfg;
+    let cfg = MeasureConfig::default();
     let seed = 7;
     if threads > 0 {
         scaling(&spec, &cfg, seed, iters, threads);

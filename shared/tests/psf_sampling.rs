@@ -352,32 +352,3 @@ fn small_galaxy_bias_against_target_scale() {
         },
     );
 }
-
-/// `metacal.interpolation` (issue 18): noiseless ring pairs of `basic-0.02`, `realsize-0.02`
-/// and `romanpsf-0.02` on their own stamp rules with GalSim's Quintic k-interpolation and
-/// with the non-uniform FFT, the same objects, so the difference is exact (no noise).
-/// `INTERP_OBJECTS=N` objects per preset (default 200).
-///
-/// `cargo test --release -p shearfarm --test psf_sampling -- --ignored --nocapture interpolation`
-#[test]
-#[ignore]
-fn interpolation_ring_pairs() {
-    use shearfarm::metacal::Interpolation;
-    let objects = objects_from_env("INTERP_OBJECTS", 200);
-    println!("| preset | m1 galsim | m2 galsim | m1 nufft − galsim | m2 nufft − galsim |");
-    println!("|---|---|---|---|---|");
-    for name in ["basic-0.02", "realsize-0.02", "romanpsf-0.02"] {
-        let mut s = sim::preset(name).unwrap();
-        s.noise = false;
-        s.ring = true;
-        let run = |i: Interpolation| summary_with(&s, objects, |m| m.metacal.interpolation = i);
-        let (g, n) = (run(Interpolation::Galsim), run(Interpolation::Nufft));
-        println!(
-            "| {name} | {:+.3e} | {:+.3e} | {:+.2e} | {:+.2e} |",
-            g.m1,
-            g.m2,
-            n.m1 - g.m1,
-            n.m2 - g.m2
-        );
-    }
-}

@@ -578,10 +578,7 @@ pub(crate) fn ext_grid_with(
 ///
 /// The image's columns are transformed first (over rows), then each frequency row is
 /// transformed along the columns and copied into its (one or two) grid rows, so every write is
-/// contiguous. `data` is the storage to reuse (its contents are discarded). With
-/// `deapod = Some(f)` pixel `(r, c)` is first multiplied by `f[r·ncol + c]` (the ES kernel's
-/// deapodisation, [`super::nufft`]).
-#[allow(clippy::too_many_arguments)]
+/// contiguous. `data` is the storage to reuse (its contents are discarded).
 #[inline(always)]
 pub(crate) fn padded_ext_grid(
     img: &[C64],
@@ -590,7 +587,6 @@ pub(crate) fn padded_ext_grid(
     n: usize,
     e: usize,
     origin: (usize, usize),
-    deapod: Option<&[f64]>,
     mut data: Vec<C64>,
 ) -> ExtGrid {
     assert!(nrow <= n && ncol <= n && img.len() == nrow * ncol && e <= n / 2);
@@ -604,18 +600,8 @@ pub(crate) fn padded_ext_grid(
     let mut t1 = vec![zero; ncol * n];
     for (r, row) in img.chunks_exact(ncol).enumerate() {
         let wr = wrap(r, o_row);
-        match deapod {
-            None => {
-                for (c, &v) in row.iter().enumerate() {
-                    t1[c * n + wr] = v;
-                }
-            }
-            Some(f) => {
-                let f = &f[r * ncol..(r + 1) * ncol];
-                for (c, (&v, &fv)) in row.iter().zip(f).enumerate() {
-                    t1[c * n + wr] = v * fv;
-                }
-            }
+        for (c, &v) in row.iter().enumerate() {
+            t1[c * n + wr] = v;
         }
     }
     with_fft(n, FftDirection::Forward, |p| p.process(&mut t1));
@@ -675,29 +661,7 @@ pub(crate) fn eval_mapped(
     inside: impl Fn(f64, f64) -> bool,
     sink: impl FnMut(i64, i64, C64),
 ) {
-    MappedPlan::new(grid.n, grid.e, a, mc, mr, inside, Kernel::Quintic).eval(grid, sink)
-}
-
-/// The k-space interpolation kernel of a [`MappedPlan`]: both have six taps from
-/// `floor(x) − 2`, so every pass and SIMD kernel is shared.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) enum Kernel {
-    /// GalSim's Quintic (on a grid padded 4×, as GalSim pads).
-    Quintic,
-    /// The exponential-of-semicircle kernel of [`super::nufft`] (on a grid padded 2×, the stamp
-    /// deapodised).
-    Es,
-}
-
-impl Kernel {
-    /// `(first tap, six weights)` at `x`.
-    #[inline(always)]
-    pub(crate) fn weights(self, x: f64) -> (i64, [f64; 6]) {
-        match self {
-            Kernel::Quintic => quintic_weights(x),
-            Kernel::Es => super::nufft::es_weights(x),
-        }
-    }
+    MappedPlan::new(grid.n, grid.e, a, mc, mr, inside).eval(grid, sink)
 }
 
 /// Largest first-pass weight table (bytes) a [`MappedPlan`] stores; larger ones (the sheared
@@ -786,8 +750,8 @@ pub(crate) struct MappedPlan {
 }
 
 impl MappedPlan {
-    /// Plans the evaluation at `a = A·m` on a grid of padded size `n` and margin `e` with the
-    /// interpolation `kernel` (see [`eval_mapped`] for the meaning of the other arguments).
+    /// Plans the evaluation at `a = A·m` on a grid of padded size `n` and margin `e` (see
+    /// [`eval_mapped`] for the meaning of the arguments).
     pub(crate) fn new(
         n: usize,
         e: usize,
@@ -795,7 +759,6 @@ impl MappedPlan {
         (mc0, mc1): (i64, i64),
         (mr0, mr1): (i64, i64),
         inside: impl Fn(f64, f64) -> bool,
-        kernel: Kernel,
     ) -> MappedPlan {
         let len = n + 2 * e;
         let off = (n / 2 + e) as i64;
@@ -828,7 +791,7 @@ impl MappedPlan {
         // When X does not depend on the outer index, the pass-2 weights are the same on every line.
         let x_fixed: Option<Vec<(i64, [f64; 6])>> = (a[0][ao] == 0.0).then(|| {
             (ir.0..=ir.1)
-                .map(|mi| kernel.weights(a[0][ai] * mi as f64))
+                .map(|mi| quintic_weights(a[0][ai] * mi as f64))
                 .collect()
         });
         if let Some(v) = &x_fixed {
@@ -863,10 +826,10 @@ impl MappedPlan {
             let ncols = (c1 - c0 + 1) as usize;
             wbuf.clear();
             if s == 0.0 {
-                let jw = kernel.weights(t);
+                let jw = quintic_weights(t);
                 wbuf.resize(ncols, jw);
             } else {
-                wbuf.extend((c0..=c1).map(|ac| kernel.weights(s * ac as f64 + t)));
+                wbuf.extend((c0..=c1).map(|ac| quintic_weights(s * ac as f64 + t)));
             }
             let r0 = plan.runs.len();
             let mut c = 0usize;
@@ -905,7 +868,7 @@ impl MappedPlan {
                 let (i0, w) = match &x_fixed {
                     Some(v) => (v[(mi - ir.0) as usize].0, (mi - ir.0) as usize),
                     None => {
-                        let (i0, w) = kernel.weights(x);
+                        let (i0, w) = quintic_weights(x);
                         plan.w2.push(w);
                         (i0, plan.w2.len() - 1)
                     }
@@ -929,10 +892,8 @@ impl MappedPlan {
                 pts: (p0, plan.pts.len()),
             });
         }
-        if plan.w1.len() * 8 > STORED_WEIGHTS_MAX && kernel == Kernel::Quintic {
-            // Streaming this many weights per evaluation costs more than recomputing them (the
-            // ES kernel's weights, an exp and a square root each, are always stored: on its
-            // 2×-padded grid they are a quarter of the Quintic's).
+        if plan.w1.len() * 8 > STORED_WEIGHTS_MAX {
+            // Streaming this many weights per evaluation costs more than recomputing them.
             plan.recompute_weights();
         }
         plan
@@ -948,12 +909,6 @@ impl MappedPlan {
             r.wstep = 2;
             r.w = 0;
         }
-    }
-
-    /// Slope `s` of the first-pass lines `a_row = s·a_col + t`: the two passes interpolate with
-    /// the sheared kernel `φ(u)·φ(v − s·u)` (u, v: column and row offsets).
-    pub(crate) fn slope(&self) -> f64 {
-        self.s
     }
 
     /// The planned output points `(m_col, m_row)`, in evaluation order.
@@ -1271,7 +1226,7 @@ mod tests {
             let img: Vec<C64> = (0..nr * nc)
                 .map(|_| C64::new(rng.normal(), rng.normal()))
                 .collect();
-            let g = padded_ext_grid(&img, nr, nc, n, 6, o, None, Vec::new());
+            let g = padded_ext_grid(&img, nr, nc, n, 6, o, Vec::new());
             assert_eq!((g.n, g.e, g.len), (n, 6, n + 12));
             let norm: f64 = img.iter().map(|v| v.norm()).sum();
             let h = 2.0 * PI / n as f64;
@@ -1312,7 +1267,7 @@ mod tests {
         // (one weight set per run, like the g1 shears)
         for a in [[[2.02, 0.03], [0.01, 1.97]], [[2.02, 0.0], [0.0, 1.97]]] {
             let inside = |x: f64, y: f64| x * x + y * y < 15.0 * 15.0;
-            let plan = MappedPlan::new(n, 6, a, (-8, 8), (-8, 8), inside, Kernel::Quintic);
+            let plan = MappedPlan::new(n, 6, a, (-8, 8), (-8, 8), inside);
             let pts: Vec<(i64, i64)> = plan.points().collect();
             assert!(pts.len() > 100);
             // the same plan with its first-pass weights recomputed at each evaluation (what plans
@@ -1381,12 +1336,12 @@ mod tests {
         let img: Vec<C64> = (0..64)
             .map(|_| C64::new(rng.normal(), rng.normal()))
             .collect();
-        let g = padded_ext_grid(&img, 8, 8, n, 6, (4, 4), None, Vec::new());
+        let g = padded_ext_grid(&img, 8, 8, n, 6, (4, 4), Vec::new());
         let a = [[2.02, 0.03], [0.03, 1.97]];
         let faf = [[2.02, -0.03], [-0.03, 1.97]];
         let inside = |x: f64, y: f64| x * x + y * y < 15.0 * 15.0;
-        let pa = MappedPlan::new(n, 6, a, (-8, 8), (-8, 8), inside, Kernel::Quintic);
-        let pb = MappedPlan::new(n, 6, faf, (-8, 8), (-8, 8), inside, Kernel::Quintic);
+        let pa = MappedPlan::new(n, 6, a, (-8, 8), (-8, 8), inside);
+        let pb = MappedPlan::new(n, 6, faf, (-8, 8), (-8, 8), inside);
         let pts: Vec<(i64, i64)> = pa.points().collect();
         let np = pts.len();
         let unit = vec![C64::new(1.0, 0.0); np];

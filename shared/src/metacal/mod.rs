@@ -100,7 +100,6 @@ pub mod lanczos;
 
 mod interp_sizes;
 mod kgrid;
-mod nufft;
 mod operator;
 mod target;
 
@@ -163,32 +162,6 @@ pub struct MetacalConfig {
     /// `docs/science.md`). Must lie in [1, 4]. Not serialised when 1 (fingerprints unchanged).
     #[serde(skip_serializing_if = "is_one")]
     pub target_scale: f64,
-    /// How the stamp's transform is read at the sheared frequencies (see [`Interpolation`]),
-    /// default [`Interpolation::Galsim`]. Not serialised when default (fingerprints unchanged).
-    #[serde(skip_serializing_if = "Interpolation::is_default")]
-    pub interpolation: Interpolation,
-}
-
-/// The k-space interpolation of the stamp's transform (issue 18).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum Interpolation {
-    /// GalSim's: the stamp zero-padded to twice the output grid (4× a 64-pixel stamp) and read
-    /// with the Quintic kernel (2.2e-4 of the stamp's |sum| from the exact transform in 1-D);
-    /// noshear reads the grid points.
-    #[default]
-    Galsim,
-    /// A non-uniform FFT: the stamp deapodised and zero-padded to the output grid only, read
-    /// with a 6-tap exponential-of-semicircle kernel at every type's frequencies (4e-6 of the
-    /// |sum| in 1-D): a quarter of the forward FFT and two thirds of the interpolation, and
-    /// closer to the exact transform (`metacal/nufft.rs`).
-    Nufft,
-}
-
-impl Interpolation {
-    fn is_default(&self) -> bool {
-        *self == Interpolation::Galsim
-    }
 }
 
 fn is_one(x: &f64) -> bool {
@@ -228,7 +201,6 @@ impl Default for MetacalConfig {
             psf_noise: false,
             grid: OutputGrid::Default,
             target_scale: 1.0,
-            interpolation: Interpolation::Galsim,
         }
     }
 }
@@ -521,7 +493,6 @@ pub(crate) fn metacal_with(
         cfg.grid != OutputGrid::Galsim,
         knobs.offset_grid,
         cfg.target_scale,
-        cfg.interpolation,
     )?;
     let sigma = rec.sigma;
     let outs_c = rec.apply(&z, cfg.fixnoise);

@@ -18,14 +18,14 @@
 //! read at the sheared frequencies with the Quintic kernel; the `maxk` cut is applied exactly
 //! at each sheared frequency, not on the grid.
 
+use super::TargetPsf;
 use super::interp_sizes::{galsim_pad_size, interpolated_maxk_pixel, interpolated_stepk};
 use super::kgrid::{
-    ExtGrid, Kernel, MappedPlan, eval_mapped, ext_grid, good_fft_size, matinv, matmul, padded_dft,
+    ExtGrid, MappedPlan, eval_mapped, ext_grid, good_fft_size, matinv, matmul, padded_dft,
     padded_ext_grid, singular_values, with_fft, wrap_index,
 };
 use super::lanczos::lanczos15_uval;
 use super::target::{KImage, azgauss_sigma, gauss_sigma};
-use super::{Interpolation, TargetPsf};
 use crate::error::{Error, Result};
 use crate::jacobian::Jacobian;
 use crate::row::MetacalType;
@@ -251,15 +251,9 @@ pub(crate) struct Reconvolver {
     pub(crate) mirror_of: [Option<usize>; 5],
     /// The output PSF image (the dilated target on the PSF stamp), drawn on first use.
     psf_image: std::cell::OnceCell<crate::image::Image>,
-    /// `metacal.interpolation = "nufft"`: the types grouped by their plans' first-pass slope,
-    /// each group with the deapodisation factors (row-major, one per stamp pixel) its grid is
-    /// built from (`nufft::deapodisation_2d`). Every type then has a plan of its own (none
-    /// reads the grid directly, none is mirrored); for a diagonal Jacobian the groups are
-    /// {noshear, 1p, 1m}, {2p}, {2m}: three forward FFTs on the output grid.
-    groups: Vec<(Vec<f64>, [bool; 5])>,
-    /// Each type's index-space map `a = maps[t]·m` (for the exact evaluation in the tests).
+    /// Each type's index-space map `a = maps[t]·m` (read by the exact evaluation of the tests).
     #[allow(dead_code)]
-    pub(crate) maps: [[[f64; 2]; 2]; 5],
+    maps: [[[f64; 2]; 2]; 5],
 }
 
 /// The factor that turns the stamp grid (the plain DFT about the integer `origin`) into the
@@ -279,12 +273,12 @@ struct Key {
     psf: Vec<f64>,
     dims: [usize; 4],
     jacs: [u64; 8],
-    params: [u64; 6],
+    params: [u64; 5],
 }
 
 impl Key {
     /// Bitwise equality (no allocation): the small fields first, then the PSF pixels.
-    fn matches(&self, psf: &[f64], dims: &[usize; 4], jacs: &[u64; 8], params: &[u64; 6]) -> bool {
+    fn matches(&self, psf: &[f64], dims: &[usize; 4], jacs: &[u64; 8], params: &[u64; 5]) -> bool {
         self.dims == *dims
             && self.jacs == *jacs
             && self.params == *params
@@ -328,7 +322,6 @@ pub(crate) fn reconvolver(
     grid_holds_psf: bool,
     offset_grid: bool,
     target_scale: f64,
-    interpolation: Interpolation,
 ) -> Result<std::rc::Rc<Reconvolver>> {
     let b = |v: f64| v.to_bits();
     let dims = [nrow, ncol, prow, pcol];
@@ -348,7 +341,6 @@ pub(crate) fn reconvolver(
         b(out_factor),
         offset_grid as u64 | (grid_holds_psf as u64) << 1,
         b(target_scale),
-        interpolation as u64,
     ];
     if let Some(r) = CACHE.with(|c| {
         let mut c = c.borrow_mut();
@@ -374,15 +366,10 @@ pub(crate) fn reconvolver(
         (0, 0)
     };
     let (n_out, n_pad) = sizes(nrow, ncol, extent, out_factor);
-    // the non-uniform FFT reads a grid padded to the output grid only
-    let (n_pad, kernel) = match interpolation {
-        Interpolation::Galsim => (n_pad, Kernel::Quintic),
-        Interpolation::Nufft => (n_out, Kernel::Es),
-    };
     let mut model = build_psf(psf, prow, pcol, pjac, kind, offset_grid)?;
     model.sigma_t *= target_scale;
     let r = std::rc::Rc::new(build_reconvolver(
-        &model, nrow, ncol, ijac, n_out, n_pad, step, kernel,
+        &model, nrow, ncol, ijac, n_out, n_pad, step,
     ));
     CACHE.with(|c| {
         let mut c = c.borrow_mut();
@@ -392,7 +379,6 @@ pub(crate) fn reconvolver(
     Ok(r)
 }
 
-#[allow(clippy::too_many_arguments)]
 fn build_reconvolver(
     psf: &PsfModel,
     nrow: usize,
@@ -401,7 +387,6 @@ fn build_reconvolver(
     n_out: usize,
     n_pad: usize,
     step: f64,
-    kernel: Kernel,
 ) -> Reconvolver {
     let sigma = psf.sigma_t * (1.0 + 2.0 * step.abs());
     let t = jt(jac);
@@ -494,9 +479,7 @@ fn build_reconvolver(
     // even in the row frequency (a diagonal Jacobian: 2m against 2p), is evaluated with that
     // type's plan on the row-reflected grid (`MappedPlan::eval_scatter`'s mirror), so the two
     // share one set of weights.
-    // (the ES kernel's deapodisation depends on the plan's slope, so it does not mirror)
-    let nufft = kernel == Kernel::Es;
-    let even_cut = ji[0][1] == 0.0 && ji[1][0] == 0.0 && !nufft;
+    let even_cut = ji[0][1] == 0.0 && ji[1][0] == 0.0;
     let mirror_of: [Option<usize>; 5] = std::array::from_fn(|b| {
         let sheared = |t: usize| shears[t] != (0.0, 0.0);
         let (mb, ok) = (maps[b], sheared(b) && even_cut);
@@ -510,20 +493,10 @@ fn build_reconvolver(
                 && mb[1][0] == -ma[1][0]
         })
     });
-    // With the ES kernel noshear is interpolated too: its grid holds the deapodised stamp.
     let plans: [Option<MappedPlan>; 5] = std::array::from_fn(|t| {
         let (g1, g2) = shears[t];
-        ((g1 != 0.0 || g2 != 0.0 || nufft) && mirror_of[t].is_none()).then(|| {
-            MappedPlan::new(
-                n_pad,
-                MARGIN,
-                maps[t],
-                (-mext, mext),
-                (-mext, mext),
-                inside,
-                kernel,
-            )
-        })
+        ((g1 != 0.0 || g2 != 0.0) && mirror_of[t].is_none())
+            .then(|| MappedPlan::new(n_pad, MARGIN, maps[t], (-mext, mext), (-mext, mext), inside))
     });
     let nn = n_out as i64;
     // The stamp's DFT is taken about the pixel (ncol/2, nrow/2); the rest of the shift to the
@@ -561,7 +534,7 @@ fn build_reconvolver(
     let rr = (n_pad / n_out) as i64;
     let direct: [Vec<(usize, C64, usize)>; 5] = std::array::from_fn(|t| {
         let mut v = Vec::new();
-        if shears[t] == (0.0, 0.0) && !nufft {
+        if shears[t] == (0.0, 0.0) {
             for mr in -mext..=mext {
                 for mc in -mext..=mext {
                     let (x, y) = (rr * mc, rr * mr);
@@ -576,29 +549,7 @@ fn build_reconvolver(
         }
         v
     });
-    let mut groups: Vec<(f64, [bool; 5])> = Vec::new();
-    for (t, plan) in plans.iter().enumerate() {
-        if let (true, Some(p)) = (nufft, plan) {
-            let s = p.slope();
-            match groups.iter_mut().find(|g| g.0.to_bits() == s.to_bits()) {
-                Some(g) => g.1[t] = true,
-                None => {
-                    let mut m = [false; 5];
-                    m[t] = true;
-                    groups.push((s, m));
-                }
-            }
-        }
-    }
-    let groups = groups
-        .into_iter()
-        .map(|(s, m)| {
-            let f = super::nufft::deapodisation_2d(nrow, ncol, origin, n_pad, s);
-            (f, m)
-        })
-        .collect();
     Reconvolver {
-        groups,
         maps,
         mirror_of,
         origin,
@@ -664,60 +615,46 @@ impl Reconvolver {
         // memory to the system and page-fault it back in every call.
         let mut s = SCRATCH.with(|c| c.take());
         let zero = C64::new(0.0, 0.0);
+        let zg = padded_ext_grid(
+            z,
+            self.nrow,
+            self.ncol,
+            self.n_pad,
+            MARGIN,
+            self.origin,
+            std::mem::take(&mut s.grid),
+        );
         let n = self.n_out;
         // A plain loop rather than `array::from_fn`: the per-type work stays inside this
         // function (and its target features) instead of a closure called through core.
         let mut outs: [Vec<f64>; 5] = Default::default();
         // one accumulator and one transpose buffer for the five types
         let (acc, acc_b, tbuf) = (&mut s.acc, &mut s.acc_b, &mut s.tbuf);
-        let one_grid = [(None, [true; 5])];
-        let groups: Vec<(Option<&[f64]>, [bool; 5])> = if self.groups.is_empty() {
-            one_grid.to_vec()
-        } else {
-            self.groups
-                .iter()
-                .map(|(f, m)| (Some(&f[..]), *m))
-                .collect()
-        };
-        let mut grid = std::mem::take(&mut s.grid);
-        for (deapod, members) in groups {
-            let zg = padded_ext_grid(
-                z,
-                self.nrow,
-                self.ncol,
-                self.n_pad,
-                MARGIN,
-                self.origin,
-                deapod,
-                grid,
-            );
-            for t in 0..5 {
-                if self.mirror_of[t].is_some() || !members[t] {
-                    continue; // done with its source type, or on another group's grid
-                }
-                acc.clear();
-                acc.resize(n * n, zero); // row-major [m_row][m_col], wrapped
-                let mirrored = (t + 1..5).find(|&b| self.mirror_of[b] == Some(t));
-                if let Some(plan) = &self.plans[t] {
-                    let mirror = mirrored.map(|b| {
-                        acc_b.clear();
-                        acc_b.resize(n * n, zero);
-                        (&self.slots[b][..], &mut acc_b[..])
-                    });
-                    plan.eval_scatter(&zg, &self.slots[t], n, acc, mirror);
-                } else {
-                    for &(gi, hv, i) in &self.direct[t] {
-                        acc[i] += zg.data[gi] * hv;
-                    }
-                }
-                outs[t] = inverse_to_image(acc, tbuf, n, self.nrow, self.ncol, fixnoise);
-                if let Some(b) = mirrored {
-                    outs[b] = inverse_to_image(acc_b, tbuf, n, self.nrow, self.ncol, fixnoise);
+        for t in 0..5 {
+            if self.mirror_of[t].is_some() {
+                continue; // done with its source type
+            }
+            acc.clear();
+            acc.resize(n * n, zero); // row-major [m_row][m_col], wrapped
+            let mirrored = (t + 1..5).find(|&b| self.mirror_of[b] == Some(t));
+            if let Some(plan) = &self.plans[t] {
+                let mirror = mirrored.map(|b| {
+                    acc_b.clear();
+                    acc_b.resize(n * n, zero);
+                    (&self.slots[b][..], &mut acc_b[..])
+                });
+                plan.eval_scatter(&zg, &self.slots[t], n, acc, mirror);
+            } else {
+                for &(gi, hv, i) in &self.direct[t] {
+                    acc[i] += zg.data[gi] * hv;
                 }
             }
-            grid = zg.data;
+            outs[t] = inverse_to_image(acc, tbuf, n, self.nrow, self.ncol, fixnoise);
+            if let Some(b) = mirrored {
+                outs[b] = inverse_to_image(acc_b, tbuf, n, self.nrow, self.ncol, fixnoise);
+            }
         }
-        s.grid = grid;
+        s.grid = zg.data;
         SCRATCH.with(|c| c.set(s));
         outs
     }

@@ -218,7 +218,6 @@ fn basic_reconvolver(
         true,
         true,
         1.0,
-        super::Interpolation::Galsim,
     )
     .unwrap()
 }
