@@ -124,35 +124,63 @@ def draw_objects(n, stamp, seed):
     }
 
 
+def psf_image_of(meta):
+    """The dump's PSF image (PSF (x) pixel as our sim draws it, e.g. romanpsf-0.02's Roman PSF
+    2x oversampled) as (array, its pixel scale, its centre (row, col)), read once from the file the dump names
+    (beside the JSON); None for the Gaussian PSF of the basic presets."""
+    p = meta.get("psf_image")
+    if not p:
+        return None
+    if "_psf_array" not in meta:
+        path = os.path.join(os.path.dirname(meta["_path"]), p["file"])
+        arr = np.fromfile(path, dtype="<f8").reshape(p["nrow"], p["ncol"])
+        meta["_psf_array"] = (arr, p["scale"], (p["row0"], p["col0"]))
+    return meta["_psf_array"]
+
+
 def render(o, meta, rng, noise=True):
     """GalSim render of one object as our sim does: Gaussian(hlr, flux), intrinsic shear then
     applied shear, convolved with the Gaussian PSF and the pixel (drawImage 'auto' = FFT here),
     centred at the stamp's true centre plus (offset_col, offset_row) pixels; sky noise N(0, σ)
-    per pixel; PSF image on an odd stamp centred on a pixel. Returns an ngmix Observation."""
+    per pixel; PSF image on an odd stamp centred on a pixel. With a dumped PSF image (any other
+    PSF), the galaxy is convolved with that image's Lanczos-15 interpolant and drawn without a
+    further pixel, and ngmix gets the image itself with its own pixel scale. Returns an ngmix
+    Observation."""
     scale = meta["pixel_scale"]
     n = o["stamp"]
     sigma = meta["sky_sigma"]
     gal = galsim.Gaussian(half_light_radius=o["hlr"], flux=o["flux"])
     gal = gal.shear(g1=o["g_int"][0], g2=o["g_int"][1])
     gal = gal.shear(g1=o["shear"][0], g2=o["shear"][1])
-    psf = galsim.Gaussian(half_light_radius=meta["psf_hlr"])
-    obj = galsim.Convolve(gal, psf)
-    im = obj.drawImage(
-        nx=n, ny=n, scale=scale, offset=(o["offset_col"], o["offset_row"])
-    ).array
+    dumped = psf_image_of(meta)
+    offset = (o["offset_col"], o["offset_row"])
+    if dumped is None:
+        psf = galsim.Gaussian(half_light_radius=meta["psf_hlr"])
+        im = galsim.Convolve(gal, psf).drawImage(nx=n, ny=n, scale=scale, offset=offset).array
+    else:
+        arr, pscale, _ = dumped
+        psf = galsim.InterpolatedImage(
+            galsim.Image(arr, scale=pscale), x_interpolant="lanczos15"
+        )
+        im = galsim.Convolve(gal, psf).drawImage(
+            nx=n, ny=n, scale=scale, offset=offset, method="no_pixel"
+        ).array
     if noise:
         im = im + rng.normal(scale=sigma, size=im.shape)
         wt = np.full(im.shape, 1.0 / sigma**2)
     else:
         wt = np.full(im.shape, 1.0 / (sigma**2 * meta["noiseless_weight_factor"]))
-    npsf = o.get("psf_stamp", 33)
-    psf_im = psf.drawImage(nx=npsf, ny=npsf, scale=scale).array
+    if dumped is None:
+        npsf = o.get("psf_stamp", 33)
+        psf_im, pscale = psf.drawImage(nx=npsf, ny=npsf, scale=scale).array, scale
+        prow = pcol = (npsf - 1) / 2.0
+    else:
+        psf_im, pscale, (prow, pcol) = dumped
     c = (n - 1) / 2.0
-    pc = (npsf - 1) / 2.0
     jac = ngmix.DiagonalJacobian(
         row=c + o["offset_row"], col=c + o["offset_col"], scale=scale
     )
-    pjac = ngmix.DiagonalJacobian(row=pc, col=pc, scale=scale)
+    pjac = ngmix.DiagonalJacobian(row=prow, col=pcol, scale=pscale)
     psf_obs = ngmix.Observation(psf_im, jacobian=pjac)
     return ngmix.Observation(im, weight=wt, jacobian=jac, psf=psf_obs)
 
@@ -328,6 +356,7 @@ def main():
     if a.objects:
         with open(a.objects) as f:
             meta = json.load(f)
+        meta["_path"] = a.objects
         # "ours" in the dump was measured on the dump's stamp: compare only on the same one
         meta["dump_stamp"] = meta["objects"][0]["stamp"]
         if a.stamp == 0:
@@ -400,8 +429,9 @@ def main():
     parts["total"] = summary(tot_w, tot_c)
 
     print(
-        f"GalSim {galsim.__version__} + ngmix {ngmix.__version__}: basic-0.02 "
-        f"object-realisation, {a.stamp}x{a.stamp} stamp, 5 types, fixnoise, one thread, "
+        f"GalSim {galsim.__version__} + ngmix {ngmix.__version__}: {meta.get('preset', 'basic-0.02')} "
+        f"object-realisation, {f'{a.stamp}x{a.stamp} stamp' if a.stamp else 'stamp mix'}, "
+        f"5 types, fixnoise, one thread, "
         f"{a.iters} objects ({a.warmup} warm-up), {nflag} with a failed fit"
     )
     print(f"{'part':<10} {'median ms':>10} {'mean ms':>10} {'cpu ms':>10}")

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Per-thread speed ratio of shearfarm against GalSim + ngmix on the same basic-0.02 objects,
+# Per-thread speed ratio of shearfarm against GalSim + ngmix on the same basic-0.02 objects
+# (or another preset's, --preset),
 # measured in one invocation: for each stamp size (64 then 128) it runs, alternately, our bench
 # (`cargo bench -p shearfarm --bench object -- --stamp N`) and scripts/bench_galsim_ngmix.py
 # (ours, python, ours, python, ... ROUNDS times each), then prints the thread-CPU ms of each
@@ -8,7 +9,7 @@
 # first round of each stamp), so both time the same galaxies (noise fields differ).
 #
 # Usage: scripts/bench_ratio.sh [--rounds R] [--stamps "64 128"] [--iters N] [--py-iters N]
-#                              [--check K] [--out DIR]
+#                              [--check K] [--preset NAME] [--out DIR]
 #   --stamps     stamp sides, or "mix" for the stamps the preset's own rule draws (what a
 #                basic-0.02 campaign measures), e.g. --stamps "mix 64 128" (default "64 128")
 #   --rounds     runs of each side per stamp (default 2)
@@ -16,6 +17,8 @@
 #   --py-iters   objects timed by the python script (default 100)
 #   --check      also print ngmix vs ours g, R11, R22 on K noiseless objects (default 5)
 #   --ngmix-tol  LM ftol = xtol of ngmix's galaxy fit (default ngmix's 1e-5; 1e-9 converged)
+#   --preset     the objects of another preset (default basic-0.02), e.g. romanpsf-0.02: its
+#                PSF image goes to the python side in a file beside the dumped objects
 #   --out        keep the raw outputs here (default: a temporary directory, removed)
 # Environment: NGMIX_PYTHON = a python with galsim and ngmix (default python3). ngmix is not
 # on PyPI and is not installed by this repository (see the docstring of
@@ -28,6 +31,7 @@ ITERS=300
 PY_ITERS=100
 CHECK=5
 NGMIX_TOL=""
+PRESET=basic-0.02
 OUT=""
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -37,8 +41,9 @@ while [ $# -gt 0 ]; do
         --py-iters) PY_ITERS=$2; shift 2 ;;
         --check) CHECK=$2; shift 2 ;;
         --ngmix-tol) NGMIX_TOL=$2; shift 2 ;;
+        --preset) PRESET=$2; shift 2 ;;
         --out) OUT=$2; shift 2 ;;
-        -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,24p' "$0"; exit 0 ;;
         *) echo "bench_ratio.sh: unknown argument $1" >&2; exit 1 ;;
     esac
 done
@@ -70,7 +75,7 @@ cd "$ROOT"
 echo "== building our bench (cargo bench --no-run)"
 cargo bench -q -p shearfarm --bench object --no-run 2>&1 | grep -v '^ *Executable' || true
 ngmix_ver=$("$PY" -c 'import ngmix; print(ngmix.__version__)')
-echo "== $(date -u +%FT%TZ) $(nproc) cores, ngmix $ngmix_ver, python $PY"
+echo "== $(date -u +%FT%TZ) $(nproc) cores, ngmix $ngmix_ver, python $PY, preset $PRESET"
 
 for stamp in $STAMPS; do
     # the objects (and our noiseless g, R on them) as our first round on this stamp saw them
@@ -81,8 +86,8 @@ for stamp in $STAMPS; do
         ndump=20; [ "$stamp" = mix ] && ndump=$PY_ITERS
         if [ "$r" = 1 ]; then dump=(--dump-objects "$OBJECTS" --dump-n "$ndump"); fi
         echo "== stamp $stamp round $r: ours   (load $(cut -d' ' -f1-3 /proc/loadavg))"
-        cargo bench -q -p shearfarm --bench object -- --stamp "$stamp" --iters "$ITERS" \
-            "${dump[@]}" >"$OUT/ours_${stamp}_$r.txt"
+        cargo bench -q -p shearfarm --bench object -- --preset "$PRESET" --stamp "$stamp" \
+            --iters "$ITERS" "${dump[@]}" >"$OUT/ours_${stamp}_$r.txt"
         cat "$OUT/ours_${stamp}_$r.txt"
         echo "== stamp $stamp round $r: python (load $(cut -d' ' -f1-3 /proc/loadavg))"
         check=()

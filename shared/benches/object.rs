@@ -26,7 +26,8 @@
 //! objects it times, what a GalSim + ngmix script needs to render exactly those objects
 //! (`scripts/bench_galsim_ngmix.py --objects FILE.json`): hlr and σ (arcsec), intrinsic g and
 //! the applied shear, flux (e⁻), sub-pixel offset (row, col, pixels), stamp side, sky noise σ
-//! per pixel (e⁻), pixel scale, PSF hlr and PSF stamp side; plus our own metacal measurement of
+//! per pixel (e⁻), pixel scale, PSF hlr and PSF stamp side (for a non-Gaussian PSF such as
+//! `romanpsf-0.02`'s, its image as the sim draws it, in `FILE.json.psf.f64`); plus our own metacal measurement of
 //! each object rendered *noiseless* (fixnoise off: g, T and PSF T of the five types, R11, R22) and of the
 //! first object made round (intrinsic g = 0), so a script can compare its g and R with ours.
 
@@ -154,11 +155,45 @@ fn noiseless_measurement(
 }
 
 /// Writes the first `n` timed objects (see the module docs) to `path` as JSON.
-fn dump_objects(path: &str, spec: &sim::SimSpec, cfg: &MeasureConfig, seed: u64, n: u32) {
+fn dump_objects(
+    path: &str,
+    preset: &str,
+    spec: &sim::SimSpec,
+    cfg: &MeasureConfig,
+    seed: u64,
+    n: u32,
+) {
     let psf_hlr = match spec.psf {
-        sim::PsfModel::Gaussian { hlr } => hlr,
-        _ => panic!("--dump-objects needs the Gaussian PSF of the basic presets"),
+        sim::PsfModel::Gaussian { hlr } => Some(hlr),
+        _ => None,
     };
+    // Any other PSF (the Roman one of `romanpsf-0.02`): its image, as the sim draws it (PSF ⊗
+    // pixel, possibly oversampled), goes to PATH.psf.f64 (row-major little-endian f64) for the
+    // Python side to render with and to hand to ngmix. It must be the same for every object.
+    let psf_image = psf_hlr.is_none().then(|| {
+        let (first, _) = render_object(spec, seed, 1000, 0, 0).expect("render");
+        for i in 1..n {
+            let (obs, _) = render_object(spec, seed, 1000, 0, i).expect("render");
+            assert!(
+                obs.psf.image == first.psf.image,
+                "--dump-objects: object {i} has another PSF image than object 0"
+            );
+        }
+        let img = &first.psf.image;
+        let file = format!("{path}.psf.f64");
+        let bytes: Vec<u8> = img.data().iter().flat_map(|v| v.to_le_bytes()).collect();
+        std::fs::write(&file, bytes).unwrap_or_else(|e| panic!("--dump-objects {file}: {e}"));
+        let (nrow, ncol) = img.shape();
+        json!({
+            "file": std::path::Path::new(&file).file_name().map(|f| f.to_string_lossy()),
+            "nrow": nrow,
+            "ncol": ncol,
+            "scale": first.psf.jacobian.scale(),
+            "row0": first.psf.jacobian.row0,
+            "col0": first.psf.jacobian.col0,
+            "includes_pixel": true,
+        })
+    });
     let hlr_to_sigma = 1.0 / (2.0 * std::f64::consts::LN_2).sqrt();
     let objects: Vec<_> = (0..n)
         .map(|i| {
@@ -185,12 +220,13 @@ fn dump_objects(path: &str, spec: &sim::SimSpec, cfg: &MeasureConfig, seed: u64,
     let (_, rt) = render_object(&round, seed, 1000, 0, 0).expect("render");
     let doc = json!({
         "what": "shearfarm bench object.rs --dump-objects: the first timed objects",
-        "preset": "basic-0.02",
+        "preset": preset,
         "seed": seed,
         "region": 1000,
         "realisation": 0,
         "pixel_scale": spec.pixel_scale,
         "psf_hlr": psf_hlr,
+        "psf_image": psf_image,
         "sky_sigma": spec.sky_per_pixel().sqrt(),
         "noiseless_weight_factor": 1e-6,
         "metacal_step": cfg.step(),
@@ -315,7 +351,7 @@ fn main() {
         "stamp mix".to_string()
     };
     if let Some(path) = &dump {
-        dump_objects(path, &spec, &cfg, seed, dump_n.min(iters));
+        dump_objects(path, &preset, &spec, &cfg, seed, dump_n.min(iters));
     }
     // warm-up (FFT plans, tables)
     for i in 0..5 {
