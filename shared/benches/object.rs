@@ -10,6 +10,7 @@
 //! `--preset NAME` times another preset's objects (`realsize-0.02`, `romanpsf-0.02`, …) and
 //! `--psf-oversample K` draws their PSF images `K` times oversampled (`sim.psf_oversample`),
 //! `--psf-stamp N` on `N × N` PSF-image pixels (`sim.psf_stamp_override`).
+//! `--convergence RULE` sets `measure.convergence` (default `tight`).
 //! `--threads N` instead measures the throughput of whole objects on 1..=N threads (objects per
 //! wall second, and the speed-up over one thread).
 //! Prints the median and mean time per call of: rendering the stamp and PSF (`render`),
@@ -27,9 +28,10 @@
 //! (`scripts/bench_galsim_ngmix.py --objects FILE.json`): hlr and σ (arcsec), intrinsic g and
 //! the applied shear, flux (e⁻), sub-pixel offset (row, col, pixels), stamp side, sky noise σ
 //! per pixel (e⁻), pixel scale, PSF hlr and PSF stamp side (for a non-Gaussian PSF such as
-//! `romanpsf-0.02`'s, its image as the sim draws it, in `FILE.json.psf.f64`); plus our own metacal measurement of
-//! each object rendered *noiseless* (fixnoise off: g, T and PSF T of the five types, R11, R22) and of the
-//! first object made round (intrinsic g = 0), so a script can compare its g and R with ours.
+//! `romanpsf-0.02`'s, its image as the sim draws it, in `FILE.json.psf.f64`); plus our own
+//! metacal measurement of each object rendered *noiseless* (fixnoise off: g, T and PSF T of the
+//! five types, R11, R22) and of the first object made round (intrinsic g = 0), so a script can
+//! compare its g and R with ours.
 
 use serde_json::json;
 use shearfarm::job::render_object;
@@ -260,6 +262,7 @@ fn main() {
     let mut preset = "basic-0.02".to_string();
     let mut psf_oversample = 0usize;
     let mut psf_stamp = None;
+    let mut cfg = MeasureConfig::default();
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
         match a.as_str() {
@@ -308,6 +311,11 @@ fn main() {
                         .expect("--psf-stamp N"),
                 )
             }
+            "--convergence" => {
+                let v = it.next().expect("--convergence RULE");
+                cfg.convergence = serde_json::from_value(json!(v))
+                    .unwrap_or_else(|_| panic!("--convergence {v}: not a measure.convergence"));
+            }
             _ => {} // cargo bench passes --bench
         }
     }
@@ -320,7 +328,7 @@ fn main() {
     if psf_stamp.is_some() {
         spec.psf_stamp_override = psf_stamp;
     }
-    let cfg = MeasureConfig::default();
+    let cfg = cfg;
     let seed = 7;
     if threads > 0 {
         scaling(&spec, &cfg, seed, iters, threads);

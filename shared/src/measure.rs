@@ -69,8 +69,9 @@ pub struct MeasureConfig {
     /// gave Δm2 = (+7.9 ± 3.5)e-4 (docs/science.md; likely the non-smooth χ² < 25 model cut).
     pub warm_start: bool,
     /// When the galaxy fit's LM stops: `tight` (default; the Newton-decrement rule, the fit's
-    /// own minimum whatever the start), `minpack` (MINPACK's `lmder`, what ngmix runs) or
-    /// `ngmix` (the first wave's MINPACK-like rule). See [`fit::Convergence`].
+    /// own minimum whatever the start), `tight-secant` (the same stop, quasi-Newton steps near
+    /// the minimum), `minpack` (MINPACK's `lmder`, what ngmix runs) or `ngmix` (the first
+    /// wave's MINPACK-like rule). See [`fit::Convergence`].
     pub convergence: fit::Convergence,
     /// `ftol = xtol` of the `minpack` and `ngmix` rules (ngmix's default 1e-5; the paper's
     /// code used 5e-5). Ignored by `tight`.

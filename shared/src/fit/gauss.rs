@@ -35,6 +35,11 @@ pub enum Convergence {
     /// per step at S/N ≈ 15), so this costs about 3× the evaluations of `ngmix`.
     #[default]
     Tight,
+    /// `tight`'s stopping test, with quasi-Newton steps once within 0.1 σ of the minimum: a
+    /// structured-secant estimate of the residual curvature is added to `JᵀJ` (`fit/lm.rs`,
+    /// `LmConfig::secant`), which turns the last steps' linear convergence superlinear. Issue
+    /// 18's speed experiment; the same minimum as `tight` to its tolerance.
+    TightSecant,
 }
 
 /// The stopping rule of a galaxy fit: [`Convergence`] and, for the two tolerance rules, their
@@ -70,6 +75,7 @@ impl Stopping {
     fn run<P: NormalProblem>(&self, prob: &mut P, x0: &[f64]) -> LmOutcome {
         match self.convergence {
             Convergence::Tight => levmar(prob, x0, &LmConfig::tight()),
+            Convergence::TightSecant => levmar(prob, x0, &LmConfig::tight_secant()),
             Convergence::Ngmix => levmar(
                 prob,
                 x0,

@@ -45,7 +45,17 @@ pub(crate) struct LmConfig {
     pub maxfev: u32,
     /// Newton-decrement tolerance (χ² units); 0 disables the test.
     pub dtol: f64,
+    /// Tight mode only: once the Newton decrement is ≤ [`SECANT_FROM`], add to `JᵀJ` a
+    /// structured-secant estimate `S` of the residual curvature `Σ r ∇²r` (Dennis, Gay &
+    /// Welsch's NL2SOL update from the accepted steps), so that the steps become quasi-Newton
+    /// and converge superlinearly where Gauss–Newton converges linearly (noisy data). The
+    /// stopping test is unchanged (the Gauss–Newton decrement).
+    pub secant: bool,
 }
+
+/// The Newton decrement below which [`LmConfig::secant`] starts: within 0.1 σ of the minimum,
+/// where the quadratic model holds, so the secant steps do not change which minimum is found.
+pub(crate) const SECANT_FROM: f64 = 1e-2;
 
 impl Default for LmConfig {
     /// [`LmConfig::ngmix`].
@@ -62,6 +72,7 @@ impl LmConfig {
             xtol: 1e-5,
             maxfev: 4000,
             dtol: 0.0,
+            secant: false,
         }
     }
 
@@ -73,6 +84,15 @@ impl LmConfig {
             xtol: 1e-13,
             maxfev: 4000,
             dtol: 1e-14,
+            secant: false,
+        }
+    }
+
+    /// [`LmConfig::tight`] with the structured-secant steps ([`LmConfig::secant`]).
+    pub fn tight_secant() -> Self {
+        Self {
+            secant: true,
+            ..Self::tight()
         }
     }
 }
@@ -150,6 +170,10 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
     let mut nu = 2.0;
     // Newton decrement at x (tight mode)
     let mut dec = f64::INFINITY;
+    // the structured-secant residual curvature (LmConfig::secant), and whether it is in use
+    let mut sec = vec![0.0; if cfg.secant { n * n } else { 0 }];
+    let mut sec_on = false;
+    let mut su = vec![0.0; sec.len().min(n)];
     loop {
         if chi2 == 0.0 || b.iter().all(|&v| v == 0.0) {
             return end(x, a, b, chi2, nfev, LmStatus::Converged);
@@ -169,11 +193,22 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
             diag[i] = diag[i].max(a[i * n + i]);
         }
         m.copy_from_slice(&a);
+        if sec_on {
+            for (mi, si) in m.iter_mut().zip(&sec) {
+                *mi += si;
+            }
+        }
         for i in 0..n {
             m[i * n + i] += lambda * diag[i];
             delta[i] = -b[i];
         }
         if !cholesky_solve(&mut m, &mut delta, n) {
+            if sec_on {
+                // A + S is not positive definite here: back to Gauss–Newton, S forgotten.
+                sec_on = false;
+                sec.fill(0.0);
+                continue;
+            }
             lambda *= nu;
             nu *= 2.0;
             if !lambda.is_finite() || lambda > 1e300 {
@@ -194,12 +229,14 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
         }
         nfev += 1;
         let trial = prob.eval(&xt, &mut at, &mut bt);
-        // predicted reduction of χ² for the linearised model: δᵀAδ + 2λ δᵀDδ
+        // predicted reduction of χ² for the linearised model: δᵀAδ + 2λ δᵀDδ (A + S with the
+        // secant term)
         let mut pred = 0.0;
         for i in 0..n {
             let mut s = 0.0;
             for j in 0..n {
-                s += a[i * n + j] * delta[j];
+                let sij = if sec_on { sec[i * n + j] } else { 0.0 };
+                s += (a[i * n + j] + sij) * delta[j];
             }
             pred += delta[i] * (s + 2.0 * lambda * diag[i] * delta[i]);
         }
@@ -209,6 +246,11 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
                 let actred = chi2 - c2;
                 let rho = if pred > 0.0 { actred / pred } else { 1.0 };
                 let fconv = actred <= cfg.ftol * chi2 && pred <= cfg.ftol * chi2;
+                if cfg.secant && dec <= SECANT_FROM {
+                    // the step δ = xt − x from a point inside the basin
+                    secant_update(&mut sec, &mut su, &delta, &b, &bt, &at);
+                    sec_on = true;
+                }
                 std::mem::swap(&mut x, &mut xt);
                 std::mem::swap(&mut a, &mut at);
                 std::mem::swap(&mut b, &mut bt);
@@ -259,6 +301,35 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
                     return end(x, a, b, chi2, nfev, status);
                 }
             }
+        }
+    }
+}
+
+/// The structured-secant (NL2SOL) update of the residual-curvature estimate `S` (row-major,
+/// symmetric) after the accepted step `s` from a point with gradient `b0` to one with gradient
+/// `b1` and `JᵀJ = a1`: with `y = b1 − b0` and `y♯ = y − a1·s` (the change of the gradient not
+/// explained by `JᵀJ`), `S ← S + (w yᵀ + y wᵀ)/(yᵀs) − (wᵀs) y yᵀ/(yᵀs)²`, `w = y♯ − S s`, so
+/// that `(a1 + S) s = y`. Skipped when `yᵀs ≤ 0` (no positive curvature along the step).
+/// `w` is scratch of length `n`.
+fn secant_update(sec: &mut [f64], w: &mut [f64], s: &[f64], b0: &[f64], b1: &[f64], a1: &[f64]) {
+    let n = s.len();
+    let y: Vec<f64> = (0..n).map(|i| b1[i] - b0[i]).collect();
+    let ys: f64 = (0..n).map(|i| y[i] * s[i]).sum();
+    if !(ys > 0.0) || !ys.is_finite() {
+        return;
+    }
+    for i in 0..n {
+        let (mut as_, mut ss) = (0.0, 0.0);
+        for j in 0..n {
+            as_ += a1[i * n + j] * s[j];
+            ss += sec[i * n + j] * s[j];
+        }
+        w[i] = y[i] - as_ - ss;
+    }
+    let ws: f64 = (0..n).map(|i| w[i] * s[i]).sum();
+    for i in 0..n {
+        for j in 0..n {
+            sec[i * n + j] += (w[i] * y[j] + y[i] * w[j]) / ys - ws * y[i] * y[j] / (ys * ys);
         }
     }
 }
@@ -373,6 +444,64 @@ mod tests {
             }
             Some(r[0] * r[0] + r[1] * r[1])
         }
+    }
+
+    /// A large-residual fit, `y = p0·exp(−p1·t) + p2` to 40 points with ±1.5 of deterministic
+    /// "noise", where Gauss–Newton converges only linearly.
+    struct Decay;
+    impl NormalProblem for Decay {
+        fn npar(&self) -> usize {
+            3
+        }
+        fn eval(&mut self, x: &[f64], a: &mut [f64], b: &mut [f64]) -> Option<f64> {
+            a.fill(0.0);
+            b.fill(0.0);
+            let mut chi2 = 0.0;
+            for i in 0..40 {
+                let t = i as f64 * 0.1;
+                let noise = 1.5 * (((i * 7919) % 17) as f64 / 8.0 - 1.0);
+                let y = 2.0 * (-0.7 * t).exp() + 0.5 + noise;
+                let e = (-x[1] * t).exp();
+                let r = y - (x[0] * e + x[2]);
+                let j = [-e, x[0] * t * e, -1.0];
+                for p in 0..3 {
+                    b[p] += j[p] * r;
+                    for q in 0..3 {
+                        a[p * 3 + q] += j[p] * j[q];
+                    }
+                }
+                chi2 += r * r;
+            }
+            Some(chi2)
+        }
+    }
+
+    /// The structured-secant steps find the same minimum as plain tight mode (both stop at a
+    /// decrement ≤ 1e-14, so within ~1e-7 of the parameter errors) in fewer evaluations on a
+    /// problem with large residuals. Measured: tight 9 evaluations, secant 8; parameters equal
+    /// to 3e-8 (the galaxy-fit test in `fit/tests.rs` shows the larger saving on noisy data).
+    #[test]
+    fn secant_steps_reach_the_same_minimum_in_fewer_evaluations() {
+        let x0 = [1.0, 0.3, 0.0];
+        let t = levmar(&mut Decay, &x0, &LmConfig::tight());
+        let s = levmar(&mut Decay, &x0, &LmConfig::tight_secant());
+        println!(
+            "tight {} evaluations, secant {}: {:?} {:?}",
+            t.nfev, s.nfev, t.x, s.x
+        );
+        assert_eq!(
+            (t.status, s.status),
+            (LmStatus::Converged, LmStatus::Converged)
+        );
+        for (a, b) in t.x.iter().zip(&s.x) {
+            assert!((a - b).abs() < 1e-6, "{:?} against {:?}", t.x, s.x);
+        }
+        assert!(
+            s.nfev < t.nfev,
+            "secant {} against tight {}",
+            s.nfev,
+            t.nfev
+        );
     }
 
     #[test]

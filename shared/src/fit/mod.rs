@@ -21,7 +21,8 @@
 //!   covariance within 3σ takes the exact pixel-sum `JᵀJ` from fifteen moments). ngmix sums
 //!   `JᵀJ` over pixels.
 //! * [`Convergence::Tight`] (the default) stops on the Newton decrement instead of MINPACK's
-//!   relative tolerances, making the result independent of the start;
+//!   relative tolerances, making the result independent of the start
+//!   ([`Convergence::TightSecant`]: the same stop, quasi-Newton steps near the minimum);
 //!   [`Convergence::Minpack`] reproduces MINPACK's `lmder` (what ngmix runs) on the normal
 //!   equations, tested against scipy's `leastsq` (module `minpack`).
 //! * The prior rows use analytic derivatives (ngmix forward-differences them).

@@ -660,3 +660,50 @@ fn stopping_rules_agree_at_the_minimum() {
         );
     }
 }
+
+/// `tight-secant` (issue 18) against `tight` on noisy galaxies of S/N ≈ 10–40: the same minimum
+/// (|Δg| ≤ 1e-5 σ_g; measured ≤ 5.7e-7 σ) and fewer LM evaluations in all (measured: 148
+/// against 220 over the 16 fits). The secant steps start only within 0.1 σ of the minimum, so the start and
+/// the basin are `tight`'s.
+#[test]
+fn secant_steps_reach_tights_minimum_in_fewer_evaluations() {
+    let pri = Priors::default();
+    let (mut n_tight, mut n_secant, mut worst) = (0u32, 0u32, 0.0f64);
+    for (k, flux) in [60.0, 100.0, 150.0, 250.0].into_iter().enumerate() {
+        for seed in 0..4u64 {
+            let (obs, psf) = noisy_galaxy(flux, 1.0, 100 + 10 * k as u64 + seed);
+            let fit = |conv: super::Convergence| {
+                super::fit_gauss_from(
+                    &obs,
+                    &[vec![psf.clone()]],
+                    Some(&pri),
+                    None,
+                    0.04,
+                    &[flux],
+                    &mut SfRng::from_seed(6),
+                    2,
+                    conv.into(),
+                )
+            };
+            let (t, s) = (
+                fit(super::Convergence::Tight),
+                fit(super::Convergence::TightSecant),
+            );
+            assert_eq!(t.flags, s.flags, "flux {flux}, seed {seed}");
+            if t.flags != 0 {
+                continue;
+            }
+            let sigma = t.g_cov[0].sqrt().min(t.g_cov[2].sqrt());
+            let d = (t.g[0] - s.g[0]).abs().max((t.g[1] - s.g[1]).abs()) / sigma;
+            worst = worst.max(d);
+            n_tight += t.nfev;
+            n_secant += s.nfev;
+        }
+    }
+    println!("LM evaluations: tight {n_tight}, tight-secant {n_secant}; worst |Δg| {worst:.1e} σ");
+    assert!(worst < 1e-5, "|Δg| = {worst:e} σ");
+    assert!(
+        n_secant < n_tight,
+        "secant {n_secant} against tight {n_tight}"
+    );
+}

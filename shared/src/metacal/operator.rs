@@ -252,7 +252,7 @@ pub(crate) struct Reconvolver {
     /// The output PSF image (the dilated target on the PSF stamp), drawn on first use.
     psf_image: std::cell::OnceCell<crate::image::Image>,
     /// Each type's index-space map `a = maps[t]·m` (read by the exact evaluation of the tests).
-    #[allow(dead_code)]
+    #[cfg_attr(not(test), allow(dead_code))]
     maps: [[[f64; 2]; 2]; 5],
 }
 
