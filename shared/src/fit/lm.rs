@@ -47,7 +47,7 @@ pub(crate) struct LmConfig {
     pub dtol: f64,
     /// Tight mode only: once the Newton decrement is ≤ [`SECANT_FROM`], add to `JᵀJ` a
     /// structured-secant estimate `S` of the residual curvature `Σ r ∇²r` (Dennis, Gay &
-    /// Welsch's NL2SOL update from the accepted steps), so that the steps become quasi-Newton
+    /// Welsch's update, as in NL2SOL, from the accepted steps), so that the steps become quasi-Newton
     /// and converge superlinearly where Gauss–Newton converges linearly (noisy data). The
     /// stopping test is unchanged (the Gauss–Newton decrement).
     pub secant: bool,
@@ -173,7 +173,7 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
     // the structured-secant residual curvature (LmConfig::secant), and whether it is in use
     let mut sec = vec![0.0; if cfg.secant { n * n } else { 0 }];
     let mut sec_on = false;
-    let mut su = vec![0.0; sec.len().min(n)];
+    let mut su = vec![0.0; if cfg.secant { 2 * n } else { 0 }];
     loop {
         if chi2 == 0.0 || b.iter().all(|&v| v == 0.0) {
             return end(x, a, b, chi2, nfev, LmStatus::Converged);
@@ -309,11 +309,22 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
 /// symmetric) after the accepted step `s` from a point with gradient `b0` to one with gradient
 /// `b1` and `JᵀJ = a1`: with `y = b1 − b0` and `y♯ = y − a1·s` (the change of the gradient not
 /// explained by `JᵀJ`), `S ← S + (w yᵀ + y wᵀ)/(yᵀs) − (wᵀs) y yᵀ/(yᵀs)²`, `w = y♯ − S s`, so
-/// that `(a1 + S) s = y`. Skipped when `yᵀs ≤ 0` (no positive curvature along the step).
-/// `w` is scratch of length `n`.
-fn secant_update(sec: &mut [f64], w: &mut [f64], s: &[f64], b0: &[f64], b1: &[f64], a1: &[f64]) {
+/// that `(a1 + S) s = y` (Dennis, Gay & Welsch's update as NL2SOL makes it, without its sizing
+/// factor). Skipped when `yᵀs ≤ 0` (no positive curvature along the step). `scratch` holds
+/// `2n` values.
+fn secant_update(
+    sec: &mut [f64],
+    scratch: &mut [f64],
+    s: &[f64],
+    b0: &[f64],
+    b1: &[f64],
+    a1: &[f64],
+) {
     let n = s.len();
-    let y: Vec<f64> = (0..n).map(|i| b1[i] - b0[i]).collect();
+    let (y, w) = scratch.split_at_mut(n);
+    for i in 0..n {
+        y[i] = b1[i] - b0[i];
+    }
     let ys: f64 = (0..n).map(|i| y[i] * s[i]).sum();
     if !(ys > 0.0) || !ys.is_finite() {
         return;
