@@ -38,7 +38,11 @@ pub enum Convergence {
     /// `tight`'s stopping test, with quasi-Newton steps once within 0.1 σ of the minimum: a
     /// structured-secant estimate of the residual curvature is added to `JᵀJ` (`fit/lm.rs`,
     /// `LmConfig::secant`), which turns the last steps' linear convergence superlinear. Issue
-    /// 18's speed experiment; the same minimum as `tight` to its tolerance.
+    /// 18's speed experiment, not the default: on 1e5 noisy `basic-0.02` objects
+    /// (`campaigns/exp-secant.toml`) the median shape moves by 5.5e-7 σ, but 17 % of the
+    /// entries by more than 1e-4 σ and 0.03 % by more than 1e-2 σ (χ² is not smooth: the
+    /// model's χ² < 25 cut), and Δm = (−0.50 ± 0.46, −1.01 ± 0.97)e-4 does not show
+    /// |Δm| < 1e-4 at 3σ.
     TightSecant,
 }
 

@@ -54,7 +54,8 @@ pub(crate) struct LmConfig {
 }
 
 /// The Newton decrement below which [`LmConfig::secant`] starts: within 0.1 σ of the minimum,
-/// where the quadratic model holds, so the secant steps do not change which minimum is found.
+/// where the quadratic model holds for a smooth χ² (for the galaxy model, whose χ² < 25 cut
+/// makes χ² non-smooth, a small fraction of fits still ends elsewhere: `fit::Convergence`).
 pub(crate) const SECANT_FROM: f64 = 1e-2;
 
 impl Default for LmConfig {
