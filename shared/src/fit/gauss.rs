@@ -31,8 +31,11 @@ pub enum Convergence {
     /// are flagged, as ngmix does.
     Minpack,
     /// At a Newton decrement ≤ 1e-14 (default): within ~1e-7 σ of the minimum whatever the
-    /// start. Gauss–Newton converges only linearly on noisy data (the decrement falls by ~20×
-    /// per step at S/N ≈ 15), so this costs about 3× the evaluations of `ngmix`.
+    /// start where χ² is smooth there. Gauss–Newton converges only linearly on noisy data (the
+    /// decrement falls by ~20× per step at S/N ≈ 15), so this costs about 3× the evaluations of
+    /// `ngmix`. The galaxy model's χ² < 25 cut makes χ² non-smooth: against `tight-secant` (the
+    /// same test, other steps) the median shape agrees to 5.5e-7 σ, but 17 % of the entries of
+    /// 1e5 `basic-0.02` objects differ by more than 1e-4 σ and a few by more than 1 σ.
     #[default]
     Tight,
     /// `tight`'s stopping test, with quasi-Newton steps once within 0.1 σ of the minimum: a
