@@ -171,16 +171,10 @@ fn dump_objects(
     };
     // Any other PSF (the Roman one of `romanpsf-0.02`): its image, as the sim draws it (PSF ⊗
     // pixel, possibly oversampled), goes to PATH.psf.f64 (row-major little-endian f64) for the
-    // Python side to render with and to hand to ngmix. It must be the same for every object.
+    // Python side to render with and to hand to ngmix. It must be the same for every object
+    // (checked as the objects are written below).
+    let (first, _) = render_object(spec, seed, 1000, 0, 0).expect("render");
     let psf_image = psf_hlr.is_none().then(|| {
-        let (first, _) = render_object(spec, seed, 1000, 0, 0).expect("render");
-        for i in 1..n {
-            let (obs, _) = render_object(spec, seed, 1000, 0, i).expect("render");
-            assert!(
-                obs.psf.image == first.psf.image,
-                "--dump-objects: object {i} has another PSF image than object 0"
-            );
-        }
         let img = &first.psf.image;
         let file = format!("{path}.psf.f64");
         let bytes: Vec<u8> = img.data().iter().flat_map(|v| v.to_le_bytes()).collect();
@@ -200,6 +194,10 @@ fn dump_objects(
     let objects: Vec<_> = (0..n)
         .map(|i| {
             let (obs, t) = render_object(spec, seed, 1000, 0, i).expect("render");
+            assert!(
+                psf_image.is_none() || obs.psf.image == first.psf.image,
+                "--dump-objects: object {i} has another PSF image than object 0"
+            );
             let shear = shearfarm::job::realisation_shear(0, spec.shear);
             json!({
                 "index": i,

@@ -584,29 +584,39 @@ fn lm_recovers_gaussian_with_two_component_psf() {
     assert!((fit.pars[0] - 0.01).abs() < 1e-6 && fit.pars[1].abs() < 1e-6);
 }
 
+/// A Gaussian fit of one [`noisy_galaxy`] under the paper's priors (T guess 0.04, flux guess
+/// `guess_flux`, two tries, guesses from `seed`) with the stopping rule `stop`.
+fn fit_noisy(
+    (obs, psf): &(MultiBandObsList, GMix),
+    guess_flux: f64,
+    seed: u64,
+    stop: super::Stopping,
+) -> super::GaussFit {
+    super::fit_gauss_from(
+        obs,
+        &[vec![psf.clone()]],
+        Some(&Priors::default()),
+        None,
+        0.04,
+        &[guess_flux],
+        &mut SfRng::from_seed(seed),
+        2,
+        stop,
+    )
+}
+
 /// A galaxy whose data have negative flux, fitted with the paper's flat flux prior (F > 0):
 /// the fit is held at the bound, and every stopping rule reports `AT_BOUND` (before, the
 /// tolerance rules returned it as converged).
 #[test]
 fn fit_pinned_at_a_flat_prior_bound_is_flagged() {
-    let (obs, psf) = noisy_galaxy(-300.0, 0.01, 19);
-    let pri = Priors::default();
+    let galaxy = noisy_galaxy(-300.0, 0.01, 19);
     for conv in [
         super::Convergence::Tight,
         super::Convergence::Minpack,
         super::Convergence::Ngmix,
     ] {
-        let fit = super::fit_gauss_from(
-            &obs,
-            &[vec![psf.clone()]],
-            Some(&pri),
-            None,
-            0.04,
-            &[250.0],
-            &mut SfRng::from_seed(5),
-            2,
-            conv.into(),
-        );
+        let fit = fit_noisy(&galaxy, 250.0, 5, conv.into());
         assert!(
             fit.flags & flags::AT_BOUND != 0 && fit.flags & flags::GAL_FAILURE != 0,
             "{conv:?}: {}",
@@ -621,21 +631,8 @@ fn fit_pinned_at_a_flat_prior_bound_is_flagged() {
 /// fraction of σ_g of it, and `minpack` at ftol = xtol = 1e-10 lands on it.
 #[test]
 fn stopping_rules_agree_at_the_minimum() {
-    let (obs, psf) = noisy_galaxy(300.0, 1.0, 29);
-    let pri = Priors::default();
-    let fit = |stop: super::Stopping| {
-        super::fit_gauss_from(
-            &obs,
-            &[vec![psf.clone()]],
-            Some(&pri),
-            None,
-            0.04,
-            &[250.0],
-            &mut SfRng::from_seed(6),
-            2,
-            stop,
-        )
-    };
+    let galaxy = noisy_galaxy(300.0, 1.0, 29);
+    let fit = |stop: super::Stopping| fit_noisy(&galaxy, 250.0, 6, stop);
     let tight = fit(super::Convergence::Tight.into());
     assert_eq!(tight.flags, 0, "{}", flags::describe(tight.flags));
     let sigma = tight.g_cov[0].sqrt();
@@ -663,28 +660,15 @@ fn stopping_rules_agree_at_the_minimum() {
 
 /// `tight-secant` (issue 18) against `tight` on noisy galaxies of S/N ≈ 10–40: the same minimum
 /// (|Δg| ≤ 1e-5 σ_g; measured ≤ 5.7e-7 σ) and fewer LM evaluations in all (measured: 148
-/// against 220 over the 16 fits). The secant steps start only within 0.1 σ of the minimum, so the start and
-/// the basin are `tight`'s.
+/// against 220 over the 16 fits). The secant steps start only within 0.1 σ of the minimum, so
+/// the start and the basin are `tight`'s.
 #[test]
 fn secant_steps_reach_tights_minimum_in_fewer_evaluations() {
-    let pri = Priors::default();
     let (mut n_tight, mut n_secant, mut worst) = (0u32, 0u32, 0.0f64);
     for (k, flux) in [60.0, 100.0, 150.0, 250.0].into_iter().enumerate() {
         for seed in 0..4u64 {
-            let (obs, psf) = noisy_galaxy(flux, 1.0, 100 + 10 * k as u64 + seed);
-            let fit = |conv: super::Convergence| {
-                super::fit_gauss_from(
-                    &obs,
-                    &[vec![psf.clone()]],
-                    Some(&pri),
-                    None,
-                    0.04,
-                    &[flux],
-                    &mut SfRng::from_seed(6),
-                    2,
-                    conv.into(),
-                )
-            };
+            let galaxy = noisy_galaxy(flux, 1.0, 100 + 10 * k as u64 + seed);
+            let fit = |conv: super::Convergence| fit_noisy(&galaxy, flux, 6, conv.into());
             let (t, s) = (
                 fit(super::Convergence::Tight),
                 fit(super::Convergence::TightSecant),

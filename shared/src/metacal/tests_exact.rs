@@ -4,7 +4,7 @@
 //! exactly at every frequency (`operator_exact.rs`). Any faster interpolation is to be held to
 //! the same reference.
 
-use super::tests_grid::basic_obs;
+use super::tests_grid::{basic_obs, basic_reconvolver};
 use super::*;
 use crate::jacobian::Jacobian;
 
@@ -15,24 +15,7 @@ use crate::jacobian::Jacobian;
 /// (fixnoise), in units of σ.
 fn worst_against_exact(jac: &Jacobian, noise: bool) -> [f64; 5] {
     let obs = basic_obs(0.0, 11);
-    let (nr, nc) = obs.image.shape();
-    let (pr, pc) = obs.psf.image.shape();
-    let rec = super::operator::reconvolver(
-        nr,
-        nc,
-        jac,
-        obs.psf.image.data(),
-        pr,
-        pc,
-        &obs.psf.jacobian,
-        0.01,
-        TargetPsf::Gauss,
-        2.0,
-        true,
-        true,
-        1.0,
-    )
-    .unwrap();
+    let rec = basic_reconvolver(&obs, jac, obs.psf.image.data());
     let mut rng = SfRng::from_seed(5);
     let z: Vec<C64> = obs
         .image

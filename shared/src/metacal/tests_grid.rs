@@ -197,7 +197,7 @@ fn cpu_s() -> f64 {
 
 /// The reconvolver of `obs`'s stamp and PSF stamp geometry for stamp Jacobian `jac` and PSF
 /// pixels `psf` (step 0.01, 'gauss' target, the default grids).
-fn basic_reconvolver(
+pub(crate) fn basic_reconvolver(
     obs: &Observation,
     jac: &Jacobian,
     psf: &[f64],
