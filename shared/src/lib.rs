@@ -53,6 +53,7 @@ pub mod render;
 pub mod rng;
 pub mod roman;
 pub mod row;
+pub(crate) mod scratch;
 pub mod shape;
 pub mod sim;
 pub mod stats;

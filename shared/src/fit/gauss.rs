@@ -2,9 +2,7 @@
 //! Levenberg–Marquardt (`metacal-ngmix.md` §4.4–4.7).
 
 use super::gmix::GMix;
-use super::lm::{
-    LmConfig, LmOutcome, LmStatus, NormalProblem, cholesky_solve, levmar, spd_inverse,
-};
+use super::lm::{LmConfig, LmOutcome, LmStatus, NormalProblem, cholesky_solve, levmar, spd_invert};
 use super::minpack;
 use super::model::{Epoch, GaussModel, Pixels};
 use super::prior::Priors;
@@ -190,19 +188,16 @@ pub(crate) fn finish(model: &mut GaussModel<'_>, out: LmOutcome, fail_flag: u32)
     let x = out.x;
     // The closed-form JᵀJ near a stamp edge steers steps but is not used for the covariance:
     // there it is summed exactly (the moment pass where it applies, else the full sum).
-    let a = if model.normal_is_cov_grade(&x) {
-        out.a
-    } else {
-        let mut a = vec![0.0; npar * npar];
-        let mut b = vec![0.0; npar];
+    let mut a = out.a;
+    if !model.normal_is_cov_grade(&x) {
+        a.fill(0.0);
         model.exact_normal = true;
-        let ok = model.eval(&x, &mut a, &mut b).is_some();
+        let ok = crate::scratch::zeroed(npar, |b| model.eval(&x, &mut a, b).is_some());
         model.exact_normal = false;
         if !ok {
             return GaussFit::failed(x, nband, fail_flag | flags::RANGE_ERROR, out.nfev);
         }
-        a
-    };
+    }
     let Some((pixchi2, dmw, mmw)) = model.pixel_sums_at(&x) else {
         return GaussFit::failed(x, nband, fail_flag | flags::RANGE_ERROR, out.nfev);
     };
@@ -217,9 +212,11 @@ pub(crate) fn finish(model: &mut GaussModel<'_>, out: LmOutcome, fail_flag: u32)
         vec![f64::NAN; npar * npar]
     } else {
         let s2 = pixchi2 / dof;
-        match spd_inverse(&a, npar) {
-            Some(c) if (0..npar).all(|i| c[i * npar + i] > 0.0) => {
-                c.into_iter().map(|v| v * s2).collect()
+        // `a` becomes the covariance in place
+        match spd_invert(&mut a, npar) {
+            true if (0..npar).all(|i| a[i * npar + i] > 0.0) => {
+                a.iter_mut().for_each(|v| *v *= s2);
+                a
             }
             _ => {
                 fl |= flags::BAD_COVARIANCE;
@@ -254,13 +251,20 @@ pub(crate) fn finish(model: &mut GaussModel<'_>, out: LmOutcome, fail_flag: u32)
 /// `JᵀJ` is left to the covariance check.
 fn newton_point_leaves_bounds(model: &GaussModel<'_>, out: &LmOutcome) -> bool {
     let n = out.x.len();
-    let mut m = out.a.clone();
-    let mut d: Vec<f64> = out.b.iter().map(|v| -v).collect();
-    if !cholesky_solve(&mut m, &mut d, n) {
-        return false;
-    }
-    let xn: Vec<f64> = out.x.iter().zip(&d).map(|(x, d)| x + d).collect();
-    !model.within_bounds(&xn)
+    crate::scratch::zeroed_parts([n * n, n], |[m, d]| {
+        m.copy_from_slice(&out.a);
+        for (d, b) in d.iter_mut().zip(&out.b) {
+            *d = -b;
+        }
+        if !cholesky_solve(m, d, n) {
+            return false;
+        }
+        // the Newton point x + δ, in place of δ
+        for (d, x) in d.iter_mut().zip(&out.x) {
+            *d += x;
+        }
+        !model.within_bounds(d)
+    })
 }
 
 /// Fits the PSF-convolved `gauss` model jointly to every band and epoch of `obs`.
@@ -326,91 +330,93 @@ pub fn fit_gauss_from(
     stop: Stopping,
 ) -> GaussFit {
     let nband = obs.nband();
-    let mut sums = vec![0.0; nband];
-    let mut epochs = Vec::new();
-    let mut bad = 0;
-    if nband == 0 {
-        bad |= flags::ZERO_WEIGHT;
-    }
-    for (b, band) in obs.bands.iter().enumerate() {
-        if band.is_empty() {
+    // the band sums, the flux guesses and a try's start, lent from the thread's scratch
+    crate::scratch::zeroed_parts([nband, nband, 5 + nband], |[sums, fguess, x0]| {
+        let mut epochs = Vec::new();
+        let mut bad = 0;
+        if nband == 0 {
             bad |= flags::ZERO_WEIGHT;
         }
-        for (e, o) in band.iter().enumerate() {
-            let psf = psfs.get(b).and_then(|p| p.get(e));
-            let Some(psf) = psf else {
-                bad |= flags::PSF_FAILURE;
-                continue;
-            };
-            // the band's pixel sum is the flux guess only where none is given
-            let need_sum = guess_flux.get(b).is_none();
-            match Pixels::new(&o.image, &o.weight, &o.jacobian).and_then(|p| {
-                if need_sum {
-                    sums[b] += p.sum();
+        for (b, band) in obs.bands.iter().enumerate() {
+            if band.is_empty() {
+                bad |= flags::ZERO_WEIGHT;
+            }
+            for (e, o) in band.iter().enumerate() {
+                let psf = psfs.get(b).and_then(|p| p.get(e));
+                let Some(psf) = psf else {
+                    bad |= flags::PSF_FAILURE;
+                    continue;
+                };
+                // the band's pixel sum is the flux guess only where none is given
+                let need_sum = guess_flux.get(b).is_none();
+                match Pixels::new(&o.image, &o.weight, &o.jacobian).and_then(|p| {
+                    if need_sum {
+                        sums[b] += p.sum();
+                    }
+                    Epoch::new(p, Some(psf), b)
+                }) {
+                    Ok(ep) => epochs.push(ep),
+                    // an epoch with no usable pixel is dropped; the band must keep one
+                    Err(f) if f == flags::ZERO_WEIGHT => {}
+                    Err(f) => bad |= f,
                 }
-                Epoch::new(p, Some(psf), b)
-            }) {
-                Ok(ep) => epochs.push(ep),
-                // an epoch with no usable pixel is dropped; the band must keep one
-                Err(f) if f == flags::ZERO_WEIGHT => {}
-                Err(f) => bad |= f,
             }
         }
-    }
-    for b in 0..nband {
-        if !epochs.iter().any(|e| e.band == b) {
-            bad |= flags::ZERO_WEIGHT;
+        for b in 0..nband {
+            if !epochs.iter().any(|e| e.band == b) {
+                bad |= flags::ZERO_WEIGHT;
+            }
         }
-    }
-    if !(guess_t.is_finite()) || guess_flux.iter().any(|f| !f.is_finite()) {
-        bad |= flags::NONFINITE_INPUT;
-    }
-    if bad != 0 {
-        return GaussFit::failed(
-            vec![f64::NAN; 5 + nband],
-            nband,
-            bad | flags::GAL_FAILURE,
-            0,
-        );
-    }
-    let fguess: Vec<f64> = (0..nband)
-        .map(|b| guess_flux.get(b).copied().unwrap_or(sums[b]))
-        .collect();
-    let mut model = GaussModel::new(epochs, nband, priors);
-    model.fast = true;
-    let mut last: Option<GaussFit> = None;
-    let mut nfev = 0;
-    if let Some(x0) = start.filter(|x| x.len() == 5 + nband && x.iter().all(|v| v.is_finite())) {
-        model.clear_sums();
-        let out = stop.run(&mut model, x0);
-        let mut res = finish(&mut model, out, flags::GAL_FAILURE);
-        nfev += res.nfev;
-        res.nfev = nfev;
-        if res.flags == 0 {
-            return res;
+        if !(guess_t.is_finite()) || guess_flux.iter().any(|f| !f.is_finite()) {
+            bad |= flags::NONFINITE_INPUT;
         }
-        last = Some(res);
-    }
-    for _ in 0..ntry.max(1) {
-        let mut x0 = vec![
-            rng.uniform_range(-0.01, 0.01),
-            rng.uniform_range(-0.01, 0.01),
-            rng.uniform_range(-0.02, 0.02),
-            rng.uniform_range(-0.02, 0.02),
-            guess_t * rng.uniform_range(0.9, 1.1),
-        ];
-        for f in &fguess {
-            x0.push(f * rng.uniform_range(0.9, 1.1));
+        if bad != 0 {
+            return GaussFit::failed(
+                vec![f64::NAN; 5 + nband],
+                nband,
+                bad | flags::GAL_FAILURE,
+                0,
+            );
         }
-        model.clear_sums();
-        let out = stop.run(&mut model, &x0);
-        let mut res = finish(&mut model, out, flags::GAL_FAILURE);
-        nfev += res.nfev;
-        res.nfev = nfev;
-        if res.flags == 0 {
-            return res;
+        for (b, f) in fguess.iter_mut().enumerate() {
+            *f = guess_flux.get(b).copied().unwrap_or(sums[b]);
         }
-        last = Some(res);
-    }
-    last.expect("at least one try")
+        let mut model = GaussModel::new(epochs, nband, priors);
+        model.fast = true;
+        let mut last: Option<GaussFit> = None;
+        let mut nfev = 0;
+        if let Some(x0) = start.filter(|x| x.len() == 5 + nband && x.iter().all(|v| v.is_finite()))
+        {
+            model.clear_sums();
+            let out = stop.run(&mut model, x0);
+            let mut res = finish(&mut model, out, flags::GAL_FAILURE);
+            nfev += res.nfev;
+            res.nfev = nfev;
+            if res.flags == 0 {
+                return res;
+            }
+            last = Some(res);
+        }
+        for _ in 0..ntry.max(1) {
+            // in ngmix's order: centre, g, T, then one flux per band
+            x0[0] = rng.uniform_range(-0.01, 0.01);
+            x0[1] = rng.uniform_range(-0.01, 0.01);
+            x0[2] = rng.uniform_range(-0.02, 0.02);
+            x0[3] = rng.uniform_range(-0.02, 0.02);
+            x0[4] = guess_t * rng.uniform_range(0.9, 1.1);
+            for (x, f) in x0[5..].iter_mut().zip(fguess.iter()) {
+                *x = f * rng.uniform_range(0.9, 1.1);
+            }
+            model.clear_sums();
+            let out = stop.run(&mut model, x0);
+            let mut res = finish(&mut model, out, flags::GAL_FAILURE);
+            nfev += res.nfev;
+            res.nfev = nfev;
+            if res.flags == 0 {
+                return res;
+            }
+            last = Some(res);
+        }
+        last.expect("at least one try")
+    })
 }

@@ -145,43 +145,92 @@ pub(crate) struct LmOutcome {
 /// floating-point floor, and converged).
 pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig) -> LmOutcome {
     let n = prob.npar();
-    let mut x = x0.to_vec();
-    let mut a = vec![0.0; n * n];
-    let mut b = vec![0.0; n];
+    // the secant state only where it is used
+    let (ns, nsu) = if cfg.secant { (n * n, 2 * n) } else { (0, 0) };
+    // every vector of the run, lent from the thread's scratch (no allocation per fit but the
+    // outcome's three); all start at zero, as fresh vectors did
+    crate::scratch::zeroed_parts(
+        [n, n * n, n, n, n * n, n, n * n, n, n, ns, nsu],
+        |[x, a, b, xt, at, bt, m, delta, diag, sec, su]| {
+            x.copy_from_slice(x0);
+            let work = LmWork {
+                x,
+                a,
+                b,
+                xt,
+                at,
+                bt,
+                m,
+                delta,
+                diag,
+                sec,
+                su,
+            };
+            levmar_in(prob, cfg, work)
+        },
+    )
+}
+
+/// The vectors of one [`levmar`] run: the point, its `JᵀJ` and `Jᵀr`, the trial point's, and
+/// the solver's scratch.
+struct LmWork<'w> {
+    x: &'w mut [f64],
+    a: &'w mut [f64],
+    b: &'w mut [f64],
+    xt: &'w mut [f64],
+    at: &'w mut [f64],
+    bt: &'w mut [f64],
+    m: &'w mut [f64],
+    delta: &'w mut [f64],
+    diag: &'w mut [f64],
+    sec: &'w mut [f64],
+    su: &'w mut [f64],
+}
+
+/// [`levmar`] on its lent vectors (`x` holds the start).
+fn levmar_in<P: NormalProblem>(prob: &mut P, cfg: &LmConfig, w: LmWork<'_>) -> LmOutcome {
+    let LmWork {
+        mut x,
+        mut a,
+        mut b,
+        mut xt,
+        mut at,
+        mut bt,
+        m,
+        delta,
+        diag,
+        sec,
+        su,
+    } = w;
+    let n = x.len();
     let mut nfev = 1u32;
-    let end =
-        |x: Vec<f64>, a: Vec<f64>, b: Vec<f64>, chi2: f64, nfev: u32, status: LmStatus| LmOutcome {
-            x,
-            a,
-            b,
-            chi2,
-            nfev,
-            status,
-        };
-    let Some(mut chi2) = prob.eval(&x, &mut a, &mut b) else {
+    let end = |x: &[f64], a: &[f64], b: &[f64], chi2: f64, nfev: u32, status: LmStatus| LmOutcome {
+        x: x.to_vec(),
+        a: a.to_vec(),
+        b: b.to_vec(),
+        chi2,
+        nfev,
+        status,
+    };
+    let Some(mut chi2) = prob.eval(x, a, b) else {
         return end(x, a, b, f64::NAN, nfev, LmStatus::BadStart);
     };
-    let mut xt = vec![0.0; n];
-    let mut at = vec![0.0; n * n];
-    let mut bt = vec![0.0; n];
-    let mut m = vec![0.0; n * n];
-    let mut delta = vec![0.0; n];
-    let mut diag: Vec<f64> = (0..n).map(|i| a[i * n + i].max(1e-300)).collect();
+    for i in 0..n {
+        diag[i] = a[i * n + i].max(1e-300);
+    }
     let mut lambda = 1e-3;
     let mut nu = 2.0;
     // Newton decrement at x (tight mode)
     let mut dec = f64::INFINITY;
     // the structured-secant residual curvature (LmConfig::secant), and whether it is in use
-    let mut sec = vec![0.0; if cfg.secant { n * n } else { 0 }];
     let mut sec_on = false;
-    let mut su = vec![0.0; if cfg.secant { 2 * n } else { 0 }];
     loop {
         if chi2 == 0.0 || b.iter().all(|&v| v == 0.0) {
             return end(x, a, b, chi2, nfev, LmStatus::Converged);
         }
         if cfg.dtol > 0.0 {
             // undamped Gauss–Newton step: A δ = −b, decrement −bᵀδ
-            if gauss_newton_step(&a, &b, &mut m, &mut delta) {
+            if gauss_newton_step(a, b, m, delta) {
                 dec = -(0..n).map(|i| b[i] * delta[i]).sum::<f64>();
                 if dec <= cfg.dtol {
                     return end(x, a, b, chi2, nfev, LmStatus::Converged);
@@ -193,9 +242,9 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
         for i in 0..n {
             diag[i] = diag[i].max(a[i * n + i]);
         }
-        m.copy_from_slice(&a);
+        m.copy_from_slice(a);
         if sec_on {
-            for (mi, si) in m.iter_mut().zip(&sec) {
+            for (mi, si) in m.iter_mut().zip(sec.iter()) {
                 *mi += si;
             }
         }
@@ -203,7 +252,7 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
             m[i * n + i] += lambda * diag[i];
             delta[i] = -b[i];
         }
-        if !cholesky_solve(&mut m, &mut delta, n) {
+        if !cholesky_solve(m, delta, n) {
             if sec_on {
                 // A + S is not positive definite here: back to Gauss–Newton, S forgotten.
                 sec_on = false;
@@ -229,7 +278,7 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
             return end(x, a, b, chi2, nfev, LmStatus::MaxFev);
         }
         nfev += 1;
-        let trial = prob.eval(&xt, &mut at, &mut bt);
+        let trial = prob.eval(xt, at, bt);
         // predicted reduction of χ² for the linearised model: δᵀAδ + 2λ δᵀDδ (A + S with the
         // secant term)
         let mut pred = 0.0;
@@ -249,7 +298,7 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
                 let fconv = actred <= cfg.ftol * chi2 && pred <= cfg.ftol * chi2;
                 if cfg.secant && dec <= SECANT_FROM {
                     // the step δ = xt − x from a point inside the basin
-                    secant_update(&mut sec, &mut su, &delta, &b, &bt, &at);
+                    secant_update(sec, su, delta, b, bt, at);
                     sec_on = true;
                 }
                 std::mem::swap(&mut x, &mut xt);
@@ -275,7 +324,7 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
                     let floor = if cfg.dtol > 0.0 {
                         trial.is_some()
                     } else {
-                        gauss_newton_step(&a, &b, &mut m, &mut delta)
+                        gauss_newton_step(a, b, m, delta)
                             && (0..n)
                                 .map(|i| diag[i] * delta[i] * delta[i])
                                 .sum::<f64>()
@@ -403,36 +452,37 @@ fn cholesky(m: &mut [f64], n: usize) -> bool {
     true
 }
 
-/// Inverse of a symmetric positive-definite matrix (row-major), `None` if not SPD.
-pub(crate) fn spd_inverse(a: &[f64], n: usize) -> Option<Vec<f64>> {
-    let mut l = a.to_vec();
-    if !cholesky(&mut l, n) {
-        return None;
-    }
-    let mut inv = vec![0.0; n * n];
-    let mut col = vec![0.0; n];
-    for j in 0..n {
-        col.iter_mut().for_each(|c| *c = 0.0);
-        col[j] = 1.0;
-        for i in 0..n {
-            let mut s = col[i];
-            for k in 0..i {
-                s -= l[i * n + k] * col[k];
+/// Inverts a symmetric positive-definite matrix (row-major) in place; false (and `a` left
+/// as it was) if it is not SPD. The factor and the column are lent scratch.
+pub(crate) fn spd_invert(a: &mut [f64], n: usize) -> bool {
+    crate::scratch::zeroed_parts([n * n, n], |[l, col]| {
+        l.copy_from_slice(a);
+        if !cholesky(l, n) {
+            return false;
+        }
+        for j in 0..n {
+            col.iter_mut().for_each(|c| *c = 0.0);
+            col[j] = 1.0;
+            for i in 0..n {
+                let mut s = col[i];
+                for k in 0..i {
+                    s -= l[i * n + k] * col[k];
+                }
+                col[i] = s / l[i * n + i];
             }
-            col[i] = s / l[i * n + i];
-        }
-        for i in (0..n).rev() {
-            let mut s = col[i];
-            for k in i + 1..n {
-                s -= l[k * n + i] * col[k];
+            for i in (0..n).rev() {
+                let mut s = col[i];
+                for k in i + 1..n {
+                    s -= l[k * n + i] * col[k];
+                }
+                col[i] = s / l[i * n + i];
             }
-            col[i] = s / l[i * n + i];
+            for i in 0..n {
+                a[i * n + j] = col[i];
+            }
         }
-        for i in 0..n {
-            inv[i * n + j] = col[i];
-        }
-    }
-    Some(inv)
+        true
+    })
 }
 
 #[cfg(test)]
@@ -641,13 +691,16 @@ mod tests {
     }
 
     #[test]
-    fn spd_inverse_known_answer() {
+    fn spd_invert_known_answer() {
         // [[4, 2], [2, 3]]⁻¹ = [[3, −2], [−2, 4]] / 8
-        let inv = spd_inverse(&[4.0, 2.0, 2.0, 3.0], 2).unwrap();
+        let mut inv = [4.0, 2.0, 2.0, 3.0];
+        assert!(spd_invert(&mut inv, 2));
         let want = [0.375, -0.25, -0.25, 0.5];
         for (a, b) in inv.iter().zip(want) {
             assert!((a - b).abs() < 1e-15);
         }
-        assert!(spd_inverse(&[1.0, 2.0, 2.0, 1.0], 2).is_none());
+        let mut not_spd = [1.0, 2.0, 2.0, 1.0];
+        assert!(!spd_invert(&mut not_spd, 2));
+        assert_eq!(not_spd, [1.0, 2.0, 2.0, 1.0]);
     }
 }

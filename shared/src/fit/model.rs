@@ -80,8 +80,8 @@ pub(crate) struct Comp {
     pub tr: [f64; 3],
 }
 
-/// `(x, χ², (pixel χ², Σ d m w, Σ m² w))` of one evaluation.
-type BestEval = (Vec<f64>, f64, (f64, f64, f64));
+/// `(χ², (pixel χ², Σ d m w, Σ m² w))` of one evaluation.
+type BestEval = (f64, (f64, f64, f64));
 
 /// The joint fit problem.
 pub(crate) struct GaussModel<'a> {
@@ -91,10 +91,13 @@ pub(crate) struct GaussModel<'a> {
     fe: FastExp,
     comps: Vec<Comp>,
     pbox: PixBox,
-    /// `(x, χ², pixel_sums(x))` of the lowest-χ² successful `eval` since the last
+    /// `(χ², pixel_sums(x))` of the lowest-χ² successful `eval` (at `x = best_x`) since the last
     /// [`GaussModel::clear_sums`]: LM only accepts improvements, so that is its final point
     /// and [`GaussModel::pixel_sums`] need not run again there.
     best: Option<BestEval>,
+    /// The `x` of `best` (kept apart so that its capacity survives [`GaussModel::clear_sums`]:
+    /// no allocation per improvement).
+    best_x: Vec<f64>,
     /// Use the cheap pass and closed-form `JᵀJ` of [`super::fastgrad`] where they apply (the
     /// galaxy fit; also for its covariance, to ~1e-8 relative there).
     pub fast: bool,
@@ -142,6 +145,7 @@ impl<'a> GaussModel<'a> {
                 c1: 0,
             },
             best: None,
+            best_x: Vec::new(),
             fast: false,
             exact_normal: false,
             fast_evals: 0,
@@ -156,7 +160,8 @@ impl<'a> GaussModel<'a> {
     /// [`GaussModel::pixel_sums`] at `x`, taken from the `eval` there when it was the best
     /// one (bit-identical: the same per-pixel terms in the same order), else computed.
     pub fn pixel_sums_at(&mut self, x: &[f64]) -> Option<(f64, f64, f64)> {
-        if let Some((bx, _, sums)) = &self.best
+        let bx = &self.best_x;
+        if let Some((_, sums)) = &self.best
             && bx.len() == x.len()
             && bx.iter().zip(x).all(|(a, b)| a.to_bits() == b.to_bits())
         {
@@ -439,8 +444,10 @@ impl NormalProblem for GaussModel<'_> {
         if !chi2.is_finite() {
             return None;
         }
-        if self.best.as_ref().is_none_or(|b| chi2 < b.1) {
-            self.best = Some((x.to_vec(), chi2, (pchi2, dmw, mmw)));
+        if self.best.as_ref().is_none_or(|b| chi2 < b.0) {
+            self.best_x.clear();
+            self.best_x.extend_from_slice(x);
+            self.best = Some((chi2, (pchi2, dmw, mmw)));
         }
         Some(chi2)
     }

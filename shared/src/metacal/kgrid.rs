@@ -36,6 +36,16 @@ pub(crate) fn with_fft<R>(
     f(plan.as_ref())
 }
 
+/// In-place FFTs of length `n` over `data` (consecutive transforms), with the plan's scratch
+/// lent from the thread's pool: the same arithmetic as `process`, which allocates it per call.
+pub(crate) fn fft_in_place(n: usize, dir: FftDirection, data: &mut [C64]) {
+    with_fft(n, dir, |p| {
+        crate::scratch::lend(p.get_inplace_scratch_len(), |s| {
+            p.process_with_scratch(data, s)
+        })
+    })
+}
+
 /// Smallest `2^k` or `3·2^k` that is ≥ `n` (GalSim's `goodFFTSize`).
 pub fn good_fft_size(n: usize) -> usize {
     let n = n.max(2);
@@ -597,44 +607,44 @@ pub(crate) fn padded_ext_grid(
     // stage 1: t1[c·n + a_row] = Σ_r img[r][c] e^{-2πi a_row (r − o_row)/n}; pixel row r sits
     // at (r − o_row) mod n
     let wrap = |p: usize, o: usize| if p >= o { p - o } else { p + n - o };
-    let mut t1 = vec![zero; ncol * n];
-    for (r, row) in img.chunks_exact(ncol).enumerate() {
-        let wr = wrap(r, o_row);
-        for (c, &v) in row.iter().enumerate() {
-            t1[c * n + wr] = v;
-        }
-    }
-    with_fft(n, FftDirection::Forward, |p| p.process(&mut t1));
-    let wcol: Vec<usize> = (0..ncol).map(|c| wrap(c, o_col)).collect();
     // len + 1 rows: a_row = −off..=off, symmetric about 0 (mirrored plan evaluation)
     let nrows = len + 1;
     data.clear();
     data.reserve(nrows * len);
     let spare = &mut data.spare_capacity_mut()[..nrows * len];
-    let mut buf = vec![zero; n];
-    with_fft(n, FftDirection::Forward, |p| {
-        let mut scratch = vec![zero; p.get_inplace_scratch_len()];
-        for wr in 0..n {
-            buf.fill(zero);
-            for (c, &wc) in wcol.iter().enumerate() {
-                buf[wc] = t1[c * n + wr];
-            }
-            p.process_with_scratch(&mut buf, &mut scratch);
-            // grid row ir holds a_row = ir − off ≡ wr (mod n); its columns a_col = −off.. are
-            // buf[n/2 − e..n] followed by buf[0..n/2 + e]
-            let mut ir = (wr + off) % n;
-            while ir < nrows {
-                let row = &mut spare[ir * len..(ir + 1) * len];
-                let (left, right) = row.split_at_mut(n - (n / 2 - e));
-                for (o, &v) in left.iter_mut().zip(&buf[n / 2 - e..]) {
-                    o.write(v);
-                }
-                for (o, &v) in right.iter_mut().zip(&buf[..off]) {
-                    o.write(v);
-                }
-                ir += n;
+    // the column transforms, one row buffer and the plan's scratch: lent, zero-filled
+    let nscratch = with_fft(n, FftDirection::Forward, |p| p.get_inplace_scratch_len());
+    crate::scratch::lend_parts([ncol * n, n, nscratch], |[t1, buf, scratch]| {
+        for (r, row) in img.chunks_exact(ncol).enumerate() {
+            let wr = wrap(r, o_row);
+            for (c, &v) in row.iter().enumerate() {
+                t1[c * n + wr] = v;
             }
         }
+        fft_in_place(n, FftDirection::Forward, t1);
+        with_fft(n, FftDirection::Forward, |p| {
+            for wr in 0..n {
+                buf.fill(zero);
+                for c in 0..ncol {
+                    buf[wrap(c, o_col)] = t1[c * n + wr];
+                }
+                p.process_with_scratch(buf, scratch);
+                // grid row ir holds a_row = ir − off ≡ wr (mod n); its columns a_col = −off.. are
+                // buf[n/2 − e..n] followed by buf[0..n/2 + e]
+                let mut ir = (wr + off) % n;
+                while ir < nrows {
+                    let row = &mut spare[ir * len..(ir + 1) * len];
+                    let (left, right) = row.split_at_mut(n - (n / 2 - e));
+                    for (o, &v) in left.iter_mut().zip(&buf[n / 2 - e..]) {
+                        o.write(v);
+                    }
+                    for (o, &v) in right.iter_mut().zip(&buf[..off]) {
+                        o.write(v);
+                    }
+                    ir += n;
+                }
+            }
+        });
     });
     // SAFETY: every grid row ir in 0..nrows is ≡ wr + off (mod n) for exactly one wr in 0..n,
     // and each such row is written in full above ((n/2 + e) + (n/2 + e) = len elements).
@@ -1057,68 +1067,71 @@ impl MappedPlan {
             "a mirrored evaluation needs the grid row a_row = off"
         );
         let data = as_f64(&grid.data[..]);
-        let mut line: Vec<C64> = vec![C64::default(); self.max_cols];
-        let mut line_b: Vec<C64> = vec![C64::default(); if mirror { self.max_cols } else { 0 }];
-        let mut wbuf: Vec<f64> = vec![0.0; 6 * self.max_cols];
-        // which kernels this CPU runs, decided once for the whole evaluation
-        #[cfg(target_arch = "x86_64")]
-        let (avx, avx2) = (
-            simd >= Simd::Avx && std::arch::is_x86_feature_detected!("avx"),
-            simd >= Simd::Avx2 && std::arch::is_x86_feature_detected!("avx2"),
-        );
-        #[cfg(not(target_arch = "x86_64"))]
-        let (avx, avx2) = (false, false);
-        let mut k = 0usize;
-        for ln in &self.lines {
-            let line = &mut line[..ln.ncols];
-            let line_b = &mut line_b[..if mirror { ln.ncols } else { 0 }];
-            let mut filled = 0usize;
-            for run in &self.runs[ln.runs.0..ln.runs.1] {
-                line[filled..run.c].fill(C64::default());
-                if mirror {
-                    line_b[filled..run.c].fill(C64::default());
-                }
-                filled = run.e;
-                let m = run.e - run.c;
-                // tap row k is grid storage row r0 + k; its reflection is row 2·off − r0 − k
-                let (r0, col) = (run.base / len, run.base % len);
-                let at = |r: usize| &data[2 * (r * len + col)..2 * (r * len + col + m)];
-                let ws: &[f64] = match run.wstep {
-                    0 => &self.w1[run.w..run.w + 6],
-                    1 => &self.w1[run.w..run.w + 6 * m],
-                    _ => {
-                        // the weights of quintic_weights(s·ac + t), tap-major
-                        let ws = &mut wbuf[..6 * m];
-                        let ac0 = ln.c0 + run.c as i64;
-                        #[cfg(target_arch = "x86_64")]
-                        if avx {
-                            // SAFETY: `avx`: the CPU supports AVX (checked at the top).
-                            unsafe { line_weights_avx(ws, self.s, ln.t, ac0, m) };
-                        } else {
-                            line_weights(ws, self.s, ln.t, ac0, m);
+        // the line values (and their mirror) and the per-line weights: lent, zero-filled
+        let nb = if mirror { self.max_cols } else { 0 };
+        crate::scratch::lend_parts([self.max_cols, nb], |[line, line_b]: [&mut [C64]; 2]| {
+            crate::scratch::zeroed(6 * self.max_cols, |wbuf| {
+                // which kernels this CPU runs, decided once for the whole evaluation
+                #[cfg(target_arch = "x86_64")]
+                let (avx, avx2) = (
+                    simd >= Simd::Avx && std::arch::is_x86_feature_detected!("avx"),
+                    simd >= Simd::Avx2 && std::arch::is_x86_feature_detected!("avx2"),
+                );
+                #[cfg(not(target_arch = "x86_64"))]
+                let (avx, avx2) = (false, false);
+                let mut k = 0usize;
+                for ln in &self.lines {
+                    let line = &mut line[..ln.ncols];
+                    let line_b = &mut line_b[..if mirror { ln.ncols } else { 0 }];
+                    let mut filled = 0usize;
+                    for run in &self.runs[ln.runs.0..ln.runs.1] {
+                        line[filled..run.c].fill(C64::default());
+                        if mirror {
+                            line_b[filled..run.c].fill(C64::default());
                         }
-                        #[cfg(not(target_arch = "x86_64"))]
-                        line_weights(ws, self.s, ln.t, ac0, m);
-                        ws
+                        filled = run.e;
+                        let m = run.e - run.c;
+                        // tap row k is grid storage row r0 + k; its reflection is row 2·off − r0 − k
+                        let (r0, col) = (run.base / len, run.base % len);
+                        let at = |r: usize| &data[2 * (r * len + col)..2 * (r * len + col + m)];
+                        let ws: &[f64] = match run.wstep {
+                            0 => &self.w1[run.w..run.w + 6],
+                            1 => &self.w1[run.w..run.w + 6 * m],
+                            _ => {
+                                // the weights of quintic_weights(s·ac + t), tap-major
+                                let ws = &mut wbuf[..6 * m];
+                                let ac0 = ln.c0 + run.c as i64;
+                                #[cfg(target_arch = "x86_64")]
+                                if avx {
+                                    // SAFETY: `avx`: the CPU supports AVX (checked at the top).
+                                    unsafe { line_weights_avx(ws, self.s, ln.t, ac0, m) };
+                                } else {
+                                    line_weights(ws, self.s, ln.t, ac0, m);
+                                }
+                                #[cfg(not(target_arch = "x86_64"))]
+                                line_weights(ws, self.s, ln.t, ac0, m);
+                                ws
+                            }
+                        };
+                        let rows: [&[f64]; 6] = std::array::from_fn(|kk| at(r0 + kk));
+                        let seg = as_f64_mut(&mut line[run.c..run.e]);
+                        first_pass(seg, &rows, ws, run.wstep == 0, m, avx, avx2);
+                        if mirror {
+                            let rows: [&[f64]; 6] = std::array::from_fn(|kk| at(2 * off - r0 - kk));
+                            let seg = as_f64_mut(&mut line_b[run.c..run.e]);
+                            first_pass(seg, &rows, ws, run.wstep == 0, m, avx, avx2);
+                        }
                     }
-                };
-                let rows: [&[f64]; 6] = std::array::from_fn(|kk| at(r0 + kk));
-                let seg = as_f64_mut(&mut line[run.c..run.e]);
-                first_pass(seg, &rows, ws, run.wstep == 0, m, avx, avx2);
-                if mirror {
-                    let rows: [&[f64]; 6] = std::array::from_fn(|kk| at(2 * off - r0 - kk));
-                    let seg = as_f64_mut(&mut line_b[run.c..run.e]);
-                    first_pass(seg, &rows, ws, run.wstep == 0, m, avx, avx2);
+                    line[filled..].fill(C64::default());
+                    if mirror {
+                        line_b[filled..].fill(C64::default());
+                    }
+                    let pts = &self.pts[ln.pts.0..ln.pts.1];
+                    pass2(line, line_b, ln.mo, pts, k, avx2);
+                    k += pts.len();
                 }
-            }
-            line[filled..].fill(C64::default());
-            if mirror {
-                line_b[filled..].fill(C64::default());
-            }
-            let pts = &self.pts[ln.pts.0..ln.pts.1];
-            pass2(line, line_b, ln.mo, pts, k, avx2);
-            k += pts.len();
-        }
+            })
+        })
     }
 
     /// [`MappedPlan::eval_indexed`] with the output indices: `sink(m_col, m_row, v)` in the

@@ -21,8 +21,8 @@
 use super::TargetPsf;
 use super::interp_sizes::{galsim_pad_size, interpolated_maxk_pixel, interpolated_stepk};
 use super::kgrid::{
-    ExtGrid, MappedPlan, eval_mapped, ext_grid, good_fft_size, matinv, matmul, padded_dft,
-    padded_ext_grid, singular_values, with_fft, wrap_index,
+    ExtGrid, MappedPlan, eval_mapped, ext_grid, fft_in_place, good_fft_size, matinv, matmul,
+    padded_dft, padded_ext_grid, singular_values, wrap_index,
 };
 use super::lanczos::lanczos15_uval;
 use super::target::{KImage, azgauss_sigma, gauss_sigma};
@@ -686,7 +686,7 @@ fn inverse_to_image(
     fixnoise: bool,
 ) -> Vec<f64> {
     // Along columns index (rows of acc are m_row lines): transform each line over m_col.
-    with_fft(n, FftDirection::Inverse, |f| f.process(acc));
+    fft_in_place(n, FftDirection::Inverse, acc);
     // acc[m_row][c]; gather the needed columns c (four per sweep, so each cache line of acc
     // is read once), then transform over m_row: t[c·n + r] = out(r, c)·n².
     t.clear();
@@ -704,7 +704,7 @@ fn inverse_to_image(
     // SAFETY: the loops above wrote t[c·n + mr] for every c < ncol and mr < n (acc has n full
     // rows, asserted), i.e. all ncol·n elements.
     unsafe { t.set_len(ncol * n) };
-    with_fft(n, FftDirection::Inverse, |f| f.process(t));
+    fft_in_place(n, FftDirection::Inverse, t);
     let norm = 1.0 / (n * n) as f64;
     let mut img = vec![0.0; nrow * ncol];
     for (c, col) in t.chunks_exact(n).enumerate() {

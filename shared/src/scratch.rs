@@ -1,0 +1,105 @@
+//! Per-thread scratch buffers for the per-object path (issue 18: no allocation per object).
+//!
+//! [`lend`] (and [`zeroed`] for `f64`) lends a zero-filled buffer of the asked length from a small per-thread
+//! pool and takes it back when the closure returns. The buffers keep their capacity, so once
+//! a thread has measured its largest object nothing is allocated again; calls may nest (each
+//! level takes its own buffer). The contents are exactly those of `vec![0.0; len]`, so code
+//! moved from a fresh vector to a lent one computes the same bits.
+
+use num_complex::Complex64 as C64;
+use std::cell::RefCell;
+
+/// A type with a per-thread pool of lent buffers.
+pub(crate) trait Pooled: Copy + Default + 'static {
+    /// Runs `f` on this thread's pool of `Self` buffers.
+    fn pool<R>(f: impl FnOnce(&mut Vec<Vec<Self>>) -> R) -> R;
+}
+
+macro_rules! pooled {
+    ($($t:ty => $pool:ident),*) => {$(
+        thread_local! {
+            static $pool: RefCell<Vec<Vec<$t>>> = const { RefCell::new(Vec::new()) };
+        }
+        impl Pooled for $t {
+            fn pool<R>(f: impl FnOnce(&mut Vec<Vec<Self>>) -> R) -> R {
+                $pool.with_borrow_mut(f)
+            }
+        }
+    )*};
+}
+
+pooled!(f64 => POOL_F64, C64 => POOL_C64);
+
+/// Runs `f` with a buffer of `len` zeros (`T::default()`) lent from this thread's pool.
+///
+/// The buffer goes back to the pool when `f` returns (a panic in `f` drops it instead, which
+/// only costs one allocation later).
+pub(crate) fn lend<T: Pooled, R>(len: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
+    let mut buf = T::pool(Vec::pop).unwrap_or_default();
+    buf.clear();
+    buf.resize(len, T::default());
+    let out = f(&mut buf);
+    T::pool(|p| p.push(buf));
+    out
+}
+
+/// [`lend`] for `f64`: a zero-filled buffer of `len` values.
+pub(crate) fn zeroed<R>(len: usize, f: impl FnOnce(&mut [f64]) -> R) -> R {
+    lend(len, f)
+}
+
+/// [`lend`] cut into consecutive zero-filled slices of the lengths `lens`.
+pub(crate) fn lend_parts<T: Pooled, const N: usize, R>(
+    lens: [usize; N],
+    f: impl FnOnce([&mut [T]; N]) -> R,
+) -> R {
+    lend(lens.iter().sum(), |mut rest: &mut [T]| {
+        let parts = lens.map(|n| {
+            let (head, tail) = std::mem::take(&mut rest).split_at_mut(n);
+            rest = tail;
+            head
+        });
+        f(parts)
+    })
+}
+
+/// [`lend_parts`] for `f64`.
+pub(crate) fn zeroed_parts<const N: usize, R>(
+    lens: [usize; N],
+    f: impl FnOnce([&mut [f64]; N]) -> R,
+) -> R {
+    lend_parts(lens, f)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lent_buffers_are_zeroed_sized_and_reused() {
+        // a used buffer comes back zero-filled at the new length
+        zeroed(8, |b| b.fill(7.0));
+        zeroed(5, |b| assert_eq!(b, &[0.0; 5]));
+        // nesting takes distinct buffers
+        zeroed(3, |a| {
+            a[0] = 1.0;
+            zeroed(3, |b| {
+                assert_eq!(b, &[0.0; 3]);
+                b[0] = 2.0;
+            });
+            assert_eq!(a[0], 1.0);
+        });
+        // parts are disjoint, in order, of the asked lengths
+        zeroed_parts([2, 0, 3], |[a, b, c]| {
+            assert_eq!((a.len(), b.len(), c.len()), (2, 0, 3));
+            a.fill(1.0);
+            c.fill(3.0);
+        });
+        zeroed(5, |b| assert_eq!(b, &[0.0; 5]));
+        // the pool holds at most as many buffers as the deepest nesting used (two here)
+        assert_eq!(f64::pool(|p| p.len()), 2);
+        // each type has its own pool
+        lend(2, |c: &mut [C64]| assert_eq!(c, &[C64::default(); 2]));
+        assert_eq!((f64::pool(|p| p.len()), C64::pool(|p| p.len())), (2, 1));
+    }
+}
