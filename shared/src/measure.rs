@@ -229,13 +229,22 @@ pub fn fit_stage(
         out[t] = match cfg.method {
             Method::LmGauss => {
                 let (m, pars) = measure_lm(mb, sigmas, cfg, &guesses[t], start.as_deref(), rng);
-                if t == 0 && m.flags == 0 && cfg.warm_start {
-                    start = pars;
+                match pars {
+                    Some(p) if t == 0 && m.flags == 0 && cfg.warm_start => start = Some(p),
+                    // back to the thread's pool
+                    Some(p) => crate::scratch::recycle(p),
+                    None => {}
                 }
                 m
             }
             Method::Admom => measure_admom(mb, &guesses[t], rng),
         };
+    }
+    if let Some(p) = start {
+        crate::scratch::recycle(p);
+    }
+    for g in guesses {
+        crate::scratch::recycle(g.flux);
     }
     out
 }
@@ -333,11 +342,12 @@ fn initial_guess(mb: &MultiBandObsList) -> Guess {
     let t_w = 4.0 * psf_t.max(first.jacobian.area()) + 0.5;
     let t_obs = weighted_t(&first.image, &first.jacobian, t_w).unwrap_or(2.0 * psf_t);
     let t = (t_obs - psf_t).max(0.5 * psf_t).max(1e-3);
-    let flux = mb
-        .bands
-        .iter()
-        .map(|b| b.first().map(|o| o.image.sum()).unwrap_or(1.0).max(1.0))
-        .collect();
+    let mut flux = crate::scratch::take(mb.nband());
+    flux.extend(
+        mb.bands
+            .iter()
+            .map(|b| b.first().map(|o| o.image.sum()).unwrap_or(1.0).max(1.0)),
+    );
     Guess { t, flux }
 }
 
@@ -371,11 +381,15 @@ fn measure_lm(
     rng: &mut SfRng,
 ) -> (ShapeMeasurement, Option<Vec<f64>>) {
     let mut m = ShapeMeasurement::default();
-    // PSF models, band × epoch.
-    let mut psfs: Vec<Vec<GMix>> = Vec::with_capacity(mb.nband());
+    // PSF models, band × epoch, in the lists of the previous type's (emptied)
+    let mut psfs: Vec<Vec<GMix>> = SPARE_PSFS.take();
+    psfs.truncate(mb.nband());
     let (mut pg1, mut pg2, mut pt, mut npsf) = (0.0, 0.0, 0.0, 0.0);
-    for (band, bs) in mb.bands.iter().zip(sigmas) {
-        let mut v = Vec::with_capacity(band.len());
+    for (b, (band, bs)) in mb.bands.iter().zip(sigmas).enumerate() {
+        if b == psfs.len() {
+            psfs.push(Vec::with_capacity(band.len()));
+        }
+        let v = &mut psfs[b];
         for (o, &sigma) in band.iter().zip(bs) {
             let (gm, g, t) = match cfg.psf_model {
                 PsfModel::Target => {
@@ -402,7 +416,6 @@ fn measure_lm(
             npsf += 1.0;
             v.push(gm);
         }
-        psfs.push(v);
     }
     m.psf_g = [pg1 / npsf, pg2 / npsf];
     m.psf_t = pt / npsf;
@@ -430,7 +443,16 @@ fn measure_lm(
     m.s2n = fit.s2n;
     m.n_iter = fit.nfev;
     m.flags |= fit.flags;
-    (m, Some(fit.pars))
+    for v in &mut psfs {
+        v.drain(..).for_each(GMix::recycle);
+    }
+    SPARE_PSFS.set(psfs);
+    (m, Some(fit.into_pars()))
+}
+
+thread_local! {
+    /// The PSF-mixture lists of the last galaxy fit on this thread, emptied, for the next.
+    static SPARE_PSFS: std::cell::Cell<Vec<Vec<GMix>>> = const { std::cell::Cell::new(Vec::new()) };
 }
 
 fn nan_measure(f: u32) -> ShapeMeasurement {

@@ -9,8 +9,8 @@
 use num_complex::Complex64 as C64;
 use std::cell::RefCell;
 
-/// A type with a per-thread pool of lent buffers.
-pub(crate) trait Pooled: Copy + Default + 'static {
+/// A type with a per-thread pool of buffers.
+pub(crate) trait Pooled: Copy + 'static {
     /// Runs `f` on this thread's pool of `Self` buffers.
     fn pool<R>(f: impl FnOnce(&mut Vec<Vec<Self>>) -> R) -> R;
 }
@@ -28,18 +28,60 @@ macro_rules! pooled {
     )*};
 }
 
-pooled!(f64 => POOL_F64, C64 => POOL_C64);
+pooled!(
+    f64 => POOL_F64,
+    C64 => POOL_C64,
+    crate::fit::gmix::Gauss2D => POOL_GAUSS,
+    crate::fit::model::Comp => POOL_COMP
+);
+
+/// Buffers kept per type and thread; beyond that a returned buffer is dropped (the pool holds
+/// what the deepest use needs at once: a few dozen on the per-object path).
+const POOL_MAX: usize = 64;
+
+/// An empty vector with capacity for `len` values when the pool has one: the smallest buffer
+/// that holds `len`, else the largest (which then grows once), else a new one.
+pub(crate) fn take<T: Pooled>(len: usize) -> Vec<T> {
+    let mut v = T::pool(|p| {
+        let fits = (0..p.len())
+            .filter(|&i| p[i].capacity() >= len)
+            .min_by_key(|&i| p[i].capacity());
+        let pick = fits.or_else(|| (0..p.len()).max_by_key(|&i| p[i].capacity()));
+        pick.map(|i| p.swap_remove(i))
+    })
+    .unwrap_or_default();
+    v.clear();
+    v
+}
+
+/// Gives `v` back to the pool (its contents are dropped, its capacity kept).
+pub(crate) fn recycle<T: Pooled>(mut v: Vec<T>) {
+    if v.capacity() == 0 {
+        return;
+    }
+    v.clear();
+    T::pool(|p| {
+        if p.len() < POOL_MAX {
+            p.push(v);
+        }
+    });
+}
+
+/// [`take`] filled with `len` copies of `fill`.
+pub(crate) fn take_filled<T: Pooled>(len: usize, fill: T) -> Vec<T> {
+    let mut v = take(len);
+    v.resize(len, fill);
+    v
+}
 
 /// Runs `f` with a buffer of `len` zeros (`T::default()`) lent from this thread's pool.
 ///
 /// The buffer goes back to the pool when `f` returns (a panic in `f` drops it instead, which
 /// only costs one allocation later).
-pub(crate) fn lend<T: Pooled, R>(len: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
-    let mut buf = T::pool(Vec::pop).unwrap_or_default();
-    buf.clear();
-    buf.resize(len, T::default());
+pub(crate) fn lend<T: Pooled + Default, R>(len: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
+    let mut buf = take_filled(len, T::default());
     let out = f(&mut buf);
-    T::pool(|p| p.push(buf));
+    recycle(buf);
     out
 }
 
@@ -49,7 +91,7 @@ pub(crate) fn zeroed<R>(len: usize, f: impl FnOnce(&mut [f64]) -> R) -> R {
 }
 
 /// [`lend`] cut into consecutive zero-filled slices of the lengths `lens`.
-pub(crate) fn lend_parts<T: Pooled, const N: usize, R>(
+pub(crate) fn lend_parts<T: Pooled + Default, const N: usize, R>(
     lens: [usize; N],
     f: impl FnOnce([&mut [T]; N]) -> R,
 ) -> R {

@@ -3,11 +3,17 @@
 //! and whether anything stays behind (live bytes after many objects against after the first).
 //!
 //! Measured on `basic-0.02` objects at 64×64 and 128×128 (render + metacal with noise
-//! symmetrisation + the default converged fits), one thread. The per-object path is not free
-//! of allocations yet (the observations, the five metacal images and their PSFs, the fit
-//! buffers are allocated per object; metacal's large grids are kept per thread): this test
-//! bounds what it does, so that a change which adds allocations or keeps memory per object
-//! fails here, and prints the figures (`cargo test -p shearfarm --test alloc -- --nocapture`).
+//! symmetrisation + the default converged fits), one thread. The work buffers of the path
+//! (metacal's grids, column transforms, line and FFT scratch; the LM run's vectors, the
+//! covariance inverse) are kept per thread (`shared/src/scratch.rs` and the operator's own
+//! buffers), so no allocation grows with the LM steps or the interpolated lines. What is
+//! still allocated per object are the structures the path hands on: the rendered observation,
+//! the five metacal observations (images, weights, PSF images), the pixel geometry of the
+//! object (built once, shared by its five fits), and per fit the model's epoch list, its
+//! component list and best point, the PSF mixtures, the guesses and the result's parameter,
+//! covariance and flux vectors (about 14 per type). This test bounds that, so that a change
+//! which adds allocations or keeps memory per object fails here, and prints the figures
+//! (`cargo test -p shearfarm --test alloc -- --nocapture`).
 //!
 //! The counters are global, so this file holds one test (its own process, one test thread).
 
@@ -97,9 +103,10 @@ fn per_object(stamp: usize, n: u32) -> (f64, u64, i64) {
 
 #[test]
 fn the_per_object_path_keeps_no_memory_and_bounded_allocations() {
-    // Bounds at about 1.5× what this commit measured (64: 332 allocations, 1.05 MiB; 128: 339,
-    // 2.30 MiB): a guard against regressions, not a target.
-    for (stamp, max_allocs, max_peak) in [(64, 500.0, 2u64 << 20), (128, 500.0, 4u64 << 20)] {
+    // Bounds at about 1.5× what this commit measured (64 and 128: 147 allocations, 1.05 and
+    // 2.30 MiB; 332 and 339 allocations before the scratch pools): a guard against
+    // regressions, not a target.
+    for (stamp, max_allocs, max_peak) in [(64, 220.0, 2u64 << 20), (128, 220.0, 4u64 << 20)] {
         let (allocs, peak, left) = per_object(stamp, 24);
         eprintln!(
             "{stamp}x{stamp}: {allocs:.0} allocations per object, peak {:.2} MiB above the \

@@ -154,6 +154,15 @@ impl GaussFit {
         }
     }
 
+    /// The parameters, with the other vectors given back to the thread's pools (the
+    /// per-object path allocates none of them once warm).
+    pub(crate) fn into_pars(self) -> Vec<f64> {
+        crate::scratch::recycle(self.cov);
+        crate::scratch::recycle(self.flux);
+        crate::scratch::recycle(self.flux_err);
+        self.pars
+    }
+
     /// The pre-PSF best-fit Gaussian (`None` if the parameters are out of range).
     pub fn gmix(&self, band: usize) -> Option<GMix> {
         let p = &self.pars;
@@ -185,6 +194,7 @@ pub(crate) fn finish(model: &mut GaussModel<'_>, out: LmOutcome, fail_flag: u32)
     if out.status == LmStatus::Stalled {
         return GaussFit::failed(out.x, nband, fail_flag | flags::FIT_STALLED, out.nfev);
     }
+    crate::scratch::recycle(out.b);
     let x = out.x;
     // The closed-form JᵀJ near a stamp edge steers steps but is not used for the covariance:
     // there it is summed exactly (the moment pass where it applies, else the full sum).
@@ -234,8 +244,16 @@ pub(crate) fn finish(model: &mut GaussModel<'_>, out: LmOutcome, fail_flag: u32)
         g_cov: [d(2), cov[2 * npar + 3], d(3)],
         t: x[4],
         t_err: d(4).sqrt(),
-        flux: x[5..].to_vec(),
-        flux_err: (0..nband).map(|b| d(5 + b).sqrt()).collect(),
+        flux: {
+            let mut f = crate::scratch::take(nband);
+            f.extend_from_slice(&x[5..]);
+            f
+        },
+        flux_err: {
+            let mut f = crate::scratch::take(nband);
+            f.extend((0..nband).map(|b| d(5 + b).sqrt()));
+            f
+        },
         s2n,
         chi2per: if dof > 0.0 { out.chi2 / dof } else { f64::NAN },
         nfev: out.nfev,
@@ -332,7 +350,7 @@ pub fn fit_gauss_from(
     let nband = obs.nband();
     // the band sums, the flux guesses and a try's start, lent from the thread's scratch
     crate::scratch::zeroed_parts([nband, nband, 5 + nband], |[sums, fguess, x0]| {
-        let mut epochs = Vec::new();
+        let mut epochs = super::model::take_epochs();
         let mut bad = 0;
         if nband == 0 {
             bad |= flags::ZERO_WEIGHT;

@@ -56,16 +56,23 @@ impl GMix {
         let (e1, e2) =
             g_to_e(g1, g2).ok_or_else(|| Error::InvalidInput(format!("|g| >= 1: ({g1}, {g2})")))?;
         let (irr, irc, icc) = crate::shape::e_to_moments(e1, e2, t);
-        Ok(GMix {
-            gauss: vec![Gauss2D {
-                p: flux,
-                v,
-                u,
-                irr,
-                irc,
-                icc,
-            }],
-        })
+        // the component list from the thread's pool (see `GMix::recycle`)
+        let mut gauss = crate::scratch::take(1);
+        gauss.push(Gauss2D {
+            p: flux,
+            v,
+            u,
+            irr,
+            irc,
+            icc,
+        });
+        Ok(GMix { gauss })
+    }
+
+    /// Gives the component list back to the thread's pool (what the per-object path does
+    /// with its PSF mixtures, so that it allocates none once warm).
+    pub(crate) fn recycle(self) {
+        crate::scratch::recycle(self.gauss);
     }
 
     /// Total flux `Σ p`.

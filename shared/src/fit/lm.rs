@@ -204,10 +204,16 @@ fn levmar_in<P: NormalProblem>(prob: &mut P, cfg: &LmConfig, w: LmWork<'_>) -> L
     } = w;
     let n = x.len();
     let mut nfev = 1u32;
+    // the outcome's vectors come from the thread's pool (the caller gives them back)
+    let copy = |v: &[f64]| {
+        let mut o = crate::scratch::take(v.len());
+        o.extend_from_slice(v);
+        o
+    };
     let end = |x: &[f64], a: &[f64], b: &[f64], chi2: f64, nfev: u32, status: LmStatus| LmOutcome {
-        x: x.to_vec(),
-        a: a.to_vec(),
-        b: b.to_vec(),
+        x: copy(x),
+        a: copy(a),
+        b: copy(b),
         chi2,
         nfev,
         status,

@@ -28,32 +28,32 @@ pub(crate) struct Epoch {
 impl Epoch {
     /// `psf = None` means no convolution (a delta function).
     pub fn new(pix: Pixels, psf: Option<&GMix>, band: usize) -> Result<Epoch, u32> {
-        let psf = match psf {
-            None => vec![Gauss2D {
+        // the component list from the thread's pool (given back when the model is dropped)
+        let mut comps = crate::scratch::take(psf.map_or(1, |g| g.gauss.len()));
+        match psf {
+            None => comps.push(Gauss2D {
                 p: 1.0,
                 v: 0.0,
                 u: 0.0,
                 irr: 0.0,
                 irc: 0.0,
                 icc: 0.0,
-            }],
+            }),
             Some(g) => {
                 let f = g.flux();
                 if !(f.is_finite() && f != 0.0) || g.gauss.is_empty() {
                     return Err(flags::PSF_FAILURE);
                 }
                 let (cv, cu) = g.centroid();
-                g.gauss
-                    .iter()
-                    .map(|c| Gauss2D {
-                        p: c.p / f,
-                        v: c.v - cv,
-                        u: c.u - cu,
-                        ..*c
-                    })
-                    .collect()
+                comps.extend(g.gauss.iter().map(|c| Gauss2D {
+                    p: c.p / f,
+                    v: c.v - cv,
+                    u: c.u - cu,
+                    ..*c
+                }));
             }
         };
+        let psf = comps;
         if psf.iter().any(|c| {
             ![c.p, c.v, c.u, c.irr, c.irc, c.icc]
                 .iter()
@@ -108,6 +108,31 @@ pub(crate) struct GaussModel<'a> {
     pub fast_evals: u32,
 }
 
+thread_local! {
+    /// A spare epoch list: the last dropped model's, emptied (one model per thread at a time
+    /// on the per-object path; a second one simply allocates its own).
+    static SPARE_EPOCHS: std::cell::Cell<Vec<Epoch>> = const { std::cell::Cell::new(Vec::new()) };
+}
+
+/// An empty epoch list for a [`GaussModel`], reusing the last dropped model's.
+pub(crate) fn take_epochs() -> Vec<Epoch> {
+    SPARE_EPOCHS.take()
+}
+
+impl Drop for GaussModel<'_> {
+    /// Gives the model's buffers back to the thread's pools (no allocation per fit).
+    fn drop(&mut self) {
+        let mut epochs = std::mem::take(&mut self.epochs);
+        for ep in epochs.drain(..) {
+            crate::scratch::recycle(ep.psf);
+            crate::scratch::recycle(ep.pix.d);
+        }
+        SPARE_EPOCHS.set(epochs);
+        crate::scratch::recycle(std::mem::take(&mut self.comps));
+        crate::scratch::recycle(std::mem::take(&mut self.best_x));
+    }
+}
+
 /// Object covariance and its derivatives for parameters (g1, g2, T): `(Σ, [∂Σ/∂θ])` as
 /// `(irr, irc, icc)` triples; `None` if |g| ≥ 1 or non-finite.
 fn object_cov(g1: f64, g2: f64, t: f64) -> Option<([f64; 3], [[f64; 3]; 3])> {
@@ -137,7 +162,7 @@ impl<'a> GaussModel<'a> {
             nband,
             priors,
             fe: FastExp::new(),
-            comps: Vec::new(),
+            comps: crate::scratch::take(0),
             pbox: PixBox {
                 r0: 0,
                 r1: 0,
@@ -145,7 +170,7 @@ impl<'a> GaussModel<'a> {
                 c1: 0,
             },
             best: None,
-            best_x: Vec::new(),
+            best_x: crate::scratch::take(0),
             fast: false,
             exact_normal: false,
             fast_evals: 0,

@@ -116,10 +116,12 @@ impl Pixels {
         if let Some(p) = hit {
             return p;
         }
-        let p = Self::build(image, weight, jac)?;
+        let mut p = Self::build(image, weight, jac)?;
         GEOMETRY.with(|g| {
+            // the geometry without the values (not copied only to be dropped)
+            let d = std::mem::take(&mut p.d);
             let mut geo = p.clone();
-            geo.d = Vec::new();
+            p.d = d;
             geo.dsq = 0.0;
             *g.borrow_mut() = Some(((jbits, weight.data().to_vec()), geo));
         });
@@ -133,7 +135,7 @@ impl Pixels {
         let (d, dsq) = if self.v.len() == id.len() {
             // every pixel kept (the usual case): the values in storage order
             // one pass: the copy, the finiteness check and the build's Σd²w (same bits)
-            let mut d = Vec::with_capacity(id.len());
+            let mut d = crate::scratch::take(id.len());
             let (dsq, ok) = sum_d2w(id, wd, Some(&mut d));
             if !ok {
                 return Err(flags::NONFINITE_INPUT);
@@ -141,7 +143,7 @@ impl Pixels {
             (d, dsq)
         } else {
             let nc = self.ncol;
-            let mut d = Vec::with_capacity(self.v.len());
+            let mut d = crate::scratch::take(self.v.len());
             let mut dsq = 0.0;
             for r in 0..self.nrow {
                 for &c in &self.col[self.row_start[r]..self.row_start[r + 1]] {
@@ -196,7 +198,7 @@ impl Pixels {
             Vec::with_capacity(nr * nc),
         );
         let mut pcol = Vec::with_capacity(nr * nc);
-        p.d.reserve(nr * nc);
+        p.d = crate::scratch::take(nr * nc);
         let (id, wd) = (image.data(), weight.data());
         for r in 0..nr {
             row_start.push(p.d.len());
