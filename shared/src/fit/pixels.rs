@@ -116,16 +116,94 @@ impl Pixels {
         if let Some(p) = hit {
             return p;
         }
-        let mut p = Self::build(image, weight, jac)?;
+        // A new geometry (the next object). The previous one leaves the cache; its buffers are
+        // rewritten in place when no other `Pixels` holds them and the layout is the same.
+        let old = GEOMETRY.with(|g| g.borrow_mut().take());
+        let (mut key_w, mut p) = match old {
+            Some(((_, w), mut geo)) => match Self::rebuild(&mut geo, image, weight, jac) {
+                Some(p) => (w, p?),
+                None => (w, Self::build(image, weight, jac)?),
+            },
+            None => (Vec::new(), Self::build(image, weight, jac)?),
+        };
+        key_w.clear();
+        key_w.extend_from_slice(weight.data());
         GEOMETRY.with(|g| {
             // the geometry without the values (not copied only to be dropped)
             let d = std::mem::take(&mut p.d);
             let mut geo = p.clone();
             p.d = d;
             geo.dsq = 0.0;
-            *g.borrow_mut() = Some(((jbits, weight.data().to_vec()), geo));
+            *g.borrow_mut() = Some(((jbits, key_w), geo));
         });
         Ok(p)
+    }
+
+    /// [`Pixels::build`] into the buffers of the previous geometry `old` when every pixel is
+    /// kept, the shape is `old`'s, `old` kept every pixel too and nothing else shares its
+    /// position and weight buffers: the same values, bit for bit, without allocating. `None`
+    /// when that does not apply (then `build` runs, and reports any bad input).
+    fn rebuild(
+        old: &mut Pixels,
+        image: &Image,
+        weight: &Image,
+        jac: &Jacobian,
+    ) -> Option<Result<Pixels, u32>> {
+        let (nr, nc) = image.shape();
+        let (id, wd) = (image.data(), weight.data());
+        let area = jac.area();
+        let all_kept = wd.iter().all(|&w| w > 0.0 && w != f64::INFINITY);
+        if old.nrow != nr || old.ncol != nc || old.v.len() != nr * nc || !all_kept {
+            return None;
+        }
+        if !(area > 0.0) || !area.is_finite() {
+            return None;
+        }
+        let (pv, pu, pierr) = (
+            Rc::get_mut(&mut old.v)?,
+            Rc::get_mut(&mut old.u)?,
+            Rc::get_mut(&mut old.ierr)?,
+        );
+        let mut d = crate::scratch::take(nr * nc);
+        // the values, Σd²w and their finiteness in one pass (build's all-kept sum)
+        let (dsq, ok) = sum_d2w(id, wd, Some(&mut d));
+        if !ok {
+            crate::scratch::recycle(d);
+            return Some(Err(flags::NONFINITE_INPUT));
+        }
+        for r in 0..nr {
+            for c in 0..nc {
+                let k = r * nc + c;
+                let (v, u) = jac.vu(r as f64, c as f64);
+                pv[k] = v;
+                pu[k] = u;
+                pierr[k] = wd[k].sqrt();
+            }
+        }
+        let e0 = pierr[0];
+        let uniform = pierr.iter().all(|e| e.to_bits() == e0.to_bits());
+        let idet = 1.0 / jac.det();
+        Some(Ok(Pixels {
+            v: old.v.clone(),
+            u: old.u.clone(),
+            d,
+            ierr: old.ierr.clone(),
+            // every pixel kept: the same columns and row starts as `old`'s
+            col: old.col.clone(),
+            row_start: old.row_start.clone(),
+            nrow: nr,
+            ncol: nc,
+            area,
+            dsq,
+            uniform_ierr: uniform.then_some(e0),
+            col_step: (jac.dvdcol, jac.dudcol),
+            jinv: [
+                [jac.dudcol * idet, -jac.dvdcol * idet],
+                [-jac.dudrow * idet, jac.dvdrow * idet],
+            ],
+            row0: jac.row0,
+            col0: jac.col0,
+        }))
     }
 
     /// A copy of this geometry with the values of `image` (same shape and weights as the
@@ -419,6 +497,77 @@ mod tests {
             assert_eq!(
                 Pixels::new(&bad, &wt, &jac).unwrap_err(),
                 flags::NONFINITE_INPUT
+            );
+        }
+    }
+
+    /// Every number of a `Pixels`, as bits (for bit-for-bit comparisons).
+    fn bits(p: &Pixels) -> Vec<u64> {
+        let mut out: Vec<u64> = [&p.v[..], &p.u[..], &p.d[..], &p.ierr[..]]
+            .iter()
+            .flat_map(|x| x.iter().map(|v| v.to_bits()))
+            .collect();
+        out.extend(p.col.iter().map(|&c| c as u64));
+        out.extend(p.row_start.iter().map(|&r| r as u64));
+        out.extend([p.nrow as u64, p.ncol as u64]);
+        out.extend(
+            [
+                p.area,
+                p.dsq,
+                p.uniform_ierr.unwrap_or(-1.0),
+                p.col_step.0,
+                p.col_step.1,
+            ]
+            .map(f64::to_bits),
+        );
+        out.extend(p.jinv.iter().flatten().map(|v| v.to_bits()));
+        out.extend([p.row0.to_bits(), p.col0.to_bits()]);
+        out
+    }
+
+    /// The next object's geometry, written into the previous one's buffers when nothing else
+    /// holds them, is the fresh build's bit for bit (uniform and non-uniform weights); a
+    /// geometry still held elsewhere is left alone (a new one is built), and a non-finite
+    /// value is still refused.
+    #[test]
+    fn rebuilt_geometry_equals_fresh_build() {
+        let fresh = |im: &Image, wt: &Image, jac: Jacobian| {
+            let (im, wt) = (im.clone(), wt.clone());
+            std::thread::spawn(move || bits(&Pixels::new(&im, &wt, &jac).unwrap()))
+                .join()
+                .unwrap()
+        };
+        let j1 = Jacobian::new(9.7, 10.2, 0.11, 0.01, -0.02, 0.12);
+        let j2 = Jacobian::new(10.3, 9.6, 0.109, 0.013, -0.018, 0.121);
+        let mut rng = crate::SfRng::from_seed(9);
+        let w_var = Image::from_fn(21, 21, |_, _| 0.5 + rng.uniform());
+        for wt in [Image::filled(21, 21, 0.7), w_var] {
+            let first = Pixels::new(&stamp(1, 21), &wt, &j1).unwrap();
+            let buf = Rc::as_ptr(&first.v);
+            drop(first);
+            // the cached geometry is now the only holder: rewritten in place
+            let b = stamp(2, 21);
+            let next = Pixels::new(&b, &wt, &j2).unwrap();
+            assert_eq!(Rc::as_ptr(&next.v), buf, "the buffers are reused");
+            assert_eq!(bits(&next), fresh(&b, &wt, j2));
+            // held elsewhere: a new geometry, and the held one is unchanged
+            let held = bits(&next);
+            let c = stamp(3, 21);
+            let other = Pixels::new(&c, &wt, &j1).unwrap();
+            assert_ne!(Rc::as_ptr(&other.v), Rc::as_ptr(&next.v));
+            assert_eq!(bits(&next), held);
+            assert_eq!(bits(&other), fresh(&c, &wt, j1));
+            drop((next, other));
+            let mut bad = stamp(4, 21);
+            bad.data_mut()[7] = f64::INFINITY;
+            assert_eq!(
+                Pixels::new(&bad, &wt, &j2).unwrap_err(),
+                flags::NONFINITE_INPUT
+            );
+            let d = stamp(5, 21);
+            assert_eq!(
+                bits(&Pixels::new(&d, &wt, &j2).unwrap()),
+                fresh(&d, &wt, j2)
             );
         }
     }
