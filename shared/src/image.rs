@@ -9,11 +9,24 @@ use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 
 /// A row-major `nrow × ncol` image of `f64` values.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, PartialEq, Serialize, Deserialize)]
 pub struct Image {
     nrow: usize,
     ncol: usize,
     data: Vec<f64>,
+}
+
+impl Clone for Image {
+    /// A copy whose buffer comes from this thread's pool (see [`Image::recycle`]).
+    fn clone(&self) -> Self {
+        let mut data = crate::scratch::take(self.data.len());
+        data.extend_from_slice(&self.data);
+        Self {
+            nrow: self.nrow,
+            ncol: self.ncol,
+            data,
+        }
+    }
 }
 
 impl Image {
@@ -27,8 +40,15 @@ impl Image {
         Self {
             nrow,
             ncol,
-            data: vec![value; nrow * ncol],
+            data: crate::scratch::take_filled(nrow * ncol, value),
         }
+    }
+
+    /// Gives the pixel buffer back to this thread's pool, where the next image made on the
+    /// thread ([`Image::filled`], [`Image::from_fn`], a clone) takes it: the per-object path
+    /// recycles its images so that it allocates none once warm.
+    pub(crate) fn recycle(self) {
+        crate::scratch::recycle(self.data);
     }
 
     /// Wraps row-major data.
@@ -48,7 +68,7 @@ impl Image {
 
     /// Builds an image from a function of (row, col).
     pub fn from_fn(nrow: usize, ncol: usize, mut f: impl FnMut(usize, usize) -> f64) -> Self {
-        let mut data = Vec::with_capacity(nrow * ncol);
+        let mut data = crate::scratch::take(nrow * ncol);
         for r in 0..nrow {
             for c in 0..ncol {
                 data.push(f(r, c));

@@ -468,6 +468,10 @@ fn measure_variants(spec: &JobSpec, variants: &[usize], object: u32) -> Vec<Shap
                     }
                     left.retain(|k| !group.contains(k));
                 }
+                // the rendered images back to the thread's pool, for the next object
+                for band in r.obs.bands {
+                    band.into_iter().for_each(Observation::recycle);
+                }
             }
             Ok(Err(flag)) | Err(flag) => {
                 let mut m = [ShapeMeasurement::default(); 5];

@@ -189,6 +189,28 @@ impl MetacalStage {
     }
 }
 
+thread_local! {
+    /// The lists of the last stage dropped on this thread, emptied, for the next one (its
+    /// images went back to the thread's pool).
+    static SPARE_IMAGES: std::cell::Cell<Option<MetacalImages>> = const { std::cell::Cell::new(None) };
+}
+
+impl Drop for MetacalStage {
+    /// Gives the images' buffers and the (emptied) lists back to this thread for the next
+    /// object: the per-object path allocates none of them once warm.
+    fn drop(&mut self) {
+        if let Ok((types, sigmas)) = &mut self.0 {
+            for mbl in types.iter_mut() {
+                for band in &mut mbl.bands {
+                    band.drain(..).for_each(Observation::recycle);
+                }
+            }
+            sigmas.iter_mut().for_each(Vec::clear);
+            SPARE_IMAGES.set(Some((std::mem::take(types), std::mem::take(sigmas))));
+        }
+    }
+}
+
 /// The five metacal types' observations and each epoch's target σ (band × epoch).
 type MetacalImages = ([MultiBandObsList; 5], Vec<Vec<f64>>);
 
@@ -282,22 +304,29 @@ fn metacal_with_sigmas(
     cfg: &MetacalConfig,
     rng: &mut SfRng,
 ) -> crate::Result<([MultiBandObsList; 5], Vec<Vec<f64>>)> {
-    let mut out: [MultiBandObsList; 5] = Default::default();
-    let mut sigmas = Vec::with_capacity(obs.nband());
-    for band in &obs.bands {
-        let mut lists: [Vec<Observation>; 5] = Default::default();
-        let mut s = Vec::with_capacity(band.len());
-        for o in band {
-            let r = metacal::metacal(o, cfg, rng)?;
-            s.push(r.target_sigma);
-            for (l, ob) in lists.iter_mut().zip(r.obs) {
-                l.push(ob);
+    // the lists of the last stage dropped on this thread (empty), else new ones
+    let (mut out, mut sigmas) = SPARE_IMAGES.take().unwrap_or_default();
+    let nband = obs.nband();
+    sigmas.truncate(nband);
+    for mbl in &mut out {
+        mbl.bands.truncate(nband);
+    }
+    for (b, band) in obs.bands.iter().enumerate() {
+        if b == sigmas.len() {
+            sigmas.push(Vec::with_capacity(band.len()));
+        }
+        for mbl in &mut out {
+            if b == mbl.bands.len() {
+                mbl.bands.push(Vec::with_capacity(band.len()));
             }
         }
-        for (mbl, l) in out.iter_mut().zip(lists) {
-            mbl.bands.push(l);
+        for o in band {
+            let r = metacal::metacal(o, cfg, rng)?;
+            sigmas[b].push(r.target_sigma);
+            for (mbl, ob) in out.iter_mut().zip(r.obs) {
+                mbl.bands[b].push(ob);
+            }
         }
-        sigmas.push(s);
     }
     Ok((out, sigmas))
 }

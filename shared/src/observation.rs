@@ -21,6 +21,12 @@ pub struct PsfObs {
 }
 
 impl PsfObs {
+    /// Gives the images' buffers back to this thread's pool (see [`Image::recycle`]).
+    pub(crate) fn recycle(self) {
+        self.image.recycle();
+        self.weight.recycle();
+    }
+
     /// A PSF observation with a uniform weight.
     pub fn new(image: Image, weight: f64, jacobian: Jacobian) -> Self {
         let (nr, nc) = image.shape();
@@ -50,6 +56,16 @@ pub struct Observation {
 }
 
 impl Observation {
+    /// Gives the images' buffers back to this thread's pool (see [`Image::recycle`]).
+    pub(crate) fn recycle(self) {
+        self.image.recycle();
+        self.weight.recycle();
+        if let Some(n) = self.noise {
+            n.recycle();
+        }
+        self.psf.recycle();
+    }
+
     /// Builds an observation, checking that the weight, noise and mask have the image's shape.
     ///
     /// # Errors

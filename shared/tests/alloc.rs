@@ -17,9 +17,9 @@
 //!
 //! The counters are global, so this file holds one test (its own process, one test thread).
 
-use shearfarm::job::render_object;
-use shearfarm::measure::{MeasureConfig, measure_object};
-use shearfarm::{MultiBandObsList, Purpose, SfRng, sim};
+use shearfarm::job::{JobSpec, VariantSpec, measure_object_all};
+use shearfarm::measure::MeasureConfig;
+use shearfarm::sim;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
@@ -73,15 +73,21 @@ static GLOBAL: Counting = Counting;
 fn per_object(stamp: usize, n: u32) -> (f64, u64, i64) {
     let mut spec = sim::preset("basic-0.02").expect("preset");
     spec.stamp_override = Some(stamp);
-    let cfg = MeasureConfig::default();
+    // what a worker runs per object: render, metacal, the fits, the row
+    let job = JobSpec {
+        campaign_seed: 3,
+        region: 1000,
+        realisation: 0,
+        n_objects: n + 1,
+        variants: vec![VariantSpec {
+            name: "basic-0.02".into(),
+            sim: spec,
+            measure: MeasureConfig::default(),
+        }],
+        meds: None,
+    };
     let one = |i: u32| {
-        let (obs, _) = render_object(&spec, 3, 1000, 0, i).expect("render");
-        let mut rng = SfRng::for_key(3, Purpose::MetacalNoise, &[i as u64]);
-        std::hint::black_box(measure_object(
-            &MultiBandObsList::single(obs),
-            &cfg,
-            &mut rng,
-        ));
+        std::hint::black_box(measure_object_all(&job, i));
     };
     // Warm-up: FFT plans, the metacal reconvolver cache and the per-thread buffers.
     one(0);

@@ -446,8 +446,10 @@ pub(crate) fn metacal_with(
 
     // The complex field: filled image + i·(noise rotated by +90°).
     let img = fill_bad(obs);
-    let z: Vec<C64> = if cfg.fixnoise {
-        let simulated;
+    // the complex field in a buffer of the thread's pool (given back after the operator)
+    let mut z: Vec<C64> = crate::scratch::take(nr * nc);
+    let mut simulated = None;
+    if cfg.fixnoise {
         let noise = match (&obs.noise, cfg.use_noise_image) {
             (Some(n), true) => {
                 if !n.all_finite() {
@@ -457,24 +459,21 @@ pub(crate) fn metacal_with(
                 }
                 n
             }
-            _ => {
-                simulated = simulate_noise(&obs.weight, rng);
-                &simulated
-            }
+            _ => simulated.insert(simulate_noise(&obs.weight, rng)),
         };
         // numpy rot90 k=1 of the (square) noise: rot[i][j] = noise[j][nc−1−i]
         let nd = noise.data();
-        img.chunks_exact(nc)
-            .enumerate()
-            .flat_map(|(i, row)| {
-                row.iter()
-                    .enumerate()
-                    .map(move |(j, &a)| C64::new(a, nd[j * nc + (nc - 1 - i)]))
-            })
-            .collect()
+        z.extend(img.chunks_exact(nc).enumerate().flat_map(|(i, row)| {
+            row.iter()
+                .enumerate()
+                .map(move |(j, &a)| C64::new(a, nd[j * nc + (nc - 1 - i)]))
+        }));
     } else {
-        img.iter().map(|&a| C64::new(a, 0.0)).collect()
-    };
+        z.extend(img.iter().map(|&a| C64::new(a, 0.0)));
+    }
+    if let Some(n) = simulated {
+        n.recycle();
+    }
 
     let rec = operator::reconvolver(
         nr,
@@ -496,6 +495,7 @@ pub(crate) fn metacal_with(
     )?;
     let sigma = rec.sigma;
     let outs_c = rec.apply(&z, cfg.fixnoise);
+    crate::scratch::recycle(z);
 
     // Output PSF.
     let psf_max = obs.psf.image.max();
@@ -530,22 +530,20 @@ pub(crate) fn metacal_with(
         }
     }
 
-    let mut outs: Vec<Observation> = Vec::with_capacity(5);
-    for out in outs_c {
-        // Re(out) + rot90(Im(out), 3) with fixnoise (numpy k=3: rot[i][j] = a[nr−1−j][i])
-        let image = Image::from_vec(nr, nc, out)?;
-        outs.push(Observation {
-            image,
-            weight: weight.clone(),
-            noise: obs.noise.clone(),
-            bmask: obs.bmask.clone(),
-            jacobian: obs.jacobian,
-            psf: psf_out.clone(),
-        });
+    if outs_c.iter().any(|o| o.len() != nr * nc) {
+        return Err(Error::Metacal("internal: output image size".into()));
     }
-    let obs: [Observation; 5] = outs
-        .try_into()
-        .map_err(|_| Error::Metacal("internal: type count".into()))?;
+    // Re(out) + rot90(Im(out), 3) with fixnoise (numpy k=3: rot[i][j] = a[nr−1−j][i])
+    let obs: [Observation; 5] = outs_c.map(|out| Observation {
+        image: Image::from_vec(nr, nc, out).expect("sizes checked above"),
+        weight: weight.clone(),
+        noise: obs.noise.clone(),
+        bmask: obs.bmask.clone(),
+        jacobian: obs.jacobian,
+        psf: psf_out.clone(),
+    });
+    weight.recycle();
+    psf_out.recycle();
     Ok(MetacalResult {
         obs,
         target_sigma: sigma,

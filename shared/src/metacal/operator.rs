@@ -706,7 +706,8 @@ fn inverse_to_image(
     unsafe { t.set_len(ncol * n) };
     fft_in_place(n, FftDirection::Inverse, t);
     let norm = 1.0 / (n * n) as f64;
-    let mut img = vec![0.0; nrow * ncol];
+    // the output image's buffer, from the thread's pool (the per-object path recycles it)
+    let mut img = crate::scratch::take_filled(nrow * ncol, 0.0);
     for (c, col) in t.chunks_exact(n).enumerate() {
         for (r, v) in col[..nrow].iter().enumerate() {
             img[r * ncol + c] = v.re * norm;

@@ -494,16 +494,14 @@ pub fn draw_fft_profiles(
     jac: &Jacobian,
     add_pixel: bool,
 ) -> Result<Image> {
-    let gauss: Option<Vec<_>> = components.iter().map(|p| as_gaussian(p)).collect();
-    let Some(gauss) = gauss else {
-        return draw_fft_with(components, &[], nrow, ncol, jac, add_pixel);
-    };
-    let (maxk_w, inv_stepk2_w) = world_limits(components.iter().map(|c| (c.maxk(), c.stepk())))?;
-    let g = plan_grid(maxk_w, inv_stepk2_w, nrow, ncol, jac, add_pixel)?;
+    // the convolution of Gaussians: fluxes multiply, covariances and centres add
     let mut flux = 1.0;
     let mut cw = [[0.0; 2]; 2];
     let mut ow = [0.0; 2];
-    for (f, c, o) in &gauss {
+    for p in components {
+        let Some((f, c, o)) = as_gaussian(p) else {
+            return draw_fft_with(components, &[], nrow, ncol, jac, add_pixel);
+        };
         flux *= f;
         for a in 0..2 {
             ow[a] += o[a];
@@ -512,6 +510,8 @@ pub fn draw_fft_profiles(
             }
         }
     }
+    let (maxk_w, inv_stepk2_w) = world_limits(components.iter().map(|c| (c.maxk(), c.stepk())))?;
+    let g = plan_grid(maxk_w, inv_stepk2_w, nrow, ncol, jac, add_pixel)?;
     // Pixel frame: p = M⁻¹ w, so C_img = M⁻¹ C M⁻ᵀ and p0 = M⁻¹ o.
     let mi = g.minv;
     let t = [
@@ -536,41 +536,46 @@ pub fn draw_fft_profiles(
     // Per-axis exponents. The diagonal case multiplies per-axis tables; with a cross term the
     // factors e^{−cxx qx²/2}·e^{−cxy qx qy} can underflow and overflow (0·∞ = NaN for very
     // elongated, diagonal objects), so the whole exponent is evaluated at once there.
-    let ax: Vec<f64> = (-jk..=jk)
-        .map(|j| -0.5 * cxx * (j as f64 * dq).powi(2))
-        .collect();
-    let ay: Vec<f64> = (-jk..=jk)
-        .map(|j| -0.5 * cyy * (j as f64 * dq).powi(2))
-        .collect();
-    let ex: Vec<f64> = ax.iter().map(|a| flux * a.exp()).collect();
-    let ey: Vec<f64> = ay.iter().map(|a| a.exp()).collect();
-    // A column can be skipped when even its largest value (over qy) is negligible: for the
-    // correlated form that maximum's exponent is −qx² (cxx − cxy²/cyy)/2, not −cxx qx²/2.
-    let cond = if diag { cxx } else { cxx - cxy * cxy / cyy };
-    let col_max_exp: Vec<f64> = (-jk..=jk)
-        .map(|j| -0.5 * cond * (j as f64 * dq).powi(2))
-        .collect();
-    // k-values below NEGLIGIBLE_K of the flux are dropped (columns whose largest value is
-    // below it are skipped with their FFTs, other points without their exponential): together
-    // they change no pixel by more than ~1e-20 of the flux, far below rounding at the peak.
-    let cut = NEGLIGIBLE_K.ln();
-    render_grid(
-        &g,
-        nrow,
-        ncol,
-        add_pixel,
-        p0,
-        |ix| col_max_exp[ix] < cut,
-        |ix, iy, qx, qy| {
-            let v = if diag {
-                ex[ix] * ey[iy]
-            } else {
-                let e = ax[ix] + ay[iy] - cxy * qx * qy;
-                if e < cut { 0.0 } else { flux * e.exp() }
-            };
-            Complex64::new(v, 0.0)
-        },
-    )
+    // (the tables are lent from the thread's pool)
+    let len = (2 * jk + 1) as usize;
+    crate::scratch::zeroed_parts([len; 5], |[ax, ay, ex, ey, col_max_exp]| {
+        let q2 = |i: usize| ((i as i64 - jk) as f64 * dq).powi(2);
+        for i in 0..len {
+            ax[i] = -0.5 * cxx * q2(i);
+            ay[i] = -0.5 * cyy * q2(i);
+        }
+        for i in 0..len {
+            ex[i] = flux * ax[i].exp();
+            ey[i] = ay[i].exp();
+        }
+        // A column can be skipped when even its largest value (over qy) is negligible: for the
+        // correlated form that maximum's exponent is −qx² (cxx − cxy²/cyy)/2, not −cxx qx²/2.
+        let cond = if diag { cxx } else { cxx - cxy * cxy / cyy };
+        for i in 0..len {
+            col_max_exp[i] = -0.5 * cond * q2(i);
+        }
+        // k-values below NEGLIGIBLE_K of the flux are dropped (columns whose largest value is
+        // below it are skipped with their FFTs, other points without their exponential): together
+        // they change no pixel by more than ~1e-20 of the flux, far below rounding at the peak.
+        let cut = NEGLIGIBLE_K.ln();
+        render_grid(
+            &g,
+            nrow,
+            ncol,
+            add_pixel,
+            p0,
+            |ix| col_max_exp[ix] < cut,
+            |ix, iy, qx, qy| {
+                let v = if diag {
+                    ex[ix] * ey[iy]
+                } else {
+                    let e = ax[ix] + ay[iy] - cxy * qx * qy;
+                    if e < cut { 0.0 } else { flux * e.exp() }
+                };
+                Complex64::new(v, 0.0)
+            },
+        )
+    })
 }
 
 /// Relative size (to the k = 0 value, the flux) below which the Gaussian fast path drops
