@@ -47,7 +47,7 @@ impl Image {
     /// Gives the pixel buffer back to this thread's pool, where the next image made on the
     /// thread ([`Image::filled`], [`Image::from_fn`], a clone) takes it: the per-object path
     /// recycles its images so that it allocates none once warm.
-    pub(crate) fn recycle(self) {
+    pub fn recycle(self) {
         crate::scratch::recycle(self.data);
     }
 

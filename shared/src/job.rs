@@ -302,6 +302,7 @@ pub fn render_object(
             for (p, m) in image.data_mut().iter_mut().zip(model.data()) {
                 *p += m.max(0.0).sqrt() * rng.normal();
             }
+            model.recycle();
         }
     }
     let weight = if spec.noise {

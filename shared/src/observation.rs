@@ -22,7 +22,7 @@ pub struct PsfObs {
 
 impl PsfObs {
     /// Gives the images' buffers back to this thread's pool (see [`Image::recycle`]).
-    pub(crate) fn recycle(self) {
+    pub fn recycle(self) {
         self.image.recycle();
         self.weight.recycle();
     }
@@ -57,7 +57,7 @@ pub struct Observation {
 
 impl Observation {
     /// Gives the images' buffers back to this thread's pool (see [`Image::recycle`]).
-    pub(crate) fn recycle(self) {
+    pub fn recycle(self) {
         self.image.recycle();
         self.weight.recycle();
         if let Some(n) = self.noise {

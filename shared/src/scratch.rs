@@ -39,6 +39,10 @@ pooled!(
 /// what the deepest use needs at once: a few dozen on the per-object path).
 const POOL_MAX: usize = 64;
 
+/// Bytes of capacity kept per type and thread: the bound on what a thread's pools hold
+/// (a 256-pixel object's images, about 40 buffers of 0.5 MiB, do not all stay).
+const POOL_BYTES: usize = 32 << 20;
+
 /// An empty vector with capacity for `len` values when the pool has one: the smallest buffer
 /// that holds `len`, else the largest (which then grows once), else a new one.
 pub(crate) fn take<T: Pooled>(len: usize) -> Vec<T> {
@@ -60,8 +64,9 @@ pub(crate) fn recycle<T: Pooled>(mut v: Vec<T>) {
         return;
     }
     v.clear();
+    let size = |v: &Vec<T>| v.capacity() * std::mem::size_of::<T>();
     T::pool(|p| {
-        if p.len() < POOL_MAX {
+        if p.len() < POOL_MAX && p.iter().map(size).sum::<usize>() + size(&v) <= POOL_BYTES {
             p.push(v);
         }
     });

@@ -2,24 +2,25 @@
 //! number of allocations per object, the peak of live heap bytes while an object is measured,
 //! and whether anything stays behind (live bytes after many objects against after the first).
 //!
-//! Measured on `basic-0.02` objects at 64×64 and 128×128 (render + metacal with noise
-//! symmetrisation + the default converged fits), one thread. The work buffers of the path
-//! (metacal's grids, column transforms, line and FFT scratch; the LM run's vectors, the
-//! covariance inverse) are kept per thread (`shared/src/scratch.rs` and the operator's own
-//! buffers), so no allocation grows with the LM steps or the interpolated lines. What is
-//! still allocated per object are the structures the path hands on: the rendered observation,
-//! the five metacal observations (images, weights, PSF images), the pixel geometry of the
-//! object (built once, shared by its five fits), and per fit the model's epoch list, its
-//! component list and best point, the PSF mixtures, the guesses and the result's parameter,
-//! covariance and flux vectors (about 14 per type). This test bounds that, so that a change
-//! which adds allocations or keeps memory per object fails here, and prints the figures
-//! (`cargo test -p shearfarm --test alloc -- --nocapture`).
+//! Measured on `basic-0.02` objects at 64×64 and 128×128, one thread, with the defaults:
+//!
+//! * what a worker runs per object (`measure_object_all`: render, metacal with noise
+//!   symmetrisation, the converged fits, the rows). The work buffers and the images of the
+//!   path come from per-thread pools (`shared/src/scratch.rs`; metacal's grids are the
+//!   operator's own) and go back to them when the object is done, so once the thread is warm
+//!   the object allocates only its returned rows, the variant bookkeeping of
+//!   `measure_variants` (four small vectors), the rendered stamp's observation list (two)
+//!   and the galaxy profile's box: 7–8 allocations, against 332–339 before the pools;
+//! * metacal and the fits alone (`measure_object` on a rendered object): none.
+//!
+//! A change that adds allocations or keeps memory per object fails here; the figures print
+//! with `cargo test -p shearfarm --test alloc -- --nocapture`.
 //!
 //! The counters are global, so this file holds one test (its own process, one test thread).
 
-use shearfarm::job::{JobSpec, VariantSpec, measure_object_all};
-use shearfarm::measure::MeasureConfig;
-use shearfarm::sim;
+use shearfarm::job::{JobSpec, VariantSpec, measure_object_all, render_object};
+use shearfarm::measure::{MeasureConfig, measure_object};
+use shearfarm::{MultiBandObsList, Observation, Purpose, SfRng, sim};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
@@ -65,16 +66,23 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-/// (allocations per object, peak live bytes above the starting level, live bytes after `n`
-/// objects above the level after `n / 2`) for `n` objects of stamp `stamp`. The second half is
-/// compared with the first so that buffers grown once (a larger fit buffer for one object:
-/// 0.4 MB that stays from the fifth object on at 64×64) do not count, and memory kept per object
-/// does.
-fn per_object(stamp: usize, n: u32) -> (f64, u64, i64) {
+/// What one stamp size measured: allocations per object, the peak of live heap bytes above
+/// the warm state while objects are measured, live bytes after `n` objects above the level
+/// after `n / 2` (buffers grown once do not count there, memory kept per object does), and
+/// the warm state itself (what the first object leaves per thread: FFT plans, the metacal
+/// reconvolver, the buffer pools).
+struct Figures {
+    allocs: f64,
+    peak: u64,
+    left: i64,
+    warm: u64,
+}
+
+/// The job of `n + 1` basic-0.02 objects of stamp `stamp`, one variant with the defaults.
+fn job(stamp: usize, n: u32) -> JobSpec {
     let mut spec = sim::preset("basic-0.02").expect("preset");
     spec.stamp_override = Some(stamp);
-    // what a worker runs per object: render, metacal, the fits, the row
-    let job = JobSpec {
+    JobSpec {
         campaign_seed: 3,
         region: 1000,
         realisation: 0,
@@ -85,10 +93,12 @@ fn per_object(stamp: usize, n: u32) -> (f64, u64, i64) {
             measure: MeasureConfig::default(),
         }],
         meds: None,
-    };
-    let one = |i: u32| {
-        std::hint::black_box(measure_object_all(&job, i));
-    };
+    }
+}
+
+/// [`Figures`] of `one(i)` for objects `1..=n`, after object 0 as the warm-up.
+fn figures(n: u32, mut one: impl FnMut(u32)) -> Figures {
+    let start = LIVE.load(Relaxed);
     // Warm-up: FFT plans, the metacal reconvolver cache and the per-thread buffers.
     one(0);
     let live0 = LIVE.load(Relaxed);
@@ -101,30 +111,76 @@ fn per_object(stamp: usize, n: u32) -> (f64, u64, i64) {
     for i in n / 2 + 1..=n {
         one(i);
     }
-    let allocs = (ALLOCS.load(Relaxed) - a0) as f64 / n as f64;
-    let peak = PEAK.load(Relaxed) - live0;
-    let left = LIVE.load(Relaxed) as i64 - live1 as i64;
-    (allocs, peak, left)
+    Figures {
+        allocs: (ALLOCS.load(Relaxed) - a0) as f64 / n as f64,
+        peak: PEAK.load(Relaxed) - live0,
+        left: LIVE.load(Relaxed) as i64 - live1 as i64,
+        warm: live0.saturating_sub(start),
+    }
+}
+
+/// What a worker runs per object: render, metacal, the fits and the rows
+/// (`measure_object_all`).
+fn per_object(stamp: usize, n: u32) -> Figures {
+    let job = job(stamp, n);
+    figures(n, |i| {
+        std::hint::black_box(measure_object_all(&job, i));
+    })
+}
+
+/// The allocations of metacal and the fits alone (`measure_object` on a rendered object,
+/// which is then given back to the pool as a worker does): only the measurement is counted.
+fn measurement_allocs(stamp: usize, n: u32) -> f64 {
+    let job = job(stamp, n);
+    let v = &job.variants[0];
+    let mut counted = 0u64;
+    figures(n, |i| {
+        let (obs, _) = render_object(&v.sim, 3, 1000, 0, i).expect("render");
+        let obs = MultiBandObsList::single(obs);
+        let mut rng = SfRng::for_key(3, Purpose::MetacalNoise, &[i as u64]);
+        let a = ALLOCS.load(Relaxed);
+        std::hint::black_box(measure_object(&obs, &v.measure, &mut rng));
+        if i > 0 {
+            counted += ALLOCS.load(Relaxed) - a;
+        }
+        for band in obs.bands {
+            band.into_iter().for_each(Observation::recycle);
+        }
+    });
+    counted as f64 / n as f64
 }
 
 #[test]
-fn the_per_object_path_keeps_no_memory_and_bounded_allocations() {
-    // Bounds at about 1.5× what this commit measured (64 and 128: 147 allocations, 1.05 and
-    // 2.30 MiB; 332 and 339 allocations before the scratch pools): a guard against
-    // regressions, not a target.
-    for (stamp, max_allocs, max_peak) in [(64, 220.0, 2u64 << 20), (128, 220.0, 4u64 << 20)] {
-        let (allocs, peak, left) = per_object(stamp, 24);
+fn the_per_object_path_keeps_no_memory_and_allocates_only_its_output() {
+    let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
+    for stamp in [64, 128] {
+        let f = per_object(stamp, 24);
         eprintln!(
-            "{stamp}x{stamp}: {allocs:.0} allocations per object, peak {:.2} MiB above the \
-             warm state, {left} bytes more live after 24 objects than after 12",
-            peak as f64 / (1u64 << 20) as f64
+            "{stamp}x{stamp}: {:.1} allocations per object, peak {:.2} MiB above the warm \
+             state ({:.1} MiB left by the warm-up object), {} bytes more live after 24 objects than after 12",
+            f.allocs,
+            mib(f.peak),
+            mib(f.warm),
+            f.left
         );
         // Nothing accumulates from object to object (memory per thread is bounded).
-        assert!(left.abs() < 4096, "{stamp}: {left} bytes kept");
+        assert!(f.left.abs() < 4096, "{stamp}: {} bytes kept", f.left);
+        // This commit: 8 (64) and 7 (128), from 332 and 339 before the buffer pools: the
+        // returned rows, the variant bookkeeping of `measure_variants` (four small vectors),
+        // the observation list of the rendered stamp (two) and the galaxy profile's box.
         assert!(
-            allocs < max_allocs,
-            "{stamp}: {allocs} allocations per object"
+            f.allocs <= 10.0,
+            "{stamp}: {} allocations per object",
+            f.allocs
         );
-        assert!(peak < max_peak, "{stamp}: peak {peak} bytes per object");
+        assert!(
+            f.peak < 1 << 20,
+            "{stamp}: peak {} bytes per object",
+            f.peak
+        );
+        // metacal and the fits allocate nothing once the thread is warm
+        let m = measurement_allocs(stamp, 24);
+        eprintln!("{stamp}x{stamp}: metacal + fits: {m:.2} allocations per object");
+        assert_eq!(m, 0.0, "{stamp}: the measurement allocates");
     }
 }

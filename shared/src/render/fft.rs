@@ -276,7 +276,7 @@ where
         cache.row_in.resize(nc, Complex64::new(0.0, 0.0));
         cache.row_out.resize(n, 0.0);
         let norm = 1.0 / (n as f64 * n as f64);
-        let mut out = Vec::with_capacity(nrow * ncol);
+        let mut out = crate::scratch::take(nrow * ncol);
         for r in 0..nrow as i64 {
             let y = (r - g.ri).rem_euclid(nn) as usize;
             for bx in 0..nc {

@@ -141,7 +141,7 @@ pub fn object_truth(spec: &SimSpec, seed: u64, region: u64, index: u32) -> Objec
     if twin {
         g = [-g[0], -g[1]];
     }
-    let applied: Vec<(f64, f64)> = (0..4).map(|r| realisation_shear(r, spec.shear)).collect();
+    let applied: [(f64, f64); 4] = std::array::from_fn(|r| realisation_shear(r as u8, spec.shear));
     // A size per object from its own stream (the object stream's draws above are unchanged).
     let hlr = match &spec.size {
         None => spec.galaxy.hlr(),
