@@ -13,8 +13,10 @@
 #   --stamps     stamp sides, or "mix" for the stamps the preset's own rule draws (what a
 #                basic-0.02 campaign measures), e.g. --stamps "mix 64 128" (default "64 128")
 #   --rounds     runs of each side per stamp (default 2)
-#   --iters      objects per part in our bench (default 300)
-#   --py-iters   objects timed by the python script (default 100)
+#   --iters      objects per part in our bench at a fixed stamp (default 300)
+#   --py-iters   objects timed by the python script (default 100); on the mix our bench times
+#                the same number, so that both sides time the same objects (the mix's mean
+#                cost depends on which stamps it drew)
 #   --check      also print ngmix vs ours g, R11, R22 on K noiseless objects (default 5)
 #   --ngmix-tol  LM ftol = xtol of ngmix's galaxy fit (default ngmix's 1e-5; 1e-9 converged)
 #   --preset     the objects of another preset (default basic-0.02), e.g. romanpsf-0.02: its
@@ -43,7 +45,7 @@ while [ $# -gt 0 ]; do
         --ngmix-tol) NGMIX_TOL=$2; shift 2 ;;
         --preset) PRESET=$2; shift 2 ;;
         --out) OUT=$2; shift 2 ;;
-        -h|--help) sed -n '2,24p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,26p' "$0"; exit 0 ;;
         *) echo "bench_ratio.sh: unknown argument $1" >&2; exit 1 ;;
     esac
 done
@@ -86,8 +88,9 @@ for stamp in $STAMPS; do
         ndump=20; [ "$stamp" = mix ] && ndump=$PY_ITERS
         if [ "$r" = 1 ]; then dump=(--dump-objects "$OBJECTS" --dump-n "$ndump"); fi
         echo "== stamp $stamp round $r: ours   (load $(cut -d' ' -f1-3 /proc/loadavg))"
+        oiters=$ITERS; [ "$stamp" = mix ] && oiters=$PY_ITERS
         cargo bench -q -p shearfarm --bench object -- --preset "$PRESET" --stamp "$stamp" \
-            --iters "$ITERS" "${dump[@]}" >"$OUT/ours_${stamp}_$r.txt"
+            --iters "$oiters" "${dump[@]}" >"$OUT/ours_${stamp}_$r.txt"
         cat "$OUT/ours_${stamp}_$r.txt"
         echo "== stamp $stamp round $r: python (load $(cut -d' ' -f1-3 /proc/loadavg))"
         check=()

@@ -434,18 +434,7 @@ fn main() {
         r_mean + a_mean,
         total_cpu
     );
-    // The GalSim + ngmix figures are quoted from issue 2 (measured on these 2-core machines:
-    // MetacalBootstrapper with fixnoise, admom PSF + LM gauss galaxy), not re-measured here;
-    // `scripts/bench_ratio.sh` measures GalSim + ngmix in the same run as this bench.
-    let (lo, hi) = if stamp > 0 && stamp <= 64 {
-        (110.0, 135.0)
-    } else {
-        (175.0, 215.0)
-    };
-    println!(
-        "ratio to the {lo:.0}-{hi:.0} ms QUOTED in issue 2 for GalSim+ngmix (not measured here): {:.0}x-{:.0}x; \
-         scripts/bench_ratio.sh measures GalSim+ngmix in the same run",
-        lo / total_cpu,
-        hi / total_cpu
-    );
+    // GalSim + ngmix is measured in the same run by `scripts/bench_ratio.sh` (quoting a
+    // figure from another session's machine here would not be a ratio).
+    println!("scripts/bench_ratio.sh runs GalSim + ngmix on the same stamps for the ratio");
 }

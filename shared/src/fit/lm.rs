@@ -19,7 +19,10 @@
 //! * [`LmConfig::tight`] (galaxy fits with `measure.convergence = "tight"`): converged when the
 //!   Newton decrement `bᵀA⁻¹b` (the χ² reduction the undamped Gauss–Newton step predicts, i.e.
 //!   the squared distance to the minimum in units of the parameter errors) is ≤ `dtol`. With
-//!   `dtol = 1e-14` the point is within 1e-7 σ of the minimum, whatever the start. When a step
+//!   `dtol = 1e-14` the point is within 1e-7 σ of a minimum. Where χ² is smooth that is the
+//!   minimum whatever the start; the galaxy model's χ² < 25 cut makes it non-smooth, and on
+//!   1e5 noisy objects 17 % of the shapes differ by more than 1e-4 σ between two step rules
+//!   with this test (`campaigns/exp-secant.toml`). When a step
 //!   is rejected at a point whose decrement is already below `1e4·dtol` (χ² cannot resolve the
 //!   remaining reduction), that point (within 1e-5 σ) is returned as converged.
 //!
