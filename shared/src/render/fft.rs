@@ -535,8 +535,8 @@ pub fn draw_fft_profiles(
     let diag = cxy.abs() <= 1e-15 * (cxx + cyy);
     // Per-axis exponents. The diagonal case multiplies per-axis tables; with a cross term the
     // factors e^{−cxx qx²/2}·e^{−cxy qx qy} can underflow and overflow (0·∞ = NaN for very
-    // elongated, diagonal objects), so the whole exponent is evaluated at once there.
-    // (the tables are lent from the thread's pool)
+    // elongated, diagonal objects), so the whole exponent is evaluated at once there. The
+    // tables are lent from the thread's pool.
     let len = (2 * jk + 1) as usize;
     crate::scratch::zeroed_parts([len; 5], |[ax, ay, ex, ey, col_max_exp]| {
         let q2 = |i: usize| ((i as i64 - jk) as f64 * dq).powi(2);
@@ -551,8 +551,8 @@ pub fn draw_fft_profiles(
         // A column can be skipped when even its largest value (over qy) is negligible: for the
         // correlated form that maximum's exponent is −qx² (cxx − cxy²/cyy)/2, not −cxx qx²/2.
         let cond = if diag { cxx } else { cxx - cxy * cxy / cyy };
-        for i in 0..len {
-            col_max_exp[i] = -0.5 * cond * q2(i);
+        for (i, c) in col_max_exp.iter_mut().enumerate() {
+            *c = -0.5 * cond * q2(i);
         }
         // k-values below NEGLIGIBLE_K of the flux are dropped (columns whose largest value is
         // below it are skipped with their FFTs, other points without their exponential): together
