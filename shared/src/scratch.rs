@@ -43,14 +43,19 @@ const POOL_MAX: usize = 64;
 /// (a 256-pixel object's images, about 40 buffers of 0.5 MiB, do not all stay).
 const POOL_BYTES: usize = 32 << 20;
 
-/// An empty vector with capacity for `len` values when the pool has one: the smallest buffer
-/// that holds `len`, else the largest (which then grows once), else a new one.
+/// An empty vector with capacity for `len` values: the pool's smallest buffer that holds
+/// `len` when it is not much larger (at most `4·len + 1024`; a small image must not keep a
+/// grid-sized buffer alive), else, when no buffer holds `len`, the largest one (which then
+/// grows once), else a new vector.
 pub(crate) fn take<T: Pooled>(len: usize) -> Vec<T> {
     let mut v = T::pool(|p| {
         let fits = (0..p.len())
             .filter(|&i| p[i].capacity() >= len)
             .min_by_key(|&i| p[i].capacity());
-        let pick = fits.or_else(|| (0..p.len()).max_by_key(|&i| p[i].capacity()));
+        let pick = match fits {
+            Some(i) => (p[i].capacity() <= 4 * len + 1024).then_some(i),
+            None => (0..p.len()).max_by_key(|&i| p[i].capacity()),
+        };
         pick.map(|i| p.swap_remove(i))
     })
     .unwrap_or_default();
