@@ -78,10 +78,11 @@ struct Figures {
     warm: u64,
 }
 
-/// The job of `n + 1` basic-0.02 objects of stamp `stamp`, one variant with the defaults.
-fn job(stamp: usize, n: u32) -> JobSpec {
+/// The job of `n + 1` basic-0.02 objects of stamp `stamp` (`None`: the preset's own stamp
+/// rule, the sizes a campaign draws), one variant with the defaults.
+fn job(stamp: Option<usize>, n: u32) -> JobSpec {
     let mut spec = sim::preset("basic-0.02").expect("preset");
-    spec.stamp_override = Some(stamp);
+    spec.stamp_override = stamp;
     JobSpec {
         campaign_seed: 3,
         region: 1000,
@@ -121,7 +122,7 @@ fn figures(n: u32, mut one: impl FnMut(u32)) -> Figures {
 
 /// What a worker runs per object: render, metacal, the fits and the rows
 /// (`measure_object_all`).
-fn per_object(stamp: usize, n: u32) -> Figures {
+fn per_object(stamp: Option<usize>, n: u32) -> Figures {
     let job = job(stamp, n);
     figures(n, |i| {
         std::hint::black_box(measure_object_all(&job, i));
@@ -130,7 +131,7 @@ fn per_object(stamp: usize, n: u32) -> Figures {
 
 /// The allocations of metacal and the fits alone (`measure_object` on a rendered object,
 /// which is then given back to the pool as a worker does): only the measurement is counted.
-fn measurement_allocs(stamp: usize, n: u32) -> f64 {
+fn measurement_allocs(stamp: Option<usize>, n: u32) -> f64 {
     let job = job(stamp, n);
     let v = &job.variants[0];
     let mut counted = 0u64;
@@ -154,10 +155,11 @@ fn measurement_allocs(stamp: usize, n: u32) -> f64 {
 fn the_per_object_path_keeps_no_memory_and_allocates_only_its_output() {
     let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
     for stamp in [64, 128] {
-        let f = per_object(stamp, 24);
+        let f = per_object(Some(stamp), 24);
         eprintln!(
             "{stamp}x{stamp}: {:.1} allocations per object, peak {:.2} MiB above the warm \
-             state ({:.1} MiB left by the warm-up object), {} bytes more live after 24 objects than after 12",
+             state ({:.1} MiB left by the warm-up object), {} bytes more live after 24 objects \
+             than after 12",
             f.allocs,
             mib(f.peak),
             mib(f.warm),
@@ -179,8 +181,23 @@ fn the_per_object_path_keeps_no_memory_and_allocates_only_its_output() {
             f.peak
         );
         // metacal and the fits allocate nothing once the thread is warm
-        let m = measurement_allocs(stamp, 24);
+        let m = measurement_allocs(Some(stamp), 24);
         eprintln!("{stamp}x{stamp}: metacal + fits: {m:.2} allocations per object");
         assert_eq!(m, 0.0, "{stamp}: the measurement allocates");
     }
+    // The stamps a campaign draws (mostly 96 pixels, some 64 to 256): a new size's first
+    // object builds its reconvolver (a cache of 8 geometries per thread) and grows the
+    // operator's grids and the pools, so the live heap grows until every size has been seen
+    // and only the figures are printed. This commit: 27.5 allocations per object (4.4 in
+    // metacal + fits), 69.6 MiB more live after 96 objects than after 48; the code before the
+    // pools: 354.8 and 62.7 MiB.
+    let f = per_object(None, 96);
+    let m = measurement_allocs(None, 96);
+    eprintln!(
+        "stamp mix: {:.1} allocations per object ({m:.2} in metacal + fits), peak {:.2} MiB \
+         above the warm state, {:.2} MiB more live after 96 objects than after 48",
+        f.allocs,
+        mib(f.peak),
+        f.left as f64 / (1u64 << 20) as f64
+    );
 }
