@@ -185,10 +185,10 @@ fn the_per_object_path_keeps_no_memory_and_allocates_only_its_output() {
         eprintln!("{stamp}x{stamp}: metacal + fits: {m:.2} allocations per object");
         assert_eq!(m, 0.0, "{stamp}: the measurement allocates");
     }
-    // The stamps a campaign draws (mostly 96 pixels, some 64 to 256): a new size's first
-    // object builds its reconvolver (a cache of 8 geometries per thread) and grows the
-    // operator's grids and the pools, so the live heap grows until every size has been seen
-    // and only the figures are printed. This commit: 27.5 allocations per object (4.4 in
+    // The stamps a campaign draws (mostly 96 pixels, some 64 to 256): the live heap grows
+    // until every size has been seen (most likely each new size's reconvolver, from a cache
+    // of 8 geometries per thread, and the operator's grids growing), so only the figures are
+    // printed. This commit: 27.5 allocations per object (4.4 in
     // metacal + fits), 69.6 MiB more live after 96 objects than after 48; the code before the
     // pools: 354.8 and 62.7 MiB.
     let f = per_object(None, 96);
