@@ -1,10 +1,16 @@
-//! Per-thread scratch buffers for the per-object path (issue 18: no allocation per object).
+//! Per-thread buffer pools for the per-object path (issue 18: no allocation per object).
 //!
-//! [`lend`] (and [`zeroed`] for `f64`) lends a zero-filled buffer of the asked length from a small per-thread
-//! pool and takes it back when the closure returns. The buffers keep their capacity, so once
-//! a thread has measured its largest object nothing is allocated again; calls may nest (each
-//! level takes its own buffer). The contents are exactly those of `vec![0.0; len]`, so code
-//! moved from a fresh vector to a lent one computes the same bits.
+//! * [`lend`] (and [`zeroed`], [`lend_parts`] for `f64`) lends a zero-filled buffer of the
+//!   asked length for the length of a closure; its contents are exactly those of
+//!   `vec![0.0; len]`, so code moved from a fresh vector to a lent one computes the same bits.
+//!   Calls may nest (each level takes its own buffer).
+//! * [`take`] hands out an empty vector with capacity from the pool, and [`recycle`] gives a
+//!   vector back: the images, observations, fit results and lists that the path hands from one
+//!   stage to the next come from the pool and go back when the object is done.
+//!
+//! The buffers keep their capacity, so once a thread has measured an object of each size it
+//! draws nothing is allocated again. A pool keeps at most [`POOL_MAX`] buffers and
+//! [`POOL_BYTES`] of capacity per element type and thread.
 
 use num_complex::Complex64 as C64;
 use std::cell::RefCell;
@@ -153,5 +159,47 @@ mod tests {
         // each type has its own pool
         lend(2, |c: &mut [C64]| assert_eq!(c, &[C64::default(); 2]));
         assert_eq!((f64::pool(|p| p.len()), C64::pool(|p| p.len())), (2, 1));
+    }
+
+    /// `take` serves a request from the smallest buffer that holds it unless that is much
+    /// larger, grows the largest when none holds it, and `recycle` keeps at most `POOL_MAX`
+    /// buffers and `POOL_BYTES` per type (on a thread of its own: a fresh pool).
+    #[test]
+    fn take_picks_a_close_fit_and_the_pool_stays_bounded() {
+        std::thread::spawn(|| {
+            let caps = || {
+                let mut c = f64::pool(|p| p.iter().map(Vec::capacity).collect::<Vec<_>>());
+                c.sort();
+                c
+            };
+            recycle(Vec::<f64>::with_capacity(100));
+            recycle(Vec::<f64>::with_capacity(100_000));
+            // a close fit: the 100-buffer serves 60 values
+            let v: Vec<f64> = take(60);
+            assert_eq!(v.capacity(), 100);
+            recycle(v);
+            // too large a fit (100 000 > 4·2000 + 1024): a new vector, the pool is untouched
+            let v: Vec<f64> = take(2000);
+            assert!(v.capacity() < 100_000);
+            assert_eq!(caps(), [100, 100_000]);
+            drop(v);
+            // nothing holds 200 000: the largest buffer is taken (and grows when filled)
+            let v: Vec<f64> = take_filled(200_000, 1.0);
+            assert!(v.capacity() >= 200_000 && v.iter().all(|&x| x == 1.0));
+            assert_eq!(caps(), [100]);
+            recycle(v);
+            // at most POOL_MAX buffers
+            for _ in 0..POOL_MAX + 10 {
+                recycle(Vec::<f64>::with_capacity(8));
+            }
+            assert_eq!(f64::pool(|p| p.len()), POOL_MAX);
+            // at most POOL_BYTES of capacity: a buffer that would pass it is dropped
+            f64::pool(Vec::clear);
+            recycle(Vec::<f64>::with_capacity(POOL_BYTES / 8));
+            recycle(Vec::<f64>::with_capacity(1));
+            assert_eq!(caps(), [POOL_BYTES / 8]);
+        })
+        .join()
+        .unwrap();
     }
 }
