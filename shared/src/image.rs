@@ -19,12 +19,10 @@ pub struct Image {
 impl Clone for Image {
     /// A copy whose buffer comes from this thread's pool (see [`Image::recycle`]).
     fn clone(&self) -> Self {
-        let mut data = crate::scratch::take(self.data.len());
-        data.extend_from_slice(&self.data);
         Self {
             nrow: self.nrow,
             ncol: self.ncol,
-            data,
+            data: crate::scratch::copy_of(&self.data),
         }
     }
 }

@@ -371,8 +371,8 @@ fn initial_guess(mb: &MultiBandObsList) -> Guess {
     let t_w = 4.0 * psf_t.max(first.jacobian.area()) + 0.5;
     let t_obs = weighted_t(&first.image, &first.jacobian, t_w).unwrap_or(2.0 * psf_t);
     let t = (t_obs - psf_t).max(0.5 * psf_t).max(1e-3);
-    let mut flux = crate::scratch::take(mb.nband());
-    flux.extend(
+    let flux = crate::scratch::collect(
+        mb.nband(),
         mb.bands
             .iter()
             .map(|b| b.first().map(|o| o.image.sum()).unwrap_or(1.0).max(1.0)),

@@ -46,7 +46,7 @@ pooled!(
 const POOL_MAX: usize = 64;
 
 /// Bytes of capacity kept per type and thread: the bound on what a thread's pools hold
-/// (a 256-pixel object's images, about 40 buffers of 0.5 MiB, do not all stay).
+/// (a 256-pixel object's images are 0.5 MiB each: not all of them stay).
 const POOL_BYTES: usize = 32 << 20;
 
 /// An empty vector with capacity for `len` values: the pool's smallest buffer that holds
@@ -81,6 +81,20 @@ pub(crate) fn recycle<T: Pooled>(mut v: Vec<T>) {
             p.push(v);
         }
     });
+}
+
+/// A copy of `v` in a vector from the pool.
+pub(crate) fn copy_of<T: Pooled>(v: &[T]) -> Vec<T> {
+    let mut o = take(v.len());
+    o.extend_from_slice(v);
+    o
+}
+
+/// The `len` values of `values` in a vector from the pool.
+pub(crate) fn collect<T: Pooled>(len: usize, values: impl IntoIterator<Item = T>) -> Vec<T> {
+    let mut o = take(len);
+    o.extend(values);
+    o
 }
 
 /// [`take`] filled with `len` copies of `fill`.

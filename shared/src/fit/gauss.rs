@@ -244,16 +244,8 @@ pub(crate) fn finish(model: &mut GaussModel<'_>, out: LmOutcome, fail_flag: u32)
         g_cov: [d(2), cov[2 * npar + 3], d(3)],
         t: x[4],
         t_err: d(4).sqrt(),
-        flux: {
-            let mut f = crate::scratch::take(nband);
-            f.extend_from_slice(&x[5..]);
-            f
-        },
-        flux_err: {
-            let mut f = crate::scratch::take(nband);
-            f.extend((0..nband).map(|b| d(5 + b).sqrt()));
-            f
-        },
+        flux: crate::scratch::copy_of(&x[5..]),
+        flux_err: crate::scratch::collect(nband, (0..nband).map(|b| d(5 + b).sqrt())),
         s2n,
         chi2per: if dof > 0.0 { out.chi2 / dof } else { f64::NAN },
         nfev: out.nfev,
@@ -403,13 +395,18 @@ pub fn fit_gauss_from(
         model.fast = true;
         let mut last: Option<GaussFit> = None;
         let mut nfev = 0;
-        if let Some(x0) = start.filter(|x| x.len() == 5 + nband && x.iter().all(|v| v.is_finite()))
-        {
+        // one try from `x0`, its evaluations added to the fit's
+        let mut attempt = |model: &mut GaussModel<'_>, x0: &[f64]| {
             model.clear_sums();
-            let out = stop.run(&mut model, x0);
-            let mut res = finish(&mut model, out, flags::GAL_FAILURE);
+            let out = stop.run(model, x0);
+            let mut res = finish(model, out, flags::GAL_FAILURE);
             nfev += res.nfev;
             res.nfev = nfev;
+            res
+        };
+        if let Some(x0) = start.filter(|x| x.len() == 5 + nband && x.iter().all(|v| v.is_finite()))
+        {
+            let res = attempt(&mut model, x0);
             if res.flags == 0 {
                 return res;
             }
@@ -425,11 +422,7 @@ pub fn fit_gauss_from(
             for (x, f) in x0[5..].iter_mut().zip(fguess.iter()) {
                 *x = f * rng.uniform_range(0.9, 1.1);
             }
-            model.clear_sums();
-            let out = stop.run(&mut model, x0);
-            let mut res = finish(&mut model, out, flags::GAL_FAILURE);
-            nfev += res.nfev;
-            res.nfev = nfev;
+            let res = attempt(&mut model, x0);
             if res.flags == 0 {
                 return res;
             }

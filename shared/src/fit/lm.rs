@@ -152,47 +152,18 @@ pub(crate) fn levmar<P: NormalProblem>(prob: &mut P, x0: &[f64], cfg: &LmConfig)
     let (ns, nsu) = if cfg.secant { (n * n, 2 * n) } else { (0, 0) };
     // every vector of the run, lent from the thread's scratch (no allocation per fit but the
     // outcome's three); all start at zero, as fresh vectors did
-    crate::scratch::zeroed_parts(
-        [n, n * n, n, n, n * n, n, n * n, n, n, ns, nsu],
-        |[x, a, b, xt, at, bt, m, delta, diag, sec, su]| {
-            x.copy_from_slice(x0);
-            let work = LmWork {
-                x,
-                a,
-                b,
-                xt,
-                at,
-                bt,
-                m,
-                delta,
-                diag,
-                sec,
-                su,
-            };
-            levmar_in(prob, cfg, work)
-        },
-    )
+    crate::scratch::zeroed_parts([n, n * n, n, n, n * n, n, n * n, n, n, ns, nsu], |w| {
+        levmar_in(prob, x0, cfg, w)
+    })
 }
 
-/// The vectors of one [`levmar`] run: the point, its `JᵀJ` and `Jᵀr`, the trial point's, and
-/// the solver's scratch.
-struct LmWork<'w> {
-    x: &'w mut [f64],
-    a: &'w mut [f64],
-    b: &'w mut [f64],
-    xt: &'w mut [f64],
-    at: &'w mut [f64],
-    bt: &'w mut [f64],
-    m: &'w mut [f64],
-    delta: &'w mut [f64],
-    diag: &'w mut [f64],
-    sec: &'w mut [f64],
-    su: &'w mut [f64],
-}
-
-/// [`levmar`] on its lent vectors (`x` holds the start).
-fn levmar_in<P: NormalProblem>(prob: &mut P, cfg: &LmConfig, w: LmWork<'_>) -> LmOutcome {
-    let LmWork {
+/// [`levmar`] on its lent vectors: the point, its `JᵀJ` and `Jᵀr`, the trial point's, and the
+/// solver's scratch (all zero).
+fn levmar_in<P: NormalProblem>(
+    prob: &mut P,
+    x0: &[f64],
+    cfg: &LmConfig,
+    [
         mut x,
         mut a,
         mut b,
@@ -204,15 +175,13 @@ fn levmar_in<P: NormalProblem>(prob: &mut P, cfg: &LmConfig, w: LmWork<'_>) -> L
         diag,
         sec,
         su,
-    } = w;
+    ]: [&mut [f64]; 11],
+) -> LmOutcome {
+    x.copy_from_slice(x0);
     let n = x.len();
     let mut nfev = 1u32;
     // the outcome's vectors come from the thread's pool (the caller gives them back)
-    let copy = |v: &[f64]| {
-        let mut o = crate::scratch::take(v.len());
-        o.extend_from_slice(v);
-        o
-    };
+    let copy = crate::scratch::copy_of;
     let end = |x: &[f64], a: &[f64], b: &[f64], chi2: f64, nfev: u32, status: LmStatus| LmOutcome {
         x: copy(x),
         a: copy(a),
@@ -420,23 +389,28 @@ pub(crate) fn cholesky_solve(m: &mut [f64], rhs: &mut [f64], n: usize) -> bool {
     if !cholesky(m, n) {
         return false;
     }
+    substitute(m, rhs, n);
+    true
+}
+
+/// Solves `L Lᵀ y = rhs` for the Cholesky factor `l` (lower triangle), leaving `y` in `rhs`.
+fn substitute(l: &[f64], rhs: &mut [f64], n: usize) {
     // forward L z = rhs
     for i in 0..n {
         let mut s = rhs[i];
         for k in 0..i {
-            s -= m[i * n + k] * rhs[k];
+            s -= l[i * n + k] * rhs[k];
         }
-        rhs[i] = s / m[i * n + i];
+        rhs[i] = s / l[i * n + i];
     }
     // back Lᵀ y = z
     for i in (0..n).rev() {
         let mut s = rhs[i];
         for k in i + 1..n {
-            s -= m[k * n + i] * rhs[k];
+            s -= l[k * n + i] * rhs[k];
         }
-        rhs[i] = s / m[i * n + i];
+        rhs[i] = s / l[i * n + i];
     }
-    true
 }
 
 fn cholesky(m: &mut [f64], n: usize) -> bool {
@@ -472,20 +446,7 @@ pub(crate) fn spd_invert(a: &mut [f64], n: usize) -> bool {
         for j in 0..n {
             col.iter_mut().for_each(|c| *c = 0.0);
             col[j] = 1.0;
-            for i in 0..n {
-                let mut s = col[i];
-                for k in 0..i {
-                    s -= l[i * n + k] * col[k];
-                }
-                col[i] = s / l[i * n + i];
-            }
-            for i in (0..n).rev() {
-                let mut s = col[i];
-                for k in i + 1..n {
-                    s -= l[k * n + i] * col[k];
-                }
-                col[i] = s / l[i * n + i];
-            }
+            substitute(l, col, n);
             for i in 0..n {
                 a[i * n + j] = col[i];
             }

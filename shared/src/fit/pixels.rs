@@ -141,8 +141,9 @@ impl Pixels {
 
     /// [`Pixels::build`] into the buffers of the previous geometry `old` when every pixel is
     /// kept, the shape is `old`'s, `old` kept every pixel too and nothing else shares its
-    /// position and weight buffers: the same values, bit for bit, without allocating. `None`
-    /// when that does not apply (then `build` runs, and reports any bad input).
+    /// position and weight buffers: the geometry is rewritten in place and the values read as
+    /// on a cache hit, the same bits as a fresh build. `None` when that does not apply (then
+    /// `build` runs, and reports any bad input).
     fn rebuild(
         old: &mut Pixels,
         image: &Image,
@@ -150,7 +151,7 @@ impl Pixels {
         jac: &Jacobian,
     ) -> Option<Result<Pixels, u32>> {
         let (nr, nc) = image.shape();
-        let (id, wd) = (image.data(), weight.data());
+        let wd = weight.data();
         let area = jac.area();
         let all_kept = wd.iter().all(|&w| w > 0.0 && w != f64::INFINITY);
         if old.nrow != nr || old.ncol != nc || old.v.len() != nr * nc || !all_kept {
@@ -164,13 +165,6 @@ impl Pixels {
             Rc::get_mut(&mut old.u)?,
             Rc::get_mut(&mut old.ierr)?,
         );
-        let mut d = crate::scratch::take(nr * nc);
-        // the values, Σd²w and their finiteness in one pass (build's all-kept sum)
-        let (dsq, ok) = sum_d2w(id, wd, Some(&mut d));
-        if !ok {
-            crate::scratch::recycle(d);
-            return Some(Err(flags::NONFINITE_INPUT));
-        }
         for r in 0..nr {
             for c in 0..nc {
                 let k = r * nc + c;
@@ -181,29 +175,26 @@ impl Pixels {
             }
         }
         let e0 = pierr[0];
-        let uniform = pierr.iter().all(|e| e.to_bits() == e0.to_bits());
+        old.uniform_ierr = pierr
+            .iter()
+            .all(|e| e.to_bits() == e0.to_bits())
+            .then_some(e0);
+        // every pixel kept: the columns and row starts are `old`'s
+        old.set_frame(jac, area);
+        Some(old.with_values(image, weight))
+    }
+
+    /// The fields that follow from the Jacobian: pixel area, inverse Jacobian, the sky step of
+    /// one column and the reference pixel.
+    fn set_frame(&mut self, jac: &Jacobian, area: f64) {
         let idet = 1.0 / jac.det();
-        Some(Ok(Pixels {
-            v: old.v.clone(),
-            u: old.u.clone(),
-            d,
-            ierr: old.ierr.clone(),
-            // every pixel kept: the same columns and row starts as `old`'s
-            col: old.col.clone(),
-            row_start: old.row_start.clone(),
-            nrow: nr,
-            ncol: nc,
-            area,
-            dsq,
-            uniform_ierr: uniform.then_some(e0),
-            col_step: (jac.dvdcol, jac.dudcol),
-            jinv: [
-                [jac.dudcol * idet, -jac.dvdcol * idet],
-                [-jac.dudrow * idet, jac.dvdrow * idet],
-            ],
-            row0: jac.row0,
-            col0: jac.col0,
-        }))
+        self.area = area;
+        self.jinv = [
+            [jac.dudcol * idet, -jac.dvdcol * idet],
+            [-jac.dudrow * idet, jac.dvdrow * idet],
+        ];
+        self.col_step = (jac.dvdcol, jac.dudcol);
+        (self.row0, self.col0) = (jac.row0, jac.col0);
     }
 
     /// A copy of this geometry with the values of `image` (same shape and weights as the
@@ -254,21 +245,12 @@ impl Pixels {
             return Err(flags::NONFINITE_INPUT);
         }
         let (nr, nc) = image.shape();
-        let idet = 1.0 / jac.det();
-        let jinv = [
-            [jac.dudcol * idet, -jac.dvdcol * idet],
-            [-jac.dudrow * idet, jac.dvdrow * idet],
-        ];
         let mut p = Pixels {
-            area,
             nrow: nr,
             ncol: nc,
-            jinv,
-            col_step: (jac.dvdcol, jac.dudcol),
-            row0: jac.row0,
-            col0: jac.col0,
             ..Default::default()
         };
+        p.set_frame(jac, area);
         let mut row_start = Vec::with_capacity(nr + 1);
         let (mut pv, mut pu, mut pierr) = (
             Vec::with_capacity(nr * nc),
